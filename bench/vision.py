@@ -1,0 +1,240 @@
+"""Vision benchmark: deflection error against the rendered truth, and frames per second.
+
+1. Error: random designs of the dataset grid (15 deg) at random fields in [-10, 10] mT, shapes from
+   the ``elastica`` model (synthetic clothoids if it is unavailable), rendered across scales (px/mm),
+   noise levels and light/dark backgrounds; the scale comes from the calibration square.
+2. Segmentation alone at 1280x720 on one core (``cv2.setNumThreads(1)``).
+3. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
+   of /camera/image_raw and /vision/deflections seen by a third process.
+
+Run: ``.venv/bin/python -m bench.vision [--quick]``; writes bench/results/vision.json and vision.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tentacle_design_node.scene import load_scene
+from vision_node.plant import smooth_centreline
+from vision_node.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from vision_node.segmentation import DeflectionMeter, SegmentationConfig
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _camera(px_per_mm: float) -> CameraConfig:
+    """A view 64 mm wide and tall enough for the hanging rod, at ``px_per_mm``."""
+    ppm = px_per_mm * 1e3
+    height = int(math.ceil(0.052 * ppm / 8.0) * 8)
+    return CameraConfig(width_px=int(0.064 * ppm), height_px=height, px_per_m=ppm, origin_px=(0.032 * ppm, 0.005 * ppm))
+
+
+def _shapes(scene, n: int, rng: np.random.Generator):
+    """(s, xy, source) of n random equilibria."""
+    try:
+        from tentacle_design_node.physics import get_model
+
+        model = get_model("elastica")
+    except Exception:  # noqa: BLE001 - the benchmark says which shapes it used
+        model = None
+    out = []
+    while len(out) < n:
+        if model is not None:
+            phi = np.radians(rng.integers(0, 24, scene.n_segments) * 15.0)
+            result = model.solve(scene, phi, rng.uniform(-0.010, 0.010))
+            if not result.valid:
+                continue
+            s, xy = smooth_centreline(result.s_m, result.centreline_m)
+            out.append((s, xy, "elastica"))
+        else:
+            s, xy = clothoid_centreline(scene.length_m, rng.uniform(-40, 40), rng.uniform(-400, 400))
+            out.append((s, xy, "clothoid"))
+    return out
+
+
+def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
+    """Deflection error over n_frames frames across scales, noise levels and backgrounds."""
+    scene = load_scene()
+    config = SegmentationConfig.from_scene(scene)
+    grid = [(ppmm, noise, bg) for ppmm in (10.0, 15.0, 20.0, 25.0) for noise in (1.0, 2.0, 4.0) for bg in (200.0, 40.0)]
+    per_cell = max(1, n_frames // len(grid))
+    shapes = _shapes(scene, per_cell * len(grid), rng)
+    cells, k = [], 0
+    for ppmm, noise, bg in grid:
+        cam, look = _camera(ppmm), Appearance(background_level=bg, noise_sigma=noise, distractors=True)
+        meter = DeflectionMeter(config)
+        ref_img, ref_truth = render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)
+        ref = meter.capture_reference(ref_img)
+        errors, invalid, out_of_frame, false_valid = [], 0, 0, 0
+        for s, xy, _ in shapes[k : k + per_cell]:
+            image, truth = render_frame(scene, s, xy, cam, look, rng)
+            result = meter.measure(image)
+            if not truth.rod_in_frame:
+                out_of_frame += 1
+                cores_in = np.all((truth.poi_px >= 0) & (truth.poi_px < [cam.width_px, cam.height_px]))
+                false_valid += int(result.valid and not cores_in)  # a core outside yet "valid"
+                continue
+            if not result.valid:
+                invalid += 1
+                continue
+            d = truth.poi_m - ref_truth.poi_m
+            errors.append(np.r_[result.dx_m - d[:, 0], result.dy_m - d[:, 1]])
+        k += per_cell
+        e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 6))
+        cells.append({
+            "px_per_mm": ppmm, "noise_sigma": noise, "background": bg, "reference_ok": bool(ref.valid),
+            "scale_error_rel": (meter.reference.camera.px_per_m / cam.px_per_m - 1.0) if meter.has_reference else None,
+            "frames": per_cell, "measured": len(errors), "invalid_in_frame": invalid, "out_of_frame": out_of_frame,
+            "valid_with_a_core_outside": false_valid,
+            "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+            "p95_error_mm": float(np.percentile(e, 95)) if e.size else None,
+            "max_error_mm": float(e.max()) if e.size else None,
+        })
+        print(f"  {ppmm:4.0f} px/mm noise {noise:.0f} bg {bg:3.0f}: rms {cells[-1]['rms_error_mm']} mm, "
+              f"invalid {invalid}, out of frame {out_of_frame}", flush=True)
+    return {"shapes": shapes[0][2], "frames": per_cell * len(grid), "cells": cells}
+
+
+def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
+    """Frames per second of DeflectionMeter.measure alone at 1280x720 bgr8, one thread."""
+    scene = load_scene()
+    cv2.setNumThreads(1)
+    cam = CameraConfig(width_px=1280, height_px=720, px_per_m=15000.0, origin_px=(640.0, 50.0))
+    meter = DeflectionMeter(SegmentationConfig.from_scene(scene))
+    assert meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, rng=rng)[0]).valid
+    frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, rng=rng)[0]
+              for k in np.linspace(-30, 30, 10)]
+    times = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        result = meter.measure(frames[i % len(frames)])
+        times.append(time.perf_counter() - t0)
+        assert result.valid, result.status
+    cv2.setNumThreads(-1)
+    t = np.array(times)
+    return {"resolution": "1280x720 bgr8", "threads": 1, "frames": n, "median_ms": 1e3 * float(np.median(t)),
+            "p95_ms": 1e3 * float(np.percentile(t, 95)), "fps_median": 1.0 / float(np.median(t))}
+
+
+def end_to_end(duration_s: float) -> dict:
+    """sim_camera_node -> vision_node across processes, counted by this process."""
+    from tentacle_lab.dds import configure_environment
+
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    configure_environment(env)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env})
+    bin_dir = Path(sys.executable).parent
+    sim = [str(bin_dir / "sim_camera_node"), "--ros-args", "--params-file", str(ROOT / "config/sim_camera.yaml"),
+           "-p", "width_px:=1280", "-p", "height_px:=720", "-p", "px_per_m:=15000.0", "-p", "origin_v_px:=50.0",
+           "-p", "origin_u_px:=640.0", "-p", "rate_hz:=30.0", "-p", "phi_deg:=[90.0,90.0,90.0]",
+           "-p", "initial_field_tesla:=0.005"]
+    vis = [str(bin_dir / "vision_node"), "--ros-args", "--params-file", str(ROOT / "config/vision.yaml"),
+           "-p", "auto_reference:=true", "-p", "publish_debug:=false"]
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for cmd in (sim, vis)]
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+    from tentacle_msgs.msg import SegmentDeflections
+
+    rclpy.init()
+    node = rclpy.create_node("bench_vision_probe")
+    images, results = [], []
+    node.create_subscription(Image, "/camera/image_raw", lambda m: images.append(time.perf_counter()), qos_profile_sensor_data)
+    node.create_subscription(SegmentDeflections, "/vision/deflections", lambda m: results.append((time.perf_counter(), m.valid)), 10)
+    try:
+        warm = time.perf_counter() + 20.0
+        while not results and time.perf_counter() < warm:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        images.clear(), results.clear()
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < duration_s:
+            rclpy.spin_once(node, timeout_sec=0.02)
+        elapsed = time.perf_counter() - t0
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return {"resolution": "1280x720 bgr8", "camera_rate_setting_hz": 30.0, "duration_s": elapsed,
+            "camera_fps_received": len(images) / elapsed, "deflections_fps": len(results) / elapsed,
+            "valid_fraction": (sum(v for _, v in results) / len(results)) if results else 0.0}
+
+
+def chart(report: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    cells = report["accuracy"]["cells"]
+    for noise in sorted({c["noise_sigma"] for c in cells}):
+        for bg, style in ((200.0, "-o"), (40.0, "--s")):
+            pts = [(c["px_per_mm"], c["rms_error_mm"]) for c in cells
+                   if c["noise_sigma"] == noise and c["background"] == bg and c["rms_error_mm"] is not None]
+            if pts:
+                axes[0].plot(*zip(*pts), style, label=f"noise {noise:.0f}, {'light' if bg > 128 else 'dark'}")
+    axes[0].axhline(0.05, color="k", lw=0.8, ls=":", label="target 0.05 mm (>= 20 px/mm)")
+    axes[0].set(xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)")
+    axes[0].legend(fontsize=7)
+    fps = report["segmentation_fps"]["fps_median"]
+    bars = {"segmentation\n(1 core)": fps}
+    if report.get("end_to_end"):
+        bars["camera across\nprocesses"] = report["end_to_end"]["camera_fps_received"]
+        bars["deflections\nend to end"] = report["end_to_end"]["deflections_fps"]
+    axes[1].bar(list(bars), list(bars.values()), color=["tab:blue", "tab:orange", "tab:green"][: len(bars)])
+    axes[1].axhline(60, color="k", lw=0.8, ls=":", label="target 60 fps (segmentation)")
+    axes[1].set(ylabel="frames per second", title="1280x720 bgr8 (shared 2-core machine)")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a small version for smoke tests (< 1 min)")
+    parser.add_argument("--frames", type=int, default=0, help="frames of the error study (default 528, quick 48)")
+    parser.add_argument("--no-end-to-end", action="store_true", help="skip the cross-process part")
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(2024)
+    n = args.frames or (48 if args.quick else 528)
+    print(f"accuracy over {n} frames", flush=True)
+    report = {"accuracy": accuracy(n, rng)}
+    report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
+    print(f"segmentation: {report['segmentation_fps']['fps_median']:.1f} fps (1 thread)", flush=True)
+    if not args.no_end_to_end:
+        report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
+        print(f"end to end: {report['end_to_end']}", flush=True)
+    cells = [c for c in report["accuracy"]["cells"] if c["px_per_mm"] >= 20 and c["noise_sigma"] <= 2 and c["rms_error_mm"] is not None]
+    report["summary"] = {
+        "rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["rms_error_mm"] for c in cells) if cells else None,
+        "invalid_in_frame": sum(c["invalid_in_frame"] for c in report["accuracy"]["cells"]),
+        "note": "timings on a shared 2-core machine with other work running: noisy",
+        "quick": bool(args.quick),
+    }
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "vision.json").write_text(json.dumps(report, indent=2))
+    chart(report, RESULTS / "vision.png")
+    print(json.dumps(report["summary"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

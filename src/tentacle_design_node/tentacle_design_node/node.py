@@ -1,0 +1,194 @@
+"""Node `tentacle_design`: inverse statics as a ROS 2 service (SPEC §3).
+
+Services ``/tentacle_design/design`` (DesignTentacle) and ``/tentacle_design/predict`` (PredictShape);
+the latest accepted design is latched on ``/tentacle_design/current_design`` (transient local).
+The solver (dataset + surrogate) loads in a background thread; until it is ready, requests are
+answered with ``success = false`` and the reason, so the node is reachable from its first second.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from tentacle_msgs.msg import TentacleDesign
+from tentacle_msgs.srv import DesignTentacle, PredictShape
+
+from tentacle_lab.params import declare
+
+from .physics import InputError, get_model
+from .scene import CONFIG_DIR, load_scene
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _floats(values) -> list[float]:  # noqa: ANN001
+    return [float(v) for v in values]
+
+
+class TentacleDesignNode(Node):
+    """Serves designs and predictions; holds the design solver."""
+
+    def __init__(self, **kwargs) -> None:  # noqa: ANN003
+        super().__init__("tentacle_design", **kwargs)
+        self.scene_file = declare(self, "scene_file", "", "scene YAML ('' = config/scene.yaml)")
+        self.default_field = declare(self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02))
+        self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
+        self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache/design)")
+        self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline")
+        self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
+        self.scene = load_scene("tentacle", self.scene_file or None)
+        self.solver = None
+        self.solver_error = ""
+        self.loading_status = "starting"
+
+        self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
+        # A design (seconds of verification at worst) must not hold up predict: separate groups, and
+        # designs one at a time since the solver keeps torch state.
+        self.create_service(DesignTentacle, "~/design", self.on_design,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
+        threading.Thread(target=self._load_solver, daemon=True).start()
+
+    def _load_solver(self) -> None:
+        """Load (or build and cache) the dataset and surrogate, logging progress."""
+        from .inverse import DesignSolver
+
+        cache = Path(self.cache_dir) if self.cache_dir else CONFIG_DIR.parent / "cache" / "design"
+        t0 = time.perf_counter()
+
+        def progress(text: str) -> None:
+            self.loading_status = text
+            self.get_logger().info(f"design solver: {text}")
+
+        try:
+            self.solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress)
+        except Exception as exc:  # the node keeps serving predict with the physics models
+            self.solver_error = f"design solver failed to load: {exc}"
+            self.get_logger().error(self.solver_error + "\n" + traceback.format_exc())
+            return
+        self.get_logger().info(f"design solver ready in {time.perf_counter() - t0:.1f} s (cache {cache})")
+
+    def _field(self, requested: float) -> float:
+        field = self.default_field if requested == 0.0 else requested
+        if not math.isfinite(field):
+            raise InputError("field_tesla must be finite (got NaN or inf)")
+        if abs(field) > self.max_field:
+            raise InputError(f"field {field * 1e3:+.2f} mT is outside the configured range ±{self.max_field * 1e3:.1f} mT")
+        return field
+
+    def on_design(self, request: DesignTentacle.Request, response: DesignTentacle.Response) -> DesignTentacle.Response:
+        """Inverse statics for one request."""
+        t0 = time.perf_counter()
+        if self.solver is None:
+            response.success = False
+            response.message = self.solver_error or f"design solver not ready yet ({self.loading_status})"
+            return response
+        try:
+            field = self._field(request.field_tesla)
+            result = self.solver.design(_floats(request.desired_dx), field_tesla=field,
+                                        method=request.method or self.method)
+        except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
+            response.success = False
+            response.message = str(exc)
+            return response
+        except Exception as exc:  # a solver bug must not take the service down
+            self.get_logger().error(traceback.format_exc())
+            response.success = False
+            response.message = f"design failed: {exc}"
+            return response
+        response.success = True
+        response.message = result.message
+        response.phi = _floats(result.phi_rad)
+        response.predicted_dx = _floats(result.predicted_dx_m)
+        response.verified_dx = _floats(result.verified_dx_m)
+        response.verified_by = result.verified_by
+        response.feasible = bool(result.feasible)
+        response.stable = bool(result.stable)
+        response.grid_phi = _floats(result.grid_phi_rad)
+        response.grid_predicted_dx = _floats(result.grid_predicted_dx_m)
+        response.error_mape = float(result.error_mape)
+        response.scale = float(result.scale)
+        response.min_field_tesla = float(result.min_field_tesla)
+        response.method_used = result.method_used
+        response.alternative_phi = [float(v) for alt in result.alternatives for v in alt]
+        response.solve_time_s = time.perf_counter() - t0
+        if request.publish:
+            self.current_design_pub.publish(self._design_message(request, response, field))
+        return response
+
+    def _design_message(self, request, response, field: float) -> TentacleDesign:  # noqa: ANN001
+        msg = TentacleDesign()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = "tentacle_base"
+        msg.phi, msg.grid_phi = response.phi, response.grid_phi
+        msg.field_tesla = field
+        msg.desired_dx = _floats(request.desired_dx)
+        msg.predicted_dx, msg.verified_dx = response.predicted_dx, response.verified_dx
+        msg.verified_by, msg.feasible, msg.stable = response.verified_by, response.feasible, response.stable
+        msg.method = response.method_used
+        return msg
+
+    def on_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:
+        """Forward statics of one design, by the surrogate or a named physics model."""
+        t0 = time.perf_counter()
+        model = request.model or self.predict_model
+        try:
+            field = 0.0 if request.use_zero_field else self._field(request.field_tesla)
+            phi = _floats(request.phi)
+            if model == "surrogate":
+                if self.solver is None:
+                    raise InputError(self.solver_error or f"surrogate not ready yet ({self.loading_status})")
+                dx, dy = self.solver.predict(phi, field)
+                response.converged = response.stable = True
+            else:
+                if model == "auto":
+                    from .physics.auto import predict
+
+                    result, _reason = predict(self.scene, phi, field)
+                else:
+                    result = get_model(model).solve(self.scene, phi, field)
+                if not result.valid:
+                    raise InputError(f"{result.model}: {result.status} {result.message}".strip())
+                dx, dy, model = result.dx_m, result.dy_m, result.model
+                response.centreline_x = _floats(result.centreline_m[:, 0])
+                response.centreline_y = _floats(result.centreline_m[:, 1])
+                response.converged, response.stable = bool(result.converged), bool(result.stable)
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.success = True
+        response.dx, response.dy = _floats(dx), _floats(dy)
+        response.model = model
+        response.solve_time_s = time.perf_counter() - t0
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    from tentacle_lab.dds import configure_environment
+
+    configure_environment()
+    rclpy.init(args=args)
+    node = TentacleDesignNode()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

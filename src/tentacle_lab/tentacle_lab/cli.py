@@ -1,0 +1,105 @@
+"""The `tentacle` command: one entry point for the lab's operator tasks.
+
+    tentacle up [--config config/lab.yaml]       start the node graph
+    tentacle predict --model M --phi-deg A B C --field-mt F [--json]
+    tentacle design --dx-mm A B C [--field-mt F] [--json]
+    tentacle trial --scenario A|B|C|single-ramp | --dx-mm A B C
+    tentacle analyze BAG... ; tentacle replay BAG ; tentacle record
+    tentacle demo                                the whole simulated lab, end to end
+
+Each sub-command lives in its own module; this file only dispatches, so `tentacle predict` does not
+pay for rclpy and `tentacle up` does not pay for torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Callable
+
+
+def _predict(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="tentacle predict", description="Forward statics of one design.")
+    parser.add_argument("--model", default="auto", help="linear, elastica, fem2d, fem3d or auto (default)")
+    parser.add_argument("--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees")
+    parser.add_argument("--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)")
+    parser.add_argument("--scene", choices=("tentacle", "single"), default="tentacle",
+                        help="the three-segment tentacle or the single-segment specimen")
+    parser.add_argument("--scene-file", default=None, help="another scene YAML (layout of config/scene.yaml)")
+    parser.add_argument("--tolerance", type=float, default=0.02,
+                        help="for --model auto: allowed error as a fraction of the largest deflection")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+
+    from tentacle_design_node.physics import InputError
+    from tentacle_design_node.physics.auto import predict
+    from tentacle_design_node.scene import SceneError, load_scene
+
+    try:
+        scene = load_scene(args.scene, args.scene_file)
+        field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
+        phi = [math.radians(a) for a in args.phi_deg]
+        result, reason = predict(scene, phi, field_tesla, model=args.model, tolerance_fraction=args.tolerance)
+    except (InputError, SceneError) as exc:
+        print(f"tentacle predict: {exc}", file=sys.stderr)
+        return 2
+    out = result.to_json()
+    out["model_reason"] = reason
+    out["field_tesla"] = field_tesla
+    out["phi_rad"] = phi
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"model: {result.model} ({reason})")
+        print(f"field: {field_tesla * 1e3:+.2f} mT   status: {result.status}   "
+              f"converged: {result.converged}   stable: {result.stable}   time: {result.solve_time_s * 1e3:.1f} ms")
+        for k, (dx, dy) in enumerate(zip(result.dx_m, result.dy_m)):
+            print(f"  segment {k + 1}: phi {args.phi_deg[k]:7.1f} deg   dx {dx * 1e3:+8.3f} mm   dy {dy * 1e3:+8.3f} mm")
+        print(f"  tip dx {result.tip_dx_m * 1e3:+.3f} mm")
+        if result.message:
+            print(f"note: {result.message}")
+    return 0 if result.valid else 1
+
+
+def _lazy(module: str, function: str = "main") -> Callable[[list[str]], int]:
+    def run(argv: list[str]) -> int:
+        import importlib
+
+        return int(getattr(importlib.import_module(module), function)(argv) or 0)
+
+    return run
+
+
+COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
+    "up": (_lazy("tentacle_lab.launcher"), "start the node graph (config/lab.yaml)"),
+    "predict": (_predict, "forward statics of one design"),
+    "design": (_lazy("tentacle_lab.design_client"), "ask the running design service for a design"),
+    "trial": (_lazy("tentacle_lab.trial"), "run a recorded trial on the lab"),
+    "analyze": (_lazy("tentacle_lab.analysis", "analyze_main"), "MAPE and Table-I report from trial bags"),
+    "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
+    "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
+    "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        for name, (_fn, help_text) in COMMANDS.items():
+            print(f"  {name:<8} {help_text}")
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"tentacle: unknown command '{name}' (expected one of {', '.join(COMMANDS)})", file=sys.stderr)
+        return 2
+    try:
+        return COMMANDS[name][0](rest)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

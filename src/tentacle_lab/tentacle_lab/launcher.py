@@ -1,0 +1,361 @@
+"""`tentacle up`: start the lab's nodes as separate processes (our replacement for `ros2 launch`).
+
+The configuration (``config/lab.yaml``) names each node's console script and parameter file. The
+launcher forwards every node's output prefixed by its name, reports a node that dies at once, restarts
+it when the config says so, and on Ctrl-C or SIGTERM stops all of them (SIGINT, then SIGTERM, then
+SIGKILL), so that no process outlives it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
+DEFAULT_LAB_FILE = REPO_ROOT / "config" / "lab.yaml"
+
+#: console scripts a lab may start (ours; a lab can add its own hardware nodes here)
+KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node")
+_NODE_KEYS = {"executable", "params_file", "restart", "node_name", "args", "max_restarts"}
+_LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s"}
+
+
+class LabConfigError(ValueError):
+    """The lab file is unreadable or wrong; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph."""
+
+    name: str  # the key in the lab file, and the ROS node name unless node_name says otherwise
+    executable: str
+    params_file: Path | None
+    restart: bool = False
+    max_restarts: int = 5
+    node_name: str = ""
+    args: tuple[str, ...] = ()
+
+    @property
+    def ros_name(self) -> str:
+        return self.node_name or self.name
+
+    def command(self) -> list[str]:
+        exe = _find_executable(self.executable)
+        cmd = [exe, *self.args, "--ros-args"]
+        if self.params_file is not None:
+            cmd += ["--params-file", str(self.params_file)]
+        return cmd
+
+
+@dataclass(frozen=True)
+class LabConfig:
+    path: Path
+    nodes: tuple[NodeSpec, ...]
+    startup_timeout_s: float = 60.0
+    shutdown_timeout_s: float = 10.0
+
+
+def _find_executable(name: str) -> str:
+    """The console script in this interpreter's bin folder, else on PATH."""
+    local = Path(sys.executable).parent / name
+    if local.is_file():
+        return str(local)
+    found = shutil.which(name)
+    if found is None:
+        raise LabConfigError(f"executable '{name}' is not installed (run `make setup`)")
+    return found
+
+
+def load_lab_config(path: str | Path | None = None, only: list[str] | None = None) -> LabConfig:
+    """Read and validate a lab file.
+
+    Args:
+        path: the lab file (default ``config/lab.yaml``).
+        only: start only these nodes (by key).
+
+    Raises:
+        LabConfigError: unreadable or malformed YAML, an unknown key or node, a missing parameter file.
+    """
+    file = Path(path) if path is not None else DEFAULT_LAB_FILE
+    try:
+        data = yaml.safe_load(file.read_text())
+    except OSError as exc:
+        raise LabConfigError(f"{file}: cannot read lab file ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise LabConfigError(f"{file}:{where} malformed YAML ({getattr(exc, 'problem', exc)})") from exc
+    if not isinstance(data, dict) or not isinstance(data.get("lab"), dict):
+        raise LabConfigError(f"{file}: missing mapping 'lab'")
+    lab = data["lab"]
+    unknown = set(lab) - _LAB_KEYS
+    if unknown:
+        raise LabConfigError(f"{file}: lab.{sorted(unknown)[0]}: unknown key (expected {sorted(_LAB_KEYS)})")
+    nodes = lab.get("nodes")
+    if not isinstance(nodes, dict) or not nodes:
+        raise LabConfigError(f"{file}: lab.nodes: expected a mapping of node name to settings")
+    root = file.resolve().parent.parent
+    specs = []
+    for name, settings in nodes.items():
+        key = f"lab.nodes.{name}"
+        if only is not None and name not in only:
+            continue
+        if not isinstance(settings, dict):
+            raise LabConfigError(f"{file}: {key}: expected a mapping")
+        bad = set(settings) - _NODE_KEYS
+        if bad:
+            raise LabConfigError(f"{file}: {key}.{sorted(bad)[0]}: unknown key (expected {sorted(_NODE_KEYS)})")
+        exe = settings.get("executable")
+        if exe not in KNOWN_EXECUTABLES:
+            raise LabConfigError(
+                f"{file}: {key}.executable: unknown node executable {exe!r} (expected one of {', '.join(KNOWN_EXECUTABLES)})"
+            )
+        params = settings.get("params_file")
+        params_path = None
+        if params is not None:
+            params_path = Path(params) if Path(params).is_absolute() else root / params
+            if not params_path.is_file():
+                raise LabConfigError(f"{file}: {key}.params_file: no such file {params_path}")
+            try:
+                yaml.safe_load(params_path.read_text())
+            except yaml.YAMLError as exc:
+                raise LabConfigError(f"{params_path}: malformed YAML (named by {file}: {key}.params_file)") from exc
+        args = settings.get("args", [])
+        if not isinstance(args, list):
+            raise LabConfigError(f"{file}: {key}.args: expected a list of strings")
+        specs.append(
+            NodeSpec(
+                name=str(name),
+                executable=exe,
+                params_file=params_path,
+                restart=bool(settings.get("restart", False)),
+                max_restarts=int(settings.get("max_restarts", 5)),
+                node_name=str(settings.get("node_name", "")),
+                args=tuple(str(a) for a in args),
+            )
+        )
+    if only is not None:
+        missing = set(only) - {s.name for s in specs}
+        if missing:
+            raise LabConfigError(f"{file}: lab.nodes.{sorted(missing)[0]}: no such node in the lab file")
+    return LabConfig(
+        path=file,
+        nodes=tuple(specs),
+        startup_timeout_s=float(lab.get("startup_timeout_s", 60.0)),
+        shutdown_timeout_s=float(lab.get("shutdown_timeout_s", 10.0)),
+    )
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the launcher dies, even by SIGKILL (Linux prctl)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+    os.setpgrp()  # own process group: a terminal's Ctrl-C reaches the launcher only
+
+
+@dataclass
+class _Running:
+    spec: NodeSpec
+    process: subprocess.Popen
+    started_at: float
+    restarts: int = 0
+    reported_up: bool = False
+    threads: list[threading.Thread] = field(default_factory=list)
+
+
+class Launcher:
+    """Starts, watches and stops the lab's node processes."""
+
+    def __init__(self, config: LabConfig, out: TextIO = sys.stdout, env: dict[str, str] | None = None):
+        self.config = config
+        self._out = out
+        self._lock = threading.Lock()
+        self._running: dict[str, _Running] = {}
+        self._stopping = threading.Event()
+        self._env = dict(os.environ if env is None else env)
+        from .dds import configure_environment
+
+        configure_environment(self._env)
+        self.exit_codes: dict[str, list[int]] = {}
+
+    # -- output ---------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        with self._lock:
+            self._out.write(f"[tentacle up] {text}\n")
+            self._out.flush()
+
+    def _forward(self, name: str, stream: TextIO) -> None:
+        width = max(len(s.name) for s in self.config.nodes)
+        for line in iter(stream.readline, ""):
+            with self._lock:
+                self._out.write(f"[{name:<{width}}] {line.rstrip()}\n")
+                self._out.flush()
+        stream.close()
+
+    # -- processes ------------------------------------------------------------------------------
+    def _spawn(self, spec: NodeSpec, restarts: int = 0) -> None:
+        process = subprocess.Popen(
+            spec.command(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            env={**self._env, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=_die_with_parent,
+        )
+        run = _Running(spec, process, time.monotonic(), restarts)
+        thread = threading.Thread(target=self._forward, args=(spec.name, process.stdout), daemon=True)
+        thread.start()
+        run.threads.append(thread)
+        self._running[spec.name] = run
+        self.say(f"started {spec.name} (pid {process.pid}): {' '.join(spec.command())}")
+
+    def start(self) -> None:
+        for spec in self.config.nodes:
+            self._spawn(spec)
+
+    def pids(self) -> dict[str, int]:
+        return {name: run.process.pid for name, run in self._running.items()}
+
+    def poll(self) -> None:
+        """Report (and restart where configured) every node that has exited since the last poll."""
+        for name, run in list(self._running.items()):
+            code = run.process.poll()
+            if code is None or self._stopping.is_set():
+                continue
+            self.exit_codes.setdefault(name, []).append(code)
+            how = f"signal {-code}" if code < 0 else f"exit code {code}"
+            self.say(f"node {name} DIED ({how}) after {time.monotonic() - run.started_at:.1f} s")
+            del self._running[name]
+            if run.spec.restart and run.restarts < run.spec.max_restarts:
+                self.say(f"restarting {name} ({run.restarts + 1}/{run.spec.max_restarts})")
+                self._spawn(run.spec, run.restarts + 1)
+            elif run.spec.restart:
+                self.say(f"not restarting {name}: it died {run.restarts + 1} times")
+
+    def report_up(self, visible_nodes: set[str]) -> bool:
+        """Print each node that has newly appeared in the ROS graph; True when all are up."""
+        for run in self._running.values():
+            if not run.reported_up and run.spec.ros_name in visible_nodes:
+                run.reported_up = True
+                self.say(f"up: {run.spec.name} (pid {run.process.pid}, {time.monotonic() - run.started_at:.1f} s)")
+        return all(r.reported_up for r in self._running.values()) and len(self._running) == len(self.config.nodes)
+
+    def stop(self) -> None:
+        """Stop every node: SIGINT (graceful: the coil ramps to zero), then SIGTERM, then SIGKILL."""
+        self._stopping.set()
+        runs = list(self._running.values())
+        for sig, wait_s in (
+            (signal.SIGINT, self.config.shutdown_timeout_s),
+            (signal.SIGTERM, 3.0),
+            (signal.SIGKILL, 2.0),
+        ):
+            alive = [r for r in runs if r.process.poll() is None]
+            if not alive:
+                break
+            for run in alive:
+                try:
+                    os.killpg(run.process.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait_s
+            while time.monotonic() < deadline and any(r.process.poll() is None for r in alive):
+                time.sleep(0.05)
+            if sig != signal.SIGINT:
+                names = [r.spec.name for r in alive]
+                self.say(f"sent {signal.Signals(sig).name} to {', '.join(names)}")
+        for run in runs:
+            for thread in run.threads:
+                thread.join(timeout=1.0)
+        self._running.clear()
+        self.say("all nodes stopped")
+
+
+def run(config: LabConfig, stop_event: threading.Event | None = None,
+        on_all_up: Callable[[], None] | None = None, out: TextIO = sys.stdout) -> int:
+    """Run the lab until SIGINT/SIGTERM (or ``stop_event``); returns the exit code."""
+    stop = stop_event or threading.Event()
+    launcher = Launcher(config, out=out)
+
+    def handle(signum, _frame):  # noqa: ANN001
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, handle)
+        signal.signal(signal.SIGTERM, handle)
+
+    graph = _GraphWatcher()
+    launcher.start()
+    all_up = False
+    started = time.monotonic()
+    try:
+        while not stop.is_set():
+            launcher.poll()
+            if not all_up:
+                all_up = launcher.report_up(graph.node_names())
+                if all_up:
+                    launcher.say(f"all {len(config.nodes)} nodes up; Ctrl-C stops the lab")
+                    if on_all_up is not None:
+                        on_all_up()
+                elif time.monotonic() - started > config.startup_timeout_s:
+                    missing = [r.spec.name for r in launcher._running.values() if not r.reported_up]
+                    launcher.say(f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}")
+                    started = float("inf")
+            stop.wait(0.1)
+    finally:
+        launcher.stop()
+        graph.close()
+    return 0
+
+
+class _GraphWatcher:
+    """Reads the ROS graph (node names) with a private context, without spinning."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+
+        self._context = Context()
+        rclpy.init(context=self._context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self._node = rclpy.create_node("tentacle_launcher", context=self._context)
+
+    def node_names(self) -> set[str]:
+        return {name for name, _ns in self._node.get_node_names_and_namespaces()}
+
+    def close(self) -> None:
+        self._node.destroy_node()
+        self._context.try_shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `tentacle up`."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="tentacle up", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=str(DEFAULT_LAB_FILE), help="lab file (default config/lab.yaml)")
+    parser.add_argument("--only", nargs="+", metavar="NODE", help="start only these nodes")
+    args = parser.parse_args(argv)
+    try:
+        config = load_lab_config(args.config, only=args.only)
+        for spec in config.nodes:
+            spec.command()  # fail now, with the file and key, if an executable is missing
+    except LabConfigError as exc:
+        print(f"tentacle up: {exc}", file=sys.stderr)
+        return 2
+    return run(config)

@@ -1,0 +1,138 @@
+"""Replay: republish a bag's topics at the recorded rate (or scaled), so nodes run on recorded data.
+
+Messages go out as the recorded serialized bytes (``Publisher.publish(bytes)``: no deserialisation),
+each topic with the QoS kind stored in the bag (transient local for the latched ones, best effort for
+cameras). The schedule follows the recorded receive times, divided by ``rate``.
+
+``tentacle replay BAG [--rate 2] [--topics /camera/image_raw ...] [--remap /camera/image_raw:=/cam]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from rclpy.node import Node
+
+from .bagio import BagError, BagMessage, bag_topics, iter_messages
+from .recorder import message_class, ros_qos
+
+
+def due_s(log_time_ns: int, first_ns: int, rate: float) -> float:
+    """Seconds after the start of the replay at which a message recorded at ``log_time_ns`` is sent."""
+    return (log_time_ns - first_ns) * 1e-9 / rate
+
+
+def parse_remaps(items: Iterable[str]) -> dict[str, str]:
+    """``FROM:=TO`` strings to a mapping.
+
+    Raises:
+        BagError: an item is not of that form.
+    """
+    remaps = {}
+    for item in items:
+        src, sep, dst = item.partition(":=")
+        if not sep or not src or not dst:
+            raise BagError(f"remap '{item}' is not of the form /from:=/to")
+        remaps[src] = dst
+    return remaps
+
+
+class Replayer(Node):
+    """Publishers for a bag's topics; :meth:`play` sends the messages on schedule."""
+
+    def __init__(self, bag: str | Path, topics: Iterable[str] | None = None,
+                 remaps: dict[str, str] | None = None, **kwargs: Any) -> None:
+        super().__init__("replay", **kwargs)
+        self.bag = Path(bag)
+        infos = bag_topics(self.bag)
+        wanted = list(infos) if topics is None else list(topics)
+        missing = [t for t in wanted if t not in infos]
+        if missing:
+            raise BagError(f"{bag}: no topic {', '.join(missing)} in the bag (it has {', '.join(infos)})")
+        remaps = remaps or {}
+        self.topics = wanted
+        self.publishers_by_topic = {
+            topic: self.create_publisher(message_class(infos[topic].msgtype), remaps.get(topic, topic),
+                                         ros_qos(infos[topic].qos))
+            for topic in wanted
+        }
+        self.published: dict[str, int] = {t: 0 for t in wanted}
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Wait until every publisher is matched by at least one subscriber (or the timeout)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if all(p.get_subscription_count() > 0 for p in self.publishers_by_topic.values()):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def play(self, rate: float = 1.0, should_stop: Callable[[], bool] = lambda: False) -> dict[str, int]:
+        """Publish every message of the bag on the recorded schedule; returns counts per topic."""
+        if not rate > 0:
+            raise BagError(f"rate must be > 0, got {rate}")
+        start_wall: float | None = None
+        first_ns = 0
+        for msg in iter_messages(self.bag, self.topics):
+            if start_wall is None:
+                start_wall, first_ns = time.monotonic(), msg.log_time_ns
+            delay = start_wall + due_s(msg.log_time_ns, first_ns, rate) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if should_stop():
+                break
+            self._publish(msg)
+        return dict(self.published)
+
+    def _publish(self, msg: BagMessage) -> None:
+        self.publishers_by_topic[msg.topic].publish(msg.data)
+        self.published[msg.topic] += 1
+
+
+def replay_main(argv: list[str] | None = None) -> int:
+    """``tentacle replay BAG``: republish a bag; returns an exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from .dds import configure_environment
+
+    parser = argparse.ArgumentParser(prog="tentacle replay", description=__doc__.splitlines()[0])
+    parser.add_argument("bag", help="rosbag2 folder")
+    parser.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast)")
+    parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
+    parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO")
+    parser.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
+                        help="wait up to S s for subscribers before starting")
+    parser.add_argument("--hold", type=float, default=1.0, metavar="S",
+                        help="keep publishers alive S s after the end (late joiners get latched topics)")
+    opts = parser.parse_args(argv)
+    if not opts.rate > 0:
+        parser.error("--rate must be > 0")
+    configure_environment()
+    rclpy.init(args=["tentacle_replay"])
+    node = None
+    try:
+        node = Replayer(opts.bag, opts.topics, parse_remaps(opts.remap))
+        node.wait_for_subscribers(opts.wait_subscribers)
+        counts = node.play(opts.rate, should_stop=lambda: not rclpy.ok())
+        time.sleep(max(0.0, opts.hold))
+        print(" ".join(f"{t}={n}" for t, n in counts.items()))
+        return 0
+    except BagError as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(replay_main(sys.argv[1:]))

@@ -1,0 +1,291 @@
+"""`tentacle trial`: one recorded trial on the running lab (simulated or real).
+
+A tentacle trial requests a design, has the plant "fabricate" it (the simulated plant follows the
+latched design; a real lab fabricates by hand and starts the trial after), takes the vision
+reference frame at zero field, ramps the field to the design field, waits until the measurement
+settles, and ramps back to zero. The single-segment trial ramps −10…+10 mT in 2 mT steps (SPEC §1).
+A recorder process writes every trial topic into ``runs/<trial_id>`` (rosbag2, MCAP by default);
+the trial's milestones go to ``/trial/events`` so the bag explains itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
+RUNS_DIR = REPO_ROOT / "runs"
+
+#: the paper's scenarios: requested dx (m) at +5 mT (SPEC §1)
+SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
+SINGLE_RAMP_TESLA = tuple(round(-0.010 + 0.002 * i, 6) for i in range(11))
+SINGLE_PHI_DEG = 90.0
+
+
+class TrialError(RuntimeError):
+    """The trial could not go on; the message says at which step and why."""
+
+
+@dataclass
+class TrialPlan:
+    """What a trial does."""
+
+    scenario: str  # "A", "B", "C", "single-ramp" or "custom"
+    desired_dx_m: tuple[float, ...] = ()
+    field_tesla: float = 0.005
+    setpoints_tesla: tuple[float, ...] = ()
+    dwell_s: float = 0.5
+    settle_timeout_s: float = 15.0
+    settle_tolerance_m: float = 2e-5
+    record_camera_every: int = 1
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def is_single(self) -> bool:
+        return self.scenario == "single-ramp"
+
+    @classmethod
+    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, **kwargs: Any) -> "TrialPlan":
+        if scenario == "single-ramp":
+            return cls(scenario, (), SINGLE_RAMP_TESLA[-1], SINGLE_RAMP_TESLA, **kwargs)
+        if scenario not in SCENARIOS_M:
+            raise TrialError(f"unknown scenario '{scenario}': expected A, B, C or single-ramp")
+        return cls(scenario, SCENARIOS_M[scenario], field_tesla, (field_tesla,), **kwargs)
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class TrialRunner:
+    """Drives one trial through the lab's services and actions; see the module docstring."""
+
+    def __init__(self, session: Any, plan: TrialPlan, trial_id: str, log: Any = print) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape, TrialEvent
+
+        self.session, self.plan, self.trial_id, self.log = session, plan, trial_id, log
+        node = session.node
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.events = node.create_publisher(TrialEvent, "/trial/events", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.design_pub = node.create_publisher(TentacleDesign, "/trial/design", latched)
+        self.measurements: list[Any] = []
+        self.shape: Any = None
+        node.create_subscription(SegmentDeflections, "/vision/deflections", self.measurements.append, 50)
+        node.create_subscription(TentacleShape, "/sim_camera/shape", lambda m: setattr(self, "shape", m),
+                                 qos_profile_sensor_data)
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def event(self, name: str, setpoint_index: int = 0, field_tesla: float = 0.0, **detail: Any) -> None:
+        from tentacle_msgs.msg import TrialEvent
+
+        msg = TrialEvent(trial_id=self.trial_id, event=name, scenario=self.plan.scenario,
+                         setpoint_index=setpoint_index, field_tesla=float(field_tesla),
+                         detail_json=json.dumps(detail, default=float))
+        msg.header.stamp = self.session.node.get_clock().now().to_msg()
+        self.events.publish(msg)
+        self.session.spin_for(0.05)
+
+    def set_parameters(self, node_name: str, **values: Any) -> None:
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        def typed(name: str, value: Any) -> Parameter:
+            if isinstance(value, (list, tuple)):  # an empty list must still be a double array
+                return Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            return Parameter(name, value=value)
+
+        params = [typed(k, v).to_parameter_msg() for k, v in values.items()]
+        response = self.session.call(SetParameters, f"/{node_name}/set_parameters", SetParameters.Request(parameters=params))
+        for (name, _), result in zip(values.items(), response.results):
+            if not result.successful:
+                raise TrialError(f"{node_name}: parameter {name} refused: {result.reason}")
+
+    def trigger(self, service: str) -> str:
+        from std_srvs.srv import Trigger
+
+        response = self.session.call(Trigger, service, Trigger.Request())
+        if not response.success:
+            raise TrialError(f"{service}: {response.message}")
+        return response.message
+
+    def ramp(self, setpoints: tuple[float, ...], dwell_s: float) -> Any:
+        """Send a RampField goal and wait for its result."""
+        from tentacle_msgs.action import RampField
+
+        client = self.session.action_client(RampField, "/coil_driver/ramp_field")
+        goal = RampField.Goal(setpoints_tesla=[float(b) for b in setpoints], dwell_s=float(dwell_s))
+        handle = self.session.wait_for(client.send_goal_async(goal), 10.0, "ramp_field goal")
+        if not handle.accepted:
+            raise TrialError(f"coil driver rejected the ramp {list(setpoints)} T")
+        result = self.session.wait_for(handle.get_result_async(), 60.0 + 10 * len(setpoints), "ramp_field result").result
+        if not result.success:
+            raise TrialError(f"ramp failed: {result.message}")
+        return result
+
+    def wait_settled(self, since: float) -> tuple[bool, np.ndarray | None]:
+        """Wait until the last five valid measurements agree within the tolerance."""
+        end = time.monotonic() + self.plan.settle_timeout_s
+        while time.monotonic() < end:
+            self.session.spin_for(0.1)
+            recent = [np.asarray(m.dx) for m in self.measurements[-5:] if m.valid]
+            stamps_ok = all(_stamp(m) >= since for m in self.measurements[-5:])
+            if len(recent) == 5 and stamps_ok and np.ptp(np.stack(recent), axis=0).max() <= self.plan.settle_tolerance_m:
+                return True, np.median(np.stack(recent), axis=0)
+        return False, None
+
+    # -- the trial --------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        plan = self.plan
+        self.event("start", **plan.metadata, requested_dx_m=list(plan.desired_dx_m), field_tesla=plan.field_tesla,
+                   setpoints_tesla=list(plan.setpoints_tesla), git_commit=git_commit(), trial_id=self.trial_id)
+        self.ramp((0.0,), 0.2)
+        summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario}
+        if plan.is_single:
+            self.set_parameters("sim_camera", scene="single", phi_deg=[SINGLE_PHI_DEG])
+            self.set_parameters("vision", scene="single")
+            expected_phi = [math.radians(SINGLE_PHI_DEG)]
+        else:
+            self.set_parameters("sim_camera", scene="tentacle", phi_deg=[])
+            self.set_parameters("vision", scene="tentacle")
+            expected_phi = self.design(summary)
+        self.wait_for_fabrication(expected_phi)
+        self.session.spin_for(0.5)
+        self.trigger("/vision/capture_reference")
+        self.event("reference")
+        measured = []
+        for index, setpoint in enumerate(plan.setpoints_tesla):
+            self.event("setpoint", index, setpoint)
+            t_sent = time.time()
+            result = self.ramp((setpoint,), plan.dwell_s)
+            settled, dx = self.wait_settled(t_sent)
+            self.event("settled", index, result.final_field_tesla, settled=settled,
+                       dx_m=None if dx is None else dx.tolist())
+            self.session.spin_for(0.5)  # the measurement window the analysis reads
+            measured.append(None if dx is None else dx.tolist())
+            self.log(f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "
+                     f"{setpoint * 1e3:+.1f} mT: " + ("settled" if settled else "NOT settled") +
+                     ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+        self.ramp((0.0,), 0.2)
+        self.event("end")
+        summary["measured_dx_m"] = measured
+        return summary
+
+    def design(self, summary: dict[str, Any]) -> list[float]:
+        from tentacle_msgs.msg import TentacleDesign
+
+        from .design_client import request_design
+
+        response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
+        if not response.success:
+            self.event("error", reason=response.message)
+            raise TrialError(f"design failed: {response.message}")
+        msg = TentacleDesign(phi=response.phi, grid_phi=response.grid_phi, field_tesla=self.plan.field_tesla,
+                             desired_dx=list(self.plan.desired_dx_m), predicted_dx=response.predicted_dx,
+                             verified_dx=response.verified_dx, verified_by=response.verified_by,
+                             feasible=response.feasible, stable=response.stable, method=response.method_used)
+        msg.header.stamp = self.session.node.get_clock().now().to_msg()
+        self.design_pub.publish(msg)
+        self.event("design", phi_rad=list(response.phi), verified_dx_m=list(response.verified_dx),
+                   feasible=response.feasible, error_mape=response.error_mape, scale=response.scale,
+                   min_field_tesla=response.min_field_tesla, message=response.message)
+        summary.update(phi_deg=[math.degrees(p) for p in response.phi], feasible=response.feasible,
+                       verified_dx_m=list(response.verified_dx))
+        self.log(f"  {self.plan.scenario}: design phi = {', '.join(f'{math.degrees(p):.1f}' for p in response.phi)} deg, "
+                 f"feasible = {response.feasible}, verified error {response.error_mape * 100:.1f} % MAPE")
+        return list(response.phi)
+
+    def wait_for_fabrication(self, phi: list[float]) -> None:
+        """Wait until the plant's shape carries the design (a real lab has no /sim_camera: skip)."""
+        if not self.session.node.count_publishers("/sim_camera/shape"):
+            return
+        self.session.wait_until(
+            lambda: self.shape is not None and len(self.shape.phi) == len(phi)
+            and np.allclose(self.shape.phi, phi, atol=1e-6),
+            20.0, "the simulated plant taking the design")
+
+
+def _stamp(msg: Any) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Popen:
+    exe = str(Path(sys.executable).parent / "tentacle")
+    return subprocess.Popen([exe, "record", "-o", str(bag), "--camera-every", str(camera_every),
+                             "-p", f"trial_id:={trial_id}"], stdin=subprocess.DEVNULL)
+
+
+def stop_recorder(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            process.wait(timeout=5)
+
+
+def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> tuple[Path, dict[str, Any]]:
+    """Record one trial into ``runs_dir/<trial_id>``; returns the bag path and a summary."""
+    from .rosclient import RosSession
+
+    trial_id = f"{plan.scenario}_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid() % 10000}"
+    bag = runs_dir / trial_id
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    recorder = start_recorder(bag, trial_id, plan.record_camera_every)
+    try:
+        with RosSession("tentacle_trial") as session:
+            session.wait_until(lambda: session.node.count_subscribers("/trial/events") > 0 or recorder.poll() is not None,
+                               30.0, "the recorder subscribing")
+            if recorder.poll() is not None:
+                raise TrialError(f"the recorder exited with code {recorder.returncode}")
+            runner = TrialRunner(session, plan, trial_id, log)
+            session.spin_for(0.5)  # let the recorder match our publishers
+            try:
+                summary = runner.run()
+            except Exception as exc:
+                runner.event("error", reason=str(exc))
+                raise
+            session.spin_for(0.3)
+    finally:
+        stop_recorder(recorder)
+    return bag, summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tentacle trial", description=__doc__.splitlines()[0])
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--scenario", choices=["A", "B", "C", "single-ramp"])
+    what.add_argument("--dx-mm", nargs="+", type=float, help="a custom request: dx per segment, mm")
+    parser.add_argument("--field-mt", type=float, default=5.0, help="design field, mT (default 5)")
+    parser.add_argument("--camera-every", type=int, default=1, help="record every N-th frame (0: none)")
+    parser.add_argument("--runs-dir", default=str(RUNS_DIR))
+    args = parser.parse_args(argv)
+    field_tesla = args.field_mt * 1e-3
+    if args.scenario:
+        plan = TrialPlan.from_scenario(args.scenario, field_tesla, record_camera_every=args.camera_every)
+    else:
+        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm), field_tesla, (field_tesla,),
+                         record_camera_every=args.camera_every)
+    try:
+        bag, summary = run_trial(plan, Path(args.runs_dir))
+    except (TrialError, TimeoutError) as exc:
+        print(f"tentacle trial: {exc}", file=sys.stderr)
+        return 1
+    print(f"trial {summary['trial_id']} recorded in {bag}")
+    return 0

@@ -1,0 +1,164 @@
+"""The ``vision`` node: camera frames in, core deflections out (the algorithm is in segmentation.py).
+
+Subscribes ``/camera/image_raw`` (sensor-data QoS), publishes ``/vision/deflections``
+(``tentacle_msgs/SegmentDeflections``, source "vision") for every frame — ``valid = false`` with the
+reason when a frame cannot be measured — and ``/vision/debug_image``. Services
+``/vision/capture_reference`` (the latest frame becomes the reference: take it with the field off)
+and ``/vision/reset``. Parameters: see ``config/vision.yaml``.
+"""
+
+from __future__ import annotations
+
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rcl_interfaces.msg import SetParametersResult
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+from tentacle_msgs.msg import SegmentDeflections
+
+from tentacle_design_node.scene import SceneError, load_scene
+from tentacle_lab.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
+from tentacle_lab.dds import configure_environment
+from tentacle_lab.params import declare
+
+from .segmentation import DeflectionMeter, Measurement, SegmentationConfig, annotate
+
+
+class VisionNode(Node):
+    """ROS wiring around :class:`DeflectionMeter`."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("vision", **kwargs)
+        self._px_per_m = declare(self, "px_per_m", 0.0, "image scale, px/m; 0 = from the calibration square", (0.0, 1e8))
+        self._square_m = declare(self, "reference_square_m", 0.005, "side of the calibration square, m", (1e-4, 0.1))
+        self._min_contrast = declare(self, "min_contrast", 30.0, "grey levels a core is darker than the rod", (1.0, 255.0))
+        self._scene_file = declare(self, "scene_file", "", "scene YAML ('' = config/scene.yaml)")
+        self._scene_name = declare(self, "scene", "tentacle", "which rod is in view: tentacle or single (the specimen)")
+        self._debug = declare(self, "publish_debug", True, "publish /vision/debug_image")
+        self._debug_every = declare(self, "debug_every_n", 1, "publish every n-th debug image", (1, 1000))
+        self._debug_scale = declare(self, "debug_scale", 0.5, "size of the debug image relative to the frame", (0.1, 1.0))
+        self._auto_reference = declare(self, "auto_reference", False, "take the first measurable frame as the reference")
+        try:
+            scene = load_scene(self._scene_name, self._scene_file or None)
+        except SceneError as exc:
+            self.get_logger().error(f"{exc}; using the default scene")
+            scene = load_scene()
+        self._config = SegmentationConfig.from_scene(scene, min_contrast=self._min_contrast)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self._meter = DeflectionMeter(self._config, self._px_per_m, self._square_m)
+        self._last_frame = None
+        self._last_header = None
+        self._count = 0
+        self.add_post_set_parameters_callback(self._on_parameters)
+        self._pub = self.create_publisher(SegmentDeflections, "~/deflections", QoSProfile(depth=10))
+        self._debug_pub = self.create_publisher(Image, "~/debug_image", qos_profile_sensor_data)
+        self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
+        self.create_service(Trigger, "~/capture_reference", self._on_capture_reference)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.get_logger().info(
+            f"vision ready: {self._config.n_cores} cores, scale "
+            + (f"{self._px_per_m / 1e3:.2f} px/mm" if self._px_per_m > 0 else "from the calibration square")
+        )
+
+    def _check_parameters(self, parameters: list) -> SetParametersResult:
+        """Refuse a scene that does not load, with the reason."""
+        for p in parameters:
+            if p.name == "scene":
+                try:
+                    load_scene(p.value, self._scene_file or None)
+                except SceneError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_parameters(self, parameters: list) -> None:
+        """Apply a new scale or thresholds (the reference is dropped: its scale may differ)."""
+        for p in parameters:
+            if p.name == "scene":
+                scene = load_scene(p.value, self._scene_file or None)
+                self._config = SegmentationConfig.from_scene(scene, min_contrast=self._config.min_contrast)
+            elif p.name == "px_per_m":
+                self._px_per_m = float(p.value)
+            elif p.name == "reference_square_m":
+                self._square_m = float(p.value)
+            elif p.name == "min_contrast":
+                self._config = SegmentationConfig(**{**vars(self._config), "min_contrast": float(p.value)})
+            elif p.name in ("publish_debug", "debug_every_n", "debug_scale", "auto_reference"):
+                setattr(self, {"publish_debug": "_debug", "debug_every_n": "_debug_every",
+                               "debug_scale": "_debug_scale", "auto_reference": "_auto_reference"}[p.name], p.value)
+        if any(p.name in ("scene", "px_per_m", "reference_square_m", "min_contrast") for p in parameters):
+            self._meter = DeflectionMeter(self._config, self._px_per_m, self._square_m)
+            self.get_logger().warning("parameters changed: reference cleared, capture a new one")
+
+    def _on_image(self, msg: Image) -> None:
+        """Measure one frame and publish the result (valid or not)."""
+        n = self._config.n_cores
+        try:
+            frame = msg_to_image(msg)
+        except ConversionError as exc:
+            self._publish(Measurement.invalid(n, f"bad image: {exc}"), msg.header)
+            return
+        self._last_frame, self._last_header = frame, msg.header
+        if self._auto_reference and not self._meter.has_reference:
+            result = self._meter.capture_reference(frame)
+            if result.valid:
+                self.get_logger().info("reference taken from the first measurable frame")
+        result = self._meter.measure(frame)
+        self._publish(result, msg.header)
+        self._count += 1
+        if self._debug and self._count % self._debug_every == 0 and self._debug_pub.get_subscription_count() > 0:
+            image = annotate(frame, result, self._meter.reference, self._debug_scale)
+            self._debug_pub.publish(image_to_msg(image, "bgr8", msg.header.frame_id, msg.header.stamp))
+
+    def _publish(self, result: Measurement, header) -> None:
+        out = segment_deflections_msg(
+            result.dx_m, result.dy_m, result.valid, result.status, "vision",
+            x_m=result.x_m, y_m=result.y_m, confidence=result.confidence,
+            tip_dx_m=result.tip_dx_m, tip_dy_m=result.tip_dy_m,
+        )
+        out.header.stamp = header.stamp
+        out.header.frame_id = "tentacle_base"
+        self._pub.publish(out)
+
+    def _on_capture_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Take the latest frame as the reference (field off, tentacle hanging straight)."""
+        if self._last_frame is None:
+            response.success, response.message = False, "no frame received on camera/image_raw yet"
+            return response
+        result = self._meter.capture_reference(self._last_frame)
+        response.success = result.valid
+        if result.valid:
+            response.message = f"reference taken at {result.px_per_m / 1e3:.3f} px/mm"
+        else:
+            response.message = result.status
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Forget the reference."""
+        self._meter.reset()
+        response.success, response.message = True, "reference cleared"
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the vision node until interrupted."""
+    configure_environment()
+    rclpy.init(args=args)
+    node = VisionNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # a callback interrupted by SIGTERM finds its context gone: that is a shutdown
+        if node.context.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""`tentacle up`: config validation, clean shutdown, crash reporting — with the real node processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from tentacle_lab.launcher import LabConfigError, load_lab_config
+
+REPO = Path(__file__).resolve().parents[2]
+TENTACLE = str(Path(sys.executable).parent / "tentacle")
+
+
+def write_lab(tmp_path: Path, body: str) -> Path:
+    (tmp_path / "config").mkdir(exist_ok=True)
+    lab = tmp_path / "config" / "lab.yaml"
+    lab.write_text(textwrap.dedent(body))
+    return lab
+
+
+def test_shipped_lab_file_is_valid():
+    config = load_lab_config()
+    assert {n.name for n in config.nodes} >= {"coil_driver", "tentacle_design", "vision", "sim_camera"}
+    assert all(n.params_file is not None and n.params_file.is_file() for n in config.nodes)
+
+
+@pytest.mark.parametrize(
+    "body, expected",
+    [
+        ("lab: {nodes: {ghost: {executable: ghost_node}}}", "lab.nodes.ghost.executable: unknown node executable"),
+        ("lab: {nodes: {vision: {executable: vision_node, params_file: config/missing.yaml}}}",
+         "lab.nodes.vision.params_file: no such file"),
+        ("lab: {nodes: {vision: {executable: vision_node, colour: red}}}", "lab.nodes.vision.colour: unknown key"),
+        ("lab: {nodes: [vision\n", "malformed YAML"),
+        ("other: 1\n", "missing mapping 'lab'"),
+    ],
+)
+def test_bad_config_names_file_and_key(tmp_path, body, expected):
+    lab = write_lab(tmp_path, body)
+    with pytest.raises(LabConfigError, match=expected.replace("[", r"\[").replace(".", r"\.")) as info:
+        load_lab_config(lab)
+    assert str(lab) in str(info.value)
+
+
+def test_bad_config_exits_nonzero_with_one_line(tmp_path):
+    lab = write_lab(tmp_path, "lab: {nodes: {ghost: {executable: ghost_node}}}")
+    proc = subprocess.run([TENTACLE, "up", "--config", str(lab)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(lab) in lines[0] and "lab.nodes.ghost.executable" in lines[0]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purposes
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+class LabProcess:
+    """`tentacle up` as a subprocess, with its output collected line by line."""
+
+    def __init__(self, lab: Path):
+        self.proc = subprocess.Popen([TENTACLE, "up", "--config", str(lab)], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        self.lines: list[str] = []
+        self._partial = ""
+
+    def read(self) -> None:
+        chunk = self.proc.stdout.read() or ""
+        text = self._partial + chunk
+        *complete, self._partial = text.split("\n")
+        self.lines += complete
+
+    def wait_for(self, needle: str, timeout_s: float) -> float:
+        start = time.monotonic()
+        while time.monotonic() - start < timeout_s:
+            self.read()
+            if any(needle in line for line in self.lines):
+                return time.monotonic() - start
+            time.sleep(0.02)
+        raise AssertionError(f"'{needle}' not seen within {timeout_s} s; output:\n" + "\n".join(self.lines[-40:]))
+
+
+@pytest.mark.ros
+def test_sigterm_stops_every_node_and_crash_is_reported(tmp_path):
+    lab = write_lab(tmp_path, f"""
+        lab:
+          shutdown_timeout_s: 8.0
+          nodes:
+            vision:
+              executable: vision_node
+              params_file: {REPO / 'config' / 'vision.yaml'}
+              restart: true
+            coil_driver:
+              executable: coil_driver_node
+              params_file: {REPO / 'config' / 'coil_driver.yaml'}
+    """)
+    up = LabProcess(lab)
+    try:
+        up.wait_for("all 2 nodes up", timeout_s=60)
+        node_pids = _children(up.proc.pid)
+        assert len(node_pids) == 2, up.lines
+
+        # a crash is reported within 2 s, and the node is restarted as configured
+        vision_pid = next(int(line.split("pid ")[1].split(")")[0]) for line in up.lines if "started vision" in line)
+        t_kill = time.monotonic()
+        os.kill(vision_pid, signal.SIGKILL)
+        up.wait_for("node vision DIED (signal 9)", timeout_s=5)
+        assert time.monotonic() - t_kill < 2.0
+        up.wait_for("restarting vision", timeout_s=2)
+        up.wait_for("up: vision", timeout_s=60)
+        node_pids = _children(up.proc.pid)
+
+        up.proc.send_signal(signal.SIGTERM)
+        assert up.proc.wait(timeout=30) == 0
+        up.read()
+        assert not any("Traceback" in line for line in up.lines), "\n".join(up.lines)
+        assert "[tentacle up] all nodes stopped" in up.lines
+        assert not [pid for pid in node_pids if _alive(pid)], "a node outlived the launcher"
+    finally:
+        if up.proc.poll() is None:
+            up.proc.kill()

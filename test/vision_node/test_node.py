@@ -1,0 +1,116 @@
+"""The vision node in-process: synthetic frames in, deflections out; bad frames do not stop it."""
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+from tentacle_msgs.msg import SegmentDeflections
+
+from tentacle_design_node.scene import load_scene
+from tentacle_lab.conversions import image_to_msg
+from vision_node.node import VisionNode
+from vision_node.render import arc_centreline, render_frame
+
+SCENE = load_scene()
+
+
+@pytest.fixture
+def graph():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    node = VisionNode(context=context)
+    probe = rclpy.create_node("vision_probe", context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    yield executor, node, probe
+    executor.shutdown()
+    probe.destroy_node()
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0):
+    """Publish ``msg`` until one more deflection arrives; return it."""
+    start = len(inbox)
+    for _ in range(int(timeout_s / 0.1)):
+        pub.publish(msg)
+        executor.spin_once(timeout_sec=0.1)
+        for _ in range(5):
+            executor.spin_once(timeout_sec=0.01)
+        if len(inbox) > start:
+            return inbox[-1]
+    raise AssertionError("no deflection published")
+
+
+def _call(executor, client, timeout_s=5.0):
+    assert client.wait_for_service(timeout_sec=timeout_s)
+    future = client.call_async(Trigger.Request())
+    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+    assert future.done()
+    return future.result()
+
+
+def test_deflections_from_synthetic_frames(graph):
+    executor, node, probe = graph
+    inbox = []
+    probe.create_subscription(SegmentDeflections, "/vision/deflections", inbox.append, QoSProfile(depth=10))
+    pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    capture = probe.create_client(Trigger, "/vision/capture_reference")
+    reset = probe.create_client(Trigger, "/vision/reset")
+    rng = np.random.default_rng(0)
+    straight, _ = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), rng=rng)
+    first = _send_and_receive(executor, probe, pub, image_to_msg(straight, "bgr8"), inbox)
+    assert not first.valid and "reference" in first.status
+    answer = _call(executor, capture)
+    assert answer.success, answer.message
+    bent, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 15.0), rng=rng)
+    result = _send_and_receive(executor, probe, pub, image_to_msg(bent, "bgr8"), inbox)
+    assert result.valid and result.source == "vision" and result.header.frame_id == "tentacle_base"
+    expected_dx = truth.poi_m[:, 0]  # the straight pose has x = 0
+    np.testing.assert_allclose(result.dx, expected_dx, atol=1e-4)
+    assert len(result.confidence) == 3 and min(result.confidence) > 0.5
+    assert _call(executor, reset).success
+    after = _send_and_receive(executor, probe, pub, image_to_msg(bent, "bgr8"), inbox)
+    assert not after.valid
+
+
+def test_bad_frames_give_invalid_results_and_the_node_keeps_running(graph):
+    executor, node, probe = graph
+    inbox = []
+    probe.create_subscription(SegmentDeflections, "/vision/deflections", inbox.append, QoSProfile(depth=10))
+    pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    capture = probe.create_client(Trigger, "/vision/capture_reference")
+    good, _ = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), rng=np.random.default_rng(1))
+    _send_and_receive(executor, probe, pub, image_to_msg(good, "bgr8"), inbox)
+    assert _call(executor, capture).success
+    wrong_encoding = image_to_msg(good, "bgr8")
+    wrong_encoding.encoding = "yuv422"
+    short = image_to_msg(good, "bgr8")
+    short.data = short.data[:1000]
+    bad = {
+        "wrong encoding": wrong_encoding,
+        "short data": short,
+        "empty": Image(encoding="mono8"),
+        "black": image_to_msg(np.zeros_like(good), "bgr8"),
+        "saturated": image_to_msg(np.full(good.shape[:2], 255, np.uint8), "mono8"),
+    }
+    for name, msg in bad.items():
+        result = _send_and_receive(executor, probe, pub, msg, inbox)
+        assert not result.valid and result.status, name
+        assert all(np.isnan(result.dx)), name
+    result = _send_and_receive(executor, probe, pub, image_to_msg(good, "bgr8"), inbox)
+    assert result.valid, result.status
+    np.testing.assert_allclose(result.dx, 0.0, atol=2e-5)
+
+
+def test_parameters_have_ranges(graph):
+    _, node, _ = graph
+    from rclpy.parameter import Parameter
+
+    refused = node.set_parameters([Parameter("px_per_m", value=-5.0)])[0]
+    assert not refused.successful
+    assert node.set_parameters([Parameter("px_per_m", value=20000.0)])[0].successful

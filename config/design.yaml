@@ -12,22 +12,22 @@ surrogate:
   hidden: [128, 128, 128]    # hidden widths of the forward MLP (SiLU)
   epochs: 2000               # full training (cache build and benchmark)
   batch_size: 1024
-  learning_rate: 3.0e-3
+  learning_rate: 1.0e-2
   test_fraction: 0.15
   val_fraction: 0.15
   seed: 0
   threads: 2                 # torch.set_num_threads (the machine is shared)
 
 paper_baseline:
-  theta_max_deg: 2.5         # angular resolution of the redundancy removal
+  theta_max_deg: 1.5         # angular resolution of the redundancy removal (1,768 of 13,824 kept at 5 mT)
   hidden_layers: 6
   hidden_width: 20
-  max_epochs: 300
+  max_epochs: 100
   max_fail: 6                # early stopping: validation error rose this many epochs in a row
   mu_initial: 1.0e-3
   mu_decrease: 0.1
   mu_increase: 10.0
-  mu_max: 1.0e10
+  mu_max: 1.0e+10
   seed: 0
 
 solver:

@@ -203,6 +203,12 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     assert 0.0 < float(values["region_max_rel_deviation"]) < 0.01
 
 
+def test_parameters_are_checked(rig):
+    assert not rig.node.set_parameters([Parameter("cancel_behaviour", value="explode")])[0].successful
+    assert not rig.node.set_parameters([Parameter("feedback_rate_hz", value=5.0)])[0].successful  # < 20 Hz
+    assert rig.node.set_parameters([Parameter("cancel_behaviour", value="hold")])[0].successful
+
+
 def test_bad_backend_fails_configure_without_killing_the_node():
     r = Rig(backend="no_such_backend")
     try:

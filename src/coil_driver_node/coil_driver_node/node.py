@@ -20,7 +20,7 @@ import time
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
@@ -40,6 +40,7 @@ from .helmholtz import field_uniformity, load_coil_config
 from .limits import CoilLimits, GoalRejected
 from .messages import diagnostic_statuses, field_message, state_message
 
+CANCEL_BEHAVIOURS = ("ramp_to_zero", "hold")
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     "autostart": (True, "configure and activate at start (main only)", None),
     "backend": ("sim", "backend registry name or 'module:Class' (backends/__init__.py)", None),
@@ -81,6 +82,14 @@ class CoilDriverNode(LifecycleNode):
             callback_group=self._group,
         )
         self.create_service(Trigger, "~/reset_fault", self._on_reset, callback_group=self._group)
+        self.add_on_set_parameters_callback(self._check_parameters)
+
+    def _check_parameters(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a cancel_behaviour other than 'ramp_to_zero' or 'hold'."""
+        for param in params:
+            if param.name == "cancel_behaviour" and param.value not in CANCEL_BEHAVIOURS:
+                return SetParametersResult(successful=False, reason=f"cancel_behaviour must be one of {CANCEL_BEHAVIOURS}")
+        return SetParametersResult(successful=True)
 
     def p(self, name: str) -> Any:
         """The value of a declared parameter."""

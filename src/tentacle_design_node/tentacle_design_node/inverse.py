@@ -447,8 +447,8 @@ class DesignSolver:
                 except (ValueError, OSError, RuntimeError, KeyError):
                     pass
             c = self.config["paper_baseline"]
-            lm = LMConfig(max_epochs=c["max_epochs"], max_fail=c["max_fail"], mu_initial=c["mu_initial"],
-                          mu_decrease=c["mu_decrease"], mu_increase=c["mu_increase"], mu_max=c["mu_max"])
+            lm = LMConfig(max_epochs=int(c["max_epochs"]), max_fail=int(c["max_fail"]), mu_initial=float(c["mu_initial"]),
+                          mu_decrease=float(c["mu_decrease"]), mu_increase=float(c["mu_increase"]), mu_max=float(c["mu_max"]))
             if self.progress:
                 self.progress("training the paper baseline (Levenberg-Marquardt)")
             self.baseline, _, _ = PaperBaseline.train(level.phi, level.dx, c["theta_max_deg"], c["hidden_layers"],

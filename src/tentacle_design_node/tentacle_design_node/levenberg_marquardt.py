@@ -1,8 +1,8 @@
 """Levenberg-Marquardt training of small torch networks (the paper's ``trainlm``, on torch).
 
 The loss is 0.5 |r(theta)|^2 with r the stacked residuals of all training samples. Each epoch forms
-the exact Jacobian J = dr/dtheta (forward mode, ``torch.func.jacfwd`` over the flattened
-parameters: cheaper than reverse mode when there are more residuals than parameters), then tries
+the exact Jacobian J = dr/dtheta (per sample, ``vmap`` of ``torch.func.jacrev`` over the flattened
+parameters), then tries
 steps (J^T J + mu I) delta = -J^T r, raising mu by ``mu_increase`` until the loss falls and lowering
 it by ``mu_decrease`` after a success, as MATLAB's trainlm does (mu starts at 1e-3, gives up above
 1e10). Early stopping: training ends when the validation loss has risen ``max_fail`` epochs in a
@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 from torch import nn
-from torch.func import functional_call, jacfwd
+from torch.func import functional_call, jacfwd, jacrev, vmap
 
 
 @dataclass
@@ -63,11 +63,25 @@ def _assign(model: nn.Module, theta: torch.Tensor) -> None:
 
 
 def residual_function(model: nn.Module, x: torch.Tensor, y: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
-    """r(theta) = model_theta(x) - y, flattened, as a function of the flat parameter vector."""
+    """r(theta) = model_theta(x) - y, flattened, as a function of the flat parameter vector.
+
+    The function carries a ``jacobian(theta)`` attribute: the exact (N * outputs, parameters)
+    Jacobian, built per sample (``vmap`` over samples of ``jacrev``), which costs a few batched
+    backward passes instead of one per residual.
+    """
 
     def r(theta: torch.Tensor) -> torch.Tensor:
         return (functional_call(model, _unflatten(model, theta), (x,)) - y).reshape(-1)
 
+    def one(theta: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+        return functional_call(model, _unflatten(model, theta), (xi[None, :],))[0]
+
+    per_sample = vmap(jacrev(one), in_dims=(None, 0))
+
+    def jacobian(theta: torch.Tensor) -> torch.Tensor:
+        return per_sample(theta, x).reshape(-1, theta.numel())
+
+    r.jacobian = jacobian  # type: ignore[attr-defined]
     return r
 
 
@@ -82,16 +96,16 @@ def lm_step(
     """
     r0 = residual(theta)
     loss0 = 0.5 * float(r0 @ r0)
-    jac = jacfwd(residual)(theta)
+    jac = residual.jacobian(theta) if hasattr(residual, "jacobian") else jacfwd(residual)(theta)
     grad = jac.T @ r0
     hess = jac.T @ jac
     eye = torch.eye(theta.numel(), dtype=theta.dtype)
     while mu <= config.mu_max:
-        try:
-            delta = torch.linalg.solve(hess + mu * eye, -grad)
-        except RuntimeError:  # singular even with damping: damp harder
+        chol, info = torch.linalg.cholesky_ex(hess + mu * eye)
+        if int(info) != 0:  # not positive definite at this damping: damp harder
             mu *= config.mu_increase
             continue
+        delta = torch.cholesky_solve(-grad[:, None], chol)[:, 0]
         candidate = theta + delta
         r1 = residual(candidate)
         loss1 = 0.5 * float(r1 @ r1)

@@ -43,6 +43,7 @@ class TentacleDesignNode(Node):
         self.default_field = declare(self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02))
         self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
         self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache/design)")
+        self.design_config = declare(self, "design_config_file", "", "solver settings YAML ('' = config/design.yaml)")
         self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline")
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
         self.scene = load_scene("tentacle", self.scene_file or None)
@@ -60,7 +61,7 @@ class TentacleDesignNode(Node):
 
     def _load_solver(self) -> None:
         """Load (or build and cache) the dataset and surrogate, logging progress."""
-        from .inverse import DesignSolver
+        from .inverse import DesignSolver, load_design_config
 
         cache = Path(self.cache_dir) if self.cache_dir else CONFIG_DIR.parent / "cache" / "design"
         t0 = time.perf_counter()
@@ -70,7 +71,9 @@ class TentacleDesignNode(Node):
             self.get_logger().info(f"design solver: {text}")
 
         try:
-            self.solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress)
+            config = load_design_config(self.design_config or None)
+            self.solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress,
+                                                     config=config)
         except Exception as exc:  # the node keeps serving predict with the physics models
             self.solver_error = f"design solver failed to load: {exc}"
             self.get_logger().error(self.solver_error + "\n" + traceback.format_exc())

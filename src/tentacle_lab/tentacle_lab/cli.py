@@ -46,6 +46,8 @@ def _predict(argv: list[str]) -> int:
         print(f"tentacle predict: {exc}", file=sys.stderr)
         return 2
     out = result.to_json()
+    # per-node arrays (warm-start angles, mesh) are for programs, not for a one-line answer
+    out["diagnostics"] = {k: v for k, v in out["diagnostics"].items() if not (isinstance(v, list) and len(v) > 8)}
     out["model_reason"] = reason
     out["field_tesla"] = field_tesla
     out["phi_rad"] = phi

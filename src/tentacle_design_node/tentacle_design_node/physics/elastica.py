@@ -69,6 +69,26 @@ class RodMesh:
     def n(self) -> int:
         return int(self.length_m.size)
 
+    @functools.cached_property
+    def magnetic_hm(self) -> np.ndarray:
+        """h_i m_i: moment of each element per tesla (A m^2)."""
+        return self.length_m * self.moment_a_m
+
+    @functools.cached_property
+    def gravity_hg(self) -> np.ndarray:
+        """h_i W_i: gravity stiffness of each element (N m)."""
+        return self.length_m * self.weight_beyond_n
+
+    @functools.cached_property
+    def bending_diagonal(self) -> np.ndarray:
+        """k_i + k_{i+1} (k_n = 0): the bending part of the Hessian diagonal."""
+        return self.joint_stiffness_n_m + np.append(self.joint_stiffness_n_m[1:], 0.0)
+
+    @functools.cached_property
+    def bending_offdiagonal(self) -> np.ndarray:
+        """-k_{i+1}: the Hessian off-diagonal (bending only)."""
+        return -self.joint_stiffness_n_m[1:]
+
 
 @functools.lru_cache(maxsize=32)
 def build_mesh(scene: Scene, n_elements: int = DEFAULT_N_ELEMENTS) -> RodMesh:
@@ -146,14 +166,19 @@ def straight_centroids(mesh: RodMesh, n_segments: int) -> np.ndarray:
 
 
 # -- energy, gradient, Hessian (all (N, n), field per design) ------------------------------------
+def _joint_rotations(theta: np.ndarray) -> np.ndarray:
+    """theta_i - theta_{i-1} with theta_{-1} = 0 (the clamp)."""
+    d = theta.copy()
+    d[:, 1:] -= theta[:, :-1]
+    return d
+
+
 def energy(mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, field: np.ndarray) -> np.ndarray:
     """(N,) total energy in J of each design."""
-    k = mesh.joint_stiffness_n_m
-    dtheta = np.diff(theta, axis=1, prepend=0.0)
-    bend = 0.5 * (k * dtheta**2).sum(axis=1)
-    hm = mesh.length_m * mesh.moment_a_m
-    mag = -field * (hm * np.cos(theta + phi_el)).sum(axis=1)
-    grav = -(mesh.length_m * mesh.weight_beyond_n * np.cos(theta)).sum(axis=1)
+    dtheta = _joint_rotations(theta)
+    bend = 0.5 * (mesh.joint_stiffness_n_m * dtheta**2).sum(axis=1)
+    mag = -field * (mesh.magnetic_hm * np.cos(theta + phi_el)).sum(axis=1)
+    grav = -(mesh.gravity_hg * np.cos(theta)).sum(axis=1)
     return bend + mag + grav
 
 
@@ -162,16 +187,14 @@ def gradient_hessian(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gradient (N, n), Hessian diagonal (N, n) and off-diagonal (n-1,) (the same for all)."""
     k = mesh.joint_stiffness_n_m
-    moment = k * np.diff(theta, axis=1, prepend=0.0)  # joint moments
+    moment = k * _joint_rotations(theta)  # joint moments
     grad = moment.copy()
     grad[:, :-1] -= moment[:, 1:]
-    hm = mesh.length_m * mesh.moment_a_m
-    hg = mesh.length_m * mesh.weight_beyond_n
     f = field[:, None]
-    grad += f * hm * np.sin(theta + phi_el) + hg * np.sin(theta)
-    k_next = np.append(k[1:], 0.0)
-    diag = (k + k_next) + f * hm * np.cos(theta + phi_el) + hg * np.cos(theta)
-    return grad, diag, -k[1:]
+    psi = theta + phi_el
+    grad += f * mesh.magnetic_hm * np.sin(psi) + mesh.gravity_hg * np.sin(theta)
+    diag = mesh.bending_diagonal + f * mesh.magnetic_hm * np.cos(psi) + mesh.gravity_hg * np.cos(theta)
+    return grad, diag, mesh.bending_offdiagonal
 
 
 # -- tridiagonal linear algebra ------------------------------------------------------------------

@@ -6,7 +6,10 @@ disc: square rings (max-norm levels) become circles, blended back to a square to
 the central cells stay well shaped; the core radius is one of the rings, so element faces follow the
 core's surface. Extruded along the rod (graded towards the clamp and core ends) with triquadratic
 27-node hexahedra on quadratic geometry (scikit-fem ``MeshHex2`` + ``ElementHex2``), so the circle
-is represented to O(h^3). The physics is in :mod:`.fem_common`.
+is represented to O(h^3). The volumetric term is integrated on 2 x 2 x 2 Gauss points (selective
+reduced integration): with full integration the coarse cross-sections lock (a uniform-couple
+cantilever came out 20 % too stiff with 2 cells across at nu = 0.495). The physics is in
+:mod:`.fem_common`.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ _LEVELS = [
     (2, 4, 0.875e-3),
 ]
 GRADING = 0.8
-DEFAULT_LEVEL = 2
+DEFAULT_LEVEL = 1
 
 
 def square_to_disc(a: np.ndarray, b: np.ndarray, core_level: float) -> tuple[np.ndarray, np.ndarray]:
@@ -69,13 +72,16 @@ def build_mesh(scene: Scene, mesh_level: int) -> RodMesh:
     p[0], p[2] = radius * xm, radius * zm
     mesh = replace(mesh, doflocs=p)
     basis = Basis(mesh, ElementHex2(), intorder=4)
+    # 2 x 2 x 2 Gauss points for the volumetric term: selective reduced integration against locking
+    volumetric = Basis(mesh, ElementHex2(), intorder=3)
     dl = basis.doflocs
     axis = np.flatnonzero((np.abs(dl[0]) < 1e-12) & (np.abs(dl[2]) < 1e-12))
     axis = axis[np.argsort(-dl[1, axis])]
-    return RodMesh(basis, youngs, rho, core, axis)
+    return RodMesh(basis, youngs, rho, core, axis, volumetric_basis=volumetric)
 
 
-MODEL = FemModel("fem3d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL)
+MODEL = FemModel("fem3d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL,
+                 predictor="elastica")
 
 #: options of ``MODEL.solve`` and their defaults
 DEFAULT_OPTIONS: dict[str, Any] = dict(MODEL.default_options)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -93,6 +93,9 @@ class RodMesh:
         youngs_pa, density_kg_per_m3: (n_elements,) material of each element.
         core_index: (n_elements,) index of the core an element belongs to, -1 in the host.
         axis_dofs: scalar dofs on the rod axis (x = 0, z = 0), sorted from clamp to tip.
+        volumetric_basis: the same basis on a reduced quadrature; when given, the volumetric term
+            lambda/2 (ln J)^2 is integrated on it (selective reduced integration), which removes the
+            volumetric locking of nearly incompressible bending on coarse cross-sections.
     """
 
     basis: Basis
@@ -100,6 +103,7 @@ class RodMesh:
     density_kg_per_m3: np.ndarray
     core_index: np.ndarray
     axis_dofs: np.ndarray
+    volumetric_basis: Basis | None = None  # reduced quadrature for the lambda term (anti-locking)
 
 
 def breakpoints_along_rod(scene: Scene, max_size_m: float, grading: float = 0.0) -> np.ndarray:
@@ -148,6 +152,14 @@ class HyperelasticRod:
         self.x_ref = b.mapping.F(b.X)  # (d, ne, nq) reference coordinates of quadrature points
         mu, lam = lame_parameters(mesh.youngs_pa, poisson_ratio)
         self.mu, self.lam = mu[:, None], lam[:, None]
+        # quadrature parts (grad N, dx, mu, lambda): one full, or a deviatoric full + volumetric reduced
+        vb = mesh.volumetric_basis
+        if vb is None:
+            self.parts = [(self.grad_n, self.dx, self.mu, self.lam)]
+        else:
+            grad_red = np.stack([vb.basis[a][0].grad for a in range(nb)])
+            self.parts = [(self.grad_n, self.dx, self.mu, 0.0 * self.lam),
+                          (grad_red, vb.dx, 0.0 * self.mu, self.lam)]
         self.poisson_ratio = poisson_ratio
         # vector dof of (element e, local a, component i): i * N + dofs[a, e]
         comp = np.arange(self.dim)[None, :, None] * self.n_scalar
@@ -207,11 +219,15 @@ class HyperelasticRod:
 
     def residual(self, u: np.ndarray, load: np.ndarray) -> tuple[np.ndarray, float]:
         """Internal minus external force, and the smallest J (<= 0 means an inverted element)."""
-        F = self.deformation_gradient(u)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            P, J = first_piola(F, self.mu, self.lam)
-        re = np.einsum("ijeq,ajeq,eq->eai", P, self.grad_n, self.dx)
-        return self._scatter_vector(re) - load, float(np.min(J))
+        ue = self._element_u(u)
+        re, jmin = 0.0, math.inf
+        for grad_n, dx, mu, lam in self.parts:
+            F = np.einsum("iae,ajeq->ijeq", ue, grad_n) + np.eye(self.dim)[:, :, None, None]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                P, J = first_piola(F, mu, lam)
+            re = re + np.einsum("ijeq,ajeq,eq->eai", P, grad_n, dx)
+            jmin = min(jmin, float(np.min(J)))
+        return self._scatter_vector(re) - load, jmin
 
     def tangent(self, u: np.ndarray) -> sp.csr_matrix:
         """Tangent stiffness d(residual)/du (symmetric).
@@ -221,27 +237,28 @@ class HyperelasticRod:
         mu (g_a . g_b) delta_ik + (mu - lambda ln J) h_a,k h_b,i + lambda h_a,i h_b,k,
         which is assembled here as batched matrix products over the quadrature points.
         """
-        F = self.deformation_gradient(u)
-        Finv, J = _inv_det(F)
-        lnJ = np.log(J)
+        ue = self._element_u(u)
         nb, ne = self.dofs.shape
         d = self.dim
-        g = np.moveaxis(self.grad_n, 2, 0)  # (ne, nb, d, nq)
-        h = np.einsum("eajq,jkeq->eakq", g, Finv)  # (ne, nb, d, nq)
-        gq = g.transpose(0, 3, 1, 2).reshape(ne, -1, nb * d)  # placeholder shape helper
-        del gq
-        w_mu = (self.mu * self.dx)[:, None, :]  # (ne, 1, nq)
-        w_2 = ((self.mu - self.lam * lnJ) * self.dx)[:, None, :]
-        w_lam = (self.lam * self.dx)[:, None, :]
-        G = g.reshape(ne, nb * d, -1)  # rows (a, J)
-        Hm = h.reshape(ne, nb * d, -1)  # rows (a, i)
-        # mu g_a . g_b: sum over J of (a,J),(b,J) blocks
-        gg = np.matmul(G * w_mu, np.swapaxes(G, 1, 2)).reshape(ne, nb, d, nb, d)
-        gg = np.einsum("eajbj->eab", gg)
-        hh_lam = np.matmul(Hm * w_lam, np.swapaxes(Hm, 1, 2)).reshape(ne, nb, d, nb, d)  # (a,i),(b,k)
-        hh_2 = np.matmul(Hm * w_2, np.swapaxes(Hm, 1, 2)).reshape(ne, nb, d, nb, d)  # (a,k),(b,i)
-        ke = hh_lam + hh_2.transpose(0, 1, 4, 3, 2)
-        ke += gg[:, :, None, :, None] * np.eye(d)[None, None, :, None, :]
+        ke = np.zeros((ne, nb, d, nb, d))
+        for grad_n, dx, mu, lam in self.parts:
+            F = np.einsum("iae,ajeq->ijeq", ue, grad_n) + np.eye(d)[:, :, None, None]
+            Finv, J = _inv_det(F)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                lnJ = np.log(J)
+            g = np.moveaxis(grad_n, 2, 0)  # (ne, nb, d, nq)
+            h = np.einsum("eajq,jkeq->eakq", g, Finv)  # spatial gradients
+            G = g.reshape(ne, nb * d, -1)  # rows (a, J)
+            Hm = h.reshape(ne, nb * d, -1)  # rows (a, i)
+            w_mu = (mu * dx)[:, None, :]
+            w_2 = ((mu - lam * lnJ) * dx)[:, None, :]
+            w_lam = (lam * dx)[:, None, :]
+            # mu g_a . g_b: the (a, J), (b, J) blocks summed over J
+            gg = np.einsum("eajbj->eab", np.matmul(G * w_mu, np.swapaxes(G, 1, 2)).reshape(ne, nb, d, nb, d))
+            hh_lam = np.matmul(Hm * w_lam, np.swapaxes(Hm, 1, 2)).reshape(ne, nb, d, nb, d)  # (a,i),(b,k)
+            hh_2 = np.matmul(Hm * w_2, np.swapaxes(Hm, 1, 2)).reshape(ne, nb, d, nb, d)  # (a,k),(b,i)
+            ke += hh_lam + hh_2.transpose(0, 1, 4, 3, 2)
+            ke += gg[:, :, None, :, None] * np.eye(d)[None, None, :, None, :]
         csr_data = np.bincount(self._coo_to_csr, weights=ke.reshape(-1), minlength=self._nnz)
         return sp.csr_matrix((csr_data, self._indices, self._indptr), shape=(self.n_dofs,) * 2)
 
@@ -275,7 +292,7 @@ def factorise_with_inertia(k_free: sp.spmatrix) -> tuple[Any, int, float]:
     """
     lu = sla.splu(
         k_free.tocsc(),
-        permc_spec="MMD_AT_PLUS_A",
+        permc_spec="COLAMD",
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
@@ -295,6 +312,7 @@ class SolverSettings:
     max_newton_total: int = 400
     initial_steps: int = 4  # field ramp: number of equal steps to start with
     min_step: float = 1.0 / 512.0
+    max_newton_predicted: int = 25  # Newton iterations allowed from a predictor's guess
 
 
 @dataclass
@@ -308,11 +326,16 @@ class PathState:
     converged: bool = True
     message: str = ""
     history: list[tuple[float, int]] = field(default_factory=list)
+    last_negative: int = 0  # negative pivots of the last Newton factorisation
 
 
 def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
-            s: SolverSettings, state: PathState) -> tuple[np.ndarray, bool]:
-    """Newton from u at a fixed load; returns (u, converged). Never returns NaN as converged."""
+            s: SolverSettings, state: PathState, damped: bool = False) -> tuple[np.ndarray, bool]:
+    """Newton from u at a fixed load; returns (u, converged). Never returns NaN as converged.
+
+    ``damped`` halves an update while it does not lower the residual (used from a predictor's guess,
+    where full steps oscillate); otherwise an update is halved only while it would invert an element.
+    """
     free = rod.free
     r, jmin = rod.residual(u, load)
     for _ in range(s.max_newton_per_step):
@@ -326,18 +349,18 @@ def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
         state.newton_iterations += 1
         k = rod.tangent(u)[free][:, free]
         try:
-            lu, _, _ = factorise_with_inertia(k)
+            lu, state.last_negative, _ = factorise_with_inertia(k)
             du = lu.solve(-r[free])
         except RuntimeError:  # singular factor
             return u, False
         if not np.all(np.isfinite(du)):
             return u, False
-        step = 1.0  # full Newton steps (a line search on the energy slows a slender rod down);
-        for _ in range(8):  # halve only while the update would invert an element
+        step = 1.0  # (a line search on the energy slows a slender rod down: none here)
+        for _ in range(8):
             trial = u.copy()
             trial[free] += step * du
             r_trial, j_trial = rod.residual(trial, load)
-            if j_trial > 0.0:
+            if j_trial > 0.0 and (not damped or step < 0.1 or np.linalg.norm(r_trial[free]) < r_norm):
                 break
             step *= 0.5
         u, r, jmin = trial, r_trial, j_trial
@@ -348,7 +371,7 @@ def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
 
 
 def continuation(rod: HyperelasticRod, state: PathState, load_at, scale: float,
-                 s: SolverSettings, first_step: float = 1.0) -> PathState:
+                 s: SolverSettings, first_step: float = 1.0, keep_stable: bool = False) -> PathState:
     """Follow load_at(t) for t from 0 to 1 with adaptive steps (halve on failure, grow on ease).
 
     Each step starts from the last converged point (a secant predictor in displacements overshoots
@@ -357,6 +380,9 @@ def continuation(rod: HyperelasticRod, state: PathState, load_at, scale: float,
     Args:
         load_at: t -> global load vector.
         scale: force scale of the convergence test.
+        keep_stable: cut a step that lands on an unstable equilibrium (the imperfect path: a big
+            step past a bifurcation can land on the complementary, unstable branch), down to
+            ``min_step``, where it is accepted as a genuine loss of stability.
     """
     t, dt = 0.0, first_step
     while t < 1.0 - 1e-12 and state.converged:
@@ -364,6 +390,8 @@ def continuation(rod: HyperelasticRod, state: PathState, load_at, scale: float,
         before = state.newton_iterations
         u_new, ok = _newton(rod, state.u, load_at(t + dt), scale, s, state)
         used = state.newton_iterations - before
+        if ok and keep_stable and state.last_negative > 0 and dt > 4.0 * s.min_step:
+            ok = False
         if ok:
             t += dt
             state.u = u_new
@@ -413,15 +441,61 @@ def remanence_per_element(scene: Scene, rod: HyperelasticRod, phi_rad: np.ndarra
     return br
 
 
+def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
+                       field_tesla: float) -> np.ndarray | None:
+    """Displacement guess from the elastica: each cross-section moved rigidly onto its centreline.
+
+    Returns None when the elastica is not available or did not converge (the FEM then ramps).
+    """
+    try:
+        from . import get_model
+
+        res = get_model("elastica").solve(scene, phi_rad, field_tesla)
+    except Exception:  # noqa: BLE001 - a guess is optional; the ramp is always there
+        return None
+    if not res.converged or not np.all(np.isfinite(res.centreline_m)):
+        return None
+    s_c, c = np.asarray(res.s_m), np.asarray(res.centreline_m)
+    seg = np.diff(c, axis=0)
+    # tangent angle from -y (counter-clockwise) at segment midpoints, 0 at the clamp
+    s_theta = np.r_[0.0, 0.5 * (s_c[1:] + s_c[:-1]), s_c[-1]]
+    theta_mid = np.arctan2(seg[:, 0], -seg[:, 1])
+    theta_k = np.r_[0.0, theta_mid, theta_mid[-1]]
+    s_f = np.linspace(0.0, s_c[-1], 4001)
+    th = np.interp(s_f, s_theta, theta_k)
+    kappa_f = np.gradient(th, s_f)
+    step = np.diff(s_f)[:, None] * 0.5 * (np.c_[np.sin(th), -np.cos(th)][1:] + np.c_[np.sin(th), -np.cos(th)][:-1])
+    c_f = np.vstack([[0.0, 0.0], np.cumsum(step, axis=0)])
+    X = rod.mesh.basis.doflocs
+    s = np.clip(-X[1], 0.0, s_c[-1])
+    cx, cy = np.interp(s, s_f, c_f[:, 0]), np.interp(s, s_f, c_f[:, 1])
+    theta, kappa = np.interp(s, s_f, th), np.interp(s, s_f, kappa_f)
+    # lateral offset that keeps the volume (J = 1) of a section bent to curvature kappa:
+    # x' - kappa x'^2 / 2 = x  (the fibre on the inside of the bend is shortened by 1 - kappa x')
+    x_lat = X[0]
+    arg = np.clip(1.0 - 2.0 * kappa * x_lat, 1e-6, None)
+    safe = np.abs(kappa) > 1e-9
+    x_new = np.where(safe, (1.0 - np.sqrt(arg)) / np.where(safe, kappa, 1.0), x_lat)
+    # the rotation taking (0, -1) to (sin theta, -cos theta) takes (1, 0) to (cos theta, sin theta)
+    pos = np.array(X, dtype=float)
+    pos[0] = cx + np.cos(theta) * x_new
+    pos[1] = cy + np.sin(theta) * x_new
+    u = (pos - X).reshape(-1)
+    u[rod.fixed] = 0.0
+    return u
+
+
 def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
                  field_tesla: float, settings: SolverSettings, imperfection: float = 0.0,
-                 check_stability: bool = True):
+                 check_stability: bool = True, predictor=None):
     """Gravity first (the reference pose), then the field ramped 0 -> B, then the imperfection removed.
 
     Args:
-        imperfection: a lateral body force of ``imperfection * g`` along +x, applied with the field
-            ramp and removed afterwards, so that a symmetric (antiparallel) buckling branch is left
+        imperfection: a lateral body force of ``imperfection * g`` along +x, applied before the
+            field ramp (which then keeps to stable equilibria) and removed afterwards, so that a symmetric (antiparallel) buckling branch is left
             in one direction; 0 follows the symmetric path as it is.
+        predictor: optional (rod, scene, phi, field) -> displacement guess at the full load (e.g.
+            :func:`elastica_predictor`); Newton starts there, and the field ramp is the fallback.
 
     Returns:
         ForwardResult (never raises on a failed solve: the status says not_converged).
@@ -447,12 +521,26 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     continuation(rod, state, lambda t: t * f_grav, scale, settings, first_step=1.0)
     u_ref = state.u.copy()
     poi_ref = rod.core_centroids(u_ref, scene.n_segments) if state.converged else None
-    if state.converged and field_tesla != 0.0:
-        continuation(rod, state, lambda t: f_grav + t * (f_mag + f_imp), scale, settings,
-                     first_step=1.0 / settings.initial_steps)
+    if state.converged and imperfection != 0.0:  # seed the branch before the field comes
+        continuation(rod, state, lambda t: f_grav + t * f_imp, scale, settings, first_step=1.0)
+    predicted = False
+    if state.converged and field_tesla != 0.0 and predictor is not None:
+        # Newton at the full load from a rod model's shape; fall back to the ramp if it fails
+        guess = predictor(rod, scene, phi_rad, field_tesla)
+        if guess is not None:
+            trial = PathState(u=guess, newton_iterations=state.newton_iterations)
+            u_new, ok = _newton(rod, guess, f_grav + f_mag + f_imp, scale,
+                                replace(settings, max_newton_per_step=settings.max_newton_predicted), trial,
+                                damped=True)
+            state.newton_iterations = trial.newton_iterations
+            if ok:
+                state.u, state.steps, predicted = u_new, state.steps + 1, True
+    if state.converged and field_tesla != 0.0 and not predicted:
+        continuation(rod, state, lambda t: f_grav + f_imp + t * f_mag, scale, settings,
+                     first_step=1.0 / settings.initial_steps, keep_stable=imperfection != 0.0)
     if state.converged and imperfection != 0.0:
         continuation(rod, state, lambda t: f_grav + f_mag + (1.0 - t) * f_imp, scale, settings,
-                     first_step=1.0)
+                     first_step=1.0, keep_stable=True)
 
     diagnostics: dict[str, Any] = {
         "newton_iterations": state.newton_iterations,
@@ -462,6 +550,7 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
         "elements": int(rod.dofs.shape[1]),
         "poisson_ratio_numerical": rod.poisson_ratio,
         "imperfection": imperfection,
+        "predictor_used": predicted,
         "magneto_elastic_number": scene.magneto_elastic_number(field_tesla),
     }
     s_m, centre = rod.axis_positions(state.u)
@@ -511,6 +600,7 @@ COMMON_OPTIONS: dict[str, Any] = {
     "rtol": 1e-9,  # Newton: residual relative to the full load
     "max_newton_total": 400,  # Newton iteration cap over the whole load path -> not_converged
     "initial_steps": 4,  # the field ramp starts with steps of 1/initial_steps
+    "predictor": "none",  # "elastica": start Newton from the elastica's shape (ramp as fallback)
 }
 
 
@@ -518,11 +608,12 @@ class FemModel:
     """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
 
-    def __init__(self, name: str, build_mesh, n_levels: int, default_level: int) -> None:
+    def __init__(self, name: str, build_mesh, n_levels: int, default_level: int,
+                 predictor: str = "none") -> None:
         self.name = name
         self._build_mesh = build_mesh
         self.n_levels = n_levels
-        self.default_options = {"mesh_level": default_level, **COMMON_OPTIONS}
+        self.default_options = {"mesh_level": default_level, **COMMON_OPTIONS, "predictor": predictor}
         self._cache: dict[tuple, HyperelasticRod] = {}
 
     def rod_for(self, scene: Scene, mesh_level: int, poisson_ratio: float) -> HyperelasticRod:
@@ -552,6 +643,8 @@ class FemModel:
         if not 0.0 < float(opts["poisson_ratio"]) < 0.5:
             raise InputError(f"{self.name}: poisson_ratio must lie in (0, 0.5) (0.5 itself would need a "
                              f"mixed formulation), got {opts['poisson_ratio']}")
+        if opts["predictor"] not in ("none", "elastica"):
+            raise InputError(f"{self.name}: predictor must be 'none' or 'elastica', got {opts['predictor']!r}")
         return opts
 
     def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any):
@@ -574,7 +667,8 @@ class FemModel:
                                   initial_steps=int(opts["initial_steps"]))
         result = solve_design(self.name, rod, scene, phi, b, settings,
                               imperfection=float(opts["imperfection"]),
-                              check_stability=bool(opts["check_stability"]))
+                              check_stability=bool(opts["check_stability"]),
+                              predictor=elastica_predictor if opts["predictor"] == "elastica" else None)
         result.diagnostics["mesh_level"] = int(opts["mesh_level"])
         result.solve_time_s = time.perf_counter() - t0
         return result

@@ -29,8 +29,8 @@ class ShootingModel:
 
     name = "shooting"
 
-    def __init__(self, rtol: float = 1e-12, atol: float = 1e-15) -> None:
-        self.rtol, self.atol = rtol, atol
+    def __init__(self, rtol: float = 1e-12, atol: float = 1e-15, max_abs_theta_rad: float = 4 * np.pi) -> None:
+        self.rtol, self.atol, self.max_abs_theta_rad = rtol, atol, max_abs_theta_rad
 
     def _pieces(self, scene: Scene, phi: np.ndarray) -> list[tuple[float, float, float, float, float, int]]:
         """(start, end, EI, w, m, segment) of each uniform piece of the rod, with its phi."""
@@ -68,10 +68,15 @@ class ShootingModel:
                     np.sin(th), -np.cos(th), u[2], u[3],
                 ])
 
+            def wound_up(s: float, u: np.ndarray) -> float:
+                return self.max_abs_theta_rad - abs(u[0])
+
+            wound_up.terminal = True  # type: ignore[attr-defined]
             sol = solve_ivp(rhs, (a, b), state, method="DOP853", rtol=self.rtol, atol=self.atol,
-                            dense_output=dense)
-            if not sol.success:
-                raise RuntimeError(f"solve_ivp failed on [{a}, {b}] m: {sol.message}")
+                            dense_output=dense, events=wound_up)
+            if sol.status != 0:
+                raise RuntimeError(f"solve_ivp stopped on [{a}, {b}] m: {sol.message} (|theta| > "
+                                   f"{self.max_abs_theta_rad} rad means a wrong clamp moment)")
             state = sol.y[:, -1].copy()
             marks.append(state.copy())
             if dense:

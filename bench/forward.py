@@ -1,13 +1,21 @@
-"""Forward-model benchmark: speed against accuracy, convergence tables, the single-segment ramp and the
-full 13,824-design elastica sweep (SPEC §4). Writes bench/results/forward.json, forward.png and, on a
-full run, config/model_accuracy.yaml (the measured errors that ``physics.auto`` reads).
+"""Forward-model benchmark: error against fem3d, speed against accuracy, convergence tables, the
+single-segment ramp and the full 13,824-design elastica sweep (SPEC §4). Writes
+bench/results/forward.json and forward.png (``--quick``: forward_quick.*) and, on a full run,
+config/model_accuracy.yaml (the measured errors that ``physics.auto`` reads).
 
-Reference: fem3d is far too slow here for the design set (minutes per design at its default mesh on
-this machine), so the reference is the Richardson extrapolation of elastica at 192 and 384 elements
-(checked against shooting to ~1e-9 in the tests). Errors of fem2d/fem3d against it are therefore
-model differences (plane strain, 3D section, finite strain), not discretisation errors alone.
+Two references, two error columns per model:
 
-    .venv/bin/python -m bench.forward [--quick] [--fem-budget-s 300] [--fem3d-designs 1]
+* **fem3d** at ``--fem3d-level`` (default 1, the finest level affordable on every design here; its own
+  discretisation error is measured against level 2 on ``--fem3d-check-designs`` designs). A design
+  where fem3d does not converge, is unstable or is not reached within ``--fem3d-budget-s`` falls back
+  to the fine elastica as its reference, named per design. Error against it = model form +
+  discretisation.
+* **fine elastica**: Richardson extrapolation of elastica at 192 and 384 elements (checked against
+  shooting to ~1e-9 in the tests). Error against it = discretisation (for elastica) or the difference
+  from the planar inextensible rod (for the others).
+
+    .venv/bin/python -m bench.forward [--quick] [--fem3d-level 1] [--fem3d-budget-s 600]
+        [--fem3d-fields-budget-s 200] [--fem-budget-s 150] [--fem3d-check-designs 2] [--fem3d-check-budget-s 300]
 """
 
 from __future__ import annotations
@@ -29,7 +37,16 @@ from tentacle_design_node.physics.auto import ACCURACY_FILE, COST_ORDER, regime_
 from tentacle_design_node.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
-REFERENCE = "elastica Richardson extrapolation of n_elements 192 and 384"
+ELASTICA_REF = "elastica Richardson extrapolation of n_elements 192 and 384"
+#: designs (indices into design_set) solved with fem3d at the fields other than 5 mT, and checked at
+#: the next finer fem3d level: non-antiparallel and near-antiparallel ones
+SUBSET = (0, 9, 4, 8)
+#: designs for the level check: non-antiparallel (near-antiparallel ones take minutes at the finer level)
+CHECK = (0, 9, 1)
+
+
+def fem3d_name(level: int) -> str:
+    return f"fem3d mesh_level {level}"
 
 
 def design_set(n_random: int) -> np.ndarray:
@@ -42,7 +59,7 @@ def design_set(n_random: int) -> np.ndarray:
     return np.concatenate([special, rng.uniform(-np.pi, np.pi, (n_random, 3))])
 
 
-def reference(scene, phi: np.ndarray, field: float) -> np.ndarray:
+def elastica_reference(scene, phi: np.ndarray, field: float) -> np.ndarray:
     """Richardson-extrapolated elastica dx (N, K)."""
     el = get_model("elastica")
     a = el.solve_batch(scene, phi, field, n_elements=192)
@@ -56,43 +73,77 @@ def rel_errors(dx: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.abs(dx - ref).max(axis=1) / scale
 
 
-def run_single(name: str, scene, phi: np.ndarray, field: float, options: dict, budget_s: float) -> dict:
-    """Solve designs one by one until the budget is spent; dx, valid, status, times."""
+def easy_first(scene, phi: np.ndarray, field: float) -> np.ndarray:
+    """Order of solving for the slow FEM: the near-antiparallel designs (where Newton from the elastica
+    shape can fail and the field ramp takes minutes) last, so a budget covers the most designs."""
+    near = np.array([regime_of(scene, p, field).endswith("antiparallel") for p in phi], dtype=bool)
+    return np.argsort(near, kind="stable")
+
+
+def run_single(name: str, scene, phi: np.ndarray, field: float, options: dict, budget_s: float,
+               order: np.ndarray | None = None) -> dict:
+    """Solve designs one by one (in ``order``) until the budget is spent.
+
+    Returns dx (N, K; NaN where not valid or not run), status (N), times (s, NaN where not run) and
+    ran (N, bool)."""
     model = get_model(name)
-    dx, status, times = [], [], []
+    n, k = len(phi), scene.n_segments
+    dx, status = np.full((n, k), np.nan), ["not_run (budget spent)"] * n
+    times, ran = np.full(n, np.nan), np.zeros(n, bool)
     start = time.perf_counter()
-    for p in phi:
+    for i in (range(n) if order is None else order):
         if time.perf_counter() - start > budget_s:
             break
         t0 = time.perf_counter()
         try:
-            r = model.solve(scene, p, field, **options)
-            dx.append(np.where(r.valid, r.dx_m, np.nan) if r.status != "outside_validity" else r.dx_m)
-            status.append(r.status)
+            r = model.solve(scene, phi[i], field, **options)
+            dx[i] = np.where(r.valid, r.dx_m, np.nan) if r.status != "outside_validity" else r.dx_m
+            status[i] = r.status
         except Exception as exc:  # a model that crashes is recorded as failing, not fatal here
-            dx.append(np.full(scene.n_segments, np.nan))
-            status.append(f"error: {type(exc).__name__}: {exc}"[:120])
-        times.append(time.perf_counter() - t0)
-    return {"dx": np.array(dx).reshape(-1, scene.n_segments), "status": status, "times": times}
+            status[i] = f"error: {type(exc).__name__}: {exc}"[:120]
+        times[i], ran[i] = time.perf_counter() - t0, True
+    return {"dx": dx, "status": status, "times": times, "ran": ran}
 
 
-def summarise(name: str, options: dict, out: dict, ref: np.ndarray, phi: np.ndarray, scene) -> dict[str, Any]:
-    n = len(out["times"])
-    err = rel_errors(out["dx"], ref[:n])
-    near = np.array([regime_of(scene, p, 0.005).endswith("antiparallel") for p in phi[:n]], dtype=bool)
-    fails = {s: out["status"].count(s) for s in set(out["status"]) if s not in ("ok",)}
+def fem3d_reference(scene, phi: np.ndarray, field: float, level: int, budget_s: float,
+                    ref_el: np.ndarray) -> dict[str, Any]:
+    """fem3d where it converges to a stable shape, else the fine elastica, named per design."""
+    out = run_single("fem3d", scene, phi, field, {"mesh_level": level}, budget_s, easy_first(scene, phi, field))
+    status, dx3 = out["status"], out["dx"]
+    ok = np.array([s == "ok" for s in status]) & np.isfinite(dx3).all(axis=1)
+    ref = np.where(ok[:, None], dx3, ref_el)
+    names = [fem3d_name(level) if o else f"{ELASTICA_REF} (fem3d: {s})" for o, s in zip(ok, status)]
+    return {"ref": ref, "ok": ok, "names": names, "status": status, "run": out}
 
-    def worst(mask: np.ndarray) -> float | None:
+
+def error_stats(err: np.ndarray, near: np.ndarray) -> dict[str, Any]:
+    def agg(fn, mask):
         v = err[mask]
-        return float(np.nanmax(v)) if v.size and np.isfinite(v).any() else None
+        return float(fn(v)) if v.size and np.isfinite(v).any() else None
 
-    return {
-        "model": name, "options": options, "n_designs": n,
-        "time_per_design_s": float(np.median(out["times"])) if n else None,
-        "max_rel_error": worst(np.ones(n, bool)), "median_rel_error": float(np.nanmedian(err)) if n else None,
-        "max_rel_error_near_antiparallel": worst(near), "max_rel_error_other": worst(~near),
-        "non_ok_status_counts": fails,
-    }
+    every = np.ones(err.size, bool)
+    return {"max_rel_error": agg(np.nanmax, every), "median_rel_error": agg(np.nanmedian, every),
+            "max_rel_error_near_antiparallel": agg(np.nanmax, near),
+            "median_rel_error_near_antiparallel": agg(np.nanmedian, near),
+            "max_rel_error_other": agg(np.nanmax, ~near), "median_rel_error_other": agg(np.nanmedian, ~near),
+            "n_failed": int((~np.isfinite(err)).sum())}
+
+
+def summarise(name: str, options: dict, out: dict, refs: dict[str, np.ndarray], phi: np.ndarray,
+              scene, field: float) -> dict[str, Any]:
+    """A convergence-table row: time and errors against each reference (first = the primary one)."""
+    ran = out["ran"]
+    near = np.array([regime_of(scene, p, field).endswith("antiparallel") for p in phi[ran]], dtype=bool)
+    st = [s for s, r in zip(out["status"], ran) if r]
+    row: dict[str, Any] = {"model": name, "options": options, "n_designs": int(ran.sum()),
+                           "time_per_design_s": float(np.median(out["times"][ran])) if ran.any() else None,
+                           "non_ok_status_counts": {s: st.count(s) for s in set(st) if s != "ok"}}
+    for i, (key, ref) in enumerate(refs.items()):
+        stats = error_stats(rel_errors(out["dx"][ran], ref[ran]), near)
+        if i == 0:
+            row.update(stats)  # the primary columns (vs fem3d)
+        row[f"vs_{key}"] = stats
+    return row
 
 
 def sweep(scene, step_deg: float) -> dict[str, Any]:
@@ -132,50 +183,131 @@ def single_design_time(scene, repeats: int) -> float:
     return float(np.median(times))
 
 
-def ramp(models: list[tuple[str, dict]], budget_s: float) -> dict[str, Any]:
-    """Single-segment specimen, phi = 90 deg, -10 ... +10 mT: tip deflection per model."""
+def ramp(models: list[tuple[str, dict]], level: int, budget_s: float) -> dict[str, Any]:
+    """Single-segment specimen, phi = 90 deg, -10 ... +10 mT: tip dx per model against fem3d
+    (where it converges, stable, within the budget) and against the fine elastica."""
     scene = load_scene("single")
     fields = np.round(np.arange(-10, 11, 2) * 1e-3, 6)
     el = get_model("elastica")
-    a = [el.solve(scene, [math.pi / 2], b, n_elements=192).tip_dx_m for b in fields]
-    b2 = [el.solve(scene, [math.pi / 2], b, n_elements=384).tip_dx_m for b in fields]
-    ref = (4 * np.array(b2) - np.array(a)) / 3
-    out: dict[str, Any] = {"field_tesla": fields.tolist(), "reference_tip_dx_m": ref.tolist(), "models": {}}
-    for name, opts in models:
-        tips, stat, t0 = [], [], time.perf_counter()
+    a = np.array([el.solve(scene, [math.pi / 2], b, n_elements=192).tip_dx_m for b in fields])
+    b2 = np.array([el.solve(scene, [math.pi / 2], b, n_elements=384).tip_dx_m for b in fields])
+    ref_el = (4 * b2 - a) / 3
+    f3 = get_model("fem3d")
+    tip3, stat3, t3, t0 = [], [], [], time.perf_counter()
+    for b in fields:
+        if time.perf_counter() - t0 > budget_s:
+            stat3.append("not_run (budget spent)")
+            tip3.append(float("nan"))
+            continue
+        t1 = time.perf_counter()
+        r = f3.solve(scene, [math.pi / 2], b, mesh_level=level)
+        t3.append(time.perf_counter() - t1)
+        tip3.append(r.tip_dx_m if r.valid else float("nan"))
+        stat3.append(r.status)
+    tip3 = np.array(tip3)
+    ok = np.isfinite(tip3)
+    finer = []  # the next finer level at every field, when the budget allows: the reference's own error
+    if level + 1 < f3.n_levels and time.perf_counter() - t0 < budget_s / 2:
         for b in fields:
-            if time.perf_counter() - t0 > budget_s:
-                break
+            r = f3.solve(scene, [math.pi / 2], b, mesh_level=level + 1)
+            finer.append(r.tip_dx_m if r.valid else float("nan"))
+    ref = np.where(ok, tip3, ref_el)
+    out: dict[str, Any] = {
+        "field_tesla": fields.tolist(), "reference_tip_dx_m": ref.tolist(),
+        "reference_per_field": [fem3d_name(level) if o else f"{ELASTICA_REF} (fem3d: {s})" for o, s in zip(ok, stat3)],
+        "elastica_reference_tip_dx_m": ref_el.tolist(),
+        "fem3d_reference": {"mesh_level": level, "status": stat3, "time_per_field_s": t3,
+                            "max_rel_diff_vs_elastica_ref": float(np.nanmax(np.abs(tip3 - ref_el)) / np.abs(ref_el).max())
+                            if ok.any() else None,
+                            "finer_level_tip_dx_m": finer,
+                            "max_rel_diff_vs_finer_level": float(np.nanmax(np.abs(tip3 - np.array(finer)))
+                                                                 / np.abs(ref_el).max()) if finer else None},
+        "lambda_at_fields": [scene.magneto_elastic_number(b) for b in fields], "models": {}}
+    for name, opts in models:
+        tips, stat, times = [], [], []
+        for b in fields:
+            t1 = time.perf_counter()
             r = get_model(name).solve(scene, [math.pi / 2], b, **opts)
+            times.append(time.perf_counter() - t1)
             tips.append(r.tip_dx_m if r.converged else float("nan"))
             stat.append(r.status)
-        err = np.abs(np.array(tips) - ref[: len(tips)]) / np.abs(ref).max()
-        out["models"][name] = {"options": opts, "tip_dx_m": tips, "status": stat,
-                               "max_rel_error": float(np.nanmax(err)) if len(tips) else None,
-                               "lambda_at_fields": [scene.magneto_elastic_number(b) for b in fields[: len(tips)]]}
+        tips_a = np.array(tips)
+        out["models"][name] = {
+            "options": opts, "tip_dx_m": tips, "status": stat, "median_time_s": float(np.median(times)),
+            "max_rel_error": float(np.nanmax(np.abs(tips_a - ref)) / np.abs(ref).max()),
+            "max_rel_error_vs_elastica": float(np.nanmax(np.abs(tips_a - ref_el)) / np.abs(ref_el).max())}
     return out
 
 
-def accuracy_table(scene, phi: np.ndarray, fields: list[float], fem: dict[str, dict]) -> dict[str, Any]:
-    """Worst per-regime error of each model at its default discretisation (config/model_accuracy.yaml)."""
-    models: dict[str, dict[str, Any]] = {}
-    for name in ("linear", "elastica"):
-        errs: dict[str, float] = {}
-        cost = []
-        for b in fields:
-            ref = reference(scene, phi, b)
+def accuracy_table(scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_rows: dict[str, dict],
+                   level: int, budget_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Worst per-regime error of each model at its default discretisation (config/model_accuracy.yaml),
+    against fem3d where it ran (all designs at 5 mT, SUBSET at the other fields), else the fine elastica.
+
+    Returns (the table, the fem3d runs at the other fields for the JSON)."""
+    errs: dict[str, dict[str, float]] = {"linear": {}, "elastica": {}}
+    cost: dict[str, list[float]] = {"linear": [], "elastica": []}
+    refs_used: dict[str, dict[str, int]] = {}
+    per_field: dict[str, Any] = {}
+    spent = 0.0
+    for b in fields:
+        ref_el = elastica_reference(scene, phi, b)
+        if abs(b - 0.005) < 1e-12:
+            ref, names = ref5["ref"], ref5["names"]
+        else:
+            sub = np.array([i for i in SUBSET if i < len(phi)], dtype=int)
+            t0 = time.perf_counter()
+            r3 = fem3d_reference(scene, phi[sub], b, level, max(budget_s - spent, 0.0), ref_el[sub])
+            spent += time.perf_counter() - t0
+            ref = ref_el.copy()
+            ref[sub] = r3["ref"]
+            names = [ELASTICA_REF] * len(phi)
+            for j, i in enumerate(sub):
+                names[i] = r3["names"][j]
+            per_field[f"{b:g}"] = {"designs": sub.tolist(), "status": r3["status"], "times_s": r3["run"]["times"].tolist(),
+                                   "rel_diff_fem3d_vs_elastica_ref":
+                                       rel_errors(r3["ref"], ref_el[sub]).tolist()}
+        for name in ("linear", "elastica"):
             t0 = time.perf_counter()
             r = get_model(name).solve_batch(scene, phi, b)
-            cost.append((time.perf_counter() - t0) / len(phi))
+            cost[name].append((time.perf_counter() - t0) / len(phi))
             e = rel_errors(np.where(r.converged[:, None], r.dx_m, np.nan), ref)
             for p, ei in zip(phi, e):
                 key = regime_of(scene, p, b)
-                errs[key] = max(errs.get(key, 0.0), float(ei) if np.isfinite(ei) else 1.0)
-        models[name] = {"time_per_design_s": float(np.median(cost)), "errors": errs}
-    for name, info in fem.items():
-        models[name] = {"time_per_design_s": info["time"], "errors": info["errors"]}
-    return {"reference": REFERENCE, "metric": "max over designs of max_k |dx_k - ref_k| / max_k |ref_k|",
-            "cost_order": list(COST_ORDER), "models": models}
+                errs[name][key] = max(errs[name].get(key, 0.0), float(ei) if np.isfinite(ei) else 1.0)
+        for p, nm in zip(phi, names):
+            key = regime_of(scene, p, b)
+            label = fem3d_name(level) if nm == fem3d_name(level) else ELASTICA_REF
+            refs_used.setdefault(key, {}).setdefault(label, 0)
+            refs_used[key][label] += 1
+    models: dict[str, dict[str, Any]] = {n: {"time_per_design_s": float(np.median(cost[n])), "errors": errs[n]}
+                                         for n in errs}
+    models.update(fem_rows)
+    references = {k: "; ".join(f"{v} designs vs {lab}" for lab, v in sorted(d.items())) for k, d in refs_used.items()}
+    table = {"reference": f"{fem3d_name(level)} where it converges to a stable shape, else {ELASTICA_REF}",
+             "references": references,
+             "metric": "max over designs of max_k |dx_k - ref_k| / max_k |ref_k|",
+             "cost_order": list(COST_ORDER), "models": models}
+    return table, per_field
+
+
+def fem_accuracy_rows(scene, phi, field, conv: dict[str, list], ref_level: int, check: dict | None) -> dict:
+    """model_accuracy entries of fem2d (default level, vs the reference) and fem3d (its own
+    discretisation error: reference level vs the next finer one on the check designs)."""
+    rows: dict[str, dict] = {}
+    plain = regime_of(scene, [0.0, 0.0, 0.0], field)
+    fem2d = get_model("fem2d") if "fem2d" in conv else None
+    for r in conv.get("fem2d", []):
+        if fem2d is not None and r["options"]["mesh_level"] == fem2d.default_options["mesh_level"] and r["n_designs"]:
+            e = {plain: r["max_rel_error_other"], plain + "_antiparallel": r["max_rel_error_near_antiparallel"]}
+            rows["fem2d"] = {"time_per_design_s": r["time_per_design_s"],
+                             "errors": {k: v for k, v in e.items() if v is not None}}
+    if check and check.get("errors_by_regime"):
+        rows["fem3d"] = {"time_per_design_s": check["time_per_design_s_reference_level"],
+                         "errors": check["errors_by_regime"],
+                         "note": f"error of mesh_level {ref_level} against mesh_level {ref_level + 1} "
+                                 f"on {check['n_designs']} designs (its own discretisation error)"}
+    return rows
 
 
 def chart(result: dict[str, Any], path: Path) -> None:
@@ -184,23 +316,33 @@ def chart(result: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5))
-    for name, rows in result["convergence"].items():
-        pts = [(r["time_per_design_s"], r["max_rel_error"]) for r in rows
-               if r["time_per_design_s"] and r["max_rel_error"] is not None]
-        if pts:
-            t, e = zip(*pts)
-            ax.loglog(t, np.maximum(e, 1e-12), "o-", label=name)
-    ax.set_xlabel("time per design (s)")
-    ax.set_ylabel("max relative dx error vs reference")
-    ax.set_title(f"5 mT design set; reference: {REFERENCE}", fontsize=8)
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
+    fig, (ax, axe, ax2) = plt.subplots(1, 3, figsize=(17, 5))
+    for axis, key, title in ((ax, "max_rel_error", f"error vs {result['reference_short']}"),
+                             (axe, "vs_elastica", f"error vs {ELASTICA_REF}")):
+        for name, rows in result["convergence"].items():
+            pts = []
+            for r in rows:
+                e = r[key] if key == "max_rel_error" else r.get(key, {}).get("max_rel_error")
+                if key == "max_rel_error" and r.get("is_reference"):
+                    e = r.get("own_discretisation_error")  # the reference against the next finer level
+                if r["time_per_design_s"] and e is not None:
+                    pts.append((r["time_per_design_s"], e, ",".join(f"{v}" for v in r["options"].values())))
+            if pts:
+                t, e, tags = zip(*pts)
+                axis.loglog(t, np.maximum(e, 1e-8), "o-", label=name)
+                for ti, ei, tag in zip(t, e, tags):
+                    axis.annotate(tag, (ti, max(ei, 1e-8)), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        axis.set_xlabel("time per design (s), 2 shared cores")
+        axis.set_ylabel("max relative dx error over designs")
+        axis.set_title(f"5 mT design set: {title}\n(labels: n_elements / mesh_level; the reference level: "
+                       "vs the next finer)" if key == "max_rel_error" else f"5 mT design set: {title}", fontsize=8)
+        axis.legend()
+        axis.grid(True, which="both", alpha=0.3)
     rp = result["ramp"]
-    ax2.plot(np.array(rp["field_tesla"]) * 1e3, np.array(rp["reference_tip_dx_m"]) * 1e3, "k-", label="reference")
+    ax2.plot(np.array(rp["field_tesla"]) * 1e3, np.array(rp["reference_tip_dx_m"]) * 1e3, "k-", lw=3, alpha=0.4,
+             label="reference (fem3d)")
     for name, m in rp["models"].items():
-        n = len(m["tip_dx_m"])
-        ax2.plot(np.array(rp["field_tesla"][:n]) * 1e3, np.array(m["tip_dx_m"]) * 1e3, "o--", label=name)
+        ax2.plot(np.array(rp["field_tesla"]) * 1e3, np.array(m["tip_dx_m"]) * 1e3, "o--", label=name)
     ax2.set_xlabel("field (mT)")
     ax2.set_ylabel("tip dx (mm)")
     ax2.set_title("single segment, phi = 90 deg")
@@ -209,72 +351,159 @@ def chart(result: dict[str, Any], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def fem3d_check(scene, phi, field, level: int, ref5: dict, ref_run_times: list, budget_s: float,
+                n_check: int) -> tuple[dict | None, dict | None]:
+    """The reference level against the next finer one on a few designs: (summary, finer run)."""
+    idx = np.array([i for i in CHECK if i < len(phi)][:n_check], dtype=int)
+    if not idx.size or level + 1 >= get_model("fem3d").n_levels:
+        return None, None
+    fine = run_single("fem3d", scene, phi[idx], field, {"mesh_level": level + 1}, budget_s)
+    fine["idx"] = idx
+    n = int(fine["ran"].sum())
+    err = rel_errors(ref5["ref"][idx], fine["dx"])
+    err = np.where(ref5["ok"][idx] & fine["ran"], err, np.nan)
+    by_regime: dict[str, float] = {}
+    for i, e in zip(idx, err):
+        if np.isfinite(e):
+            k = regime_of(scene, phi[i], field)
+            by_regime[k] = max(by_regime.get(k, 0.0), float(e))
+    summary = {"designs_deg": np.degrees(phi[idx]).round(3).tolist(), "n_designs": int(n),
+               "finer_level": level + 1, "finer_status": fine["status"], "finer_times_s": fine["times"].tolist(),
+               "rel_diff_per_design": err.tolist(), "max_rel_diff": float(np.nanmax(err)) if np.isfinite(err).any() else None,
+               "time_per_design_s_finer_level": float(np.nanmedian(fine["times"])) if n else None,
+               "time_per_design_s_reference_level": float(np.nanmedian(ref_run_times)) if np.isfinite(ref_run_times).any() else None,
+               "errors_by_regime": by_regime}
+    return summary, fine
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a small version (< 1 min) for smoke tests")
-    ap.add_argument("--fem-budget-s", type=float, default=300.0, help="wall-time budget per FEM model and level")
-    ap.add_argument("--fem3d-designs", type=int, default=1, help="designs solved with fem3d (level 0)")
+    ap.add_argument("--fem3d-level", type=int, default=None, help="reference fem3d mesh level (1; quick: 0)")
+    ap.add_argument("--fem3d-budget-s", type=float, default=None,
+                    help="wall time for the fem3d reference on the 5 mT design set (600; quick: 8)")
+    ap.add_argument("--fem3d-fields-budget-s", type=float, default=None,
+                    help="wall time for fem3d on a few designs at the other fields of the accuracy table (200; quick: 0)")
+    ap.add_argument("--fem3d-check-designs", type=int, default=None,
+                    help="designs on which the reference level is checked against the next finer one (2; quick: 0)")
+    ap.add_argument("--fem3d-check-budget-s", type=float, default=None,
+                    help="wall time for that check (300; quick: 0)")
+    ap.add_argument("--fem-budget-s", type=float, default=None,
+                    help="wall time per FEM model and level of the convergence table (150; quick: 8)")
     args = ap.parse_args(argv)
     quick = args.quick
+    pick = lambda v, full, small: v if v is not None else (small if quick else full)  # noqa: E731
+    level = pick(args.fem3d_level, 1, 0)
+    budget3 = pick(args.fem3d_budget_s, 600.0, 8.0)
+    budget_fields = pick(args.fem3d_fields_budget_s, 200.0, 0.0)
+    n_check = pick(args.fem3d_check_designs, 2, 0)
+    budget_check = pick(args.fem3d_check_budget_s, 300.0, 0.0)
+    budget_fem = pick(args.fem_budget_s, 150.0, 8.0)
     scene = load_scene()
-    phi = design_set(4 if quick else 22)
+    phi = design_set(2 if quick else 22)
     field = 0.005
-    ref = reference(scene, phi, field)
-    result: dict[str, Any] = {"quick": quick, "reference": REFERENCE, "field_tesla": field,
-                              "designs_deg": np.degrees(phi).round(3).tolist(), "convergence": {},
-                              "timing_note": "2 shared cores; other jobs ran at the same time: timings are noisy"}
+    t_start = time.perf_counter()
+    ref_el = elastica_reference(scene, phi, field)
+    ref5 = fem3d_reference(scene, phi, field, level, budget3, ref_el)
+    print(f"fem3d reference: {int(ref5['ok'].sum())}/{len(phi)} designs ok, "
+          f"{time.perf_counter() - t_start:.0f} s", flush=True)
+    refs = {"fem3d": ref5["ref"], "elastica": ref_el}
+    fallback = {str(i): {"phi_deg": np.degrees(phi[i]).round(3).tolist(), "fem3d_status": ref5["status"][i],
+                    "reference": ref5["names"][i]} for i in np.flatnonzero(~ref5["ok"])}
+    result: dict[str, Any] = {
+        "quick": quick, "field_tesla": field,
+        "reference": f"per design: {fem3d_name(level)} where it converges to a stable shape, else {ELASTICA_REF}",
+        "reference_short": f"fem3d L{level} (elastica where fem3d fails)",
+        "second_reference": ELASTICA_REF,
+        "fem3d_reference_summary": {"mesh_level": level, "n_designs": len(phi), "n_ok": int(ref5["ok"].sum()),
+                                    "budget_s": budget3, "time_per_design_s": ref5["run"]["times"].tolist(),
+                                    "fallback_designs": fallback},
+        "designs_deg": np.degrees(phi).round(3).tolist(), "convergence": {},
+        "timing_note": "2 shared cores; other jobs ran at the same time: timings are noisy"}
     el_levels = [12, 24, 48, 96] if quick else [12, 24, 48, 96, 192, 384]
     rows = []
     for n in el_levels:
         out = run_single("elastica", scene, phi, field, {"n_elements": n}, 1e9)
-        rows.append(summarise("elastica", {"n_elements": n}, out, ref, phi, scene))
+        rows.append(summarise("elastica", {"n_elements": n}, out, refs, phi, scene, field))
     result["convergence"]["elastica"] = rows
+    el_default = run_single("elastica", scene, phi, field, {}, 1e9)
     lin = run_single("linear", scene, phi, field, {}, 1e9)
-    result["convergence"]["linear"] = [summarise("linear", {}, lin, ref, phi, scene)]
-    fem_info: dict[str, dict] = {}
-    fem_plan = {"fem2d": ([0] if quick else [0, 1, 2, 3], len(phi)), "fem3d": ([] if quick else [0], args.fem3d_designs)}
-    result["fem_notes"] = {}
-    for name, (levels, n_designs) in fem_plan.items():
-        try:
-            get_model(name)
-        except Exception as exc:
-            result["fem_notes"][name] = f"unavailable: {exc}"
-            continue
-        rows = []
-        for lvl in levels:
-            sub = phi[: (2 if quick else n_designs) if lvl <= 2 else 4]
-            out = run_single(name, scene, sub, field, {"mesh_level": lvl}, args.fem_budget_s)
-            rows.append(summarise(name, {"mesh_level": lvl}, out, ref, sub, scene))
-        result["convergence"][name] = rows
-        result["fem_notes"][name] = (f"levels {levels}; each on at most {n_designs} designs (4 at levels > 2) "
-                                     f"within {args.fem_budget_s:.0f} s per level; fem3d is slow here")
-        if rows:
-            best = rows[min(len(rows) - 1, 2)]
-            if best["max_rel_error"] is not None:
-                plain = regime_of(scene, [0.0, 0.0, 0.0], field)
-                errors = {plain: best["max_rel_error_other"], plain + "_antiparallel": best["max_rel_error_near_antiparallel"]}
-                fem_info[name] = {"time": best["time_per_design_s"],
-                                  "errors": {k: v for k, v in errors.items() if v is not None}}
-    result["ramp"] = ramp([("linear", {}), ("elastica", {})]
-                          + ([] if quick else [("fem2d", {})]), 5.0 if quick else args.fem_budget_s)
+    result["convergence"]["linear"] = [summarise("linear", {}, lin, refs, phi, scene, field)]
+    print(f"elastica/linear done, {time.perf_counter() - t_start:.0f} s", flush=True)
+    # fem2d levels; fem3d levels around the reference (the reference level is the reference run itself)
+    check, fine = fem3d_check(scene, phi, field, level, ref5, ref5["run"]["times"], budget_check, n_check)
+    result["fem3d_convergence_check"] = check
+    fem2d_runs: dict[int, dict] = {}
+    fem2d_levels = [0] if quick else [0, 1, 2, 3]
+    rows = []
+    for lvl in fem2d_levels:
+        sub = phi[: 4 if lvl > 2 else len(phi)]
+        fem2d_runs[lvl] = run_single("fem2d", scene, sub, field, {"mesh_level": lvl}, budget_fem)
+        rows.append(summarise("fem2d", {"mesh_level": lvl}, fem2d_runs[lvl], refs, sub, scene, field))
+    result["convergence"]["fem2d"] = rows
+    rows = []
+    for lvl in sorted({0, level}):
+        out = ref5["run"] if lvl == level else run_single("fem3d", scene, phi, field, {"mesh_level": lvl},
+                                                          budget_fem, easy_first(scene, phi, field))
+        row = summarise("fem3d", {"mesh_level": lvl}, out, refs, phi, scene, field)
+        if lvl == level:
+            row["is_reference"] = True
+            row["own_discretisation_error"] = check["max_rel_diff"] if check else None
+        rows.append(row)
+    if fine is not None and fine["ran"].any():
+        idx = fine["idx"]
+        rows.append(summarise("fem3d", {"mesh_level": level + 1}, fine, {k: v[idx] for k, v in refs.items()},
+                              phi[idx], scene, field))
+    result["convergence"]["fem3d"] = rows
+    result["fem_notes"] = (f"fem2d levels {fem2d_levels} (level 3 on 4 designs), fem3d levels "
+                           f"{sorted({0, level})} on all designs and {level + 1} on {n_check}; "
+                           f"budget {budget_fem:.0f} s per level ({budget3:.0f} s for the reference)")
+    print(f"fem convergence done, {time.perf_counter() - t_start:.0f} s", flush=True)
+    # per design: which reference, and how far each model is from it
+    e_el = rel_errors(el_default["dx"], ref5["ref"])
+    e_el_fine = rel_errors(el_default["dx"], ref_el)
+    d2 = fem2d_runs.get(get_model("fem2d").default_options["mesh_level"]) or fem2d_runs[max(fem2d_runs)]
+    e_2d = rel_errors(d2["dx"], ref5["ref"][: len(d2["dx"])])
+    result["per_design"] = [
+        {"phi_deg": np.degrees(p).round(3).tolist(), "regime": regime_of(scene, p, field),
+         "reference": ref5["names"][i], "fem3d_status": ref5["status"][i],
+         "fem3d_time_s": float(ref5["run"]["times"][i]) if ref5["run"]["ran"][i] else None,
+         "fem3d_vs_elastica_ref": float(rel_errors(ref5["ref"][i:i + 1], ref_el[i:i + 1])[0]),
+         "elastica_error_vs_reference": float(e_el[i]), "elastica_error_vs_elastica_ref": float(e_el_fine[i]),
+         "fem2d_error_vs_reference": float(e_2d[i]) if i < e_2d.size and np.isfinite(e_2d[i]) else None,
+         "elastica_status": el_default["status"][i]}
+        for i, p in enumerate(phi)]
+    result["ramp"] = ramp([("linear", {}), ("elastica", {})] + ([] if quick else [("fem2d", {})]),
+                          level, 10.0 if quick else budget_fem)
+    print(f"ramp done, {time.perf_counter() - t_start:.0f} s", flush=True)
     result["single_design_time_s"] = {"elastica_default": single_design_time(scene, 20 if quick else 200)}
     result["sweep"] = sweep(scene, 30.0 if quick else 15.0)
     fields = [0.005, 0.001] if quick else [5e-5, 2e-4, 5e-4, 1e-3, 2e-3, 0.005, 0.008]
-    table = accuracy_table(scene, phi, fields, fem_info)
+    fem_rows = fem_accuracy_rows(scene, phi, field, result["convergence"], level, check)
+    table, per_field = accuracy_table(scene, phi, fields, ref5, fem_rows, level, budget_fields)
     result["model_accuracy"] = table
+    result["fem3d_other_fields"] = per_field
+    result["total_wall_s"] = time.perf_counter() - t_start
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "forward.json").write_text(json.dumps(result, indent=1, default=float))
-    chart(result, RESULTS / "forward.png")
+    stem = "forward_quick" if quick else "forward"
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
+    chart(result, RESULTS / f"{stem}.png")
     if not quick:
         header = ("# Written by bench/forward.py (python -m bench.forward); read by physics/auto.py.\n"
-                  "# Errors: worst over the benchmark designs in each regime, as a fraction of the largest |dx|.\n")
+                  "# Errors: worst over the benchmark designs in each regime, as a fraction of the largest |dx|,\n"
+                  "# against fem3d where it converged to a stable shape (see 'references'), else the fine elastica.\n"
+                  "# fem3d's own entry is its discretisation error (reference level vs the next finer one).\n")
         ACCURACY_FILE.write_text(header + yaml.safe_dump(table, sort_keys=False))
     return result
 
 
 if __name__ == "__main__":
     res = main()
-    sw = res["sweep"]
-    print(json.dumps({"sweep": sw, "single_design_time_s": res["single_design_time_s"],
-                      "convergence": {k: [(r["options"], r["time_per_design_s"], r["max_rel_error"])
-                                          for r in v] for k, v in res["convergence"].items()}}, indent=1))
+    print(json.dumps({"sweep": res["sweep"], "single_design_time_s": res["single_design_time_s"],
+                      "fem3d_reference": {k: v for k, v in res["fem3d_reference_summary"].items()
+                                          if k != "time_per_design_s"},
+                      "fem3d_convergence_check": res["fem3d_convergence_check"],
+                      "convergence": {k: [(r["options"], r["time_per_design_s"], r["max_rel_error"],
+                                           r["median_rel_error"], r["vs_elastica"]["max_rel_error"])
+                                          for r in v] for k, v in res["convergence"].items()},
+                      "total_wall_s": res["total_wall_s"]}, indent=1, default=float))

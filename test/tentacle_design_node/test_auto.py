@@ -41,6 +41,17 @@ def test_cheapest_accurate_model_is_chosen(scene, tmp_path):
     assert result.model == "linear" and "linear" in reason and "0.10%" in reason
 
 
+def test_reason_names_the_reference_of_the_regime(scene, tmp_path):
+    path = _table(tmp_path, linear_error=0.001)
+    data = yaml.safe_load(path.read_text())
+    data["references"] = {"lambda_0-0.5": "4 designs vs fem3d mesh_level 1"}
+    path.write_text(yaml.safe_dump(data))
+    _, reason = predict(scene, np.radians([90, 90, 90]), 1e-5, accuracy_file=path)
+    assert "(reference 4 designs vs fem3d mesh_level 1)" in reason
+    _, reason = predict(scene, np.radians([90, 175, 90]), 0.005, accuracy_file=path)
+    assert "(reference test)" in reason  # a regime without its own entry quotes the global reference
+
+
 def test_inaccurate_cheap_model_is_skipped(scene, tmp_path):
     path = _table(tmp_path, linear_error=0.5)
     result, reason = predict(scene, np.radians([90, 90, 90]), 1e-5, accuracy_file=path)

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -74,26 +75,31 @@ def _children(pid: int) -> list[int]:
 
 
 class LabProcess:
-    """`tentacle up` as a subprocess, with its output collected line by line."""
+    """`tentacle up` as a subprocess, with its output collected line by line by a reader thread."""
 
     def __init__(self, lab: Path):
         self.proc = subprocess.Popen([TENTACLE, "up", "--config", str(lab)], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        os.set_blocking(self.proc.stdout.fileno(), False)
         self.lines: list[str] = []
-        self._partial = ""
+        self._reader = threading.Thread(target=self._read_all, daemon=True)
+        self._reader.start()
+
+    def _read_all(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
 
     def read(self) -> None:
-        chunk = self.proc.stdout.read() or ""
-        text = self._partial + chunk
-        *complete, self._partial = text.split("\n")
-        self.lines += complete
+        """Wait for the reader to reach the end of the output (after the process exited)."""
+        if self.proc.poll() is not None:
+            self._reader.join(timeout=5)
 
     def wait_for(self, needle: str, timeout_s: float) -> float:
+        return self.wait_for_count(needle, 1, timeout_s)
+
+    def wait_for_count(self, needle: str, count: int, timeout_s: float) -> float:
         start = time.monotonic()
         while time.monotonic() - start < timeout_s:
-            self.read()
-            if any(needle in line for line in self.lines):
+            if sum(needle in line for line in list(self.lines)) >= count:
                 return time.monotonic() - start
             time.sleep(0.02)
         raise AssertionError(f"'{needle}' not seen within {timeout_s} s; output:\n" + "\n".join(self.lines[-40:]))
@@ -126,7 +132,7 @@ def test_sigterm_stops_every_node_and_crash_is_reported(tmp_path):
         up.wait_for("node vision DIED (signal 9)", timeout_s=5)
         assert time.monotonic() - t_kill < 2.0
         up.wait_for("restarting vision", timeout_s=2)
-        up.wait_for("up: vision", timeout_s=60)
+        up.wait_for_count("up: vision", 2, timeout_s=60)
         node_pids = _children(up.proc.pid)
 
         up.proc.send_signal(signal.SIGTERM)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -175,6 +176,10 @@ class _Running:
     started_at: float
     restarts: int = 0
     reported_up: bool = False
+    # A killed node stays in the ROS graph until its DDS lease runs out, so a restarted node is up
+    # only when more nodes of its name are visible than at its start, or the name went and came back.
+    names_at_start: int = 0
+    seen_absent: bool = False
     threads: list[threading.Thread] = field(default_factory=list)
 
 
@@ -208,7 +213,7 @@ class Launcher:
         stream.close()
 
     # -- processes ------------------------------------------------------------------------------
-    def _spawn(self, spec: NodeSpec, restarts: int = 0) -> None:
+    def _spawn(self, spec: NodeSpec, restarts: int = 0, names_in_graph: int = 0) -> None:
         process = subprocess.Popen(
             spec.command(),
             stdout=subprocess.PIPE,
@@ -219,7 +224,7 @@ class Launcher:
             env={**self._env, "PYTHONUNBUFFERED": "1"},
             preexec_fn=_die_with_parent,
         )
-        run = _Running(spec, process, time.monotonic(), restarts)
+        run = _Running(spec, process, time.monotonic(), restarts, names_at_start=names_in_graph)
         thread = threading.Thread(target=self._forward, args=(spec.name, process.stdout), daemon=True)
         thread.start()
         run.threads.append(thread)
@@ -233,7 +238,7 @@ class Launcher:
     def pids(self) -> dict[str, int]:
         return {name: run.process.pid for name, run in self._running.items()}
 
-    def poll(self) -> None:
+    def poll(self, visible_nodes: Counter | None = None) -> None:
         """Report (and restart where configured) every node that has exited since the last poll."""
         for name, run in list(self._running.items()):
             code = run.process.poll()
@@ -245,17 +250,25 @@ class Launcher:
             del self._running[name]
             if run.spec.restart and run.restarts < run.spec.max_restarts:
                 self.say(f"restarting {name} ({run.restarts + 1}/{run.spec.max_restarts})")
-                self._spawn(run.spec, run.restarts + 1)
+                names = 0 if visible_nodes is None else visible_nodes[run.spec.ros_name]
+                self._spawn(run.spec, run.restarts + 1, names)
             elif run.spec.restart:
                 self.say(f"not restarting {name}: it died {run.restarts + 1} times")
 
-    def report_up(self, visible_nodes: set[str]) -> bool:
+    def report_up(self, visible_nodes: Counter) -> bool:
         """Print each node that has newly appeared in the ROS graph; True when all are up."""
         for run in self._running.values():
-            if not run.reported_up and run.spec.ros_name in visible_nodes:
+            if run.reported_up:
+                continue
+            count = visible_nodes[run.spec.ros_name]
+            run.seen_absent = run.seen_absent or count == 0
+            if count > run.names_at_start or (count > 0 and run.seen_absent):
                 run.reported_up = True
                 self.say(f"up: {run.spec.name} (pid {run.process.pid}, {time.monotonic() - run.started_at:.1f} s)")
         return all(r.reported_up for r in self._running.values()) and len(self._running) == len(self.config.nodes)
+
+    def all_reported_up(self) -> bool:
+        return all(r.reported_up for r in self._running.values())
 
     def stop(self) -> None:
         """Stop every node: SIGINT (graceful: the coil ramps to zero), then SIGTERM, then SIGKILL."""
@@ -271,7 +284,9 @@ class Launcher:
                 break
             for run in alive:
                 try:
-                    os.killpg(run.process.pid, sig)
+                    # a node still starting has nothing to shut down gracefully, and a SIGINT during
+                    # Python's start-up only prints a KeyboardInterrupt traceback
+                    os.killpg(run.process.pid, signal.SIGTERM if sig == signal.SIGINT and not run.reported_up else sig)
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + wait_s
@@ -302,18 +317,20 @@ def run(config: LabConfig, stop_event: threading.Event | None = None,
 
     graph = _GraphWatcher()
     launcher.start()
-    all_up = False
+    announced = False
     started = time.monotonic()
     try:
         while not stop.is_set():
-            launcher.poll()
-            if not all_up:
-                all_up = launcher.report_up(graph.node_names())
-                if all_up:
+            visible = graph.node_names()
+            launcher.poll(visible)
+            if not launcher.all_reported_up():  # at start, and again after a restart
+                all_up = launcher.report_up(visible)
+                if all_up and not announced:
+                    announced = True
                     launcher.say(f"all {len(config.nodes)} nodes up; Ctrl-C stops the lab")
                     if on_all_up is not None:
                         on_all_up()
-                elif time.monotonic() - started > config.startup_timeout_s:
+                elif not announced and time.monotonic() - started > config.startup_timeout_s:
                     missing = [r.spec.name for r in launcher._running.values() if not r.reported_up]
                     launcher.say(f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}")
                     started = float("inf")
@@ -335,8 +352,9 @@ class _GraphWatcher:
         rclpy.init(context=self._context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self._node = rclpy.create_node("tentacle_launcher", context=self._context)
 
-    def node_names(self) -> set[str]:
-        return {name for name, _ns in self._node.get_node_names_and_namespaces()}
+    def node_names(self) -> Counter:
+        """How many nodes of each name the graph shows (a dead one lingers until its lease ends)."""
+        return Counter(name for name, _ns in self._node.get_node_names_and_namespaces())
 
     def close(self) -> None:
         self._node.destroy_node()

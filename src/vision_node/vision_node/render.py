@@ -68,7 +68,7 @@ class Appearance:
 class RenderTruth:
     """Ground truth of one rendered frame (pixel centres at integer coordinates)."""
 
-    poi_px: np.ndarray  # (K, 2) centreline at each core's mid arc length, (u, v)
+    poi_px: np.ndarray  # (K, 2) each core's centroid (mean of the centreline over its arc), (u, v)
     poi_m: np.ndarray  # (K, 2) the same in tentacle_base, m
     core_centroid_px: np.ndarray  # (K, 2) area centroid of each core's silhouette
     tip_px: np.ndarray  # (2,)
@@ -271,7 +271,9 @@ def render_clean(
         core_centroids.append(_paint(image, [poly], look.core_level, ss))
 
     image = _optics(image, look)
-    poi_m = _interp_centreline(s, xy, bounds.mean(axis=1))
+    # SPEC §1: a point of interest is the core's centroid (the mean of the centreline over its arc),
+    # the same definition the physics models use for dx
+    poi_m = np.array([_interp_centreline(s, xy, np.linspace(a, b, 401)).mean(axis=0) for a, b in bounds])
     tip_m = xy[-1].copy()
     rod_in = bool(np.all((rod[:, 0] >= 0) & (rod[:, 0] <= w - 1) & (rod[:, 1] >= 0) & (rod[:, 1] <= h - 1)))
     truth = RenderTruth(

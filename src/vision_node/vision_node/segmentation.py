@@ -331,7 +331,7 @@ class DeflectionMeter:
             blobs = self._cores(gray, scale, None)
         except (FrameError, CalibrationError) as exc:
             return Measurement.invalid(n, f"reference not taken: {exc}", elapsed_s=time.perf_counter() - t0)
-        cores = np.array([b.point_px for b in blobs])
+        cores = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
         origin = origin_from_straight_pose(cores, np.asarray(self.config.core_centres_m), scale)
         self.reference = Reference(cores, PlanarCamera(scale, origin), gray.shape)
         return self._result(blobs, time.perf_counter() - t0)
@@ -360,7 +360,7 @@ class DeflectionMeter:
         ref = self.reference
         assert ref is not None
         cam = ref.camera
-        cores = np.array([b.point_px for b in blobs])
+        cores = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
         xy = cam.to_metres(cores)
         d_px = cores - ref.cores_px
         return Measurement(

@@ -1,9 +1,11 @@
 """Model selection: the cheapest forward model that is accurate enough here (SPEC §2, ``--model auto``).
 
 The accuracy of each model per regime is not guessed: ``bench/forward.py`` measures the error of every
-model against its reference and writes it to ``config/model_accuracy.yaml``. A regime is a bin of the
-magneto-elastic number lambda = m|B|L^2/EI, split by whether some core is near antiparallel (within
-``antiparallel_window_deg`` of 180 deg, where buckling and branch choice make every model fragile).
+model against the highest-fidelity reference it has (fem3d where fem3d converged to a stable shape,
+else the fine elastica; per regime the table names which, under ``references``) and writes it to
+``config/model_accuracy.yaml``. A regime is a bin of the magneto-elastic number lambda = m|B|L^2/EI,
+split by whether some core is near antiparallel (within ``antiparallel_window_deg`` of 180 deg, where
+buckling and branch choice make every model fragile).
 ``predict`` picks, in the order of cost, the first model whose measured error is within
 ``tolerance_fraction`` of the largest deflection, runs it, and moves on to the next model if that one
 does not answer (linear outside its validity, no convergence, an unstable result). A branch switch is
@@ -71,7 +73,7 @@ def choose_model(
     """Candidate models in the order to try, each with the reason it qualifies."""
     regime = regime_of(scene, phi_rad, field_tesla)
     models = accuracy.get("models", {})
-    reference = accuracy.get("reference", "unknown")
+    reference = accuracy.get("references", {}).get(regime) or accuracy.get("reference", "unknown")
     measured = {m: models[m]["errors"][regime] for m in COST_ORDER
                 if m in models and regime in models[m].get("errors", {})}
     good = [(m, f"{m}: measured error {e:.2%} of the largest deflection in regime {regime} "

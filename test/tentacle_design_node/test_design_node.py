@@ -28,7 +28,7 @@ def solver_files(tmp_path_factory):
     """A cache folder and a small training config, shared by the module (built by the first test)."""
     folder = tmp_path_factory.mktemp("design")
     config = load_design_config()
-    config["surrogate"]["epochs"] = 150  # a quick surrogate: the physics refinement does the accuracy
+    config["surrogate"]["epochs"] = 60  # a quick surrogate: the physics refinement does the accuracy
     config_file = folder / "design.yaml"
     config_file.write_text(yaml.safe_dump(config))
     return folder / "cache", config_file

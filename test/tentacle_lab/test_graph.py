@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.ros
@@ -27,11 +28,19 @@ def lab(tmp_path_factory):
     folder = tmp_path_factory.mktemp("lab")
     (folder / "config").mkdir()
     lab_file = folder / "config" / "lab.yaml"
+    # the design node builds its solver in the background: a small one, in a folder of the test's own
+    from tentacle_design_node.inverse import load_design_config
+
+    design = load_design_config()
+    design["surrogate"]["epochs"] = 20
+    (folder / "design.yaml").write_text(yaml.safe_dump(design))
+    (folder / "config" / "tentacle_design.yaml").write_text(yaml.safe_dump({"tentacle_design": {"ros__parameters": {
+        "cache_dir": str(folder / "cache"), "design_config_file": str(folder / "design.yaml")}}}))
     lab_file.write_text(textwrap.dedent(f"""
         lab:
           nodes:
             coil_driver: {{executable: coil_driver_node, params_file: {REPO / 'config/coil_driver.yaml'}}}
-            tentacle_design: {{executable: tentacle_design_node, params_file: {REPO / 'config/tentacle_design.yaml'}}}
+            tentacle_design: {{executable: tentacle_design_node, params_file: {folder / 'config/tentacle_design.yaml'}}}
             sim_camera: {{executable: sim_camera_node, params_file: {REPO / 'config/sim_camera.yaml'}}}
     """))
     log = open(folder / "up.log", "w")

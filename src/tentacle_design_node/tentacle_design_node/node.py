@@ -42,7 +42,7 @@ class TentacleDesignNode(Node):
         self.scene_file = declare(self, "scene_file", "", "scene YAML ('' = config/scene.yaml)")
         self.default_field = declare(self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02))
         self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
-        self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache/design)")
+        self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache)")
         self.design_config = declare(self, "design_config_file", "", "solver settings YAML ('' = config/design.yaml)")
         self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline")
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
@@ -63,7 +63,7 @@ class TentacleDesignNode(Node):
         """Load (or build and cache) the dataset and surrogate, logging progress."""
         from .inverse import DesignSolver, load_design_config
 
-        cache = Path(self.cache_dir) if self.cache_dir else CONFIG_DIR.parent / "cache" / "design"
+        cache = Path(self.cache_dir) if self.cache_dir else CONFIG_DIR.parent / "cache"
         t0 = time.perf_counter()
 
         def progress(text: str) -> None:

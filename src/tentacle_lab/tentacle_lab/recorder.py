@@ -115,7 +115,11 @@ class Recorder(Node):
         """Close the bag (summary and metadata.yaml); further messages are ignored."""
         if not self.bag.closed:
             self.bag.close()
-            self.get_logger().info(f"closed {self.bag.path}: {sum(self.bag.counts.values())} message(s)")
+            text = f"closed {self.bag.path}: {sum(self.bag.counts.values())} message(s)"
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after SIGINT/SIGTERM the context is gone, and with it /rosout
+                print(f"[recorder] {text}", file=sys.stderr)
 
 
 def main(args: list[str] | None = None, duration_s: float = 0.0) -> int:

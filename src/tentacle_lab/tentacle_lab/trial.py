@@ -181,8 +181,8 @@ class TrialRunner:
             self.log(f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "
                      f"{setpoint * 1e3:+.1f} mT: " + ("settled" if settled else "NOT settled") +
                      ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+        self.event("end")  # the last measurement window closes here; the return to zero is housekeeping
         self.ramp((0.0,), 0.2)
-        self.event("end")
         summary["measured_dx_m"] = measured
         return summary
 
@@ -249,7 +249,7 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
     runs_dir.mkdir(parents=True, exist_ok=True)
     recorder = start_recorder(bag, trial_id, plan.record_camera_every)
     try:
-        with RosSession("tentacle_trial") as session:
+        with RosSession("tentacle_trial_" + "".join(c if c.isalnum() else "_" for c in trial_id)) as session:
             session.wait_until(lambda: session.node.count_subscribers("/trial/events") > 0 or recorder.poll() is not None,
                                30.0, "the recorder subscribing")
             if recorder.poll() is not None:

@@ -1,9 +1,10 @@
 """Vision benchmark: deflection error against the rendered truth, and frames per second.
 
-1. Error: random designs of the dataset grid (15 deg) at random fields in [-10, 10] mT, shapes from
+1. Error: core (PoI) and tip deflections against the truth; random designs of the dataset grid (15 deg) at random fields in [-10, 10] mT, shapes from
    the ``elastica`` model (synthetic clothoids if it is unavailable), rendered across scales (px/mm),
    noise levels and light/dark backgrounds; the scale comes from the calibration square.
-2. Segmentation alone at 1280x720 on one core (``cv2.setNumThreads(1)``).
+   The single specimen's tip (the paper's calibration test, SPEC §1) against elastica, light background.
+2. Segmentation (cores and tip) alone at 1280x720 on one core (``cv2.setNumThreads(1)``).
 3. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
    of /camera/image_raw and /vision/deflections seen by a third process.
 
@@ -76,7 +77,7 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
         meter = DeflectionMeter(config)
         ref_img, ref_truth = render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)
         ref = meter.capture_reference(ref_img)
-        errors, invalid, out_of_frame, false_valid = [], 0, 0, 0
+        errors, tip_errors, invalid, out_of_frame, false_valid, tip_missed = [], [], 0, 0, 0, 0
         for s, xy, _ in shapes[k : k + per_cell]:
             image, truth = render_frame(scene, s, xy, cam, look, rng)
             result = meter.measure(image)
@@ -90,7 +91,13 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
                 continue
             d = truth.poi_m - ref_truth.poi_m
             errors.append(np.r_[result.dx_m - d[:, 0], result.dy_m - d[:, 1]])
+            if result.tip_found:
+                d_tip = truth.tip_m - ref_truth.tip_m
+                tip_errors.append([result.tip_dx_m - d_tip[0], result.tip_dy_m - d_tip[1]])
+            else:
+                tip_missed += 1
         k += per_cell
+        t = np.abs(np.array(tip_errors)) * 1e3 if tip_errors else np.zeros((0, 2))
         e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 6))
         cells.append({
             "px_per_mm": ppmm, "noise_sigma": noise, "background": bg, "reference_ok": bool(ref.valid),
@@ -100,10 +107,53 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
             "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
             "p95_error_mm": float(np.percentile(e, 95)) if e.size else None,
             "max_error_mm": float(e.max()) if e.size else None,
+            "tip_measured": len(tip_errors), "tip_missed_in_frame": tip_missed,
+            "tip_rms_error_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
+            "tip_max_error_mm": float(t.max()) if t.size else None,
         })
         print(f"  {ppmm:4.0f} px/mm noise {noise:.0f} bg {bg:3.0f}: rms {cells[-1]['rms_error_mm']} mm, "
-              f"invalid {invalid}, out of frame {out_of_frame}", flush=True)
+              f"tip rms {cells[-1]['tip_rms_error_mm']} mm, invalid {invalid}, tip missed {tip_missed}, "
+              f"out of frame {out_of_frame}", flush=True)
     return {"shapes": shapes[0][2], "frames": per_cell * len(grid), "cells": cells}
+
+
+def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> dict:
+    """Tip error on the paper's calibration specimen (SPEC §1), elastica shapes, light background.
+
+    The fully doped rod is dark: it is measured on a light background only (on a dark one it has no
+    contrast). The error is measured - elastica's tip deflection, in both axes.
+    """
+    from tentacle_design_node.physics import get_model
+
+    scene = load_scene("single")
+    config = SegmentationConfig.from_scene(scene)
+    model = get_model("elastica")
+    shapes = []
+    for b in fields_tesla:
+        r = model.solve(scene, np.radians([90.0]), float(b))
+        if r.valid:
+            shapes.append((float(b), r, smooth_centreline(r.s_m, r.centreline_m)))
+    cells = []
+    for ppmm in (20.0, 25.0):
+        for noise in (1.0, 2.0, 4.0):
+            cam, look = _camera(ppmm), Appearance(background_level=200.0, noise_sigma=noise, distractors=True)
+            meter = DeflectionMeter(config)
+            ref = meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)[0])
+            errors, missed = [], 0
+            for _, r, (s, xy) in shapes:
+                result = meter.measure(render_frame(scene, s, xy, cam, look, rng)[0])
+                if not (result.valid and result.tip_found):
+                    missed += 1
+                    continue
+                errors.append([result.tip_dx_m - r.tip_dx_m, result.tip_dy_m - (r.centreline_m[-1, 1] + scene.length_m)])
+            e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 2))
+            cells.append({"px_per_mm": ppmm, "noise_sigma": noise, "reference_ok": bool(ref.valid and ref.tip_found),
+                          "frames": len(shapes), "tip_measured": len(errors), "tip_missed": missed,
+                          "tip_rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+                          "tip_max_error_mm": float(e.max()) if e.size else None})
+            print(f"  single {ppmm:4.0f} px/mm noise {noise:.0f}: tip rms {cells[-1]['tip_rms_error_mm']} mm, "
+                  f"max {cells[-1]['tip_max_error_mm']} mm, missed {missed}", flush=True)
+    return {"fields_mT": [1e3 * b for b, _, _ in shapes], "cells": cells}
 
 
 def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
@@ -115,16 +165,18 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
     assert meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, rng=rng)[0]).valid
     frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, rng=rng)[0]
               for k in np.linspace(-30, 30, 10)]
-    times = []
+    times, tips = [], 0
     for i in range(n):
         t0 = time.perf_counter()
         result = meter.measure(frames[i % len(frames)])
         times.append(time.perf_counter() - t0)
         assert result.valid, result.status
+        tips += int(result.tip_found)
     cv2.setNumThreads(-1)
     t = np.array(times)
     return {"resolution": "1280x720 bgr8", "threads": 1, "frames": n, "median_ms": 1e3 * float(np.median(t)),
-            "p95_ms": 1e3 * float(np.percentile(t, 95)), "fps_median": 1.0 / float(np.median(t))}
+            "p95_ms": 1e3 * float(np.percentile(t, 95)), "fps_median": 1.0 / float(np.median(t)),
+            "tip_found_fraction": tips / n, "includes": "cores and tip"}
 
 
 def end_to_end(duration_s: float) -> dict:
@@ -191,6 +243,15 @@ def chart(report: dict, path: Path) -> None:
                    if c["noise_sigma"] == noise and c["background"] == bg and c["rms_error_mm"] is not None]
             if pts:
                 axes[0].plot(*zip(*pts), style, label=f"noise {noise:.0f}, {'light' if bg > 128 else 'dark'}")
+    for bg, style in ((200.0, "-^"), (40.0, "--v")):
+        pts = [(c["px_per_mm"], c["tip_rms_error_mm"]) for c in cells
+               if c["noise_sigma"] == 2.0 and c["background"] == bg and c["tip_rms_error_mm"] is not None]
+        if pts:
+            axes[0].plot(*zip(*pts), style, color="grey", label=f"tip, noise 2, {'light' if bg > 128 else 'dark'}")
+    single = [(c["px_per_mm"], c["tip_rms_error_mm"]) for c in report.get("single_specimen_tip", {}).get("cells", [])
+              if c["noise_sigma"] == 2.0 and c["tip_rms_error_mm"] is not None]
+    if single:
+        axes[0].plot(*zip(*single), "k*", label="tip, single specimen, noise 2")
     axes[0].axhline(0.05, color="k", lw=0.8, ls=":", label="target 0.05 mm (>= 20 px/mm)")
     axes[0].set(xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)")
     axes[0].legend(fontsize=7)
@@ -217,14 +278,23 @@ def main(argv: list[str] | None = None) -> int:
     n = args.frames or (48 if args.quick else 528)
     print(f"accuracy over {n} frames", flush=True)
     report = {"accuracy": accuracy(n, rng)}
+    fields = np.array([-0.010, -0.004, 0.004, 0.010]) if args.quick else np.arange(-0.010, 0.0101, 0.002)
+    report["single_specimen_tip"] = single_specimen_tip(fields, rng)
     report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
     print(f"segmentation: {report['segmentation_fps']['fps_median']:.1f} fps (1 thread)", flush=True)
     if not args.no_end_to_end:
         report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
         print(f"end to end: {report['end_to_end']}", flush=True)
     cells = [c for c in report["accuracy"]["cells"] if c["px_per_mm"] >= 20 and c["noise_sigma"] <= 2 and c["rms_error_mm"] is not None]
+    tip_cells = [c for c in cells if c["tip_rms_error_mm"] is not None]
+    single = [c for c in report["single_specimen_tip"]["cells"] if c["noise_sigma"] <= 2 and c["tip_rms_error_mm"] is not None]
     report["summary"] = {
         "rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["rms_error_mm"] for c in cells) if cells else None,
+        "tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in tip_cells) if tip_cells else None,
+        "tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in tip_cells) if tip_cells else None,
+        "single_tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in single) if single else None,
+        "single_tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in single) if single else None,
+        "tip_missed_in_frame": sum(c["tip_missed_in_frame"] for c in report["accuracy"]["cells"]),
         "invalid_in_frame": sum(c["invalid_in_frame"] for c in report["accuracy"]["cells"]),
         "note": "timings on a shared 2-core machine with other work running: noisy",
         "quick": bool(args.quick),

@@ -10,7 +10,7 @@ babble:
 
 surrogate:
   hidden: [128, 128, 128]    # hidden widths of the forward MLP (SiLU)
-  epochs: 2000               # full training (cache build and benchmark)
+  epochs: 1000               # full training (cache build and benchmark): test MAPE 0.17 % (2000: 0.09 %)
   batch_size: 1024
   learning_rate: 1.0e-2
   test_fraction: 0.15

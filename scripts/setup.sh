@@ -21,13 +21,20 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$PY" ]; then
 fi
 
 log() { printf '[setup] %s\n' "$*"; }
+mkdir -p "$ROOT/build"
+PIP_LOG="$ROOT/build/setup-pip.log"
+: > "$PIP_LOG"
+pip_install() {  # pip's own chatter goes to a log; on failure its end is shown
+  "$PY" -m pip install -q --disable-pip-version-check "$@" >>"$PIP_LOG" 2>&1 \
+    || { tail -40 "$PIP_LOG"; echo "[setup] pip install failed: see $PIP_LOG" >&2; exit 1; }
+}
 if [ ! -x "$PY" ]; then
   log "creating $VENV"
   python3 -m venv "$VENV"
 fi
 log "installing pinned dependencies (requirements.txt)"
-"$PY" -m pip install -q --disable-pip-version-check --upgrade pip "setuptools<80" wheel 2>&1 | grep -v "is ignored" || true
-"$PY" -m pip install -q --disable-pip-version-check -r requirements.txt
+pip_install --upgrade pip "setuptools<80" wheel
+pip_install -r requirements.txt
 
 log "rewriting the ROS wheels' build-host paths in .venv/share/*/cmake"
 py_include=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
@@ -51,7 +58,7 @@ mkdir -p "$build_dir"
 )
 
 log "installing our packages in editable mode"
-"$PY" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
+pip_install --no-deps --no-build-isolation \
   -e src/tentacle_design_node -e src/coil_driver_node -e src/vision_node -e src/tentacle_lab
 
 "$PY" -c 'from tentacle_msgs.srv import DesignTentacle; from tentacle_msgs.action import RampField' \

@@ -133,3 +133,71 @@ def test_annotate_draws_a_debug_image():
     result = meter.capture_reference(frame)
     debug = annotate(frame, result, meter.reference, 0.5)
     assert debug.shape == (512, 640, 3) and debug.dtype == np.uint8
+
+
+def _elastica_frame(scene, phi_deg, field_tesla, rng, camera=CameraConfig(), look=Appearance()):
+    """A frame of the elastica equilibrium and the model's result."""
+    from tentacle_design_node.physics import get_model
+    from vision_node.plant import smooth_centreline
+
+    result = get_model("elastica").solve(scene, np.radians(phi_deg), field_tesla)
+    assert result.valid, result.status
+    image, truth = render_frame(scene, *smooth_centreline(result.s_m, result.centreline_m), camera, look, rng)
+    return image, truth, result
+
+
+def _check_tips(scene, cases, look=Appearance(), seed=21):
+    rng = np.random.default_rng(seed)
+    meter = DeflectionMeter(SegmentationConfig.from_scene(scene), px_per_m=20000.0)
+    ref = meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), look=look, rng=rng)[0])
+    assert ref.valid and ref.tip_found and ref.status == "ok", ref.status
+    assert ref.tip_dx_m == 0.0 and ref.tip_dy_m == 0.0
+    for phi_deg, field_tesla in cases:
+        image, truth, model = _elastica_frame(scene, phi_deg, field_tesla, rng, look=look)
+        measured = meter.measure(image)
+        assert measured.valid and measured.tip_found and measured.status == "ok", measured.status
+        assert abs(measured.tip_dx_m - model.tip_dx_m) <= 5e-5, (phi_deg, field_tesla)
+        assert abs(measured.tip_dy_m - (model.centreline_m[-1, 1] + scene.length_m)) <= 5e-5, (phi_deg, field_tesla)
+        np.testing.assert_allclose(measured.tip_px, truth.tip_px, atol=1.0)
+
+
+def test_tip_of_the_single_specimen():
+    """The paper's calibration test: the fully doped 10 mm rod, phi = 90 deg, up to +-10 mT."""
+    _check_tips(load_scene("single"), [((90.0,), b * 1e-3) for b in (-10.0, -4.0, 4.0, 10.0)])
+
+
+@pytest.mark.parametrize("background", [200.0, 40.0], ids=["light", "dark"])
+def test_tip_of_the_tentacle(background):
+    cases = [((90, 90, 90), 0.005), ((0, 135, 270), -0.008), ((45, 180, 315), 0.010)]
+    _check_tips(SCENE, cases, Appearance(background_level=background))
+
+
+def test_tip_outside_the_frame_is_nan_and_the_cores_stay_valid():
+    meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
+    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, rng=np.random.default_rng(2))[0]).tip_found
+    low = CameraConfig(origin_px=(639.5, 200.0))  # the tip lies 16 px below the bottom edge, core 3 in view
+    image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 5.0), low, rng=np.random.default_rng(3))
+    assert truth.tip_px[1] > 1023 and not truth.rod_in_frame
+    result = meter.measure(image)
+    assert result.valid and np.all(np.isfinite(result.dx_m))
+    assert not result.tip_found and np.isnan(result.tip_dx_m) and np.isnan(result.tip_dy_m)
+    assert "tip outside the frame" in result.tip_status and "tip outside the frame" in result.status
+    # a reference without its tip gives no tip deflections, and says why
+    ref = meter.capture_reference(render_frame(SCENE, *STRAIGHT, low, rng=np.random.default_rng(4))[0])
+    assert ref.valid and not ref.tip_found
+    lifted, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 30.0), low, rng=np.random.default_rng(5))
+    assert truth.rod_in_frame
+    result = meter.measure(lifted)
+    assert result.valid and not result.tip_found and np.isnan(result.tip_dx_m)
+    assert "tip not in the reference" in result.tip_status
+
+
+def test_invisible_rod_end_gives_nan_tip_with_the_reason():
+    """A white rod on a background of its own grey: the cores are found, the end is not."""
+    look = Appearance(background_level=235.0, rod_level=235.0)
+    meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
+    rng = np.random.default_rng(6)
+    ref = meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=look, rng=rng)[0])
+    assert ref.valid and not ref.tip_found and "grey levels from the background" in ref.tip_status
+    result = meter.measure(render_frame(SCENE, *arc_centreline(SCENE.length_m, 10.0), look=look, rng=rng)[0])
+    assert result.valid and not result.tip_found and np.isnan(result.tip_dx_m) and result.status.startswith("ok;")

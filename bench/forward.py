@@ -434,12 +434,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     check, fine = fem3d_check(scene, phi, field, level, ref5, ref5["run"]["times"], budget_check, n_check)
     result["fem3d_convergence_check"] = check
     fem2d_runs: dict[int, dict] = {}
-    fem2d_levels = [0] if quick else [0, 1, 2, 3]
+    fem2d_levels = [0, 2] if quick else [0, 1, 2, 3]
     rows = []
     for lvl in fem2d_levels:
         sub = phi[: 4 if lvl > 2 else len(phi)]
         fem2d_runs[lvl] = run_single("fem2d", scene, sub, field, {"mesh_level": lvl}, budget_fem)
-        rows.append(summarise("fem2d", {"mesh_level": lvl}, fem2d_runs[lvl], refs, sub, scene, field))
+        rows.append(summarise("fem2d", {"mesh_level": lvl}, fem2d_runs[lvl], {k: v[: len(sub)] for k, v in refs.items()},
+                              sub, scene, field))
     result["convergence"]["fem2d"] = rows
     rows = []
     for lvl in sorted({0, level}):

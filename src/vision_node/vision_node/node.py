@@ -10,8 +10,6 @@ and ``/vision/reset``. Parameters: see ``config/vision.yaml``.
 from __future__ import annotations
 
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rcl_interfaces.msg import SetParametersResult
@@ -21,7 +19,7 @@ from tentacle_msgs.msg import SegmentDeflections
 
 from tentacle_design_node.scene import SceneError, load_scene
 from tentacle_lab.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
-from tentacle_lab.dds import configure_environment
+from tentacle_lab.node_main import spin_node
 from tentacle_lab.params import declare
 
 from .segmentation import DeflectionMeter, Measurement, SegmentationConfig, annotate
@@ -145,19 +143,7 @@ class VisionNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the vision node until interrupted."""
-    configure_environment()
-    rclpy.init(args=args)
-    node = VisionNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:  # a callback interrupted by SIGTERM finds its context gone: that is a shutdown
-        if node.context.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(VisionNode, args)
 
 
 if __name__ == "__main__":

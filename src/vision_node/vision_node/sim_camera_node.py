@@ -13,8 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -24,7 +22,7 @@ from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape
 
 from tentacle_design_node.scene import SceneError, load_scene
 from tentacle_lab.conversions import camera_info_msg, image_to_msg, segment_deflections_msg, to_float_list
-from tentacle_lab.dds import configure_environment
+from tentacle_lab.node_main import spin_node
 from tentacle_lab.params import declare
 
 from .plant import FabricationError, ShapeCache, fabricate, smooth_centreline
@@ -195,19 +193,7 @@ class SimCameraNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the simulated camera until interrupted."""
-    configure_environment()
-    rclpy.init(args=args)
-    node = SimCameraNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:  # a callback interrupted by SIGTERM finds its context gone: that is a shutdown
-        if node.context.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(SimCameraNode, args)
 
 
 if __name__ == "__main__":

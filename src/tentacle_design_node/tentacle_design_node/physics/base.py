@@ -167,6 +167,19 @@ def check_inputs(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarr
     return phi, b
 
 
+def check_design(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarray, float]:
+    """:func:`check_inputs` for one design: the angles must be a vector of one per segment.
+
+    Raises:
+        InputError: as :func:`check_inputs`, or a batch of designs given to a single solve.
+    """
+    phi, field = check_inputs(scene, phi_rad, field_tesla)
+    if phi.ndim != 1:
+        raise InputError(f"solve takes one design ({scene.n_segments} angles, shape ({scene.n_segments},)), "
+                         f"got shape {phi.shape}: use solve_batch for many")
+    return phi, field
+
+
 def solve_batch_by_loop(
     model: ForwardModel, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any
 ) -> BatchResult:

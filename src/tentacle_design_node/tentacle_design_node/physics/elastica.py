@@ -41,6 +41,7 @@ from .base import (
     BatchResult,
     ForwardResult,
     InputError,
+    check_design,
     check_inputs,
 )
 
@@ -562,9 +563,7 @@ class ElasticaModel:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_inputs(scene, phi_rad, field_tesla)
-        if phi.ndim != 1:
-            raise InputError(f"solve expects angles of shape ({scene.n_segments},), got {phi.shape}")
+        phi, field = check_design(scene, phi_rad, field_tesla)
         if options.get("initial_theta") is not None:
             options = {**options, "initial_theta": np.atleast_2d(options["initial_theta"])}
         batch = self.solve_batch(scene, phi[None, :], field, **options)

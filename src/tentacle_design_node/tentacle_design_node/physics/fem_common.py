@@ -653,14 +653,10 @@ class FemModel:
         Raises:
             InputError: malformed angles, field or options.
         """
-        from .base import check_inputs
+        from .base import check_design
 
         t0 = time.perf_counter()
-        phi, b = check_inputs(scene, phi_rad, field_tesla)
-        if phi.ndim != 1:
-            from .base import InputError
-
-            raise InputError(f"{self.name}.solve takes one design ({scene.n_segments} angles); use solve_batch")
+        phi, b = check_design(scene, phi_rad, field_tesla)
         opts = self.options(options)
         rod = self.rod_for(scene, int(opts["mesh_level"]), float(opts["poisson_ratio"]))
         settings = SolverSettings(rtol=float(opts["rtol"]), max_newton_total=int(opts["max_newton_total"]),

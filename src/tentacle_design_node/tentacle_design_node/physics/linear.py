@@ -34,6 +34,7 @@ from .base import (
     BatchResult,
     ForwardResult,
     InputError,
+    check_design,
     check_inputs,
 )
 from .elastica import (
@@ -133,9 +134,7 @@ class LinearModel:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_inputs(scene, phi_rad, field_tesla)
-        if phi.ndim != 1:
-            raise InputError(f"solve expects angles of shape ({scene.n_segments},), got {phi.shape}")
+        phi, field = check_design(scene, phi_rad, field_tesla)
         n_el, lam_max, th_max, stiff = self._parse(options)
         out = self._batch(scene, phi[None, :], field, n_el, stiff)
         lam = scene.magneto_elastic_number(field)

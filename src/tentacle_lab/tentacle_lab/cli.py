@@ -101,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[name][0](rest)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `tentacle analyze … | head`: the reader left, nothing is wrong
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -5,7 +5,14 @@ import pytest
 import yaml
 
 from tentacle_design_node.physics import InputError
-from tentacle_design_node.physics.auto import ACCURACY_FILE, load_accuracy, predict, regime_of
+from tentacle_design_node.physics.auto import (
+    ACCURACY_FILE,
+    COST_ORDER,
+    choose_model,
+    load_accuracy,
+    predict,
+    regime_of,
+)
 from tentacle_design_node.scene import load_scene
 
 
@@ -65,12 +72,17 @@ def test_escalates_when_the_chosen_model_is_outside_validity(scene, tmp_path):
     assert "linear gave status outside_validity" in reason
 
 
-def test_committed_accuracy_table_sends_5_mt_to_elastica(scene):
+def test_committed_accuracy_table_is_fem3d_referenced_and_used(scene):
     table = load_accuracy()
     assert table, f"{ACCURACY_FILE} is missing: run python -m bench.forward"
+    assert "fem3d" in table["reference"] and "fem3d" in table["references"]["lambda_8-30"]
     assert table["models"]["linear"]["errors"]["lambda_8-30"] > 0.02
-    result, reason = predict(scene, np.radians([90, 90, 90]), 0.005)
-    assert result.model == "elastica" and result.valid and "elastica" in reason
+    models = table["models"]
+    chain = choose_model(scene, np.radians([90, 90, 90]), 0.005, 0.02, table)
+    within = [m for m in COST_ORDER if models.get(m, {}).get("errors", {}).get("lambda_8-30", 1.0) <= 0.02]
+    assert chain[0][0] == within[0] and "lambda_8-30" in chain[0][1]  # the cheapest within tolerance
+    result, reason = predict(scene, np.radians([90, 90, 90]), 0.005, tolerance_fraction=0.05)
+    assert result.model == "elastica" and result.valid and "fem3d mesh_level 1" in reason
 
 
 def test_bad_requests(scene):

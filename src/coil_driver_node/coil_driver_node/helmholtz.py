@@ -18,6 +18,8 @@ import numpy as np
 import yaml
 from scipy.special import ellipe, ellipk
 
+from tentacle_lab.config_values import read_number
+
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A (the same constant as tentacle_design_node.scene)
 
 #: the repository's config folder (src/coil_driver_node/coil_driver_node/helmholtz.py -> ../../..)
@@ -209,15 +211,7 @@ def field_uniformity(config: CoilConfig, n_axial: int = 43, n_radial: int = 22) 
 
 # -- loading ------------------------------------------------------------------------------------
 def _number(section: dict[str, Any], key: str, where: str, positive: bool = True) -> float:
-    if key not in section:
-        raise CoilConfigError(f"{where}: missing key '{key}'")
-    try:
-        value = float(section[key])
-    except (TypeError, ValueError) as exc:
-        raise CoilConfigError(f"{where}.{key}: expected a number, got {section[key]!r}") from exc
-    if not math.isfinite(value) or (positive and value <= 0.0):
-        raise CoilConfigError(f"{where}.{key}: must be finite{' and > 0' if positive else ''}, got {value}")
-    return value
+    return read_number(section, key, where, CoilConfigError, positive)
 
 
 def _section(data: dict[str, Any], key: str, where: str) -> dict[str, Any]:

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from .backends.base import Measurement
+from tentacle_lab.config_values import read_number
+
 from .helmholtz import CoilConfig, CoilConfigError, field_constant_tesla_per_a
 from .thermal import dissipation_w, predict_temperature_c
 
@@ -55,14 +57,7 @@ class CoilLimits:
         data, where = config.limits, f"{config.source}:limits"
         values = {}
         for key in cls.__dataclass_fields__:
-            if key not in data:
-                raise CoilConfigError(f"{where}: missing key '{key}'")
-            try:
-                value = float(data[key])
-            except (TypeError, ValueError) as exc:
-                raise CoilConfigError(f"{where}.{key}: expected a number, got {data[key]!r}") from exc
-            if not math.isfinite(value) or value <= 0.0:
-                raise CoilConfigError(f"{where}.{key}: must be finite and > 0, got {value}")
+            value = read_number(data, key, where, CoilConfigError)
             values[key] = int(value) if key == "max_setpoints" else value
         limits = cls(**values)
         if limits.max_current_a > config.supply.max_current_a:

@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from tentacle_lab.config_values import read_number
+
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A
 
 #: the repository's config folder (src/tentacle_design_node/tentacle_design_node/scene.py -> ../../..)
@@ -170,17 +172,7 @@ class Scene:
 
 # -- loading ------------------------------------------------------------------------------------
 def _number(section: dict[str, Any], key: str, where: str, positive: bool = True) -> float:
-    if key not in section:
-        raise SceneError(f"{where}: missing key '{key}'")
-    try:
-        value = float(section[key])
-    except (TypeError, ValueError) as exc:
-        raise SceneError(f"{where}.{key}: expected a number, got {section[key]!r}") from exc
-    if not math.isfinite(value):
-        raise SceneError(f"{where}.{key}: must be finite, got {value}")
-    if positive and value <= 0.0:
-        raise SceneError(f"{where}.{key}: must be > 0, got {value}")
-    return value
+    return read_number(section, key, where, SceneError, positive)
 
 
 def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:

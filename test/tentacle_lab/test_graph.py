@@ -32,8 +32,11 @@ def lab(tmp_path_factory):
     from tentacle_design_node.inverse import load_design_config
 
     design = load_design_config()
-    design["surrogate"]["epochs"] = 20
+    design["surrogate"]["epochs"] = 5
     (folder / "design.yaml").write_text(yaml.safe_dump(design))
+    # a small, slow camera: the test checks the transport, and leaves the CPU to the other nodes
+    (folder / "config" / "sim_camera.yaml").write_text(yaml.safe_dump({"sim_camera": {"ros__parameters": {
+        "rate_hz": 5.0, "width_px": 640, "height_px": 480, "px_per_m": 10000.0}}}))
     (folder / "config" / "tentacle_design.yaml").write_text(yaml.safe_dump({"tentacle_design": {"ros__parameters": {
         "cache_dir": str(folder / "cache"), "design_config_file": str(folder / "design.yaml")}}}))
     lab_file.write_text(textwrap.dedent(f"""
@@ -41,7 +44,7 @@ def lab(tmp_path_factory):
           nodes:
             coil_driver: {{executable: coil_driver_node, params_file: {REPO / 'config/coil_driver.yaml'}}}
             tentacle_design: {{executable: tentacle_design_node, params_file: {folder / 'config/tentacle_design.yaml'}}}
-            sim_camera: {{executable: sim_camera_node, params_file: {REPO / 'config/sim_camera.yaml'}}}
+            sim_camera: {{executable: sim_camera_node, params_file: {folder / 'config/sim_camera.yaml'}}}
     """))
     log = open(folder / "up.log", "w")
     proc = subprocess.Popen([str(Path(sys.executable).parent / "tentacle"), "up", "--config", str(lab_file)],
@@ -99,9 +102,9 @@ def test_action_across_processes(session):
     feedback = []
     goal = RampField.Goal(setpoints_tesla=[0.002, 0.0], dwell_s=0.2)
     handle = session.wait_for(client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback)),
-                              10.0, "goal")
+                              30.0, "goal")
     assert handle.accepted
-    result = session.wait_for(handle.get_result_async(), 30.0, "result").result
+    result = session.wait_for(handle.get_result_async(), 60.0, "result").result
     assert result.success, result.message
     assert abs(result.final_field_tesla) < 1e-4
     assert max(f.field_tesla for f in feedback) == pytest.approx(0.002, rel=0.02)

@@ -63,16 +63,28 @@ class RosSession:
                 raise RosTimeout(f"{what}: not within {timeout_s:.0f} s")
             self.executor.spin_once(timeout_sec=0.05)
 
+    def _wait_ready(self, is_ready: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Wait for a server, then a moment more on first contact.
+
+        `is_ready` turns true once the server's request reader has matched; its reply writer can
+        match a little later, and a request sent in between gets no answer (more likely on a loaded
+        machine). A short spin after the first discovery closes that window.
+        """
+        if is_ready():
+            return
+        self.wait_until(is_ready, timeout_s, what)
+        self.spin_for(0.3)
+
     def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0) -> Any:
         """Call service ``name`` and return its response."""
         client = self.node.create_client(srv_type, name)
         try:
-            self.wait_until(client.service_is_ready, timeout_s, f"service {name} (is its node running? `tentacle up`)")
+            self._wait_ready(client.service_is_ready, timeout_s, f"service {name} (is its node running? `tentacle up`)")
             return self.wait_for(client.call_async(request), timeout_s, f"service {name}")
         finally:
             self.node.destroy_client(client)
 
     def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient:
         client = ActionClient(self.node, action_type, name)
-        self.wait_until(client.server_is_ready, timeout_s, f"action {name} (is its node running? `tentacle up`)")
+        self._wait_ready(client.server_is_ready, timeout_s, f"action {name} (is its node running? `tentacle up`)")
         return client

@@ -19,11 +19,10 @@ import yaml
 from scipy.special import ellipe, ellipk
 
 from tentacle_lab.config_values import read_number
+from tentacle_lab.paths import CONFIG_DIR
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A (the same constant as tentacle_design_node.scene)
 
-#: the repository's config folder (src/coil_driver_node/coil_driver_node/helmholtz.py -> ../../..)
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
 DEFAULT_COIL_FILE = CONFIG_DIR / "coil.yaml"
 
 

@@ -15,11 +15,10 @@ import numpy as np
 import yaml
 
 from tentacle_lab.config_values import read_number
+from tentacle_lab.paths import CONFIG_DIR
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A
 
-#: the repository's config folder (src/tentacle_design_node/tentacle_design_node/scene.py -> ../../..)
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
 DEFAULT_SCENE_FILE = CONFIG_DIR / "scene.yaml"
 
 

@@ -27,9 +27,9 @@ from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosbags.typesys.base import TypesysError
 from rosbags.typesys.store import Typestore
+from .paths import REPO_ROOT
 
 #: src/tentacle_lab/tentacle_lab/bagio.py -> repository root
-REPO_ROOT = Path(__file__).resolve().parents[3]
 MSG_DIR = REPO_ROOT / "src" / "tentacle_msgs" / "msg"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

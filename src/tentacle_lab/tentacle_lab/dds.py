@@ -7,9 +7,9 @@ in ``config/fastdds.xml`` (transport settings for camera frames across processes
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
+from .paths import CONFIG_DIR
+
 FASTDDS_PROFILE = CONFIG_DIR / "fastdds.xml"
 
 

@@ -23,7 +23,8 @@ from typing import Callable, TextIO
 
 import yaml
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
+from .paths import REPO_ROOT
+
 DEFAULT_LAB_FILE = REPO_ROOT / "config" / "lab.yaml"
 
 #: console scripts a lab may start (ours; a lab can add its own hardware nodes here)

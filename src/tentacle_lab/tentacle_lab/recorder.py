@@ -17,7 +17,6 @@ import argparse
 import importlib
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
@@ -25,8 +24,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .bagio import QOS_KINDS, TRIAL_TOPICS, BagError, BagWriter
 from .params import declare
+from .paths import CONFIG_DIR
 
-DEFAULT_PARAMS_FILE = Path(__file__).resolve().parents[3] / "config" / "recorder.yaml"
+DEFAULT_PARAMS_FILE = CONFIG_DIR / "recorder.yaml"
 
 
 def ros_qos(kind: str) -> QoSProfile:

@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from .paths import REPO_ROOT
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
 RUNS_DIR = REPO_ROOT / "runs"
 
 #: the paper's scenarios: requested dx (m) at +5 mT (SPEC §1)

@@ -2,7 +2,7 @@
 # Every target first runs the idempotent set-up (a stamp makes it instant when nothing changed).
 PY := .venv/bin/python
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-all lint bench clean
 
 setup:
 	@bash scripts/setup.sh
@@ -10,8 +10,16 @@ setup:
 demo: setup
 	$(PY) -m tentacle_lab.cli demo
 
+# the everyday suite: slow tests (fine FEM meshes, solver training, long soaks) are left to test-all
 test: setup
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test-all: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+lint: setup
+	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 bench: setup
 	$(PY) -m bench.run_all

@@ -31,16 +31,16 @@ MEASURED_SCALE = 1.05  # the publisher's "measured" deflections are 5 % above th
 
 def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: float, camera_qos: str) -> int:
     """The publisher process: sends the topics on schedule, then writes its counts."""
-    from tentacle_lab.dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     configure_environment()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import Vector3
     from sensor_msgs.msg import Image, MagneticField
-    from tentacle_msgs.msg import CoilState, SegmentDeflections, TrialEvent
 
-    from tentacle_lab.recorder import ros_qos
+    from tentacle_msgs.msg import CoilState, SegmentDeflections, TrialEvent
+    from tentacle_ros.qos import qos_of_kind
 
     rclpy.init()
     node = rclpy.create_node("bench_bag_publisher")
@@ -52,7 +52,7 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
         "/diagnostics": (DiagnosticArray, "reliable", 1.0),
         "/trial/events": (TrialEvent, "reliable", 0.0),
     }
-    pubs = {t: node.create_publisher(cls, t, ros_qos(kind)) for t, (cls, kind, _) in spec.items()}
+    pubs = {t: node.create_publisher(cls, t, qos_of_kind(kind)) for t, (cls, kind, _) in spec.items()}
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline and not all(p.get_subscription_count() for p in pubs.values()):
         time.sleep(0.05)
@@ -116,7 +116,8 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
 
 def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str, work: Path) -> dict:
     """Record one run; return the numbers."""
-    from tentacle_lab import analysis, bagio
+    from tentacle_core import bags as bagio
+    from tentacle_core.analysis import compute as analysis
 
     bag = work / "bag"
     counts_file = work / "published.json"

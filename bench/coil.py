@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
     n_fuzz = args.fuzz or (60 if args.quick else 400)
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
-    from tentacle_lab.dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     configure_environment()
     import rclpy
@@ -88,9 +88,9 @@ def main(argv: list[str] | None = None) -> dict:
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import MagneticField
-    from tentacle_msgs.action import RampField
 
     from coil_driver_node.node import CoilDriverNode
+    from tentacle_msgs.action import RampField
 
     context = rclpy.context.Context()
     rclpy.init(context=context)

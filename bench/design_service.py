@@ -27,10 +27,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 CLIENT = r"""
 import json, math, sys, time
 import numpy as np
-from tentacle_lab.rosclient import RosSession
+from tentacle_ros.client import RosSession
 from tentacle_msgs.srv import DesignTentacle, PredictShape
-from tentacle_design_node.physics import get_model
-from tentacle_design_node.scene import load_scene
+from tentacle_core.physics import get_model
+from tentacle_core.scene import load_scene
 
 kind, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 rng = np.random.default_rng(seed)
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="20 calls instead of 200, 4 x 25 instead of 4 x 250")
     args = parser.parse_args(argv)
     n_single, n_each = (20, 25) if args.quick else (200, 250)
-    from tentacle_lab.dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     configure_environment()
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))

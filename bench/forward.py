@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from tentacle_design_node.physics import get_model
-from tentacle_design_node.physics.auto import ACCURACY_FILE, COST_ORDER, regime_of
-from tentacle_design_node.scene import load_scene
+from tentacle_core.physics import get_model
+from tentacle_core.physics.auto import ACCURACY_FILE, COST_ORDER, regime_of
+from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ELASTICA_REF = "elastica Richardson extrapolation of n_elements 192 and 384"

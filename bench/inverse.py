@@ -13,17 +13,18 @@ import argparse
 import json
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from tentacle_design_node.babble import run_babble
-from tentacle_design_node.inverse import DesignSolver, load_design_config
-from tentacle_design_node.levenberg_marquardt import LMConfig
-from tentacle_design_node.paper_baseline import PaperBaseline, magnetisation_vectors, mape
-from tentacle_design_node.physics import get_model
-from tentacle_design_node.scene import load_scene
+from tentacle_core.design.babble import run_babble
+from tentacle_core.design.inverse import DesignSolver, load_design_config
+from tentacle_core.design.levenberg_marquardt import LMConfig
+from tentacle_core.design.paper_baseline import PaperBaseline, magnetisation_vectors, mape
+from tentacle_core.physics import get_model
+from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SCENARIOS_MM = {"A": (2.0, 6.0, 5.0), "B": (-1.0, -2.0, 1.0), "C": (1.0, 0.0, -5.0)}

@@ -25,10 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tentacle_design_node.scene import load_scene
-from vision_node.plant import smooth_centreline
-from vision_node.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
-from vision_node.segmentation import DeflectionMeter, SegmentationConfig
+from tentacle_core.scene import load_scene
+from tentacle_core.sim.plant import smooth_centreline
+from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +44,7 @@ def _camera(px_per_mm: float) -> CameraConfig:
 def _shapes(scene, n: int, rng: np.random.Generator):
     """(s, xy, source) of n random equilibria."""
     try:
-        from tentacle_design_node.physics import get_model
+        from tentacle_core.physics import get_model
 
         model = get_model("elastica")
     except Exception:  # noqa: BLE001 - the benchmark says which shapes it used
@@ -123,7 +123,7 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
     The fully doped rod is dark: it is measured on a light background only (on a dark one it has no
     contrast). The error is measured - elastica's tip deflection, in both axes.
     """
-    from tentacle_design_node.physics import get_model
+    from tentacle_core.physics import get_model
 
     scene = load_scene("single")
     config = SegmentationConfig.from_scene(scene)
@@ -181,7 +181,7 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
 
 def end_to_end(duration_s: float) -> dict:
     """sim_camera_node -> vision_node across processes, counted by this process."""
-    from tentacle_lab.dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     env = dict(os.environ)
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
@@ -198,6 +198,7 @@ def end_to_end(duration_s: float) -> dict:
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
+
     from tentacle_msgs.msg import SegmentDeflections
 
     rclpy.init()

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  Fast DDS profile loaded by every process of the lab (tentacle_lab.dds.configure_environment sets
+  Fast DDS profile loaded by every process of the lab (tentacle_ros.dds.configure_environment sets
   FASTDDS_DEFAULT_PROFILES_FILE to this file unless the user set one).
 
   Why: with the default transports a best-effort camera frame (640x480 or 1280x720 bgr8, 0.9-2.8 MB)

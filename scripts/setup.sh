@@ -59,7 +59,8 @@ mkdir -p "$build_dir"
 
 log "installing our packages in editable mode"
 pip_install --no-deps --no-build-isolation \
-  -e src/tentacle_design_node -e src/coil_driver_node -e src/vision_node -e src/tentacle_lab
+  -e src/tentacle_core -e src/tentacle_ros -e src/tentacle_design_node -e src/coil_driver_node \
+  -e src/vision_node -e src/sim_camera_node -e src/tentacle_lab
 
 "$PY" -c 'from tentacle_msgs.srv import DesignTentacle; from tentacle_msgs.action import RampField' \
   || { echo "[setup] tentacle_msgs does not import from $PY" >&2; exit 1; }

@@ -1,11 +1,80 @@
 """Test-wide settings: every pytest run gets its own ROS domain and keeps DDS on this host."""
 
 import os
+import sys
+from pathlib import Path
+
+# shared test helpers (trial_bags) import by name; not the test root itself, whose folders mirror src/
+# and would shadow the packages they test
+sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 # A domain of our own (1..100) so that parallel runs on one machine never cross-talk.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-from tentacle_lab.dds import configure_environment  # noqa: E402
+from tentacle_ros.dds import configure_environment  # noqa: E402
 
 configure_environment()
+
+
+# -- the one rclpy fixture every node test uses (the pattern of rclpy's test_action_server.py) -----
+import time  # noqa: E402
+from typing import Any, Callable, Iterator  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+class RosRig:
+    """A fresh rclpy Context with a multi-threaded executor; nodes made here are destroyed at teardown."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self._nodes: list[Any] = []
+
+    def add(self, node: Any) -> Any:
+        """Spin ``node`` with this rig's executor (build it with ``context=rig.context``)."""
+        self.executor.add_node(node)
+        self._nodes.append(node)
+        return node
+
+    def node(self, name: str) -> Any:
+        """A plain helper node (publishers, subscriptions, clients of the test)."""
+        import rclpy
+
+        return self.add(rclpy.create_node(name, context=self.context))
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+        """Spin until ``condition()`` holds (True) or ``timeout_s`` passes (False): no fixed sleeps."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return bool(condition())
+
+    def wait(self, future: Any, timeout_s: float = 10.0) -> Any:
+        """The future's result, spinning until it is done (fails the test on a timeout)."""
+        assert self.spin_until(future.done, timeout_s), f"no result within {timeout_s} s"
+        return future.result()
+
+    def close(self) -> None:
+        for node in reversed(self._nodes):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown(timeout_sec=2.0)
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def ros() -> Iterator[RosRig]:
+    """A fresh ROS context and executor for one test; torn down in reverse order."""
+    rig = RosRig()
+    try:
+        yield rig
+    finally:
+        rig.close()

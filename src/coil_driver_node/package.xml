@@ -2,16 +2,18 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>coil_driver_node</name>
-  <version>0.1.0</version>
-  <description>Helmholtz coil driver: coil model, backends and the lifecycle node that ramps the field.</description>
+  <version>0.2.0</version>
+  <description>The Helmholtz coil driver's lifecycle node (the coil model, limits and backends are in tentacle_core.coil).</description>
   <maintainer email="maintainers@tentacle-lab.example">Tentacle lab maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>rclpy_lifecycle</exec_depend>
-  <exec_depend>tentacle_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>tentacle_lab</exec_depend>
+  <exec_depend>tentacle_msgs</exec_depend>
+  <exec_depend>tentacle_core</exec_depend>
+  <exec_depend>tentacle_ros</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

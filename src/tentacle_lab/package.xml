@@ -2,13 +2,18 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>tentacle_lab</name>
-  <version>0.1.0</version>
-  <description>The operator side: launcher, trial runner, bag recording and analysis, the tentacle CLI.</description>
+  <version>0.2.0</version>
+  <description>The operator side: the tentacle CLI, launcher, trial runner, recorder, replay and demo.</description>
   <maintainer email="maintainers@tentacle-lab.example">Tentacle lab maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>tentacle_msgs</exec_depend>
+  <exec_depend>tentacle_core</exec_depend>
+  <exec_depend>tentacle_ros</exec_depend>
   <exec_depend>tentacle_design_node</exec_depend>
+  <exec_depend>coil_driver_node</exec_depend>
+  <exec_depend>vision_node</exec_depend>
+  <exec_depend>sim_camera_node</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -29,7 +29,7 @@ def lab(tmp_path_factory):
     (folder / "config").mkdir()
     lab_file = folder / "config" / "lab.yaml"
     # the design node builds its solver in the background: a small one, in a folder of the test's own
-    from tentacle_design_node.inverse import load_design_config
+    from tentacle_core.design.inverse import load_design_config
 
     design = load_design_config()
     design["surrogate"]["epochs"] = 5
@@ -63,7 +63,7 @@ def lab(tmp_path_factory):
 
 @pytest.fixture
 def session(lab):
-    from tentacle_lab.rosclient import RosSession
+    from tentacle_ros.client import RosSession
 
     with RosSession("test_graph_client") as s:
         yield s

@@ -17,8 +17,9 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from tentacle_lab import bagio
-from tentacle_lab.recorder import Recorder, record_main, ros_qos
+from tentacle_core import bags as bagio
+from tentacle_lab.recorder import Recorder, record_main
+from tentacle_ros.qos import qos_of_kind
 
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
@@ -63,22 +64,23 @@ def _image(i: int):
 
 def test_records_raw_bytes_decimates_frames_and_keeps_latched_topics(ctx, tmp_path: Path):
     from sensor_msgs.msg import Image
+
     from tentacle_msgs.msg import TentacleDesign, TrialEvent
 
     # a latched design published before the recorder exists
     early = rclpy.create_node("early", context=ctx)
-    design_pub = early.create_publisher(TentacleDesign, "/trial/design", ros_qos("latched"))
+    design_pub = early.create_publisher(TentacleDesign, "/trial/design", qos_of_kind("latched"))
     design_pub.publish(TentacleDesign(phi=[0.1, 0.2, 0.3], verified_by="elastica"))
     recorder, node, executor = _make(ctx, tmp_path, camera_decimation=3)
     executor.add_node(early)
     try:
-        events = node.create_publisher(TrialEvent, "/trial/events", ros_qos("reliable"))
-        images = node.create_publisher(Image, "/camera/image_raw", ros_qos("sensor"))
+        events = node.create_publisher(TrialEvent, "/trial/events", qos_of_kind("reliable"))
+        images = node.create_publisher(Image, "/camera/image_raw", qos_of_kind("sensor"))
         assert _spin_until(executor, lambda: events.get_subscription_count() and images.get_subscription_count())
         for i in range(10):
             events.publish(TrialEvent(event="setpoint", setpoint_index=i))
             images.publish(_image(i))  # best effort: wait for each frame before the next
-            assert _spin_until(executor, lambda: recorder.received["/camera/image_raw"] == i + 1)
+            assert _spin_until(executor, lambda i=i: recorder.received["/camera/image_raw"] == i + 1)
         assert _spin_until(executor, lambda: recorder.received["/trial/events"] == 10
                            and recorder.received["/camera/image_raw"] == 10
                            and recorder.received["/trial/design"] == 1), recorder.received
@@ -117,17 +119,17 @@ def test_bad_configuration_is_refused_with_a_reason(ctx, tmp_path: Path):
 
 PUBLISHER = textwrap.dedent('''
     import json, sys, time
-    from tentacle_lab.dds import configure_environment
+    from tentacle_ros.dds import configure_environment
     configure_environment()
     import rclpy
     from sensor_msgs.msg import Image
     from tentacle_msgs.msg import SegmentDeflections, TrialEvent
-    from tentacle_lab.recorder import ros_qos
+    from tentacle_ros.qos import qos_of_kind
     rclpy.init()
     node = rclpy.create_node("cross_process_publisher")
-    pubs = {"/trial/events": node.create_publisher(TrialEvent, "/trial/events", ros_qos("reliable")),
-            "/vision/deflections": node.create_publisher(SegmentDeflections, "/vision/deflections", ros_qos("reliable")),
-            "/camera/image_raw": node.create_publisher(Image, "/camera/image_raw", ros_qos("sensor"))}
+    pubs = {"/trial/events": node.create_publisher(TrialEvent, "/trial/events", qos_of_kind("reliable")),
+            "/vision/deflections": node.create_publisher(SegmentDeflections, "/vision/deflections", qos_of_kind("reliable")),
+            "/camera/image_raw": node.create_publisher(Image, "/camera/image_raw", qos_of_kind("sensor"))}
     end = time.monotonic() + 20
     while time.monotonic() < end and not all(p.get_subscription_count() for p in pubs.values()):
         time.sleep(0.05)

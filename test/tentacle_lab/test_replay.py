@@ -12,11 +12,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from tentacle_lab import analysis, bagio
+from tentacle_core import bags as bagio
+from tentacle_core.analysis import compute as analysis
 from tentacle_lab.recorder import Recorder
 from tentacle_lab.replay import Replayer, due_s, parse_remaps, replay_main
-from test_analysis import FRAMES_A
-from trial_bags import shape_trial_bag
+from trial_bags import FRAMES_A, shape_trial_bag
 
 
 @pytest.fixture

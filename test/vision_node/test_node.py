@@ -7,12 +7,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
-from tentacle_msgs.msg import SegmentDeflections
 
-from tentacle_design_node.scene import load_scene
-from tentacle_lab.conversions import image_to_msg
+from tentacle_core.scene import load_scene
+from tentacle_core.sim.render import arc_centreline, render_frame
+from tentacle_msgs.msg import SegmentDeflections
+from tentacle_ros.conversions import image_to_msg
 from vision_node.node import VisionNode
-from vision_node.render import arc_centreline, render_frame
 
 SCENE = load_scene()
 

@@ -8,15 +8,15 @@ field the coil makes over the tentacle (from the Biot–Savart uniformity comput
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import MagneticField
+
+from tentacle_core.coil.controller import CoilSnapshot
 from tentacle_msgs.msg import CoilState
-
-from tentacle_lab.diagnostics import ERROR, OK, WARN, build_status
-
-from .controller import CoilSnapshot
+from tentacle_ros.diagnostics import ERROR, OK, WARN, build_status
 
 
 def field_message(snap: CoilSnapshot, frame_id: str, stamp: Any, transverse_rel: float) -> MagneticField:

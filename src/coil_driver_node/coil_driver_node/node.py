@@ -14,8 +14,6 @@ coil's real field is 0 T then, and readers should see it).
 
 from __future__ import annotations
 
-import signal
-import threading
 import time
 from typing import Any
 
@@ -23,22 +21,19 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import MagneticField
 from std_srvs.srv import Trigger
+
+from coil_driver_node.messages import diagnostic_statuses, field_message, state_message
+from tentacle_core.coil.backends import BackendError, create_backend
+from tentacle_core.coil.controller import CANCELLED, SUCCEEDED, CoilController
+from tentacle_core.coil.helmholtz import field_uniformity, load_coil_config
+from tentacle_core.coil.limits import CoilLimits, GoalRejected
 from tentacle_msgs.action import RampField
 from tentacle_msgs.msg import CoilState
-
-from tentacle_lab.diagnostics import DiagnosticsPublisher
-from tentacle_lab.dds import configure_environment
-
-from .backends import BackendError, create_backend
-from .controller import CANCELLED, SUCCEEDED, CoilController
-from .helmholtz import field_uniformity, load_coil_config
-from .limits import CoilLimits, GoalRejected
-from .messages import diagnostic_statuses, field_message, state_message
+from tentacle_ros.diagnostics import DiagnosticsPublisher
+from tentacle_ros.spin import spin_node
 
 CANCEL_BEHAVIOURS = ("ramp_to_zero", "hold")
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -288,26 +283,15 @@ class CoilDriverNode(LifecycleNode):
         )
 
 
+def _shut_down(node: CoilDriverNode) -> None:
+    if node.lifecycle_label in ("inactive", "active"):
+        node.trigger_shutdown()  # ramps to zero, aborts a running goal
+
+
 def main(args: list[str] | None = None) -> None:
     """Console script ``coil_driver_node``: spin until SIGINT/SIGTERM, then ramp to zero."""
-    configure_environment()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    node = CoilDriverNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        node.autostart_if_requested()
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        if node.lifecycle_label in ("inactive", "active"):
-            node.trigger_shutdown()  # ramps to zero, aborts a running goal
-        executor.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(CoilDriverNode, args, num_threads=4,
+              on_start=CoilDriverNode.autostart_if_requested, on_shutdown=_shut_down)
 
 
 if __name__ == "__main__":

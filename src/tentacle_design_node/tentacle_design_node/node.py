@@ -14,20 +14,17 @@ import time
 import traceback
 from pathlib import Path
 
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from tentacle_core.config import CACHE_DIR
+from tentacle_core.physics import InputError, get_model
+from tentacle_core.scene import load_scene
 from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
-
-from tentacle_lab.params import declare
-
-from .physics import InputError, get_model
-from .scene import CONFIG_DIR, load_scene
-
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from tentacle_ros.params import declare
+from tentacle_ros.qos import LATCHED
+from tentacle_ros.spin import spin_node
 
 
 def _floats(values) -> list[float]:  # noqa: ANN001
@@ -61,9 +58,9 @@ class TentacleDesignNode(Node):
 
     def _load_solver(self) -> None:
         """Load (or build and cache) the dataset and surrogate, logging progress."""
-        from .inverse import DesignSolver, load_design_config
+        from tentacle_core.design.inverse import DesignSolver, load_design_config
 
-        cache = Path(self.cache_dir) if self.cache_dir else CONFIG_DIR.parent / "cache"
+        cache = Path(self.cache_dir) if self.cache_dir else CACHE_DIR
         t0 = time.perf_counter()
 
         def progress(text: str) -> None:
@@ -154,7 +151,7 @@ class TentacleDesignNode(Node):
                 response.converged = response.stable = True
             else:
                 if model == "auto":
-                    from .physics.auto import predict
+                    from tentacle_core.physics.auto import predict
 
                     result, _reason = predict(self.scene, phi, field)
                 else:
@@ -176,21 +173,8 @@ class TentacleDesignNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    from tentacle_lab.dds import configure_environment
-
-    configure_environment()
-    rclpy.init(args=args)
-    node = TentacleDesignNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Console script ``tentacle_design_node``: serve designs until SIGINT/SIGTERM."""
+    spin_node(TentacleDesignNode, args, num_threads=4)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import argparse
 import json
 import math
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 
 def _predict(argv: list[str]) -> int:
@@ -33,9 +33,9 @@ def _predict(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 
-    from tentacle_design_node.physics import InputError
-    from tentacle_design_node.physics.auto import predict
-    from tentacle_design_node.scene import SceneError, load_scene
+    from tentacle_core.physics import InputError
+    from tentacle_core.physics.auto import predict
+    from tentacle_core.scene import SceneError, load_scene
 
     try:
         scene = load_scene(args.scene, args.scene_file)
@@ -79,7 +79,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "predict": (_predict, "forward statics of one design"),
     "design": (_lazy("tentacle_lab.design_client"), "ask the running design service for a design"),
     "trial": (_lazy("tentacle_lab.trial"), "run a recorded trial on the lab"),
-    "analyze": (_lazy("tentacle_lab.analysis", "analyze_main"), "MAPE and Table-I report from trial bags"),
+    "analyze": (_lazy("tentacle_lab.analyze"), "MAPE and Table-I report from trial bags"),
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),

@@ -14,9 +14,9 @@ import threading
 import time
 from pathlib import Path
 
-from .launcher import DEFAULT_LAB_FILE, LabConfigError, load_lab_config
-from .launcher import run as run_lab
-from .trial import RUNS_DIR, TrialError, TrialPlan, run_trial
+from tentacle_lab.launcher import DEFAULT_LAB_FILE, LabConfigError, load_lab_config
+from tentacle_lab.launcher import run as run_lab
+from tentacle_lab.trial import RUNS_DIR, TrialError, TrialPlan, run_trial
 
 
 class _Prefixed:
@@ -36,8 +36,7 @@ class _Prefixed:
 def wait_for_design_solver(timeout_s: float) -> None:
     """Poll the design node's predict service until its surrogate answers (logs progress)."""
     from tentacle_msgs.srv import PredictShape
-
-    from .rosclient import RosSession
+    from tentacle_ros.client import RosSession
 
     with RosSession("tentacle_demo_wait") as session:
         end = time.monotonic() + timeout_s
@@ -98,11 +97,12 @@ def main(argv: list[str] | None = None) -> int:
         stop.set()
         lab.join(timeout=30)
 
-    from .analysis import analyze
+    from tentacle_core.analysis.compute import analyze
+    from tentacle_core.analysis.report import markdown, write_report
 
     report = analyze(bags)
     report_dir = out_dir / "report"
-    report.write(report_dir)
-    print(report.to_markdown())
+    write_report(report, report_dir)
+    print(markdown(report))
     print(f"[demo] bags: {out_dir}\n[demo] report and charts: {report_dir}\n[demo] total {time.monotonic() - t0:.1f} s")
     return 0

@@ -13,7 +13,7 @@ SERVICE = "/tentacle_design/design"
 
 def request_design(session: Any, desired_dx_m: list[float], field_tesla: float = 0.0, method: str = "",
                    publish: bool = False, timeout_s: float = 60.0) -> Any:
-    """Call the design service through a :class:`~tentacle_lab.rosclient.RosSession`."""
+    """Call the design service through a :class:`~tentacle_ros.client.RosSession`."""
     from tentacle_msgs.srv import DesignTentacle
 
     request = DesignTentacle.Request(desired_dx=[float(v) for v in desired_dx_m], field_tesla=float(field_tesla),
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print the response as one JSON object")
     args = parser.parse_args(argv)
     desired = [v * 1e-3 for v in args.dx_mm]
-    from .rosclient import RosSession, RosTimeout
+    from tentacle_ros.client import RosSession, RosTimeout
 
     with RosSession("tentacle_design_cli") as session:
         try:

@@ -17,15 +17,16 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 import yaml
 
-from .paths import REPO_ROOT
+from tentacle_core.config import CONFIG_DIR
 
-DEFAULT_LAB_FILE = REPO_ROOT / "config" / "lab.yaml"
+DEFAULT_LAB_FILE = CONFIG_DIR / "lab.yaml"
 
 #: console scripts a lab may start (ours; a lab can add its own hardware nodes here)
 KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node")
@@ -194,7 +195,7 @@ class Launcher:
         self._running: dict[str, _Running] = {}
         self._stopping = threading.Event()
         self._env = dict(os.environ if env is None else env)
-        from .dds import configure_environment
+        from tentacle_ros.dds import configure_environment
 
         configure_environment(self._env)
         self.exit_codes: dict[str, list[int]] = {}

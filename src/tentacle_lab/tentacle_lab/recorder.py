@@ -4,7 +4,7 @@ Subscriptions are ``raw=True``: the CDR bytes go into the bag without being dese
 is subscribed with the QoS kind of its publishers (``sensor`` for cameras). Camera frames are
 recorded all, every n-th, or not at all (``camera_decimation``). The bag is flushed every
 ``flush_period_s`` and closed in ``finally``, so Ctrl-C, SIGTERM or a crash of a callback leave a
-closed bag, and a SIGKILL leaves one that :func:`tentacle_lab.bagio.read_messages` reads up to the
+closed bag, and a SIGKILL leaves one that :func:`tentacle_core.bags.read_messages` reads up to the
 last flush.
 
 Run it with ``python -m tentacle_lab.recorder --ros-args --params-file config/recorder.yaml`` or
@@ -20,26 +20,13 @@ import time
 from typing import Any
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from .bagio import QOS_KINDS, TRIAL_TOPICS, BagError, BagWriter
-from .params import declare
-from .paths import CONFIG_DIR
+from tentacle_core.bags import TRIAL_TOPICS, BagError, BagWriter
+from tentacle_core.config import CONFIG_DIR
+from tentacle_ros.params import declare
+from tentacle_ros.qos import qos_of_kind
 
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "recorder.yaml"
-
-
-def ros_qos(kind: str) -> QoSProfile:
-    """The rclpy QoS of a :data:`tentacle_lab.bagio.QOS_KINDS` kind."""
-    if kind == "sensor":
-        return qos_profile_sensor_data
-    if kind == "latched":
-        return QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-        )
-    if kind == "reliable":
-        return QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
-    raise BagError(f"unknown QoS kind '{kind}': expected one of {', '.join(QOS_KINDS)}")
 
 
 def message_class(msgtype: str) -> Any:
@@ -86,7 +73,7 @@ class Recorder(Node):
             self.bag.add_topic(topic, msgtype, kind)
             self.received[topic] = 0
             self._bag_subscriptions.append(self.create_subscription(
-                message_class(msgtype), topic, self._make_callback(topic), ros_qos(kind), raw=True))
+                message_class(msgtype), topic, self._make_callback(topic), qos_of_kind(kind), raw=True))
         self.create_timer(flush_period_s, self._on_flush_timer)
         self.get_logger().info(f"recording {len(self._bag_subscriptions)} topic(s) into {self.bag.path}")
 
@@ -127,7 +114,7 @@ def main(args: list[str] | None = None, duration_s: float = 0.0) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from .dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     configure_environment()
     rclpy.init(args=args)

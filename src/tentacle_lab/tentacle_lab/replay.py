@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from rclpy.node import Node
 
-from .bagio import BagError, BagMessage, bag_topics, iter_messages
-from .recorder import message_class, ros_qos
+from tentacle_core.bags import BagError, BagMessage, bag_topics, iter_messages
+from tentacle_lab.recorder import message_class
+from tentacle_ros.qos import qos_of_kind
 
 
 def due_s(log_time_ns: int, first_ns: int, rate: float) -> float:
@@ -57,7 +59,7 @@ class Replayer(Node):
         self.topics = wanted
         self.publishers_by_topic = {
             topic: self.create_publisher(message_class(infos[topic].msgtype), remaps.get(topic, topic),
-                                         ros_qos(infos[topic].qos))
+                                         qos_of_kind(infos[topic].qos))
             for topic in wanted
         }
         self.published: dict[str, int] = {t: 0 for t in wanted}
@@ -98,7 +100,7 @@ def replay_main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from .dds import configure_environment
+    from tentacle_ros.dds import configure_environment
 
     parser = argparse.ArgumentParser(prog="tentacle replay", description=__doc__.splitlines()[0])
     parser.add_argument("bag", help="rosbag2 folder")

@@ -23,9 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from .paths import REPO_ROOT
 
-RUNS_DIR = REPO_ROOT / "runs"
+from tentacle_core.config import DATA_DIR, RUNS_DIR
 
 #: the paper's scenarios: requested dx (m) at +5 mT (SPEC §1)
 SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
@@ -56,7 +55,7 @@ class TrialPlan:
         return self.scenario == "single-ramp"
 
     @classmethod
-    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, **kwargs: Any) -> "TrialPlan":
+    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, **kwargs: Any) -> TrialPlan:
         if scenario == "single-ramp":
             return cls(scenario, (), SINGLE_RAMP_TESLA[-1], SINGLE_RAMP_TESLA, **kwargs)
         if scenario not in SCENARIOS_M:
@@ -66,7 +65,7 @@ class TrialPlan:
 
 def git_commit() -> str:
     try:
-        return subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True,
+        return subprocess.run(["git", "-C", str(DATA_DIR), "rev-parse", "HEAD"], capture_output=True,
                               text=True, timeout=5).stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -76,19 +75,18 @@ class TrialRunner:
     """Drives one trial through the lab's services and actions; see the module docstring."""
 
     def __init__(self, session: Any, plan: TrialPlan, trial_id: str, log: Any = print) -> None:
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape, TrialEvent
+        from tentacle_ros.qos import LATCHED, RELIABLE, SENSOR
 
         self.session, self.plan, self.trial_id, self.log = session, plan, trial_id, log
         node = session.node
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.events = node.create_publisher(TrialEvent, "/trial/events", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self.design_pub = node.create_publisher(TentacleDesign, "/trial/design", latched)
+        self.events = node.create_publisher(TrialEvent, "/trial/events", RELIABLE)
+        self.design_pub = node.create_publisher(TentacleDesign, "/trial/design", LATCHED)
         self.measurements: list[Any] = []
         self.shape: Any = None
         node.create_subscription(SegmentDeflections, "/vision/deflections", self.measurements.append, 50)
         node.create_subscription(TentacleShape, "/sim_camera/shape", lambda m: setattr(self, "shape", m),
-                                 qos_profile_sensor_data)
+                                 SENSOR)
 
     # -- helpers ----------------------------------------------------------------------------------
     def event(self, name: str, setpoint_index: int = 0, field_tesla: float = 0.0, **detail: Any) -> None:
@@ -187,9 +185,8 @@ class TrialRunner:
         return summary
 
     def design(self, summary: dict[str, Any]) -> list[float]:
+        from tentacle_lab.design_client import request_design
         from tentacle_msgs.msg import TentacleDesign
-
-        from .design_client import request_design
 
         response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
         if not response.success:
@@ -242,7 +239,7 @@ def stop_recorder(process: subprocess.Popen) -> None:
 
 def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> tuple[Path, dict[str, Any]]:
     """Record one trial into ``runs_dir/<trial_id>``; returns the bag path and a summary."""
-    from .rosclient import RosSession
+    from tentacle_ros.client import RosSession
 
     trial_id = f"{plan.scenario}_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid() % 10000}"
     bag = runs_dir / trial_id

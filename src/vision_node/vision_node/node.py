@@ -9,20 +9,18 @@ and ``/vision/reset``. Parameters: see ``config/vision.yaml``.
 
 from __future__ import annotations
 
-
-from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
+
+from tentacle_core.scene import SceneError, load_scene
+from tentacle_core.vision.segmentation import DeflectionMeter, Measurement, SegmentationConfig, annotate
 from tentacle_msgs.msg import SegmentDeflections
-
-from tentacle_design_node.scene import SceneError, load_scene
-from tentacle_lab.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
-from tentacle_lab.node_main import spin_node
-from tentacle_lab.params import declare
-
-from .segmentation import DeflectionMeter, Measurement, SegmentationConfig, annotate
+from tentacle_ros.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
+from tentacle_ros.params import declare
+from tentacle_ros.qos import SENSOR, STATE
+from tentacle_ros.spin import spin_node
 
 
 class VisionNode(Node):
@@ -51,9 +49,9 @@ class VisionNode(Node):
         self._last_header = None
         self._count = 0
         self.add_post_set_parameters_callback(self._on_parameters)
-        self._pub = self.create_publisher(SegmentDeflections, "~/deflections", QoSProfile(depth=10))
-        self._debug_pub = self.create_publisher(Image, "~/debug_image", qos_profile_sensor_data)
-        self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
+        self._pub = self.create_publisher(SegmentDeflections, "~/deflections", STATE)
+        self._debug_pub = self.create_publisher(Image, "~/debug_image", SENSOR)
+        self.create_subscription(Image, "camera/image_raw", self._on_image, SENSOR)
         self.create_service(Trigger, "~/capture_reference", self._on_capture_reference)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.get_logger().info(

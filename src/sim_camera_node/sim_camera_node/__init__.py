@@ -1,0 +1,1 @@
+"""The simulated plant and camera as a ROS node."""

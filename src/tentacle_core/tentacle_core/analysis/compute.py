@@ -1,0 +1,388 @@
+"""Analysis of trial bags: measured deflections per setpoint, MAPE (raw and normalised), Table I.
+
+No rclpy. Everything is computed from message contents only (header stamps, event order, numbers),
+never from receive times, so a replayed and re-recorded bag gives the same report to the last digit.
+
+A trial's measurement at a setpoint is the per-segment median of the valid ``/vision/deflections``
+whose header stamp lies in ``[settled, next setpoint/end/error)``. The paper's errors (SPEC §1):
+
+* raw MAPE = sum|d - r| / sum|r| over segments and scenarios;
+* normalised MAPE: the same after scaling each measured scenario by sum|r| / sum|d|.
+
+Everything a report shows is computed here; :mod:`tentacle_core.analysis.report` only lays it out and
+draws it (``tentacle analyze BAG... [-o DIR]`` does both).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tentacle_core.bags import read_messages
+
+TOPIC_EVENTS = "/trial/events"
+TOPIC_DESIGN = "/trial/design"
+TOPIC_DEFLECTIONS = "/vision/deflections"
+TOPIC_GROUND_TRUTH = "/sim_camera/ground_truth"
+TOPIC_SHAPE = "/sim_camera/shape"
+ANALYSIS_TOPICS = (TOPIC_EVENTS, TOPIC_DESIGN, TOPIC_DEFLECTIONS, TOPIC_GROUND_TRUTH, TOPIC_SHAPE)
+#: events that end a measurement window
+WINDOW_END_EVENTS = ("setpoint", "end", "error")
+#: scenario names of single-segment calibration trials (Fig. 8)
+SINGLE_SCENARIOS = ("single-ramp", "single")
+#: models drawn against the single-segment measurements, cheapest first
+FIG8_MODELS = ("linear", "elastica")
+
+
+class AnalysisError(ValueError):
+    """A bag cannot be analysed (not a trial bag, no events); the message says what is missing."""
+
+
+def stamp_ns(msg: Any) -> int:
+    """A message's header stamp in nanoseconds."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _floats(values: Any) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=float).ravel()]
+
+
+# -- the error measures -------------------------------------------------------------------------
+def mape_raw(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[float]]) -> float:
+    """sum|d - r| / sum|r| over all segments of all scenarios (a fraction, not %).
+
+    Raises:
+        AnalysisError: shapes differ, or every requested value is zero.
+    """
+    d = [np.asarray(x, dtype=float) for x in measured]
+    r = [np.asarray(x, dtype=float) for x in requested]
+    if len(d) != len(r) or any(a.shape != b.shape for a, b in zip(d, r)):
+        raise AnalysisError("measured and requested deflections must have the same shape per scenario")
+    den = math.fsum(float(np.sum(np.abs(b))) for b in r)
+    if den == 0.0:
+        raise AnalysisError("MAPE is undefined: every requested deflection is zero")
+    return math.fsum(float(np.sum(np.abs(a - b))) for a, b in zip(d, r)) / den
+
+
+def normalise_scenario(measured: Sequence[float], requested: Sequence[float]) -> np.ndarray:
+    """The measured scenario scaled by sum|r| / sum|d| (the paper's shape normalisation)."""
+    d, r = np.asarray(measured, dtype=float), np.asarray(requested, dtype=float)
+    total = float(np.sum(np.abs(d)))
+    return d if total == 0.0 else d * (float(np.sum(np.abs(r))) / total)
+
+
+def mape_normalised(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[float]]) -> float:
+    """MAPE after scaling each measured scenario by sum|r| / sum|d|."""
+    return mape_raw([normalise_scenario(d, r) for d, r in zip(measured, requested)], requested)
+
+
+# -- per-trial extraction -----------------------------------------------------------------------
+@dataclass
+class SetpointWindow:
+    """The measurement at one setpoint (medians over the settled window)."""
+
+    index: int
+    field_tesla: float
+    start_ns: int
+    end_ns: int | None  # None: the bag ends inside the window
+    n_valid: int
+    n_invalid: int
+    dx_m: list[float] | None
+    dy_m: list[float] | None
+    y_m: list[float] | None
+    tip_dx_m: float | None
+    ground_truth_dx_m: list[float] | None = None
+
+
+@dataclass
+class TrialAnalysis:
+    """One trial bag, analysed."""
+
+    path: str
+    trial_id: str
+    scenario: str
+    complete: bool
+    field_tesla: float | None
+    phi_rad: list[float] | None
+    requested_dx_m: list[float] | None
+    numerical_dx_m: list[float] | None
+    predicted_dx_m: list[float] | None
+    verified_by: str
+    measured_dx_m: list[float] | None
+    measured_y_m: list[float] | None
+    setpoints: list[SetpointWindow]
+    mape_raw: float | None
+    mape_normalised: float | None
+    numerical_mape: float | None
+    shape_xy_m: list[list[float]] | None = None  # ground-truth centreline at the design field
+    metadata: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def is_single(self) -> bool:
+        """A single-segment calibration trial (Fig. 8), not a shape scenario."""
+        return self.scenario in SINGLE_SCENARIOS
+
+
+def _median(rows: list[Sequence[float]]) -> list[float] | None:
+    if not rows or any(len(r) != len(rows[0]) for r in rows) or not len(rows[0]):
+        return None
+    return _floats(np.median(np.asarray(rows, dtype=float), axis=0))
+
+
+def _windows(events: list[Any], deflections: list[Any], truths: list[Any]) -> list[SetpointWindow]:
+    windows = []
+    for i, ev in enumerate(events):
+        if ev.event != "settled":
+            continue
+        start = stamp_ns(ev)
+        end = next((stamp_ns(e) for e in events[i + 1:] if e.event in WINDOW_END_EVENTS), None)
+
+        def inside(m: Any, start: int = start, end: int | None = end) -> bool:
+            return start <= stamp_ns(m) and (end is None or stamp_ns(m) < end)
+
+        frames = [m for m in deflections if inside(m)]
+        good = [m for m in frames if m.valid]
+        tips = [float(m.tip_dx) for m in good if math.isfinite(float(m.tip_dx))]
+        gt = [list(m.dx) for m in truths if inside(m) and m.valid]
+        windows.append(SetpointWindow(
+            index=int(ev.setpoint_index), field_tesla=float(ev.field_tesla), start_ns=start, end_ns=end,
+            n_valid=len(good), n_invalid=len(frames) - len(good),
+            dx_m=_median([list(m.dx) for m in good]), dy_m=_median([list(m.dy) for m in good]),
+            y_m=_median([list(m.y) for m in good]), tip_dx_m=float(np.median(tips)) if tips else None,
+            ground_truth_dx_m=_median(gt)))
+    return windows
+
+
+def analyze_bag(path: str | Path) -> TrialAnalysis:
+    """Analyse one trial bag (a truncated bag gives a partial analysis with warnings).
+
+    Raises:
+        AnalysisError: the bag holds no trial events.
+        BagError: the bag is unreadable.
+    """
+    contents = read_messages(path, topics=ANALYSIS_TOPICS, tolerant=True)
+    warnings = [contents.warning] if contents.warning else []
+    decoded: dict[str, list[Any]] = {t: [] for t in ANALYSIS_TOPICS}
+    for m in contents.messages:
+        decoded[m.topic].append(m.decode())
+    # order by header stamp; ties keep the order of publication (stable sort)
+    events = sorted(decoded[TOPIC_EVENTS], key=stamp_ns)
+    if not events:
+        raise AnalysisError(f"{path}: no {TOPIC_EVENTS} messages: is this a trial bag?")
+    deflections = sorted(decoded[TOPIC_DEFLECTIONS], key=stamp_ns)
+    truths = sorted(decoded[TOPIC_GROUND_TRUTH], key=stamp_ns)
+    start = next((e for e in events if e.event == "start"), None)
+    metadata: dict[str, Any] = {}
+    if start is None:
+        warnings.append("no 'start' event: trial metadata unknown")
+    else:
+        try:
+            metadata = json.loads(start.detail_json or "{}")
+        except json.JSONDecodeError as exc:
+            warnings.append(f"the 'start' event's detail_json is not JSON ({exc.msg})")
+    if not any(e.event == "end" for e in events):
+        warnings.append("no 'end' event: the trial was interrupted; the analysis is partial")
+    for e in events:
+        if e.event == "error":
+            warnings.append(f"trial error event: {e.detail_json}")
+    scenario = (start.scenario if start is not None else "") or str(metadata.get("scenario", ""))
+    trial_id = (start.trial_id if start is not None else "") or events[0].trial_id
+    designs = sorted(decoded[TOPIC_DESIGN], key=stamp_ns)
+    design = designs[-1] if designs else None
+
+    requested = metadata.get("requested_dx_m")
+    if requested is None and design is not None and len(design.desired_dx):
+        requested = list(design.desired_dx)
+    requested = _floats(requested) if requested is not None else None
+    field_tesla = metadata.get("field_tesla", design.field_tesla if design is not None else None)
+    field_tesla = float(field_tesla) if field_tesla is not None else None
+    phi = metadata.get("phi_rad", list(design.phi) if design is not None else None)
+
+    setpoints = _windows(events, deflections, truths)
+    measured = measured_y = None
+    chosen = [w for w in setpoints if w.dx_m is not None]
+    if field_tesla is not None:
+        chosen = [w for w in chosen if abs(w.field_tesla - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
+    if chosen:
+        measured, measured_y = chosen[-1].dx_m, chosen[-1].y_m
+    elif scenario not in SINGLE_SCENARIOS:
+        warnings.append("no valid vision measurement at the design field")
+    for w in setpoints:
+        if w.n_valid == 0:
+            warnings.append(f"setpoint {w.index} ({w.field_tesla * 1e3:.3g} mT): no valid frame in its window")
+
+    shape_xy = None
+    if field_tesla is not None:
+        shapes = [s for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
+                  if s.valid and abs(float(s.field_tesla) - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
+        if shapes:
+            shape_xy = [_floats(shapes[-1].x), _floats(shapes[-1].y)]
+
+    def _mape(d: list[float] | None, normalised: bool = False) -> float | None:
+        if d is None or requested is None or len(d) != len(requested) or not any(requested):
+            return None
+        return (mape_normalised if normalised else mape_raw)([d], [requested])
+
+    numerical = _floats(design.verified_dx) if design is not None and len(design.verified_dx) else None
+    return TrialAnalysis(
+        path=str(path), trial_id=trial_id, scenario=scenario, complete=contents.complete,
+        field_tesla=field_tesla, phi_rad=_floats(phi) if phi is not None else None,
+        requested_dx_m=requested, numerical_dx_m=numerical,
+        predicted_dx_m=_floats(design.predicted_dx) if design is not None else None,
+        verified_by=design.verified_by if design is not None else "",
+        measured_dx_m=measured, measured_y_m=measured_y, setpoints=setpoints,
+        mape_raw=_mape(measured), mape_normalised=_mape(measured, True), numerical_mape=_mape(numerical),
+        shape_xy_m=shape_xy, metadata=metadata, warnings=warnings)
+
+
+# -- model curves for Fig. 8 ---------------------------------------------------------------------
+def single_segment_curves(trial: TrialAnalysis, models: Iterable[str] = FIG8_MODELS) -> dict[str, list[float | None]]:
+    """Each model's tip deflection (m) on the single specimen at the trial's setpoint fields."""
+    return model_tip_curves(trial.phi_rad, [w.field_tesla for w in trial.setpoints], models, trial.warnings)
+
+
+def model_tip_curves(phi_rad: Sequence[float] | None, fields_tesla: Sequence[float],
+                     models: Iterable[str] = FIG8_MODELS,
+                     warnings: list[str] | None = None) -> dict[str, list[float | None]]:
+    """Each model's tip deflection (m) on the single specimen at ``fields_tesla``.
+
+    A model that is not available is left out (with a line in ``warnings``); an invalid solve gives
+    None at that field.
+    """
+    try:
+        from tentacle_core.physics import get_model
+        from tentacle_core.scene import load_scene
+    except ImportError:
+        return {}
+    scene = load_scene("single")
+    phi = phi_rad if phi_rad and len(phi_rad) == scene.n_segments else [math.pi / 2]
+    curves: dict[str, list[float | None]] = {}
+    for name in models:
+        try:
+            model = get_model(name)
+            values: list[float | None] = []
+            for b in fields_tesla:
+                r = model.solve(scene, np.asarray(phi), b)
+                values.append(float(r.tip_dx_m) if r.valid else None)
+        except (ImportError, ValueError, ArithmeticError) as exc:
+            if warnings is not None:
+                warnings.append(f"model '{name}' left out of Fig. 8 ({exc})")
+            continue
+        curves[name] = values
+    return curves
+
+
+def dense_tip_curves(trial: TrialAnalysis, models: Iterable[str] = FIG8_MODELS, n: int = 41) -> dict[str, list[float | None]]:
+    """Each model's tip deflection at ``n`` fields spanning the trial's setpoints (Fig. 8's smooth curves)."""
+    fields = [w.field_tesla for w in trial.setpoints]
+    if not fields:
+        return {}
+    dense = [float(b) for b in np.linspace(min(fields), max(fields), n)]
+    curves: dict[str, list[float | None]] = {"field_tesla": list(dense)}
+    curves.update(model_tip_curves(trial.phi_rad, dense, models))
+    return curves
+
+
+def numerical_centreline(trial: TrialAnalysis) -> list[list[float]] | None:
+    """The centreline (m) of the trial's design by its verifying model (elastica when unknown)."""
+    if trial.phi_rad is None or trial.field_tesla is None:
+        return None
+    try:
+        from tentacle_core.physics import get_model
+        from tentacle_core.scene import load_scene
+
+        scene = load_scene("tentacle")
+        name = trial.verified_by if trial.verified_by in ("linear", "elastica") else "elastica"
+        result = get_model(name).solve(scene, np.asarray(trial.phi_rad), trial.field_tesla)
+    except (ImportError, ValueError, ArithmeticError):
+        return None
+    return np.asarray(result.centreline_m).tolist() if result.valid else None
+
+
+def _core_centres_m() -> list[float]:
+    from tentacle_core.scene import load_scene
+
+    return [float(c) for c in load_scene("tentacle").cores.centres_m]
+
+
+# -- the report ----------------------------------------------------------------------------------
+@dataclass
+class AnalysisReport:
+    """Trials analysed together: Table I, the errors across scenarios, the figure data."""
+
+    trials: list[TrialAnalysis]
+    mape_raw: float | None
+    mape_normalised: float | None
+    numerical_mape: float | None
+    fig8_curves: dict[str, dict[str, list[float | None]]]  # trial_id -> model -> tip dx (m)
+    #: trial_id -> {"field_tesla": dense fields, model: tip dx (m) at each}: Fig. 8's smooth curves
+    fig8_dense: dict[str, dict[str, list[float | None]]] = field(default_factory=dict)
+    #: trial_id -> the design's centreline [[x, y], ...] (m) by its verifying model: Fig. 9
+    fig9_centrelines: dict[str, list[list[float]] | None] = field(default_factory=dict)
+    #: the scene's core centres (m), where a trial recorded no measured y
+    core_centres_m: list[float] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def shape_trials(self) -> list[TrialAnalysis]:
+        """The shape scenarios (A, B, C, custom), in report order."""
+        return [t for t in self.trials if not t.is_single]
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain data (NaN/inf become None); ``json.dumps`` of it is the report.json."""
+        return _clean({
+            "mape_raw": self.mape_raw, "mape_normalised": self.mape_normalised,
+            "numerical_mape": self.numerical_mape,
+            "trials": [asdict(t) for t in self.trials],
+            "fig8_curves": self.fig8_curves, "fig8_dense": self.fig8_dense,
+            "fig9_centrelines": self.fig9_centrelines, "core_centres_m": self.core_centres_m,
+            "warnings": self.warnings,
+        })
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def analyze(paths: Iterable[str | Path], models: Iterable[str] = FIG8_MODELS) -> AnalysisReport:
+    """Analyse trial bags together (order: scenario name, then trial id).
+
+    Raises:
+        AnalysisError: no bag given, or one holds no trial events.
+        BagError: a bag is unreadable.
+    """
+    trials = [analyze_bag(p) for p in paths]
+    if not trials:
+        raise AnalysisError("no bag given: pass one or more trial bag folders")
+    trials.sort(key=lambda t: (t.scenario, t.trial_id, t.path))
+    pairs = [(t.measured_dx_m, t.requested_dx_m) for t in trials
+             if not t.is_single and t.mape_raw is not None]
+    numerical = [(t.numerical_dx_m, t.requested_dx_m) for t in trials
+                 if not t.is_single and t.numerical_mape is not None]
+    report = AnalysisReport(
+        trials=trials,
+        mape_raw=mape_raw(*zip(*pairs)) if pairs else None,
+        mape_normalised=mape_normalised(*zip(*pairs)) if pairs else None,
+        numerical_mape=mape_raw(*zip(*numerical)) if numerical else None,
+        fig8_curves={t.trial_id: single_segment_curves(t, models) for t in trials if t.is_single},
+        fig8_dense={t.trial_id: dense_tip_curves(t, models) for t in trials if t.is_single},
+        fig9_centrelines={t.trial_id: numerical_centreline(t) for t in trials if not t.is_single},
+        core_centres_m=_core_centres_m(),
+    )
+    report.warnings = [f"{t.trial_id or t.path}: {w}" for t in trials for w in t.warnings]
+    return report

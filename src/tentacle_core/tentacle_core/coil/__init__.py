@@ -1,0 +1,1 @@
+"""The Helmholtz coil: its model, thermal model, limits, ramp controller and backends."""

@@ -1,0 +1,403 @@
+"""Virtual motor babble: every grid design solved forward at one field, stored as a dataset file.
+
+The sweep of SPEC §1 samples each magnetisation angle phi_k on a 15 degree grid (24 values, 24^3 =
+13,824 designs for three segments) and solves each design with a forward model (default
+``elastica``). The result is a versioned ``.npz`` file whose ``header`` entry is a JSON document
+(format version, model, field, scene fingerprint, grid step, creation time, wall time).
+
+Parallelism: the designs are cut into chunks; each chunk is solved by one worker (one
+``solve_batch`` call) and written to ``<out>.parts/chunk_NNNNN.npz`` as soon as it finishes, so an
+interrupted run resumes by skipping the chunks already on disk. The default engine is a local
+``concurrent.futures`` process pool. ``engine="dask"`` sends the same chunks to a Dask
+distributed cluster: Dask was chosen over Ray because it is pure Python and pip-installable on every
+platform we run on, its ``Client.submit``/``as_completed`` API mirrors ``concurrent.futures`` (one code
+path for both engines), and a local cluster needs no daemon; Ray's actor model brings nothing for
+stateless chunk jobs and its wheels lag new Python releases. Dask is imported lazily and is not a
+requirement.
+
+Command line::
+
+    python -m tentacle_design_node.babble --field-mt 5 --out cache/babble_5mT.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import itertools
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tentacle_core.physics import get_model
+from tentacle_core.physics.base import ForwardModel
+from tentacle_core.scene import Scene, load_scene
+
+#: bump when the file layout changes; older files are rebuilt, never misread
+FORMAT_VERSION = 1
+
+#: engine "auto" starts a process pool only when the remaining chunks would take longer than this
+AUTO_POOL_THRESHOLD_S = 10.0
+
+ProgressArg = bool | Callable[[int, int], None] | None
+
+
+class BabbleError(RuntimeError):
+    """A dataset file is missing, corrupt, of another format version, or of another scene/field."""
+
+
+def grid_angles_rad(step_deg: float = 15.0) -> np.ndarray:
+    """The grid of one magnetisation angle: 0, step, ..., < 360 degrees, in radians."""
+    n = int(round(360.0 / step_deg))
+    if n < 2 or abs(n * step_deg - 360.0) > 1e-9:
+        raise ValueError(f"step_deg must divide 360 into at least 2 steps, got {step_deg}")
+    return np.deg2rad(np.arange(n) * step_deg)
+
+
+def grid_designs(n_segments: int, step_deg: float = 15.0) -> np.ndarray:
+    """All grid designs, (n^K, K) radians, the last segment's angle varying fastest."""
+    axis = grid_angles_rad(step_deg)
+    return np.array(list(itertools.product(axis, repeat=n_segments)), dtype=float)
+
+
+@dataclass
+class BabbleDataset:
+    """Forward solutions of a set of designs at one field.
+
+    Attributes:
+        phi_rad: (N, K) magnetisation angles.
+        dx_m, dy_m: (N, K) deflections of the points of interest.
+        converged, stable: (N,) flags from the forward model.
+        header: the JSON header (format_version, model, field_tesla, scene_fingerprint, ...).
+    """
+
+    phi_rad: np.ndarray
+    dx_m: np.ndarray
+    dy_m: np.ndarray
+    converged: np.ndarray
+    stable: np.ndarray
+    header: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Designs usable as data: converged, stable and finite."""
+        finite = np.all(np.isfinite(self.dx_m), axis=1) & np.all(np.isfinite(self.dy_m), axis=1)
+        return self.converged & self.stable & finite
+
+    @property
+    def field_tesla(self) -> float:
+        return float(self.header["field_tesla"])
+
+    def __len__(self) -> int:
+        return int(self.phi_rad.shape[0])
+
+    def save(self, path: str | Path) -> Path:
+        """Write the dataset (atomically: a temporary file renamed into place)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(
+            tmp,
+            header=np.array(json.dumps(self.header, sort_keys=True)),
+            phi_rad=self.phi_rad,
+            dx_m=self.dx_m,
+            dy_m=self.dy_m,
+            converged=self.converged,
+            stable=self.stable,
+        )
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> BabbleDataset:
+        """Read a dataset file.
+
+        Raises:
+            BabbleError: unreadable file or another format version.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = json.loads(str(data["header"]))
+                arrays = {k: np.asarray(data[k]) for k in ("phi_rad", "dx_m", "dy_m", "converged", "stable")}
+        except (OSError, KeyError, ValueError) as exc:
+            raise BabbleError(f"{path}: not a babble dataset ({exc}); delete it and rebuild") from exc
+        if header.get("format_version") != FORMAT_VERSION:
+            raise BabbleError(
+                f"{path}: format version {header.get('format_version')} but this code reads "
+                f"{FORMAT_VERSION}; delete the file and rebuild"
+            )
+        return cls(header=header, **arrays)
+
+    def matches(self, scene: Scene, field_tesla: float, model: str | None = None) -> bool:
+        """Whether this dataset was made for ``scene`` at ``field_tesla`` (and ``model``)."""
+        h = self.header
+        ok = h.get("scene_fingerprint") == scene.fingerprint()
+        ok = ok and math.isclose(float(h.get("field_tesla", math.nan)), field_tesla, abs_tol=1e-12)
+        return ok and (model is None or h.get("model") == model)
+
+
+# -- workers --------------------------------------------------------------------------------------
+def _model_name(model: str | ForwardModel) -> str:
+    return model if isinstance(model, str) else str(getattr(model, "name", type(model).__name__))
+
+
+def solve_chunk(
+    model: str | ForwardModel, scene: Scene, phi_rad: np.ndarray, field_tesla: float, options: dict[str, Any]
+) -> dict[str, np.ndarray]:
+    """Solve one chunk of designs (runs in a worker process); plain arrays out."""
+    forward = get_model(model) if isinstance(model, str) else model
+    result = forward.solve_batch(scene, phi_rad, field_tesla, **options)
+    return {
+        "phi_rad": np.asarray(phi_rad, dtype=float),
+        "dx_m": np.asarray(result.dx_m, dtype=float),
+        "dy_m": np.asarray(result.dy_m, dtype=float),
+        "converged": np.asarray(result.converged, dtype=bool),
+        "stable": np.asarray(result.stable, dtype=bool),
+    }
+
+
+def _limit_worker_threads() -> None:
+    """One BLAS/torch thread per worker process: the pool itself provides the parallelism."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+class _StderrBar:
+    """A minimal progress bar on stderr (tqdm is not a requirement)."""
+
+    def __init__(self, total: int, label: str) -> None:
+        self.total, self.label, self.t0 = total, label, time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        frac = done / max(total, 1)
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {done}/{total} designs, {elapsed:.1f} s, eta {eta:.1f} s")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _parts_dir(out_path: Path) -> Path:
+    return out_path.with_name(out_path.name + ".parts")
+
+
+def _chunk_header(scene: Scene, field_tesla: float, model: str, step_deg: float, chunk_size: int) -> dict[str, Any]:
+    return {
+        "format_version": FORMAT_VERSION,
+        "model": model,
+        "field_tesla": float(field_tesla),
+        "scene_fingerprint": scene.fingerprint(),
+        "step_deg": float(step_deg),
+        "chunk_size": int(chunk_size),
+    }
+
+
+def _load_chunk(path: Path, expected: dict[str, Any]) -> dict[str, np.ndarray] | None:
+    """A finished chunk, or None when it is missing, corrupt or of another run."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if json.loads(str(data["header"])) != expected:
+                return None
+            return {k: np.asarray(data[k]) for k in ("phi_rad", "dx_m", "dy_m", "converged", "stable")}
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _save_chunk(path: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+    os.replace(tmp, path)
+
+
+def run_babble(
+    scene: Scene,
+    field_tesla: float,
+    out_path: str | Path,
+    model: str | ForwardModel = "elastica",
+    step_deg: float = 15.0,
+    chunk_size: int = 576,
+    workers: int | None = None,
+    engine: str = "local",
+    dask_address: str | None = None,
+    progress: ProgressArg = True,
+    max_chunks: int | None = None,
+    phi_rad: np.ndarray | None = None,
+    model_options: dict[str, Any] | None = None,
+) -> BabbleDataset | None:
+    """Solve every grid design at ``field_tesla`` and write the dataset to ``out_path``.
+
+    Args:
+        scene: the tentacle.
+        field_tesla: signed field (SPEC §1).
+        out_path: the ``.npz`` to write; chunks go to ``<out_path>.parts/`` until the end.
+        model: a model name (``get_model``) or a model object (must pickle for process pools).
+        step_deg: grid step of each angle.
+        chunk_size: designs per chunk (one ``solve_batch`` call, one resumable file).
+        workers: local pool size (``None`` or 0: ``os.cpu_count()``).
+        engine: ``"local"`` (process pool; a script that uses it needs the ``if __name__ ==
+            "__main__"`` guard, since workers are spawned), ``"serial"`` (this process), ``"auto"``
+            (serial unless the first chunk shows the run would take over ``AUTO_POOL_THRESHOLD_S``)
+            or ``"dask"``.
+        dask_address: Dask scheduler address (``None``: a local cluster).
+        progress: True for a bar on stderr, a callable ``(done, total)``, or None/False.
+        max_chunks: stop after solving this many new chunks (returns None; a rerun resumes).
+        phi_rad: designs to solve instead of the grid (N, K).
+        model_options: keyword options passed to ``solve_batch``.
+
+    Returns:
+        The assembled dataset, or None when ``max_chunks`` stopped the run early.
+
+    Raises:
+        ValueError: unknown engine or bad grid step.
+        ImportError: ``engine="dask"`` without dask.distributed installed (the message says how).
+    """
+    t0 = time.perf_counter()
+    out_path = Path(out_path)
+    name = _model_name(model)
+    designs = grid_designs(scene.n_segments, step_deg) if phi_rad is None else np.atleast_2d(phi_rad)
+    n = designs.shape[0]
+    starts = list(range(0, n, chunk_size))
+    header = _chunk_header(scene, field_tesla, name, step_deg, chunk_size)
+    parts = _parts_dir(out_path)
+    parts.mkdir(parents=True, exist_ok=True)
+    paths = [parts / f"chunk_{i:05d}.npz" for i in range(len(starts))]
+    done: dict[int, dict[str, np.ndarray]] = {}
+    for i, p in enumerate(paths):
+        arrays = _load_chunk(p, header) if p.exists() else None
+        if arrays is not None and arrays["phi_rad"].shape[0] == min(chunk_size, n - starts[i]):
+            done[i] = arrays
+    todo = [i for i in range(len(starts)) if i not in done]
+    if max_chunks is not None:
+        todo = todo[:max_chunks]
+    report = _StderrBar(n, f"babble {name} {field_tesla * 1e3:+.1f} mT") if progress is True else progress or None
+    count = sum(a["phi_rad"].shape[0] for a in done.values())
+    options = dict(model_options or {})
+
+    def finished(i: int, arrays: dict[str, np.ndarray]) -> None:
+        nonlocal count
+        _save_chunk(paths[i], header, arrays)
+        done[i] = arrays
+        count += arrays["phi_rad"].shape[0]
+        if report:
+            report(count, n)
+
+    if report:
+        report(count, n)
+    jobs = [(i, designs[starts[i] : starts[i] + chunk_size]) for i in todo]
+    if engine == "auto":
+        # time one chunk here; a process pool only pays off when the rest takes longer than its start-up
+        engine = "serial"
+        if jobs:
+            t_chunk = time.perf_counter()
+            i, chunk = jobs.pop(0)
+            finished(i, solve_chunk(model, scene, chunk, field_tesla, options))
+            if (time.perf_counter() - t_chunk) * len(jobs) > AUTO_POOL_THRESHOLD_S:
+                engine = "local"
+    if engine == "serial" or (engine == "local" and len(jobs) <= 1):
+        for i, chunk in jobs:
+            finished(i, solve_chunk(model, scene, chunk, field_tesla, options))
+    elif engine == "local":
+        n_workers = min(workers or os.cpu_count() or 1, len(jobs))
+        import multiprocessing as mp
+
+        with cf.ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_limit_worker_threads) as pool:
+            futures = {pool.submit(solve_chunk, model, scene, c, field_tesla, options): i for i, c in jobs}
+            for fut in cf.as_completed(futures):
+                finished(futures[fut], fut.result())
+    elif engine == "dask":
+        _run_dask(jobs, model, scene, field_tesla, options, dask_address, finished)
+    else:
+        raise ValueError(f"unknown engine '{engine}': expected local, serial, auto or dask")
+
+    if len(done) < len(starts):
+        return None
+    order = sorted(done)
+    dataset = BabbleDataset(
+        **{k: np.concatenate([done[i][k] for i in order]) for k in ("phi_rad", "dx_m", "dy_m", "converged", "stable")},
+        header={
+            **header,
+            "n_designs": n,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "wall_time_s": time.perf_counter() - t0,
+            "engine": engine,
+        },
+    )
+    dataset.save(out_path)
+    shutil.rmtree(parts, ignore_errors=True)
+    return dataset
+
+
+def _run_dask(jobs, model, scene, field_tesla, options, address, finished) -> None:  # type: ignore[no-untyped-def]
+    """Send the chunks to a Dask distributed cluster (imported lazily)."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:
+        raise ImportError(
+            "engine='dask' needs dask.distributed: install it with "
+            "`.venv/bin/pip install 'dask[distributed]'`, or use engine='local'"
+        ) from exc
+    cluster = None if address else LocalCluster(processes=True, threads_per_worker=1)
+    with Client(address or cluster) as client:
+        futures = {client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i for i, c in jobs}
+        for fut in as_completed(list(futures)):
+            finished(futures[fut], fut.result())
+    if cluster is not None:
+        cluster.close()
+
+
+def load_or_run_babble(
+    scene: Scene, field_tesla: float, out_path: str | Path, model: str = "elastica", **kwargs: Any
+) -> BabbleDataset:
+    """The dataset at ``out_path`` if it matches (scene, field, model), else a fresh run."""
+    out_path = Path(out_path)
+    if out_path.exists():
+        try:
+            data = BabbleDataset.load(out_path)
+            if data.matches(scene, field_tesla, model):
+                return data
+        except BabbleError:
+            pass
+    data = run_babble(scene, field_tesla, out_path, model=model, **kwargs)
+    assert data is not None  # max_chunks is not passed through here
+    return data
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m tentacle_design_node.babble --field-mt 5 --out FILE``."""
+    parser = argparse.ArgumentParser(description="Virtual motor babble: solve every grid design at one field.")
+    parser.add_argument("--field-mt", type=float, default=None, help="field in mT (default: the scene's)")
+    parser.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
+    parser.add_argument("--model", default="elastica", help="forward model (default elastica)")
+    parser.add_argument("--step-deg", type=float, default=15.0, help="grid step of each angle")
+    parser.add_argument("--chunk-size", type=int, default=576)
+    parser.add_argument("--workers", type=int, default=0, help="local processes (0: all cores)")
+    parser.add_argument("--engine", choices=("local", "serial", "auto", "dask"), default="local")
+    parser.add_argument("--dask-address", default=None, help="Dask scheduler (default: a local cluster)")
+    parser.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
+    args = parser.parse_args(argv)
+    scene = load_scene(path=args.scene)
+    field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
+    data = run_babble(
+        scene, field_tesla, args.out, model=args.model, step_deg=args.step_deg, chunk_size=args.chunk_size,
+        workers=args.workers or None, engine=args.engine, dask_address=args.dask_address,
+    )
+    assert data is not None
+    ok = int(np.count_nonzero(data.valid))
+    print(f"{args.out}: {len(data)} designs, {ok} converged and stable, {data.header['wall_time_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

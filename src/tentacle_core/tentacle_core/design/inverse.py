@@ -1,0 +1,490 @@
+"""The design solver: desired PoI deflections -> magnetisation angles, verified in the physics model.
+
+Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogate exists):
+
+1. **Screen** every grid design of the babble dataset (exact physics at the grid points) by its
+   distance to the request; keep the best ``n_starts`` that lie in distinct basins (more than
+   ``basin_separation_deg`` apart in some angle, on the circle).
+2. **Refine on the surrogate**: Levenberg-Marquardt on |f(phi) - d|^2, batched over the starts, with
+   exact 3x3 Jacobians from torch (``vmap(jacrev)``).
+3. **Refine on the physics model**: a few LM steps on the best ``physics_candidates``, the Jacobians
+   by forward differences, all candidates and perturbations in one ``solve_batch`` call per step.
+   The last call is the verification (converged, stable) of every candidate.
+4. **Decide**: feasible when the verified error is at most max(feasible_abs_m, feasible_rel * |d|).
+   Other verified designs that reach the same shape and lie elsewhere in angle space are returned as
+   alternatives. The chosen design is probed at a slightly stronger field: a jump in deflection or
+   a loss of stability flags it as near a bifurcation.
+
+Reachability (which the paper left manual): when infeasible, the result is (a) the nearest reachable
+shape and its design (the minimiser above), (b) the best match up to scale (min over phi and s of
+|s f(phi) - d|, reported as ``scale`` and ``shape_phi_rad``) and (c) the smallest field on the
+configured levels, up to the coil limit, at which the request becomes reachable. For (c) we chose one
+babble dataset per field level (exact physics at grid points, ~seconds each) followed by physics LM
+refinement, rather than a field-conditioned surrogate: every answer stays verified and no extra
+network must reach 1 % accuracy at every field. Negative fields reuse the positive ones exactly:
+dx(phi, -B) = dx(phi + pi, B) since the torque m x B is unchanged when m and B both flip.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from tentacle_core.design.babble import BabbleDataset, BabbleError, grid_angles_rad, load_or_run_babble
+from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm, surrogate_lm
+from tentacle_core.design.paper_baseline import PaperBaseline, mape
+from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
+from tentacle_core.physics import get_model
+from tentacle_core.physics.base import ForwardModel
+from tentacle_core.scene import CONFIG_DIR, Scene
+
+DEFAULT_DESIGN_FILE = CONFIG_DIR / "design.yaml"
+METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
+
+
+class DesignRequestError(ValueError):
+    """A design request that cannot be served as asked; the message names the problem."""
+
+
+def load_design_config(path: str | Path | None = None) -> dict[str, Any]:
+    """The solver settings of ``config/design.yaml`` (sections babble, surrogate, paper_baseline, solver)."""
+    file = Path(path) if path is not None else DEFAULT_DESIGN_FILE
+    data = yaml.safe_load(file.read_text()) or {}
+    for section in ("babble", "surrogate", "paper_baseline", "solver"):
+        if not isinstance(data.get(section), dict):
+            raise ValueError(f"{file}: missing section '{section}'")
+    return data
+
+
+@dataclass
+class DesignResult:
+    """The answer to one design request (SI units; angles in radians)."""
+
+    phi_rad: np.ndarray
+    predicted_dx_m: np.ndarray
+    verified_dx_m: np.ndarray
+    verified_by: str
+    feasible: bool
+    stable: bool
+    solve_time_s: float
+    grid_phi_rad: np.ndarray
+    grid_predicted_dx_m: np.ndarray
+    error_mape: float
+    scale: float
+    min_field_tesla: float
+    method_used: str
+    alternatives: list[np.ndarray] = field(default_factory=list)
+    message: str = ""
+    near_bifurcation: bool = False
+    field_tesla: float = 0.0
+    desired_dx_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    verified_dy_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    error_max_m: float = math.inf
+    shape_phi_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    shape_dx_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    min_field_phi_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    alternatives_dx_m: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class _Level:
+    """What the solver holds for one (positive) field."""
+
+    field_tesla: float
+    dataset: BabbleDataset
+    surrogate: Surrogate | None = None
+
+    def __post_init__(self) -> None:
+        ok = self.dataset.valid
+        self.phi = self.dataset.phi_rad[ok]
+        self.dx = self.dataset.dx_m[ok]
+
+
+class DesignSolver:
+    """Inverse statics of one scene: datasets per field level, a surrogate at the design field."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        field_tesla: float,
+        dataset: BabbleDataset,
+        surrogate: Surrogate | None,
+        config: dict[str, Any] | None = None,
+        model: str | ForwardModel = "elastica",
+        cache_dir: Path | None = None,
+        progress: Callable[[str], None] | None = None,
+    ) -> None:
+        self.scene = scene
+        self.field_tesla = abs(float(field_tesla))
+        self.config = config or load_design_config()
+        self.cfg = self.config["solver"]
+        self.model = get_model(model) if isinstance(model, str) else model
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.progress = progress
+        self.levels: dict[float, _Level] = {self._key(self.field_tesla): _Level(self.field_tesla, dataset, surrogate)}
+        self.max_dx_m = float(np.max(np.abs(self.levels[self._key(self.field_tesla)].dx)))
+        self.baseline: PaperBaseline | None = None
+
+    # -- construction --------------------------------------------------------------------------------
+    @staticmethod
+    def _key(field_tesla: float) -> float:
+        return round(abs(field_tesla), 7)
+
+    @staticmethod
+    def _stem(scene: Scene, field_tesla: float) -> str:
+        return f"{scene.fingerprint()}_{abs(field_tesla) * 1e6:.0f}uT"
+
+    @classmethod
+    def load_or_build(
+        cls,
+        scene: Scene,
+        field_tesla: float,
+        cache_dir: Path,
+        progress: Callable[[str], None] | None = None,
+        config: dict[str, Any] | None = None,
+        model: str | ForwardModel | None = None,
+        prebuild_levels: bool = False,
+    ) -> DesignSolver:
+        """Load the dataset and surrogate for (scene, |field|) from ``cache_dir``, or build and cache them.
+
+        Args:
+            scene: the tentacle.
+            field_tesla: the design field (its sign does not matter: see the module docstring).
+            cache_dir: where datasets (``babble_<fingerprint>_<uT>uT.npz``) and surrogates live.
+            progress: called with one line of text per step.
+            config: solver settings (default ``config/design.yaml``).
+            model: forward model (default: the config's ``babble.model``).
+            prebuild_levels: also run the babble of every field level (for the minimum-field search).
+        """
+        config = config or load_design_config()
+        model = model or config["babble"]["model"]
+        say = progress or (lambda _msg: None)
+        cache_dir = Path(cache_dir)
+        b = abs(float(field_tesla))
+        if b == 0.0:
+            raise DesignRequestError("the design field must be nonzero: at 0 T nothing deflects")
+        dataset = cls._dataset(scene, b, cache_dir, config, model, say)
+        surrogate_path = cache_dir / f"surrogate_{cls._stem(scene, b)}.pt"
+        surrogate = None
+        if surrogate_path.exists():
+            try:
+                surrogate = Surrogate.load(surrogate_path, scene.fingerprint(), b)
+                say(f"loaded surrogate {surrogate_path}")
+            except (SurrogateMismatchError, OSError, RuntimeError, KeyError) as exc:
+                say(f"rebuilding surrogate: {exc}")
+        if surrogate is None:
+            s = config["surrogate"]
+            say(f"training surrogate on {int(dataset.valid.sum())} designs ({s['epochs']} epochs)")
+            surrogate, report = Surrogate.train(
+                dataset, hidden=s["hidden"], epochs=s["epochs"], batch_size=s["batch_size"],
+                learning_rate=s["learning_rate"], val_fraction=s["val_fraction"],
+                test_fraction=s["test_fraction"], seed=s["seed"], threads=s["threads"],
+            )
+            surrogate.save(surrogate_path)
+            say(f"surrogate test MAPE {100 * report.test_mape_dx:.2f} % in {report.train_time_s:.0f} s")
+        solver = cls(scene, b, dataset, surrogate, config, model, cache_dir, progress)
+        if prebuild_levels:
+            for level in solver.cfg["field_levels_tesla"]:
+                solver._level(level)
+        return solver
+
+    @classmethod
+    def _dataset(cls, scene: Scene, b: float, cache_dir: Path, config: dict[str, Any],
+                 model: str | ForwardModel, say: Callable[[str], None]) -> BabbleDataset:
+        path = cache_dir / f"babble_{cls._stem(scene, b)}.npz"
+        name = model if isinstance(model, str) else str(model.name)
+        if path.exists():
+            try:
+                data = BabbleDataset.load(path)
+                if data.matches(scene, b, name):
+                    say(f"loaded dataset {path}")
+                    return data
+            except BabbleError as exc:
+                say(f"rebuilding dataset: {exc}")
+        c = config["babble"]
+        say(f"virtual motor babble at {b * 1e3:.1f} mT with {name}")
+        return load_or_run_babble(
+            scene, b, path, model=model, step_deg=c["step_deg"], chunk_size=c["chunk_size"],
+            workers=c["workers"] or None, engine=c["engine"], dask_address=c["dask_address"] or None,
+            progress=(lambda done, total: say(f"babble {done}/{total}")) if c["engine"] == "local" else None,
+        )
+
+    def _level(self, field_tesla: float) -> _Level:
+        key = self._key(field_tesla)
+        if key not in self.levels:
+            if self.cache_dir is None:
+                raise DesignRequestError(f"no dataset at {abs(field_tesla) * 1e3:.2f} mT and no cache_dir to build one")
+            data = self._dataset(self.scene, abs(field_tesla), self.cache_dir, self.config, self.model,
+                                 self.progress or (lambda _m: None))
+            self.levels[key] = _Level(abs(field_tesla), data)
+        return self.levels[key]
+
+    # -- the fast model -----------------------------------------------------------------------------
+    def predict(self, phi_rad: Sequence[float] | np.ndarray, field_tesla: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Deflections (dx_m, dy_m) of designs (K,) or (N, K) by the surrogate.
+
+        Raises:
+            DesignRequestError: wrong shape, NaN/inf, or no surrogate at that field.
+        """
+        phi = np.asarray(phi_rad, dtype=float)
+        if phi.ndim == 0 or phi.shape[-1] != self.scene.n_segments or not np.all(np.isfinite(phi)):
+            raise DesignRequestError(f"expected {self.scene.n_segments} finite angles per design, got shape {phi.shape}")
+        b = self.field_tesla if not field_tesla else float(field_tesla)
+        level = self.levels.get(self._key(b))
+        if level is None or level.surrogate is None:
+            raise DesignRequestError(f"no surrogate at {b * 1e3:.2f} mT (have {self.field_tesla * 1e3:.2f} mT)")
+        return level.surrogate.predict(phi + (math.pi if b < 0 else 0.0))
+
+    def physics(self, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dx_m, dy_m, valid) of (N, K) designs at a positive field by the physics model."""
+        res = self.model.solve_batch(self.scene, np.atleast_2d(phi_rad), float(field_tesla))
+        valid = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+        return np.asarray(res.dx_m), np.asarray(res.dy_m), valid
+
+    # -- requests -----------------------------------------------------------------------------------
+    def _check(self, desired_dx_m: Sequence[float], field_tesla: float | None, method: str) -> tuple[np.ndarray, float]:
+        if method not in METHODS:
+            raise DesignRequestError(f"unknown method '{method}': expected one of {', '.join(METHODS)}")
+        try:
+            d = np.asarray(desired_dx_m, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise DesignRequestError(f"desired deflections must be numbers, got {desired_dx_m!r}") from exc
+        k = self.scene.n_segments
+        if d.size != k:
+            raise DesignRequestError(f"expected {k} desired deflections (one per segment), got {d.size}")
+        if not np.all(np.isfinite(d)):
+            raise DesignRequestError("desired deflections must be finite (got NaN or inf)")
+        b = self.field_tesla if not field_tesla else float(field_tesla)
+        lo, hi = self.cfg["field_range_tesla"]
+        if not math.isfinite(b) or not lo <= b <= hi:
+            raise DesignRequestError(f"field {b * 1e3:.3f} mT outside the configured range [{lo * 1e3:g}, {hi * 1e3:g}] mT")
+        limit = self.cfg["absurd_factor"] * self.max_dx_m * max(1.0, abs(b) / self.field_tesla)
+        if np.max(np.abs(d)) > limit:
+            raise DesignRequestError(
+                f"desired deflection {np.max(np.abs(d)) * 1e3:.2f} mm is far beyond anything reachable "
+                f"(largest in the dataset {self.max_dx_m * 1e3:.2f} mm at {self.field_tesla * 1e3:.1f} mT)"
+            )
+        return d, b
+
+    def _tolerance(self, d: np.ndarray) -> float:
+        return max(self.cfg["feasible_abs_m"], self.cfg["feasible_rel"] * float(np.max(np.abs(d))))
+
+    def _starts(self, level: _Level, d: np.ndarray, n: int) -> np.ndarray:
+        dist = np.sum((level.dx - d) ** 2, axis=1)
+        top = np.argpartition(dist, min(len(dist) - 1, 50 * n))[: 50 * n]
+        order = top[np.argsort(dist[top])]
+        return distinct_rows(level.phi[order], np.deg2rad(self.cfg["basin_separation_deg"]), n)
+
+    def design(
+        self,
+        desired_dx_m: Sequence[float],
+        field_tesla: float | None = None,
+        method: str = "auto",
+        search_min_field: bool = True,
+    ) -> DesignResult:
+        """Design the magnetisation angles that produce ``desired_dx_m`` (m, one per segment).
+
+        Args:
+            desired_dx_m: requested PoI deflections.
+            field_tesla: signed design field (None or 0: the solver's field).
+            method: "auto", "surrogate", "surrogate+physics", "grid", "grid+physics" or "paper_baseline".
+            search_min_field: for an infeasible request, search the field levels for the smallest
+                field that makes it reachable (costs a babble per level the first time).
+
+        Raises:
+            DesignRequestError: wrong number of segments, NaN/inf, absurd deflection, unknown method,
+                field outside the configured range, or a surrogate method at a field without one.
+        """
+        t0 = time.perf_counter()
+        d, b = self._check(desired_dx_m, field_tesla, method)
+        flip = math.pi if b < 0 else 0.0
+        level = self._level(b)
+        if method == "auto":
+            method = "surrogate+physics" if level.surrogate is not None else "grid+physics"
+        if method.startswith("surrogate") and level.surrogate is None:
+            raise DesignRequestError(f"no surrogate at {abs(b) * 1e3:.2f} mT: use method 'auto' or 'grid+physics'")
+        result = self._solve(level, d, method)
+        if not result.feasible and search_min_field:
+            self._min_field(d, abs(b), result)
+        result.field_tesla = b
+        result.message = self._message(result, self._tolerance(d))
+        if flip:
+            for arr in [result.phi_rad, result.grid_phi_rad, result.shape_phi_rad, result.min_field_phi_rad, *result.alternatives]:
+                if arr.size:
+                    arr[:] = np.mod(arr + flip, 2 * math.pi)
+            result.min_field_tesla = -result.min_field_tesla
+        result.solve_time_s = time.perf_counter() - t0
+        return result
+
+    def _solve(self, level: _Level, d: np.ndarray, method: str) -> DesignResult:
+        cfg, tol, b = self.cfg, self._tolerance(d), level.field_tesla
+        sur = level.surrogate
+        if method == "paper_baseline":
+            candidates = self._baseline().predict_phi(d[None, :])
+        else:
+            starts = self._starts(level, d, 1 if method == "grid" else cfg["n_starts"])
+            candidates = starts
+            if method.startswith("surrogate"):
+                candidates, err = surrogate_lm(sur, starts, d, cfg["surrogate_iterations"], tol * 1e-2)
+                candidates = candidates[np.argsort(err)][: cfg["physics_candidates"] if method == "surrogate+physics" else 1]
+            elif method == "grid+physics":
+                candidates = starts[: cfg["physics_candidates"]]
+        if method.endswith("physics"):
+            phi, dx, dy, valid = physics_lm(self.physics, candidates, d, b, cfg["physics_iterations"],
+                                            cfg["fd_step_rad"], tol * 0.2)
+        else:
+            phi = candidates
+            dx, dy, valid = self.physics(phi, b)
+        err = np.max(np.abs(dx - d), axis=1)
+        err = np.where(valid, err, np.inf)
+        best = int(np.argmin(err)) if np.any(np.isfinite(err)) else 0
+        grid_phi, grid_dx = self._grid_design(level, phi[best])
+        predicted = sur.predict(phi[best])[0] if sur is not None and method != "grid" else grid_dx
+        if method == "grid":
+            predicted = dx[best]
+        feasible = bool(valid[best] and err[best] <= tol)
+        same = valid & (err <= tol)
+        alternatives = [phi[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))]
+        result = DesignResult(
+            phi_rad=np.mod(phi[best].copy(), 2 * math.pi), predicted_dx_m=np.asarray(predicted, float),
+            verified_dx_m=dx[best].copy(), verified_by=self.model.name, feasible=feasible,
+            stable=bool(valid[best]), solve_time_s=0.0, grid_phi_rad=grid_phi, grid_predicted_dx_m=grid_dx,
+            error_mape=mape(dx[best], d), scale=shape_scale(dx[best], d), min_field_tesla=b if feasible else 0.0,
+            method_used=method, alternatives=[np.mod(a, 2 * math.pi) for a in alternatives],
+            desired_dx_m=d.copy(), verified_dy_m=dy[best].copy(), error_max_m=float(err[best]), field_tesla=b,
+            alternatives_dx_m=[dx[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))],
+        )
+        if valid[best]:
+            result.near_bifurcation = self._near_bifurcation(phi[best], dx[best], b)
+        if not feasible:
+            self._shape_match(level, d, result)
+        return result
+
+    def _grid_design(self, level: _Level, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest grid design and its deflection from the dataset (exact physics)."""
+        axis = grid_angles_rad(self.config["babble"]["step_deg"])
+        n = axis.size
+        idx = np.mod(np.rint(np.mod(phi, 2 * math.pi) / (2 * math.pi / n)).astype(int), n)
+        flat = int(np.ravel_multi_index(tuple(idx), (n,) * idx.size))
+        data = level.dataset
+        if flat < len(data) and np.allclose(data.phi_rad[flat], axis[idx]):
+            return axis[idx].copy(), data.dx_m[flat].copy()
+        return axis[idx].copy(), np.full(idx.size, np.nan)
+
+    def _near_bifurcation(self, phi: np.ndarray, dx: np.ndarray, b: float) -> bool:
+        step = self.cfg["bifurcation_field_step"]
+        dx2, _, ok = self.physics(phi[None, :], b * (1 + step))
+        if not ok[0]:
+            return True
+        sensitivity = np.max(np.abs(dx2[0] - dx)) / step
+        return bool(sensitivity > self.cfg["bifurcation_gain"] * max(np.max(np.abs(dx)), self.cfg["feasible_abs_m"]))
+
+    def _shape_match(self, level: _Level, d: np.ndarray, result: DesignResult) -> None:
+        """(b) of the reachability answer: min over phi, s of |s f(phi) - d|."""
+        unit = d / max(np.linalg.norm(d), 1e-300)
+        cos = (level.dx @ unit) / np.maximum(np.linalg.norm(level.dx, axis=1), 1e-300)
+        start = level.phi[int(np.argmax(cos))][None, :]
+        if level.surrogate is not None:
+            start, _ = surrogate_lm(level.surrogate, start, d, self.cfg["surrogate_iterations"], 0.0, shape=True)
+        phi, dx, _, valid = physics_lm(self.physics, start, d, level.field_tesla, 2, self.cfg["fd_step_rad"], 0.0, shape=True)
+        if valid[0]:
+            result.shape_phi_rad = np.mod(phi[0], 2 * math.pi)
+            result.shape_dx_m = dx[0]
+            result.scale = shape_scale(dx[0], d)
+
+    def _min_field(self, d: np.ndarray, b: float, result: DesignResult) -> None:
+        """(c): the smallest field level (up to the coil limit) at which ``d`` is reachable."""
+        tol = self._tolerance(d)
+        limit = self.cfg["coil_limit_tesla"]
+        for level_b in sorted(abs(x) for x in self.cfg["field_levels_tesla"]):
+            if level_b > limit + 1e-12 or self._key(level_b) == self._key(b):
+                continue
+            level = self._level(level_b)
+            starts = self._starts(level, d, self.cfg["physics_candidates"])
+            phi, dx, _, valid = physics_lm(self.physics, starts, d, level_b, self.cfg["physics_iterations"],
+                                           self.cfg["fd_step_rad"], tol * 0.2)
+            err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+            if np.min(err) <= tol:
+                result.min_field_tesla = level_b
+                result.min_field_phi_rad = np.mod(phi[int(np.argmin(err))], 2 * math.pi)
+                return
+
+    def _message(self, r: DesignResult, tol: float) -> str:
+        mm = lambda v: "(" + ", ".join(f"{1e3 * x:.2f}" for x in v) + ") mm"  # noqa: E731
+        if r.feasible:
+            text = f"reachable: verified {mm(r.verified_dx_m)}, max error {r.error_max_m * 1e3:.3f} mm"
+        elif not r.stable:
+            text = "no stable verified design found near the request"
+        else:
+            text = (f"not reachable at {r.field_tesla * 1e3:.1f} mT: nearest reachable "
+                    f"{mm(r.verified_dx_m)} (max error {r.error_max_m * 1e3:.2f} mm > {tol * 1e3:.2f} mm); "
+                    f"best shape match needs scale {r.scale:.2f}")
+            if r.min_field_tesla:
+                text += f"; reachable at {abs(r.min_field_tesla) * 1e3:.1f} mT"
+            else:
+                text += "; no field level up to the coil limit reaches it"
+        if r.near_bifurcation:
+            text += "; WARNING: near a bifurcation (small field changes jump the shape)"
+        return text
+
+    # -- the paper's method --------------------------------------------------------------------------
+    def _baseline(self) -> PaperBaseline:
+        if self.baseline is None:
+            level = self.levels[self._key(self.field_tesla)]
+            path = self.cache_dir / f"paper_baseline_{self._stem(self.scene, self.field_tesla)}.pt" if self.cache_dir else None
+            if path is not None and path.exists():
+                try:
+                    self.baseline = PaperBaseline.load(path)
+                    return self.baseline
+                except (ValueError, OSError, RuntimeError, KeyError):
+                    pass
+            c = self.config["paper_baseline"]
+            lm = LMConfig(max_epochs=int(c["max_epochs"]), max_fail=int(c["max_fail"]), mu_initial=float(c["mu_initial"]),
+                          mu_decrease=float(c["mu_decrease"]), mu_increase=float(c["mu_increase"]), mu_max=float(c["mu_max"]))
+            if self.progress:
+                self.progress("training the paper baseline (Levenberg-Marquardt)")
+            self.baseline, _, _ = PaperBaseline.train(level.phi, level.dx, c["theta_max_deg"], c["hidden_layers"],
+                                                      c["hidden_width"], lm, c["seed"])
+            if path is not None:
+                self.baseline.save(path)
+        return self.baseline
+
+
+def circular_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest per-segment angle between two designs, on the circle (radians, 0..pi)."""
+    diff = np.mod(np.asarray(a) - np.asarray(b) + math.pi, 2 * math.pi) - math.pi
+    return float(np.max(np.abs(diff)))
+
+
+def distinct_rows(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
+    """The first ``n`` rows of ``phi`` (in order) that are farther than ``separation_rad`` apart."""
+    picked: list[int] = []
+    for i in range(phi.shape[0]):
+        if all(circular_distance(phi[i], phi[j]) > separation_rad for j in picked):
+            picked.append(i)
+            if len(picked) == n:
+                break
+    return phi[picked]
+
+
+def shape_scale(reached_dx_m: np.ndarray, desired_dx_m: np.ndarray) -> float:
+    """The s minimising |s r - d| (the paper's normalised shape): s = r.d / r.r (nan when r = 0)."""
+    r, d = np.asarray(reached_dx_m, float), np.asarray(desired_dx_m, float)
+    rr = float(r @ r)
+    return float(r @ d) / rr if rr > 0 else math.nan
+
+
+def distinct_rows_idx(phi: np.ndarray, mask: np.ndarray, best: int, separation_rad: float) -> list[int]:
+    """Indices (other than ``best``) of masked rows farther than ``separation_rad`` from each other and best."""
+    picked = [best]
+    for i in np.flatnonzero(mask):
+        if all(circular_distance(phi[i], phi[j]) > separation_rad for j in picked):
+            picked.append(int(i))
+    return picked[1:]

@@ -1,0 +1,250 @@
+"""The scene of SPEC §1: geometry, materials and field, loaded from YAML and validated.
+
+Everything is SI. Arc length s runs from the clamp (s = 0) to the tip (s = L). A rod model sees the
+tentacle through the per-length section properties returned by :meth:`Scene.section_properties`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from tentacle_core.config import CONFIG_DIR, read_number
+
+MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A
+
+DEFAULT_SCENE_FILE = CONFIG_DIR / "scene.yaml"
+
+
+class SceneError(ValueError):
+    """A scene file or value is missing, malformed or unphysical; the message names the key."""
+
+
+@dataclass(frozen=True)
+class HostMaterial:
+    """The silicone rod that carries the cores (round section)."""
+
+    diameter_m: float
+    youngs_modulus_pa: float
+    poisson_ratio: float
+    density_kg_per_m3: float
+
+
+@dataclass(frozen=True)
+class Cores:
+    """The magnetised cores, all alike, embedded concentrically in the host."""
+
+    length_m: float
+    diameter_m: float
+    youngs_modulus_pa: float
+    density_kg_per_m3: float
+    remanence_tesla: float
+    centres_m: tuple[float, ...]
+
+    @property
+    def magnetisation_a_per_m(self) -> float:
+        """Magnetisation magnitude |M| = Br / mu0."""
+        return self.remanence_tesla / MU0
+
+
+@dataclass(frozen=True)
+class SectionProperties:
+    """Per-length properties of the rod at arc lengths s (arrays of the shape of s)."""
+
+    bending_stiffness_n_m2: np.ndarray  # EI
+    weight_n_per_m: np.ndarray  # rho A g, summed over host and core
+    magnetic_moment_a_m: np.ndarray  # |M| A_core inside a core, 0 outside (moment per length)
+    segment_index: np.ndarray  # index of the core that covers s, -1 outside every core
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A clamped magnetic rod hanging along -y under gravity in a vertical homogeneous field."""
+
+    name: str
+    length_m: float
+    gravity_m_per_s2: float
+    default_field_tesla: float
+    host: HostMaterial
+    cores: Cores
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def n_segments(self) -> int:
+        """Number of magnetised segments (one magnetisation angle each)."""
+        return len(self.cores.centres_m)
+
+    def segment_bounds_m(self) -> np.ndarray:
+        """(n_segments, 2) array of each core's start and end arc length."""
+        c = np.asarray(self.cores.centres_m, dtype=float)
+        half = 0.5 * self.cores.length_m
+        return np.stack([c - half, c + half], axis=1)
+
+    # -- section properties -------------------------------------------------------------------
+    @property
+    def core_area_m2(self) -> float:
+        return math.pi * self.cores.diameter_m**2 / 4.0
+
+    @property
+    def outer_area_m2(self) -> float:
+        return math.pi * self.host.diameter_m**2 / 4.0
+
+    def bending_stiffness(self, in_core: bool) -> float:
+        """EI of the composite round section (SPEC §1), N m^2."""
+        i_outer = math.pi * self.host.diameter_m**4 / 64.0
+        if not in_core:
+            return self.host.youngs_modulus_pa * i_outer
+        i_core = math.pi * self.cores.diameter_m**4 / 64.0
+        return self.host.youngs_modulus_pa * (i_outer - i_core) + self.cores.youngs_modulus_pa * i_core
+
+    def weight_per_length(self, in_core: bool) -> float:
+        """Weight per unit length, N/m."""
+        if not in_core:
+            return self.host.density_kg_per_m3 * self.outer_area_m2 * self.gravity_m_per_s2
+        a_core = self.core_area_m2
+        mass = self.host.density_kg_per_m3 * (self.outer_area_m2 - a_core)
+        mass += self.cores.density_kg_per_m3 * a_core
+        return mass * self.gravity_m_per_s2
+
+    @property
+    def moment_per_length_a_m(self) -> float:
+        """Magnetic moment per unit length inside a core, |M| A_core (A m)."""
+        return self.cores.magnetisation_a_per_m * self.core_area_m2
+
+    def section_properties(self, s_m: np.ndarray) -> SectionProperties:
+        """Section properties at arc lengths ``s_m`` (a core's ends count as inside it)."""
+        s = np.asarray(s_m, dtype=float)
+        seg = np.full(s.shape, -1, dtype=int)
+        for k, (a, b) in enumerate(self.segment_bounds_m()):
+            seg[(s >= a - 1e-12) & (s <= b + 1e-12)] = k
+        inside = seg >= 0
+        ei = np.where(inside, self.bending_stiffness(True), self.bending_stiffness(False))
+        w = np.where(inside, self.weight_per_length(True), self.weight_per_length(False))
+        m = np.where(inside, self.moment_per_length_a_m, 0.0)
+        return SectionProperties(ei, w, m, seg)
+
+    def magneto_elastic_number(self, field_tesla: float) -> float:
+        """lambda = m |B| L^2 / EI with the core's moment per length and stiffness."""
+        return (
+            self.moment_per_length_a_m
+            * abs(field_tesla)
+            * self.length_m**2
+            / self.bending_stiffness(True)
+        )
+
+    def gravity_number(self) -> float:
+        """w L^3 / EI with the host's weight and stiffness (how much gravity stiffens the rod)."""
+        return self.weight_per_length(False) * self.length_m**3 / self.bending_stiffness(False)
+
+    def with_changes(self, **changes: Any) -> Scene:
+        """A copy with top-level fields replaced (``host=``, ``cores=``, ``gravity_m_per_s2=`` …)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (for metadata, hashing and YAML)."""
+        return {
+            "name": self.name,
+            "length_m": self.length_m,
+            "gravity_m_per_s2": self.gravity_m_per_s2,
+            "default_field_tesla": self.default_field_tesla,
+            "host": dict(vars(self.host)),
+            "cores": {**vars(self.cores), "centres_m": list(self.cores.centres_m)},
+        }
+
+    def fingerprint(self) -> str:
+        """A short hash of the physical content (datasets and surrogates carry it)."""
+        import hashlib
+        import json
+
+        data = self.to_dict()
+        data.pop("name")
+        data.pop("default_field_tesla")
+        blob = json.dumps(data, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# -- loading ------------------------------------------------------------------------------------
+def _number(section: dict[str, Any], key: str, where: str, positive: bool = True) -> float:
+    return read_number(section, key, where, SceneError, positive)
+
+
+def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
+    """Build and validate a :class:`Scene` from the plain-data form of ``config/scene.yaml``."""
+    if not isinstance(data, dict):
+        raise SceneError(f"{where}: expected a mapping, got {type(data).__name__}")
+    for key in ("host", "cores"):
+        if not isinstance(data.get(key), dict):
+            raise SceneError(f"{where}: missing mapping '{key}'")
+    h, c = data["host"], data["cores"]
+    host = HostMaterial(
+        diameter_m=_number(h, "diameter_m", f"{where}.host"),
+        youngs_modulus_pa=_number(h, "youngs_modulus_pa", f"{where}.host"),
+        poisson_ratio=_number(h, "poisson_ratio", f"{where}.host"),
+        density_kg_per_m3=_number(h, "density_kg_per_m3", f"{where}.host"),
+    )
+    centres = c.get("centres_m")
+    if not isinstance(centres, (list, tuple)) or not centres:
+        raise SceneError(f"{where}.cores.centres_m: expected a non-empty list of arc lengths")
+    cores = Cores(
+        length_m=_number(c, "length_m", f"{where}.cores"),
+        diameter_m=_number(c, "diameter_m", f"{where}.cores"),
+        youngs_modulus_pa=_number(c, "youngs_modulus_pa", f"{where}.cores"),
+        density_kg_per_m3=_number(c, "density_kg_per_m3", f"{where}.cores"),
+        remanence_tesla=_number(c, "remanence_tesla", f"{where}.cores"),
+        centres_m=tuple(float(x) for x in centres),
+    )
+    scene = Scene(
+        name=str(data.get("name", where)),
+        length_m=_number(data, "length_m", where),
+        gravity_m_per_s2=_number(data, "gravity_m_per_s2", where, positive=False),
+        default_field_tesla=_number(data, "default_field_tesla", where, positive=False),
+        host=host,
+        cores=cores,
+    )
+    _validate(scene, where)
+    return scene
+
+
+def _validate(scene: Scene, where: str) -> None:
+    if not 0.0 < scene.host.poisson_ratio <= 0.5:
+        raise SceneError(f"{where}.host.poisson_ratio: must lie in (0, 0.5], got {scene.host.poisson_ratio}")
+    if scene.cores.diameter_m > scene.host.diameter_m + 1e-12:
+        raise SceneError(f"{where}.cores.diameter_m: a core ({scene.cores.diameter_m} m) is wider than the host")
+    bounds = scene.segment_bounds_m()
+    if bounds[0, 0] < -1e-12 or bounds[-1, 1] > scene.length_m + 1e-12:
+        raise SceneError(f"{where}.cores.centres_m: a core reaches outside the rod [0, {scene.length_m}] m")
+    if np.any(np.diff(bounds[:, 0]) <= 0) or np.any(bounds[1:, 0] < bounds[:-1, 1] - 1e-12):
+        raise SceneError(f"{where}.cores.centres_m: cores must be in order along s and must not overlap")
+
+
+def load_scene(which: str = "tentacle", path: str | Path | None = None) -> Scene:
+    """Load a scene from ``config/scene.yaml`` (or ``path``).
+
+    Args:
+        which: ``"tentacle"`` (the three-segment tentacle, YAML section ``scene``) or ``"single"``
+            (the calibration specimen, YAML section ``single``).
+        path: another scene file with the same layout.
+
+    Raises:
+        SceneError: the file is unreadable, malformed, or a value is missing or unphysical.
+    """
+    section = {"tentacle": "scene", "single": "single"}.get(which)
+    if section is None:
+        raise SceneError(f"unknown scene '{which}': expected 'tentacle' or 'single'")
+    file = Path(path) if path is not None else DEFAULT_SCENE_FILE
+    try:
+        text = file.read_text()
+    except OSError as exc:
+        raise SceneError(f"{file}: cannot read scene file ({exc.strerror})") from exc
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise SceneError(f"{file}: malformed YAML ({exc})") from exc
+    if section not in data:
+        raise SceneError(f"{file}: missing section '{section}'")
+    return scene_from_dict(data[section], where=f"{file.name}:{section}")

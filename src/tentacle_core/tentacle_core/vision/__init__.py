@@ -1,0 +1,1 @@
+"""Measuring the tentacle in camera frames: segmentation, deflections and camera calibration."""

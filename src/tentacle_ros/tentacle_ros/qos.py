@@ -1,0 +1,28 @@
+"""The QoS profiles of the lab's topics, each defined once (and the bag's QoS kinds mapped onto them)."""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from tentacle_core.bags import QOS_KINDS, BagError
+
+#: camera frames and other sensor streams: best effort, keep last 5 (a late frame is worth nothing)
+SENSOR = qos_profile_sensor_data
+#: latched state (the design, the lifecycle-independent configuration): late joiners get the last one
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: events and measurements that a recorder must not lose
+RELIABLE = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+#: ordinary state streams (deflections, shapes, coil state)
+STATE = QoSProfile(depth=10)
+
+
+def qos_of_kind(kind: str) -> QoSProfile:
+    """The rclpy QoS of a :data:`tentacle_core.bags.QOS_KINDS` kind.
+
+    Raises:
+        BagError: not one of the kinds.
+    """
+    profiles = {"sensor": SENSOR, "latched": LATCHED, "reliable": RELIABLE}
+    if kind not in profiles:
+        raise BagError(f"unknown QoS kind '{kind}': expected one of {', '.join(QOS_KINDS)}")
+    return profiles[kind]

@@ -1,0 +1,109 @@
+"""Test helper (not a test module): trial bags with known numbers, written through bagio."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tentacle_core import bags as bagio
+
+NS = 1_000_000_000
+
+
+# frames in the measurement window of the last setpoint (mm); their per-segment medians:
+FRAMES_A = [[2.2, 5.8, 5.1], [2.3, 5.9, 5.0], [2.1, 5.7, 5.2]]  # median (2.2, 5.8, 5.1)
+FRAMES_B = [[-1.1, -1.9, 1.2], [-1.0, -2.0, 1.3], [-1.2, -1.8, 1.1]]  # median (-1.1, -1.9, 1.2)
+
+
+def _header(ts: Any, t_s: float, frame: str = "tentacle_base") -> Any:
+    stamp = int(round(t_s * NS))
+    return ts.types["std_msgs/msg/Header"](
+        stamp=ts.types["builtin_interfaces/msg/Time"](sec=stamp // NS, nanosec=stamp % NS), frame_id=frame)
+
+
+def deflection(ts: Any, t_s: float, dx_m: Sequence[float], valid: bool = True, source: str = "vision",
+               tip_dx_m: float = float("nan")) -> Any:
+    """A SegmentDeflections message stamped t_s."""
+    n = len(dx_m)
+    ys = -np.array([0.007, 0.021, 0.035][:n]) if n <= 3 else -np.linspace(0.0, 0.04, n)
+    return ts.types["tentacle_msgs/msg/SegmentDeflections"](
+        header=_header(ts, t_s), dx=np.asarray(dx_m, float), dy=np.zeros(n), confidence=np.ones(n),
+        x=np.asarray(dx_m, float), y=ys, tip_dx=tip_dx_m, tip_dy=0.0, valid=valid,
+        status="ok" if valid else "tentacle not found", source=source)
+
+
+def event(ts: Any, t_s: float, name: str, trial_id: str, scenario: str, index: int = 0,
+          field_tesla: float = 0.0, detail: dict | None = None) -> Any:
+    """A TrialEvent message stamped t_s."""
+    return ts.types["tentacle_msgs/msg/TrialEvent"](
+        header=_header(ts, t_s), trial_id=trial_id, event=name, scenario=scenario, setpoint_index=index,
+        field_tesla=field_tesla, detail_json=json.dumps(detail or {}))
+
+
+def shape_trial_bag(path: Path, scenario: str, requested_mm: Sequence[float], verified_mm: Sequence[float],
+                    window_frames_mm: Sequence[Sequence[float]], field_tesla: float = 0.005,
+                    rng_seed: int = 0, storage: str = "mcap") -> Path:
+    """A two-setpoint trial (0 then ``field_tesla``); the frames of the last window are given.
+
+    Outliers that the analysis must ignore are added: frames in the transient before "settled",
+    an invalid frame inside the window, and ground-truth frames. Receive times (log times) are
+    jittered and out of stamp order, so only the stamps can give the right answer.
+    """
+    ts = bagio.typestore()
+    rng = np.random.default_rng(rng_seed)
+    trial_id = f"trial_{scenario}"
+    req = np.asarray(requested_mm) * 1e-3
+    phi = np.deg2rad([90.0, 90.0, 90.0])
+    msgs: list[tuple[float, str, Any]] = []
+    start = {"scenario": scenario, "requested_dx_m": req.tolist(), "field_tesla": field_tesla,
+             "phi_rad": phi.tolist(), "git_commit": "test"}
+    msgs.append((1.0, "/trial/events", event(ts, 1.0, "start", trial_id, scenario, detail=start)))
+    design = ts.types["tentacle_msgs/msg/TentacleDesign"](
+        header=_header(ts, 1.1), phi=phi, grid_phi=phi, field_tesla=field_tesla, desired_dx=req,
+        predicted_dx=req, verified_dx=np.asarray(verified_mm) * 1e-3, verified_by="elastica",
+        feasible=True, stable=True, method="test")
+    msgs.append((1.1, "/trial/design", design))
+    msgs.append((1.2, "/trial/events", event(ts, 1.2, "design", trial_id, scenario)))
+    for index, (b, t0) in enumerate(((0.0, 2.0), (field_tesla, 4.0))):
+        msgs.append((t0, "/trial/events", event(ts, t0, "setpoint", trial_id, scenario, index, b)))
+        msgs.append((t0 + 0.2, "/vision/deflections", deflection(ts, t0 + 0.2, [0.05, -0.05, 0.05])))  # transient
+        msgs.append((t0 + 0.5, "/trial/events", event(ts, t0 + 0.5, "settled", trial_id, scenario, index, b)))
+        frames = [[0.0, 0.0, 0.0]] * 3 if index == 0 else [np.asarray(f) * 1e-3 for f in window_frames_mm]
+        for k, f in enumerate(frames):
+            t = t0 + 0.6 + 0.1 * k
+            msgs.append((t, "/vision/deflections", deflection(ts, t, f)))
+            msgs.append((t, "/sim_camera/ground_truth", deflection(ts, t, np.asarray(f) * 0.9, source="ground_truth")))
+        t = t0 + 0.6 + 0.1 * len(frames)
+        msgs.append((t, "/vision/deflections", deflection(ts, t, [1.0, 1.0, 1.0], valid=False)))
+    msgs.append((6.0, "/trial/events", event(ts, 6.0, "end", trial_id, scenario)))
+    msgs.append((6.05, "/vision/deflections", deflection(ts, 6.05, [0.05, 0.05, 0.05])))  # after the end
+    jitter = rng.uniform(0.0, 0.3, len(msgs))
+    types = {t: m for t, (m, _) in bagio.TRIAL_TOPICS.items()}
+    rows = [(topic, types[topic], int((t + j) * NS), msg) for (t, topic, msg), j in zip(msgs, jitter)]
+    rows.sort(key=lambda r: r[2])
+    qos = {t: k for t, (_, k) in bagio.TRIAL_TOPICS.items()}
+    return bagio.write_bag(path, rows, storage=storage, qos=qos, custom_data={"trial_id": trial_id}, chunk_bytes=1024)
+
+
+def single_trial_bag(path: Path, fields_tesla: Sequence[float], tip_mm: Sequence[float]) -> Path:
+    """A single-segment ramp: one setpoint per field, three frames each with the given tip dx."""
+    ts = bagio.typestore()
+    rows = []
+    trial_id = "trial_single"
+    t = 1.0
+    rows.append(("/trial/events", event(ts, t, "start", trial_id, "single-ramp", detail={"scenario": "single-ramp"})))
+    for i, (b, tip) in enumerate(zip(fields_tesla, tip_mm)):
+        rows.append(("/trial/events", event(ts, t + 1.0, "setpoint", trial_id, "single-ramp", i, b)))
+        rows.append(("/trial/events", event(ts, t + 1.5, "settled", trial_id, "single-ramp", i, b)))
+        for k in range(3):
+            rows.append(("/vision/deflections",
+                         deflection(ts, t + 1.6 + 0.1 * k, [tip * 5e-4], tip_dx_m=(tip + 0.01 * (k - 1)) * 1e-3)))
+        t += 1.0
+    rows.append(("/trial/events", event(ts, t + 1.0, "end", trial_id, "single-ramp")))
+    types = {tp: m for tp, (m, _) in bagio.TRIAL_TOPICS.items()}
+    out = [(tp, types[tp], 1_000 + i, msg) for i, (tp, msg) in enumerate(rows)]
+    return bagio.write_bag(path, out)

@@ -1,0 +1,97 @@
+"""The simulated plant and camera in-process: it follows the field and the design, and tells the truth."""
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image, MagneticField
+
+from sim_camera_node.node import SimCameraNode
+from tentacle_core.physics import get_model
+from tentacle_core.scene import load_scene
+from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
+from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape
+from tentacle_ros.conversions import msg_to_image
+
+SCENE = load_scene()
+
+
+def _graph(overrides):
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    params = [Parameter("rate_hz", value=30.0), Parameter("width_px", value=1280), Parameter("height_px", value=1024)]
+    node = SimCameraNode(context=context, parameter_overrides=params + overrides)
+    probe = rclpy.create_node("sim_probe", context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    return context, executor, node, probe
+
+
+@pytest.fixture
+def graph(request):
+    context, executor, node, probe = _graph(getattr(request, "param", []))
+    yield executor, node, probe
+    executor.shutdown()
+    probe.destroy_node()
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def _wait(executor, inbox, n=1, timeout_s=5.0, where=lambda m: True):
+    for _ in range(int(timeout_s / 0.02)):
+        executor.spin_once(timeout_sec=0.02)
+        hits = [m for m in inbox if where(m)]
+        if len(hits) >= n:
+            return hits[-1]
+    raise AssertionError("nothing arrived")
+
+
+@pytest.mark.parametrize("graph", [[Parameter("phi_deg", value=[90.0, 90.0, 90.0])]], indirect=True)
+def test_follows_the_field_and_tells_the_truth(graph):
+    executor, node, probe = graph
+    images, infos, truths, shapes = [], [], [], []
+    probe.create_subscription(Image, "/camera/image_raw", images.append, qos_profile_sensor_data)
+    probe.create_subscription(CameraInfo, "/camera/camera_info", infos.append, qos_profile_sensor_data)
+    probe.create_subscription(SegmentDeflections, "/sim_camera/ground_truth", truths.append, 10)
+    probe.create_subscription(TentacleShape, "/sim_camera/shape", shapes.append, 10)
+    field_pub = probe.create_publisher(MagneticField, "/coil_driver/field", 10)
+    reference = msg_to_image(_wait(executor, images))
+    assert reference.shape == (1024, 1280, 3)
+    assert _wait(executor, infos).k[0] > 0
+    np.testing.assert_allclose(_wait(executor, truths).dx, 0.0, atol=1e-9)
+    field = MagneticField()
+    field.magnetic_field.y = -0.005  # +5 mT along -y
+    for _ in range(20):
+        field_pub.publish(field)
+        executor.spin_once(timeout_sec=0.02)
+    truth = _wait(executor, truths, where=lambda m: m.dx[0] < -1e-4)
+    expected = get_model("elastica").solve(SCENE, np.radians([90.0] * 3), 0.005)
+    np.testing.assert_allclose(truth.dx, expected.dx_m, atol=1e-7)
+    assert truth.valid and truth.source == "ground_truth"
+    shape = _wait(executor, shapes, where=lambda m: abs(m.field_tesla - 0.005) < 1e-9)
+    np.testing.assert_allclose(shape.phi, np.radians([90.0] * 3))
+    # the frame shows the bent tentacle: the vision measures the truth
+    n_before = len(images)
+    bent = msg_to_image(_wait(executor, images, n=n_before + 2))
+    meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE), px_per_m=20000.0)
+    assert meter.capture_reference(reference).valid
+    measured = meter.measure(bent)
+    assert measured.valid, measured.status
+    np.testing.assert_allclose(measured.dx_m, expected.dx_m, atol=1e-4)
+
+
+def test_takes_the_latched_design(graph):
+    executor, node, probe = graph
+    truths = []
+    probe.create_subscription(SegmentDeflections, "/sim_camera/ground_truth", truths.append, 10)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    design_pub = probe.create_publisher(TentacleDesign, "/tentacle_design/current_design", latched)
+    assert "no design" in _wait(executor, truths).status
+    design = TentacleDesign()
+    design.phi = list(np.radians([0.0, 90.0, 270.0]))
+    design_pub.publish(design)
+    truth = _wait(executor, truths, where=lambda m: "no design" not in m.status)
+    np.testing.assert_allclose(truth.dx, 0.0, atol=1e-12)  # still no field

@@ -1,0 +1,72 @@
+"""Scene loading and validation: every error names the file and the key."""
+
+import math
+
+import pytest
+
+from tentacle_core.scene import DEFAULT_SCENE_FILE, MU0, SceneError, load_scene
+
+
+def test_default_scene_numbers():
+    scene = load_scene()
+    assert scene.n_segments == 3 and scene.length_m == pytest.approx(0.042)
+    assert scene.bending_stiffness(True) == pytest.approx(5.97e-8, rel=1e-3)
+    assert scene.moment_per_length_a_m == pytest.approx(0.107 / MU0 * math.pi * 0.0015**2 / 4)
+    assert scene.magneto_elastic_number(0.005) == pytest.approx(22.2, rel=0.01)
+    assert scene.gravity_number() == pytest.approx(45, rel=0.02)
+    props = scene.section_properties([0.0, 0.007, 0.014])
+    assert list(props.segment_index) == [-1, 0, -1]
+    assert props.magnetic_moment_a_m[0] == 0.0 and props.magnetic_moment_a_m[1] > 0
+
+
+def test_single_specimen():
+    scene = load_scene("single")
+    assert scene.n_segments == 1 and scene.length_m == pytest.approx(0.010)
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "scene.yaml"
+    path.write_text(text)
+    return path
+
+
+def _mutated(tmp_path, old, new):
+    text = DEFAULT_SCENE_FILE.read_text()
+    assert old in text
+    return _write(tmp_path, text.replace(old, new, 1))
+
+
+def test_missing_key_is_named(tmp_path):
+    path = _mutated(tmp_path, "  length_m: 0.042", "  lenght_m: 0.042")
+    with pytest.raises(SceneError, match=r"scene\.yaml:scene: missing key 'length_m'"):
+        load_scene(path=path)
+
+
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ("youngs_modulus_pa: 69000.0", "youngs_modulus_pa: -5", "host.youngs_modulus_pa"),
+        ("youngs_modulus_pa: 69000.0", "youngs_modulus_pa: soft", "host.youngs_modulus_pa"),
+        ("poisson_ratio: 0.5", "poisson_ratio: 0.7", "host.poisson_ratio"),
+        ("centres_m: [0.007, 0.021, 0.035]", "centres_m: [0.007, 0.021, 0.041]", "cores.centres_m"),
+        ("centres_m: [0.007, 0.021, 0.035]", "centres_m: [0.007, 0.010, 0.035]", "cores.centres_m"),
+    ],
+)
+def test_bad_value_is_named(tmp_path, old, new, key):
+    with pytest.raises(SceneError, match=key.replace(".", r"\.")):
+        load_scene(path=_mutated(tmp_path, old, new))
+
+
+def test_malformed_yaml_names_the_file(tmp_path):
+    path = _write(tmp_path, "scene: {length_m: [0.042\n")
+    with pytest.raises(SceneError, match=r"scene\.yaml: malformed YAML"):
+        load_scene(path=path)
+
+
+def test_missing_section_and_file_and_unknown_scene(tmp_path):
+    with pytest.raises(SceneError, match="missing section 'single'"):
+        load_scene("single", path=_write(tmp_path, "scene: {}\n"))
+    with pytest.raises(SceneError, match="cannot read scene file"):
+        load_scene(path=tmp_path / "nope.yaml")
+    with pytest.raises(SceneError, match="unknown scene"):
+        load_scene("octopus")

@@ -1,0 +1,154 @@
+"""The `tentacle_design` node: an rclpy context per test, the solver cached once per module."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from tentacle_core.design.inverse import load_design_config
+from tentacle_core.physics import get_model
+from tentacle_core.scene import load_scene
+from tentacle_design_node.node import TentacleDesignNode
+from tentacle_msgs.msg import TentacleDesign
+from tentacle_msgs.srv import DesignTentacle, PredictShape
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def solver_files(tmp_path_factory):
+    """A cache folder and a small training config, shared by the module (built by the first test)."""
+    folder = tmp_path_factory.mktemp("design")
+    config = load_design_config()
+    config["surrogate"]["epochs"] = 60  # a quick surrogate: the physics refinement does the accuracy
+    config_file = folder / "design.yaml"
+    config_file.write_text(yaml.safe_dump(config))
+    return folder / "cache", config_file
+
+
+@pytest.fixture
+def lab(solver_files):
+    cache_dir, config_file = solver_files
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = TentacleDesignNode(context=context, parameter_overrides=[
+        Parameter("cache_dir", value=str(cache_dir)), Parameter("design_config_file", value=str(config_file))])
+    client_node = rclpy.create_node("design_test_client", context=context)
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor.add_node(node)
+    executor.add_node(client_node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    deadline = 600.0
+    import time
+
+    t0 = time.monotonic()
+    while node.solver is None and not node.solver_error and time.monotonic() - t0 < deadline:
+        time.sleep(0.2)
+    assert node.solver is not None, node.solver_error or "solver not ready"
+    yield node, client_node
+    executor.shutdown()
+    node.destroy_node()
+    client_node.destroy_node()
+    context.try_shutdown()
+    spinner.join(timeout=5)
+
+
+def call(client_node, srv_type, name, request, timeout_s=60.0):
+    client = client_node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=20.0), f"{name} not available"
+    future = client.call_async(request)
+    event = threading.Event()
+    future.add_done_callback(lambda _f: event.set())
+    assert event.wait(timeout_s), f"{name}: no answer within {timeout_s} s"
+    client_node.destroy_client(client)
+    return future.result()
+
+
+def test_predict_with_physics_and_surrogate(lab):
+    node, client = lab
+    phi = [math.radians(a) for a in (60.0, 120.0, 90.0)]
+    truth = get_model("elastica").solve(load_scene(), phi, 0.005)
+    by_physics = call(client, PredictShape, "/tentacle_design/predict",
+                      PredictShape.Request(phi=phi, field_tesla=0.005, model="elastica"))
+    assert by_physics.success and by_physics.model == "elastica"
+    np.testing.assert_allclose(by_physics.dx, truth.dx_m, rtol=1e-9)
+    assert len(by_physics.centreline_x) == len(truth.s_m)
+    by_surrogate = call(client, PredictShape, "/tentacle_design/predict",
+                        PredictShape.Request(phi=phi, field_tesla=0.005))
+    assert by_surrogate.success and by_surrogate.model == "surrogate"
+    assert np.max(np.abs(np.subtract(by_surrogate.dx, truth.dx_m))) < 0.1 * np.max(np.abs(truth.dx_m))
+
+
+def test_design_reachable_target_is_verified_and_latched(lab):
+    node, client = lab
+    phi_true = [math.radians(a) for a in (50.0, 130.0, 80.0)]
+    target = get_model("elastica").solve(load_scene(), phi_true, 0.005).dx_m
+    response = call(client, DesignTentacle, "/tentacle_design/design",
+                    DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, publish=True))
+    assert response.success, response.message
+    assert response.feasible and response.stable
+    assert response.verified_by == "elastica"
+    verified = get_model("elastica").solve(load_scene(), list(response.phi), 0.005).dx_m
+    np.testing.assert_allclose(response.verified_dx, verified, atol=1e-9)  # the response tells the truth
+    assert np.sum(np.abs(verified - target)) / np.sum(np.abs(target)) < 0.01
+    assert len(response.grid_phi) == 3 and len(response.grid_predicted_dx) == 3
+
+    # a late joiner receives the latched design
+    latched: list[TentacleDesign] = []
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    client.create_subscription(TentacleDesign, "/tentacle_design/current_design", latched.append, qos)
+    import time
+
+    t0 = time.monotonic()
+    while not latched and time.monotonic() - t0 < 10.0:
+        time.sleep(0.05)
+    assert latched and np.allclose(latched[0].phi, response.phi)
+    assert latched[0].field_tesla == pytest.approx(0.005)
+
+
+@pytest.mark.parametrize("desired, field, method, expected", [
+    ([0.001, 0.002], 0.0, "", "segment"),
+    ([0.001, float("nan"), 0.0], 0.0, "", "nan"),
+    ([0.001, float("inf"), 0.0], 0.0, "", "inf"),
+    ([0.001, 0.002, 0.003], 0.05, "", "outside"),
+    ([0.001, 0.002, 0.003], 0.0, "telepathy", "method"),
+    ([1.0, 1.0, 1.0], 0.0, "", "reach"),
+])
+def test_bad_requests_are_refused_and_node_keeps_serving(lab, desired, field, method, expected):
+    node, client = lab
+    response = call(client, DesignTentacle, "/tentacle_design/design",
+                    DesignTentacle.Request(desired_dx=desired, field_tesla=field, method=method))
+    assert not response.success
+    assert expected in response.message.lower(), response.message
+    again = call(client, PredictShape, "/tentacle_design/predict",
+                 PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005, model="elastica"))
+    assert again.success
+
+
+def test_predict_is_not_blocked_by_concurrent_designs(lab):
+    node, client = lab
+    target = get_model("elastica").solve(load_scene(), [1.2, 2.0, 1.0], 0.005).dx_m
+    results: list[bool] = []
+
+    def design():
+        r = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(desired_dx=list(target)))
+        results.append(r.success)
+
+    threads = [threading.Thread(target=design) for _ in range(3)]
+    for t in threads:
+        t.start()
+    predictions = [call(client, PredictShape, "/tentacle_design/predict",
+                        PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005)) for _ in range(20)]
+    for t in threads:
+        t.join(timeout=120)
+    assert all(p.success for p in predictions)
+    assert results == [True, True, True]

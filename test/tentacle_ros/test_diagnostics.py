@@ -1,0 +1,45 @@
+"""tentacle_ros.diagnostics: status construction and the /diagnostics publisher."""
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+
+from tentacle_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, build_status, format_value
+
+
+def test_values_become_strings():
+    assert format_value(True) == "true"
+    assert format_value(0.0123456789) == "0.0123457"
+    assert format_value(float("nan")) == "nan"
+    assert format_value("x") == "x" and format_value(3) == "3"
+
+
+def test_build_status_checks_the_level():
+    status = build_status("coil", WARN, "inactive", {"field_tesla": 0.005, "enabled": False}, "hw")
+    assert status.level == WARN and status.hardware_id == "hw"
+    assert [(kv.key, kv.value) for kv in status.values] == [("field_tesla", "0.005"), ("enabled", "false")]
+    assert build_status("x", 2, "int level works").level == ERROR
+    with pytest.raises(ValueError, match="diagnostic level"):
+        build_status("x", 7, "bad")
+
+
+@pytest.mark.ros
+def test_publisher_sends_an_array_on_diagnostics():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("diag_test", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        received = []
+        node.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
+        diag = DiagnosticsPublisher(node, hardware_id="sim")
+        future = rclpy.task.Future()
+        node.create_timer(0.05, lambda: diag.publish([build_status("a", OK, "ok")]) and received and future.set_result(True))
+        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        assert received and received[0].status[0].name == "a" and received[0].status[0].hardware_id == "sim"
+        diag.destroy()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)

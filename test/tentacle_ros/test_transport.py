@@ -1,0 +1,76 @@
+"""Camera frames across processes under best effort (config/fastdds.xml makes them arrive)."""
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from tentacle_ros.dds import FASTDDS_PROFILE
+
+PUBLISHER = r"""
+import sys, time
+import numpy as np
+from tentacle_ros.dds import configure_environment
+configure_environment()
+import rclpy
+from rclpy.qos import qos_profile_sensor_data
+from tentacle_ros.conversions import image_to_msg
+from sensor_msgs.msg import Image
+width, height, n = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+rclpy.init()
+node = rclpy.create_node("frame_publisher")
+pub = node.create_publisher(Image, "/transport_test/image_raw", qos_profile_sensor_data)
+frame = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+deadline = time.time() + 20.0
+while pub.get_subscription_count() == 0 and time.time() < deadline:
+    time.sleep(0.05)
+time.sleep(0.5)
+for i in range(n):
+    msg = image_to_msg(frame, "bgr8", frame_id=str(i))
+    pub.publish(msg)
+    time.sleep(0.05)  # 20 Hz
+time.sleep(0.5)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_profile_is_applied():
+    assert os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE") == str(FASTDDS_PROFILE)
+    assert FASTDDS_PROFILE.is_file()
+
+
+@pytest.mark.parametrize("width,height", [(1280, 720)])
+def test_best_effort_frames_arrive_across_processes(width, height):
+    n_frames = 40
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    node = rclpy.create_node("frame_subscriber", context=context)
+    executor.add_node(node)
+    received = []
+    node.create_subscription(Image, "/transport_test/image_raw", lambda m: received.append(m.header.frame_id),
+                             qos_profile_sensor_data)
+    proc = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(width), str(height), str(n_frames)],
+                            env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.time() + 40.0
+        while proc.poll() is None and time.time() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        output = proc.communicate()[0].decode(errors="replace")
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    assert proc.returncode == 0, output
+    assert len(set(received)) >= 0.9 * n_frames, f"{len(set(received))} of {n_frames} frames arrived"

@@ -386,10 +386,15 @@ def bag_topics(path: str | Path) -> dict[str, TopicInfo]:
     if p.is_dir() and (p / "metadata.yaml").is_file():
         with Reader(p) as reader:
             return {
-                c.topic: TopicInfo(c.msgtype, qos_kind(c.ext.offered_qos_profiles), c.msgdef.data, c.msgcount)
+                c.topic: TopicInfo(c.msgtype, qos_kind(_offered_qos(c)), c.msgdef.data, c.msgcount)
                 for c in reader.connections
             }
     return read_messages(p, topics=(), tolerant=True).topics
+
+
+def _offered_qos(connection: Any) -> Any:
+    """The offered QoS profiles of a rosbag2 connection (rosbag1 connections have none)."""
+    return getattr(connection.ext, "offered_qos_profiles", [])
 
 
 def _read_rosbags(path: Path, wanted: set[str] | None) -> BagContents:
@@ -397,7 +402,7 @@ def _read_rosbags(path: Path, wanted: set[str] | None) -> BagContents:
         topics = {}
         for conn in reader.connections:
             topics[conn.topic] = TopicInfo(
-                conn.msgtype, qos_kind(conn.ext.offered_qos_profiles), conn.msgdef.data, conn.msgcount
+                conn.msgtype, qos_kind(_offered_qos(conn)), conn.msgdef.data, conn.msgcount
             )
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         messages = [
@@ -565,6 +570,8 @@ def read_messages_mcap(path: str | Path, topics: Iterable[str] | None = None) ->
         store = typestore_from_definitions({s.name: s.data.decode() for s in summary.schemas.values()})
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if wanted is None or channel.topic in wanted:
+                if schema is None:
+                    raise BagError(f"{path}: channel {channel.topic} has no schema: not one of our bags")
                 out.append((channel.topic, message.log_time, store.deserialize_cdr(message.data, schema.name)))
     return out
 

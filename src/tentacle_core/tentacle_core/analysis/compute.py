@@ -79,7 +79,8 @@ def normalise_scenario(measured: Sequence[float], requested: Sequence[float]) ->
 
 def mape_normalised(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[float]]) -> float:
     """MAPE after scaling each measured scenario by sum|r| / sum|d|."""
-    return mape_raw([normalise_scenario(d, r) for d, r in zip(measured, requested)], requested)
+    scaled: list[Sequence[float]] = [_floats(normalise_scenario(d, r)) for d, r in zip(measured, requested)]
+    return mape_raw(scaled, requested)
 
 
 # -- per-trial extraction -----------------------------------------------------------------------
@@ -130,7 +131,7 @@ class TrialAnalysis:
         return self.scenario in SINGLE_SCENARIOS
 
 
-def _median(rows: list[Sequence[float]]) -> list[float] | None:
+def _median(rows: Sequence[Sequence[float]]) -> list[float] | None:
     if not rows or any(len(r) != len(rows[0]) for r in rows) or not len(rows[0]):
         return None
     return _floats(np.median(np.asarray(rows, dtype=float), axis=0))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -73,7 +73,7 @@ def markdown(report: AnalysisReport) -> str:
                   "|---|---|---|" + "---|" * len(curves)]
         for i, w in enumerate(t.setpoints):
             measured = "n/a" if w.tip_dx_m is None else f"{w.tip_dx_m * 1e3:+.3f}"
-            models = ["n/a" if c[i] is None else f"{c[i] * 1e3:+.3f}" for c in curves.values()]
+            models = ["n/a" if (v := c[i]) is None else f"{v * 1e3:+.3f}" for c in curves.values()]
             lines.append(f"| {w.field_tesla * 1e3:+.1f} | {w.n_valid} | {measured} | " + " | ".join(models) + " |")
         lines.append("")
     lines += ["## Setpoints", "", "| trial | setpoint | field (mT) | valid / invalid frames | measured dx (mm) |",
@@ -88,7 +88,7 @@ def markdown(report: AnalysisReport) -> str:
     return "\n".join(lines)
 
 
-def _figure(n_panels: int, width: float = 4.0, height: float = 4.0) -> tuple[object, list]:
+def _figure(n_panels: int, width: float = 4.0, height: float = 4.0) -> tuple[Any, list[Any]]:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -217,7 +217,8 @@ def _load_chunk(path: Path, expected: dict[str, Any]) -> dict[str, np.ndarray] |
 
 def _save_chunk(path: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+    payload: dict[str, Any] = {"header": np.array(json.dumps(header, sort_keys=True)), **arrays}
+    np.savez(tmp, **payload)
     os.replace(tmp, path)
 
 
@@ -358,20 +359,20 @@ def _run_dask(jobs, model, scene, field_tesla, options, address, finished) -> No
 
 
 def load_or_run_babble(
-    scene: Scene, field_tesla: float, out_path: str | Path, model: str = "elastica", **kwargs: Any
+    scene: Scene, field_tesla: float, out_path: str | Path, model: str | ForwardModel = "elastica", **kwargs: Any
 ) -> BabbleDataset:
     """The dataset at ``out_path`` if it matches (scene, field, model), else a fresh run."""
     out_path = Path(out_path)
     if out_path.exists():
         try:
             data = BabbleDataset.load(out_path)
-            if data.matches(scene, field_tesla, model):
+            if data.matches(scene, field_tesla, model if isinstance(model, str) else model.name):
                 return data
         except BabbleError:
             pass
-    data = run_babble(scene, field_tesla, out_path, model=model, **kwargs)
-    assert data is not None  # max_chunks is not passed through here
-    return data
+    built = run_babble(scene, field_tesla, out_path, model=model, **kwargs)
+    assert built is not None  # max_chunks is not passed through here
+    return built
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -43,7 +43,8 @@ from tentacle_core.design.paper_baseline import PaperBaseline, mape
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import ForwardModel
-from tentacle_core.scene import CONFIG_DIR, Scene
+from tentacle_core.config import CONFIG_DIR
+from tentacle_core.scene import Scene
 
 DEFAULT_DESIGN_FILE = CONFIG_DIR / "design.yaml"
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
@@ -417,7 +418,9 @@ class DesignSolver:
                 return
 
     def _message(self, r: DesignResult, tol: float) -> str:
-        mm = lambda v: "(" + ", ".join(f"{1e3 * x:.2f}" for x in v) + ") mm"  # noqa: E731
+        def mm(values: Sequence[float] | np.ndarray) -> str:
+            return "(" + ", ".join(f"{1e3 * x:.2f}" for x in values) + ") mm"
+
         if r.feasible:
             text = f"reachable: verified {mm(r.verified_dx_m)}, max error {r.error_max_m * 1e3:.3f} mm"
         elif not r.stable:

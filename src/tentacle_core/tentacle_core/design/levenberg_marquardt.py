@@ -138,7 +138,7 @@ def train_lm(
     config = config or LMConfig()
     history = LMHistory()
     residual = residual_function(model, x_train, y_train)
-    val_residual = residual_function(model, x_val, y_val) if x_val is not None else None
+    val_residual = residual_function(model, x_val, y_val) if x_val is not None and y_val is not None else None
     theta = _flat(model)
     best_theta, best_val, fails, mu = theta.clone(), float("inf"), 0, config.mu_initial
     for epoch in range(config.max_epochs):

@@ -103,7 +103,7 @@ class Surrogate:
         if getattr(self, "_layers", None) is None:
             linears = [m for m in self.net.body if isinstance(m, nn.Linear)]
             self._layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
-        return self._layers
+        return list(self._layers or [])
 
     def _numpy_forward(self, phi: np.ndarray, with_jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, K) -> (N, 2K) metres and, if asked, the (N, 2K, K) Jacobian (forward mode by hand).
@@ -201,7 +201,7 @@ class Surrogate:
                 idx = order[b * batch_size : (b + 1) * batch_size]
                 loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.backward()  # type: ignore[no-untyped-call]
                 opt.step()
                 sched.step()
             if (epoch + 1) % check_every == 0 or epoch == epochs - 1:

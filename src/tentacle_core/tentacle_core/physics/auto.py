@@ -30,7 +30,8 @@ from tentacle_core.physics.base import (
     InputError,
     check_inputs,
 )
-from tentacle_core.scene import CONFIG_DIR, Scene
+from tentacle_core.config import CONFIG_DIR
+from tentacle_core.scene import Scene
 
 ACCURACY_FILE = CONFIG_DIR / "model_accuracy.yaml"
 #: lambda bin edges of the regimes (the last bin is open)
@@ -80,7 +81,7 @@ def choose_model(
                 f"<= tolerance {tolerance_fraction:.2%} (reference {reference})")
             for m, e in measured.items() if e <= tolerance_fraction]
     if not good and measured:
-        best = min(measured, key=measured.get)
+        best = min(measured, key=lambda m: measured[m])
         good = [(best, f"{best}: no model within tolerance {tolerance_fraction:.2%} in regime {regime}; "
                        f"{best} has the smallest measured error ({measured[best]:.2%})")]
     if not good:
@@ -88,7 +89,7 @@ def choose_model(
                              "(run python -m bench.forward); elastica is the default physics model")]
     # fall-backs: the remaining measured models, more accurate first, then elastica
     rest = sorted((m for m in measured if m not in dict(good)
-                   and models[m].get("time_per_design_s", 0.0) <= MAX_FALLBACK_TIME_S), key=measured.get)
+                   and models[m].get("time_per_design_s", 0.0) <= MAX_FALLBACK_TIME_S), key=lambda m: measured[m])
     chain = good + [(m, f"{m}: fall-back (measured error {measured[m]:.2%} in {regime})") for m in rest]
     if "elastica" not in dict(chain):
         chain.append(("elastica", "elastica: last fall-back"))
@@ -114,8 +115,7 @@ def predict(
     """
     phi, field = check_inputs(scene, phi_rad, field_tesla)
     if model != "auto":
-        result = get_model(model).solve(scene, phi, field, **options)
-        return result, f"{model}: requested by name"
+        return get_model(model).solve(scene, phi, field, **options), f"{model}: requested by name"
     if not 0.0 < float(tolerance_fraction) < 1.0:
         raise InputError(f"tolerance_fraction must lie in (0, 1), got {tolerance_fraction}")
     chain = choose_model(scene, phi, field, float(tolerance_fraction), load_accuracy(accuracy_file))

@@ -351,7 +351,7 @@ def _parse_options(options: dict[str, Any]) -> _Options:
 
 def _minimise(
     mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, field: np.ndarray, opts: _Options
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Newton minimisation at a fixed field per design.
 
     Returns (theta, converged (N,), positive definite at the end (N,), iterations (N,), whether

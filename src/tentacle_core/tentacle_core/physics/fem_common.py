@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,12 +37,15 @@ from skfem import Basis
 
 from tentacle_core.scene import MU0, Scene
 
+if TYPE_CHECKING:
+    from tentacle_core.physics.base import BatchResult, ForwardResult
+
 #: numerical Poisson ratio of the nearly incompressible solid (the scene says 0.5)
 DEFAULT_POISSON = 0.495
 
 
 # -- the material: three small forms ------------------------------------------------------------
-def lame_parameters(youngs_modulus_pa: float, poisson_ratio: float) -> tuple[float, float]:
+def lame_parameters(youngs_modulus_pa: np.ndarray, poisson_ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """(mu, lambda) of the small-strain limit, Pa."""
     mu = youngs_modulus_pa / (2.0 * (1.0 + poisson_ratio))
     lam = youngs_modulus_pa * poisson_ratio / ((1.0 + poisson_ratio) * (1.0 - 2.0 * poisson_ratio))
@@ -220,12 +223,14 @@ class HyperelasticRod:
     def residual(self, u: np.ndarray, load: np.ndarray) -> tuple[np.ndarray, float]:
         """Internal minus external force, and the smallest J (<= 0 means an inverted element)."""
         ue = self._element_u(u)
-        re, jmin = 0.0, math.inf
+        re: np.ndarray = np.zeros(0)
+        jmin = math.inf
         for grad_n, dx, mu, lam in self.parts:
             F = np.einsum("iae,ajeq->ijeq", ue, grad_n) + np.eye(self.dim)[:, :, None, None]
             with np.errstate(invalid="ignore", divide="ignore"):
                 P, J = first_piola(F, mu, lam)
-            re = re + np.einsum("ijeq,ajeq,eq->eai", P, grad_n, dx)
+            part = np.einsum("ijeq,ajeq,eq->eai", P, grad_n, dx)
+            re = part if re.size == 0 else re + part
             jmin = min(jmin, float(np.min(J)))
         return self._scatter_vector(re) - load, jmin
 
@@ -370,7 +375,7 @@ def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
     return u, bool(jmin > 0.0 and np.linalg.norm(r[free]) <= s.rtol * scale)
 
 
-def continuation(rod: HyperelasticRod, state: PathState, load_at, scale: float,
+def continuation(rod: HyperelasticRod, state: PathState, load_at: Callable[[float], np.ndarray], scale: float,
                  s: SolverSettings, first_step: float = 1.0, keep_stable: bool = False) -> PathState:
     """Follow load_at(t) for t from 0 to 1 with adaptive steps (halve on failure, grow on ease).
 
@@ -487,7 +492,9 @@ def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
 
 def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
                  field_tesla: float, settings: SolverSettings, imperfection: float = 0.0,
-                 check_stability: bool = True, predictor=None):
+                 check_stability: bool = True,
+                 predictor: Callable[[HyperelasticRod, Scene, np.ndarray, float], np.ndarray | None] | None = None,
+                 ) -> ForwardResult:
     """Gravity first (the reference pose), then the field ramped 0 -> B, then the imperfection removed.
 
     Args:
@@ -514,7 +521,7 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     f_imp = rod.external_and_magnetic(rod.body_force(0.0, imperfection * g),
                                       magnetic_piola(np.zeros_like(br), no_field))
     free = rod.free
-    scale = max(np.linalg.norm(v[free]) for v in (f_grav, f_mag, f_imp))
+    scale = float(max(np.linalg.norm(v[free]) for v in (f_grav, f_mag, f_imp)))
     scale = scale if scale > 0.0 else 1.0
 
     state = PathState(u=np.zeros(rod.n_dofs))
@@ -575,6 +582,7 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
         diagnostics["stability_checked"] = False
         stable = False
         message = "stability not checked (check_stability=False); stable is reported False"
+    assert poi_ref is not None  # converged above, or returned not_converged
     return ForwardResult(
         model=model_name,
         s_m=s_m,
@@ -608,13 +616,13 @@ class FemModel:
     """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
 
-    def __init__(self, name: str, build_mesh, n_levels: int, default_level: int,
+    def __init__(self, name: str, build_mesh: Callable[[Scene, int], RodMesh], n_levels: int, default_level: int,
                  predictor: str = "none") -> None:
         self.name = name
         self._build_mesh = build_mesh
         self.n_levels = n_levels
         self.default_options = {"mesh_level": default_level, **COMMON_OPTIONS, "predictor": predictor}
-        self._cache: dict[tuple, HyperelasticRod] = {}
+        self._cache: dict[tuple[Any, ...], HyperelasticRod] = {}
 
     def rod_for(self, scene: Scene, mesh_level: int, poisson_ratio: float) -> HyperelasticRod:
         """The meshed rod of a scene and level (cached: Newton reuses its sparsity pattern)."""
@@ -647,7 +655,7 @@ class FemModel:
             raise InputError(f"{self.name}: predictor must be 'none' or 'elastica', got {opts['predictor']!r}")
         return opts
 
-    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any):
+    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any) -> ForwardResult:
         """Equilibrium of one design (ForwardResult); options as in ``default_options``.
 
         Raises:
@@ -669,7 +677,7 @@ class FemModel:
         result.solve_time_s = time.perf_counter() - t0
         return result
 
-    def solve_batch(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any):
+    def solve_batch(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any) -> BatchResult:
         """One design after another (BatchResult); the FEM does not batch."""
         from tentacle_core.physics.base import solve_batch_by_loop
 

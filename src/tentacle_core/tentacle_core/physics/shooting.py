@@ -59,7 +59,8 @@ class ShootingModel:
         for (a, b, ei, w, m, seg), w_end in zip(pieces, beyond_end):
             phi_k = float(phi[seg]) if seg >= 0 else 0.0
 
-            def rhs(s: float, u: np.ndarray, ei=ei, w=w, m=m, phi_k=phi_k, b=b, w_end=w_end) -> np.ndarray:
+            def rhs(s: float, u: np.ndarray, ei: float = ei, w: float = w, m: float = m, phi_k: float = phi_k,
+                    b: float = b, w_end: float = w_end) -> np.ndarray:
                 th = u[0]
                 beyond = w_end + w * (b - s)
                 return np.array([

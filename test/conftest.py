@@ -2,7 +2,12 @@
 
 import os
 import sys
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
+
+import pytest
 
 # shared test helpers (trial_bags) import by name; not the test root itself, whose folders mirror src/
 # and would shadow the packages they test
@@ -18,10 +23,6 @@ configure_environment()
 
 
 # -- the one rclpy fixture every node test uses (the pattern of rclpy's test_action_server.py) -----
-import time  # noqa: E402
-from typing import Any, Callable, Iterator  # noqa: E402
-
-import pytest  # noqa: E402
 
 
 class RosRig:
@@ -35,6 +36,7 @@ class RosRig:
         rclpy.init(context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         self._nodes: list[Any] = []
+        self._spinner: Any = None
 
     def add(self, node: Any) -> Any:
         """Spin ``node`` with this rig's executor (build it with ``context=rig.context``)."""
@@ -48,13 +50,24 @@ class RosRig:
 
         return self.add(rclpy.create_node(name, context=self.context))
 
+    def spin_in_background(self) -> None:
+        """Spin the executor in a thread (for tests that block on futures or events themselves)."""
+        import threading
+
+        self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spinner.start()
+
     def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-        """Spin until ``condition()`` holds (True) or ``timeout_s`` passes (False): no fixed sleeps."""
+        """Spin (or, when spinning in the background, poll) until ``condition()`` holds (True) or
+        ``timeout_s`` passes (False): no fixed sleeps."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if condition():
                 return True
-            self.executor.spin_once(timeout_sec=0.05)
+            if self._spinner is None:
+                self.executor.spin_once(timeout_sec=0.05)
+            else:
+                time.sleep(0.02)
         return bool(condition())
 
     def wait(self, future: Any, timeout_s: float = 10.0) -> Any:
@@ -68,6 +81,8 @@ class RosRig:
             node.destroy_node()
         self.executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
+        if self._spinner is not None:
+            self._spinner.join(timeout=5.0)
 
 
 @pytest.fixture

@@ -1,7 +1,6 @@
 """tentacle_ros.diagnostics: status construction and the /diagnostics publisher."""
 
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 
 from tentacle_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, build_status, format_value
@@ -24,22 +23,12 @@ def test_build_status_checks_the_level():
 
 
 @pytest.mark.ros
-def test_publisher_sends_an_array_on_diagnostics():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("diag_test", context=context)
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        received = []
-        node.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
-        diag = DiagnosticsPublisher(node, hardware_id="sim")
-        future = rclpy.task.Future()
-        node.create_timer(0.05, lambda: diag.publish([build_status("a", OK, "ok")]) and received and future.set_result(True))
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
-        assert received and received[0].status[0].name == "a" and received[0].status[0].hardware_id == "sim"
-        diag.destroy()
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+def test_publisher_sends_an_array_on_diagnostics(ros):
+    node = ros.node("diag_test")
+    received = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
+    diag = DiagnosticsPublisher(node, hardware_id="sim")
+    node.create_timer(0.05, lambda: diag.publish([build_status("a", OK, "ok")]))
+    assert ros.spin_until(lambda: bool(received), timeout_s=10.0)
+    assert received[0].status[0].name == "a" and received[0].status[0].hardware_id == "sim"
+    diag.destroy()

@@ -3,11 +3,8 @@
 import os
 import subprocess
 import sys
-import time
 
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
@@ -47,30 +44,20 @@ def test_profile_is_applied():
 
 
 @pytest.mark.parametrize("width,height", [(1280, 720)])
-def test_best_effort_frames_arrive_across_processes(width, height):
+def test_best_effort_frames_arrive_across_processes(ros, width, height):
     n_frames = 40
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    node = rclpy.create_node("frame_subscriber", context=context)
-    executor.add_node(node)
+    node = ros.node("frame_subscriber")
     received = []
     node.create_subscription(Image, "/transport_test/image_raw", lambda m: received.append(m.header.frame_id),
                              qos_profile_sensor_data)
     proc = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(width), str(height), str(n_frames)],
                             env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        deadline = time.time() + 40.0
-        while proc.poll() is None and time.time() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        for _ in range(20):
-            executor.spin_once(timeout_sec=0.05)
+        ros.spin_until(lambda: proc.poll() is not None, timeout_s=40.0)
+        ros.spin_until(lambda: len(set(received)) >= n_frames, timeout_s=1.0)  # frames still in flight
     finally:
         if proc.poll() is None:
             proc.kill()
         output = proc.communicate()[0].decode(errors="replace")
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
     assert proc.returncode == 0, output
     assert len(set(received)) >= 0.9 * n_frames, f"{len(set(received))} of {n_frames} frames arrived"

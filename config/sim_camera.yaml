@@ -23,7 +23,7 @@ sim_camera:
     working_distance_m: 0.2
     # fabrication error (the paper measured segments of 7.4 +- 0.43 mm)
     angle_error_deg: 0.0
-    segment_length_mean_m: 0.0  # 0 = nominal (scene.yaml)
+    segment_length_mean_m: 0.0  # 0 = nominal (the scene file)
     segment_length_sigma_m: 0.0
     twist_deg: 0.0
     seed: 0

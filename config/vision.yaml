@@ -4,7 +4,7 @@ vision:
     px_per_m: 0.0               # image scale, px/m; 0 = measure it from the calibration square
     reference_square_m: 0.005   # side of the printed calibration square (config/camera.yaml)
     min_contrast: 30.0          # grey levels a core must be darker than the rod around it
-    scene_file: ""              # "" = config/scene.yaml
+    scene_file: ""              # a name in config/scenes/ or a file; "" = the `scene` parameter
     publish_debug: true
     debug_every_n: 1
     debug_scale: 0.5

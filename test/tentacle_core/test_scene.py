@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from tentacle_core.scene import DEFAULT_SCENE_FILE, MU0, SceneError, load_scene
+from tentacle_core.scene import DEFAULT_SCENE_FILE, MU0, SceneError, load_scene, scene_names
 
 
 def test_default_scene_numbers():
@@ -37,8 +37,8 @@ def _mutated(tmp_path, old, new):
 
 
 def test_missing_key_is_named(tmp_path):
-    path = _mutated(tmp_path, "  length_m: 0.042", "  lenght_m: 0.042")
-    with pytest.raises(SceneError, match=r"scene\.yaml:scene: missing key 'length_m'"):
+    path = _mutated(tmp_path, "length_m: 0.042", "lenght_m: 0.042")
+    with pytest.raises(SceneError, match=r"scene\.yaml: missing key 'length_m'"):
         load_scene(path=path)
 
 
@@ -58,7 +58,7 @@ def test_bad_value_is_named(tmp_path, old, new, key):
 
 
 def test_malformed_yaml_names_the_file(tmp_path):
-    path = _write(tmp_path, "scene: {length_m: [0.042\n")
+    path = _write(tmp_path, "length_m: [0.042\n")
     with pytest.raises(SceneError, match=r"scene\.yaml: malformed YAML"):
         load_scene(path=path)
 
@@ -70,3 +70,44 @@ def test_missing_section_and_file_and_unknown_scene(tmp_path):
         load_scene(path=tmp_path / "nope.yaml")
     with pytest.raises(SceneError, match="unknown scene"):
         load_scene("octopus")
+
+
+def test_old_two_section_layout_still_reads(tmp_path):
+    text = DEFAULT_SCENE_FILE.read_text()
+    body = "".join("  " + line + "\n" for line in text.splitlines())
+    single = (DEFAULT_SCENE_FILE.parent / "single.yaml").read_text()
+    body_single = "".join("  " + line + "\n" for line in single.splitlines())
+    path = _write(tmp_path, "scene:\n" + body + "single:\n" + body_single)
+    assert load_scene("tentacle", path).fingerprint() == load_scene("tentacle").fingerprint()
+    assert load_scene("single", path).n_segments == 1
+
+
+def test_scene_by_name_or_file_and_names_listed():
+    names = scene_names()
+    assert {"tentacle", "single", "paper_strip"} <= set(names)
+    by_name = load_scene("paper_strip")
+    assert by_name.name == "paper_strip"
+    assert load_scene("tentacle", path="paper_strip") == by_name  # a node's scene_file may be a name
+    assert load_scene(DEFAULT_SCENE_FILE.parent / "paper_strip.yaml") == by_name
+    assert load_scene(str(DEFAULT_SCENE_FILE)).name == "tentacle"
+
+
+def test_strip_section_is_plane_strain_per_unit_depth():
+    """The paper's 2D model: EI per depth = E' t^3 / 12 with E' = E / (1 - nu^2) = 4E/3 at nu = 0.5."""
+    round_rod, strip = load_scene("tentacle"), load_scene("paper_strip")
+    assert strip.section == "strip" and round_rod.section == "round"
+    t, c = strip.host.diameter_m, strip.cores.diameter_m
+    e_h, e_c = strip.host.youngs_modulus_pa * 4 / 3, strip.cores.youngs_modulus_pa * 4 / 3
+    assert strip.bending_stiffness(False) == pytest.approx(e_h * t**3 / 12)
+    assert strip.bending_stiffness(True) == pytest.approx(e_h * (t**3 - c**3) / 12 + e_c * c**3 / 12)
+    assert strip.moment_per_length_a_m == pytest.approx(strip.cores.remanence_tesla / MU0 * c)
+    rho_g = (strip.host.density_kg_per_m3 * (t - c) + strip.cores.density_kg_per_m3 * c) * 9.81
+    assert strip.weight_per_length(True) == pytest.approx(rho_g)
+    # the section kind is part of the physics: a strip never shares a cache with the round rod
+    assert strip.fingerprint() != round_rod.with_changes(name="paper_strip").fingerprint()
+    assert strip.with_changes(section="round").fingerprint() == round_rod.fingerprint()
+
+
+def test_bad_section_kind_is_named(tmp_path):
+    with pytest.raises(SceneError, match=r"section: expected one of round, strip"):
+        load_scene(path=_mutated(tmp_path, "section: round", "section: square"))

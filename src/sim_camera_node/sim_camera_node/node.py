@@ -38,7 +38,7 @@ class SimCameraNode(Node):
         phi_desc = ParameterDescriptor(description="magnetisation angles, deg (set: overrides the design topic)",
                                        type=ParameterType.PARAMETER_DOUBLE_ARRAY)
         self._phi_param = self.declare_parameter("phi_deg", Parameter.Type.DOUBLE_ARRAY, phi_desc).value
-        scene_file = d("scene_file", "", "scene YAML ('' = config/scene.yaml)")
+        scene_file = d("scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self._scene_file = scene_file
         self._scene_name = scene_name = d("scene", "tentacle", "which rod is fabricated: tentacle or single (the specimen)")
         rate_hz = d("rate_hz", 15.0, "frame rate, Hz", (0.1, 120.0))

@@ -2,6 +2,16 @@
 
 Everything is SI. Arc length s runs from the clamp (s = 0) to the tip (s = L). A rod model sees the
 tentacle through the per-length section properties returned by :meth:`Scene.section_properties`.
+
+Scenes are files in ``config/scenes/`` (``tentacle.yaml``: the round rod of SPEC §1; ``single.yaml``:
+the calibration specimen; ``paper_strip.yaml``: the paper's plane-strain model, ...), one scene per
+file; :func:`load_scene` takes a name from that folder or a path. A scene's ``section`` says how its
+diameters are read:
+
+- ``round`` (default): round sections of the host and core diameters, E I = E pi D^4 / 64.
+- ``strip``: a 2D plane-strain strip per unit depth (the paper's COMSOL model). The host and core
+  "diameters" are the in-plane thicknesses, every property is per metre of depth: E I = E' t^3 / 12
+  with E' = E / (1 - nu^2) (the host's nu for both materials), areas t x 1, moment per length M c.
 """
 
 from __future__ import annotations
@@ -18,7 +28,11 @@ from tentacle_core.config import CONFIG_DIR, read_number
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A
 
-DEFAULT_SCENE_FILE = CONFIG_DIR / "scene.yaml"
+#: one scene per file; a scene's name is its file's stem
+SCENES_DIR = CONFIG_DIR / "scenes"
+DEFAULT_SCENE_FILE = SCENES_DIR / "tentacle.yaml"
+#: how a scene's diameters are read (see the module docstring)
+SECTION_KINDS = ("round", "strip")
 
 
 class SceneError(ValueError):
@@ -72,6 +86,7 @@ class Scene:
     default_field_tesla: float
     host: HostMaterial
     cores: Cores
+    section: str = "round"  # "round" or "strip" (plane strain, per unit depth)
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
@@ -86,21 +101,35 @@ class Scene:
         return np.stack([c - half, c + half], axis=1)
 
     # -- section properties -------------------------------------------------------------------
+    def _area(self, diameter_m: float) -> float:
+        return diameter_m if self.section == "strip" else math.pi * diameter_m**2 / 4.0
+
+    def _second_moment(self, diameter_m: float) -> float:
+        return diameter_m**3 / 12.0 if self.section == "strip" else math.pi * diameter_m**4 / 64.0
+
+    def _bending_modulus(self, youngs_modulus_pa: float) -> float:
+        """E for a round rod; the plane-strain E / (1 - nu^2) for a strip."""
+        if self.section == "strip":
+            return youngs_modulus_pa / (1.0 - self.host.poisson_ratio**2)
+        return youngs_modulus_pa
+
     @property
     def core_area_m2(self) -> float:
-        return math.pi * self.cores.diameter_m**2 / 4.0
+        """Core cross-section, m^2 (a strip: per metre of depth)."""
+        return self._area(self.cores.diameter_m)
 
     @property
     def outer_area_m2(self) -> float:
-        return math.pi * self.host.diameter_m**2 / 4.0
+        return self._area(self.host.diameter_m)
 
     def bending_stiffness(self, in_core: bool) -> float:
-        """EI of the composite round section (SPEC §1), N m^2."""
-        i_outer = math.pi * self.host.diameter_m**4 / 64.0
+        """EI of the composite section (SPEC §1), N m^2 (a strip: per metre of depth)."""
+        e_host = self._bending_modulus(self.host.youngs_modulus_pa)
+        i_outer = self._second_moment(self.host.diameter_m)
         if not in_core:
-            return self.host.youngs_modulus_pa * i_outer
-        i_core = math.pi * self.cores.diameter_m**4 / 64.0
-        return self.host.youngs_modulus_pa * (i_outer - i_core) + self.cores.youngs_modulus_pa * i_core
+            return e_host * i_outer
+        i_core = self._second_moment(self.cores.diameter_m)
+        return e_host * (i_outer - i_core) + self._bending_modulus(self.cores.youngs_modulus_pa) * i_core
 
     def weight_per_length(self, in_core: bool) -> float:
         """Weight per unit length, N/m."""
@@ -154,6 +183,7 @@ class Scene:
             "default_field_tesla": self.default_field_tesla,
             "host": dict(vars(self.host)),
             "cores": {**vars(self.cores), "centres_m": list(self.cores.centres_m)},
+            "section": self.section,
         }
 
     def fingerprint(self) -> str:
@@ -164,6 +194,8 @@ class Scene:
         data = self.to_dict()
         data.pop("name")
         data.pop("default_field_tesla")
+        if data["section"] == "round":  # caches built before section kinds existed stay valid
+            data.pop("section")
         blob = json.dumps(data, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
@@ -174,7 +206,7 @@ def _number(section: dict[str, Any], key: str, where: str, positive: bool = True
 
 
 def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
-    """Build and validate a :class:`Scene` from the plain-data form of ``config/scene.yaml``."""
+    """Build and validate a :class:`Scene` from the plain-data form of a ``config/scenes/`` file."""
     if not isinstance(data, dict):
         raise SceneError(f"{where}: expected a mapping, got {type(data).__name__}")
     for key in ("host", "cores"):
@@ -205,12 +237,17 @@ def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
         default_field_tesla=_number(data, "default_field_tesla", where, positive=False),
         host=host,
         cores=cores,
+        section=str(data.get("section", "round")),
     )
     _validate(scene, where)
     return scene
 
 
 def _validate(scene: Scene, where: str) -> None:
+    if scene.section not in SECTION_KINDS:
+        raise SceneError(f"{where}.section: expected one of {', '.join(SECTION_KINDS)}, got {scene.section!r}")
+    if scene.section == "strip" and scene.host.poisson_ratio >= 1.0:
+        raise SceneError(f"{where}.host.poisson_ratio: a strip needs nu < 1")
     if not 0.0 < scene.host.poisson_ratio <= 0.5:
         raise SceneError(f"{where}.host.poisson_ratio: must lie in (0, 0.5], got {scene.host.poisson_ratio}")
     if scene.cores.diameter_m > scene.host.diameter_m + 1e-12:
@@ -222,21 +259,43 @@ def _validate(scene: Scene, where: str) -> None:
         raise SceneError(f"{where}.cores.centres_m: cores must be in order along s and must not overlap")
 
 
-def load_scene(which: str = "tentacle", path: str | Path | None = None) -> Scene:
-    """Load a scene from ``config/scene.yaml`` (or ``path``).
+def scene_names() -> list[str]:
+    """The scenes in ``config/scenes/`` (file stems), sorted."""
+    return sorted(p.stem for p in SCENES_DIR.glob("*.yaml"))
 
-    Args:
-        which: ``"tentacle"`` (the three-segment tentacle, YAML section ``scene``) or ``"single"``
-            (the calibration specimen, YAML section ``single``).
-        path: another scene file with the same layout.
+
+def scene_path(spec: str | Path) -> Path:
+    """The file of ``spec``: a name from ``config/scenes/`` or a path to a scene file.
 
     Raises:
-        SceneError: the file is unreadable, malformed, or a value is missing or unphysical.
+        SceneError: ``spec`` is neither a known name nor an existing file.
     """
-    section = {"tentacle": "scene", "single": "single"}.get(which)
-    if section is None:
-        raise SceneError(f"unknown scene '{which}': expected 'tentacle' or 'single'")
-    file = Path(path) if path is not None else DEFAULT_SCENE_FILE
+    text = str(spec)
+    looks_like_path = isinstance(spec, Path) or "/" in text or text.endswith((".yaml", ".yml"))
+    if not looks_like_path:
+        file = SCENES_DIR / f"{text}.yaml"
+        if not file.is_file():
+            raise SceneError(f"unknown scene '{text}': expected a scene file or one of "
+                             f"{', '.join(scene_names())} (config/scenes/)")
+        return file
+    return Path(text)
+
+
+def load_scene(which: str | Path = "tentacle", path: str | Path | None = None) -> Scene:
+    """Load a scene by name from ``config/scenes/`` or from a file.
+
+    Args:
+        which: a scene name (``"tentacle"``, ``"single"``, ``"paper_strip"``, ... : the files of
+            ``config/scenes/``) or a path to a scene file.
+        path: a scene name or file that overrides ``which`` (what the nodes' ``scene_file`` gives). A
+            file holds one scene (a flat mapping); the old two-section layout (``scene:`` and
+            ``single:``) is still read, ``which`` picking the section.
+
+    Raises:
+        SceneError: unknown name, or the file is unreadable, malformed, or a value is missing or
+            unphysical (the message names the file and key).
+    """
+    file = scene_path(path if path is not None else which)
     try:
         text = file.read_text()
     except OSError as exc:
@@ -245,6 +304,11 @@ def load_scene(which: str = "tentacle", path: str | Path | None = None) -> Scene
         data = yaml.safe_load(text) or {}
     except yaml.YAMLError as exc:
         raise SceneError(f"{file}: malformed YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise SceneError(f"{file}: expected a mapping, got {type(data).__name__}")
+    if "host" in data or "length_m" in data:
+        return scene_from_dict({"name": file.stem, **data}, where=file.name)
+    section = {"tentacle": "scene"}.get(str(which), str(which))
     if section not in data:
         raise SceneError(f"{file}: missing section '{section}'")
     return scene_from_dict(data[section], where=f"{file.name}:{section}")

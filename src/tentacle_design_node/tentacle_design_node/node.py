@@ -36,7 +36,7 @@ class TentacleDesignNode(Node):
 
     def __init__(self, **kwargs) -> None:  # noqa: ANN003
         super().__init__("tentacle_design", **kwargs)
-        self.scene_file = declare(self, "scene_file", "", "scene YAML ('' = config/scene.yaml)")
+        self.scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self.default_field = declare(self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02))
         self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
         self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache)")

@@ -25,9 +25,8 @@ def _predict(argv: list[str]) -> int:
     parser.add_argument("--model", default="auto", help="linear, elastica, fem2d, fem3d or auto (default)")
     parser.add_argument("--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees")
     parser.add_argument("--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)")
-    parser.add_argument("--scene", choices=("tentacle", "single"), default="tentacle",
-                        help="the three-segment tentacle or the single-segment specimen")
-    parser.add_argument("--scene-file", default=None, help="another scene YAML (layout of config/scene.yaml)")
+    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
+                        help="a scene of config/scenes/ (tentacle, single, paper_strip, ...) or a scene file")
     parser.add_argument("--tolerance", type=float, default=0.02,
                         help="for --model auto: allowed error as a fraction of the largest deflection")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -38,7 +37,7 @@ def _predict(argv: list[str]) -> int:
     from tentacle_core.scene import SceneError, load_scene
 
     try:
-        scene = load_scene(args.scene, args.scene_file)
+        scene = load_scene(args.scene)
         field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
         phi = [math.radians(a) for a in args.phi_deg]
         result, reason = predict(scene, phi, field_tesla, model=args.model, tolerance_fraction=args.tolerance)
@@ -50,6 +49,7 @@ def _predict(argv: list[str]) -> int:
     out["diagnostics"] = {k: v for k, v in out["diagnostics"].items() if not (isinstance(v, list) and len(v) > 8)}
     out["model_reason"] = reason
     out["field_tesla"] = field_tesla
+    out["scene"] = scene.name
     out["phi_rad"] = phi
     if args.json:
         print(json.dumps(out))

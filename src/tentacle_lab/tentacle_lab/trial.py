@@ -49,6 +49,7 @@ class TrialPlan:
     settle_tolerance_m: float = 2e-5
     record_camera_every: int = 1
     metadata: dict[str, Any] = field(default_factory=dict)
+    scene: str = "tentacle"  # what the plant fabricates and vision measures: a config/scenes/ name or a file
 
     @property
     def is_single(self) -> bool:
@@ -150,17 +151,18 @@ class TrialRunner:
     # -- the trial --------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         plan = self.plan
-        self.event("start", **plan.metadata, requested_dx_m=list(plan.desired_dx_m), field_tesla=plan.field_tesla,
+        scene = "single" if plan.is_single else plan.scene
+        self.event("start", **plan.metadata, scene=scene, requested_dx_m=list(plan.desired_dx_m), field_tesla=plan.field_tesla,
                    setpoints_tesla=list(plan.setpoints_tesla), git_commit=git_commit(), trial_id=self.trial_id)
         self.ramp((0.0,), 0.2)
-        summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario}
+        summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario, "scene": scene}
         if plan.is_single:
             self.set_parameters("sim_camera", scene="single", phi_deg=[SINGLE_PHI_DEG])
             self.set_parameters("vision", scene="single")
             expected_phi = [math.radians(SINGLE_PHI_DEG)]
         else:
-            self.set_parameters("sim_camera", scene="tentacle", phi_deg=[])
-            self.set_parameters("vision", scene="tentacle")
+            self.set_parameters("sim_camera", scene=scene, phi_deg=[])
+            self.set_parameters("vision", scene=scene)
             expected_phi = self.design(summary)
         self.wait_for_fabrication(expected_phi)
         self.session.spin_for(0.5)
@@ -272,13 +274,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--field-mt", type=float, default=5.0, help="design field, mT (default 5)")
     parser.add_argument("--camera-every", type=int, default=1, help="record every N-th frame (0: none)")
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
+    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
+                        help="the tentacle the plant fabricates and vision measures (config/scenes/ name or file)")
     args = parser.parse_args(argv)
     field_tesla = args.field_mt * 1e-3
     if args.scenario:
-        plan = TrialPlan.from_scenario(args.scenario, field_tesla, record_camera_every=args.camera_every)
+        plan = TrialPlan.from_scenario(args.scenario, field_tesla, record_camera_every=args.camera_every,
+                                       scene=args.scene)
     else:
         plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm), field_tesla, (field_tesla,),
-                         record_camera_every=args.camera_every)
+                         record_camera_every=args.camera_every, scene=args.scene)
     try:
         bag, summary = run_trial(plan, Path(args.runs_dir))
     except (TrialError, TimeoutError) as exc:

@@ -31,7 +31,7 @@ class VisionNode(Node):
         self._px_per_m = declare(self, "px_per_m", 0.0, "image scale, px/m; 0 = from the calibration square", (0.0, 1e8))
         self._square_m = declare(self, "reference_square_m", 0.005, "side of the calibration square, m", (1e-4, 0.1))
         self._min_contrast = declare(self, "min_contrast", 30.0, "grey levels a core is darker than the rod", (1.0, 255.0))
-        self._scene_file = declare(self, "scene_file", "", "scene YAML ('' = config/scene.yaml)")
+        self._scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self._scene_name = declare(self, "scene", "tentacle", "which rod is in view: tentacle or single (the specimen)")
         self._debug = declare(self, "publish_debug", True, "publish /vision/debug_image")
         self._debug_every = declare(self, "debug_every_n", 1, "publish every n-th debug image", (1, 1000))

@@ -1,0 +1,19 @@
+# The scene of SPEC §1: the paper's three-segment tentacle as built (round rod). SI units throughout.
+# Frame tentacle_base: origin at the clamp, x right (camera image), y up, z towards the camera.
+name: paper_strip
+section: strip              # 2D plane strain per unit depth
+length_m: 0.042             # free length, clamp (s = 0) to tip (s = L)
+gravity_m_per_s2: 9.81      # along -y
+default_field_tesla: 0.005  # signed component along -y (positive points clamp -> tip)
+host:                       # Ecoflex 00-30
+  diameter_m: 0.002
+  youngs_modulus_pa: 69000.0
+  poisson_ratio: 0.5
+  density_kg_per_m3: 1070.0
+cores:                      # NdFeB-doped Ecoflex, embedded concentrically
+  length_m: 0.007
+  diameter_m: 0.0015
+  youngs_modulus_pa: 91000.0
+  density_kg_per_m3: 1860.0
+  remanence_tesla: 0.107    # Br; magnetisation magnitude Br / mu0
+  centres_m: [0.007, 0.021, 0.035]

@@ -1,0 +1,18 @@
+# The paper's calibration specimen: 10 mm free, 1.5 mm diameter, fully doped, phi = 90 deg (round rod).
+name: single
+section: round
+length_m: 0.010
+gravity_m_per_s2: 9.81
+default_field_tesla: 0.010
+host:                       # the whole rod is core material
+  diameter_m: 0.0015
+  youngs_modulus_pa: 91000.0
+  poisson_ratio: 0.5
+  density_kg_per_m3: 1860.0
+cores:
+  length_m: 0.010
+  diameter_m: 0.0015
+  youngs_modulus_pa: 91000.0
+  density_kg_per_m3: 1860.0
+  remanence_tesla: 0.107
+  centres_m: [0.005]

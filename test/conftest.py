@@ -78,7 +78,7 @@ class RosRig:
     def close(self) -> None:
         for node in reversed(self._nodes):
             self.executor.remove_node(node)
-            node.destroy_node()
+            node.destroy_node()  # idempotent in rclpy: a test may have destroyed it already
         self.executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
         if self._spinner is not None:

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -26,11 +25,9 @@ PYTHON = sys.executable
 
 
 @pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    context.try_shutdown()
+def ctx(ros):
+    """The shared fixture's context (test/conftest.py): these tests build their own executors."""
+    return ros.context
 
 
 def _spin_until(executor, predicate, timeout_s: float = 10.0) -> bool:

@@ -8,23 +8,20 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from trial_bags import FRAMES_A, shape_trial_bag
 
 from tentacle_core import bags as bagio
 from tentacle_core.analysis import compute as analysis
 from tentacle_lab.recorder import Recorder
 from tentacle_lab.replay import Replayer, due_s, parse_remaps, replay_main
-from trial_bags import FRAMES_A, shape_trial_bag
 
 
 @pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    context.try_shutdown()
+def ctx(ros):
+    """The shared fixture's context (test/conftest.py): these tests build their own executors."""
+    return ros.context
 
 
 def test_schedule_follows_recorded_times_scaled_by_rate():

@@ -237,9 +237,6 @@ class Launcher:
         for spec in self.config.nodes:
             self._spawn(spec)
 
-    def pids(self) -> dict[str, int]:
-        return {name: run.process.pid for name, run in self._running.items()}
-
     def poll(self, visible_nodes: Counter | None = None) -> None:
         """Report (and restart where configured) every node that has exited since the last poll."""
         for name, run in list(self._running.items()):

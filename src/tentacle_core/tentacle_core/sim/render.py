@@ -1,53 +1,141 @@
 """Synthetic camera frames of the tentacle, with their ground truth (no rclpy).
 
-A frame looks like the paper's photographs: a white silicone rod (the host, 2 mm wide) with dark
-magnetised cores (1.5 mm wide, 7 mm long) hangs from a grey clamp at the top of the image on a plain
-background (light or dark); a calibration card (a black square of known side on a white card, see
-:mod:`vision_node.calibration`) lies in view; the optics blur, the lighting is uneven and the sensor
-adds noise. Optional distractors (dust specks, a thin cable) lie away from the rod.
+A frame looks like a lab's photograph: a rod hangs from a clamp block on a plain background (light,
+dark or over-exposed), seen by a camera that need not be upright, fronto-parallel or free of lens
+distortion. The rod is drawn in one of three styles:
 
-Shapes are polygons whose exact pixel coverage is computed (exactly along each row, on
-``supersample`` sub-rows per pixel row) and composited, so antialiasing is exact and sub-pixel truth
-is meaningful. The ground truth
-is the centreline point at each core's mid arc length (the PoI of the forward models) in pixels and
-metres, and the area centroid of each core's silhouette.
+* ``cored``: the paper's tentacle, a white silicone host (2 mm) with dark magnetised cores (1.5 mm x
+  7 mm);
+* ``uniform``: a rod of one grey along its whole length (a fully doped rod, cores that do not show);
+* ``ribbon``: a uniform flat ribbon twisted about its axis, so that its apparent width swings between
+  its thickness and its width, with a neck wherever it is seen edge-on; specular flecks optional.
+
+Props: a calibration card (a black square of known side on a white card), dust, a cable and clutter
+at a chosen clearance from the rod, and (separately, :func:`render_board`) a checkerboard for lens
+calibration. The optics blur, the lighting is uneven, the exposure may change between frames (levels
+above 255 clip) and the sensor adds noise.
+
+The renderer has its own camera model (:class:`Projection`: a pinhole with roll, tilt and radial
+distortion around the principal point) and its own geometry (a twisted ribbon's projected width is
+that of a rectangle section turned by the twist angle); it imports nothing from the measurement
+(:mod:`tentacle_core.vision`), so a measurement tested on these frames does not test itself. Shapes
+are polygons (vertices at most half a pixel apart, after projection) whose exact pixel coverage is
+computed (exactly along each row, on ``supersample`` sub-rows per pixel row) and composited, so
+antialiasing is exact and sub-pixel truth is meaningful.
+
+The ground truth of a point of interest is the core's centroid: the mean of the centreline over the
+core's arc (SPEC §1), in pixels (through the camera model) and in metres; the tip is the end of the
+centreline.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import math
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from tentacle_core.scene import Scene
-from tentacle_core.vision.calibration import PlanarCamera
+
+ROD_STYLES = ("cored", "uniform", "ribbon")
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Plane (tentacle_base, metres) to image (pixels): pinhole, roll, tilt, radial distortion.
+
+    Camera coordinates are ``R @ (x, -y, -z) + t`` (x right, y down, z along the view), with
+    ``R = Rx(tilt) Rz(roll)`` and ``t`` chosen so that the clamp (the origin) lands on ``origin_px``;
+    the focal length is ``px_per_m * working_distance_m``, so ``px_per_m`` is the scale at the clamp
+    of an untilted camera. Distortion: ``x_d = x_n (1 + k1 r^2 + k2 r^4)`` in normalised coordinates.
+    """
+
+    px_per_m: float
+    origin_px: tuple[float, float]
+    centre_px: tuple[float, float]
+    focal_px: float
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+    k1: float = 0.0
+    k2: float = 0.0
+    roll_rad: float = 0.0
+
+    def to_pixels_3d(self, xyz_m: np.ndarray) -> np.ndarray:
+        """(..., 3) points (x, y in the plane, z towards the camera) -> (..., 2) pixels (u, v)."""
+        p = np.asarray(xyz_m, dtype=float)
+        local = np.stack([p[..., 0], -p[..., 1], -p[..., 2]], axis=-1)
+        cam = local @ self.rotation.T + self.translation
+        xn, yn = cam[..., 0] / cam[..., 2], cam[..., 1] / cam[..., 2]
+        r2 = xn * xn + yn * yn
+        radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+        return np.stack([self.centre_px[0] + self.focal_px * xn * radial,
+                         self.centre_px[1] + self.focal_px * yn * radial], axis=-1)
+
+    def to_pixels(self, xy_m: np.ndarray) -> np.ndarray:
+        """(..., 2) metres in tentacle_base -> (..., 2) pixel coordinates (u, v)."""
+        xy = np.asarray(xy_m, dtype=float)
+        return self.to_pixels_3d(np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1))
+
+    def to_metres_nominal(self, uv_px: np.ndarray) -> np.ndarray:
+        """Pixels -> plane metres ignoring tilt and distortion (to place props, never for truth)."""
+        uv = np.asarray(uv_px, dtype=float) - np.asarray(self.origin_px)
+        c, s = math.cos(self.roll_rad), math.sin(self.roll_rad)
+        a = (c * uv[..., 0] + s * uv[..., 1]) / self.px_per_m
+        b = (-s * uv[..., 0] + c * uv[..., 1]) / self.px_per_m
+        return np.stack([a, -b], axis=-1)
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Geometry of the synthetic camera. ``origin_px`` is the clamp (None: centred, 12% from the top)."""
+    """The synthetic camera. ``origin_px`` is the clamp (None: centred, 12% from the top).
+
+    ``roll_deg`` turns the image about the optical axis (180: upside-down, 90: sideways),
+    ``tilt_deg`` turns the tentacle's plane about the image's horizontal axis (not fronto-parallel),
+    ``distortion`` is the lens's radial (k1, k2).
+    """
 
     width_px: int = 1280
     height_px: int = 1024
     px_per_m: float = 20000.0
     origin_px: tuple[float, float] | None = None
+    roll_deg: float = 0.0
+    tilt_deg: float = 0.0
+    distortion: tuple[float, float] = (0.0, 0.0)
+    working_distance_m: float = 0.2
 
-    def camera(self) -> PlanarCamera:
-        """The :class:`PlanarCamera` of this configuration."""
+    def camera(self) -> Projection:
+        """The :class:`Projection` of this configuration."""
         origin = self.origin_px or (0.5 * (self.width_px - 1), 0.12 * self.height_px)
-        return PlanarCamera(self.px_per_m, (float(origin[0]), float(origin[1])))
+        centre = (0.5 * (self.width_px - 1), 0.5 * (self.height_px - 1))
+        focal = self.px_per_m * self.working_distance_m
+        roll, tilt = math.radians(self.roll_deg), math.radians(self.tilt_deg)
+        rz = np.array([[math.cos(roll), -math.sin(roll), 0.0], [math.sin(roll), math.cos(roll), 0.0], [0.0, 0.0, 1.0]])
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(tilt), -math.sin(tilt)], [0.0, math.sin(tilt), math.cos(tilt)]])
+        # the clamp on the ray through origin_px at the working distance
+        ray = np.array([(origin[0] - centre[0]) / focal, (origin[1] - centre[1]) / focal, 1.0])
+        return Projection(self.px_per_m, (float(origin[0]), float(origin[1])), centre, focal, rx @ rz,
+                          self.working_distance_m * ray, float(self.distortion[0]), float(self.distortion[1]), roll)
 
 
 @dataclass(frozen=True)
 class Appearance:
-    """How a frame looks: grey levels (0-255), optics, lighting, sensor, props."""
+    """How a frame looks: grey levels (0-255; a background above 255 clips), optics, lighting, props."""
 
-    background_level: float = 200.0  # plain background (e.g. 200 light, 40 dark)
-    rod_level: float = 235.0  # white silicone
+    background_level: float = 200.0  # plain background (e.g. 200 light, 40 dark, 270 over-exposed)
+    rod_style: str = "cored"  # cored, uniform or ribbon (see the module docstring)
+    rod_level: float = 235.0  # white silicone (cored), or the whole rod (uniform, ribbon)
     core_level: float = 40.0  # NdFeB-doped cores
+    ribbon_width_m: float = 0.00125  # a flat ribbon's width and thickness (rod_style ribbon)
+    ribbon_thickness_m: float = 0.0004
+    ribbon_half_turn_m: float = 0.006  # arc length between two necks (edge-on views)
+    ribbon_phase_rad: float = 0.4  # twist angle at the clamp
+    specular_flecks: int = 0  # bright flecks on the rod (count)
+    specular_level: float = 175.0
     clamp_level: float = 110.0
+    clamp_edge_level: float | None = None  # a thin rim of another grey around the block (paper edges)
     clamp_width_m: float = 0.008
+    calibration_card: bool = True
     card_level: float = 240.0
     square_level: float = 25.0
     square_side_m: float = 0.005  # the calibration reference
@@ -57,7 +145,10 @@ class Appearance:
     noise_sigma: float = 2.0  # additive Gaussian noise, grey levels
     lighting_gradient: float = 0.10  # fractional brightness change across the width
     vignetting: float = 0.10  # fractional darkening at the corners
-    distractors: bool = False
+    exposure_gain: float = 1.0  # the sensor's exposure relative to the levels above (clips at 255)
+    distractors: bool = False  # dust specks and a cable
+    distractor_clearance_m: float = 0.003  # how close to the rod distractors may lie
+    clutter: int = 0  # extra dark and light objects (boxes, wires) in view
     colour: bool = True  # bgr8 frames (a slightly warm tint) rather than mono8
     supersample: int = 16  # sub-rows per pixel row (coverage along a row is exact)
 
@@ -66,9 +157,9 @@ class Appearance:
 class RenderTruth:
     """Ground truth of one rendered frame (pixel centres at integer coordinates)."""
 
-    poi_px: np.ndarray  # (K, 2) each core's centroid (mean of the centreline over its arc), (u, v)
+    poi_px: np.ndarray  # (K, 2) each core's centroid (the mean of the centreline over its arc), (u, v)
     poi_m: np.ndarray  # (K, 2) the same in tentacle_base, m
-    core_centroid_px: np.ndarray  # (K, 2) area centroid of each core's silhouette
+    core_centroid_px: np.ndarray  # (K, 2) area centroid of each core's silhouette (NaN: no cores drawn)
     tip_px: np.ndarray  # (2,)
     tip_m: np.ndarray  # (2,)
     px_per_m: float
@@ -76,6 +167,7 @@ class RenderTruth:
     square_centre_px: tuple[float, float]
     square_side_px: float
     rod_in_frame: bool  # the whole rod lies inside the image
+    centreline_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) through the camera
     extra: dict = field(default_factory=dict)
 
 
@@ -83,8 +175,12 @@ def _interp_centreline(s_m: np.ndarray, xy_m: np.ndarray, s_query: np.ndarray) -
     return np.stack([np.interp(s_query, s_m, xy_m[:, 0]), np.interp(s_query, s_m, xy_m[:, 1])], axis=1)
 
 
-def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width_m: float, step_m: float) -> np.ndarray:
-    """Outline (metres) of a band of ``width_m`` around the centreline between arc lengths s0 and s1."""
+def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width_m: float | np.ndarray,
+                  step_m: float, half_width_of_s: object = None) -> np.ndarray:
+    """Outline (metres) of a band around the centreline between arc lengths s0 and s1.
+
+    ``half_width_of_s`` (a function of arc length) gives a varying width; else ``width_m`` is constant.
+    """
     n = max(3, int(np.ceil((s1 - s0) / step_m)) + 1)
     s = np.linspace(s0, s1, n)
     p = _interp_centreline(s_m, xy_m, s)
@@ -95,8 +191,30 @@ def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width
     )
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-15)
     normal = np.stack([-t[:, 1], t[:, 0]], axis=1)
-    half = 0.5 * width_m
+    half = half_width_of_s(s)[:, None] if callable(half_width_of_s) else 0.5 * float(width_m)  # type: ignore[arg-type]
     return np.concatenate([p + half * normal, (p - half * normal)[::-1]])
+
+
+def ribbon_half_width_m(s_m: np.ndarray, look: Appearance) -> np.ndarray:
+    """Half the projected width of a twisted flat ribbon: its rectangle section turned by the twist."""
+    twist = look.ribbon_phase_rad + math.pi * np.asarray(s_m, float) / look.ribbon_half_turn_m
+    return 0.5 * (look.ribbon_width_m * np.abs(np.cos(twist)) + look.ribbon_thickness_m * np.abs(np.sin(twist)))
+
+
+def _densify(polygon_m: np.ndarray, step_m: float) -> np.ndarray:
+    """A closed polygon with extra vertices so that no edge is longer than ``step_m`` (for distortion)."""
+    p = np.asarray(polygon_m, float)
+    q = np.roll(p, -1, axis=0)
+    out = []
+    for a, b in zip(p, q):
+        n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / step_m)))
+        out.append(a + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate(out)
+
+
+def _rectangle(cx: float, cy: float, half_x: float, half_y: float) -> np.ndarray:
+    return np.array([[cx - half_x, cy - half_y], [cx + half_x, cy - half_y], [cx + half_x, cy + half_y],
+                     [cx - half_x, cy + half_y]])
 
 
 def polygon_coverage(polygon_px: np.ndarray, window: tuple[int, int, int, int], rows_per_px: int = 16) -> np.ndarray:
@@ -180,6 +298,8 @@ def _paint(image: np.ndarray, polygons_px: list[np.ndarray], level: float, ss: i
     return np.array([cu, cv])
 
 
+
+
 def render_frame(
     scene: Scene,
     s_m: np.ndarray,
@@ -195,9 +315,9 @@ def render_frame(
         scene: widths of host and cores, core arc-length bounds.
         s_m: (n,) arc lengths, increasing, clamp (0) to tip.
         centreline_m: (n, 2) x, y in tentacle_base, m.
-        camera: image size, scale and origin.
-        look: appearance, noise and props.
-        rng: random source of noise and distractors (default: a fresh unseeded one).
+        camera: image size, scale, origin, roll, tilt and lens distortion.
+        look: rod style, appearance, noise and props.
+        rng: random source of noise and props (default: a fresh unseeded one).
         core_bounds_m: (K, 2) arc-length bounds of each core (default ``scene.segment_bounds_m()``;
             a fabricated tentacle may differ from the nominal one).
 
@@ -218,55 +338,68 @@ def render_clean(
     rng: np.random.Generator | None = None,
     core_bounds_m: np.ndarray | None = None,
 ) -> tuple[np.ndarray, RenderTruth]:
-    """The noise-free frame (float32, after blur and lighting) and its truth; see :func:`render_frame`.
+    """The noise-free frame (float32, after blur and lighting, not yet clipped) and its truth.
 
-    A simulated camera renders a shape once and calls :func:`expose` for every frame of it.
+    See :func:`render_frame`; a simulated camera renders a shape once and calls :func:`expose` for
+    every frame of it.
     """
     rng = rng or np.random.default_rng()
     s = np.asarray(s_m, dtype=float)
     xy = np.asarray(centreline_m, dtype=float)
     if s.ndim != 1 or xy.shape != (s.size, 2) or s.size < 2 or np.any(np.diff(s) <= 0):
         raise ValueError("centreline needs increasing s (n,) and xy (n, 2) with n >= 2")
+    if look.rod_style not in ROD_STYLES:
+        raise ValueError(f"rod_style must be one of {ROD_STYLES}, got {look.rod_style!r}")
     cam = camera.camera()
     h, w = camera.height_px, camera.width_px
     ss = int(look.supersample)
     image = np.full((h, w), look.background_level, np.float32)
     bounds = scene.segment_bounds_m() if core_bounds_m is None else np.asarray(core_bounds_m, float)
     step_m = 0.5 / cam.px_per_m  # polygon vertices every half pixel
+    prop_step_m = 2.0 / cam.px_per_m  # straight props: edges bent by the lens, 2 px chords
 
-    # distractors first (behind everything), kept clear of the rod and the card
+    # props behind the rod, kept clear of it and of the card
+    card_half = 0.5 * look.square_side_m + look.card_margin_m
     square_c_m = look.square_centre_m
     if square_c_m is None:
-        card_half = 0.5 * look.square_side_m + look.card_margin_m
-        corner = cam.to_metres(np.array([0.0, 0.0]))
-        square_c_m = (corner[0] + card_half + 0.0015, corner[1] - card_half - 0.0015)
-    if look.distractors:
-        _draw_distractors(image, cam, xy, square_c_m, look, rng, ss)
+        corner = cam.to_metres_nominal(np.array([0.0, 0.0]))
+        square_c_m = (float(corner[0]) + card_half + 0.0015, float(corner[1]) - card_half - 0.0015)
+    if look.distractors or look.clutter:
+        _draw_distractors(image, cam, xy, square_c_m if look.calibration_card else (1e3, 1e3), look, rng, ss)
 
-    # clamp: from the top edge of the image down to y = 0
+    # clamp: a block from y = 0 upwards, out of the view
     half_c = 0.5 * look.clamp_width_m
-    top_y = cam.to_metres(np.array([0.0, -2.0]))[1]
-    clamp = cam.to_pixels(np.array([[-half_c, 0.0], [half_c, 0.0], [half_c, top_y], [-half_c, top_y]]))
-    _paint(image, [clamp], look.clamp_level, ss)
+    reach_m = math.hypot(w, h) / cam.px_per_m
+    block = _rectangle(0.0, 0.5 * reach_m, half_c, 0.5 * reach_m)
+    if look.clamp_edge_level is not None:
+        rim = 1.5 / cam.px_per_m
+        _paint(image, [cam.to_pixels(_densify(_rectangle(0.0, 0.5 * reach_m, half_c + rim, 0.5 * reach_m + rim),
+                                              prop_step_m))], look.clamp_edge_level, ss)
+    _paint(image, [cam.to_pixels(_densify(block, prop_step_m))], look.clamp_level, ss)
 
     # calibration card and its square
-    card_half = 0.5 * look.square_side_m + look.card_margin_m
-    sq_half = 0.5 * look.square_side_m
     cx, cy = square_c_m
-    card = cam.to_pixels(np.array([[cx - card_half, cy - card_half], [cx + card_half, cy - card_half],
-                                   [cx + card_half, cy + card_half], [cx - card_half, cy + card_half]]))
-    square = cam.to_pixels(np.array([[cx - sq_half, cy - sq_half], [cx + sq_half, cy - sq_half],
-                                     [cx + sq_half, cy + sq_half], [cx - sq_half, cy + sq_half]]))
-    _paint(image, [card], look.card_level, ss)
-    _paint(image, [square], look.square_level, ss)
+    if look.calibration_card:
+        sq_half = 0.5 * look.square_side_m
+        _paint(image, [cam.to_pixels(_densify(_rectangle(cx, cy, card_half, card_half), prop_step_m))], look.card_level, ss)
+        _paint(image, [cam.to_pixels(_densify(_rectangle(cx, cy, sq_half, sq_half), prop_step_m))], look.square_level, ss)
 
-    # rod and cores
-    rod = cam.to_pixels(_band_polygon(s, xy, s[0], s[-1], scene.host.diameter_m, step_m))
+    # the rod, then what lies on it
+    if look.rod_style == "ribbon":
+        outline = _band_polygon(s, xy, s[0], s[-1], 0.0, step_m, lambda q: ribbon_half_width_m(q, look))
+    else:
+        outline = _band_polygon(s, xy, s[0], s[-1], scene.host.diameter_m, step_m)
+    rod = cam.to_pixels(outline)
     _paint(image, [rod], look.rod_level, ss)
     core_centroids = []
     for a, b in bounds:
-        poly = cam.to_pixels(_band_polygon(s, xy, a, b, scene.cores.diameter_m, step_m))
-        core_centroids.append(_paint(image, [poly], look.core_level, ss))
+        if look.rod_style == "cored":
+            poly = cam.to_pixels(_band_polygon(s, xy, a, b, scene.cores.diameter_m, step_m))
+            core_centroids.append(_paint(image, [poly], look.core_level, ss))
+        else:
+            core_centroids.append(np.full(2, np.nan))
+    if look.specular_flecks:
+        _draw_flecks(image, cam, s, xy, scene, look, rng, ss)
 
     image = _optics(image, look)
     # SPEC §1: a point of interest is the core's centroid (the mean of the centreline over its arc),
@@ -274,6 +407,7 @@ def render_clean(
     poi_m = np.array([_interp_centreline(s, xy, np.linspace(a, b, 401)).mean(axis=0) for a, b in bounds])
     tip_m = xy[-1].copy()
     rod_in = bool(np.all((rod[:, 0] >= 0) & (rod[:, 0] <= w - 1) & (rod[:, 1] >= 0) & (rod[:, 1] <= h - 1)))
+    origin = cam.to_pixels(np.zeros(2))
     truth = RenderTruth(
         poi_px=cam.to_pixels(poi_m),
         poi_m=poi_m,
@@ -281,12 +415,30 @@ def render_clean(
         tip_px=cam.to_pixels(tip_m),
         tip_m=tip_m,
         px_per_m=cam.px_per_m,
-        origin_px=cam.origin_px,
-        square_centre_px=tuple(cam.to_pixels(np.array(square_c_m))),
+        origin_px=(float(origin[0]), float(origin[1])),
+        square_centre_px=tuple(float(v) for v in cam.to_pixels(np.array(square_c_m))),  # type: ignore[arg-type]
         square_side_px=look.square_side_m * cam.px_per_m,
         rod_in_frame=rod_in,
+        centreline_px=cam.to_pixels(xy),
     )
     return image, truth
+
+
+def _draw_flecks(image: np.ndarray, cam: Projection, s: np.ndarray, xy: np.ndarray, scene: Scene,
+                 look: Appearance, rng: np.random.Generator, ss: int) -> None:
+    """Small bright highlights on the rod (well inside its outline)."""
+    for _ in range(look.specular_flecks):
+        s0 = float(rng.uniform(0.05, 0.95) * s[-1])
+        p = _interp_centreline(s, xy, np.array([s0 - 1e-5, s0 + 1e-5]))
+        t = (p[1] - p[0]) / max(float(np.linalg.norm(p[1] - p[0])), 1e-15)
+        n = np.array([-t[1], t[0]])
+        half = float(ribbon_half_width_m(np.array([s0]), look)[0]) if look.rod_style == "ribbon" else 0.5 * scene.host.diameter_m
+        r_along, r_across = rng.uniform(0.04e-3, 0.1e-3), rng.uniform(0.02e-3, 0.05e-3)
+        r_across = min(r_across, 0.3 * half)
+        centre = 0.5 * (p[0] + p[1]) + rng.uniform(-0.5, 0.5) * (half - r_across) * n
+        ang = np.linspace(0.0, 2.0 * np.pi, 24, endpoint=False)
+        ellipse = centre + r_along * np.cos(ang)[:, None] * t + r_across * np.sin(ang)[:, None] * n
+        _paint(image, [cam.to_pixels(ellipse)], look.specular_level, ss)
 
 
 def _optics(image: np.ndarray, look: Appearance) -> np.ndarray:
@@ -300,9 +452,10 @@ def _optics(image: np.ndarray, look: Appearance) -> np.ndarray:
 
 
 def expose(clean: np.ndarray, look: Appearance, rng: np.random.Generator) -> np.ndarray:
-    """Sensor noise, quantisation and the colour tint: a uint8 frame from :func:`render_clean`'s image."""
+    """Exposure, sensor noise, clipping, quantisation and the colour tint: a uint8 frame from
+    :func:`render_clean`'s image (levels above 255 after the exposure gain clip)."""
     h, w = clean.shape
-    image = clean.copy()
+    image = clean * np.float32(look.exposure_gain) if look.exposure_gain != 1.0 else clean.copy()
     if look.noise_sigma > 0:
         noise = rng.standard_normal((h, w), dtype=np.float32)
         image = cv2.scaleAdd(noise, float(look.noise_sigma), image)
@@ -322,45 +475,110 @@ def lighting_field(width_px: int, height_px: int, gradient: float, vignetting: f
 
 def _draw_distractors(
     image: np.ndarray,
-    cam: PlanarCamera,
+    cam: Projection,
     rod_xy_m: np.ndarray,
     card_centre_m: tuple[float, float],
     look: Appearance,
     rng: np.random.Generator,
     ss: int,
 ) -> None:
-    """Dust specks and a thin cable, at least 3 mm from the rod and the card."""
+    """Dust specks, a thin cable and clutter, at least ``distractor_clearance_m`` from the rod and the card."""
     h, w = image.shape
-    corners = cam.to_metres(np.array([[0.0, 0.0], [w - 1.0, h - 1.0]]))
-    clear_m = 0.003 + 0.5 * look.square_side_m + look.card_margin_m
+    corners = cam.to_metres_nominal(np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]]))
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    clearance = look.distractor_clearance_m
+    card_clear_m = 0.003 + 0.5 * look.square_side_m + look.card_margin_m
 
-    def clear(p: np.ndarray) -> bool:
-        far_rod = np.min(np.linalg.norm(rod_xy_m - p, axis=1)) > 0.003
-        return bool(far_rod and np.max(np.abs(p - np.asarray(card_centre_m))) > clear_m)
+    def clear(p: np.ndarray, radius: float = 0.0) -> bool:
+        far_rod = np.min(np.linalg.norm(rod_xy_m - p, axis=1)) > clearance + radius
+        return bool(far_rod and np.max(np.abs(p - np.asarray(card_centre_m))) > card_clear_m + radius)
 
-    dark = 0.35 * look.background_level if look.background_level > 128 else 0.5 * look.background_level + 90
-    for _ in range(int(rng.integers(3, 8))):
-        p = np.array([rng.uniform(corners[0, 0], corners[1, 0]), rng.uniform(corners[1, 1], corners[0, 1])])
-        if not clear(p):
+    def anywhere() -> np.ndarray:
+        return np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1])])
+
+    bg = look.background_level
+    dark = 0.35 * bg if bg > 128 else 0.5 * bg + 90
+    step = 2.0 / cam.px_per_m
+    if look.distractors:
+        for _ in range(int(rng.integers(3, 8))):
+            p = anywhere()
+            r = rng.uniform(0.0002, 0.0005)
+            if not clear(p, r):
+                continue
+            ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+            _paint(image, [cam.to_pixels(p + r * np.stack([np.cos(ang), np.sin(ang)], 1))], dark, ss)
+        for _ in range(10):  # a cable: a thin straight band
+            a, d = anywhere(), rng.normal(size=2)
+            d /= np.linalg.norm(d)
+            pts = a + np.linspace(0, 0.015, 30)[:, None] * d
+            if all(clear(p, 0.0003) for p in pts):
+                band = _band_polygon(np.linspace(0, 0.015, 30), pts, 0.0, 0.015, 0.0003, 0.5 / cam.px_per_m)
+                _paint(image, [cam.to_pixels(band)], dark, ss)
+                break
+    placed, tries = 0, 0
+    while placed < look.clutter and tries < 50 * max(1, look.clutter):
+        tries += 1
+        p, half = anywhere(), rng.uniform(0.0005, 0.003, size=2)
+        if not clear(p, float(np.hypot(*half))):
             continue
-        r = rng.uniform(0.0002, 0.0005)
-        ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-        _paint(image, [cam.to_pixels(p + r * np.stack([np.cos(ang), np.sin(ang)], 1))], dark, ss)
-    # a cable: a thin straight band near one side of the view
-    for _ in range(10):
-        a = np.array([rng.uniform(corners[0, 0], corners[1, 0]), rng.uniform(corners[1, 1], corners[0, 1])])
-        d = rng.normal(size=2)
-        d /= np.linalg.norm(d)
-        pts = a + np.linspace(0, 0.015, 30)[:, None] * d
-        if all(clear(p) for p in pts):
-            band = _band_polygon(np.linspace(0, 0.015, 30), pts, 0.0, 0.015, 0.0003, 0.5 / cam.px_per_m)
-            _paint(image, [cam.to_pixels(band)], dark, ss)
-            break
+        level = float(rng.uniform(20.0, 250.0))
+        _paint(image, [cam.to_pixels(_densify(_rectangle(p[0], p[1], half[0], half[1]), step))], level, ss)
+        placed += 1
 
 
-def with_options(look: Appearance, **changes: object) -> Appearance:
-    """A copy of ``look`` with some fields replaced."""
-    return replace(look, **changes)
+@dataclass(frozen=True)
+class BoardTruth:
+    """A rendered checkerboard: its inner corners as seen, and as laid out on the board."""
+
+    corners_px: np.ndarray  # (rows-1)*(cols-1) x 2, row by row (OpenCV's order for an upright board)
+    corners_board_m: np.ndarray  # the same corners on the board (x right, y down), m
+    pattern_size: tuple[int, int]  # inner corners (columns, rows)
+
+
+def render_board(
+    camera: CameraConfig = CameraConfig(),
+    look: Appearance = Appearance(),
+    squares: tuple[int, int] = (12, 9),
+    square_m: float = 0.004,
+    centre_m: tuple[float, float] = (0.0, -0.02),
+    rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    rng: np.random.Generator | None = None,
+) -> tuple[np.ndarray, BoardTruth]:
+    """A checkerboard (``squares`` columns x rows of side ``square_m``) seen by ``camera``.
+
+    The board's centre lies in the tentacle's plane at ``centre_m``; ``rotation_rad`` (a rotation
+    vector about the board's centre) turns it out of the plane, for the several views a lens
+    calibration needs. A board with rotation 0 lies in the tentacle's plane (it gives the plane's
+    scale). Only the board (on a white margin of one square) is drawn on the plain background.
+    """
+    rng = rng or np.random.default_rng()
+    cam = camera.camera()
+    h, w = camera.height_px, camera.width_px
+    image = np.full((h, w), look.background_level, np.float32)
+    rot, _ = cv2.Rodrigues(np.asarray(rotation_rad, float).reshape(3, 1))
+    cols, rows = squares
+    # board coordinates: x right, y down from the top-left corner, centred on the board's middle
+    half_w, half_h = 0.5 * cols * square_m, 0.5 * rows * square_m
+
+    def to_px(board_xy: np.ndarray) -> np.ndarray:
+        local = np.stack([board_xy[:, 0] - half_w, -(board_xy[:, 1] - half_h), np.zeros(len(board_xy))], axis=1)
+        world = local @ rot.T + np.array([centre_m[0], centre_m[1], 0.0])
+        return cam.to_pixels_3d(world)
+
+    step = 2.0 / cam.px_per_m
+    margin = square_m
+    white = np.array([[-margin, -margin], [cols * square_m + margin, -margin],
+                      [cols * square_m + margin, rows * square_m + margin], [-margin, rows * square_m + margin]])
+    ss = int(look.supersample)
+    _paint(image, [to_px(_densify(white, step))], look.card_level, ss)
+    for r in range(rows):
+        for c in range(cols):
+            if (r + c) % 2 == 0:
+                sq = np.array([[c, r], [c + 1, r], [c + 1, r + 1], [c, r + 1]], float) * square_m
+                _paint(image, [to_px(_densify(sq, step))], look.square_level, ss)
+    inner = np.array([[c * square_m, r * square_m] for r in range(1, rows) for c in range(1, cols)])
+    truth = BoardTruth(to_px(inner), inner, (cols - 1, rows - 1))
+    return expose(_optics(image, look), look, rng), truth
 
 
 def arc_centreline(length_m: float, curvature_per_m: float, n: int = 400) -> tuple[np.ndarray, np.ndarray]:

@@ -1,7 +1,6 @@
 # Parameters of the simulated plant and camera (ROS params-file format). SI units unless named _deg.
 sim_camera:
   ros__parameters:
-    model: elastica
     # phi_deg: [90.0, 90.0, 90.0]   # set to override the latched design topic
     scene_file: ""
     rate_hz: 15.0
@@ -21,9 +20,18 @@ sim_camera:
     distractors: false
     reference_square_m: 0.005
     working_distance_m: 0.2
-    # fabrication error (the paper measured segments of 7.4 +- 0.43 mm)
-    angle_error_deg: 0.0
-    segment_length_mean_m: 0.0  # 0 = nominal (the scene file)
-    segment_length_sigma_m: 0.0
-    twist_deg: 0.0
-    seed: 0
+    # The reality gap (SPEC §3; only the plant reads these). A plausible real tentacle, after the paper:
+    # its experiment deflected 0.4-0.66 of its model; it names twist, core lengths of 7.4 +- 0.43 mm
+    # (7.0 designed) and uncertain material constants. Chosen: Br 22 % low (the NdFeB loading of a
+    # cast core), a 5 % coil-constant error the driver's read-back cannot see, 15 deg of twist:
+    # moment x 0.716 (28 % low); silicone 10 % stiffer than the data sheet; angle error 1 deg (sigma).
+    # config/sim_camera_ideal.yaml is the perfect plant (the design's own model, no deviation).
+    model: shooting             # each core as made, by shooting; elastica = the design's model (mean cores)
+    remanence_scale: 0.78       # actual Br / scene.yaml's
+    modulus_scale: 1.10         # actual E / scene.yaml's (host and cores)
+    twist_deg: 15.0             # out-of-plane twist: only cos(twist) of the moment stays in plane
+    field_gain: 0.95            # actual field / the field the coil driver reports
+    angle_error_deg: 1.0        # sigma of each segment's magnetisation angle, new for each tentacle made
+    segment_length_mean_m: 0.0074   # the paper's measured cores (0 = nominal)
+    segment_length_sigma_m: 0.00043
+    seed: 0                     # fabrication and sensor noise

@@ -1,8 +1,10 @@
 """The ``sim_camera`` node: the simulated plant (a fabricated tentacle in the coil's field) and its camera.
 
 Holds the tentacle of the latched design ``/tentacle_design/current_design`` (or of the parameter
-``phi_deg`` when set), follows ``/coil_driver/field`` (field_tesla = -magnetic_field.y, SPEC §1),
-solves the shape with the forward model ``model`` (cached by field) and publishes at ``rate_hz``:
+``phi_deg`` when set) as made with the reality gap of its parameters (``tentacle_core.sim.plant``:
+a new random deviation per tentacle made, the same systematic ones), follows ``/coil_driver/field``
+(field_tesla = -magnetic_field.y, SPEC §1), solves the shape with the plant model ``model`` (cached by
+field) and publishes at ``rate_hz``:
 ``/camera/image_raw`` and ``/camera/camera_info`` (best effort, like real cameras),
 ``/sim_camera/ground_truth`` (SegmentDeflections, source "ground_truth") and ``/sim_camera/shape``.
 Parameters: see ``config/sim_camera.yaml``.
@@ -19,7 +21,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 
 from tentacle_core.scene import SceneError, load_scene
-from tentacle_core.sim.plant import FabricationError, ShapeCache, fabricate, smooth_centreline
+from tentacle_core.sim.plant import Fabrication, ShapeCache, fabricate, smooth_centreline
 from tentacle_core.sim.render import Appearance, CameraConfig, expose, render_clean
 from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape
 from tentacle_ros.conversions import camera_info_msg, image_to_msg, segment_deflections_msg, to_float_list
@@ -34,7 +36,8 @@ class SimCameraNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_camera", **kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
-        self._model_name = d("model", "elastica", "forward model of the plant")
+        self._model_name = d("model", "elastica", "plant model: shooting (each core as made) or a forward model "
+                             "on the mean-core rod (elastica: with no deviation, the design's own model)")
         phi_desc = ParameterDescriptor(description="magnetisation angles, deg (set: overrides the design topic)",
                                        type=ParameterType.PARAMETER_DOUBLE_ARRAY)
         self._phi_param = self.declare_parameter("phi_deg", Parameter.Type.DOUBLE_ARRAY, phi_desc).value
@@ -60,11 +63,16 @@ class SimCameraNode(Node):
             colour=self._encoding != "mono8",
         )
         self._working_distance_m = d("working_distance_m", 0.2, "lens to tentacle, m (CameraInfo focal length)", (0.01, 10.0))
-        self._error = FabricationError(
+        # the reality gap (SPEC §3: only the plant reads these); the defaults here are the perfect plant,
+        # config/sim_camera.yaml holds the lab's plausible real tentacle
+        self._fabrication = Fabrication(
+            remanence_scale=d("remanence_scale", 1.0, "actual Br / the scene's", (0.01, 10.0)),
+            modulus_scale=d("modulus_scale", 1.0, "actual E / the scene's (host and cores)", (0.01, 10.0)),
+            twist_rad=math.radians(d("twist_deg", 0.0, "out-of-plane twist of the magnetisation, deg", (0.0, 89.0))),
+            field_gain=d("field_gain", 1.0, "actual field / the field the coil driver reports", (0.01, 10.0)),
             angle_sigma_rad=math.radians(d("angle_error_deg", 0.0, "1-sigma magnetisation angle error, deg", (0.0, 45.0))),
             segment_length_mean_m=d("segment_length_mean_m", 0.0, "mean core length, m (0: nominal)", (0.0, 0.05)),
             segment_length_sigma_m=d("segment_length_sigma_m", 0.0, "1-sigma core length, m", (0.0, 0.01)),
-            twist_rad=math.radians(d("twist_deg", 0.0, "out-of-plane twist of the magnetisation, deg", (0.0, 89.0))),
         )
         self._rng = np.random.default_rng(d("seed", 0, "seed of fabrication and noise", (0, 2**31 - 1)))
         try:
@@ -94,8 +102,8 @@ class SimCameraNode(Node):
         self.get_logger().info(f"sim_camera: {width}x{height} at {px_per_m / 1e3:.1f} px/mm, {rate_hz} Hz, model {self._model_name}")
 
     def _set_design(self, phi_rad: np.ndarray) -> None:
-        tentacle = fabricate(self._scene, np.asarray(phi_rad, dtype=float), self._error, self._rng)
-        self._shapes = ShapeCache(self._model_name, tentacle, self._resolution)
+        tentacle = fabricate(self._scene, np.asarray(phi_rad, dtype=float), self._fabrication, self._rng)
+        self._shapes = ShapeCache(tentacle, self._model_name, self._resolution)
         self._rendered_key = None
 
     def _check_parameters(self, parameters: list) -> SetParametersResult:
@@ -136,7 +144,10 @@ class SimCameraNode(Node):
             return
         self._design_note = ""
         self._set_design(np.asarray(msg.phi))
-        self.get_logger().info(f"fabricated design phi = {np.degrees(msg.phi).round(1).tolist()} deg")
+        made = self._shapes.tentacle
+        self.get_logger().info(f"fabricated design phi = {np.degrees(msg.phi).round(1).tolist()} deg as "
+                               f"{np.degrees(made.phi_rad).round(2).tolist()} deg, cores "
+                               f"{(np.diff(made.core_bounds_m, axis=1).ravel() * 1e3).round(2).tolist()} mm")
 
     def _on_field(self, msg: MagneticField) -> None:
         """Follow the coil: field_tesla is the component along -y."""
@@ -184,7 +195,7 @@ class SimCameraNode(Node):
         shape.x, shape.y = to_float_list(r.centreline_m[:, 0]), to_float_list(r.centreline_m[:, 1])
         shape.poi_x, shape.poi_y = to_float_list(r.poi_xy_m[:, 0]), to_float_list(r.poi_xy_m[:, 1])
         shape.field_tesla = self._shapes.key(self._field_tesla) * self._shapes.resolution_tesla
-        shape.phi = to_float_list(tentacle.phi_rad)
+        shape.phi = to_float_list(tentacle.design_phi_rad)  # what was made; how well is the plant's secret
         shape.model, shape.valid = r.model, bool(r.valid)
         self._shape_pub.publish(shape)
 

@@ -1,45 +1,78 @@
-"""The fabricated tentacle and the shape cache of the simulated plant."""
+"""The fabricated tentacle, the plant's own model, and the shape cache of the simulated plant."""
 
 import math
 
 import numpy as np
 import pytest
 
+from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
-from tentacle_core.sim.plant import FabricationError, ShapeCache, fabricate, smooth_centreline
+from tentacle_core.sim.plant import Fabrication, PlantSolver, ShapeCache, fabricate, smooth_centreline
 
 SCENE = load_scene()
 PHI = np.radians([90.0, 90.0, 90.0])
+REAL = Fabrication(remanence_scale=0.78, modulus_scale=1.1, twist_rad=math.radians(15.0), field_gain=0.95,
+                   angle_sigma_rad=math.radians(1.0), segment_length_mean_m=0.0074, segment_length_sigma_m=0.00043)
 
 
-def test_no_error_makes_the_design():
-    made = fabricate(SCENE, PHI, FabricationError(), np.random.default_rng(0))
+def test_no_deviation_makes_the_design():
+    made = fabricate(SCENE, PHI, Fabrication(), np.random.default_rng(0))
     np.testing.assert_array_equal(made.phi_rad, PHI)
     np.testing.assert_allclose(made.core_bounds_m, SCENE.segment_bounds_m())
-    assert made.scene.cores == SCENE.cores
+    assert made.mean_scene().cores == SCENE.cores and made.actual_field(0.005) == 0.005
 
 
-def test_fabrication_error_is_seeded_and_per_segment():
-    error = FabricationError(math.radians(3.0), 0.0074, 0.00043, math.radians(20.0))
-    a = fabricate(SCENE, PHI, error, np.random.default_rng(1))
-    b = fabricate(SCENE, PHI, error, np.random.default_rng(1))
+def test_fabrication_is_seeded_and_random_per_tentacle():
+    a = fabricate(SCENE, PHI, REAL, np.random.default_rng(1))
+    b = fabricate(SCENE, PHI, REAL, np.random.default_rng(1))
     np.testing.assert_array_equal(a.phi_rad, b.phi_rad)
     lengths = a.core_bounds_m[:, 1] - a.core_bounds_m[:, 0]
     assert len(set(np.round(lengths, 9))) == 3 and np.all(np.abs(lengths - 0.0074) < 0.003)
-    assert a.scene.cores.length_m == pytest.approx(lengths.mean())
-    assert a.scene.cores.remanence_tesla == pytest.approx(SCENE.cores.remanence_tesla * math.cos(math.radians(20)))
     assert not np.allclose(a.phi_rad, PHI)
+    rng = np.random.default_rng(2)
+    first, second = fabricate(SCENE, PHI, REAL, rng), fabricate(SCENE, PHI, REAL, rng)
+    assert not np.allclose(first.phi_rad, second.phi_rad)  # the next tentacle made differs
+    mean = a.mean_scene()
+    assert mean.cores.remanence_tesla == pytest.approx(SCENE.cores.remanence_tesla * 0.78 * math.cos(math.radians(15)))
+    assert mean.host.youngs_modulus_pa == pytest.approx(1.1 * SCENE.host.youngs_modulus_pa)
+    assert a.actual_field(0.005) == pytest.approx(0.95 * 0.005)
+    assert REAL.moment_scale == pytest.approx(0.78 * 0.95 * math.cos(math.radians(15)))
 
 
-def test_twist_reduces_the_deflection():
-    straight = ShapeCache("elastica", fabricate(SCENE, PHI, FabricationError(), np.random.default_rng(0)))
-    twisted = ShapeCache("elastica", fabricate(SCENE, PHI, FabricationError(twist_rad=math.radians(60)),
-                                               np.random.default_rng(0)))
-    assert abs(twisted.solve(0.005).dx_m[-1]) < abs(straight.solve(0.005).dx_m[-1])
+def test_single_specimen_keeps_its_length():
+    single = load_scene("single")
+    made = fabricate(single, np.radians([90.0]), REAL, np.random.default_rng(0))
+    np.testing.assert_allclose(made.core_bounds_m, [[0.0, single.length_m]])
+
+
+@pytest.mark.parametrize("bad", [dict(remanence_scale=0.0), dict(field_gain=math.nan), dict(twist_rad=2.0),
+                                 dict(angle_sigma_rad=-1.0)])
+def test_absurd_deviation_is_refused(bad):
+    with pytest.raises(ValueError):
+        Fabrication(**bad)
+
+
+def test_plant_model_agrees_with_the_elastica_on_a_perfect_tentacle():
+    ideal = PlantSolver(fabricate(SCENE, PHI, Fabrication(), np.random.default_rng(0)))
+    made = ideal.solve(0.005)
+    reference = get_model("elastica").solve(SCENE, PHI, 0.005)
+    assert made.model == "plant:shooting" and made.valid
+    # a different discretisation of the same rod: close, not equal
+    np.testing.assert_allclose(made.dx_m, reference.dx_m, atol=1e-5)
+    assert np.max(np.abs(made.dx_m - reference.dx_m)) > 1e-7
+
+
+def test_real_tentacle_deflects_less_and_each_core_counts():
+    made = fabricate(SCENE, PHI, REAL, np.random.default_rng(3))
+    real = PlantSolver(made).solve(0.005)
+    nominal = get_model("elastica").solve(SCENE, PHI, 0.005)
+    assert real.valid and 0.6 < real.dx_m[-1] / nominal.dx_m[-1] < 0.9
+    mean_core = PlantSolver(made, "elastica").solve(0.005)
+    assert np.max(np.abs(real.dx_m - mean_core.dx_m)) > 1e-5  # per-core lengths are not the mean
 
 
 def test_cache_shares_solutions_within_its_resolution():
-    cache = ShapeCache("elastica", fabricate(SCENE, PHI, FabricationError(), np.random.default_rng(0)), 1e-6)
+    cache = ShapeCache(fabricate(SCENE, PHI, Fabrication(), np.random.default_rng(0)), "elastica", 1e-6)
     first = cache.solve(0.0050001)
     assert cache.solve(0.0050003) is first
     assert cache.solve(0.0050020) is not first

@@ -1,11 +1,24 @@
 """The simulated plant: a fabricated tentacle and its shapes in a field (no rclpy).
 
-Fabrication error (all off by default): each segment's magnetisation angle misses the design by a
-normal error; each core's length is drawn from a normal distribution (the paper measured
-7.4 +- 0.43 mm); an out-of-plane twist of the magnetisation leaves only cos(twist) of the in-plane
-moment. The scene of the forward models has one core length for all cores, so the physics uses the
-mean of the drawn lengths while the renderer draws each core with its own length around its nominal
-centre.
+A real tentacle is not its design. :class:`Fabrication` holds how it differs, in two kinds:
+
+* **systematic** (the same for every tentacle the lab makes): the cores' remanence
+  (``remanence_scale`` = actual Br / the scene's), the moduli of host and cores (``modulus_scale``),
+  an out-of-plane twist of the magnetisation (only cos(twist) of the moment stays in the plane),
+  and the coil constant (``field_gain`` = actual field / the field the coil driver reports);
+* **random** (drawn anew for each tentacle made): each segment's magnetisation angle error
+  (normal, ``angle_sigma_rad``) and each core's length (normal around ``segment_length_mean_m``; the
+  paper measured 7.4 +- 0.43 mm for 7 mm cores), each core keeping its nominal centre.
+
+The plant does not use the design's model. :class:`PlantSolver` ("shooting", the default) solves the
+fabricated rod, each core with its own length, angle, moment and stiffness, by shooting on the rod's
+boundary value problem (:mod:`tentacle_core.physics.shooting`'s ODE integrator, DOP853), started from
+the clamp moment the elastica gives for the rod with mean cores. It shares with the design and the
+calibration the rod theory (planar inextensible Kirchhoff rod, m x B couple, gravity); it does not
+share their discretisation (48 finite elements, one core length for all cores), their parameters or
+their solver. ``model = "elastica"`` (or another registered model) solves the mean-core scene with
+the design's own model instead: with no deviation that is the perfect plant
+(``config/sim_camera_ideal.yaml``).
 """
 
 from __future__ import annotations
@@ -13,62 +26,247 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.optimize import newton
 
 from tentacle_core.physics import get_model
-from tentacle_core.physics.base import ForwardResult
+from tentacle_core.physics.base import STATUS_NOT_CONVERGED, STATUS_OK, ForwardResult
+from tentacle_core.physics.elastica import build_mesh
+from tentacle_core.physics.shooting import ShootingModel
 from tentacle_core.scene import Scene
+
+#: the plant model that solves each core as made
+PLANT_MODEL = "shooting"
 
 
 @dataclass(frozen=True)
-class FabricationError:
-    """How far a fabricated tentacle may differ from its design (standard deviations)."""
+class Fabrication:
+    """How the tentacles a lab makes differ from their design (see the module docstring)."""
 
+    remanence_scale: float = 1.0
+    modulus_scale: float = 1.0
+    twist_rad: float = 0.0
+    field_gain: float = 1.0
     angle_sigma_rad: float = 0.0
     segment_length_mean_m: float = 0.0  # 0: the scene's nominal core length
     segment_length_sigma_m: float = 0.0
-    twist_rad: float = 0.0  # out-of-plane twist of every segment's magnetisation
+
+    def __post_init__(self) -> None:
+        for name in ("remanence_scale", "modulus_scale", "field_gain"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value < 100.0):
+                raise ValueError(f"{name} must be a finite number in (0, 100), got {value}")
+        for name in ("twist_rad", "angle_sigma_rad", "segment_length_mean_m", "segment_length_sigma_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.twist_rad >= math.pi / 2:
+            raise ValueError(f"twist must be below 90 deg, got {math.degrees(self.twist_rad):.1f} deg")
+
+    @property
+    def moment_scale(self) -> float:
+        """The in-plane moment per reported tesla relative to the scene's: Br x field gain x cos(twist)."""
+        return self.remanence_scale * self.field_gain * math.cos(self.twist_rad)
+
+    def truth(self, scene: Scene) -> dict[str, float]:
+        """The systematic values a calibration can see (simulation only), as products where it sees only those.
+
+        ``moment_scale_effective`` also counts the mean core length: a core longer than the scene's
+        carries proportionally more moment, which a calibration with the scene's core length sees
+        as moment.
+        """
+        mean = self.segment_length_mean_m or scene.cores.length_m
+        fills_rod = scene.cores.length_m >= scene.length_m - 1e-12
+        length_ratio = 1.0 if fills_rod else mean / scene.cores.length_m
+        return {
+            "moment_scale": self.moment_scale,
+            "moment_scale_effective": self.moment_scale * length_ratio,
+            "modulus_scale": self.modulus_scale,
+            "remanence_scale": self.remanence_scale,
+            "field_gain": self.field_gain,
+            "twist_deg": math.degrees(self.twist_rad),
+            "angle_error_deg": math.degrees(self.angle_sigma_rad),
+            "segment_length_mean_m": mean,
+            "segment_length_sigma_m": self.segment_length_sigma_m,
+        }
 
 
 @dataclass(frozen=True)
 class FabricatedTentacle:
-    """One tentacle as made: the scene the physics sees, its angles, and each core's extent."""
+    """One tentacle as made.
+
+    Attributes:
+        scene: the scene it was designed in (nominal).
+        phi_rad: (K,) magnetisation angles as made.
+        design_phi_rad: (K,) as designed.
+        core_bounds_m: (K, 2) arc lengths of each core as made.
+        fabrication: the deviations it was made with.
+    """
 
     scene: Scene
-    phi_rad: np.ndarray  # (K,) as fabricated
-    design_phi_rad: np.ndarray  # (K,) as designed
-    core_bounds_m: np.ndarray  # (K, 2) arc lengths of each core as drawn
+    phi_rad: np.ndarray
+    design_phi_rad: np.ndarray
+    core_bounds_m: np.ndarray
+    fabrication: Fabrication
+
+    def mean_scene(self) -> Scene:
+        """The scene of this tentacle with one (mean) core length and the systematic scales applied.
+
+        What a uniform-core model (the elastica) can represent of it; the field gain is not in it
+        (it acts on the field, see :meth:`actual_field`).
+        """
+        f = self.fabrication
+        lengths = self.core_bounds_m[:, 1] - self.core_bounds_m[:, 0]
+        mean = float(np.mean(lengths))
+        cores = replace(self.scene.cores,
+                        length_m=self.scene.cores.length_m if abs(mean - self.scene.cores.length_m) < 1e-12 else mean,
+                        youngs_modulus_pa=self.scene.cores.youngs_modulus_pa * f.modulus_scale,
+                        remanence_tesla=self.scene.cores.remanence_tesla * f.remanence_scale * math.cos(f.twist_rad))
+        host = replace(self.scene.host, youngs_modulus_pa=self.scene.host.youngs_modulus_pa * f.modulus_scale)
+        return self.scene.with_changes(cores=cores, host=host)
+
+    def actual_field(self, reported_field_tesla: float) -> float:
+        """The field the tentacle feels when the coil driver reports ``reported_field_tesla``."""
+        return self.fabrication.field_gain * float(reported_field_tesla)
 
 
 def fabricate(
-    scene: Scene, design_phi_rad: np.ndarray, error: FabricationError, rng: np.random.Generator
+    scene: Scene, design_phi_rad: np.ndarray, fabrication: Fabrication, rng: np.random.Generator
 ) -> FabricatedTentacle:
-    """Make one tentacle of ``design_phi_rad`` with the given fabrication error."""
+    """Make one tentacle of ``design_phi_rad``: new random deviations, the given systematic ones.
+
+    Core lengths are drawn only where the scene's cores are shorter than the rod (the single-segment
+    specimen is core material over its whole length).
+
+    Raises:
+        ValueError: the angles do not fit the scene.
+    """
     phi = np.asarray(design_phi_rad, dtype=float)
-    if phi.shape != (scene.n_segments,):
-        raise ValueError(f"expected {scene.n_segments} angles, got shape {phi.shape}")
-    made_phi = phi + (rng.normal(0.0, error.angle_sigma_rad, phi.shape) if error.angle_sigma_rad > 0 else 0.0)
-    mean_len = error.segment_length_mean_m or scene.cores.length_m
-    lengths = np.full(phi.shape, mean_len)
-    if error.segment_length_sigma_m > 0:
-        lengths = np.clip(rng.normal(mean_len, error.segment_length_sigma_m, phi.shape), 0.2 * mean_len, None)
+    if phi.shape != (scene.n_segments,) or not np.all(np.isfinite(phi)):
+        raise ValueError(f"expected {scene.n_segments} finite angles, got shape {phi.shape}")
+    sigma = fabrication.angle_sigma_rad
+    made_phi = phi + (rng.normal(0.0, sigma, phi.shape) if sigma > 0 else 0.0)
+    nominal = scene.cores.length_m
+    lengths = np.full(phi.shape, nominal)
+    if nominal < scene.length_m - 1e-12:
+        mean_len = fabrication.segment_length_mean_m or nominal
+        lengths = np.full(phi.shape, mean_len)
+        if fabrication.segment_length_sigma_m > 0:
+            lengths = np.clip(rng.normal(mean_len, fabrication.segment_length_sigma_m, phi.shape), 0.2 * mean_len, None)
     centres = np.asarray(scene.cores.centres_m, dtype=float)
-    bounds = np.stack([centres - 0.5 * lengths, centres + 0.5 * lengths], axis=1)
-    bounds = np.clip(bounds, 0.0, scene.length_m)
-    cores = replace(
-        scene.cores,
-        length_m=float(np.mean(bounds[:, 1] - bounds[:, 0])) if np.any(lengths != scene.cores.length_m)
-        else scene.cores.length_m,
-        remanence_tesla=scene.cores.remanence_tesla * math.cos(error.twist_rad),
-    )
-    return FabricatedTentacle(scene.with_changes(cores=cores), made_phi, phi, bounds)
+    bounds = np.clip(np.stack([centres - 0.5 * lengths, centres + 0.5 * lengths], axis=1), 0.0, scene.length_m)
+    # neighbours drawn long must not overlap: split the overlap at its middle
+    for k in range(1, len(centres)):
+        if bounds[k, 0] < bounds[k - 1, 1]:
+            middle = 0.5 * (bounds[k, 0] + bounds[k - 1, 1])
+            bounds[k, 0] = bounds[k - 1, 1] = middle
+    return FabricatedTentacle(scene, np.asarray(made_phi, dtype=float), phi.copy(), bounds, fabrication)
+
+
+class _FabricatedRod(ShootingModel):
+    """Shooting on the rod as made: each core with its own extent, angle, moment and stiffness."""
+
+    def __init__(self, tentacle: FabricatedTentacle) -> None:
+        super().__init__(rtol=1e-8, atol=1e-12)
+        self.tentacle = tentacle
+        self._piece_list = self._build_pieces()
+
+    def _build_pieces(self) -> list[tuple[float, float, float, float, float, int]]:
+        t, f = self.tentacle, self.tentacle.fabrication
+        scene = t.scene
+        length = scene.length_m
+        breaks = np.unique(np.concatenate([[0.0, length], t.core_bounds_m.ravel()]))
+        host_ei = scene.bending_stiffness(False) * f.modulus_scale
+        core_ei = scene.bending_stiffness(True) * f.modulus_scale
+        moment = scene.moment_per_length_a_m * f.remanence_scale * math.cos(f.twist_rad)
+        pieces = []
+        for a, b in zip(breaks[:-1], breaks[1:]):
+            if b - a <= 1e-12 * length:
+                continue
+            mid = 0.5 * (a + b)
+            inside = np.flatnonzero((t.core_bounds_m[:, 0] <= mid) & (mid <= t.core_bounds_m[:, 1]))
+            seg = int(inside[0]) if inside.size else -1
+            pieces.append((float(a), float(b), core_ei if seg >= 0 else host_ei,
+                           scene.weight_per_length(seg >= 0), moment if seg >= 0 else 0.0, seg))
+        return pieces
+
+    def _pieces(self, scene: Scene, phi: np.ndarray) -> list[tuple[float, float, float, float, float, int]]:
+        return self._piece_list
+
+
+class PlantSolver:
+    """Equilibria of one fabricated tentacle at the fields the coil driver reports.
+
+    Args:
+        tentacle: the tentacle as made.
+        model: ``"shooting"`` (each core as made; see the module docstring) or a registered forward
+            model name, which solves :meth:`FabricatedTentacle.mean_scene`.
+    """
+
+    def __init__(self, tentacle: FabricatedTentacle, model: str = PLANT_MODEL) -> None:
+        self.tentacle = tentacle
+        self.model_name = model
+        self._guide = get_model("elastica" if model == PLANT_MODEL else model)
+        self._mean_scene = tentacle.mean_scene()
+        self._rod = _FabricatedRod(tentacle) if model == PLANT_MODEL else None
+
+    def solve(self, reported_field_tesla: float) -> ForwardResult:
+        """The tentacle's equilibrium when the coil reports ``reported_field_tesla``."""
+        field = self.tentacle.actual_field(reported_field_tesla)
+        guide = self._guide.solve(self._mean_scene, self.tentacle.phi_rad, field)
+        if self._rod is None:
+            return guide
+        return self._shoot(field, guide)
+
+    def _shoot(self, field: float, guide: ForwardResult) -> ForwardResult:
+        """Shoot on M(L) = 0 from the guide's clamp moment; the guide (marked) where shooting fails."""
+        rod, t = self._rod, self.tentacle
+        assert rod is not None
+        phi = t.phi_rad
+        scale = t.scene.bending_stiffness(True) / t.scene.length_m
+        theta = guide.diagnostics.get("theta_rad")
+        m0 = 0.0
+        if guide.converged and theta is not None and np.all(np.isfinite(theta)):
+            m0 = float(build_mesh(self._mean_scene).joint_stiffness_n_m[0] * theta[0])
+
+        def residual(moment: float) -> float:
+            return float(rod.integrate(t.scene, phi, field, moment)["end"][1] / scale)
+
+        try:
+            m0 = float(newton(residual, m0, x1=m0 * (1 + 1e-3) + 1e-6 * scale, tol=1e-13 * scale, maxiter=60))
+            ok = abs(residual(m0)) < 1e-8
+        except (RuntimeError, OverflowError, FloatingPointError, ValueError):
+            ok = False
+        if not ok:
+            guide.message = (guide.message + "; " if guide.message else "") + "plant: shooting failed, mean-core elastica"
+            return guide
+        out = rod.integrate(t.scene, phi, field, m0, dense=True)
+        k = t.scene.n_segments
+        poi = np.zeros((k, 2))
+        lengths = t.core_bounds_m[:, 1] - t.core_bounds_m[:, 0]
+        for (_a, _b, *_rest, seg), before, after in zip(out["pieces"], out["marks"][:-1], out["marks"][1:]):
+            if seg >= 0:
+                poi[seg] += (after[4:6] - before[4:6]) / lengths[seg]
+        straight = np.stack([np.zeros(k), -t.core_bounds_m.mean(axis=1)], axis=1)
+        d = poi - straight
+        diagnostics: dict[str, Any] = {"clamp_moment_n_m": m0, "actual_field_tesla": field,
+                                       "guide_status": guide.status}
+        return ForwardResult(
+            model=f"plant:{PLANT_MODEL}", s_m=out["s"], centreline_m=out["xy"], poi_xy_m=poi,
+            dx_m=d[:, 0], dy_m=d[:, 1], converged=True,
+            stable=guide.stable,  # shooting does not check stability; the guide's Hessian does
+            status=guide.status if guide.status != STATUS_NOT_CONVERGED else STATUS_OK,
+            message=guide.message, diagnostics=diagnostics)
 
 
 def smooth_centreline(s_m: np.ndarray, centreline_m: np.ndarray, step_m: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
     """Resample a model's centreline every ``step_m`` along a cubic spline (for drawing)."""
     s = np.asarray(s_m, dtype=float)
+    keep = np.concatenate([[True], np.diff(s) > 1e-12])  # shooting repeats the nodes at piece ends
+    s, centreline_m = s[keep], np.asarray(centreline_m)[keep]
     n = max(2, int(math.ceil((s[-1] - s[0]) / step_m)) + 1)
     fine = np.linspace(s[0], s[-1], n)
     if s.size < 4:
@@ -77,17 +275,18 @@ def smooth_centreline(s_m: np.ndarray, centreline_m: np.ndarray, step_m: float =
 
 
 class ShapeCache:
-    """Equilibria of one tentacle by field, the field rounded to ``resolution_tesla`` (LRU).
+    """Equilibria of one tentacle by reported field, the field rounded to ``resolution_tesla`` (LRU).
 
     Args:
-        model_name: forward model (``get_model`` name).
         tentacle: the fabricated tentacle.
+        model: the plant model (:class:`PlantSolver`).
         resolution_tesla: fields closer than this share a solution.
         size: how many solutions to keep.
     """
 
-    def __init__(self, model_name: str, tentacle: FabricatedTentacle, resolution_tesla: float = 1e-6, size: int = 4096) -> None:
-        self.model = get_model(model_name)
+    def __init__(self, tentacle: FabricatedTentacle, model: str = PLANT_MODEL, resolution_tesla: float = 1e-6,
+                 size: int = 4096) -> None:
+        self.solver = PlantSolver(tentacle, model)
         self.tentacle = tentacle
         self.resolution_tesla = float(resolution_tesla)
         self.size = int(size)
@@ -98,12 +297,12 @@ class ShapeCache:
         return int(round(field_tesla / self.resolution_tesla))
 
     def solve(self, field_tesla: float) -> ForwardResult:
-        """The equilibrium at the rounded field (solved once)."""
+        """The equilibrium at the rounded reported field (solved once)."""
         key = self.key(field_tesla)
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        result = self.model.solve(self.tentacle.scene, self.tentacle.phi_rad, key * self.resolution_tesla)
+        result = self.solver.solve(key * self.resolution_tesla)
         self._cache[key] = result
         if len(self._cache) > self.size:
             self._cache.popitem(last=False)

@@ -84,7 +84,7 @@ def test_old_two_section_layout_still_reads(tmp_path):
 
 def test_scene_by_name_or_file_and_names_listed():
     names = scene_names()
-    assert {"tentacle", "single", "paper_strip"} <= set(names)
+    assert {"tentacle", "single", "paper_strip", "paper_strip_single"} <= set(names)
     by_name = load_scene("paper_strip")
     assert by_name.name == "paper_strip"
     assert load_scene("tentacle", path="paper_strip") == by_name  # a node's scene_file may be a name

@@ -101,11 +101,14 @@ def test_strip_section_is_plane_strain_per_unit_depth():
     assert strip.bending_stiffness(False) == pytest.approx(e_h * t**3 / 12)
     assert strip.bending_stiffness(True) == pytest.approx(e_h * (t**3 - c**3) / 12 + e_c * c**3 / 12)
     assert strip.moment_per_length_a_m == pytest.approx(strip.cores.remanence_tesla / MU0 * c)
+    heavy = strip.with_changes(gravity_m_per_s2=9.81)
     rho_g = (strip.host.density_kg_per_m3 * (t - c) + strip.cores.density_kg_per_m3 * c) * 9.81
-    assert strip.weight_per_length(True) == pytest.approx(rho_g)
+    assert heavy.weight_per_length(True) == pytest.approx(rho_g)
+    assert strip.weight_per_length(True) == 0.0  # the paper's model has no gravity
     # the section kind is part of the physics: a strip never shares a cache with the round rod
-    assert strip.fingerprint() != round_rod.with_changes(name="paper_strip").fingerprint()
-    assert strip.with_changes(section="round").fingerprint() == round_rod.fingerprint()
+    as_strip = round_rod.with_changes(section="strip")
+    assert as_strip.fingerprint() != round_rod.fingerprint()
+    assert as_strip.with_changes(section="round").fingerprint() == round_rod.fingerprint()
 
 
 def test_bad_section_kind_is_named(tmp_path):

@@ -6,7 +6,7 @@ Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogat
    distance to the request; keep the best ``n_starts`` that lie in distinct basins (more than
    ``basin_separation_deg`` apart in some angle, on the circle).
 2. **Refine on the surrogate**: Levenberg-Marquardt on |f(phi) - d|^2, batched over the starts, with
-   exact 3x3 Jacobians from torch (``vmap(jacrev)``).
+   exact 3x3 Jacobians of the network in numpy (forward mode, ``Surrogate.dx_and_jacobian``).
 3. **Refine on the physics model**: a few LM steps on the best ``physics_candidates``, the Jacobians
    by forward differences, all candidates and perturbations in one ``solve_batch`` call per step.
    The last call is the verification (converged, stable) of every candidate.
@@ -37,14 +37,15 @@ from typing import Any
 import numpy as np
 import yaml
 
+from tentacle_core.config import CONFIG_DIR
 from tentacle_core.design.babble import BabbleDataset, BabbleError, grid_angles_rad, load_or_run_babble
 from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import PaperBaseline, mape
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import ForwardModel
-from tentacle_core.config import CONFIG_DIR
 from tentacle_core.scene import Scene
+from tentacle_core.values import real_array, real_number
 
 DEFAULT_DESIGN_FILE = CONFIG_DIR / "design.yaml"
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
@@ -234,10 +235,11 @@ class DesignSolver:
         Raises:
             DesignRequestError: wrong shape, NaN/inf, or no surrogate at that field.
         """
-        phi = np.asarray(phi_rad, dtype=float)
-        if phi.ndim == 0 or phi.shape[-1] != self.scene.n_segments or not np.all(np.isfinite(phi)):
+        phi = real_array(phi_rad, "magnetisation angles", DesignRequestError)
+        if phi.ndim not in (1, 2) or phi.shape[-1] != self.scene.n_segments:
             raise DesignRequestError(f"expected {self.scene.n_segments} finite angles per design, got shape {phi.shape}")
-        b = self.field_tesla if not field_tesla else float(field_tesla)
+        b = self.field_tesla if field_tesla is None else real_number(field_tesla, "field", DesignRequestError)
+        b = b or self.field_tesla
         level = self.levels.get(self._key(b))
         if level is None or level.surrogate is None:
             raise DesignRequestError(f"no surrogate at {b * 1e3:.2f} mT (have {self.field_tesla * 1e3:.2f} mT)")
@@ -253,18 +255,15 @@ class DesignSolver:
     def _check(self, desired_dx_m: Sequence[float], field_tesla: float | None, method: str) -> tuple[np.ndarray, float]:
         if method not in METHODS:
             raise DesignRequestError(f"unknown method '{method}': expected one of {', '.join(METHODS)}")
-        try:
-            d = np.asarray(desired_dx_m, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise DesignRequestError(f"desired deflections must be numbers, got {desired_dx_m!r}") from exc
+        d = real_array(desired_dx_m, "desired deflections", DesignRequestError)
         k = self.scene.n_segments
-        if d.size != k:
-            raise DesignRequestError(f"expected {k} desired deflections (one per segment), got {d.size}")
-        if not np.all(np.isfinite(d)):
-            raise DesignRequestError("desired deflections must be finite (got NaN or inf)")
-        b = self.field_tesla if not field_tesla else float(field_tesla)
+        if d.shape != (k,):
+            raise DesignRequestError(f"expected {k} desired deflections (one per segment, shape ({k},)), "
+                                     f"got shape {d.shape}")
+        b = self.field_tesla if field_tesla is None else real_number(field_tesla, "field", DesignRequestError)
+        b = b or self.field_tesla  # 0 means the solver's field (as in the service)
         lo, hi = self.cfg["field_range_tesla"]
-        if not math.isfinite(b) or not lo <= b <= hi:
+        if not lo <= b <= hi:
             raise DesignRequestError(f"field {b * 1e3:.3f} mT outside the configured range [{lo * 1e3:g}, {hi * 1e3:g}] mT")
         limit = self.cfg["absurd_factor"] * self.max_dx_m * max(1.0, abs(b) / self.field_tesla)
         if np.max(np.abs(d)) > limit:

@@ -7,13 +7,13 @@ valid when it is not: ``converged`` and ``stable`` say so, and ``status`` says w
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from tentacle_core.scene import Scene
+from tentacle_core.values import json_safe, real_array, real_number
 
 #: status words a result may carry
 STATUS_OK = "ok"
@@ -61,8 +61,9 @@ class ForwardResult:
 
     @property
     def valid(self) -> bool:
-        """A result a caller may use as a prediction."""
-        return self.converged and self.stable and self.status in (STATUS_OK, STATUS_OUTSIDE_VALIDITY)
+        """A result a caller may use as a prediction: converged, stable and within the model's validity
+        (an ``outside_validity`` answer keeps its numbers for comparison, but is never valid)."""
+        return self.converged and self.stable and self.status == STATUS_OK
 
     @property
     def tip_dx_m(self) -> float:
@@ -71,23 +72,7 @@ class ForwardResult:
     def to_json(self) -> dict[str, Any]:
         """The JSON form of ``tentacle predict --json`` (SPEC §3)."""
 
-        def clean(value: Any) -> Any:
-            if isinstance(value, np.ndarray):
-                return clean(value.tolist())
-            if isinstance(value, (list, tuple)):
-                return [clean(v) for v in value]
-            if isinstance(value, dict):
-                return {str(k): clean(v) for k, v in value.items()}
-            if isinstance(value, (np.floating, float)):
-                v = float(value)
-                return v if math.isfinite(v) else None
-            if isinstance(value, (np.integer,)):
-                return int(value)
-            if isinstance(value, np.bool_):
-                return bool(value)
-            return value
-
-        return clean(
+        return json_safe(
             {
                 "model": self.model,
                 "dx_m": self.dx_m,
@@ -122,7 +107,8 @@ class BatchResult:
 
     @property
     def valid(self) -> np.ndarray:
-        return self.converged & self.stable
+        """(N,) converged, stable and within the model's validity."""
+        return self.converged & self.stable & (self.status != STATUS_OUTSIDE_VALIDITY)
 
 
 class ForwardModel(Protocol):
@@ -141,30 +127,49 @@ class ForwardModel(Protocol):
         ...
 
 
+#: The largest |field| any model accepts, as a multiple of the scene's core remanence Br. The hard-magnetic
+#: material model (magnetisation fixed in the material, nothing induced) holds only while the applied field
+#: is small against NdFeB's coercive field (about 1 T); Br (0.107 T in config/scene.yaml) is ten times the
+#: coil's 10.5 mT limit, so no lab field comes near it, and beyond it no model here is physics.
+MAX_FIELD_OVER_REMANENCE = 1.0
+
+
+def max_field_tesla(scene: Scene) -> float:
+    """The largest |field| (T) a model accepts for ``scene`` (see :data:`MAX_FIELD_OVER_REMANENCE`)."""
+    return MAX_FIELD_OVER_REMANENCE * scene.cores.remanence_tesla
+
+
+def check_field(scene: Scene, field_tesla: Any) -> float:
+    """The field as a float, refused at once when it is not a finite real number or beyond the scene's bound.
+
+    Raises:
+        InputError: a string, boolean, array, NaN/inf, or |field| > :func:`max_field_tesla`.
+    """
+    b = real_number(field_tesla, "field", InputError)
+    bound = max_field_tesla(scene)
+    if abs(b) > bound:
+        raise InputError(
+            f"field {b * 1e3:.6g} mT is beyond the validity of every model for scene '{scene.name}': "
+            f"|field| <= {bound * 1e3:.4g} mT (the cores' remanence Br: the hard-magnetic model needs "
+            f"fields well below the magnets' coercivity)"
+        )
+    return b
+
+
 def check_inputs(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarray, float]:
     """Validate a request; return phi as a float array (…, K) and the field as a float.
 
     Raises:
-        InputError: wrong number of angles, NaN or inf anywhere.
+        InputError: angles or field not real numbers (strings, booleans), wrong number of angles,
+            NaN or inf anywhere, or a field beyond :func:`max_field_tesla`.
     """
-    try:
-        phi = np.asarray(phi_rad, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"magnetisation angles must be numbers, got {phi_rad!r}") from exc
+    phi = real_array(phi_rad, "magnetisation angles", InputError)
     if phi.ndim == 0 or phi.shape[-1] != scene.n_segments:
         raise InputError(
             f"expected {scene.n_segments} magnetisation angle(s) for scene '{scene.name}', "
             f"got shape {phi.shape}"
         )
-    if not np.all(np.isfinite(phi)):
-        raise InputError("magnetisation angles must be finite (got NaN or inf)")
-    try:
-        b = float(field_tesla)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"field must be a number, got {field_tesla!r}") from exc
-    if not math.isfinite(b):
-        raise InputError("field must be finite (got NaN or inf)")
-    return phi, b
+    return phi, check_field(scene, field_tesla)
 
 
 def check_design(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarray, float]:

@@ -335,6 +335,7 @@ class _Options:
     step_tol_rad: float = 1e-10  # converged when a positive definite Newton step is below this
     perturbation_rad: float = 0.05  # amplitude of the seeded imperfection at a saddle
     max_branch_switches: int = 3
+    max_continuation_steps: int = 2000  # budget of continuation rounds: beyond it a design is not_converged
     initial_theta: np.ndarray | None = None
 
 
@@ -344,8 +345,10 @@ def _parse_options(options: dict[str, Any]) -> _Options:
     if unknown:
         raise InputError(f"unknown elastica option(s) {sorted(unknown)}: expected some of {sorted(known)}")
     opts = _Options(**options)
-    if opts.max_iterations < 1 or opts.lambda_per_step <= 0 or opts.max_halvings < 0:
-        raise InputError("elastica options: max_iterations >= 1, lambda_per_step > 0, max_halvings >= 0")
+    if (opts.max_iterations < 1 or opts.lambda_per_step <= 0 or opts.max_halvings < 0
+            or opts.max_continuation_steps < 1):
+        raise InputError("elastica options: max_iterations >= 1, lambda_per_step > 0, max_halvings >= 0, "
+                         "max_continuation_steps >= 1")
     return opts
 
 
@@ -431,10 +434,15 @@ def _solve_field(
         theta[good] = th[good]
         t_done[good] = 1.0
         steps_taken[good] = 1
+    rounds_left = opts.max_continuation_steps
     while True:
         active = np.flatnonzero((t_done < 1.0) & ~failed)
         if active.size == 0:
             break
+        if rounds_left <= 0:  # the budget is spent: what has not arrived is not converged
+            failed[active] = True
+            break
+        rounds_left -= 1
         target = np.minimum(t_done[active] + dt[active], 1.0)
         th, conv, pd, it, indef = _minimise(mesh, theta[active], phi_el[active], target * field_tesla, opts)
         iterations[active] += it
@@ -498,7 +506,7 @@ class ElasticaModel:
         """Equilibria of N designs (angles (N, K) in rad) at one field.
 
         Options: ``n_elements``, ``max_iterations``, ``lambda_per_step``, ``max_halvings``,
-        ``step_tol_rad``, ``perturbation_rad``, ``max_branch_switches``, ``initial_theta`` ((N, n)
+        ``step_tol_rad``, ``perturbation_rad``, ``max_branch_switches``, ``max_continuation_steps``, ``initial_theta`` ((N, n)
         warm start at the full field; designs where it fails fall back to continuation from 0).
         Diagnostics hold per-design arrays: ``theta_rad``, ``iterations``, ``branch_switches``,
         ``negative_eigenvalues``, ``energy_j`` and the ``s_edges_m`` of the mesh.
@@ -596,7 +604,8 @@ class ElasticaModel:
             xy = np.full((mesh_edges.size, 2), np.nan)
             message = (
                 f"Newton did not converge within {diagnostics['iterations']} iterations and "
-                f"{diagnostics['step_halvings']} step halvings; raise max_iterations or lower lambda_per_step"
+                f"{diagnostics['step_halvings']} step halvings and {diagnostics['continuation_steps']} "
+                "continuation steps (budget max_continuation_steps); raise max_iterations or lower lambda_per_step"
             )
         if status == STATUS_BRANCH_SWITCH:
             diagnostics["snap_throughs"] = int(d["snap_throughs"][0])

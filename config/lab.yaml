@@ -4,6 +4,8 @@
 lab:
   startup_timeout_s: 60.0     # how long `tentacle up` waits for every node to appear in the ROS graph
   shutdown_timeout_s: 10.0    # SIGINT, then after this long SIGTERM, then SIGKILL
+  view: true                  # also start the viewer bridge (`tentacle view`, Foxglove on ws://127.0.0.1:8765)
+  view_params_file: config/viewer.yaml   # its host, port and topics (`tentacle up --no-view`: none)
   nodes:
     coil_driver:
       executable: coil_driver_node

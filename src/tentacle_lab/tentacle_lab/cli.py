@@ -82,6 +82,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "analyze": (_lazy("tentacle_lab.analyze"), "MAPE and Table-I report from trial bags"),
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
+    "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
 }
 

@@ -20,7 +20,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import yaml
 
@@ -31,7 +31,10 @@ DEFAULT_LAB_FILE = CONFIG_DIR / "lab.yaml"
 #: console scripts a lab may start (ours; a lab can add its own hardware nodes here)
 KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node")
 _NODE_KEYS = {"executable", "params_file", "restart", "node_name", "args", "max_restarts"}
-_LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s"}
+_LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s", "view", "view_params_file"}
+#: the viewer bridge (`tentacle view`): started as one more process of the lab when ``view: true``
+VIEWER = "viewer"
+DEFAULT_VIEW_PARAMS_FILE = CONFIG_DIR / "viewer.yaml"
 
 
 class LabConfigError(ValueError):
@@ -81,12 +84,14 @@ def _find_executable(name: str) -> str:
     return found
 
 
-def load_lab_config(path: str | Path | None = None, only: list[str] | None = None) -> LabConfig:
+def load_lab_config(path: str | Path | None = None, only: list[str] | None = None,
+                    view: bool | None = None) -> LabConfig:
     """Read and validate a lab file.
 
     Args:
         path: the lab file (default ``config/lab.yaml``).
-        only: start only these nodes (by key).
+        only: start only these nodes (by key; ``viewer`` names the viewer bridge).
+        view: start the viewer bridge or not (None: as the lab file says; with ``only``, when named).
 
     Raises:
         LabConfigError: unreadable or malformed YAML, an unknown key or node, a missing parameter file.
@@ -149,8 +154,13 @@ def load_lab_config(path: str | Path | None = None, only: list[str] | None = Non
                 args=tuple(str(a) for a in args),
             )
         )
+    if VIEWER in nodes:
+        raise LabConfigError(f"{file}: lab.nodes.{VIEWER}: the name is the viewer bridge's (set lab.view instead)")
+    want_viewer = (VIEWER in only) if only is not None else bool(lab.get("view", False))
+    if want_viewer if view is None else view:
+        specs.append(_viewer_spec(file, root, lab.get("view_params_file", DEFAULT_VIEW_PARAMS_FILE)))
     if only is not None:
-        missing = set(only) - {s.name for s in specs}
+        missing = set(only) - {s.name for s in specs} - {VIEWER}
         if missing:
             raise LabConfigError(f"{file}: lab.nodes.{sorted(missing)[0]}: no such node in the lab file")
     return LabConfig(
@@ -159,6 +169,14 @@ def load_lab_config(path: str | Path | None = None, only: list[str] | None = Non
         startup_timeout_s=float(lab.get("startup_timeout_s", 60.0)),
         shutdown_timeout_s=float(lab.get("shutdown_timeout_s", 10.0)),
     )
+
+
+def _viewer_spec(file: Path, root: Path, params: Any) -> NodeSpec:
+    """The viewer bridge as a node of the lab (``tentacle view --ros-args --params-file ...``)."""
+    path = Path(params) if Path(params).is_absolute() else root / str(params)
+    if not path.is_file():
+        raise LabConfigError(f"{file}: lab.view_params_file: no such file {path}")
+    return NodeSpec(name=VIEWER, executable="tentacle", params_file=path, restart=True, max_restarts=3, args=("view",))
 
 
 def _die_with_parent() -> None:
@@ -366,10 +384,11 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="tentacle up", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(DEFAULT_LAB_FILE), help="lab file (default config/lab.yaml)")
-    parser.add_argument("--only", nargs="+", metavar="NODE", help="start only these nodes")
+    parser.add_argument("--only", nargs="+", metavar="NODE", help="start only these nodes ('viewer': the viewer bridge)")
+    parser.add_argument("--no-view", action="store_true", help="do not start the viewer bridge (lab file: view: false)")
     args = parser.parse_args(argv)
     try:
-        config = load_lab_config(args.config, only=args.only)
+        config = load_lab_config(args.config, only=args.only, view=False if args.no_view else None)
         for spec in config.nodes:
             spec.command()  # fail now, with the file and key, if an executable is missing
     except LabConfigError as exc:

@@ -5,6 +5,10 @@ each topic with the QoS kind stored in the bag (transient local for the latched 
 cameras). The schedule follows the recorded receive times, divided by ``rate``.
 
 ``tentacle replay BAG [--rate 2] [--topics /camera/image_raw ...] [--remap /camera/image_raw:=/cam]``
+
+``tentacle replay BAG --view`` streams the bag to a Foxglove viewer instead (the server of
+``tentacle view``, on ws://127.0.0.1:8765 unless ``--view-port`` says otherwise; ``--ros`` publishes
+on ROS as well), at the recorded rate, and keeps serving after the end until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +30,28 @@ from tentacle_ros.qos import qos_of_kind
 def due_s(log_time_ns: int, first_ns: int, rate: float) -> float:
     """Seconds after the start of the replay at which a message recorded at ``log_time_ns`` is sent."""
     return (log_time_ns - first_ns) * 1e-9 / rate
+
+
+def on_schedule(messages: Iterable[BagMessage], rate: float,
+                should_stop: Callable[[], bool] = lambda: False) -> Iterator[BagMessage]:
+    """The messages, each released at its recorded time after the first, divided by ``rate``.
+
+    Raises:
+        BagError: ``rate`` is not positive.
+    """
+    if not rate > 0:
+        raise BagError(f"rate must be > 0, got {rate}")
+    start_wall: float | None = None
+    first_ns = 0
+    for msg in messages:
+        if start_wall is None:
+            start_wall, first_ns = time.monotonic(), msg.log_time_ns
+        delay = start_wall + due_s(msg.log_time_ns, first_ns, rate) - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        if should_stop():
+            break
+        yield msg
 
 
 def parse_remaps(items: Iterable[str]) -> dict[str, str]:
@@ -75,24 +101,32 @@ class Replayer(Node):
 
     def play(self, rate: float = 1.0, should_stop: Callable[[], bool] = lambda: False) -> dict[str, int]:
         """Publish every message of the bag on the recorded schedule; returns counts per topic."""
-        if not rate > 0:
-            raise BagError(f"rate must be > 0, got {rate}")
-        start_wall: float | None = None
-        first_ns = 0
-        for msg in iter_messages(self.bag, self.topics):
-            if start_wall is None:
-                start_wall, first_ns = time.monotonic(), msg.log_time_ns
-            delay = start_wall + due_s(msg.log_time_ns, first_ns, rate) - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            if should_stop():
-                break
-            self._publish(msg)
+        for msg in on_schedule(iter_messages(self.bag, self.topics), rate, should_stop):
+            self.publish_message(msg)
         return dict(self.published)
 
-    def _publish(self, msg: BagMessage) -> None:
+    def publish_message(self, msg: BagMessage) -> None:
+        """Publish one recorded message now."""
         self.publishers_by_topic[msg.topic].publish(msg.data)
         self.published[msg.topic] += 1
+
+
+def view_bag(bag: str | Path, host: str, port: int, topics: Iterable[str] | None = None) -> Any:
+    """A viewer server with a channel for each of the bag's topics (named and typed as recorded).
+
+    Raises:
+        BagError: a topic is not in the bag. ViewerError: the port is taken.
+    """
+    from tentacle_lab.viewer import ViewerServer
+
+    infos = bag_topics(bag)
+    wanted = list(infos) if topics is None else list(topics)
+    missing = [t for t in wanted if t not in infos]
+    if missing:
+        raise BagError(f"{bag}: no topic {', '.join(missing)} in the bag (it has {', '.join(infos)})")
+    latched = tuple(t for t in wanted if infos[t].qos == "latched")
+    return ViewerServer({t: infos[t].msgtype for t in wanted}, host, port, latched=latched,
+                        name=f"tentacle replay {Path(bag).name}")
 
 
 def replay_main(argv: list[str] | None = None) -> int:
@@ -109,11 +143,18 @@ def replay_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO")
     parser.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
                         help="wait up to S s for subscribers before starting")
-    parser.add_argument("--hold", type=float, default=1.0, metavar="S",
-                        help="keep publishers alive S s after the end (late joiners get latched topics)")
+    parser.add_argument("--hold", type=float, default=None, metavar="S",
+                        help="keep publishers alive S s after the end (late joiners get latched topics; "
+                             "default 1, with --view until Ctrl-C)")
+    parser.add_argument("--view", action="store_true", help="stream to a Foxglove viewer instead of ROS")
+    parser.add_argument("--ros", action="store_true", help="with --view: publish on ROS as well")
+    parser.add_argument("--view-host", default="127.0.0.1", help="viewer address (0.0.0.0: every network)")
+    parser.add_argument("--view-port", type=int, default=8765, help="viewer port")
     opts = parser.parse_args(argv)
     if not opts.rate > 0:
         parser.error("--rate must be > 0")
+    if opts.view:
+        return _replay_to_viewer(opts)
     configure_environment()
     rclpy.init(args=["tentacle_replay"])
     node = None
@@ -121,7 +162,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         node = Replayer(opts.bag, opts.topics, parse_remaps(opts.remap))
         node.wait_for_subscribers(opts.wait_subscribers)
         counts = node.play(opts.rate, should_stop=lambda: not rclpy.ok())
-        time.sleep(max(0.0, opts.hold))
+        time.sleep(max(0.0, 1.0 if opts.hold is None else opts.hold))
         print(" ".join(f"{t}={n}" for t, n in counts.items()))
         return 0
     except BagError as exc:
@@ -134,6 +175,55 @@ def replay_main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def _replay_to_viewer(opts: argparse.Namespace) -> int:
+    """``tentacle replay BAG --view``: the bag on a Foxglove server (and on ROS with ``--ros``)."""
+    from tentacle_lab.viewer import ViewerError
+
+    node = None
+    server = None
+    try:
+        server = view_bag(opts.bag, opts.view_host, opts.view_port, opts.topics)
+        if opts.ros:
+            import rclpy
+
+            from tentacle_ros.dds import configure_environment
+
+            configure_environment()
+            rclpy.init(args=["tentacle_replay"])
+            node = Replayer(opts.bag, opts.topics, parse_remaps(opts.remap))
+        print(f"replay: serving {opts.bag} on {server.url} (Foxglove: open connection, {server.url})", flush=True)
+        topics = opts.topics if opts.topics is not None else list(server.channels)
+        last_ns = 0
+        for msg in on_schedule(iter_messages(opts.bag, topics), opts.rate):
+            server.forward(msg.topic, msg.data, msg.log_time_ns)
+            last_ns = msg.log_time_ns
+            if node is not None:
+                node.publish_message(msg)
+        print(" ".join(f"{t}={n}" for t, n in server.forwarded.items()), flush=True)
+        hold_s = float("inf") if opts.hold is None else max(0.0, opts.hold)
+        if hold_s > 0:
+            print("replay: at the end of the bag; Ctrl-C closes the viewer" if hold_s == float("inf")
+                  else f"replay: serving {hold_s:.0f} s more", flush=True)
+            end = time.monotonic() + hold_s
+            while time.monotonic() < end:
+                time.sleep(min(1.0, max(0.0, end - time.monotonic())))
+                server.refresh(last_ns)  # on the bag's clock: the design again for late viewers
+        return 0
+    except (BagError, ViewerError) as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if server is not None:
+            server.close()
+        if node is not None:
+            import rclpy
+
+            node.destroy_node()
+            rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

@@ -280,15 +280,33 @@ def make_bridge(**kwargs: Any) -> Any:
     return _bridge_node_class()(**kwargs)
 
 
+def _probe(url: str, duration_s: float) -> int:
+    import json
+
+    from tentacle_lab.viewer_client import probe
+
+    try:
+        print(json.dumps(probe(url, duration_s), indent=2))
+    except (OSError, TimeoutError) as exc:
+        print(f"tentacle view --probe: nothing answers at {url} ({exc})", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``tentacle view``: serve the running lab to Foxglove until Ctrl-C; returns an exit code."""
     parser = argparse.ArgumentParser(prog="tentacle view", description=__doc__.splitlines()[0])
     parser.add_argument("--host", default=None, help=f"address to serve on (default {DEFAULT_HOST}: this machine only)")
     parser.add_argument("--port", type=int, default=None, help=f"WebSocket port (default {DEFAULT_PORT})")
     parser.add_argument("--params-file", default=str(DEFAULT_PARAMS_FILE))
+    parser.add_argument("--probe", nargs="?", const=f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}", default=None, metavar="URL",
+                        help="do not serve: connect to a running viewer as a client and print its channels and rates")
+    parser.add_argument("--probe-s", type=float, default=3.0, help="how long --probe listens, s")
     opts, ros_args = parser.parse_known_args(argv)
     if opts.port is not None and not 0 <= opts.port <= 65535:
         parser.error("--port must be within 0..65535")
+    if opts.probe is not None:
+        return _probe(opts.probe, opts.probe_s)
     args = ["tentacle_view", "--ros-args", "--params-file", opts.params_file]
     for name, value in (("host", opts.host), ("port", opts.port)):
         if value is not None:

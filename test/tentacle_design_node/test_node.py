@@ -7,11 +7,8 @@ import threading
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from tentacle_core.design.inverse import load_design_config
 from tentacle_core.physics import get_model
@@ -19,6 +16,7 @@ from tentacle_core.scene import load_scene
 from tentacle_design_node.node import TentacleDesignNode
 from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
+from tentacle_ros.qos import LATCHED
 
 pytestmark = pytest.mark.ros
 
@@ -35,31 +33,15 @@ def solver_files(tmp_path_factory):
 
 
 @pytest.fixture
-def lab(solver_files):
+def lab(ros, solver_files):
     cache_dir, config_file = solver_files
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = TentacleDesignNode(context=context, parameter_overrides=[
-        Parameter("cache_dir", value=str(cache_dir)), Parameter("design_config_file", value=str(config_file))])
-    client_node = rclpy.create_node("design_test_client", context=context)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
-    executor.add_node(node)
-    executor.add_node(client_node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    deadline = 600.0
-    import time
-
-    t0 = time.monotonic()
-    while node.solver is None and not node.solver_error and time.monotonic() - t0 < deadline:
-        time.sleep(0.2)
-    assert node.solver is not None, node.solver_error or "solver not ready"
-    yield node, client_node
-    executor.shutdown()
-    node.destroy_node()
-    client_node.destroy_node()
-    context.try_shutdown()
-    spinner.join(timeout=5)
+    node = ros.add(TentacleDesignNode(context=ros.context, parameter_overrides=[
+        Parameter("cache_dir", value=str(cache_dir)), Parameter("design_config_file", value=str(config_file))]))
+    client_node = ros.node("design_test_client")
+    ros.spin_in_background()
+    ready = ros.spin_until(lambda: node.solver is not None or bool(node.solver_error), timeout_s=600.0)
+    assert ready and node.solver is not None, node.solver_error or "solver not ready"
+    return node, client_node
 
 
 def call(client_node, srv_type, name, request, timeout_s=60.0):
@@ -104,7 +86,7 @@ def test_design_reachable_target_is_verified_and_latched(lab):
 
     # a late joiner receives the latched design
     latched: list[TentacleDesign] = []
-    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    qos = LATCHED
     client.create_subscription(TentacleDesign, "/tentacle_design/current_design", latched.append, qos)
     import time
 

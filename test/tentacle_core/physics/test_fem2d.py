@@ -10,6 +10,7 @@ import pytest
 
 from tentacle_core.physics import InputError, fem2d, get_model
 from tentacle_core.physics.fem_common import DEFAULT_POISSON
+from tentacle_core.physics.field import FieldVector
 from tentacle_core.scene import MU0, load_scene
 
 NU = DEFAULT_POISSON
@@ -95,14 +96,17 @@ def test_strip_equivalent_scene_has_the_strip_section(scene):
     assert eq.moment_per_length_a_m == pytest.approx(scene.cores.remanence_tesla / MU0 * w * W)
 
 
-@pytest.mark.parametrize("phi_deg", [(90.0, 90.0, 90.0), (0.0, 90.0, -45.0)])
-def test_agrees_with_elastica_of_the_same_strip(scene, phi_deg):
+@pytest.mark.parametrize(("phi_deg", "angle_deg"), [((90.0, 90.0, 90.0), 0.0), ((0.0, 90.0, -45.0), 0.0),
+                                                   ((0.0, 90.0, -45.0), 60.0)])
+def test_agrees_with_elastica_of_the_same_strip(scene, phi_deg, angle_deg):
     """Moderate deflection (3 mT): within 2 % of the largest deflection (the FEM also stretches,
-    shears and carries the couple as tractions on the core faces; the elastica does none of it)."""
+    shears and carries the couple as tractions on the core faces; the elastica does none of it).
+    At a field angle the FEM takes (Bx, By) as they are, the elastica phi - alpha (physics/field.py)."""
     phi = np.deg2rad(phi_deg)
     eq = strip_equivalent_scene(scene)
-    ref = get_model("elastica").solve(eq, phi, 3e-3, n_elements=192)
-    res = fem2d.MODEL.solve(scene, phi, 3e-3, mesh_level=2)
+    field = FieldVector(3e-3, math.radians(angle_deg))
+    ref = get_model("elastica").solve(eq, phi, field, n_elements=192)
+    res = fem2d.MODEL.solve(scene, phi, field, mesh_level=2)
     assert res.valid and ref.valid
     scale = np.max(np.abs(ref.dx_m))
     assert scale > 1e-3  # a moderate, not a small, deflection

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from tentacle_core.config import CONFIG_DIR
 from tentacle_core.physics import MODEL_MODULES, get_model
 from tentacle_core.physics.base import (
     STATUS_NOT_CONVERGED,
@@ -30,7 +31,7 @@ from tentacle_core.physics.base import (
     InputError,
     check_inputs,
 )
-from tentacle_core.config import CONFIG_DIR
+from tentacle_core.physics.field import FieldLike, as_field
 from tentacle_core.scene import Scene
 
 ACCURACY_FILE = CONFIG_DIR / "model_accuracy.yaml"
@@ -45,13 +46,19 @@ MAX_FALLBACK_TIME_S = 10.0
 _ESCALATE = (STATUS_OUTSIDE_VALIDITY, STATUS_NOT_CONVERGED, STATUS_UNSTABLE)
 
 
-def regime_of(scene: Scene, phi_rad: Any, field_tesla: float, window_deg: float = ANTIPARALLEL_WINDOW_DEG) -> str:
-    """The regime name of one design, e.g. ``"lambda_8-30"`` or ``"lambda_8-30_antiparallel"``."""
-    lam = scene.magneto_elastic_number(field_tesla)
+def regime_of(scene: Scene, phi_rad: Any, field_tesla: FieldLike, window_deg: float = ANTIPARALLEL_WINDOW_DEG) -> str:
+    """The regime name of one design, e.g. ``"lambda_8-30"`` or ``"lambda_8-30_antiparallel"``.
+
+    Antiparallel means against the field as it points (its angle, and pi more when the signed
+    strength is negative): the regime of a design at any field is that of its one-axis equivalent.
+    """
+    field = as_field(field_tesla)
+    lam = scene.magneto_elastic_number(field.tesla)
     edges = list(LAMBDA_EDGES)
     i = max(j for j in range(len(edges)) if lam >= edges[j])
     name = f"lambda_{edges[i]:g}-{edges[i + 1]:g}" if i + 1 < len(edges) else f"lambda_{edges[i]:g}-inf"
-    off = np.abs(np.angle(np.exp(1j * (np.asarray(phi_rad, dtype=float) - math.pi))))
+    against = field.equivalent_phi(np.asarray(phi_rad, dtype=float)) + (math.pi if field.tesla < 0 else 0.0)
+    off = np.abs(np.angle(np.exp(1j * (against - math.pi))))
     if np.any(off <= math.radians(window_deg)) and lam > 0:
         name += "_antiparallel"
     return name
@@ -69,7 +76,7 @@ def load_accuracy(path: str | Path = ACCURACY_FILE) -> dict[str, Any]:
 
 
 def choose_model(
-    scene: Scene, phi_rad: Any, field_tesla: float, tolerance_fraction: float, accuracy: dict[str, Any]
+    scene: Scene, phi_rad: Any, field_tesla: FieldLike, tolerance_fraction: float, accuracy: dict[str, Any]
 ) -> list[tuple[str, str]]:
     """Candidate models in the order to try, each with the reason it qualifies."""
     regime = regime_of(scene, phi_rad, field_tesla)
@@ -99,7 +106,7 @@ def choose_model(
 def predict(
     scene: Scene,
     phi_rad: Any,
-    field_tesla: Any,
+    field_tesla: FieldLike,
     model: str = "auto",
     tolerance_fraction: float = 0.02,
     accuracy_file: str | Path = ACCURACY_FILE,
@@ -113,7 +120,8 @@ def predict(
     Raises:
         InputError: malformed request or unknown model.
     """
-    phi, field = check_inputs(scene, phi_rad, field_tesla)
+    field = as_field(field_tesla)
+    phi, _ = check_inputs(scene, phi_rad, field.tesla)
     if model != "auto":
         return get_model(model).solve(scene, phi, field, **options), f"{model}: requested by name"
     if not 0.0 < float(tolerance_fraction) < 1.0:

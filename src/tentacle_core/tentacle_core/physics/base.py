@@ -8,12 +8,15 @@ valid when it is not: ``converged`` and ``stable`` say so, and ``status`` says w
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from tentacle_core.scene import Scene
 from tentacle_core.values import json_safe, real_array, real_number
+
+if TYPE_CHECKING:  # field.py imports InputError from here
+    from tentacle_core.physics.field import FieldLike
 
 #: status words a result may carry
 STATUS_OK = "ok"
@@ -116,12 +119,12 @@ class ForwardModel(Protocol):
 
     name: str
 
-    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any) -> ForwardResult:
-        """Equilibrium of one design."""
+    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any) -> ForwardResult:
+        """Equilibrium of one design (field: a scalar along -y or a ``physics.field.FieldVector``)."""
         ...
 
     def solve_batch(
-        self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any
+        self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any
     ) -> BatchResult:
         """Equilibria of many designs at once, (N, K) angles."""
         ...
@@ -186,9 +189,10 @@ def check_design(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarr
 
 
 def solve_batch_by_loop(
-    model: ForwardModel, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any
+    model: ForwardModel, scene: Scene, phi_rad: np.ndarray, field_tesla: Any, **options: Any
 ) -> BatchResult:
-    """Fallback ``solve_batch`` for models that solve one design at a time."""
+    """Fallback ``solve_batch`` for models that solve one design at a time (field: a scalar or a
+    ``physics.field.FieldVector``, whose signed strength the batch reports)."""
     import time
 
     t0 = time.perf_counter()
@@ -197,7 +201,7 @@ def solve_batch_by_loop(
     return BatchResult(
         model=model.name,
         phi_rad=phi,
-        field_tesla=float(field_tesla),
+        field_tesla=float(getattr(field_tesla, "tesla", field_tesla)),
         dx_m=np.array([r.dx_m for r in results]),
         dy_m=np.array([r.dy_m for r in results]),
         tip_xy_m=np.array([r.centreline_m[-1] for r in results]),

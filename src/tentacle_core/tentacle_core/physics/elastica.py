@@ -43,6 +43,7 @@ from tentacle_core.physics.base import (
     check_design,
     check_inputs,
 )
+from tentacle_core.physics.field import FieldLike, as_field
 from tentacle_core.scene import Scene
 
 #: default number of elements (see bench/forward.py's convergence table: ~1e-4 relative at 48)
@@ -502,8 +503,9 @@ class ElasticaModel:
 
     name = "elastica"
 
-    def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: Any, **options: Any) -> BatchResult:
-        """Equilibria of N designs (angles (N, K) in rad) at one field.
+    def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> BatchResult:
+        """Equilibria of N designs (angles (N, K) in rad) at one field (a scalar along -y or a
+        :class:`~tentacle_core.physics.field.FieldVector`: its angle enters as phi - alpha, see there).
 
         Options: ``n_elements``, ``max_iterations``, ``lambda_per_step``, ``max_halvings``,
         ``step_tol_rad``, ``perturbation_rad``, ``max_branch_switches``, ``max_continuation_steps``, ``initial_theta`` ((N, n)
@@ -515,13 +517,14 @@ class ElasticaModel:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_inputs(scene, phi_rad, field_tesla)
+        field_vector = as_field(field_tesla)
+        phi, field = check_inputs(scene, phi_rad, field_vector.tesla)
         phi = np.atleast_2d(phi)
         if phi.ndim != 2:
             raise InputError(f"solve_batch expects angles of shape (N, K), got {phi.shape}")
         opts = _parse_options(options)
         mesh = build_mesh(scene, opts.n_elements)
-        phi_el = element_angles(mesh, phi)
+        phi_el = element_angles(mesh, field_vector.equivalent_phi(phi))
         lam = scene.magneto_elastic_number(field)
         out = _solve_field(mesh, phi_el, field, lam, opts)
         theta, converged = out["theta"], out["converged"]
@@ -548,6 +551,7 @@ class ElasticaModel:
             "magneto_elastic_number": lam,
             "negative_eigenvalues": n_negative,
             "energy_j": e,
+            **field_vector.describe(),
             **{k: v for k, v in out.items() if k not in ("theta", "converged")},
         }
         return BatchResult(
@@ -564,14 +568,17 @@ class ElasticaModel:
             solve_time_s=time.perf_counter() - t0,
         )
 
-    def solve(self, scene: Scene, phi_rad: Any, field_tesla: Any, **options: Any) -> ForwardResult:
-        """Equilibrium of one design (angles (K,) in rad); options as :meth:`solve_batch`.
+    def solve(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> ForwardResult:
+        """Equilibrium of one design (angles (K,) in rad); field and options as :meth:`solve_batch`.
 
         Raises:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_design(scene, phi_rad, field_tesla)
+        field_vector = as_field(field_tesla)
+        phi_design, field = check_design(scene, phi_rad, field_vector.tesla)
+        # everything below works on the equivalent one-axis problem (module field.py)
+        phi = field_vector.equivalent_phi(phi_design)
         if options.get("initial_theta") is not None:
             options = {**options, "initial_theta": np.atleast_2d(options["initial_theta"])}
         batch = self.solve_batch(scene, phi[None, :], field, **options)
@@ -590,6 +597,7 @@ class ElasticaModel:
             "branch_switches": int(d["branch_switches"][0]),
             "energy_j": float(d["energy_j"][0]),
             "theta_rad": theta,
+            **field_vector.describe(),
         }
         status = str(batch.status[0])
         message = ""

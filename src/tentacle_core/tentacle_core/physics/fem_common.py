@@ -35,6 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from skfem import Basis
 
+from tentacle_core.physics.field import FieldLike, as_field
 from tentacle_core.scene import MU0, Scene
 
 if TYPE_CHECKING:
@@ -447,7 +448,7 @@ def remanence_per_element(scene: Scene, rod: HyperelasticRod, phi_rad: np.ndarra
 
 
 def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
-                       field_tesla: float) -> np.ndarray | None:
+                       field_tesla: FieldLike) -> np.ndarray | None:
     """Displacement guess from the elastica: each cross-section moved rigidly onto its centreline.
 
     Returns None when the elastica is not available or did not converge (the FEM then ramps).
@@ -491,9 +492,9 @@ def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
 
 
 def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
-                 field_tesla: float, settings: SolverSettings, imperfection: float = 0.0,
+                 field_tesla: FieldLike, settings: SolverSettings, imperfection: float = 0.0,
                  check_stability: bool = True,
-                 predictor: Callable[[HyperelasticRod, Scene, np.ndarray, float], np.ndarray | None] | None = None,
+                 predictor: Callable[[HyperelasticRod, Scene, np.ndarray, FieldLike], np.ndarray | None] | None = None,
                  ) -> ForwardResult:
     """Gravity first (the reference pose), then the field ramped 0 -> B, then the imperfection removed.
 
@@ -513,8 +514,11 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     d = rod.dim
     g = scene.gravity_m_per_s2
     no_field = np.zeros(d)
-    field_vec = np.zeros(d)
-    field_vec[1] = -field_tesla
+    # the field's components as they are (Bz too in 3D): the continuum feels F Br . B, for which the
+    # phi - alpha identity of the rod models is not exact (physics/field.py)
+    field = as_field(field_tesla)
+    field_vec = field.components_tesla[:d]
+    has_field = bool(np.any(field_vec != 0.0))
     f_grav = rod.external_and_magnetic(rod.body_force(g, 0.0), magnetic_piola(np.zeros((d, rod.dofs.shape[1])), no_field))
     br = remanence_per_element(scene, rod, phi_rad)
     f_mag = rod.external_and_magnetic(np.zeros((d, rod.dofs.shape[1])), magnetic_piola(br, field_vec))
@@ -531,9 +535,9 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     if state.converged and imperfection != 0.0:  # seed the branch before the field comes
         continuation(rod, state, lambda t: f_grav + t * f_imp, scale, settings, first_step=1.0)
     predicted = False
-    if state.converged and field_tesla != 0.0 and predictor is not None:
+    if state.converged and has_field and predictor is not None:
         # Newton at the full load from a rod model's shape; fall back to the ramp if it fails
-        guess = predictor(rod, scene, phi_rad, field_tesla)
+        guess = predictor(rod, scene, phi_rad, field)
         if guess is not None:
             trial = PathState(u=guess, newton_iterations=state.newton_iterations)
             u_new, ok = _newton(rod, guess, f_grav + f_mag + f_imp, scale,
@@ -542,7 +546,7 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
             state.newton_iterations = trial.newton_iterations
             if ok:
                 state.u, state.steps, predicted = u_new, state.steps + 1, True
-    if state.converged and field_tesla != 0.0 and not predicted:
+    if state.converged and has_field and not predicted:
         continuation(rod, state, lambda t: f_grav + f_imp + t * f_mag, scale, settings,
                      first_step=1.0 / settings.initial_steps, keep_stable=imperfection != 0.0)
     if state.converged and imperfection != 0.0:
@@ -558,7 +562,9 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
         "poisson_ratio_numerical": rod.poisson_ratio,
         "imperfection": imperfection,
         "predictor_used": predicted,
-        "magneto_elastic_number": scene.magneto_elastic_number(field_tesla),
+        "magneto_elastic_number": scene.magneto_elastic_number(field.tesla),
+        **field.describe(),
+        "out_of_plane_field_used": d == 3,
     }
     s_m, centre = rod.axis_positions(state.u)
     n_k = scene.n_segments
@@ -655,7 +661,7 @@ class FemModel:
             raise InputError(f"{self.name}: predictor must be 'none' or 'elastica', got {opts['predictor']!r}")
         return opts
 
-    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any) -> ForwardResult:
+    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any) -> ForwardResult:
         """Equilibrium of one design (ForwardResult); options as in ``default_options``.
 
         Raises:
@@ -664,7 +670,8 @@ class FemModel:
         from tentacle_core.physics.base import check_design
 
         t0 = time.perf_counter()
-        phi, b = check_design(scene, phi_rad, field_tesla)
+        b = as_field(field_tesla)
+        phi, _ = check_design(scene, phi_rad, b.tesla)
         opts = self.options(options)
         rod = self.rod_for(scene, int(opts["mesh_level"]), float(opts["poisson_ratio"]))
         settings = SolverSettings(rtol=float(opts["rtol"]), max_newton_total=int(opts["max_newton_total"]),
@@ -677,7 +684,7 @@ class FemModel:
         result.solve_time_s = time.perf_counter() - t0
         return result
 
-    def solve_batch(self, scene: Scene, phi_rad: np.ndarray, field_tesla: float, **options: Any) -> BatchResult:
+    def solve_batch(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any) -> BatchResult:
         """One design after another (BatchResult); the FEM does not batch."""
         from tentacle_core.physics.base import solve_batch_by_loop
 

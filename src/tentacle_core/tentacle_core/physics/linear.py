@@ -45,6 +45,7 @@ from tentacle_core.physics.elastica import (
     negative_eigenvalue_count,
     newton_direction,
 )
+from tentacle_core.physics.field import FieldLike, as_field
 from tentacle_core.scene import Scene
 
 #: beyond this magneto-elastic number m|B|L^2/EI the linear model is flagged outside its validity
@@ -100,18 +101,20 @@ class LinearModel:
         poi = core_centroids(mesh, xy, scene.n_segments)
         return {"theta": theta, "xy": xy, "dx": poi[..., 0], "n_negative": negative_eigenvalue_count(diag, off)}
 
-    def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: Any, **options: Any) -> BatchResult:
-        """Linear responses of N designs (angles (N, K) in rad); options ``n_elements``,
+    def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> BatchResult:
+        """Linear responses of N designs (angles (N, K) in rad) at a scalar field or a FieldVector
+        (linearised about the straight pose with phi - alpha, module field.py); options ``n_elements``,
         ``lambda_max``, ``theta_max_rad``.
 
         Raises:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_inputs(scene, phi_rad, field_tesla)
+        field_vector = as_field(field_tesla)
+        phi, field = check_inputs(scene, phi_rad, field_vector.tesla)
         phi = np.atleast_2d(phi)
         n_el, lam_max, th_max, stiff = self._parse(options)
-        out = self._batch(scene, phi, field, n_el, stiff)
+        out = self._batch(scene, field_vector.equivalent_phi(phi), field, n_el, stiff)
         lam = scene.magneto_elastic_number(field)
         max_theta = np.abs(out["theta"]).max(axis=1)
         stable = out["n_negative"] == 0
@@ -123,20 +126,21 @@ class LinearModel:
             status=status.astype(str),
             diagnostics={"magneto_elastic_number": lam, "max_abs_theta_rad": max_theta,
                          "negative_eigenvalues": out["n_negative"], "lambda_max": lam_max,
-                         "theta_max_rad": th_max, "magnetic_stiffness": stiff},
+                         "theta_max_rad": th_max, "magnetic_stiffness": stiff, **field_vector.describe()},
             solve_time_s=time.perf_counter() - t0,
         )
 
-    def solve(self, scene: Scene, phi_rad: Any, field_tesla: Any, **options: Any) -> ForwardResult:
-        """Linear response of one design (angles (K,) in rad); options as :meth:`solve_batch`.
+    def solve(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> ForwardResult:
+        """Linear response of one design (angles (K,) in rad); field and options as :meth:`solve_batch`.
 
         Raises:
             InputError: malformed angles, field or options.
         """
         t0 = time.perf_counter()
-        phi, field = check_design(scene, phi_rad, field_tesla)
+        field_vector = as_field(field_tesla)
+        phi, field = check_design(scene, phi_rad, field_vector.tesla)
         n_el, lam_max, th_max, stiff = self._parse(options)
-        out = self._batch(scene, phi[None, :], field, n_el, stiff)
+        out = self._batch(scene, field_vector.equivalent_phi(phi)[None, :], field, n_el, stiff)
         lam = scene.magneto_elastic_number(field)
         max_theta = float(np.abs(out["theta"][0]).max())
         stable = bool(out["n_negative"][0] == 0)
@@ -161,7 +165,7 @@ class LinearModel:
             dy_m=np.zeros_like(dx), converged=True, stable=stable, status=status, message=message,
             diagnostics={"magneto_elastic_number": lam, "max_abs_theta_rad": max_theta,
                          "lambda_max": lam_max, "theta_max_rad": th_max, "n_elements": mesh.n,
-                         "magnetic_stiffness": stiff,
+                         "magnetic_stiffness": stiff, **field_vector.describe(),
                          "dy": "zero at first order in the field",
                          "stability": "straight pose checked at second order (Hessian inertia)"},
             solve_time_s=time.perf_counter() - t0,

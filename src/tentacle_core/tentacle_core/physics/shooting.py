@@ -2,9 +2,12 @@
 
 The same physics as :mod:`.elastica`, written as the Euler-Lagrange ODE of its energy:
 
-    theta' = M / EI,     M' = m B sin(theta + phi) + W(s) sin(theta),
+    theta' = M / EI,     M' = -m (Bx cos(theta + phi) + By sin(theta + phi)) + W(s) sin(theta),
     x' = sin(theta),     y' = -cos(theta),
 
+(the field's components (Bx, By) in ``tentacle_base`` as they are, not through the phi - alpha
+identity the elastica uses, so that the two check each other at any field angle; for the scalar B
+along -y, (Bx, By) = (0, -B) and the couple is m B sin(theta + phi)),
 with W(s) the weight of the rod beyond s, clamped (theta(0) = 0) and free (M(L) = 0). The unknown
 clamp moment M(0) is found by the secant method on M(L) = 0; the ODE is integrated piece by piece
 between the core ends (where m, phi, EI and w jump) with DOP853 at tight tolerances. Core centroids
@@ -21,6 +24,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import newton
 
 from tentacle_core.physics.base import STATUS_NOT_CONVERGED, STATUS_OK, ForwardResult, InputError, check_inputs
+from tentacle_core.physics.field import FieldLike, FieldVector, as_field
 from tentacle_core.scene import Scene
 
 
@@ -47,9 +51,10 @@ class ShootingModel:
         return pieces
 
     def integrate(
-        self, scene: Scene, phi: np.ndarray, field_tesla: float, clamp_moment_n_m: float, dense: bool = False
+        self, scene: Scene, phi: np.ndarray, field_tesla: FieldLike, clamp_moment_n_m: float, dense: bool = False
     ) -> dict[str, Any]:
         """Integrate from the clamp with M(0) = ``clamp_moment_n_m``; return the end state and integrals."""
+        bx, by, _bz = as_field(field_tesla).components_tesla
         pieces = self._pieces(scene, phi)
         weights = [w * (b - a) for a, b, _, w, _, _ in pieces]
         beyond_end = np.cumsum(weights[::-1])[::-1] - np.array(weights)  # weight beyond each piece's end
@@ -65,7 +70,7 @@ class ShootingModel:
                 beyond = w_end + w * (b - s)
                 return np.array([
                     u[1] / ei,
-                    m * field_tesla * np.sin(th + phi_k) + beyond * np.sin(th),
+                    -m * (bx * np.cos(th + phi_k) + by * np.sin(th + phi_k)) + beyond * np.sin(th),
                     np.sin(th), -np.cos(th), u[2], u[3],
                 ])
 
@@ -91,7 +96,7 @@ class ShootingModel:
         self,
         scene: Scene,
         phi_rad: Any,
-        field_tesla: Any,
+        field_tesla: FieldLike,
         initial_moment_n_m: float | None = None,
         n_steps: int = 16,
         **options: Any,
@@ -105,29 +110,30 @@ class ShootingModel:
             InputError: malformed angles or field.
         """
         t0 = time.perf_counter()
-        phi, field = check_inputs(scene, phi_rad, field_tesla)
+        field_vector = as_field(field_tesla)
+        phi, _ = check_inputs(scene, phi_rad, field_vector.tesla)
         if phi.ndim != 1:
             raise InputError(f"shooting solves one design, got angles of shape {phi.shape}")
         scale = scene.bending_stiffness(True) / scene.length_m
 
-        def residual(m0: float, b: float) -> float:
+        def residual(m0: float, b: FieldVector) -> float:
             return self.integrate(scene, phi, b, m0)["end"][1] / scale
 
         converged = True
         try:
             if initial_moment_n_m is not None:
-                fields, m0 = [field], float(initial_moment_n_m)
+                fields, m0 = [field_vector], float(initial_moment_n_m)
             else:
-                fields, m0 = list(np.linspace(0.0, field, n_steps + 1)[1:]), 0.0
+                fields, m0 = [field_vector.scaled(t) for t in np.linspace(0.0, 1.0, n_steps + 1)[1:]], 0.0
             for b in fields:
                 m0 = float(newton(residual, m0, x1=m0 + 1e-3 * scale, args=(b,), tol=1e-14 * scale,
                                   rtol=1e-13, maxiter=100))
-            converged = abs(residual(m0, field)) < 1e-9
+            converged = abs(residual(m0, field_vector)) < 1e-9
         except (RuntimeError, OverflowError, FloatingPointError):
             converged = False
         k = scene.n_segments
         if converged:
-            out = self.integrate(scene, phi, field, m0, dense=True)
+            out = self.integrate(scene, phi, field_vector, m0, dense=True)
             poi = np.zeros((k, 2))
             for (_a, _b, *_rest, seg), before, after in zip(out["pieces"], out["marks"][:-1], out["marks"][1:]):
                 if seg >= 0:
@@ -144,7 +150,8 @@ class ShootingModel:
             status=STATUS_OK if converged else STATUS_NOT_CONVERGED,
             message="" if converged else "shooting did not converge (secant on M(L) = 0 failed)",
             diagnostics={"clamp_moment_n_m": m0 if converged else float("nan"),
-                         "stability": "not checked by shooting (use elastica's Hessian)"},
+                         "stability": "not checked by shooting (use elastica's Hessian)",
+                         **field_vector.describe()},
             solve_time_s=time.perf_counter() - t0,
         )
 

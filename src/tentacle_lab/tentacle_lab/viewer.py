@@ -224,7 +224,7 @@ def _bridge_node_class() -> Any:
             self.server = ViewerServer({t: m for t, (m, _k) in table.items()}, host, port, backlog,
                                        latched=tuple(t for t, (_m, k) in table.items() if k == "latched"))
             self._classes = {t: message_class(m) for t, (m, _k) in table.items()}
-            self._subscriptions: dict[str, Any] = {}
+            self._viewer_subscriptions: dict[str, Any] = {}
             for topic, (_m, kind) in table.items():
                 if kind != "frames":
                     self._subscribe(topic)
@@ -240,7 +240,7 @@ def _bridge_node_class() -> Any:
             def forward(data: bytes) -> None:
                 self.server.forward(topic, data, time.time_ns())
 
-            self._subscriptions[topic] = self.create_subscription(
+            self._viewer_subscriptions[topic] = self.create_subscription(
                 self._classes[topic], topic, forward, profiles[kind], raw=True)
 
         def _follow_viewers(self) -> None:
@@ -249,10 +249,10 @@ def _bridge_node_class() -> Any:
                 if kind != "frames":
                     continue
                 wanted = self.server.watched(topic)
-                if wanted and topic not in self._subscriptions:
+                if wanted and topic not in self._viewer_subscriptions:
                     self._subscribe(topic)
-                elif not wanted and topic in self._subscriptions:
-                    self.destroy_subscription(self._subscriptions.pop(topic))
+                elif not wanted and topic in self._viewer_subscriptions:
+                    self.destroy_subscription(self._viewer_subscriptions.pop(topic))
             for reason in set(self.server.view_errors) - self._reported_errors:
                 self._reported_errors.add(reason)
                 self.get_logger().warning(f"viewer: {reason}")
@@ -262,7 +262,7 @@ def _bridge_node_class() -> Any:
 
         def frame_subscriptions(self) -> list[str]:
             """The frame topics subscribed now (the others are subscribed always)."""
-            return [t for t in self._subscriptions if self.table[t][1] == "frames"]
+            return [t for t in self._viewer_subscriptions if self.table[t][1] == "frames"]
 
         def destroy_node(self) -> None:
             self.server.close()

@@ -1,0 +1,103 @@
+"""The Foxglove layout shipped as ``config/foxglove_layout.json``, built with the SDK's layout types.
+
+Left: the vision's debug image (the segmentation drawn on the frame) with the raw camera in a second
+tab, and the shape panel (``/viewer/scene``: designed, requested, measured and the plant's shape,
+looking at the tentacle's plane). Right: requested / predicted / measured dx of each segment against
+time (``/viewer/deflections``), the field, the coil's temperature, and the trial's events.
+
+``python -m tentacle_lab.viewer_layout`` rewrites the file (a test checks it is up to date).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import foxglove.layouts as fl
+
+from tentacle_lab.viewer import LAYOUT_FILE
+from tentacle_lab.viewer_scene import DEFLECTIONS_TOPIC, FRAME_ID, SCENE_TOPIC
+
+SEGMENT_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c")
+N_SEGMENTS = 3  # the shipped scene's; a lab with more segments adds series in Foxglove
+
+
+def _dx_plot() -> fl.PlotPanel:
+    """Per segment: requested (dotted), predicted by the physics (dashed), measured (solid), in m."""
+    series = []
+    for k in range(N_SEGMENTS):
+        colour = SEGMENT_COLOURS[k % len(SEGMENT_COLOURS)]
+        for field, style, label in (("requested_dx_m", "dotted", "requested"),
+                                    ("verified_dx_m", "dashed", "predicted"),
+                                    ("measured_dx_m", "solid", "measured")):
+            series.append(fl.PlotSeries(value=f"{DEFLECTIONS_TOPIC}.{field}[{k}]", label=f"{label} dx{k + 1}",
+                                        color=colour, line_style=style, timestamp_method="receiveTime"))
+    return fl.PlotPanel(title="dx per segment (m): requested, predicted, measured",
+                        config=fl.PlotConfig(paths=series, show_legend=True, y_axis_label="m",
+                                             following_view_width=30.0))
+
+
+def _field_plot() -> fl.PlotPanel:
+    return fl.PlotPanel(title="field (T)", config=fl.PlotConfig(paths=[
+        fl.PlotSeries(value="/coil_driver/state.field_tesla", label="field", timestamp_method="receiveTime"),
+        fl.PlotSeries(value="/coil_driver/state.setpoint_tesla", label="setpoint", line_style="dashed",
+                      timestamp_method="receiveTime"),
+    ], show_legend=True, y_axis_label="T", following_view_width=30.0))
+
+
+def _temperature_plot() -> fl.PlotPanel:
+    return fl.PlotPanel(title="coil temperature (°C)", config=fl.PlotConfig(paths=[
+        fl.PlotSeries(value="/coil_driver/state.temperature_c", label="coil", color="#d62728",
+                      timestamp_method="receiveTime"),
+    ], y_axis_label="°C", following_view_width=120.0))
+
+
+def _image(topic: str, title: str) -> fl.ImagePanel:
+    return fl.ImagePanel(title=title, config=fl.ImageConfig(image_mode=fl.ImageModeConfig(image_topic=topic)))
+
+
+def _shape_panel() -> fl.ThreeDeePanel:
+    """The tentacle's plane seen from +z (the camera's side), 2D view, centred on the rod's reach."""
+    return fl.ThreeDeePanel(title="shape: designed (blue), requested (red), measured (green), plant (grey)",
+                            config=fl.ThreeDeeConfig(
+                                follow_tf=FRAME_ID,
+                                topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
+                                camera_state=fl.ThreeDeeCameraState(
+                                    perspective=False, distance=0.12, phi=0.0, theta_offset=0.0,
+                                    target=(0.0, -0.021, 0.0))))
+
+
+def build_layout() -> fl.Layout:
+    """The lab's layout."""
+    left = fl.SplitContainer(direction="column", items=[
+        fl.SplitItem(proportion=3, content=fl.TabContainer(tabs=[
+            fl.TabItem(title="vision", content=_image("/vision/debug_image", "segmentation on the frame")),
+            fl.TabItem(title="camera", content=_image("/camera/image_raw", "camera")),
+        ])),
+        fl.SplitItem(proportion=2, content=_shape_panel()),
+    ])
+    right = fl.SplitContainer(direction="column", items=[
+        fl.SplitItem(proportion=3, content=_dx_plot()),
+        fl.SplitItem(proportion=1, content=_field_plot()),
+        fl.SplitItem(proportion=1, content=_temperature_plot()),
+        fl.SplitItem(proportion=1, content=fl.RawMessagesPanel(
+            title="trial events", config=fl.RawMessagesConfig(topic_path="/trial/events"))),
+    ])
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=1, content=left), fl.SplitItem(proportion=1, content=right)]))
+
+
+def layout_json() -> str:
+    """The layout as the shipped file holds it (indented, one trailing newline)."""
+    import json
+
+    return json.dumps(json.loads(build_layout().to_json()), indent=2) + "\n"
+
+
+def main() -> int:
+    LAYOUT_FILE.write_text(layout_json())
+    print(f"wrote {LAYOUT_FILE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

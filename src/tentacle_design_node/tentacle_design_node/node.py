@@ -41,7 +41,8 @@ class TentacleDesignNode(Node):
         self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
         self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache)")
         self.design_config = declare(self, "design_config_file", "", "solver settings YAML ('' = config/design.yaml)")
-        self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline")
+        self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline, "
+                             "fem3d (multi-fidelity), fem3d+verify")
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
         self.scene = load_scene("tentacle", self.scene_file or None)
         self.solver = None
@@ -94,8 +95,13 @@ class TentacleDesignNode(Node):
             return response
         try:
             field = self._field(request.field_tesla)
-            result = self.solver.design(_floats(request.desired_dx), field_tesla=field,
-                                        method=request.method or self.method)
+            method = request.method or self.method
+            from tentacle_core.design.fidelity import FIDELITY_METHODS, design_at_fem3d  # with the solver: lazy
+
+            if method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
+                result = design_at_fem3d(self.solver, _floats(request.desired_dx), field, verify=method == "fem3d+verify")
+            else:
+                result = self.solver.design(_floats(request.desired_dx), field_tesla=field, method=method)
         except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
             response.success = False
             response.message = str(exc)

@@ -1,4 +1,6 @@
-"""`tentacle design --dx-mm A B C [--field-mt F] [--json]`: ask the running design service."""
+"""`tentacle design --dx-mm A B C [--field-mt F] [--fidelity fem3d [--verify]] [--json]`: ask the running
+design service. ``--fidelity fem3d`` designs on the multi-fidelity model (elastica + a correction learned
+from fem3d) and, with ``--verify``, checks the design in fem3d (service methods ``fem3d``, ``fem3d+verify``)."""
 
 from __future__ import annotations
 
@@ -65,10 +67,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dx-mm", nargs="+", type=float, required=True, help="desired dx per segment, mm")
     parser.add_argument("--field-mt", type=float, default=0.0, help="field in mT (0 = the node's default)")
     parser.add_argument("--method", default="", help="design method ('' = the node's default)")
+    parser.add_argument("--fidelity", choices=("elastica", "fem3d"), default="elastica",
+                        help="model the design is refined on: elastica (default) or fem3d (the multi-fidelity "
+                             "model: fem3d accuracy at the elastica's speed)")
+    parser.add_argument("--verify", action="store_true",
+                        help="with --fidelity fem3d: verify the design in fem3d (seconds); without it the "
+                             "predicted fem3d error is reported")
     parser.add_argument("--publish", action="store_true", help="latch the design for the plant")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the service")
     parser.add_argument("--json", action="store_true", help="print the response as one JSON object")
     args = parser.parse_args(argv)
+    if args.fidelity == "fem3d":
+        if args.method:
+            parser.error("--fidelity fem3d chooses the method itself; drop --method")
+        args.method = "fem3d+verify" if args.verify else "fem3d"
+    elif args.verify:
+        parser.error("--verify needs --fidelity fem3d (the default fidelity always verifies in the elastica)")
     desired = [v * 1e-3 for v in args.dx_mm]
     from tentacle_ros.client import RosSession, RosTimeout
 

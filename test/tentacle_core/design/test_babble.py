@@ -99,16 +99,37 @@ def test_process_pool_equals_serial(scene, tmp_path):
     assert np.array_equal(pool.dx_m, serial.dx_m) and pool.header["engine"] == "local"
 
 
-def test_dask_engine_without_dask_says_how_to_install(scene, tmp_path):
-    pytest.importorskip("numpy")
-    try:
-        import dask.distributed  # noqa: F401
-    except ImportError:
-        with pytest.raises(ImportError, match="pip install"):
-            run_babble(scene, FIELD_T, tmp_path / "d.npz", step_deg=90.0, engine="dask", progress=None)
-    else:
-        data = run_babble(scene, FIELD_T, tmp_path / "d.npz", step_deg=90.0, chunk_size=32, engine="dask", progress=None)
-        assert len(data) == 64
+def test_dask_local_cluster_resumes_chunk_by_chunk_with_progress(scene, tmp_path):
+    """A real LocalCluster (2 in-process workers): the same numbers as serial, a stopped run resumes."""
+    out = tmp_path / "d.npz"
+    designs = grid_designs(3, 90.0)[:12]
+    kwargs = dict(phi_rad=designs, chunk_size=4, engine="dask", workers=2, dask_processes=False)
+    assert run_babble(scene, FIELD_T, out, progress=None, max_chunks=1, **kwargs) is None
+    assert len(list((tmp_path / "d.npz.parts").glob("chunk_*.npz"))) == 1
+    seen = []
+    data = run_babble(scene, FIELD_T, out, progress=lambda done, total: seen.append((done, total)), **kwargs)
+    assert seen == [(4, 12), (8, 12), (12, 12)]  # the chunk on disk counted first, then one per chunk
+    serial = get_model("elastica").solve_batch(scene, designs, FIELD_T)
+    assert np.array_equal(data.phi_rad, designs) and np.allclose(data.dx_m, serial.dx_m)
+    assert data.header["engine"] == "dask" and not (tmp_path / "d.npz.parts").exists()
+
+
+def test_dask_scheduler_address_and_other_designs_never_reuse_chunks(scene, tmp_path):
+    """A cluster given by its scheduler address (as a lab's); chunks of other designs are recomputed."""
+    from dask.distributed import LocalCluster
+
+    out = tmp_path / "a.npz"
+    first = grid_designs(3, 90.0)[:8]
+    assert run_babble(scene, FIELD_T, out, phi_rad=first, chunk_size=4, engine="serial", progress=None,
+                      max_chunks=1) is None
+    assert (tmp_path / "a.npz.parts" / "chunk_00000.npz").exists()
+    other = first + 0.1
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        data = run_babble(scene, FIELD_T, out, phi_rad=other, chunk_size=4, engine="dask",
+                          dask_address=cluster.scheduler_address, progress=None,
+                          header_extra={"sampling": "test"})
+    assert np.array_equal(data.phi_rad, other) and data.header["sampling"] == "test"
+    assert np.allclose(data.dx_m, get_model("elastica").solve_batch(scene, other, FIELD_T).dx_m)
 
 
 def test_unknown_engine(scene, tmp_path):

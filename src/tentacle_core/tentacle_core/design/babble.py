@@ -9,11 +9,16 @@ Parallelism: the designs are cut into chunks; each chunk is solved by one worker
 ``solve_batch`` call) and written to ``<out>.parts/chunk_NNNNN.npz`` as soon as it finishes, so an
 interrupted run resumes by skipping the chunks already on disk. The default engine is a local
 ``concurrent.futures`` process pool. ``engine="dask"`` sends the same chunks to a Dask
-distributed cluster: Dask was chosen over Ray because it is pure Python and pip-installable on every
+distributed cluster: a ``LocalCluster`` of ``workers`` single-threaded processes on this machine by
+default, or the cluster whose scheduler is at ``dask_address``. A lab points a babble at its machines
+by starting ``dask scheduler`` on one of them and ``dask worker tcp://<scheduler-host>:8786
+--nthreads 1`` on each (every worker needs this repository installed, the same ``.venv``), then
+passing ``--engine dask --dask-address tcp://<scheduler-host>:8786``; the chunks still land in
+``<out>.parts/`` on the machine that runs the command, so a run cut short resumes there. Dask was chosen over Ray because it is pure Python and pip-installable on every
 platform we run on, its ``Client.submit``/``as_completed`` API mirrors ``concurrent.futures`` (one code
 path for both engines), and a local cluster needs no daemon; Ray's actor model brings nothing for
-stateless chunk jobs and its wheels lag new Python releases. Dask is imported lazily and is not a
-requirement.
+stateless chunk jobs and its wheels lag new Python releases. Dask is a requirement
+(``dask[distributed]``), imported only when that engine runs.
 
 Command line::
 
@@ -193,15 +198,26 @@ def _parts_dir(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
 
-def _chunk_header(scene: Scene, field_tesla: float, model: str, step_deg: float, chunk_size: int) -> dict[str, Any]:
+def _chunk_header(scene: Scene, field_tesla: float, model: str, step_deg: float, chunk_size: int,
+                  options: dict[str, Any]) -> dict[str, Any]:
+    """What every chunk of a run carries: the physics and options it was solved with."""
     return {
         "format_version": FORMAT_VERSION,
         "model": model,
+        "model_options": {k: options[k] for k in sorted(options)},
         "field_tesla": float(field_tesla),
         "scene_fingerprint": scene.fingerprint(),
         "step_deg": float(step_deg),
         "chunk_size": int(chunk_size),
     }
+
+
+def _designs_digest(designs: np.ndarray) -> str:
+    """A chunk's own designs, hashed: a chunk of another design list is never taken for this one, while
+    a longer list that starts with the same designs reuses every chunk already solved."""
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(designs, dtype=float).tobytes()).hexdigest()[:16]
 
 
 def _load_chunk(path: Path, expected: dict[str, Any]) -> dict[str, np.ndarray] | None:
@@ -236,6 +252,8 @@ def run_babble(
     max_chunks: int | None = None,
     phi_rad: np.ndarray | None = None,
     model_options: dict[str, Any] | None = None,
+    dask_processes: bool = True,
+    header_extra: dict[str, Any] | None = None,
 ) -> BabbleDataset | None:
     """Solve every grid design at ``field_tesla`` and write the dataset to ``out_path``.
 
@@ -246,16 +264,20 @@ def run_babble(
         model: a model name (``get_model``) or a model object (must pickle for process pools).
         step_deg: grid step of each angle.
         chunk_size: designs per chunk (one ``solve_batch`` call, one resumable file).
-        workers: local pool size (``None`` or 0: ``os.cpu_count()``).
+        workers: local pool size, or the workers of the Dask ``LocalCluster`` (``None`` or 0:
+            ``os.cpu_count()``; ignored with ``dask_address``).
         engine: ``"local"`` (process pool; a script that uses it needs the ``if __name__ ==
             "__main__"`` guard, since workers are spawned), ``"serial"`` (this process), ``"auto"``
             (serial unless the first chunk shows the run would take over ``AUTO_POOL_THRESHOLD_S``)
             or ``"dask"``.
-        dask_address: Dask scheduler address (``None``: a local cluster).
+        dask_address: Dask scheduler address, e.g. ``tcp://10.0.0.5:8786`` (``None``: a local cluster).
+        dask_processes: the local cluster's workers are processes (False: threads of this process,
+            for small runs and tests where process start-up would dominate).
         progress: True for a bar on stderr, a callable ``(done, total)``, or None/False.
         max_chunks: stop after solving this many new chunks (returns None; a rerun resumes).
         phi_rad: designs to solve instead of the grid (N, K).
-        model_options: keyword options passed to ``solve_batch``.
+        model_options: keyword options passed to ``solve_batch`` (recorded in the header).
+        header_extra: further JSON-able entries for the dataset header (e.g. how designs were chosen).
 
     Returns:
         The assembled dataset, or None when ``max_chunks`` stopped the run early.
@@ -270,25 +292,26 @@ def run_babble(
     designs = grid_designs(scene.n_segments, step_deg) if phi_rad is None else np.atleast_2d(phi_rad)
     n = designs.shape[0]
     starts = list(range(0, n, chunk_size))
-    header = _chunk_header(scene, field_tesla, name, step_deg, chunk_size)
+    options = dict(model_options or {})
+    header = _chunk_header(scene, field_tesla, name, step_deg, chunk_size, options)
     parts = _parts_dir(out_path)
     parts.mkdir(parents=True, exist_ok=True)
     paths = [parts / f"chunk_{i:05d}.npz" for i in range(len(starts))]
+    chunk_headers = [{**header, "designs_sha256": _designs_digest(designs[s : s + chunk_size])} for s in starts]
     done: dict[int, dict[str, np.ndarray]] = {}
     for i, p in enumerate(paths):
-        arrays = _load_chunk(p, header) if p.exists() else None
-        if arrays is not None and arrays["phi_rad"].shape[0] == min(chunk_size, n - starts[i]):
+        arrays = _load_chunk(p, chunk_headers[i]) if p.exists() else None
+        if arrays is not None:
             done[i] = arrays
     todo = [i for i in range(len(starts)) if i not in done]
     if max_chunks is not None:
         todo = todo[:max_chunks]
     report = _StderrBar(n, f"babble {name} {field_tesla * 1e3:+.1f} mT") if progress is True else progress or None
     count = sum(a["phi_rad"].shape[0] for a in done.values())
-    options = dict(model_options or {})
 
     def finished(i: int, arrays: dict[str, np.ndarray]) -> None:
         nonlocal count
-        _save_chunk(paths[i], header, arrays)
+        _save_chunk(paths[i], chunk_headers[i], arrays)
         done[i] = arrays
         count += arrays["phi_rad"].shape[0]
         if report:
@@ -318,7 +341,8 @@ def run_babble(
             for fut in cf.as_completed(futures):
                 finished(futures[fut], fut.result())
     elif engine == "dask":
-        _run_dask(jobs, model, scene, field_tesla, options, dask_address, finished)
+        _run_dask(jobs, model, scene, field_tesla, options, dask_address, finished,
+                  n_workers=workers or os.cpu_count() or 1, processes=dask_processes)
     else:
         raise ValueError(f"unknown engine '{engine}': expected local, serial, auto or dask")
 
@@ -329,6 +353,7 @@ def run_babble(
         **{k: np.concatenate([done[i][k] for i in order]) for k in ("phi_rad", "dx_m", "dy_m", "converged", "stable")},
         header={
             **header,
+            **(header_extra or {}),
             "n_designs": n,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "wall_time_s": time.perf_counter() - t0,
@@ -340,8 +365,18 @@ def run_babble(
     return dataset
 
 
-def _run_dask(jobs, model, scene, field_tesla, options, address, finished) -> None:  # type: ignore[no-untyped-def]
-    """Send the chunks to a Dask distributed cluster (imported lazily)."""
+def _run_dask(
+    jobs: list[tuple[int, np.ndarray]],
+    model: str | ForwardModel,
+    scene: Scene,
+    field_tesla: float,
+    options: dict[str, Any],
+    address: str | None,
+    finished: Callable[[int, dict[str, np.ndarray]], None],
+    n_workers: int,
+    processes: bool,
+) -> None:
+    """Send the chunks to a Dask distributed cluster; each result is saved as it arrives."""
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as exc:
@@ -349,7 +384,15 @@ def _run_dask(jobs, model, scene, field_tesla, options, address, finished) -> No
             "engine='dask' needs dask.distributed: install it with "
             "`.venv/bin/pip install 'dask[distributed]'`, or use engine='local'"
         ) from exc
-    cluster = None if address else LocalCluster(processes=True, threads_per_worker=1)
+    if not jobs:
+        return
+    cluster = None
+    if not address:
+        # one BLAS thread per worker (set before the worker imports numpy): the cluster is the parallelism
+        threads = {var: "1" for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+        extra: dict[str, Any] = {"env": threads} if processes else {}
+        cluster = LocalCluster(n_workers=min(n_workers, len(jobs)), threads_per_worker=1, processes=processes,
+                               dashboard_address=None, **extra)
     with Client(address or cluster) as client:
         futures = {client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i for i, c in jobs}
         for fut in as_completed(list(futures)):

@@ -14,6 +14,7 @@ from tentacle_core.physics.base import BatchResult, ForwardModel, ForwardResult,
 MODEL_MODULES = {
     "linear": "linear",
     "elastica": "elastica",
+    "multifidelity": "multifidelity",  # elastica + a correction learned from fem3d data
     "fem2d": "fem2d",
     "fem3d": "fem3d",
 }

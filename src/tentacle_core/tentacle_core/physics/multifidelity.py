@@ -1,0 +1,526 @@
+"""multifidelity: the elastica plus a learned correction towards fem3d, at the elastica's speed.
+
+The elastica is a few tenths of a millimetre (up to 2.35 % of the largest deflection at 5 mT) away
+from fem3d, and that gap is the rod model's form (a Kirchhoff rod against a 3D solid with round cores),
+not its discretisation; fem3d costs ~6 s a design. This model learns the gap from a fem3d dataset:
+
+    y_fem3d(phi) = y_elastica(phi) + r(phi),   y = (dx_1..dx_K, dy_1..dy_K),
+
+with the residual r a Gaussian process in the periodic features (sin phi_k, cos phi_k) of the angles,
+so the correction is the same at phi and phi + 2 pi. The kernel is a squared exponential on those
+features (a product of periodic kernels, one per angle) with one length scale per angle, fitted by
+the marginal likelihood; one GP per output, sharing the length scales. The predictive standard
+deviation is the uncertainty of each prediction (``diagnostics["residual_std_m"]``).
+
+Data: fem3d (mesh level 1, the reference of ``auto``) solved on a scrambled Sobol sample of the
+three angles (space-filling over the periodic cube [0, 2 pi)^K) plus an independent uniform sample
+held out for the error, all at the design field, by the babble on Dask (``build`` below). The
+dataset file ``config/datasets/fem3d_<scene fingerprint>_<field uT>uT.npz`` is bound to the scene
+and field; the model answers only there (elsewhere, or for a design the fem3d data could not cover,
+the status is ``outside_validity`` and ``auto`` moves on).
+
+Rebuild the dataset (resumes chunk by chunk; ``--engine dask`` on a LocalCluster, or
+``--dask-address`` for a lab's cluster)::
+
+    python -m tentacle_core.physics.multifidelity build --workers 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tentacle_core.config import CONFIG_DIR
+from tentacle_core.design.babble import BabbleDataset, run_babble
+from tentacle_core.physics.base import BatchResult, ForwardResult
+from tentacle_core.physics.field import FieldLike
+from tentacle_core.scene import Scene, load_scene
+
+DATASET_DIR = CONFIG_DIR / "datasets"
+#: the fidelity the correction is learned towards, and its options (auto's reference level)
+TARGET_MODEL = "fem3d"
+TARGET_OPTIONS: dict[str, Any] = {"mesh_level": 1}
+#: the dataset's sample: Sobol training designs, every HELD_OUT_EVERY-th design an independent one
+N_TRAIN = 448
+N_HELD_OUT = 64
+HELD_OUT_EVERY = 8
+SOBOL_SEED = 0
+HELD_OUT_SEED = 1
+CHUNK_SIZE = 8
+FIT_FORMAT_VERSION = 1
+
+
+def dataset_path(scene: Scene, field_tesla: float, directory: Path = DATASET_DIR) -> Path:
+    """Where the fem3d dataset of ``scene`` at ``field_tesla`` lives."""
+    return Path(directory) / f"{TARGET_MODEL}_{scene.fingerprint()}_{abs(field_tesla) * 1e6:.0f}uT.npz"
+
+
+def dataset_designs(n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N_HELD_OUT,
+                    held_out_every: int = HELD_OUT_EVERY) -> tuple[np.ndarray, np.ndarray]:
+    """The designs of the dataset, in the order they are solved, and which of them are held out.
+
+    Training designs are a scrambled Sobol sequence over [0, 2 pi)^K (space-filling in every
+    projection, and the periodic cube has no boundary to under-sample); held-out designs are uniform
+    random from another seed. Every ``held_out_every``-th design is a held-out one, so any prefix of
+    the list (a build cut short) still has both kinds.
+
+    Returns:
+        (N, K) angles in radians, (N,) bool held-out mask.
+    """
+    from scipy.stats import qmc
+
+    # the first n_train points of the sequence (drawn as a power of 2, where Sobol's balance holds)
+    n_sobol = 1 << max(0, math.ceil(math.log2(max(n_train, 1))))
+    sobol = qmc.Sobol(d=n_segments, scramble=True, seed=SOBOL_SEED).random(n_sobol)[:n_train]
+    train = 2.0 * math.pi * sobol
+    held = np.random.default_rng(HELD_OUT_SEED).uniform(0.0, 2.0 * math.pi, size=(n_held_out, n_segments))
+    designs, mask = [], []
+    ti = hi = 0
+    while ti < n_train or hi < n_held_out:
+        take_held = hi < n_held_out and (len(designs) % held_out_every == held_out_every - 1 or ti >= n_train)
+        if take_held:
+            designs.append(held[hi])
+            hi += 1
+        else:
+            designs.append(train[ti])
+            ti += 1
+        mask.append(take_held)
+    return np.array(designs), np.array(mask, dtype=bool)
+
+
+def build_dataset(scene: Scene, field_tesla: float, out_path: Path | None = None, n_train: int = N_TRAIN,
+                  n_held_out: int = N_HELD_OUT, engine: str = "dask", workers: int | None = 1,
+                  dask_address: str | None = None, chunk_size: int = CHUNK_SIZE,
+                  progress: bool = True) -> BabbleDataset | None:
+    """Solve the dataset's designs in fem3d with the babble (resumable) and write the file."""
+    designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out)
+    out = out_path or dataset_path(scene, field_tesla)
+    extra = {
+        "sampling": (f"scrambled Sobol (seed {SOBOL_SEED}) over [0, 2 pi)^{scene.n_segments}, "
+                     f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"),
+        "held_out_every": HELD_OUT_EVERY,
+        "held_out_index": np.flatnonzero(held_out).tolist(),
+        "rebuild": "python -m tentacle_core.physics.multifidelity build",
+    }
+    return run_babble(scene, field_tesla, out, model=TARGET_MODEL, chunk_size=chunk_size, workers=workers,
+                      engine=engine, dask_address=dask_address, progress=progress, phi_rad=designs,
+                      model_options=dict(TARGET_OPTIONS), header_extra=extra)
+
+
+# -- the residual model ---------------------------------------------------------------------------
+class ModelDataError(RuntimeError):
+    """The dataset or fit file is missing, corrupt or made for another scene or field."""
+
+
+def _periodic_sqdist(a: np.ndarray, b: np.ndarray, length_rad: np.ndarray) -> np.ndarray:
+    """sum_k |(cos, sin)(a_k) - (cos, sin)(b_k)|^2 / l_k^2 = sum_k 4 sin^2((a_k - b_k) / 2) / l_k^2."""
+    half = 0.5 * (a[:, None, :] - b[None, :, :])
+    return np.asarray(np.sum((2.0 * np.sin(half) / length_rad) ** 2, axis=-1))
+
+
+def _features(phi_rad: np.ndarray, elastica_m: np.ndarray) -> np.ndarray:
+    """The features of the linear part of the correction: 1, sin phi_k, cos phi_k and the elastica's
+    own outputs (in mm, for conditioning): much of the gap is a rescaling of the elastica's shape
+    (the first core comes out ~4 % further in the elastica on every design)."""
+    return np.concatenate([np.ones((phi_rad.shape[0], 1)), np.sin(phi_rad), np.cos(phi_rad),
+                           elastica_m * 1e3], axis=1)
+
+
+@dataclass
+class ResidualGP:
+    """Gaussian process on the residual fem3d - elastica of the 2K outputs (dx then dy per core).
+
+    The prior mean is a least-squares fit in the features of :func:`_features`; the GP models what is
+    left, all outputs sharing one kernel (length scales per angle, a nugget) with a
+    signal variance per output.
+    """
+
+    phi_rad: np.ndarray  # (N, K) training designs
+    elastica_m: np.ndarray  # (N, 2K) the elastica's outputs there
+    residual_m: np.ndarray  # (N, 2K)
+    length_rad: np.ndarray  # (K,)
+    nugget: float
+    mean_coef: np.ndarray = field(init=False)
+    scale_m: np.ndarray = field(init=False)
+    signal_var: np.ndarray = field(init=False)
+    alpha: np.ndarray = field(init=False)
+    chol: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        h = _features(self.phi_rad, self.elastica_m)
+        self.mean_coef = np.linalg.lstsq(h, self.residual_m, rcond=None)[0]
+        rest = self.residual_m - h @ self.mean_coef
+        self.scale_m = np.maximum(rest.std(axis=0), 1e-12)
+        y = rest / self.scale_m
+        c = np.exp(-0.5 * _periodic_sqdist(self.phi_rad, self.phi_rad, self.length_rad))
+        c[np.diag_indices_from(c)] += self.nugget
+        self.chol = np.linalg.cholesky(c)
+        self.alpha = _cho_solve(self.chol, y)
+        self.signal_var = np.sum(y * self.alpha, axis=0) / y.shape[0]
+
+    @classmethod
+    def fit(cls, phi_rad: np.ndarray, elastica_m: np.ndarray, residual_m: np.ndarray) -> ResidualGP:
+        """Length scales and nugget by the marginal likelihood (signal variances profiled out)."""
+        from scipy.optimize import minimize
+
+        k = phi_rad.shape[1]
+        h = _features(phi_rad, elastica_m)
+        rest = residual_m - h @ np.linalg.lstsq(h, residual_m, rcond=None)[0]
+        y = rest / np.maximum(rest.std(axis=0), 1e-12)
+        n, m = y.shape
+        d = [4.0 * np.sin(0.5 * (phi_rad[:, None, j] - phi_rad[None, :, j])) ** 2 for j in range(k)]
+
+        def negative_log_likelihood(theta: np.ndarray) -> float:
+            length, nugget = np.exp(theta[:k]), math.exp(theta[k])
+            c = np.exp(-0.5 * sum(dj / lj**2 for dj, lj in zip(d, length)))
+            c[np.diag_indices_from(c)] += nugget
+            try:
+                chol = np.linalg.cholesky(c)
+            except np.linalg.LinAlgError:
+                return 1e30
+            alpha = _cho_solve(chol, y)
+            s2 = np.maximum(np.sum(y * alpha, axis=0) / n, 1e-300)
+            return float(0.5 * n * np.sum(np.log(s2)) + m * np.sum(np.log(np.diag(chol))))
+
+        bounds = [(math.log(0.05), math.log(20.0))] * k + [(math.log(1e-9), math.log(0.5))]
+        best = None
+        for start in (0.5, 1.0, 2.0):
+            x0 = np.array([math.log(start)] * k + [math.log(1e-4)])
+            res = minimize(negative_log_likelihood, x0, method="L-BFGS-B", bounds=bounds)
+            if best is None or res.fun < best.fun:
+                best = res
+        assert best is not None
+        return cls(phi_rad, elastica_m, residual_m, np.exp(best.x[:k]), float(math.exp(best.x[k])))
+
+    def predict(self, phi_rad: np.ndarray, elastica_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation of the residual at (N, K) designs whose elastica outputs are
+        ``elastica_m`` (N, 2K), both (N, 2K) in m."""
+        kx = np.exp(-0.5 * _periodic_sqdist(phi_rad, self.phi_rad, self.length_rad))
+        mean = _features(phi_rad, elastica_m) @ self.mean_coef + (kx @ self.alpha) * self.scale_m
+        v = _solve_lower(self.chol, kx.T)
+        var = np.maximum(1.0 + self.nugget - np.sum(v * v, axis=0), 0.0)
+        std = np.sqrt(var)[:, None] * np.sqrt(self.signal_var) * self.scale_m
+        return mean, std
+
+
+def _solve_lower(chol: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from scipy.linalg import solve_triangular
+
+    return np.asarray(solve_triangular(chol, b, lower=True, check_finite=False))
+
+
+def _cho_solve(chol: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from scipy.linalg import cho_solve
+
+    return np.asarray(cho_solve((chol, True), b, check_finite=False))
+
+
+# -- data, fit and held-out error -------------------------------------------------------------------
+def relative_errors(dx_m: np.ndarray, reference_dx_m: np.ndarray) -> np.ndarray:
+    """Per design: max_k |dx_k - ref_k| / max_k |ref_k| (the metric of the accuracy table)."""
+    scale = np.max(np.abs(reference_dx_m), axis=1)
+    return np.asarray(np.max(np.abs(dx_m - reference_dx_m), axis=1) / np.where(scale > 0, scale, np.nan))
+
+
+def fit_path(dataset_file: Path) -> Path:
+    """The fit file next to a dataset: fitted hyperparameters and the held-out error."""
+    return dataset_file.with_name(dataset_file.name.replace(f"{TARGET_MODEL}_", "multifidelity_", 1)
+                                  ).with_suffix(".json")
+
+
+def _data_digest(data: BabbleDataset) -> str:
+    import hashlib
+
+    blob = b"".join(np.ascontiguousarray(a, dtype=float).tobytes() for a in (data.phi_rad, data.dx_m, data.dy_m))
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _elastica_outputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray]:
+    """Elastica (dx | dy) of designs, (N, 2K), and whether each is valid."""
+    from tentacle_core.physics import get_model
+
+    batch = get_model("elastica").solve_batch(scene, phi_rad, field_tesla)
+    return np.concatenate([batch.dx_m, batch.dy_m], axis=1), np.asarray(batch.valid, dtype=bool)
+
+
+def training_split(data: BabbleDataset) -> tuple[np.ndarray, np.ndarray]:
+    """(train, held_out) masks over the dataset's designs (both only where fem3d was valid)."""
+    held = np.zeros(len(data), dtype=bool)
+    held[[i for i in data.header.get("held_out_index", []) if i < len(data)]] = True
+    return data.valid & ~held, data.valid & held
+
+
+def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dict[str, Any]]:
+    """Fit the correction on the training designs; its error on the held-out ones (and the elastica's)."""
+    from tentacle_core.physics.auto import regime_of
+
+    field_tesla = data.field_tesla
+    train, held = training_split(data)
+    y_el, el_ok = _elastica_outputs(scene, data.phi_rad, field_tesla)
+    y_fem = np.concatenate([data.dx_m, data.dy_m], axis=1)
+    train &= el_ok
+    t0 = time.perf_counter()
+    gp = ResidualGP.fit(data.phi_rad[train], y_el[train], (y_fem - y_el)[train])
+    fit_s = time.perf_counter() - t0
+    k = scene.n_segments
+    held &= el_ok
+    mean, std = gp.predict(data.phi_rad[held], y_el[held])
+    pred = y_el[held] + mean
+    ref = y_fem[held]
+    err = relative_errors(pred[:, :k], ref[:, :k])
+    err_el = relative_errors(y_el[held][:, :k], ref[:, :k])
+    # how often the truth lies within 2 predicted standard deviations (a check on the uncertainty)
+    covered = float(np.mean(np.abs(pred[:, :k] - ref[:, :k]) <= 2.0 * std[:, :k])) if held.any() else math.nan
+    by_regime: dict[str, float] = {}
+    for p, e in zip(data.phi_rad[held], err):
+        name = regime_of(scene, p, field_tesla)
+        by_regime[name] = max(by_regime.get(name, 0.0), float(e))
+    report = {
+        "n_train": int(train.sum()),
+        "n_held_out": int(held.sum()),
+        "n_invalid_fem3d": int((~data.valid).sum()),
+        "held_out_max_rel_error": float(np.max(err)) if err.size else None,
+        "held_out_median_rel_error": float(np.median(err)) if err.size else None,
+        "elastica_held_out_max_rel_error": float(np.max(err_el)) if err.size else None,
+        "elastica_held_out_median_rel_error": float(np.median(err_el)) if err.size else None,
+        "held_out_errors_by_regime": by_regime,
+        "held_out_within_2_std": covered,
+        "held_out_rel_errors": err.tolist(),
+        "fit_time_s": fit_s,
+        "metric": "max over designs of max_k |dx_k - fem3d_k| / max_k |fem3d_k|",
+    }
+    return gp, report
+
+
+def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:
+    """Fit on ``dataset_file`` and write the fit file (what the model loads)."""
+    data = BabbleDataset.load(dataset_file)
+    gp, report = fit_and_evaluate(scene, data)
+    fit = {
+        "format_version": FIT_FORMAT_VERSION,
+        "dataset": dataset_file.name,
+        "dataset_digest": _data_digest(data),
+        "scene_fingerprint": data.header.get("scene_fingerprint"),
+        "field_tesla": data.field_tesla,
+        "target": f"{TARGET_MODEL} {TARGET_OPTIONS}",
+        "length_scales_rad": gp.length_rad.tolist(),
+        "nugget": gp.nugget,
+        "held_out": report,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "refit": "python -m tentacle_core.physics.multifidelity fit",
+    }
+    path = fit_path(dataset_file)
+    path.write_text(json.dumps(fit, indent=1) + "\n")
+    return fit
+
+
+# -- the forward model -----------------------------------------------------------------------------
+@dataclass
+class _Corrector:
+    """A fitted correction and what it reports with every prediction."""
+
+    gp: ResidualGP
+    field_tesla: float
+    held_out_max_rel_error: float | None
+    source: str
+
+
+class MultiFidelityModel:
+    """``get_model("multifidelity")``: elastica + the learned fem3d correction, at the dataset's field."""
+
+    name = "multifidelity"
+
+    def __init__(self, directory: Path = DATASET_DIR) -> None:
+        self.directory = Path(directory)
+        self._loaded: dict[tuple[str, float], _Corrector | None] = {}
+
+    def corrector(self, scene: Scene, field_tesla: float) -> _Corrector | None:
+        """The correction for ``scene`` at |field| (cached), None where no dataset covers it.
+
+        Raises:
+            ModelDataError: a dataset exists but is unreadable, of another scene or field, or its fit
+                file belongs to other data.
+        """
+        from tentacle_core.design.babble import BabbleError
+
+        key = (scene.fingerprint(), round(abs(field_tesla), 9))
+        if key not in self._loaded:
+            path = dataset_path(scene, field_tesla, self.directory)
+            if not path.is_file():
+                self._loaded[key] = None
+                return None
+            try:
+                data = BabbleDataset.load(path)
+            except BabbleError as exc:
+                raise ModelDataError(str(exc)) from exc
+            if not data.matches(scene, abs(field_tesla), TARGET_MODEL):
+                raise ModelDataError(f"{path}: made for scene {data.header.get('scene_fingerprint')} at "
+                                     f"{data.header.get('field_tesla')} T; rebuild it ({data.header.get('rebuild')})")
+            fit = self._read_fit(path, data)
+            train, _ = training_split(data)
+            y_el, el_ok = _elastica_outputs(scene, data.phi_rad, data.field_tesla)
+            train &= el_ok
+            residual = np.concatenate([data.dx_m, data.dy_m], axis=1) - y_el
+            if fit is None:  # no fit file for these data: fit now (seconds), say so
+                gp, report = fit_and_evaluate(scene, data)
+                source = f"{path.name} (fitted at load: no matching {fit_path(path).name})"
+            else:
+                gp = ResidualGP(data.phi_rad[train], y_el[train], residual[train], np.array(fit["length_scales_rad"]),
+                                float(fit["nugget"]))
+                report, source = fit["held_out"], f"{path.name} + {fit_path(path).name}"
+            self._loaded[key] = _Corrector(gp, data.field_tesla, report.get("held_out_max_rel_error"), source)
+        return self._loaded[key]
+
+    @staticmethod
+    def _read_fit(dataset_file: Path, data: BabbleDataset) -> dict[str, Any] | None:
+        path = fit_path(dataset_file)
+        if not path.is_file():
+            return None
+        try:
+            fit = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ModelDataError(f"{path}: unreadable ({exc}); refit: {fit_path.__module__} fit") from exc
+        if fit.get("format_version") != FIT_FORMAT_VERSION or fit.get("dataset_digest") != _data_digest(data):
+            return None
+        return dict(fit)
+
+    def correction(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, elastica_m: np.ndarray
+                   ) -> tuple[np.ndarray | None, np.ndarray, dict[str, Any]]:
+        """The predicted residual fem3d - elastica of (N, K) designs whose elastica outputs (dx | dy)
+        are ``elastica_m`` (N, 2K): mean (None where no dataset covers this field) and standard
+        deviation, both (N, 2K) in m, and what to report."""
+        from tentacle_core.physics.field import as_field
+
+        vector = as_field(field_tesla)
+        corrector = self.corrector(scene, vector.tesla) if vector.tesla != 0.0 else None
+        covered = corrector is not None and math.isclose(abs(vector.tesla), corrector.field_tesla, rel_tol=1e-6)
+        info: dict[str, Any] = {
+            "corrected": bool(covered),
+            "source": corrector.source if corrector else f"no dataset in {self.directory} for this scene",
+            "held_out_max_rel_error": corrector.held_out_max_rel_error if corrector else None,
+            "dataset_field_tesla": corrector.field_tesla if corrector else None,
+        }
+        if not covered or corrector is None:
+            return None, np.full((phi_rad.shape[0], 2 * scene.n_segments), np.nan), info
+        # learned at +B along -y: another angle or sign is the same problem at the equivalent angles
+        equivalent = vector.equivalent_phi(phi_rad) + (math.pi if vector.tesla < 0 else 0.0)
+        mean, std = corrector.gp.predict(equivalent, elastica_m)
+        return mean, std, info
+
+    @staticmethod
+    def _no_options(options: dict[str, Any]) -> None:
+        from tentacle_core.physics.base import InputError
+
+        if options:
+            raise InputError(f"multifidelity takes no options (its correction is learned against the "
+                             f"default elastica), got {sorted(options)}")
+
+    def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> BatchResult:
+        """Equilibria of N designs: the elastica's, corrected towards fem3d where a dataset covers the
+        field (else the elastica's with status ``outside_validity``).
+
+        Diagnostics: ``residual_std_m`` (N, 2K) the predicted standard deviation of (dx | dy),
+        ``corrected`` (bool), ``source`` and the held-out error of the correction.
+
+        Raises:
+            InputError: malformed angles or field, or options (this model takes none).
+        """
+        from tentacle_core.physics import get_model
+        from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
+
+        t0 = time.perf_counter()
+        self._no_options(options)
+        batch = get_model("elastica").solve_batch(scene, phi_rad, field_tesla)
+        k = scene.n_segments
+        mean, std, info = self.correction(scene, batch.phi_rad, field_tesla,
+                                          np.concatenate([batch.dx_m, batch.dy_m], axis=1))
+        if mean is not None:
+            batch.dx_m = batch.dx_m + mean[:, :k]
+            batch.dy_m = batch.dy_m + mean[:, k:]
+        else:
+            batch.status = np.where(batch.converged, STATUS_OUTSIDE_VALIDITY, batch.status).astype(str)
+        batch.model = self.name
+        batch.diagnostics = {**batch.diagnostics, **info, "residual_std_m": std}
+        batch.solve_time_s = time.perf_counter() - t0
+        return batch
+
+    def solve(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> ForwardResult:
+        """One design (see :meth:`solve_batch`); the centreline is the elastica's (only the points of
+        interest are corrected), ``diagnostics["residual_std_m"]`` their uncertainty.
+
+        Raises:
+            InputError: malformed angles, field or options.
+        """
+        from tentacle_core.physics import get_model
+        from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
+
+        t0 = time.perf_counter()
+        self._no_options(options)
+        base = get_model("elastica").solve(scene, phi_rad, field_tesla)
+        k = scene.n_segments
+        phi = np.asarray(phi_rad, dtype=float)[None, :]
+        mean, std, info = self.correction(scene, phi, field_tesla, np.concatenate([base.dx_m, base.dy_m])[None, :])
+        diagnostics = {key: value for key, value in base.diagnostics.items() if key != "theta_rad"}
+        diagnostics.update(info, residual_std_m={"dx": std[0, :k].tolist(), "dy": std[0, k:].tolist()},
+                           centreline="elastica's (uncorrected); the points of interest are corrected")
+        if mean is not None:
+            dx, dy = base.dx_m + mean[0, :k], base.dy_m + mean[0, k:]
+            status, message = base.status, base.message
+        else:
+            dx, dy = base.dx_m, base.dy_m
+            status = STATUS_OUTSIDE_VALIDITY if base.converged else base.status
+            at = info["dataset_field_tesla"]
+            message = (f"no fem3d correction at this field ({info['source']}"
+                       + (f"; the dataset is at {at * 1e3:.3g} mT" if at else "") + "): the elastica's answer")
+        poi = base.poi_xy_m + np.stack([dx - base.dx_m, dy - base.dy_m], axis=1)
+        return ForwardResult(model=self.name, s_m=base.s_m, centreline_m=base.centreline_m, poi_xy_m=poi,
+                             dx_m=dx, dy_m=dy, converged=base.converged, stable=base.stable, status=status,
+                             message=message, diagnostics=diagnostics, solve_time_s=time.perf_counter() - t0)
+
+
+MODEL = MultiFidelityModel()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tentacle_core.physics.multifidelity build [--workers N] [--dask-address ADDR]``."""
+    parser = argparse.ArgumentParser(description="Build the fem3d dataset of the multi-fidelity model.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    build = sub.add_parser("build", help="solve the dataset's designs in fem3d (resumes where it stopped)")
+    build.add_argument("--field-mt", type=float, default=None, help="field in mT (default: the scene's)")
+    build.add_argument("--out", type=Path, default=None, help="dataset file (default config/datasets/...)")
+    build.add_argument("--n-train", type=int, default=N_TRAIN)
+    build.add_argument("--n-held-out", type=int, default=N_HELD_OUT)
+    build.add_argument("--engine", choices=("dask", "local", "serial"), default="dask")
+    build.add_argument("--workers", type=int, default=1, help="workers of the local cluster (0: all cores)")
+    build.add_argument("--dask-address", default=None, help="Dask scheduler of a cluster (default: local)")
+    build.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
+    refit = sub.add_parser("fit", help="fit the correction on a dataset; write the fit file and held-out error")
+    refit.add_argument("--field-mt", type=float, default=None, help="field in mT (default: the scene's)")
+    refit.add_argument("--dataset", type=Path, default=None, help="dataset file (default config/datasets/...)")
+    refit.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
+    args = parser.parse_args(argv)
+    scene = load_scene(path=args.scene)
+    field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
+    if args.command == "fit":
+        fit = write_fit(scene, args.dataset or dataset_path(scene, field_tesla))
+        print(json.dumps({k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"}, indent=1))
+        return 0
+    t0 = time.perf_counter()
+    data = build_dataset(scene, field_tesla, args.out, args.n_train, args.n_held_out, args.engine,
+                         args.workers or None, args.dask_address)
+    assert data is not None
+    print(f"{len(data)} designs, {int(np.count_nonzero(data.valid))} converged and stable, "
+          f"{time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

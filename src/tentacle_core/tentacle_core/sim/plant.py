@@ -34,7 +34,7 @@ from scipy.optimize import newton
 
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import STATUS_NOT_CONVERGED, STATUS_OK, ForwardResult
-from tentacle_core.physics.elastica import build_mesh
+from tentacle_core.physics.elastica import DEFAULT_N_ELEMENTS, build_mesh
 from tentacle_core.physics.shooting import ShootingModel
 from tentacle_core.scene import Scene
 
@@ -72,24 +72,15 @@ class Fabrication:
         return self.remanence_scale * self.field_gain * math.cos(self.twist_rad)
 
     def truth(self, scene: Scene) -> dict[str, float]:
-        """The systematic values a calibration can see (simulation only), as products where it sees only those.
-
-        ``moment_scale_effective`` also counts the mean core length: a core longer than the scene's
-        carries proportionally more moment, which a calibration with the scene's core length sees
-        as moment.
-        """
-        mean = self.segment_length_mean_m or scene.cores.length_m
-        fills_rod = scene.cores.length_m >= scene.length_m - 1e-12
-        length_ratio = 1.0 if fills_rod else mean / scene.cores.length_m
+        """The systematic values (simulation only), as the products a calibration can see."""
         return {
             "moment_scale": self.moment_scale,
-            "moment_scale_effective": self.moment_scale * length_ratio,
             "modulus_scale": self.modulus_scale,
+            "core_length_m": self.segment_length_mean_m or scene.cores.length_m,
             "remanence_scale": self.remanence_scale,
             "field_gain": self.field_gain,
             "twist_deg": math.degrees(self.twist_rad),
             "angle_error_deg": math.degrees(self.angle_sigma_rad),
-            "segment_length_mean_m": mean,
             "segment_length_sigma_m": self.segment_length_sigma_m,
         }
 
@@ -197,6 +188,18 @@ class _FabricatedRod(ShootingModel):
         return self._piece_list
 
 
+def _stable_element_count(scene: Scene, target: int = DEFAULT_N_ELEMENTS) -> int:
+    """An element count near ``target`` that the mesh of ``scene`` reproduces exactly.
+
+    The elastica rebuilds its mesh from the element count it reports; for cores whose ends do not
+    fall on the default spacing (drawn lengths) a count that is not a fixed point gives another mesh.
+    """
+    for n in range(target, target + 24):
+        if build_mesh(scene, n).n == n:
+            return n
+    return target
+
+
 class PlantSolver:
     """Equilibria of one fabricated tentacle at the fields the coil driver reports.
 
@@ -211,12 +214,13 @@ class PlantSolver:
         self.model_name = model
         self._guide = get_model("elastica" if model == PLANT_MODEL else model)
         self._mean_scene = tentacle.mean_scene()
+        self._options = {"n_elements": _stable_element_count(self._mean_scene)} if self._guide.name == "elastica" else {}
         self._rod = _FabricatedRod(tentacle) if model == PLANT_MODEL else None
 
     def solve(self, reported_field_tesla: float) -> ForwardResult:
         """The tentacle's equilibrium when the coil reports ``reported_field_tesla``."""
         field = self.tentacle.actual_field(reported_field_tesla)
-        guide = self._guide.solve(self._mean_scene, self.tentacle.phi_rad, field)
+        guide = self._guide.solve(self._mean_scene, self.tentacle.phi_rad, field, **self._options)
         if self._rod is None:
             return guide
         return self._shoot(field, guide)
@@ -230,7 +234,7 @@ class PlantSolver:
         theta = guide.diagnostics.get("theta_rad")
         m0 = 0.0
         if guide.converged and theta is not None and np.all(np.isfinite(theta)):
-            m0 = float(build_mesh(self._mean_scene).joint_stiffness_n_m[0] * theta[0])
+            m0 = float(build_mesh(self._mean_scene, **self._options).joint_stiffness_n_m[0] * theta[0])
 
         def residual(moment: float) -> float:
             return float(rod.integrate(t.scene, phi, field, moment)["end"][1] / scale)

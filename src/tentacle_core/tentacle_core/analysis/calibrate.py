@@ -1,0 +1,548 @@
+"""Calibration of the tentacle's model from trial bags: what the lab made, fitted to what it measured.
+
+No rclpy. The data are the vision's settled deflections (dx and dy of every core) at every recorded
+field of every trial bag (:func:`data_from_bags`, through :func:`~tentacle_core.analysis.compute.analyze_bag`).
+The model is the design's: the elastica of the nominal scene with
+
+* ``moment_scale`` s_m: the in-plane magnetic moment per *reported* tesla over the scene's. A real
+  tentacle's remanence, the coil constant the driver's read-back cannot see and the cos(twist) of an
+  out-of-plane twist all multiply the same couple m x B, so the data see only their product (and a
+  mean core length other than the scene's adds its ratio to it): one parameter, not three;
+* ``modulus_scale`` s_E: E of host and cores over the scene's. It separates from s_m through gravity:
+  the equilibrium depends on B s_m / s_E and on the gravity number w L^3 / (s_E EI), and the weight
+  does not scale with the field, so deflections at several field levels (an identification ramp)
+  pin down both. With one field level the two are nearly one parameter: the fit says so;
+* per-segment magnetisation angle offsets of each tentacle (bag): they belong to the tentacle that
+  was made and do not carry over to the next one (they are reported, not written to the scene).
+
+The fit is nonlinear least squares (``scipy.optimize.least_squares``, trust region with bounds) on
+the residuals model - measured. Each evaluation solves all tentacles at one field in one batched
+elastica call per field level. The Jacobian is exact for the discrete model and costs no extra
+solve: at an equilibrium g(theta, p) = 0 of the energy gradient, d theta / dp = -H^-1 dg/dp with the
+tridiagonal Hessian H (the implicit function theorem), and the core centroids are linear in
+(sin theta, cos theta). Standard errors come from the Jacobian at the optimum,
+cov = s^2 (J^T J)^-1 with s^2 = |r|^2 / (m - p): they include the model's own misfit, not only
+camera noise. A pair of parameters whose correlation exceeds ``SEPARATION_LIMIT`` is reported as
+not separable.
+
+:func:`calibrated_scene` applies s_m and s_E to the scene (Br x s_m, E x s_E);
+:func:`write_scene_file` writes it in the layout of ``config/scenes/tentacle.yaml``, which
+``tentacle predict --scene FILE``, the design node (``scene_file``) and the analysis load.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.linalg import solveh_banded
+from scipy.optimize import least_squares
+
+from tentacle_core.physics import get_model
+from tentacle_core.physics.elastica import RodMesh, build_mesh, element_angles, gradient_hessian
+from tentacle_core.scene import Scene, load_scene
+
+#: |correlation| above which two estimates are reported as not separable by the data
+SEPARATION_LIMIT = 0.98
+#: bounds of the scales and of the angle offsets (rad)
+SCALE_BOUNDS = (0.1, 10.0)
+ANGLE_OFFSET_BOUND_RAD = math.radians(30.0)
+LOG_CORE_MOMENT_BOUND = math.log(2.0)
+CORE_LENGTH_BOUNDS = (0.5, 1.5)
+#: relative step of the core length's forward difference (the mesh changes with it)
+LENGTH_STEP = 1e-2
+#: fields closer than this are one field level (T)
+FIELD_LEVEL_RESOLUTION_TESLA = 1e-7
+
+IDENTIFIABILITY = (
+    "moment_scale = Br x field gain x cos(twist) (x mean core length / the scene's): one product, the "
+    "data cannot split it; modulus_scale separates from it through gravity (needs several field levels); "
+    "angle offsets belong to each tentacle made and do not carry over to the next"
+)
+
+
+class CalibrationError(ValueError):
+    """The data cannot be calibrated (no usable measurement, mixed scenes); the message says why."""
+
+
+@dataclass(frozen=True)
+class TentacleRecord:
+    """One tentacle's settled measurements (from one trial bag).
+
+    Attributes:
+        label: the trial id (or the bag path).
+        phi_rad: (K,) the design's magnetisation angles.
+        fields_tesla: (n,) the fields the coil driver reported at each settled setpoint.
+        dx_m, dy_m: (n, K) the vision's median deflections at those setpoints.
+    """
+
+    label: str
+    phi_rad: np.ndarray
+    fields_tesla: np.ndarray
+    dx_m: np.ndarray
+    dy_m: np.ndarray
+
+
+@dataclass
+class CalibrationData:
+    """Everything a calibration fits, and what it left out."""
+
+    scene_spec: str
+    tentacles: list[TentacleRecord]
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def n_field_levels(self) -> int:
+        """Distinct field magnitudes over all tentacles (what separates modulus from moment)."""
+        fields = np.concatenate([np.abs(t.fields_tesla) for t in self.tentacles]) if self.tentacles else np.zeros(0)
+        return int(np.unique(np.round(fields / FIELD_LEVEL_RESOLUTION_TESLA)).size)
+
+
+def data_from_bags(paths: Iterable[str | Path], scene: str | None = None) -> CalibrationData:
+    """The settled measurements of every shape trial in ``paths``.
+
+    Single-segment trials are left out (another specimen), as are setpoints at zero field (no
+    information) and without a valid measurement; each is named in ``skipped``.
+
+    Raises:
+        CalibrationError: no bag, no usable setpoint, or bags of different scenes without ``scene``.
+        AnalysisError, BagError: a bag is unreadable or not a trial bag.
+    """
+    from tentacle_core.analysis.compute import analyze_bag
+
+    tentacles: list[TentacleRecord] = []
+    skipped: list[str] = []
+    scenes: set[str] = set()
+    paths = list(paths)
+    if not paths:
+        raise CalibrationError("no bag given: pass one or more trial bag folders")
+    for path in paths:
+        trial = analyze_bag(path)
+        label = trial.trial_id or str(path)
+        if trial.is_single:
+            skipped.append(f"{label}: single-segment specimen (another object), left out")
+            continue
+        if trial.phi_rad is None:
+            skipped.append(f"{label}: no design in the bag, left out")
+            continue
+        rows = [w for w in trial.setpoints if w.dx_m is not None and w.dy_m is not None
+                and abs(w.field_tesla) > FIELD_LEVEL_RESOLUTION_TESLA and len(w.dx_m) == len(trial.phi_rad)]
+        skipped += [f"{label}: setpoint {w.index} ({w.field_tesla * 1e3:+.2f} mT) has no valid measurement"
+                    for w in trial.setpoints if w.dx_m is None]
+        if not rows:
+            skipped.append(f"{label}: no settled measurement at a nonzero field, left out")
+            continue
+        scenes.add(str(trial.metadata.get("scene", "tentacle")))
+        tentacles.append(TentacleRecord(
+            label=label, phi_rad=np.asarray(trial.phi_rad, dtype=float),
+            fields_tesla=np.array([w.field_tesla for w in rows]),
+            dx_m=np.array([w.dx_m for w in rows], dtype=float), dy_m=np.array([w.dy_m for w in rows], dtype=float)))
+    if not tentacles:
+        raise CalibrationError("no usable measurement in the bags: " + "; ".join(skipped))
+    if scene is None and len(scenes) > 1:
+        raise CalibrationError(f"the bags are of different scenes ({', '.join(sorted(scenes))}): name one with --scene")
+    return CalibrationData(scene if scene is not None else scenes.pop(), tentacles, skipped)
+
+
+@dataclass
+class CalibrationResult:
+    """The fitted parameters, their standard errors and how well they are determined (SI units)."""
+
+    moment_scale: float
+    moment_scale_stderr: float
+    modulus_scale: float
+    modulus_scale_stderr: float
+    core_length_m: float
+    core_length_m_stderr: float
+    angle_offsets_rad: dict[str, list[float]]
+    angle_offsets_stderr_rad: dict[str, list[float]]
+    core_moment_factors: dict[str, list[float]]
+    residual_rms_m: float
+    residual_max_m: float
+    n_residuals: int
+    n_parameters: int
+    n_tentacles: int
+    n_field_levels: int
+    correlation: dict[str, float]
+    warnings: list[str]
+    fitted: list[str]
+    scene_name: str
+    success: bool
+    message: str
+    fit_time_s: float
+    n_solves: int
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain data (``tentacle calibrate --json``); angles also in degrees."""
+        def clean(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+
+        return {
+            "moment_scale": clean(self.moment_scale), "moment_scale_stderr": clean(self.moment_scale_stderr),
+            "modulus_scale": clean(self.modulus_scale), "modulus_scale_stderr": clean(self.modulus_scale_stderr),
+            "core_length_m": clean(self.core_length_m), "core_length_m_stderr": clean(self.core_length_m_stderr),
+            "angle_offsets_deg": {k: [math.degrees(x) for x in v] for k, v in self.angle_offsets_rad.items()},
+            "angle_offsets_deg_stderr": {k: [clean(math.degrees(x)) for x in v]
+                                         for k, v in self.angle_offsets_stderr_rad.items()},
+            "core_moment_factors": self.core_moment_factors,
+            "residual_rms_m": self.residual_rms_m, "residual_max_m": self.residual_max_m,
+            "n_residuals": self.n_residuals, "n_parameters": self.n_parameters,
+            "n_tentacles": self.n_tentacles, "n_field_levels": self.n_field_levels,
+            "correlation": {k: clean(v) for k, v in self.correlation.items()},
+            "fitted": self.fitted, "identifiability": IDENTIFIABILITY, "warnings": self.warnings,
+            "scene": self.scene_name, "success": self.success, "message": self.message,
+            "fit_time_s": self.fit_time_s, "n_solves": self.n_solves,
+        }
+
+
+def scaled_scene(scene: Scene, moment_scale: float, modulus_scale: float) -> Scene:
+    """``scene`` with Br x ``moment_scale`` and E (host and cores) x ``modulus_scale``."""
+    cores = replace(scene.cores, remanence_tesla=scene.cores.remanence_tesla * moment_scale,
+                    youngs_modulus_pa=scene.cores.youngs_modulus_pa * modulus_scale)
+    host = replace(scene.host, youngs_modulus_pa=scene.host.youngs_modulus_pa * modulus_scale)
+    return scene.with_changes(cores=cores, host=host)
+
+
+# -- the model and its exact Jacobian ------------------------------------------------------------
+def _centroid_map(mesh: RodMesh, n_segments: int) -> np.ndarray:
+    """(K, n) A with d(centroid_k)/d(theta_i) = A_ki h_i (cos theta_i, sin theta_i) for (x, y).
+
+    An element's midpoint is the sum of the full elements before it plus half of itself; a core's
+    centroid is the length-weighted mean of its elements' midpoints.
+    """
+    n = mesh.n
+    before = np.tril(np.ones((n, n)), -1) + 0.5 * np.eye(n)  # before[e, i]: weight of element i in midpoint e
+    weights = np.zeros((n_segments, n))
+    for k in range(n_segments):
+        sel = mesh.segment == k
+        weights[k, sel] = mesh.length_m[sel] / mesh.length_m[sel].sum()
+    return weights @ before
+
+
+def _bending_gradient(mesh: RodMesh, theta: np.ndarray) -> np.ndarray:
+    """The elastic part of the energy gradient, (N, n)."""
+    rotation = theta.copy()
+    rotation[:, 1:] -= theta[:, :-1]
+    moment = mesh.joint_stiffness_n_m * rotation
+    grad = moment.copy()
+    grad[:, :-1] -= moment[:, 1:]
+    return grad
+
+
+def _polish(mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, field_tesla: float,
+            iterations: int = 12) -> tuple[np.ndarray, bool]:
+    """Newton on one design from a nearby equilibrium (another moment distribution); (theta, stable)."""
+    fields = np.array([field_tesla])
+    th = theta[None, :].copy()
+    for _ in range(iterations):
+        grad, diag, off = gradient_hessian(mesh, th, phi_el[None, :], fields)
+        try:
+            step = solveh_banded(np.vstack([np.concatenate([[0.0], off]), diag[0]]), -grad[0])
+        except np.linalg.LinAlgError:
+            return th[0], False
+        th[0] += step
+        if np.abs(step).max() < 1e-11:
+            return th[0], True
+    return th[0], False
+
+
+class _Model:
+    """Residuals and Jacobian of the calibration problem, solved once per parameter vector.
+
+    Parameters, in order: moment_scale; modulus_scale and core_length_scale (when fitted); each
+    tentacle's K angle offsets (when fitted); each tentacle's K log moment factors of its cores
+    (when fitted; they sum to zero over all cores, so moment_scale is their geometric mean: the
+    last one is eliminated). The core length changes the mesh: its column is a forward difference.
+    """
+
+    def __init__(self, scene: Scene, data: CalibrationData, fit_modulus: bool, fit_length: bool,
+                 fit_offsets: bool, fit_core_moments: bool) -> None:
+        self.scene, self.data = scene, data
+        self.fit_modulus, self.fit_length = fit_modulus, fit_length
+        self.fit_offsets, self.fit_core_moments = fit_offsets, fit_core_moments
+        self.k = scene.n_segments
+        self.n_tentacles = len(data.tentacles)
+        self.global_names = ["moment_scale"] + (["modulus_scale"] if fit_modulus else []) + (
+            ["core_length_scale"] if fit_length else [])
+        self.n_global = len(self.global_names)
+        self.n_offsets = self.k * self.n_tentacles if fit_offsets else 0
+        self.n_factors = self.k * self.n_tentacles - 1 if fit_core_moments else 0
+        self.n_params = self.n_global + self.n_offsets + self.n_factors
+        n_u = self.k * self.n_tentacles
+        self.factor_map = np.vstack([np.eye(n_u - 1), -np.ones((1, n_u - 1))]) if fit_core_moments else np.zeros((n_u, 0))
+        rows = []  # (tentacle index, row in its record)
+        for t, rec in enumerate(data.tentacles):
+            rows += [(t, i) for i in range(rec.fields_tesla.size)]
+        self.rows = rows
+        self.measured = np.concatenate([np.concatenate([data.tentacles[t].dx_m[i], data.tentacles[t].dy_m[i]])
+                                        for t, i in rows])
+        fields = np.array([data.tentacles[t].fields_tesla[i] for t, i in rows])
+        keys = np.round(fields / FIELD_LEVEL_RESOLUTION_TESLA).astype(np.int64)
+        self.levels = [(float(fields[keys == key][0]), np.flatnonzero(keys == key)) for key in np.unique(keys)]
+        self.solver = get_model("elastica")
+        self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.n_solves = 0
+
+    def unpack(self, x: np.ndarray) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
+        """(global parameters by name, offsets (T, K), log core moment factors (T, K))."""
+        values = {"moment_scale": 1.0, "modulus_scale": 1.0, "core_length_scale": 1.0}
+        values.update({name: float(v) for name, v in zip(self.global_names, x)})
+        shape = (self.n_tentacles, self.k)
+        offsets = x[self.n_global : self.n_global + self.n_offsets].reshape(shape) if self.fit_offsets else np.zeros(shape)
+        log_factors = (self.factor_map @ x[self.n_global + self.n_offsets :]).reshape(shape)
+        return values, offsets, log_factors
+
+    def scene_at(self, values: dict[str, float]) -> Scene:
+        """The scene of the global parameters."""
+        scene = scaled_scene(self.scene, values["moment_scale"], values["modulus_scale"])
+        return scene.with_changes(cores=replace(scene.cores, length_m=self.scene.cores.length_m * values["core_length_scale"]))
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(residuals (m), Jacobian, valid per observation row) at ``x``; cached for the Jacobian call."""
+        key = np.asarray(x, dtype=float).tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1], self._cache[2], self._cache[3]
+        values, offsets, log_factors = self.unpack(x)
+        model, jac_u, valid = self._predict(values, offsets, log_factors, need_jacobian=True)
+        if self.fit_length:  # the mesh moves with the core ends: a forward difference
+            step = LENGTH_STEP * values["core_length_scale"]
+            shifted = {**values, "core_length_scale": values["core_length_scale"] + step}
+            model2, _, valid2 = self._predict(shifted, offsets, log_factors, need_jacobian=False)
+            valid &= valid2
+            jac_u[:, self.global_names.index("core_length_scale")] = (model2 - model) / step
+        jac = np.hstack([jac_u[:, : self.n_global + self.n_offsets],
+                         jac_u[:, self.n_global + self.n_offsets :] @ self.factor_map])
+        residual = model - self.measured
+        bad = np.repeat(~valid, 2 * self.k)
+        residual[bad] = 0.0  # an observation the model cannot reproduce at x carries no gradient
+        jac[bad] = 0.0
+        self._cache = (key, residual, jac, valid)
+        return residual, jac, valid
+
+    def _predict(self, values: dict[str, float], offsets: np.ndarray, log_factors: np.ndarray,
+                 need_jacobian: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Model deflections (dx, dy per observation), their analytic Jacobian columns, validity."""
+        s_m, s_e = values["moment_scale"], values["modulus_scale"]
+        scene = self.scene_at(values)
+        mesh = build_mesh(scene)
+        a_map = _centroid_map(mesh, self.k)
+        masks = np.stack([mesh.segment == s for s in range(self.k)])  # (K, n)
+        meshes = [replace(mesh, moment_a_m=mesh.moment_a_m * np.exp(log_factors[t] @ masks.astype(float)))
+                  for t in range(self.n_tentacles)] if self.fit_core_moments else [mesh] * self.n_tentacles
+        straight = np.stack([np.zeros(self.k), -np.asarray(scene.cores.centres_m)], axis=1)
+        n_rows, k = len(self.rows), self.k
+        n_u = k * self.n_tentacles
+        model = np.zeros(2 * k * n_rows)
+        jac_u = np.zeros((2 * k * n_rows, self.n_global + self.n_offsets + (n_u if self.fit_core_moments else 0)))
+        valid = np.zeros(n_rows, dtype=bool)
+        for b, idx in self.levels:
+            tentacle = np.array([self.rows[j][0] for j in idx])
+            phi = np.stack([self.data.tentacles[t].phi_rad for t in tentacle]) + offsets[tentacle]
+            batch = self.solver.solve_batch(scene, phi, b)
+            self.n_solves += 1
+            ok = np.asarray(batch.converged & batch.stable) & np.all(np.isfinite(batch.dx_m), axis=1)
+            theta_all = np.nan_to_num(np.asarray(batch.diagnostics["theta_rad"], dtype=float))
+            phi_el_all = element_angles(mesh, phi)
+            for j, row in enumerate(idx):
+                t = tentacle[j]
+                m_t, theta, phi_el = meshes[t], theta_all[j], phi_el_all[j]
+                if ok[j] and self.fit_core_moments:
+                    theta, ok[j] = _polish(m_t, theta, phi_el, b)
+                if not ok[j]:
+                    continue
+                valid[row] = True
+                span = slice(2 * k * row, 2 * k * (row + 1))
+                ends = np.zeros((m_t.n + 1, 2))
+                ends[1:, 0] = np.cumsum(m_t.length_m * np.sin(theta))
+                ends[1:, 1] = -np.cumsum(m_t.length_m * np.cos(theta))
+                poi = _core_centroids(m_t, 0.5 * (ends[:-1] + ends[1:]), k) - straight
+                model[span] = np.concatenate([poi[:, 0], poi[:, 1]])
+                if need_jacobian:
+                    jac_u[span] = self._jacobian_block(m_t, theta, phi_el, b, s_m, s_e, a_map, masks, t)
+        return model, jac_u, valid
+
+    def _jacobian_block(self, mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, b: float, s_m: float,
+                        s_e: float, a_map: np.ndarray, masks: np.ndarray, t: int) -> np.ndarray:
+        """d(dx, dy)/dp of one observation by the implicit function theorem (see the module docstring)."""
+        k = self.k
+        _, diag, off = gradient_hessian(mesh, theta[None, :], phi_el[None, :], np.array([b]))
+        psi = theta + phi_el
+        magnetic = b * mesh.magnetic_hm * np.sin(psi)
+        columns = [magnetic / s_m]  # dg/ds_m
+        if self.fit_modulus:
+            columns.append(_bending_gradient(mesh, theta[None, :])[0] / s_e)  # dg/ds_E
+        if self.fit_length:
+            columns.append(np.zeros_like(theta))  # filled by the forward difference
+        if self.fit_offsets:
+            turn = b * mesh.magnetic_hm * np.cos(psi)
+            columns += [np.where(masks[s], turn, 0.0) for s in range(k)]
+        if self.fit_core_moments:
+            columns += [np.where(masks[s], magnetic, 0.0) for s in range(k)]
+        banded = np.vstack([np.concatenate([[0.0], off]), diag[0]])
+        dtheta = solveh_banded(banded, -np.stack(columns, axis=1))
+        block = np.vstack([(a_map * (mesh.length_m * np.cos(theta))) @ dtheta,
+                           (a_map * (mesh.length_m * np.sin(theta))) @ dtheta])
+        out = np.zeros((2 * k, self.n_global + self.n_offsets + (k * self.n_tentacles if self.fit_core_moments else 0)))
+        out[:, : self.n_global] = block[:, : self.n_global]
+        col = self.n_global
+        if self.fit_offsets:
+            start = self.n_global + k * t
+            out[:, start : start + k] = block[:, col : col + k]
+            col += k
+        if self.fit_core_moments:
+            start = self.n_global + self.n_offsets + k * t
+            out[:, start : start + k] = block[:, col : col + k]
+        return out
+
+
+def _core_centroids(mesh: RodMesh, midpoints: np.ndarray, n_segments: int) -> np.ndarray:
+    """(K, 2) length-weighted centroid of each core from the element midpoints (n, 2)."""
+    out = np.empty((n_segments, 2))
+    for s in range(n_segments):
+        sel = mesh.segment == s
+        out[s] = (mesh.length_m[sel, None] * midpoints[sel]).sum(axis=0) / mesh.length_m[sel].sum()
+    return out
+
+
+def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length: bool = True,
+              fit_offsets: bool = True, fit_core_moments: bool = True) -> CalibrationResult:
+    """Fit moment_scale, modulus_scale and each tentacle's own deviations to ``data``.
+
+    Args:
+        data: the measurements (:func:`data_from_bags`).
+        scene: the nominal scene the designs were made in (default: ``data.scene_spec``).
+        fit_core_length: also fit the cores' mean length (a lab's cores come out longer or
+            shorter than designed; it changes where the moment acts and the stiff, heavy length).
+        fit_offsets: also fit each tentacle's per-segment magnetisation angle offsets.
+        fit_core_moments: also fit each core's moment relative to the others (a core made longer or
+            shorter than the rest carries more or less moment); their geometric mean over every
+            core in the data is 1, so moment_scale is the lab's mean, and its standard error adds
+            the scatter of the cores made (their sample's standard error of the mean).
+
+    Raises:
+        CalibrationError: no observation, or fewer measured values than parameters.
+    """
+    t0 = time.perf_counter()
+    scene = scene if scene is not None else load_scene(data.scene_spec)
+    if not data.tentacles:
+        raise CalibrationError("nothing to calibrate: no tentacle with a settled measurement")
+    warnings: list[str] = list(data.skipped)
+    fit_modulus = data.n_field_levels >= 2
+    if not fit_modulus:
+        warnings.append("one field level only: moment_scale and modulus_scale cannot be separated; modulus_scale "
+                        "held at 1 (record an identification ramp: `tentacle trial --identify`)")
+    fit_length = fit_core_length and fit_modulus and scene.cores.length_m < scene.length_m
+    model = _Model(scene, data, fit_modulus, fit_length, fit_offsets, fit_core_moments)
+    n_values = model.measured.size
+    if n_values < 2 * model.n_params and (fit_offsets or fit_core_moments):
+        warnings.append(f"{n_values} measured values are too few for each tentacle's own deviations: "
+                        "fitted without them (record an identification ramp)")
+        model = _Model(scene, data, fit_modulus, fit_length, False, False)
+    if n_values <= model.n_params:
+        raise CalibrationError(f"{n_values} measured values cannot determine {model.n_params} parameters")
+    n_own = model.n_params - model.n_global
+    bound = np.concatenate([[ANGLE_OFFSET_BOUND_RAD] * model.n_offsets, [LOG_CORE_MOMENT_BOUND] * model.n_factors])
+    x0 = np.concatenate([[1.0] * model.n_global, np.zeros(n_own)])
+    global_bounds = [CORE_LENGTH_BOUNDS if name == "core_length_scale" else SCALE_BOUNDS for name in model.global_names]
+    lower = np.concatenate([[lo for lo, _ in global_bounds], -bound])
+    upper = np.concatenate([[hi for _, hi in global_bounds], bound])
+    fit = least_squares(lambda x: model.evaluate(x)[0], x0, jac=lambda x: model.evaluate(x)[1],
+                        bounds=(lower, upper), method="trf", x_scale="jac", xtol=1e-10, ftol=1e-12,
+                        gtol=1e-12, max_nfev=60)
+    residual, jac, valid = model.evaluate(fit.x)
+    k = model.k
+    n_used = int(valid.sum()) * 2 * k
+    if not valid.all():
+        warnings.append(f"{int((~valid).sum())} of {valid.size} setpoints the calibrated model cannot solve "
+                        "(not converged or unstable): left out of the fit")
+    dof = max(1, n_used - model.n_params)
+    s2 = float(residual @ residual) / dof
+    _, sing, vt = np.linalg.svd(jac, full_matrices=False)
+    tiny = sing <= sing.max() * 1e-10
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sing) ** 2)
+    cov = (vt.T * inv) @ vt * s2
+    stderr = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    if tiny.any():  # directions the data do not see at all: no finite error for what lies along them
+        stderr[np.abs(vt[tiny]).max(axis=0) > 0.1] = math.inf
+    labels = [t.label for t in data.tentacles]
+    names = list(model.global_names)
+    names += [f"angle offset {s + 1} of {label}" for label in labels for s in range(k)] if model.fit_offsets else []
+    names += [f"core moment {s + 1} of {label}" for label in labels for s in range(k)][:-1] if model.fit_core_moments else []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(stderr, stderr)
+    correlation: dict[str, float] = {}
+    if fit_modulus:
+        correlation["moment_scale:modulus_scale"] = float(corr[0, 1])
+        if abs(corr[0, 1]) > SEPARATION_LIMIT:
+            warnings.append(f"the data cannot separate moment_scale from modulus_scale (correlation {corr[0, 1]:+.3f}): "
+                            "record field levels further apart and of both signs")
+    for i in range(model.n_global):
+        for j in range(model.n_global, model.n_params):
+            if abs(corr[i, j]) > SEPARATION_LIMIT:
+                warnings.append(f"the data cannot separate {names[i]} from {names[j]} (correlation {corr[i, j]:+.3f})")
+    for name, value, lo, hi in zip(names, fit.x, lower, upper):
+        if min(value - lo, hi - value) <= 1e-6 * (hi - lo):
+            warnings.append(f"{name} ended at its bound ({value:.4g}): the fit is not trustworthy")
+    values, offsets, log_factors = model.unpack(fit.x)
+    s_m, s_e = values["moment_scale"], values["modulus_scale"]
+    moment_se = float(stderr[0])
+    if model.fit_core_moments:  # moment_scale is the mean over the cores made: add their sampling error
+        n_cores = log_factors.size
+        moment_se = math.hypot(moment_se, s_m * float(np.std(log_factors, ddof=1)) / math.sqrt(n_cores))
+    offset_se = (stderr[model.n_global : model.n_global + model.n_offsets].reshape(-1, k) if model.fit_offsets
+                 else np.full((len(labels), k), math.nan))
+    used = residual[np.repeat(valid, 2 * k)]
+    length_se = float(stderr[names.index("core_length_scale")]) if fit_length else math.nan
+    fitted = names[: model.n_global] + (["angle_offsets"] if model.fit_offsets else [])
+    fitted += ["core_moments"] if model.fit_core_moments else []
+    return CalibrationResult(
+        moment_scale=s_m, moment_scale_stderr=moment_se,
+        modulus_scale=s_e, modulus_scale_stderr=float(stderr[1]) if fit_modulus else math.nan,
+        core_length_m=scene.cores.length_m * values["core_length_scale"],
+        core_length_m_stderr=scene.cores.length_m * length_se,
+        angle_offsets_rad={lab: [float(v) for v in offsets[i]] for i, lab in enumerate(labels)},
+        angle_offsets_stderr_rad={lab: [float(v) for v in offset_se[i]] for i, lab in enumerate(labels)},
+        core_moment_factors={lab: [float(v) for v in np.exp(log_factors[i])] for i, lab in enumerate(labels)},
+        residual_rms_m=float(np.sqrt(np.mean(used**2))) if used.size else math.nan,
+        residual_max_m=float(np.max(np.abs(used))) if used.size else math.nan,
+        n_residuals=n_used, n_parameters=model.n_params, n_tentacles=len(labels),
+        n_field_levels=data.n_field_levels, correlation=correlation, warnings=warnings, fitted=fitted,
+        scene_name=scene.name, success=bool(fit.success), message=str(fit.message),
+        fit_time_s=time.perf_counter() - t0, n_solves=model.n_solves)
+
+
+# -- the calibrated scene ------------------------------------------------------------------------
+def calibrated_scene(scene: Scene, result: CalibrationResult) -> Scene:
+    """The nominal scene with the calibrated moment, modulus and core length (``<scene>_calibrated``)."""
+    out = scaled_scene(scene, result.moment_scale, result.modulus_scale)
+    return out.with_changes(name=f"{scene.name}_calibrated",
+                            cores=replace(out.cores, length_m=result.core_length_m))
+
+
+def write_scene_file(path: str | Path, scene: Scene, result: CalibrationResult, sources: Sequence[str] = ()) -> Path:
+    """Write the calibrated scene in the layout of ``config/scenes/tentacle.yaml``; returns the path.
+
+    The calibration's figures go into the header comment (the scene loader reads only the scene).
+    """
+    path = Path(path)
+    calibrated = calibrated_scene(scene, result)
+    header = [
+        f"# Calibrated from {len(sources) or result.n_tentacles} trial bag(s) by `tentacle calibrate` "
+        f"({time.strftime('%Y-%m-%d %H:%M:%S')}); nominal scene '{scene.name}'.",
+        f"# moment_scale {result.moment_scale:.4f} +- {result.moment_scale_stderr:.4f} (Br x field gain x cos twist: "
+        "applied to remanence_tesla)",
+        f"# modulus_scale {result.modulus_scale:.4f} +- {result.modulus_scale_stderr:.4f} (applied to both moduli)",
+        f"# core length {result.core_length_m * 1e3:.3f} +- {result.core_length_m_stderr * 1e3:.3f} mm",
+        f"# residual RMS {result.residual_rms_m * 1e3:.4f} mm over {result.n_residuals} values",
+    ]
+    header += [f"# bag: {s}" for s in sources]
+    header += [f"# WARNING: {w}" for w in result.warnings]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(header) + "\n" + yaml.safe_dump(calibrated.to_dict(), sort_keys=False))
+    return path

@@ -83,6 +83,8 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
     "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
+    "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags; --out scene file"),
+    "campaign": (_lazy("tentacle_lab.campaign"), "design, trial, calibrate, redesign: rounds on the running lab"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
 }
 

@@ -316,8 +316,10 @@ class _Model:
             model2, _, valid2 = self._predict(shifted, offsets, log_factors, need_jacobian=False)
             valid &= valid2
             jac_u[:, self.global_names.index("core_length_scale")] = (model2 - model) / step
-        jac = np.hstack([jac_u[:, : self.n_global + self.n_offsets],
-                         jac_u[:, self.n_global + self.n_offsets :] @ self.factor_map])
+        jac = jac_u
+        if self.fit_core_moments:
+            jac = np.hstack([jac_u[:, : self.n_global + self.n_offsets],
+                             jac_u[:, self.n_global + self.n_offsets :] @ self.factor_map])
         residual = model - self.measured
         bad = np.repeat(~valid, 2 * self.k)
         residual[bad] = 0.0  # an observation the model cannot reproduce at x carries no gradient

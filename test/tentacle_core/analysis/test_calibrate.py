@@ -1,0 +1,136 @@
+"""Calibration recovers what the plant made, from bags the plant's deflections were written into."""
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tentacle_core import bags as bagio
+from tentacle_core.analysis.calibrate import (
+    CalibrationData,
+    CalibrationError,
+    TentacleRecord,
+    calibrate,
+    calibrated_scene,
+    data_from_bags,
+    write_scene_file,
+)
+from tentacle_core.scene import load_scene
+from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from helpers.trial_bags import NS, _header, event  # noqa: E402
+
+SCENE = load_scene()
+FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an identification ramp
+DESIGNS_DEG = ((90.0, 90.0, 90.0), (60.0, 120.0, 200.0))
+REAL = Fabrication(remanence_scale=0.78, modulus_scale=1.1, twist_rad=math.radians(15.0), field_gain=0.95,
+                   angle_sigma_rad=math.radians(1.0), segment_length_mean_m=0.0074, segment_length_sigma_m=0.00043)
+
+
+def _message(ts, name, **values):
+    """A message of ``name`` with ``values``; fields this test does not know get empty defaults."""
+    cls = ts.types[name]
+    for f in dataclasses.fields(cls):
+        if f.name not in values and f.name != "__msgtype__":
+            kind = str(f.type)
+            values[f.name] = ("" if "str" in kind else False if "bool" in kind else
+                              np.zeros(0) if "ndarray" in kind or "list" in kind.lower() else 0.0)
+    return cls(**values)
+
+
+def plant_bag(path, trial_id, phi_rad, solver, fields=FIELDS, noise_m=3e-6, rng=None):
+    """A trial bag whose settled windows hold the plant's deflections (plus camera-like noise)."""
+    ts = bagio.typestore()
+    rng = rng or np.random.default_rng(0)
+    rows = [("/trial/events", event(ts, 1.0, "start", trial_id, "custom",
+                                    detail={"scene": "tentacle", "requested_dx_m": [1e-3, 2e-3, 3e-3],
+                                            "field_tesla": fields[0]}))]
+    rows.append(("/trial/design", _message(ts, "tentacle_msgs/msg/TentacleDesign",
+        header=_header(ts, 1.1), phi=np.asarray(phi_rad), grid_phi=np.asarray(phi_rad), field_tesla=fields[0],
+        desired_dx=np.array([1e-3, 2e-3, 3e-3]), predicted_dx=np.zeros(3), verified_dx=np.zeros(3),
+        verified_by="elastica", feasible=True, stable=True, method="test")))
+    t = 2.0
+    for index, b in enumerate(fields):
+        truth = solver.solve(b)
+        rows.append(("/trial/events", event(ts, t, "setpoint", trial_id, "custom", index, b)))
+        rows.append(("/trial/events", event(ts, t + 0.5, "settled", trial_id, "custom", index, b)))
+        for k in range(3):
+            dx = truth.dx_m + rng.normal(0.0, noise_m, 3)
+            dy = truth.dy_m + rng.normal(0.0, noise_m, 3)
+            rows.append(("/vision/deflections", _message(ts, "tentacle_msgs/msg/SegmentDeflections",
+                header=_header(ts, t + 0.6 + 0.1 * k), dx=dx, dy=dy, confidence=np.ones(3), x=dx,
+                y=dy - np.asarray(SCENE.cores.centres_m), tip_dx=float("nan"), tip_dy=0.0, valid=True,
+                status="ok", source="vision")))
+        t += 1.0
+    rows.append(("/trial/events", event(ts, t, "end", trial_id, "custom")))
+    types = {tp: m for tp, (m, _) in bagio.TRIAL_TOPICS.items()}
+    return bagio.write_bag(path, [(tp, types[tp], i + 1000, msg) for i, (tp, msg) in enumerate(rows)])
+
+
+@pytest.fixture(scope="module")
+def real_bags(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bags")
+    rng = np.random.default_rng(11)
+    bags = []
+    for i, design in enumerate(DESIGNS_DEG):
+        tentacle = fabricate(SCENE, np.radians(design), REAL, rng)  # a new tentacle each: new random errors
+        bags.append(plant_bag(folder / f"trial_{i}", f"trial_{i}", np.radians(design), PlantSolver(tentacle), rng=rng))
+    return bags
+
+
+def test_recovers_the_plants_systematic_errors_from_bags(real_bags):
+    data = data_from_bags(real_bags)
+    assert len(data.tentacles) == 2 and data.n_field_levels == 5
+    result = calibrate(data)
+    truth = REAL.truth(SCENE)
+    assert result.success and not [w for w in result.warnings if "cannot separate" in w]
+    assert result.moment_scale == pytest.approx(truth["moment_scale"], rel=0.03)
+    assert result.modulus_scale == pytest.approx(truth["modulus_scale"], rel=0.05)
+    # the standard errors roughly cover the truth (the model misfit is not noise: see bench/campaign.py)
+    assert abs(result.moment_scale - truth["moment_scale"]) < 4 * result.moment_scale_stderr
+    assert abs(result.modulus_scale - truth["modulus_scale"]) < 4 * result.modulus_scale_stderr
+    assert result.residual_rms_m < 2e-5
+    out = result.to_json()
+    for key in ("moment_scale", "moment_scale_stderr", "modulus_scale", "modulus_scale_stderr", "core_length_m_stderr"):
+        assert math.isfinite(out[key])
+
+
+def test_exact_data_give_exact_parameters():
+    tentacle = fabricate(SCENE, np.radians(DESIGNS_DEG[0]), Fabrication(0.7, 1.2), np.random.default_rng(0))
+    rows = [PlantSolver(tentacle, "elastica").solve(b) for b in FIELDS]
+    record = TentacleRecord("exact", np.radians(DESIGNS_DEG[0]), np.array(FIELDS),
+                            np.array([r.dx_m for r in rows]), np.array([r.dy_m for r in rows]))
+    result = calibrate(CalibrationData("tentacle", [record]), SCENE, fit_core_length=False, fit_core_moments=False)
+    assert result.moment_scale == pytest.approx(0.7, rel=1e-4)
+    assert result.modulus_scale == pytest.approx(1.2, rel=1e-4)
+    assert max(abs(v) for v in result.angle_offsets_rad["exact"]) < 1e-4
+
+
+def test_one_field_level_cannot_separate_modulus(real_bags, tmp_path):
+    tentacle = fabricate(SCENE, np.radians(DESIGNS_DEG[0]), REAL, np.random.default_rng(1))
+    bag = plant_bag(tmp_path / "one", "one", np.radians(DESIGNS_DEG[0]), PlantSolver(tentacle, "elastica"),
+                    fields=(0.005,))
+    result = calibrate(data_from_bags([bag]))
+    assert result.modulus_scale == 1.0 and not math.isfinite(result.modulus_scale_stderr)
+    assert any("cannot be separated" in w for w in result.warnings)
+
+
+def test_calibrated_scene_file_loads(real_bags, tmp_path):
+    result = calibrate(data_from_bags(real_bags[:1]), fit_core_length=False, fit_core_moments=False)
+    path = write_scene_file(tmp_path / "calibrated.yaml", SCENE, result, [str(real_bags[0])])
+    loaded = load_scene(path)
+    assert loaded == calibrated_scene(SCENE, result).with_changes(name=loaded.name)
+    assert loaded.cores.remanence_tesla == pytest.approx(SCENE.cores.remanence_tesla * result.moment_scale)
+    assert loaded.host.youngs_modulus_pa == pytest.approx(SCENE.host.youngs_modulus_pa * result.modulus_scale)
+    assert "moment_scale" in path.read_text()
+
+
+def test_no_usable_data_is_a_clear_error(tmp_path):
+    with pytest.raises(CalibrationError, match="no bag"):
+        data_from_bags([])
+    with pytest.raises(CalibrationError, match="nothing to calibrate"):
+        calibrate(CalibrationData("tentacle", []))

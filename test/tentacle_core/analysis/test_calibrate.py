@@ -2,11 +2,10 @@
 
 import dataclasses
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from trial_bags import _header, event
 
 from tentacle_core import bags as bagio
 from tentacle_core.analysis.calibrate import (
@@ -20,9 +19,6 @@ from tentacle_core.analysis.calibrate import (
 )
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from helpers.trial_bags import NS, _header, event  # noqa: E402
 
 SCENE = load_scene()
 FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an identification ramp

@@ -91,7 +91,7 @@ def test_baseline_trains_inverts_and_round_trips(small_babble, tmp_path):
     scene, data = small_babble
     ok = data.valid
     baseline, report, split = PaperBaseline.train(data.phi_rad[ok], data.dx_m[ok], theta_max_deg=2.5,
-                                                  lm=LMConfig(max_epochs=15))
+                                                  hidden_layers=2, hidden_width=8, lm=LMConfig(max_epochs=15))
     assert report.n_unique < report.n_designs and report.n_train + report.n_val + report.n_test == report.n_unique
     assert 0.0 < report.val_mape_vectors < 1.0  # better than predicting zeros (which gives exactly 1)
     phi = baseline.predict_phi(data.dx_m[ok][split["val"][:5]])

@@ -15,7 +15,8 @@ FIELD_T = 0.005
 def trained(tmp_path_factory):
     scene = load_scene()
     data = run_babble(scene, FIELD_T, tmp_path_factory.mktemp("s") / "b.npz", step_deg=30.0, engine="serial", progress=None)
-    surrogate, report = Surrogate.train(data, hidden=(64, 64), epochs=300, batch_size=512, learning_rate=1e-2, seed=0)
+    surrogate, report = Surrogate.train(data, hidden=(64, 64), epochs=300, batch_size=512, learning_rate=1e-2, seed=0,
+                                        threads=1)  # two threads contend badly on a loaded 2-core machine
     return scene, data, surrogate, report
 
 
@@ -52,7 +53,7 @@ def test_unconverged_and_unstable_designs_are_excluded(trained):
     converged[:100] = False
     stable[100:150] = False
     broken = BabbleDataset(data.phi_rad, data.dx_m, data.dy_m, converged, stable, dict(data.header))
-    _, report = Surrogate.train(broken, hidden=(8,), epochs=1)
+    _, report = Surrogate.train(broken, hidden=(8,), epochs=1, threads=1)
     assert report.n_excluded == 150 and report.n_valid == len(data) - 150
 
 

@@ -6,8 +6,11 @@ recorder runs as its own process (``python -m tentacle_lab.recorder``) and is st
 Published and recorded counts are compared per topic; then ``tentacle_lab.analysis.analyze`` on the
 bag is timed (target <= 5 s for a 60 s bag).
 
+``--viewer`` runs the viewer bridge (``tentacle view``) with a Foxglove client subscribed to every
+channel during the recording (``bench.viewer`` reports that run).
+
 Writes bench/results/bags.json and bench/results/bags.png.
-``.venv/bin/python -m bench.bags [--quick] [--camera-qos sensor|reliable]``
+``.venv/bin/python -m bench.bags [--quick] [--camera-qos sensor|reliable] [--viewer]``
 """
 
 from __future__ import annotations
@@ -114,8 +117,25 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
     return 0
 
 
-def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str, work: Path) -> dict:
-    """Record one run; return the numbers."""
+def _start_viewer(duration_s: float, env: dict, work: Path) -> tuple[list[subprocess.Popen], Path]:
+    """The viewer bridge and a client on every channel, for ``duration_s`` plus start-up."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    bridge = subprocess.Popen([str(Path(sys.executable).parent / "tentacle"), "view", "--port", str(port)],
+                              cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    out = work / "viewer_client.json"
+    client = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--client", f"ws://127.0.0.1:{port}",
+                               "--every-channel", "--duration", str(duration_s + 8.0), "--out", str(out)],
+                              cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    return [bridge, client], out
+
+
+def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str, work: Path,
+        viewer: bool = False) -> dict:
+    """Record one run (with a viewer attached when ``viewer``); return the numbers."""
     from tentacle_core import bags as bagio
     from tentacle_core.analysis import compute as analysis
 
@@ -128,6 +148,7 @@ def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str,
     qos = ["reliable", "latched", "reliable", "reliable", camera_qos, "sensor"] + ["reliable"] * 4
     rec_cmd = [py, "-m", "tentacle_lab.recorder", "-o", str(bag), "--ros-args",
                "-p", "topic_qos:=[" + ",".join(qos) + "]"]
+    viewer_procs, viewer_out = _start_viewer(duration_s, env, work) if viewer else ([], None)
     recorder = subprocess.Popen(rec_cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     t0 = time.monotonic()
     pub = subprocess.run([py, "-m", "bench.bags", "--publish", str(counts_file), "--duration", str(duration_s),
@@ -138,6 +159,13 @@ def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str,
     time.sleep(1.0)
     recorder.send_signal(signal.SIGINT)
     out, _ = recorder.communicate(timeout=60)
+    viewer_received = {}
+    if viewer:
+        viewer_procs[1].wait(timeout=60)
+        viewer_procs[0].send_signal(signal.SIGINT)
+        viewer_procs[0].wait(timeout=30)
+        arrivals = json.loads(viewer_out.read_text())["arrivals"] if viewer_out.is_file() else {}
+        viewer_received = {t: len(v) for t, v in arrivals.items()}
     if pub.returncode != 0:
         raise RuntimeError(f"publisher failed: {pub.stderr[-2000:]}")
     published = json.loads(counts_file.read_text())
@@ -158,6 +186,7 @@ def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str,
         "analysis_time_s": analysis_s, "analysis_target_s": 5.0,
         "analysis_mape_raw": report.mape_raw, "expected_mape_raw": MEASURED_SCALE - 1.0,
         "recorder_log_tail": out.decode(errors="replace")[-400:],
+        "viewer": viewer, "viewer_received": viewer_received,
     }
 
 
@@ -198,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--camera-qos", choices=["sensor", "reliable"], default="sensor")
+    parser.add_argument("--viewer", action="store_true", help="a viewer attached to every channel meanwhile")
     parser.add_argument("--publish", type=Path, default=None, help=argparse.SUPPRESS)
     opts = parser.parse_args(argv)
     duration = opts.duration or (10.0 if opts.quick else 60.0)
@@ -205,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         return publish(opts.publish, duration, opts.width, opts.height, opts.fps, opts.camera_qos)
     work = Path(tempfile.mkdtemp(prefix="bench_bags_"))
     try:
-        result = run(duration, opts.width, opts.height, opts.fps, opts.camera_qos, work)
+        result = run(duration, opts.width, opts.height, opts.fps, opts.camera_qos, work, viewer=opts.viewer)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     result["quick"] = opts.quick

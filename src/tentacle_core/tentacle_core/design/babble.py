@@ -34,7 +34,6 @@ import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ import numpy as np
 
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import ForwardModel
+from tentacle_core.progress import Progress
 from tentacle_core.scene import Scene, load_scene
 
 #: bump when the file layout changes; older files are rebuilt, never misread
@@ -177,23 +177,6 @@ def _limit_worker_threads() -> None:
         os.environ[var] = "1"
 
 
-class _StderrBar:
-    """A minimal progress bar on stderr (tqdm is not a requirement)."""
-
-    def __init__(self, total: int, label: str) -> None:
-        self.total, self.label, self.t0 = total, label, time.perf_counter()
-
-    def __call__(self, done: int, total: int) -> None:
-        frac = done / max(total, 1)
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {done}/{total} designs, {elapsed:.1f} s, eta {eta:.1f} s")
-        if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 def _parts_dir(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
@@ -306,7 +289,7 @@ def run_babble(
     todo = [i for i in range(len(starts)) if i not in done]
     if max_chunks is not None:
         todo = todo[:max_chunks]
-    report = _StderrBar(n, f"babble {name} {field_tesla * 1e3:+.1f} mT") if progress is True else progress or None
+    report = Progress(n, f"babble {name} {field_tesla * 1e3:+.1f} mT", "designs") if progress is True else progress or None
     count = sum(a["phi_rad"].shape[0] for a in done.values())
 
     def finished(i: int, arrays: dict[str, np.ndarray]) -> None:

@@ -26,6 +26,7 @@ from torch import nn
 
 from tentacle_core.design.babble import BabbleDataset
 from tentacle_core.design.paper_baseline import mape, split_indices
+from tentacle_core.progress import Progress
 
 #: bump when the saved layout changes
 SURROGATE_VERSION = 1
@@ -194,6 +195,8 @@ class Surrogate:
         best_state, best_val = None, float("inf")
         gen = torch.Generator().manual_seed(seed)
         check_every = max(1, epochs // 50)
+        # one line per check, with the rate and the time left (the caller's logger prints it)
+        meter = Progress(epochs, "surrogate training", "epochs", emit=progress, min_interval_s=0.0) if progress else None
         for epoch in range(epochs):
             net.train()
             order = torch.randperm(train.size, generator=gen)
@@ -211,8 +214,8 @@ class Surrogate:
                 if val_loss < best_val:
                     best_val = val_loss
                     best_state = {k: v.clone() for k, v in net.state_dict().items()}
-                if progress:
-                    progress(f"surrogate epoch {epoch + 1}/{epochs}: val mse {val_loss:.2e}")
+                if meter is not None:
+                    meter(epoch + 1, note=f"val mse {val_loss:.2e}")
         assert best_state is not None
         net.load_state_dict(best_state)
         meta = {

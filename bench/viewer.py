@@ -1,0 +1,311 @@
+"""Benchmark: the live view. Frames to a viewer, their latency, and what a viewer costs the lab.
+
+Processes, as in the lab: a camera (rendered 1280x720 bgr8 frames of the tentacle, published at
+30 fps with fresh stamps), the real ``vision_node``, the viewer bridge (``tentacle view``), and a
+Foxglove client (``foxglove.sdk.v1``) in a process of its own, subscribed to the camera, the
+deflections and the debug image. This process counts the vision's deflections over ROS.
+
+Phases (each ``--phase-s`` long): no viewer; one viewer; one *slow* viewer (reads a message every
+0.25 s: its backlog fills and the server drops for it). Reported: frames per second at the viewer,
+frame-to-viewer latency (arrival wall time minus the frame's header stamp, same clock), the
+vision's rate in each phase. Then ``bench.bags`` runs with a viewer attached to every channel
+(``--viewer``) and its loss is reported. Targets: >= 15 fps at 1280x720 while the vision keeps
+>= 20 Hz, latency <= 100 ms, 0 messages lost by the recorder.
+
+Writes bench/results/viewer.json and bench/results/viewer.png.
+``.venv/bin/python -m bench.viewer [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "bench" / "results"
+WIDTH, HEIGHT, FPS = 1280, 720, 30.0
+TARGETS = {"viewer_fps": 15.0, "vision_hz": 20.0, "latency_p95_s": 0.100, "recorder_lost": 0}
+
+
+def camera(duration_s: float, fps: float) -> int:
+    """The camera process: a few rendered frames of a bent tentacle, published in turn, stamped now."""
+    import numpy as np
+
+    from tentacle_ros.dds import configure_environment
+
+    configure_environment()
+    import rclpy
+
+    from tentacle_core.scene import load_scene
+    from tentacle_core.sim.render import CameraConfig, arc_centreline, render_frame
+    from tentacle_ros.conversions import image_to_msg
+    from tentacle_ros.qos import SENSOR
+
+    scene = load_scene()
+    cam = CameraConfig(width_px=WIDTH, height_px=HEIGHT, px_per_m=12000.0)
+    rng = np.random.default_rng(0)
+    frames = [render_frame(scene, *arc_centreline(scene.length_m, curvature), cam, rng=rng)[0]
+              for curvature in (0.0, 0.0, 5.0, 10.0, 15.0, 10.0, 5.0)]
+    msgs = [image_to_msg(f, "bgr8", "camera") for f in frames]
+    rclpy.init()
+    node = rclpy.create_node("bench_viewer_camera")
+    pub = node.create_publisher(type(msgs[0]), "/camera/image_raw", SENSOR)
+    clock = node.get_clock()
+    start = time.monotonic()
+    k = 0
+    while time.monotonic() < start + duration_s:
+        msg = msgs[0] if k < 20 else msgs[k % len(msgs)]  # straight first: the vision's reference
+        msg.header.stamp = clock.now().to_msg()
+        pub.publish(msg)
+        k += 1
+        time.sleep(max(0.0, start + k / fps - time.monotonic()))
+    print(json.dumps({"published": k, "rate_hz": k / (time.monotonic() - start)}), flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+def client(url: str, duration_s: float, out: Path, read_period_s: float, every_channel: bool = False) -> int:
+    """The viewer process: subscribe, receive for ``duration_s``, write arrivals and latencies."""
+    from tentacle_lab.viewer_client import FoxgloveClient, cdr_stamp_ns
+
+    topics = ["/camera/image_raw", "/vision/deflections", "/vision/debug_image"]
+    deadline = time.monotonic() + 30.0
+    while True:
+        try:
+            viewer = FoxgloveClient(url)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    with viewer:
+        viewer.wait_for_channels(topics)
+        if every_channel:
+            topics = list(viewer.channels)
+        viewer.subscribe(*topics)
+        arrivals: dict[str, list[float]] = {t: [] for t in topics}
+        latency: list[float] = []
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            if read_period_s > 0:
+                time.sleep(read_period_s)  # a slow viewer: the server must drop for it, not the lab
+            for msg in viewer.receive(0.05 if read_period_s == 0 else 0.001, until=lambda got: True):
+                arrivals[msg.topic].append(time.monotonic())
+                if msg.topic == "/camera/image_raw":
+                    latency.append((msg.received_ns - cdr_stamp_ns(msg.payload)) * 1e-9)
+    out.write_text(json.dumps({"arrivals": arrivals, "latency_s": latency}))
+    return 0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class DeflectionCounter:
+    """Counts /vision/deflections in this process (the lab's side of the measurement)."""
+
+    def __init__(self) -> None:
+        from tentacle_ros.dds import configure_environment
+
+        configure_environment()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from tentacle_msgs.msg import SegmentDeflections
+
+        rclpy.init()
+        self.node = rclpy.create_node("bench_viewer_probe")
+        self.times: list[float] = []
+        self.valid = 0
+
+        def on_msg(msg: SegmentDeflections) -> None:
+            self.times.append(time.monotonic())
+            self.valid += bool(msg.valid)
+
+        self.node.create_subscription(SegmentDeflections, "/vision/deflections", on_msg, 50)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def rate_between(self, t0: float, t1: float) -> float:
+        return sum(t0 <= t < t1 for t in self.times) / max(1e-9, t1 - t0)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def _rate(times: list[float], t0: float, t1: float) -> float:
+    return sum(t0 <= t < t1 for t in times) / max(1e-9, t1 - t0)
+
+
+def _percentile(values: list[float], q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def run_view(phase_s: float, work: Path) -> dict:
+    """The three phases; returns their numbers."""
+    env = {**os.environ, "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(120 + os.getpid() % 30)),
+           "PYTHONUNBUFFERED": "1"}
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    py, port = sys.executable, _free_port()
+    url = f"ws://127.0.0.1:{port}"
+    warmup_s = 6.0
+    total_s = warmup_s + 3 * phase_s + 4.0
+    procs = {
+        "vision": subprocess.Popen([str(Path(py).parent / "vision_node"), "--ros-args", "--params-file",
+                                    str(REPO / "config" / "vision.yaml"), "-p", "auto_reference:=true"],
+                                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT),
+        "viewer": subprocess.Popen([str(Path(py).parent / "tentacle"), "view", "--port", str(port)],
+                                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT),
+    }
+    counter = DeflectionCounter()
+    try:
+        time.sleep(2.0)
+        procs["camera"] = subprocess.Popen([py, "-m", "bench.viewer", "--camera", "--duration", str(total_s)],
+                                           cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        t_start = time.monotonic()
+        time.sleep(warmup_s)
+        phases = {}
+        for name, read_period in (("no viewer", None), ("one viewer", 0.0), ("slow viewer", 0.25)):
+            t0 = time.monotonic()
+            out = work / f"{name.replace(' ', '_')}.json"
+            if read_period is None:
+                time.sleep(phase_s)
+                viewer = {"arrivals": {}, "latency_s": []}
+            else:
+                subprocess.run([py, "-m", "bench.viewer", "--client", url, "--duration", str(phase_s),
+                                "--out", str(out), "--read-period", str(read_period)], cwd=REPO, env=env,
+                               check=True, timeout=phase_s + 60)
+                viewer = json.loads(out.read_text())
+            t1 = time.monotonic()
+            arrivals = viewer["arrivals"]
+            frames = arrivals.get("/camera/image_raw", [])
+            window = (frames[len(frames) // 10], frames[-1]) if len(frames) > 10 else (t0, t1)
+            phases[name] = {
+                "vision_hz": counter.rate_between(t0, t1),
+                "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
+                "viewer_frames": len(frames),
+                "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
+                "viewer_debug_image_hz": _rate(arrivals.get("/vision/debug_image", []), *window),
+                "latency_p50_s": _percentile(viewer["latency_s"], 50),
+                "latency_p95_s": _percentile(viewer["latency_s"], 95),
+                "latency_max_s": max(viewer["latency_s"]) if viewer["latency_s"] else float("nan"),
+                "latency_s": viewer["latency_s"],
+                "vision_times_s": [t - t_start for t in counter.times if t0 <= t < t1],
+            }
+        cam_out, _ = procs["camera"].communicate(timeout=total_s + 30)
+        camera_stats = json.loads(cam_out.decode().strip().splitlines()[-1])
+    finally:
+        counter.close()
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(2)
+        for proc in procs.values():
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    return {"camera": camera_stats, "phases": phases, "valid_deflections": counter.valid}
+
+
+def chart(result: dict, path: Path) -> None:
+    """Rates by phase against the targets; latency distribution with one viewer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    phases = result["phases"]
+    names = list(phases)
+    x = np.arange(len(names))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    ax.bar(x - 0.2, [phases[n]["vision_hz"] for n in names], 0.4, label="vision deflections (Hz)")
+    ax.bar(x + 0.2, [phases[n]["viewer_fps"] for n in names], 0.4, label="frames at the viewer (fps)")
+    ax.axhline(TARGETS["vision_hz"], color="tab:blue", ls="--", lw=1, label="vision target")
+    ax.axhline(TARGETS["viewer_fps"], color="tab:orange", ls="--", lw=1, label="viewer target")
+    ax.set_xticks(x, names)
+    ax.set_title(f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; "
+                 f"recorder lost {result['recorder']['lost_total']}")
+    ax.legend(fontsize=8)
+    lat = np.asarray(phases["one viewer"]["latency_s"]) * 1e3
+    if lat.size:
+        bx.hist(lat, bins=40, color="tab:green")
+    bx.axvline(TARGETS["latency_p95_s"] * 1e3, color="r", ls="--", label="target (p95)")
+    bx.set_xlabel("frame-to-viewer latency (ms), one viewer")
+    bx.set_ylabel("frames")
+    bx.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="8 s phases and a 10 s bag instead of 20 s and 30 s")
+    parser.add_argument("--phase-s", type=float, default=None)
+    parser.add_argument("--bag-s", type=float, default=None)
+    parser.add_argument("--camera", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--client", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--duration", type=float, default=10.0, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--read-period", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--every-channel", action="store_true", help=argparse.SUPPRESS)
+    opts = parser.parse_args(argv)
+    if opts.camera:
+        return camera(opts.duration, FPS)
+    if opts.client is not None:
+        return client(opts.client, opts.duration, opts.out, opts.read_period, opts.every_channel)
+    phase_s = opts.phase_s or (8.0 if opts.quick else 20.0)
+    bag_s = opts.bag_s or (10.0 if opts.quick else 30.0)
+    from bench import bags
+
+    with tempfile.TemporaryDirectory(prefix="bench_viewer_") as tmp:
+        result = run_view(phase_s, Path(tmp))
+        recorded = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp), viewer=True)
+    result["recorder"] = {k: recorded[k] for k in ("duration_s", "published", "recorded", "lost", "zero_loss",
+                                                    "messages_per_s", "viewer_received")}
+    result["recorder"]["lost_total"] = sum(recorded["lost"].values())
+    one = result["phases"]["one viewer"]
+    result["targets"] = TARGETS
+    result["met"] = {
+        "viewer_fps": one["viewer_fps"] >= TARGETS["viewer_fps"],
+        "vision_hz": min(p["vision_hz"] for p in result["phases"].values()) >= TARGETS["vision_hz"],
+        "latency_p95_s": one["latency_p95_s"] <= TARGETS["latency_p95_s"],
+        "recorder_lost": result["recorder"]["lost_total"] == 0,
+    }
+    result.update(quick=opts.quick, phase_s=phase_s, note="2 shared CPU cores; timings are noisy")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "viewer.json").write_text(json.dumps(result, indent=2) + "\n")
+    chart(result, RESULTS / "viewer.png")
+    summary = {n: {k: v for k, v in p.items() if not isinstance(v, list)} for n, p in result["phases"].items()}
+    print(json.dumps({"phases": summary, "recorder": result["recorder"], "met": result["met"]}, indent=2))
+    return 0 if all(result["met"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -30,6 +30,12 @@ from tentacle_core.config import DATA_DIR, RUNS_DIR
 SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
 SINGLE_RAMP_TESLA = tuple(round(-0.010 + 0.002 * i, 6) for i in range(11))
 SINGLE_PHI_DEG = 90.0
+#: the identification ramp recorded after the design field (`--identify`): levels of both signs within
+#: the coil's limit, one weak (near-linear) and one strong (nonlinear) each way, so that a single bag
+#: separates moment from modulus (bench/campaign.py measures the standard errors per number of levels)
+IDENTIFICATION_TESLA = (0.002, 0.008, -0.003, -0.006)
+#: a trim never asks for more than this (the design solver's coil limit, config/design.yaml)
+TRIM_LIMIT_TESLA = 0.010
 
 
 class TrialError(RuntimeError):
@@ -50,18 +56,25 @@ class TrialPlan:
     record_camera_every: int = 1
     metadata: dict[str, Any] = field(default_factory=dict)
     scene: str = "tentacle"  # what the plant fabricates and vision measures: a config/scenes/ name or a file
+    trim: bool = False  # after the setpoints, trim the field to the request from the vision's deflections
 
     @property
     def is_single(self) -> bool:
         return self.scenario == "single-ramp"
 
     @classmethod
-    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, **kwargs: Any) -> TrialPlan:
+    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, identify: bool = False,
+                      **kwargs: Any) -> TrialPlan:
         if scenario == "single-ramp":
             return cls(scenario, (), SINGLE_RAMP_TESLA[-1], SINGLE_RAMP_TESLA, **kwargs)
         if scenario not in SCENARIOS_M:
             raise TrialError(f"unknown scenario '{scenario}': expected A, B, C or single-ramp")
-        return cls(scenario, SCENARIOS_M[scenario], field_tesla, (field_tesla,), **kwargs)
+        return cls(scenario, SCENARIOS_M[scenario], field_tesla, setpoints_for(field_tesla, identify), **kwargs)
+
+
+def setpoints_for(field_tesla: float, identify: bool) -> tuple[float, ...]:
+    """The design field, then (``identify``) the identification ramp."""
+    return (field_tesla,) + (IDENTIFICATION_TESLA if identify else ())
 
 
 def git_commit() -> str:
@@ -181,10 +194,43 @@ class TrialRunner:
             self.log(f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "
                      f"{setpoint * 1e3:+.1f} mT: " + ("settled" if settled else "NOT settled") +
                      ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+        if plan.trim and not plan.is_single:
+            summary["trim"] = self.trim(measured[0], len(plan.setpoints_tesla))
         self.event("end")  # the last measurement window closes here; the return to zero is housekeeping
         self.ramp((0.0,), 0.2)
         summary["measured_dx_m"] = measured
         return summary
+
+    def trim(self, start_dx: list[float] | None, first_index: int) -> dict[str, Any]:
+        """Closed-loop field trim (tentacle_core.analysis.trim); every step is a recorded setpoint."""
+        from dataclasses import asdict
+
+        from tentacle_core.analysis.trim import trim_field
+
+        if start_dx is None:
+            raise TrialError("trim: no settled measurement at the design field to start from")
+        t0 = time.monotonic()
+        index = [first_index]
+
+        def measure(field_tesla: float) -> np.ndarray | None:
+            self.event("setpoint", index[0], field_tesla, trim=True)
+            t_sent = time.time()
+            result = self.ramp((field_tesla,), 0.1)
+            settled, dx = self.wait_settled(t_sent)
+            self.event("settled", index[0], result.final_field_tesla, settled=settled, trim=True,
+                       dx_m=None if dx is None else dx.tolist())
+            self.session.spin_for(0.2)
+            self.log(f"  trim step {index[0] - first_index + 1}: {field_tesla * 1e3:+.3f} mT" +
+                     ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+            index[0] += 1
+            return dx
+
+        result = trim_field(measure, self.plan.desired_dx_m, self.plan.field_tesla, start_dx, TRIM_LIMIT_TESLA)
+        out = {**asdict(result), "duration_s": time.monotonic() - t0}
+        self.event("trim", 0, result.best_field_tesla, **{k: v for k, v in out.items() if k != "steps"})
+        self.log(f"  trim: raw MAPE {100 * (result.start_raw_mape or 0):.1f} % -> {100 * (result.best_raw_mape or 0):.1f} % "
+                 f"at {result.best_field_tesla * 1e3:+.3f} mT ({result.reason}, {out['duration_s']:.1f} s)")
+        return out
 
     def design(self, summary: dict[str, Any]) -> list[float]:
         from tentacle_lab.design_client import request_design
@@ -276,14 +322,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
     parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
                         help="the tentacle the plant fabricates and vision measures (config/scenes/ name or file)")
+    parser.add_argument("--identify", action="store_true",
+                        help="also record the identification ramp (+2, +8, -3, -6 mT) for `tentacle calibrate`")
+    parser.add_argument("--trim", action="store_true",
+                        help="then trim the field (within the coil's limit) to the request from the vision's deflections")
     args = parser.parse_args(argv)
     field_tesla = args.field_mt * 1e-3
     if args.scenario:
-        plan = TrialPlan.from_scenario(args.scenario, field_tesla, record_camera_every=args.camera_every,
-                                       scene=args.scene)
+        plan = TrialPlan.from_scenario(args.scenario, field_tesla, identify=args.identify,
+                                       record_camera_every=args.camera_every, scene=args.scene, trim=args.trim)
     else:
-        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm), field_tesla, (field_tesla,),
-                         record_camera_every=args.camera_every, scene=args.scene)
+        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm), field_tesla,
+                         setpoints_for(field_tesla, args.identify), record_camera_every=args.camera_every,
+                         scene=args.scene, trim=args.trim)
     try:
         bag, summary = run_trial(plan, Path(args.runs_dir))
     except (TrialError, TimeoutError) as exc:

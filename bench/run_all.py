@@ -10,7 +10,9 @@ import importlib
 import sys
 import time
 
-BENCHMARKS = ("forward", "inverse", "vision", "coil", "bags", "design_service")
+from tentacle_core.progress import Progress
+
+BENCHMARKS = ("forward", "inverse", "vision", "coil", "bags", "design_service", "viewer")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -19,7 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", choices=BENCHMARKS)
     args = parser.parse_args(argv)
     failed = []
-    for name in args.only or BENCHMARKS:
+    names = args.only or BENCHMARKS
+    progress = Progress(len(names), "bench", "benchmarks", stream=sys.stdout, min_interval_s=0.0)
+    for done, name in enumerate(names):
         print(f"== bench.{name}", flush=True)
         t0 = time.monotonic()
         try:
@@ -29,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
             code = exc.code if isinstance(exc.code, int) else 1
             print(exc, file=sys.stderr)
         print(f"== bench.{name}: exit {code} after {time.monotonic() - t0:.0f} s", flush=True)
+        progress(done + 1, note=f"last: {name}")
         if code:
             failed.append(name)
     if failed:

@@ -1,4 +1,10 @@
-# The Helmholtz pair and its supply (coil_driver_node). SI units throughout.
+# The coil and its supplies (coil_driver_node). SI units throughout.
+#
+# A coil is a list of axes, each a Helmholtz pair with its own winding, supply, thermal mass and
+# limits; the coil-wide limits (field magnitude, total power, temperature, rates, times) follow.
+# This file is the paper's lab: ONE pair on the vertical axis. Its field points along -y for a
+# positive current, so the signed field_tesla of SPEC §1 is k * I. config/coil_3axis.yaml is a
+# three-axis example.
 #
 # The paper used a DXHC10-200 Helmholtz coil ("200 mm class": ~200 mm coil diameter, +-10 mT).
 # We do not have its data sheet; the numbers below are an assumed pair that gives that field, worked out
@@ -9,43 +15,60 @@
 #   inductance: each coil mu0 N^2 R (ln(8R/a) - 2) with a ~10 mm winding pack = 18.7 mH, mutual ~3.1 mH
 #   (elliptic-integral formula for coaxial loops R apart), in series 2 (18.7 + 3.1) ~ 45 mH
 #   -> L/R time constant ~ 9.4 ms.
-#   at 10 mT: P = I^2 R = 4.45^2 * 4.8 = 95 W, V = 21.4 V; hot (80 degC) 5 A needs 5.9 ohm * 5 A = 29 V
-#   -> a 30 V / 5 A bipolar supply.
+#   at 10 mT: P = I^2 R = 4.45^2 * 4.8 = 95 W cold, V = 21.4 V; hot (80 degC) 5 A needs 5.9 ohm * 5 A
+#   = 29 V -> a 30 V / 5 A bipolar supply.
 #   thermal: ~3.2 kg copper + former ~ 1500 J/K, 0.5 K/W to ambient (natural convection of a 200 mm
-#   pair) -> time constant 750 s; 95 W continuous settles 47 K above ambient (72 degC at 25 degC),
-#   below the 80 degC limit (class-B enamel is rated far higher; 80 degC protects the specimen).
-coil:
-  name: DXHC10-200 (assumed)
-  turns_per_coil: 250
-  radius_m: 0.100               # mean winding radius R
-  separation_m: 0.100           # distance between the coil planes (= R for a Helmholtz pair)
-  resistance_ohm: 4.8           # both coils in series, at reference_temperature_c
-  reference_temperature_c: 20.0
-  resistance_tempco_per_k: 0.00393  # copper
-  inductance_h: 0.045           # both coils in series, incl. mutual inductance
-  field_constant_uncertainty_rel: 0.005  # 1-sigma calibration of k (reported as field covariance)
+#   pair) -> time constant 750 s. Copper's resistance rises 0.393 %/K, so the power rises as the coil
+#   warms: held at 10 mT the pair settles at 84.5 degC (92 degC at 10.5 mT; thermal.py solves it
+#   exactly), ABOVE the 80 degC limit (class-B enamel is rated far higher; 80 degC protects the
+#   specimen). Continuous operation is safe up to 9.6 mT (steady 79 degC = the limit less the 1 K
+#   margin). Above that the limit is time: from 25 degC the pair may hold 10.5 mT for 1535 s before
+#   it reaches 79 degC, so the driver holds a final field for at most max_hold_s = 1200 s and then
+#   ramps it to zero, and limits.py rejects a goal whose predicted temperature, over the whole goal
+#   and that hold, would pass max_temperature_c - thermal_margin_k.
+axes:
+  - name: y
+    direction: [0.0, -1.0, 0.0]   # field of a positive current, in tentacle_base (SPEC: along -y)
+    coil:
+      name: DXHC10-200 (assumed)
+      turns_per_coil: 250
+      radius_m: 0.100               # mean winding radius R
+      separation_m: 0.100           # distance between the coil planes (= R for a Helmholtz pair)
+      resistance_ohm: 4.8           # both coils in series, at reference_temperature_c
+      reference_temperature_c: 20.0
+      resistance_tempco_per_k: 0.00393  # copper
+      inductance_h: 0.045           # both coils in series, incl. mutual inductance
+      field_constant_uncertainty_rel: 0.005  # 1-sigma calibration of k (reported as field covariance)
+      # field_constant_tesla_per_a: a calibrated value; absent, k comes from the winding (above)
+    supply:
+      max_voltage_v: 30.0           # compliance voltage of the bipolar supply
+      max_current_a: 5.0
+    thermal:
+      ambient_c: 25.0
+      heat_capacity_j_per_k: 1500.0
+      thermal_resistance_k_per_w: 0.5   # time constant = 0.5 * 1500 = 750 s
+    limits:
+      max_field_tesla: 0.0105       # |field| this axis may make (k |I|)
+      max_current_a: 5.0            # |current| of this axis (at most the supply's)
 
-supply:
-  max_voltage_v: 30.0           # compliance voltage of the bipolar supply
-  max_current_a: 5.0
-
-thermal:
-  ambient_c: 25.0
-  heat_capacity_j_per_k: 1500.0
-  thermal_resistance_k_per_w: 0.5   # time constant = 0.5 * 1500 = 750 s
-
-# Safety limits: the one place that says what the coil may do (limits.py reads these).
+# Safety limits of the whole coil: with each axis's limits above, the one place that says what the
+# coil may do (limits.py reads and checks all of them).
 limits:
-  max_field_tesla: 0.0105       # |field_tesla| of any setpoint
-  max_current_a: 5.0            # |current| of any setpoint (after the field constant)
-  max_rate_tesla_per_s: 0.05    # slew limit; a goal's max_rate_tesla_per_s may be lower, never higher
-  max_temperature_c: 80.0       # over-temperature fault above this
+  max_field_tesla: 0.0105       # |B| of any setpoint (the vector's magnitude)
+  max_total_power_w: 150.0      # I^2 R summed over the axes, at the hot resistance (max_temperature_c)
+  overpower_margin_w: 5.0       # a measured total power above max_total_power_w + margin is a fault
+  max_rate_tesla_per_s: 0.05    # slew limit of |dB/dt|; a goal's max_rate_tesla_per_s may be lower, never higher
+  min_rate_tesla_per_s: 1.0e-5  # a goal asking for a slower ramp is rejected (10 uT/s: 10.5 mT in 17.5 min)
+  max_temperature_c: 80.0       # over-temperature fault above this (every axis)
+  thermal_margin_k: 1.0         # a goal is accepted only if its predicted peak stays this far below
   reset_temperature_c: 70.0     # a fault may be reset only below this
   max_dwell_s: 3600.0
+  max_hold_s: 1200.0            # after a goal (or a cancel that holds) the field is held this long, then ramped to zero
+  max_goal_duration_s: 14400.0  # ramps + settling + dwells of one goal (4 h); longer goals are rejected
   max_setpoints: 1000
   current_tracking_error_a: 0.25  # supply-limit fault: |I - I_cmd| beyond this while voltage-limited ...
   supply_limit_time_s: 0.1        # ... for longer than this
-  overcurrent_margin_a: 0.25      # a measured |I| above max_current_a + margin is a fault
+  overcurrent_margin_a: 0.25      # a measured |I| above an axis's max_current_a + margin is a fault
 
 # The tentacle's place in the coil, for the uniformity diagnostic (SPEC: L = 42 mm, hanging on the axis).
 workspace:
@@ -56,7 +79,7 @@ workspace:
 # Options per backend (the node's `backend` parameter picks one; see backends/__init__.py).
 backends:
   sim:
-    current_noise_a: 0.001      # 1-sigma read-back noise of the current
+    current_noise_a: 0.001      # 1-sigma read-back noise of each axis's current
     voltage_noise_v: 0.01
     temperature_noise_c: 0.05
     max_substep_s: 0.001        # integration step of the L/R and thermal models

@@ -163,7 +163,7 @@ def test_rejections(rig, setpoints, dwell, rate, reason):
     rig.up()
     assert not rig.send(setpoints, dwell, rate).accepted
     assert reason in rig.node.last_rejection
-    assert rig.backend.commanded_current_a == 0.0
+    assert not rig.backend.commanded_currents_a.any()
 
 
 def test_second_goal_is_rejected_while_one_runs(rig):

@@ -1,14 +1,18 @@
 """The ``coil_driver`` lifecycle node: ROS wiring around :class:`~coil_driver_node.controller.CoilController`.
 
-Interfaces (SPEC §3): action ``/coil_driver/ramp_field`` (RampField), topics ``/coil_driver/field``
-(sensor_msgs/MagneticField, T, vector (0, -field_tesla, 0) in ``frame_id``), ``/coil_driver/state``
-(CoilState), ``/diagnostics``; service ``/coil_driver/reset_fault`` (std_srvs/Trigger).
+Interfaces (SPEC §3): action ``/coil_driver/ramp_field`` (RampField, scalar or vector setpoints),
+topics ``/coil_driver/field`` (sensor_msgs/MagneticField, T, the field vector in ``frame_id``; a
+one-axis coil makes (0, -field_tesla, 0)), ``/coil_driver/state`` (CoilState), ``/diagnostics``;
+service ``/coil_driver/reset_fault`` (std_srvs/Trigger). The coil's axes and every limit come from
+the coil file (``coil_config_file``).
 
 Goals are validated in the goal callback (limits.py), so no goal that breaks a limit is ever accepted;
 the reason of a rejection is logged and reported on /diagnostics (``last_rejection``). One goal at a
 time: a second goal is REJECTED while one runs (cancel the first). Cancel either holds the field or
 ramps it to zero (parameter ``cancel_behaviour``). Deactivate, shutdown, SIGINT/SIGTERM and node
-destruction ramp the field to zero. Topics are published from configure on (also while inactive: the
+destruction ramp the field to zero. A held field (after success or a cancel that holds) is ramped
+to zero after ``max_hold_s`` of the coil file: the result message says so, and /diagnostics shows
+``hold_remaining_s`` and ``last_hold_end``. Topics are published from configure on (also while inactive: the
 coil's real field is 0 T then, and readers should see it).
 """
 
@@ -69,7 +73,8 @@ class CoilDriverNode(LifecycleNode):
         self._pubs: list[Any] = []
         self._reserved_goal = None
         self.last_rejection = ""
-        self.uniformity: dict[str, float] = {}
+        self.last_hold_message = ""
+        self.uniformity: list[dict[str, float]] = []
         self._group = ReentrantCallbackGroup()
         self._action = ActionServer(
             self, RampField, "~/ramp_field", execute_callback=self._execute,
@@ -109,11 +114,14 @@ class CoilDriverNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             self.controller = None
             return TransitionCallbackReturn.FAILURE
-        self.uniformity = field_uniformity(config).as_dict()
-        self.get_logger().info(
-            f"backend '{backend.name}', {config.coil.name}: k = {self.controller.k_tesla_per_a * 1e3:.4f} mT/A; "
-            f"field non-uniformity over the tentacle {self.uniformity['region_max_rel_deviation'] * 100:.3f} %"
-        )
+        uniformity = field_uniformity(config)
+        self.uniformity = [u.as_dict() for u in uniformity]
+        for axis, u in zip(config.axes, uniformity):
+            self.get_logger().info(
+                f"backend '{backend.name}', axis {axis.name} ({axis.coil.name}): "
+                f"k = {axis.field_constant_tesla_per_a * 1e3:.4f} mT/A along {list(axis.direction)}; "
+                f"field non-uniformity over the tentacle {u.region_max_rel_deviation * 100:.3f} %"
+            )
         self.diag = DiagnosticsPublisher(self, hardware_id=f"coil_{backend.name}")
         self.field_pub = self.create_publisher(MagneticField, "~/field", 10)
         self.state_pub = self.create_publisher(CoilState, "~/state", 10)
@@ -189,7 +197,8 @@ class CoilDriverNode(LifecycleNode):
             if self.controller is None:
                 raise GoalRejected("coil_driver is not configured: configure and activate it first")
             self._reserved_goal = self.controller.reserve(
-                list(request.setpoints_tesla), request.dwell_s, request.max_rate_tesla_per_s
+                list(request.setpoints_tesla), request.dwell_s, request.max_rate_tesla_per_s,
+                list(request.setpoint_vectors_tesla),
             )
         except GoalRejected as exc:
             self.last_rejection = str(exc)
@@ -217,12 +226,17 @@ class CoilDriverNode(LifecycleNode):
             goal_handle.publish_feedback(RampField.Feedback(
                 field_tesla=snap.field_tesla, setpoint_index=run.index, setpoint_tesla=run.setpoint_tesla,
                 settled=run.settled, current_a=snap.current_a,
+                field_vector_tesla=[float(v) for v in snap.field_vector_tesla],
+                setpoint_vector_tesla=[float(v) for v in run.setpoint_vector], axis_current_a=list(snap.currents_a),
             ))
             if run.done and (run.phase != CANCELLED or controller.at_rest() or time.monotonic() > (deadline or 0.0)):
                 break
             next_s += period
             time.sleep(max(0.0, next_s - time.monotonic()))
-        result.final_field_tesla = controller.snapshot().field_tesla
+        final = controller.snapshot()
+        result.final_field_tesla = final.field_tesla
+        result.final_field_vector_tesla = [float(v) for v in final.field_vector_tesla]
+        result.hold_limit_s = run.goal.hold_limit_s
         result.success = run.phase == SUCCEEDED
         result.message = run.message or "interrupted by shutdown"
         if run.phase == CANCELLED and goal_handle.is_cancel_requested:
@@ -249,26 +263,29 @@ class CoilDriverNode(LifecycleNode):
             snap = self.controller.step()
             if snap.fault_reason and not was:
                 self.get_logger().error(f"FAULT: {snap.fault_reason}; ramping to zero")
+            if snap.hold_message != self.last_hold_message:
+                self.last_hold_message = snap.hold_message
+                self.get_logger().info(snap.hold_message)
 
     def _publish_field(self) -> None:
         """Publish the measured field as sensor_msgs/MagneticField."""
         if self.controller is not None:
-            transverse = self.uniformity.get("region_max_transverse_rel", 0.0)
-            self.field_pub.publish(field_message(self.controller.snapshot(), self.p("frame_id"), self._stamp(), transverse))
+            self.field_pub.publish(field_message(self.controller.snapshot(), self.p("frame_id"), self._stamp()))
 
     def _publish_state(self) -> None:
         """Publish CoilState."""
         if self.controller is not None:
             self.state_pub.publish(state_message(
                 self.controller.snapshot(), self.p("frame_id"), self._stamp(), self.lifecycle_label,
-                self.controller.backend.name))
+                self.controller.backend.name, self.controller.config.axis_names))
 
     def _publish_diagnostics(self) -> None:
         """Publish the coil's health and the field uniformity."""
         if self.controller is not None:
+            controller = self.controller
             self.diag.publish(diagnostic_statuses(
-                self.controller.snapshot(), self.lifecycle_label, self.controller.backend.name,
-                self.last_rejection, self.uniformity))
+                controller.snapshot(), self.lifecycle_label, controller.backend.name,
+                self.last_rejection, self.uniformity, controller.config.axis_names, controller.limits.max_hold_s))
 
     def _stamp(self) -> Any:
         return self.get_clock().now().to_msg()

@@ -49,24 +49,26 @@ def test_sim_current_follows_l_over_r():
     sim = SimCoilBackend(CONFIG, {"current_noise_a": 0.0, "seed": 1})
     sim.poll(0.0)
     sim.enable()
-    sim.set_current(2.0)
-    tau = CONFIG.coil.inductance_h / CONFIG.coil.resistance_at(CONFIG.thermal.ambient_c)
+    sim.set_currents([2.0])
+    axis = CONFIG.axes[0]
+    tau = axis.coil.inductance_h / axis.coil.resistance_at(axis.thermal.ambient_c)
     sim.poll(tau)
     # one time constant: 63 % (the coil starts at ambient; R barely changes in 9 ms)
-    assert sim.current_a == pytest.approx(2.0 * (1 - math.exp(-1)), rel=1e-3)
+    assert sim.currents_a[0] == pytest.approx(2.0 * (1 - math.exp(-1)), rel=1e-3)
     m = sim.poll(10 * tau)
     assert m.current_a == pytest.approx(2.0, rel=1e-4)
-    assert sim.read_field() == pytest.approx(2.0 * sim.field_constant_tesla_per_a, rel=1e-4)
-    assert sim.read_voltage() == pytest.approx(2.0 * CONFIG.coil.resistance_at(sim.read_temperature()), rel=1e-3)
+    assert sim.read_field() == pytest.approx(2.0 * axis.field_constant_tesla_per_a, rel=1e-4)
+    assert sim.read_voltages()[0] == pytest.approx(
+        2.0 * axis.coil.resistance_at(sim.read_temperatures()[0]), rel=1e-3)
 
 
 def test_sim_heats_and_reports_noise():
     sim = SimCoilBackend(CONFIG, {"seed": 2})
     sim.poll(0.0)
     sim.enable()
-    sim.set_current(4.0)
+    sim.set_currents([4.0])
     readings = [sim.poll(t * 0.01).current_a for t in range(1, 201)]
-    assert sim.read_temperature() > CONFIG.thermal.ambient_c  # 2 s of ~80 W
+    assert sim.read_temperatures()[0] > CONFIG.axes[0].thermal.ambient_c  # 2 s of ~80 W
     tail = readings[100:]
     spread = (sum((r - 4.0) ** 2 for r in tail) / len(tail)) ** 0.5
     assert 0.0005 < spread < 0.002  # the configured 1 mA noise
@@ -76,11 +78,11 @@ def test_sim_output_off_lets_the_current_decay():
     sim = SimCoilBackend(CONFIG, {"current_noise_a": 0.0})
     sim.poll(0.0)
     sim.enable()
-    sim.set_current(1.0)
+    sim.set_currents([1.0])
     sim.poll(0.1)
     sim.disable()
     sim.poll(0.2)
-    assert abs(sim.current_a) < 1e-3 and sim.read_voltage() == pytest.approx(0.0, abs=0.05)
+    assert abs(sim.currents_a[0]) < 1e-3 and sim.read_voltages()[0] == pytest.approx(0.0, abs=0.05)
 
 
 def test_fault_injection():
@@ -90,16 +92,19 @@ def test_fault_injection():
         sim.poll(0.0)
     sim.poll(0.0)  # transient: the next call works
     sim.inject_fault("disconnect")
-    for call in (lambda: sim.poll(0.1), sim.enable, lambda: sim.set_current(1.0)):
+    for call in (lambda: sim.poll(0.1), sim.enable, lambda: sim.set_currents([1.0])):
         with pytest.raises(BackendDisconnected):
             call()
     sim.clear_fault()
     sim.enable()
     sim.inject_fault("supply_limit", compliance_voltage_v=2.0)
-    sim.set_current(3.0)
+    sim.set_currents([3.0])
     m = sim.poll(0.5)
-    assert m.voltage_limited and m.current_a == pytest.approx(2.0 / CONFIG.coil.resistance_at(m.temperature_c), rel=0.02)
+    assert m.voltage_limited[0]
+    assert m.current_a == pytest.approx(2.0 / CONFIG.axes[0].coil.resistance_at(m.temperature_c), rel=0.02)
     with pytest.raises(ValueError, match="unknown fault kind"):
         sim.inject_fault("gremlins")
     with pytest.raises(BackendError, match="not finite"):
-        sim.set_current(float("nan"))
+        sim.set_currents([float("nan")])
+    with pytest.raises(BackendError, match="needs 1 currents"):
+        sim.set_currents([1.0, 2.0])

@@ -74,7 +74,7 @@ def test_ramp_respects_the_rate_limit(rig):
     assert ramp_time == pytest.approx(0.8, abs=2 * DT)
     # the actual field lags the command by about tau * rate, never more than a few tau
     lag = trace[:, 1] - trace[:, 2]
-    assert lag.max() < 5 * controller.config.coil.time_constant_s * rate
+    assert lag.max() < 5 * controller.config.axes[0].coil.time_constant_s * rate
 
 
 def test_one_goal_at_a_time(rig):
@@ -134,18 +134,48 @@ def test_thermal_fault_from_heating_alone():
     from dataclasses import replace
 
     config = load_coil_config()
-    small = replace(config, thermal=replace(config.thermal, heat_capacity_j_per_k=2.0))  # tau = 1 s
+    axis = config.axes[0]
+    small = replace(config, axes=(replace(axis, thermal=replace(axis.thermal, heat_capacity_j_per_k=2.0)),))  # tau = 1 s
     clock = Clock()
     backend = create_backend("sim", small)
     controller = CoilController(small, backend, clock=clock)
     controller.activate()
-    controller.start(controller.reserve([0.004], 0.5, 0.0))  # 1.8 A: 15 W -> +7.8 K
+    run = controller.start(controller.reserve([0.004], 10.0, 0.0))  # 1.8 A: 15 W -> +7.8 K
     run_for(controller, clock, 1.0)
     assert not controller.fault_reason
-    backend.thermal.params = replace(backend.thermal.params, ambient_c=78.0)  # a hot room
+    backend.thermals[0].params = replace(backend.thermals[0].params, ambient_c=78.0)  # a hot room
     run_for(controller, clock, 3.0)
-    assert controller.fault_reason.startswith("over_temperature")
+    assert controller.fault_reason.startswith("over_temperature") and run.phase == ABORTED
     assert abs(backend.true_field_tesla) < 1e-5
+
+
+def test_a_hold_ends_at_max_hold_or_before_the_coil_gets_too_hot(rig):
+    """Simulated time: a cancel that holds 8 mT in a hot room ends the hold at 79 degC, not in a fault."""
+    from dataclasses import replace
+
+    controller, backend, clock = rig
+    backend.max_substep_s = 0.05  # long simulated gaps: the L/R update is exact for any sub-step
+    run = run_goal(controller, clock, [0.004], dwell=0.0)
+    assert run.phase == SUCCEEDED and "at most 1200 s, then ramping to zero" in run.message
+    assert 1199.0 < controller.snapshot().hold_remaining_s <= 1200.0
+    run_for(controller, clock, 10.0)
+    clock.t += 1200.0  # a long gap: the sim integrates it, the controller sees the hold expire
+    controller.step()
+    run_for(controller, clock, 0.5)
+    assert "for max_hold_s = 1200 s: ramped to zero" in controller.hold_message
+    assert abs(backend.true_field_tesla) < 1e-5 and controller.snapshot().hold_remaining_s == -1.0
+    run = controller.start(controller.reserve([0.008], 100.0, 0.0))
+    run_for(controller, clock, 0.5)
+    controller.cancel("hold")
+    backend.thermals[0].params = replace(backend.thermals[0].params, ambient_c=85.0)  # the room overheats
+    for _ in range(600):
+        clock.t += 1.0
+        controller.step()
+        if abs(backend.true_field_tesla) < 1e-5:
+            break
+    run_for(controller, clock, 0.5)
+    assert "until the coil reached 79" in controller.hold_message, controller.hold_message
+    assert not controller.fault_reason and abs(backend.true_field_tesla) < 1e-5
 
 
 def test_supply_limit_fault(rig):

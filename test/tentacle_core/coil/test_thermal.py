@@ -8,7 +8,7 @@ from tentacle_core.coil.thermal import ThermalModel, dissipation_w, predict_temp
 
 @pytest.fixture(scope="module")
 def thermal():
-    return load_coil_config().thermal
+    return load_coil_config().axes[0].thermal
 
 
 def test_steps_match_the_exact_solution(thermal):
@@ -32,5 +32,5 @@ def test_cools_without_power(thermal):
 
 
 def test_hot_copper_dissipates_more():
-    coil = load_coil_config().coil
+    coil = load_coil_config().axes[0].coil
     assert dissipation_w(coil, 4.0, 80.0) > dissipation_w(coil, 4.0, 20.0) == pytest.approx(16 * 4.8)

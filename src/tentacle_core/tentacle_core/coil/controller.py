@@ -1,10 +1,18 @@
-"""The coil controller: rate-limited ramps through setpoints, settling, dwell, faults (no rclpy).
+"""The coil controller: rate-limited ramps through setpoints, settling, dwell, hold, faults (no rclpy).
 
 :class:`CoilController` owns a backend and is driven by :meth:`CoilController.step` once per control
 tick (the node calls it from a timer; tests and benchmarks call it with their own clock). Each step
-polls the backend, runs the safety monitor, moves the commanded field towards its target at the
-goal's rate and commands ``I = B / k``. A latched fault aborts the goal, ramps to zero at the
-configured limit, switches the output off, and refuses goals until :meth:`reset_fault`.
+polls the backend, runs the safety monitor, moves the commanded field vector towards its target in a
+straight line at the goal's rate and commands the axis currents ``I = pinv(A) B``. A latched fault
+aborts the goal, ramps to zero at the configured limit, switches the output off, and refuses goals
+until :meth:`reset_fault`.
+
+The hold: after a goal succeeds (or is cancelled with ``"hold"``, or stops at a setpoint it cannot
+reach) the field stays where it is for at most ``limits.max_hold_s``; then the controller ramps it to
+zero and says so in :attr:`CoilController.hold_message`. The thermal check of every goal covers the
+hold after its success (``limits.py``); a hold after a cancel or an abort is not planned, so it also
+ends (ramped to zero, announced the same way) if the coil reaches ``max_temperature_c -
+thermal_margin_k`` first, before the over-temperature fault would.
 
 Thread safety: every public method takes one lock, so a timer thread and action threads may call
 them concurrently. Steps are driven by elapsed time, so an extra step never speeds anything up.
@@ -12,14 +20,15 @@ them concurrently. Steps are driven by elapsed time, so an extra step never spee
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from tentacle_core.coil.backends.base import BackendError, CoilBackend, Measurement
-from tentacle_core.coil.helmholtz import CoilConfig, field_constant_tesla_per_a
+import numpy as np
+
+from tentacle_core.coil.backends.base import BackendError, CoilBackend, CoilReading
+from tentacle_core.coil.helmholtz import CoilConfig, field_uniformity
 from tentacle_core.coil.limits import (
     FAULT_BACKEND,
     CoilLimits,
@@ -27,6 +36,7 @@ from tentacle_core.coil.limits import (
     RampGoal,
     SafetyMonitor,
     admission_error,
+    total_power_w,
     validate_goal,
 )
 
@@ -47,38 +57,76 @@ class GoalRun:
     message: str = ""
 
     @property
+    def setpoint_vector(self) -> np.ndarray:
+        vectors = self.goal.setpoint_vectors_tesla
+        return np.array(vectors[min(self.index, len(vectors) - 1)])
+
+    @property
     def setpoint_tesla(self) -> float:
-        return self.goal.setpoints_tesla[min(self.index, len(self.goal.setpoints_tesla) - 1)]
+        """The setpoint's component along -y (SPEC §1)."""
+        return -float(self.setpoint_vector[1])
 
     @property
     def done(self) -> bool:
         return self.phase != RUNNING
 
 
+def along_minus_y(vector: np.ndarray) -> float:
+    """The signed scalar field of SPEC §1: the component along -y."""
+    return -float(vector[1])
+
+
 @dataclass(frozen=True)
 class CoilSnapshot:
-    """What the coil is doing, for CoilState, the field topic and feedback."""
+    """What the coil is doing, for CoilState, the field topic and feedback (vectors in tentacle_base)."""
 
     time_s: float
-    field_tesla: float  # measured
-    field_variance_t2: float
-    setpoint_tesla: float  # commanded, after rate limiting
-    target_tesla: float
-    current_a: float
-    voltage_v: float
-    temperature_c: float
+    field_vector_tesla: np.ndarray  # measured (3,)
+    field_covariance_t2: np.ndarray  # (3, 3)
+    setpoint_vector_tesla: np.ndarray  # commanded, after rate limiting
+    target_vector_tesla: np.ndarray
+    currents_a: tuple[float, ...]
+    voltages_v: tuple[float, ...]
+    temperatures_c: tuple[float, ...]
+    total_power_w: float
     enabled: bool
     fault_reason: str
+    hold_remaining_s: float  # until a held field is ramped to zero; -1 when no hold runs
+    hold_message: str  # the last hold that expired, in words ("" if none)
+
+    @property
+    def field_tesla(self) -> float:
+        return along_minus_y(self.field_vector_tesla)
+
+    @property
+    def setpoint_tesla(self) -> float:
+        return along_minus_y(self.setpoint_vector_tesla)
+
+    @property
+    def target_tesla(self) -> float:
+        return along_minus_y(self.target_vector_tesla)
+
+    @property
+    def current_a(self) -> float:
+        return max(self.currents_a, key=abs)
+
+    @property
+    def voltage_v(self) -> float:
+        return max(self.voltages_v, key=abs)
+
+    @property
+    def temperature_c(self) -> float:
+        return max(self.temperatures_c)
 
 
 class CoilController:
-    """Drives one Helmholtz pair through a backend, inside :class:`CoilLimits`.
+    """Drives the coil's axes through a backend, inside :class:`CoilLimits`.
 
     Args:
         config: the coil description.
         backend: the supply (sim or hardware).
         limits: defaults to ``CoilLimits.from_config(config)``.
-        settle_tolerance_rel: a setpoint is reached when |B - B_set| <= max(rel |B_set|, abs).
+        settle_tolerance_rel: a setpoint is reached when |B - B_set| <= max(rel |B_set|, abs) (vector norms).
         settle_tolerance_abs_tesla: see above.
         settle_timeout_s: abort the goal if a setpoint is not reached this long after the ramp got there.
         clock: monotonic time source (s).
@@ -97,8 +145,11 @@ class CoilController:
         self.config = config
         self.backend = backend
         self.limits = limits or CoilLimits.from_config(config)
-        self.monitor = SafetyMonitor(self.limits)
-        self.k_tesla_per_a = field_constant_tesla_per_a(config.coil)
+        self.monitor = SafetyMonitor(self.limits, config)
+        self.calibration = config.calibration_matrix()
+        self.currents_per_tesla = np.linalg.pinv(self.calibration)
+        self.k_tesla_per_a = float(np.linalg.norm(self.calibration[:, 0]))  # the first axis's constant
+        self.transverse_rel = [u.region_max_transverse_rel for u in field_uniformity(config)]
         self.settle_rel = settle_tolerance_rel
         self.settle_abs = settle_tolerance_abs_tesla
         self.settle_timeout_s = settle_timeout_s
@@ -106,31 +157,57 @@ class CoilController:
         self._lock = threading.RLock()
         self.active = False  # lifecycle: goals only when active
         self.fault_reason = ""
-        self.commanded_tesla = 0.0
-        self.hold_target_tesla = 0.0  # where the field goes with no goal running
+        self.commanded = np.zeros(3)  # the commanded field vector, after rate limiting
+        self.hold_target = np.zeros(3)  # where the field goes with no goal running
+        self.hold_started_s: float | None = None  # when the present hold of a non-zero field began
+        self.hold_message = ""  # the last hold that expired, in words
         self.run: GoalRun | None = None
         self._reserved = False  # a goal was accepted and is about to start
         self._last_step_s: float | None = None
-        self._last: Measurement | None = None
+        self._last: CoilReading | None = None
         self._output_on = False
+
+    @property
+    def commanded_tesla(self) -> float:
+        """The commanded field along -y (SPEC §1)."""
+        return along_minus_y(self.commanded)
+
+    @property
+    def commanded_currents_a(self) -> np.ndarray:
+        return np.asarray(self.currents_per_tesla @ self.commanded)
 
     # -- helpers ----------------------------------------------------------------------------------
     def tolerance_tesla(self, setpoint_tesla: float) -> float:
         """Settling tolerance around ``setpoint_tesla``."""
         return max(self.settle_rel * abs(setpoint_tesla), self.settle_abs)
 
-    def field_variance_t2(self, field_tesla: float) -> float:
-        """Variance of the field reading: read-back noise plus the field constant's calibration."""
+    def field_covariance_t2(self, currents_a: Sequence[float]) -> np.ndarray:
+        """Covariance of the field reading (3 x 3, T^2).
+
+        Each axis adds its read-back noise and field-constant calibration along its direction, and
+        the same plus its largest transverse field over the tentacle (Biot–Savart, relative) across it.
+        """
         noise_a = float(self.backend.options.get("current_noise_a", 0.0))
-        rel = self.config.coil.field_constant_uncertainty_rel
-        return (self.k_tesla_per_a * noise_a) ** 2 + (rel * field_tesla) ** 2
+        cov = np.zeros((3, 3))
+        for axis, current, transverse in zip(self.config.axes, currents_a, self.transverse_rel):
+            k, d = axis.field_constant_tesla_per_a, np.asarray(axis.direction)
+            field = k * current
+            var = (k * noise_a) ** 2 + (axis.coil.field_constant_uncertainty_rel * field) ** 2
+            along = np.outer(d, d)
+            cov += var * along + (var + (transverse * field) ** 2) * (np.eye(3) - along)
+        return cov
 
     def _latch(self, reason: str) -> None:
         if not self.fault_reason:
             self.fault_reason = reason
-        self.hold_target_tesla = 0.0
+        self.hold_target = np.zeros(3)
         if self.run is not None and not self.run.done:
             self.run.phase, self.run.message = ABORTED, f"fault: {reason}"
+
+    def _hold(self, target: np.ndarray, now: float) -> None:
+        """No goal runs from now on: hold ``target`` (for at most max_hold_s when it is not zero)."""
+        self.hold_target = np.array(target, dtype=float)
+        self.hold_started_s = now if np.any(self.hold_target != 0.0) else None
 
     # -- lifecycle --------------------------------------------------------------------------------
     def activate(self) -> None:
@@ -138,9 +215,10 @@ class CoilController:
         with self._lock:
             now = self.clock()
             m = self.backend.poll(now)
-            self.commanded_tesla = m.field_tesla if abs(m.field_tesla) > self.settle_abs else 0.0
-            self.hold_target_tesla = self.commanded_tesla
-            self.backend.set_current(self.commanded_tesla / self.k_tesla_per_a)
+            field = np.asarray(m.field_vector_tesla)
+            self.commanded = field if np.linalg.norm(field) > self.settle_abs else np.zeros(3)
+            self._hold(self.commanded, now)
+            self.backend.set_currents(self.commanded_currents_a)
             if not self.fault_reason:
                 self.backend.enable()
                 self._output_on = True
@@ -155,14 +233,14 @@ class CoilController:
         with self._lock:
             self.active = False
             self._reserved = False
-            self.hold_target_tesla = 0.0
+            self._hold(np.zeros(3), self.clock())
             if self.run is not None and not self.run.done:
                 self.run.phase, self.run.message = ABORTED, reason or "ramped to zero"
         deadline = self.clock() + timeout_s
         reached, at_zero = False, 0
         while self.clock() < deadline:
             snap = self.step()
-            near = self.commanded_tesla == 0.0 and abs(snap.field_tesla) <= self.tolerance_tesla(0.0)
+            near = not np.any(self.commanded) and np.linalg.norm(snap.field_vector_tesla) <= self.tolerance_tesla(0.0)
             at_zero = at_zero + 1 if near else 0
             if at_zero >= 5:  # five ticks in a row: settled, not a noisy crossing
                 reached = True
@@ -170,7 +248,7 @@ class CoilController:
             time.sleep(period_s)
         with self._lock:
             try:
-                self.backend.set_current(0.0)
+                self.backend.set_currents(np.zeros(len(self.config.axes)))
                 self.backend.disable()
                 self._output_on = False
             except BackendError as exc:
@@ -181,22 +259,29 @@ class CoilController:
     def _busy(self) -> bool:
         return self._reserved or (self.run is not None and not self.run.done)
 
-    def validate(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float) -> RampGoal:
-        """Check a goal for admission and against every limit (raises :class:`GoalRejected`)."""
+    def validate(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float,
+                 setpoint_vectors: Sequence[float] = ()) -> RampGoal:
+        """Check a goal for admission and against every limit (raises :class:`GoalRejected`).
+
+        The thermal prediction starts from the present commanded field and each axis's measured
+        temperature (see ``limits.validate_goal``).
+        """
         with self._lock:
             why = admission_error(self.active, self.fault_reason, self._busy())
             if why:
                 raise GoalRejected(why)
-            temperature = self._last.temperature_c if self._last else None
+            temperatures = self._last.temperatures_c if self._last else None
             return validate_goal(
                 setpoints, dwell_s, max_rate_tesla_per_s, self.limits, self.config,
-                start_field_tesla=self.commanded_tesla, temperature_c=temperature,
+                setpoint_vectors_tesla=setpoint_vectors, start_field_vector_tesla=self.commanded,
+                temperatures_c=temperatures,
             )
 
-    def reserve(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float) -> RampGoal:
+    def reserve(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float,
+                setpoint_vectors: Sequence[float] = ()) -> RampGoal:
         """:meth:`validate`, then hold the driver for this goal until :meth:`start` (the goal callback)."""
         with self._lock:
-            goal = self.validate(setpoints, dwell_s, max_rate_tesla_per_s)
+            goal = self.validate(setpoints, dwell_s, max_rate_tesla_per_s, setpoint_vectors)
             self._reserved = True
             return goal
 
@@ -208,6 +293,7 @@ class CoilController:
             if why:
                 raise GoalRejected(why)
             self.run = GoalRun(goal)
+            self.hold_started_s = None  # a running goal is no hold
             return self.run
 
     def cancel(self, behaviour: str = "ramp_to_zero") -> None:
@@ -217,19 +303,26 @@ class CoilController:
                 return
             self.run.phase = CANCELLED
             if behaviour == "hold":
-                self.hold_target_tesla = self.commanded_tesla
-                self.run.message = f"cancelled; holding {self.commanded_tesla * 1e3:.3f} mT"
+                self._hold(self.commanded, self.clock())
+                self.run.message = (f"cancelled; holding {self._describe(self.commanded)} for at most "
+                                    f"{self.limits.max_hold_s:.0f} s, then ramping to zero")
             else:
-                self.hold_target_tesla = 0.0
+                self._hold(np.zeros(3), self.clock())
                 self.run.message = "cancelled; ramping to zero"
+
+    def _describe(self, vector: np.ndarray) -> str:
+        if len(self.config.axes) == 1:
+            return f"{along_minus_y(vector) * 1e3:.3f} mT"
+        return "(" + ", ".join(f"{x * 1e3:.3f}" for x in vector) + ") mT"
 
     def at_rest(self) -> bool:
         """The commanded field has reached its hold target and the field has settled there."""
         with self._lock:
-            target = self.hold_target_tesla
-            if self._last is None or self.commanded_tesla != target:
+            target = self.hold_target
+            if self._last is None or np.any(self.commanded != target):
                 return False
-            return abs(self._last.field_tesla - target) <= self.tolerance_tesla(target)
+            error = float(np.linalg.norm(np.asarray(self._last.field_vector_tesla) - target))
+            return error <= self.tolerance_tesla(float(np.linalg.norm(target)))
 
     def reset_fault(self) -> tuple[bool, str]:
         """Clear a latched fault if its cause is gone; returns (success, message)."""
@@ -244,12 +337,13 @@ class CoilController:
             why = self.monitor.reset_error(m)
             if why:
                 return False, f"cannot reset: {why}"
-            if abs(m.field_tesla) > 10 * self.tolerance_tesla(0.0):
+            if np.linalg.norm(m.field_vector_tesla) > 10 * self.tolerance_tesla(0.0):
                 return False, "cannot reset: still ramping down, try again in a moment"
             old, self.fault_reason = self.fault_reason, ""
-            self.commanded_tesla = self.hold_target_tesla = 0.0
+            self.commanded = np.zeros(3)
+            self._hold(np.zeros(3), self.clock())
             if self.active:
-                self.backend.set_current(0.0)
+                self.backend.set_currents(np.zeros(len(self.config.axes)))
                 self.backend.enable()
                 self._output_on = True
             return True, f"fault cleared (was: {old})"
@@ -267,14 +361,15 @@ class CoilController:
             except BackendError as exc:
                 self._latch(f"{FAULT_BACKEND}: {exc}")
                 return self.snapshot()
-            reason = self.monitor.check(m, self.commanded_tesla / self.k_tesla_per_a)
+            reason = self.monitor.check(m, self.commanded_currents_a.tolist())
             if reason:
                 self._latch(reason)
+            self._expire_hold(now, m)
             self._advance(now, dt, m)
             try:
-                self.backend.set_current(self.commanded_tesla / self.k_tesla_per_a)
-                if self.fault_reason and self._output_on and self.commanded_tesla == 0.0 and (
-                    abs(m.field_tesla) <= self.tolerance_tesla(0.0)
+                self.backend.set_currents(self.commanded_currents_a)
+                if self.fault_reason and self._output_on and not np.any(self.commanded) and (
+                    np.linalg.norm(m.field_vector_tesla) <= self.tolerance_tesla(0.0)
                 ):
                     self.backend.disable()  # faulted and at zero: output off until reset
                     self._output_on = False
@@ -282,53 +377,84 @@ class CoilController:
                 self._latch(f"{FAULT_BACKEND}: {exc}")
             return self.snapshot()
 
-    def _advance(self, now: float, dt: float, m: Measurement) -> None:
+    def _expire_hold(self, now: float, m: CoilReading) -> None:
+        """Ramp a held field to zero after max_hold_s, or once the coil is as hot as a goal may make it."""
+        if self.hold_started_s is None or self.fault_reason or self._busy():
+            return
+        held_s = now - self.hold_started_s
+        if held_s >= self.limits.max_hold_s:
+            why = f"for max_hold_s = {self.limits.max_hold_s:.0f} s"
+        elif m.temperature_c >= self.limits.accept_below_c:
+            why = (f"for {held_s:.0f} s, until the coil reached {m.temperature_c:.1f} degC "
+                   "(max_temperature_c - thermal_margin_k)")
+        else:
+            return
+        self.hold_message = f"held {self._describe(self.hold_target)} {why}: ramped to zero"
+        self._hold(np.zeros(3), now)
+
+    def _advance(self, now: float, dt: float, m: CoilReading) -> None:
         run = self.run if (self.run is not None and not self.run.done) else None
         if self.fault_reason or run is None:
-            target, rate = self.hold_target_tesla, self.limits.max_rate_tesla_per_s
+            target, rate = self.hold_target, self.limits.max_rate_tesla_per_s
         else:
-            target, rate = run.setpoint_tesla, run.goal.rate_tesla_per_s
-        delta = target - self.commanded_tesla
+            target, rate = run.setpoint_vector, run.goal.rate_tesla_per_s
+        delta = target - self.commanded
+        distance = float(np.linalg.norm(delta))
         max_step = rate * dt
-        self.commanded_tesla = target if abs(delta) <= max_step else self.commanded_tesla + math.copysign(max_step, delta)
+        self.commanded = target.copy() if distance <= max_step else self.commanded + delta * (max_step / distance)
         if run is None or self.fault_reason:
             return
-        if self.commanded_tesla != target:
+        if np.any(self.commanded != target):
             run.settled, run.settled_at_s, run.reached_at_s = False, None, None
             return
         if run.reached_at_s is None:
             run.reached_at_s = now
-        if not run.settled and abs(m.field_tesla - target) <= self.tolerance_tesla(target):
+        tolerance = self.tolerance_tesla(float(np.linalg.norm(target)))
+        if not run.settled and np.linalg.norm(np.asarray(m.field_vector_tesla) - target) <= tolerance:
             run.settled, run.settled_at_s = True, now
         if not run.settled and now - run.reached_at_s > self.settle_timeout_s:
             run.phase = ABORTED
-            run.message = f"setpoint {target * 1e3:.4g} mT not reached within {self.settle_timeout_s} s"
-            self.hold_target_tesla = self.commanded_tesla
+            run.message = (f"setpoint {self._describe(target)} not reached within {self.settle_timeout_s} s; "
+                           f"holding {self._describe(self.commanded)} for at most {self.limits.max_hold_s:.0f} s")
+            self._hold(self.commanded, now)
             return
-        if run.settled and now - run.settled_at_s >= run.goal.dwell_s:
-            if run.index + 1 < len(run.goal.setpoints_tesla):
+        if run.settled and run.settled_at_s is not None and now - run.settled_at_s >= run.goal.dwell_s:
+            if run.index + 1 < len(run.goal.setpoint_vectors_tesla):
                 run.index += 1
                 run.settled, run.settled_at_s, run.reached_at_s = False, None, None
             else:
-                run.phase, run.message = SUCCEEDED, "all setpoints reached"
-                self.hold_target_tesla = target
+                run.phase = SUCCEEDED
+                run.message = "all setpoints reached"
+                if np.any(target):
+                    run.message += (f"; holding {self._describe(target)} for at most "
+                                    f"{self.limits.max_hold_s:.0f} s, then ramping to zero")
+                self._hold(target, now)
 
     def snapshot(self) -> CoilSnapshot:
-        """The latest state (measurement of the last step)."""
+        """The latest state (reading of the last step)."""
         with self._lock:
             m = self._last
-            field = m.field_tesla if m else 0.0
+            n = len(self.config.axes)
+            field = np.asarray(m.field_vector_tesla) if m else np.zeros(3)
+            currents = m.currents_a if m else (0.0,) * n
             run = self.run if (self.run is not None and not self.run.done) else None
-            target = run.setpoint_tesla if (run and not self.fault_reason) else self.hold_target_tesla
+            target = run.setpoint_vector if (run and not self.fault_reason) else self.hold_target
+            remaining = -1.0
+            if self.hold_started_s is not None and not self._busy() and not self.fault_reason:
+                now = m.time_s if m else self.hold_started_s
+                remaining = max(0.0, self.limits.max_hold_s - (now - self.hold_started_s))
             return CoilSnapshot(
                 time_s=m.time_s if m else 0.0,
-                field_tesla=field,
-                field_variance_t2=self.field_variance_t2(field),
-                setpoint_tesla=self.commanded_tesla,
-                target_tesla=target,
-                current_a=m.current_a if m else 0.0,
-                voltage_v=m.voltage_v if m else 0.0,
-                temperature_c=m.temperature_c if m else self.config.thermal.ambient_c,
+                field_vector_tesla=field,
+                field_covariance_t2=self.field_covariance_t2(currents),
+                setpoint_vector_tesla=self.commanded.copy(),
+                target_vector_tesla=np.array(target, dtype=float),
+                currents_a=currents,
+                voltages_v=m.voltages_v if m else (0.0,) * n,
+                temperatures_c=m.temperatures_c if m else tuple(a.thermal.ambient_c for a in self.config.axes),
+                total_power_w=total_power_w(self.config, m) if m else 0.0,
                 enabled=self._output_on,
                 fault_reason=self.fault_reason,
+                hold_remaining_s=remaining,
+                hold_message=self.hold_message,
             )

@@ -1,10 +1,17 @@
-"""The Helmholtz pair: its description (``config/coil.yaml``), field constant and off-axis field.
+"""The coil: one or more Helmholtz pairs (axes), their description (``config/coil.yaml``) and field.
 
-The coil axis is the ``tentacle_base`` y axis. A positive current makes a field along -y, i.e. a
-positive signed ``field_tesla`` (SPEC §1): ``field_tesla = k * current_a`` with the centre field
-constant ``k = (4/5)^(3/2) mu0 N / R``. The off-axis field of each circular loop comes from the
-closed-form Biot–Savart solution with complete elliptic integrals; :func:`field_uniformity` uses it to
-say how homogeneous the field is over the tentacle.
+Each axis is a Helmholtz pair with its own winding, supply and thermal mass. A positive current in
+axis k makes the field ``k_k * I_k * d_k`` at the centre, where ``d_k`` is the axis's unit direction
+in ``tentacle_base`` and ``k_k`` its field constant (T/A, calibrated, or from the winding as
+``(4/5)^(3/2) mu0 N / R``). The one-axis coil of the paper has ``d = (0, -1, 0)``: a positive
+current gives a positive signed ``field_tesla`` (SPEC §1). The calibration matrix ``A`` (3 x N,
+column k = ``k_k d_k``) maps axis currents to the field vector, ``B = A I``.
+
+The off-axis field of each circular loop comes from the closed-form Biot–Savart solution with
+complete elliptic integrals; :func:`field_uniformity` uses it to say how homogeneous each axis's
+field is over the tentacle, and :func:`tentacle_coupling_matrix` gives the field the hanging tentacle
+feels on average per ampere of each axis, cross-axis components included (the simulated plant's
+truth; the driver itself uses ``A``).
 """
 
 from __future__ import annotations
@@ -86,16 +93,39 @@ class Workspace:
 
 
 @dataclass(frozen=True)
-class CoilConfig:
-    """Everything ``config/coil.yaml`` says; ``limits`` and ``backends`` stay plain data here."""
+class CoilAxis:
+    """One Helmholtz pair of the coil: its winding, supply, thermal mass and direction.
 
+    ``limits`` (this axis's ``max_field_tesla`` and ``max_current_a``) stays plain data here;
+    ``limits.py`` reads and checks it, with the coil-wide limits.
+    """
+
+    name: str
+    direction: tuple[float, float, float]  # unit vector in tentacle_base of the field of a positive current
+    field_constant_tesla_per_a: float  # centre field per ampere (calibrated, or from the winding)
     coil: CoilParameters
     supply: SupplyParameters
     thermal: ThermalParameters
+    limits: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class CoilConfig:
+    """Everything ``config/coil.yaml`` says; ``limits`` and ``backends`` stay plain data here."""
+
+    axes: tuple[CoilAxis, ...]
     workspace: Workspace
     limits: dict[str, Any]
     backends: dict[str, dict[str, Any]]
     source: str = ""
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(axis.name for axis in self.axes)
+
+    def calibration_matrix(self) -> np.ndarray:
+        """``A`` (3 x N, T/A): the field vector in tentacle_base is ``A @ currents``."""
+        return np.column_stack([a.field_constant_tesla_per_a * np.asarray(a.direction) for a in self.axes])
 
 
 # -- physics ------------------------------------------------------------------------------------
@@ -153,11 +183,9 @@ def pair_field(
     """
     ampere_turns = current_a * coil.turns_per_coil
     half = 0.5 * coil.separation_m
-    total_rho, total_z = 0.0, 0.0
-    for centre in (-half, +half):
-        b_rho, b_z = loop_field(coil.radius_m, ampere_turns, rho_m, np.asarray(axial_m) - centre)
-        total_rho, total_z = total_rho + b_rho, total_z + b_z
-    return np.asarray(total_rho), np.asarray(total_z)
+    fields = [loop_field(coil.radius_m, ampere_turns, rho_m, np.asarray(axial_m) - centre)
+              for centre in (-half, +half)]
+    return fields[0][0] + fields[1][0], fields[0][1] + fields[1][1]
 
 
 def axial_field_closed_form(coil: CoilParameters, current_a: float, axial_m: np.ndarray) -> np.ndarray:
@@ -165,46 +193,89 @@ def axial_field_closed_form(coil: CoilParameters, current_a: float, axial_m: np.
     a, half = coil.radius_m, 0.5 * coil.separation_m
     z = np.asarray(axial_m, dtype=float)
     ni = MU0 * coil.turns_per_coil * current_a
-    return sum(ni * a**2 / (2.0 * (a**2 + (z - c) ** 2) ** 1.5) for c in (-half, half))
+    return np.asarray(ni * a**2 / (2.0 * (a**2 + (z + half) ** 2) ** 1.5)
+                      + ni * a**2 / (2.0 * (a**2 + (z - half) ** 2) ** 1.5))
 
 
 @dataclass(frozen=True)
 class Uniformity:
-    """How far the field strays from its centre value over the tentacle's extent."""
+    """How far one axis's field strays from its centre value over the tentacle's extent."""
 
-    axial_max_rel_deviation: float  # on the axis, over the tentacle's length
+    axis: str
+    axial_max_rel_deviation: float  # along the hanging tentacle (x = 0), over its length
     region_max_rel_deviation: float  # |B| over the whole swept region (length x lateral extent)
-    region_max_transverse_rel: float  # largest B_rho / B_centre in that region
+    region_max_transverse_rel: float  # largest field across the axis / B_centre in that region
     centre_field_per_a: float  # T/A at the centre (Biot–Savart)
     n_points: int
 
     def as_dict(self) -> dict[str, float]:
-        return {k: float(v) for k, v in vars(self).items()}
+        return {k: float(v) for k, v in vars(self).items() if k != "axis"}
 
 
-def field_uniformity(config: CoilConfig, n_axial: int = 43, n_radial: int = 22) -> Uniformity:
-    """Field homogeneity over the region the tentacle can occupy (computed once, at start).
+def pair_field_vector(axis: CoilAxis, current_a: float, points_m: np.ndarray) -> np.ndarray:
+    """Field (T) of one axis's pair at ``points_m`` (..., 3), in tentacle_base, centre at the coil centre.
 
-    The tentacle hangs on the axis from the clamp, ``clamp_offset_m`` above the centre, to its tip
-    ``tentacle_length_m`` below; the region is that axial span times radii ``0..lateral_extent_m``.
+    The pair's axis is ``axis.direction``; Biot–Savart of the winding, scaled so that the centre field
+    is the axis's (calibrated) field constant times ``current_a``.
     """
-    coil, ws = config.coil, config.workspace
-    # field_tesla points along -y, so the "axial" coordinate of pair_field runs downwards: the clamp
-    # (above the centre) is at -clamp_offset, the tip at tentacle_length - clamp_offset.
-    axial = np.linspace(-ws.clamp_offset_m, ws.tentacle_length_m - ws.clamp_offset_m, n_axial)
-    rho = np.linspace(0.0, ws.lateral_extent_m, n_radial)
-    centre = float(pair_field(coil, 1.0, np.array(0.0), np.array(0.0))[1])
-    _, b_axis = pair_field(coil, 1.0, np.zeros_like(axial), axial)
-    rr, zz = np.meshgrid(rho, axial)
-    b_rho, b_z = pair_field(coil, 1.0, rr, zz)
-    magnitude = np.hypot(b_rho, b_z)
-    return Uniformity(
-        axial_max_rel_deviation=float(np.max(np.abs(b_axis / centre - 1.0))),
-        region_max_rel_deviation=float(np.max(np.abs(magnitude / centre - 1.0))),
-        region_max_transverse_rel=float(np.max(np.abs(b_rho)) / abs(centre)),
-        centre_field_per_a=centre,
-        n_points=int(rr.size),
-    )
+    p = np.asarray(points_m, dtype=float)
+    d = np.asarray(axis.direction, dtype=float)
+    axial = p @ d
+    radial = p - axial[..., None] * d
+    rho = np.linalg.norm(radial, axis=-1)
+    b_rho, b_axial = pair_field(axis.coil, 1.0, rho, axial)
+    centre = float(pair_field(axis.coil, 1.0, np.array(0.0), np.array(0.0))[1])
+    unit = np.where(rho[..., None] > 0.0, radial / np.where(rho > 0.0, rho, 1.0)[..., None], 0.0)
+    scale = current_a * axis.field_constant_tesla_per_a / centre
+    return scale * (b_axial[..., None] * d + b_rho[..., None] * unit)
+
+
+def tentacle_points_m(workspace: Workspace, n: int = 43) -> np.ndarray:
+    """Points along the hanging tentacle (x = z = 0, clamp to tip), relative to the coil centre (n x 3)."""
+    y = np.linspace(workspace.clamp_offset_m, workspace.clamp_offset_m - workspace.tentacle_length_m, n)
+    return np.column_stack([np.zeros(n), y, np.zeros(n)])
+
+
+def tentacle_coupling_matrix(config: CoilConfig, n: int = 43) -> np.ndarray:
+    """The field the hanging tentacle feels on average per ampere of each axis (3 x N, T/A).
+
+    Column k is the mean over the tentacle's length of axis k's Biot–Savart field: its own component
+    is a little below the centre constant, and off the axis a pair also makes cross-axis components.
+    """
+    points = tentacle_points_m(config.workspace, n)
+    return np.column_stack([pair_field_vector(a, 1.0, points).mean(axis=0) for a in config.axes])
+
+
+def field_uniformity(config: CoilConfig, n_axial: int = 43, n_radial: int = 22) -> list[Uniformity]:
+    """Field homogeneity of each axis over the region the tentacle can occupy (computed once, at start).
+
+    The tentacle hangs from the clamp, ``clamp_offset_m`` above the centre, to its tip
+    ``tentacle_length_m`` below, and swings up to ``lateral_extent_m`` along x: the region is that
+    span of y times x in ``0..lateral_extent_m`` (each pair's field is symmetric about its centre).
+    """
+    ws = config.workspace
+    y = np.linspace(ws.clamp_offset_m, ws.clamp_offset_m - ws.tentacle_length_m, n_axial)
+    x = np.linspace(0.0, ws.lateral_extent_m, n_radial)
+    xx, yy = np.meshgrid(x, y)
+    region = np.stack([xx, yy, np.zeros_like(xx)], axis=-1)
+    line = np.column_stack([np.zeros_like(y), y, np.zeros_like(y)])
+    out = []
+    for axis in config.axes:
+        d = np.asarray(axis.direction, dtype=float)
+        centre = axis.field_constant_tesla_per_a
+        b_line = pair_field_vector(axis, 1.0, line)
+        b = pair_field_vector(axis, 1.0, region)
+        along = b @ d
+        across = np.linalg.norm(b - along[..., None] * d, axis=-1)
+        out.append(Uniformity(
+            axis=axis.name,
+            axial_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b_line, axis=-1) / centre - 1.0))),
+            region_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b, axis=-1) / centre - 1.0))),
+            region_max_transverse_rel=float(np.max(across) / centre),
+            centre_field_per_a=float(pair_field(axis.coil, 1.0, np.array(0.0), np.array(0.0))[1]),
+            n_points=int(xx.size),
+        ))
+    return out
 
 
 # -- loading ------------------------------------------------------------------------------------
@@ -219,14 +290,27 @@ def _section(data: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     return value
 
 
-def coil_config_from_dict(data: dict[str, Any], where: str = "coil.yaml") -> CoilConfig:
-    """Build and validate a :class:`CoilConfig` from the plain-data form of ``config/coil.yaml``."""
+def _direction(value: Any, where: str) -> tuple[float, float, float]:
+    try:
+        d = np.asarray(value, dtype=float).reshape(3)
+    except (TypeError, ValueError) as exc:
+        raise CoilConfigError(f"{where}.direction: expected three numbers [x, y, z], got {value!r}") from exc
+    norm = float(np.linalg.norm(d))
+    if not np.all(np.isfinite(d)) or norm == 0.0:
+        raise CoilConfigError(f"{where}.direction: expected a finite non-zero vector, got {value!r}")
+    if abs(norm - 1.0) > 1e-6:
+        raise CoilConfigError(f"{where}.direction: must be a unit vector (|d| = {norm:.6g})")
+    x, y, z = (float(v) for v in d)
+    return (x, y, z)
+
+
+def _axis(data: Any, index: int, where: str) -> CoilAxis:
+    where = f"{where}.axes[{index}]"
     if not isinstance(data, dict):
         raise CoilConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     c = _section(data, "coil", where)
     s = _section(data, "supply", where)
     t = _section(data, "thermal", where)
-    w = _section(data, "workspace", where)
     coil = CoilParameters(
         name=str(c.get("name", "helmholtz")),
         turns_per_coil=int(_number(c, "turns_per_coil", f"{where}.coil")),
@@ -249,6 +333,33 @@ def coil_config_from_dict(data: dict[str, Any], where: str = "coil.yaml") -> Coi
         heat_capacity_j_per_k=_number(t, "heat_capacity_j_per_k", f"{where}.thermal"),
         thermal_resistance_k_per_w=_number(t, "thermal_resistance_k_per_w", f"{where}.thermal"),
     )
+    k = (_number(c, "field_constant_tesla_per_a", f"{where}.coil") if "field_constant_tesla_per_a" in c
+         else field_constant_tesla_per_a(coil))
+    return CoilAxis(
+        name=str(data.get("name", f"axis{index}")),
+        direction=_direction(data.get("direction"), where),
+        field_constant_tesla_per_a=k,
+        coil=coil,
+        supply=supply,
+        thermal=thermal,
+        limits=dict(_section(data, "limits", where)),
+    )
+
+
+def coil_config_from_dict(data: dict[str, Any], where: str = "coil.yaml") -> CoilConfig:
+    """Build and validate a :class:`CoilConfig` from the plain-data form of ``config/coil.yaml``."""
+    if not isinstance(data, dict):
+        raise CoilConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    raw_axes = data.get("axes")
+    if not isinstance(raw_axes, list) or not raw_axes:
+        raise CoilConfigError(f"{where}: missing list 'axes' (one entry per Helmholtz pair)")
+    axes = tuple(_axis(a, i, where) for i, a in enumerate(raw_axes))
+    names = [a.name for a in axes]
+    if len(set(names)) != len(names):
+        raise CoilConfigError(f"{where}.axes: names must be unique, got {names}")
+    if np.linalg.matrix_rank(np.column_stack([a.direction for a in axes]), tol=1e-6) < len(axes):
+        raise CoilConfigError(f"{where}.axes: the directions must be linearly independent")
+    w = _section(data, "workspace", where)
     workspace = Workspace(
         tentacle_length_m=_number(w, "tentacle_length_m", f"{where}.workspace"),
         clamp_offset_m=_number(w, "clamp_offset_m", f"{where}.workspace", positive=False),
@@ -258,9 +369,7 @@ def coil_config_from_dict(data: dict[str, Any], where: str = "coil.yaml") -> Coi
     if not isinstance(backends, dict):
         raise CoilConfigError(f"{where}.backends: expected a mapping of backend name -> options")
     return CoilConfig(
-        coil=coil,
-        supply=supply,
-        thermal=thermal,
+        axes=axes,
         workspace=workspace,
         limits=dict(_section(data, "limits", where)),
         backends={str(k): dict(v or {}) for k, v in backends.items()},

@@ -4,9 +4,9 @@ Adding a hardware backend (a serial/SCPI supply) needs no change to the node:
 
 1. Write a subclass of :class:`~tentacle_core.coil.backends.base.CoilBackend` (for instance in
    ``tentacle_core/coil/backends/scpi.py`` or in a package of your own) that implements ``enable``,
-   ``disable``, ``set_current`` and ``poll`` with the semantics in ``base.py``; raise
+   ``disable``, ``set_currents`` and ``poll`` with the semantics in ``base.py``; raise
    ``BackendError`` / ``BackendDisconnected`` on failure and list the instrument's own fault flags in
-   ``Measurement.faults``. Its options come from ``backends: <name>:`` in ``config/coil.yaml``
+   ``CoilReading.faults``. Its options come from ``backends: <name>:`` in ``config/coil.yaml``
    (port, baud rate, ...).
 2. Make it reachable by name: either add ``"<name>": "module.path:ClassName"`` to ``BACKENDS``
    below, or call :func:`register_backend` before the node configures, or give the node the
@@ -20,7 +20,7 @@ import importlib
 from collections.abc import Callable
 from typing import Any
 
-from tentacle_core.coil.backends.base import BackendDisconnected, BackendError, CoilBackend, Measurement
+from tentacle_core.coil.backends.base import BackendDisconnected, BackendError, CoilBackend, CoilReading
 from tentacle_core.coil.helmholtz import CoilConfig
 
 BackendFactory = Callable[[CoilConfig, dict[str, Any]], CoilBackend]
@@ -75,7 +75,7 @@ __all__ = [
     "BackendDisconnected",
     "BackendError",
     "CoilBackend",
-    "Measurement",
+    "CoilReading",
     "UnknownBackendError",
     "create_backend",
     "register_backend",

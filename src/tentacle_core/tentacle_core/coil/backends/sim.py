@@ -1,13 +1,18 @@
-"""A simulated supply and coil that behave like the real pair, in real (caller-given) time.
+"""A simulated supply and coil that behave like the real pairs, in real (caller-given) time.
 
-Physics per sub-step h (at most ``max_substep_s``):
+Physics per axis and sub-step h (at most ``max_substep_s``):
 
 * the supply drives ``V = clip(R(T) I_cmd, ±V_max)`` (it regulates the current in steady state; the
   transient is the coil's own L/R response); with the output off, V = 0 and the current freewheels;
 * the current follows ``L dI/dt = V - R(T) I`` (exact exponential update over h);
-* the temperature follows the lumped thermal model with ``P = I^2 R(T)`` (copper resistance rises
-  with temperature, so a hot coil needs more voltage);
-* read-backs carry Gaussian noise; the field is ``k * I_measured``.
+* the temperature follows the axis's lumped thermal model with the exact mean of ``I^2`` over h times
+  ``R(T)`` (copper resistance rises with temperature, so a hot coil needs more voltage); the
+  electrical part is exact for any h, so long sub-steps suit long simulated dwells;
+* the read-back field is ``A @ I_measured`` (the driver's calibration, as a current-derived reading
+  would be) with Gaussian noise on every reading;
+* :attr:`SimCoilBackend.true_field_vector_tesla` is what the tentacle feels: the Biot–Savart field of
+  every pair averaged over the hanging tentacle (``helmholtz.tentacle_coupling_matrix``), so each
+  pair's field falls off a little away from the centre and makes cross-axis components off its axis.
 
 Fault injection for tests (:meth:`SimCoilBackend.inject_fault`): ``"over_temperature"`` heats the
 coil above the limit, ``"supply_limit"`` drops the compliance voltage so the commanded current cannot
@@ -19,19 +24,30 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from tentacle_core.coil.backends.base import BackendDisconnected, BackendError, CoilBackend, Measurement
-from tentacle_core.coil.helmholtz import CoilConfig
+from tentacle_core.coil.backends.base import BackendDisconnected, BackendError, CoilBackend, CoilReading
+from tentacle_core.coil.helmholtz import CoilConfig, tentacle_coupling_matrix
 from tentacle_core.coil.thermal import ThermalModel
 
 FAULT_KINDS = ("over_temperature", "supply_limit", "backend_error", "disconnect")
 
 
+def mean_square_current(start_a: float, final_a: float, tau_s: float, h_s: float) -> float:
+    """Exact mean of I(t)^2 over h for I = final + (start - final) exp(-t / tau)."""
+    if h_s <= 0.0:
+        return start_a * start_a
+    d = start_a - final_a
+    e1 = -math.expm1(-h_s / tau_s)
+    e2 = -math.expm1(-2.0 * h_s / tau_s)
+    return final_a * final_a + (2.0 * final_a * d * tau_s * e1 + d * d * 0.5 * tau_s * e2) / h_s
+
+
 class SimCoilBackend(CoilBackend):
-    """The simulated Helmholtz supply (registry name ``"sim"``)."""
+    """The simulated supplies and pairs (registry name ``"sim"``), one per axis of the config."""
 
     name = "sim"
 
@@ -46,25 +62,27 @@ class SimCoilBackend(CoilBackend):
             raise BackendError("sim backend: max_substep_s must be > 0 (see backends.sim in coil.yaml)")
         self._rng = np.random.default_rng(opt.get("seed", None))
         self._lock = threading.Lock()
-        self.thermal = ThermalModel(config.thermal)
-        self.current_a = 0.0  # true coil current
-        self.voltage_v = 0.0  # true applied voltage
-        self.commanded_current_a = 0.0
+        n = len(config.axes)
+        self.thermals = [ThermalModel(axis.thermal) for axis in config.axes]
+        self.currents_a = np.zeros(n)  # true coil currents
+        self.voltages_v = np.zeros(n)  # true applied voltages
+        self.commanded_currents_a = np.zeros(n)
         self.enabled = False
-        self.compliance_voltage_v = config.supply.max_voltage_v
-        self._voltage_limited = False
+        self.compliance_voltages_v = np.array([axis.supply.max_voltage_v for axis in config.axes])
+        self.coupling_matrix = tentacle_coupling_matrix(config)  # T/A, the tentacle's field per ampere
+        self._voltage_limited = (False,) * n
         self._time_s: float | None = None
         self._pending_error = False
         self._disconnected = False
 
     # -- fault injection ------------------------------------------------------------------------
     def inject_fault(self, kind: str, **kwargs: float) -> None:
-        """Make the simulated hardware misbehave.
+        """Make the simulated hardware misbehave (on every axis).
 
         Args:
             kind: one of ``FAULT_KINDS``.
             kwargs: ``temperature_c`` for ``"over_temperature"`` (default: the limit + 5 K);
-                ``compliance_voltage_v`` for ``"supply_limit"`` (default: 10 % of the supply's).
+                ``compliance_voltage_v`` for ``"supply_limit"`` (default: 10 % of each supply's).
 
         Raises:
             ValueError: unknown kind.
@@ -72,10 +90,12 @@ class SimCoilBackend(CoilBackend):
         with self._lock:
             if kind == "over_temperature":
                 limit = float(self.config.limits.get("max_temperature_c", 80.0))
-                self.thermal.temperature_c = float(kwargs.get("temperature_c", limit + 5.0))
+                for model in self.thermals:
+                    model.temperature_c = float(kwargs.get("temperature_c", limit + 5.0))
             elif kind == "supply_limit":
-                default = 0.1 * self.config.supply.max_voltage_v
-                self.compliance_voltage_v = float(kwargs.get("compliance_voltage_v", default))
+                for i, axis in enumerate(self.config.axes):
+                    default = 0.1 * axis.supply.max_voltage_v
+                    self.compliance_voltages_v[i] = float(kwargs.get("compliance_voltage_v", default))
             elif kind == "backend_error":
                 self._pending_error = True
             elif kind == "disconnect":
@@ -87,9 +107,10 @@ class SimCoilBackend(CoilBackend):
         """Undo an injected fault (all of them when ``kind`` is None); the coil cools at once."""
         with self._lock:
             if kind in (None, "over_temperature"):
-                self.thermal.temperature_c = self.config.thermal.ambient_c
+                for model, axis in zip(self.thermals, self.config.axes):
+                    model.temperature_c = axis.thermal.ambient_c
             if kind in (None, "supply_limit"):
-                self.compliance_voltage_v = self.config.supply.max_voltage_v
+                self.compliance_voltages_v = np.array([axis.supply.max_voltage_v for axis in self.config.axes])
             if kind in (None, "backend_error"):
                 self._pending_error = False
             if kind in (None, "disconnect"):
@@ -113,49 +134,55 @@ class SimCoilBackend(CoilBackend):
             self._check_link("disable")
             self.enabled = False
 
-    def set_current(self, current_a: float) -> None:
+    def set_currents(self, currents_a: Sequence[float] | np.ndarray) -> None:
         with self._lock:
-            self._check_link("set_current")
-            if not math.isfinite(current_a):
-                raise BackendError(f"sim backend: set_current({current_a}) is not finite")
-            limit = self.config.supply.max_current_a
-            self.commanded_current_a = float(np.clip(current_a, -limit, limit))
+            self._check_link("set_currents")
+            values = np.asarray(currents_a, dtype=float).reshape(-1)
+            if values.shape != (self.n_axes,):
+                raise BackendError(f"sim backend: set_currents needs {self.n_axes} currents, got {values.size}")
+            if not np.all(np.isfinite(values)):
+                raise BackendError(f"sim backend: set_currents({values.tolist()}) is not finite")
+            limits = np.array([axis.supply.max_current_a for axis in self.config.axes])
+            self.commanded_currents_a = np.clip(values, -limits, limits)
 
     # -- physics ----------------------------------------------------------------------------------
     def _advance(self, dt_s: float) -> None:
-        coil = self.config.coil
         # exact per sub-step for constant V; long gaps take longer sub-steps (at most 10^4 of them)
         n = min(max(1, math.ceil(dt_s / self.max_substep_s)), 10_000)
         h = dt_s / n
-        limited = False
-        for _ in range(n):
-            resistance = coil.resistance_at(self.thermal.temperature_c)
-            demand_v = resistance * self.commanded_current_a if self.enabled else 0.0
-            applied_v = float(np.clip(demand_v, -self.compliance_voltage_v, self.compliance_voltage_v))
-            limited = limited or abs(demand_v) > self.compliance_voltage_v
-            final_a = applied_v / resistance
-            decay = math.exp(-h * resistance / coil.inductance_h)
-            start_a = self.current_a
-            self.current_a = final_a + (start_a - final_a) * decay
-            mean_sq = 0.5 * (start_a**2 + self.current_a**2)
-            self.thermal.step(mean_sq * resistance, h)
-            self.voltage_v = applied_v
-        self._voltage_limited = limited
+        limited = [False] * self.n_axes
+        for i, axis in enumerate(self.config.axes):
+            coil, thermal, compliance = axis.coil, self.thermals[i], float(self.compliance_voltages_v[i])
+            commanded, current, applied_v = float(self.commanded_currents_a[i]), float(self.currents_a[i]), 0.0
+            for _ in range(n):
+                resistance = coil.resistance_at(thermal.temperature_c)
+                demand_v = resistance * commanded if self.enabled else 0.0
+                applied_v = min(max(demand_v, -compliance), compliance)
+                limited[i] = limited[i] or abs(demand_v) > compliance
+                final_a = applied_v / resistance
+                tau = coil.inductance_h / resistance
+                mean_sq = mean_square_current(current, final_a, tau, h)
+                current = final_a + (current - final_a) * math.exp(-h / tau)
+                thermal.step(mean_sq * resistance, h)
+            self.currents_a[i], self.voltages_v[i] = current, applied_v
+        self._voltage_limited = tuple(limited)
 
-    def poll(self, now_s: float) -> Measurement:
+    def poll(self, now_s: float) -> CoilReading:
         with self._lock:
             self._check_link("poll")
             if self._time_s is not None and now_s > self._time_s:
                 self._advance(now_s - self._time_s)
             self._time_s = now_s if self._time_s is None else max(self._time_s, now_s)
-            noise = self._rng.standard_normal(3)
-            current = self.current_a + self.current_noise_a * noise[0]
-            self._last = Measurement(
+            noise = self._rng.standard_normal((3, self.n_axes))
+            currents = self.currents_a + self.current_noise_a * noise[0]
+            field = self.calibration_matrix @ currents
+            self._last = CoilReading(
                 time_s=now_s,
-                current_a=current,
-                field_tesla=self.field_constant_tesla_per_a * current,
-                voltage_v=self.voltage_v + self.voltage_noise_v * noise[1],
-                temperature_c=self.thermal.temperature_c + self.temperature_noise_c * noise[2],
+                currents_a=tuple(float(c) for c in currents),
+                field_vector_tesla=(float(field[0]), float(field[1]), float(field[2])),
+                voltages_v=tuple(float(v) for v in self.voltages_v + self.voltage_noise_v * noise[1]),
+                temperatures_c=tuple(m.temperature_c + self.temperature_noise_c * float(e)
+                                     for m, e in zip(self.thermals, noise[2])),
                 enabled=self.enabled,
                 voltage_limited=self._voltage_limited,
                 faults=(),
@@ -163,6 +190,16 @@ class SimCoilBackend(CoilBackend):
             return self._last
 
     @property
+    def true_field_vector_tesla(self) -> np.ndarray:
+        """The noise-free field the tentacle feels (for tests and benchmarks; hardware has no such thing)."""
+        return np.asarray(self.coupling_matrix @ self.currents_a)
+
+    @property
     def true_field_tesla(self) -> float:
-        """The noise-free field (for tests and benchmarks; hardware has no such thing)."""
-        return self.field_constant_tesla_per_a * self.current_a
+        """The noise-free field along -y the tentacle feels (SPEC's signed field_tesla)."""
+        return -float(self.true_field_vector_tesla[1])
+
+    @property
+    def true_temperatures_c(self) -> tuple[float, ...]:
+        """Each axis's noise-free temperature."""
+        return tuple(m.temperature_c for m in self.thermals)

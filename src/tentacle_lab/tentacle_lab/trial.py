@@ -38,6 +38,15 @@ IDENTIFICATION_TESLA = (0.002, 0.008, -0.003, -0.006)
 TRIM_LIMIT_TESLA = 0.010
 
 
+#: trial events the operator is told about as they happen (setpoint index from 1, field in mT)
+PHASES = {
+    "start": "phase: start (field to zero, plant and vision set up)",
+    "reference": "phase: reference frame taken at zero field",
+    "setpoint": "phase: setpoint {index}, ramping to {mt:+.2f} mT",
+    "end": "phase: end (field back to zero)",
+}
+
+
 class TrialError(RuntimeError):
     """The trial could not go on; the message says at which step and why."""
 
@@ -111,7 +120,18 @@ class TrialRunner:
                          detail_json=json.dumps(detail, default=float))
         msg.header.stamp = self.session.node.get_clock().now().to_msg()
         self.events.publish(msg)
+        if name in PHASES:  # the operator sees where the trial is (the viewer shows /trial/events too)
+            self.log(f"  {self.plan.scenario}: {PHASES[name].format(index=setpoint_index + 1, mt=field_tesla * 1e3)}")
         self.session.spin_for(0.05)
+
+    def latest_measurement(self) -> str:
+        """The vision's latest deflections in words (mm), or why there is no number."""
+        if not self.measurements:
+            return "no measurement yet"
+        m = self.measurements[-1]
+        if not m.valid:
+            return f"invalid ({m.status})"
+        return "dx = " + ", ".join(f"{v * 1e3:+.3f}" for v in m.dx) + " mm"
 
     def set_parameters(self, node_name: str, **values: Any) -> None:
         from rcl_interfaces.srv import SetParameters
@@ -153,8 +173,12 @@ class TrialRunner:
     def wait_settled(self, since: float) -> tuple[bool, np.ndarray | None]:
         """Wait until the last five valid measurements agree within the tolerance."""
         end = time.monotonic() + self.plan.settle_timeout_s
+        next_report = time.monotonic() + 1.0
         while time.monotonic() < end:
             self.session.spin_for(0.1)
+            if time.monotonic() >= next_report:
+                next_report += 1.0
+                self.log(f"  {self.plan.scenario}: settling, latest {self.latest_measurement()}")
             recent = [np.asarray(m.dx) for m in self.measurements[-5:] if m.valid]
             stamps_ok = all(_stamp(m) >= since for m in self.measurements[-5:])
             if len(recent) == 5 and stamps_ok and np.ptp(np.stack(recent), axis=0).max() <= self.plan.settle_tolerance_m:

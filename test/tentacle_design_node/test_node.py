@@ -134,3 +134,54 @@ def test_predict_is_not_blocked_by_concurrent_designs(lab):
         t.join(timeout=120)
     assert all(p.success for p in predictions)
     assert results == [True, True, True]
+
+
+def test_predict_at_a_field_angle_by_physics_and_surrogate(lab):
+    node, client = lab
+    phi, angle = [0.3, 1.9, 3.6], math.radians(35.0)
+    from tentacle_core.physics.field import FieldVector
+
+    truth = get_model("elastica").solve(load_scene(), phi, FieldVector(0.005, angle))
+    for model in ("elastica", ""):
+        answer = call(client, PredictShape, "/tentacle_design/predict",
+                      PredictShape.Request(phi=phi, field_tesla=0.005, field_angle_rad=angle, model=model))
+        assert answer.success, answer.message
+        np.testing.assert_allclose(answer.dx, truth.dx_m, atol=1e-9 if model else 0.1 * np.max(np.abs(truth.dx_m)))
+
+
+def test_multishape_design_at_plus_and_minus_5_mT_is_verified_and_latched(lab):
+    node, client = lab
+    scene, phi_true = load_scene(), [1.0, 2.0, 4.0]
+    fields = [0.005, -0.005]
+    desired = [get_model("elastica").solve(scene, phi_true, b).dx_m for b in fields]
+    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
+        desired_dx=list(np.concatenate(desired)), field_tesla_per_shape=fields, publish=True))
+    assert response.success and response.feasible and response.n_shapes == 2, response.message
+    assert len(response.verified_dx) == 6 and len(response.error_max_per_shape) == 2
+    assert response.limiting_shape == -1 and response.path_stable, response.path_message
+    for j, b in enumerate(fields):  # the response tells the truth at each field
+        check = get_model("elastica").solve(scene, list(response.phi), b).dx_m
+        np.testing.assert_allclose(response.verified_dx[3 * j:3 * j + 3], check, atol=1e-9)
+        assert np.sum(np.abs(check - desired[j])) / np.sum(np.abs(desired[j])) < 0.02
+    latched: list[TentacleDesign] = []
+    client.create_subscription(TentacleDesign, "/tentacle_design/current_design", latched.append, LATCHED)
+    assert node is not None
+    import time
+
+    t0 = time.monotonic()
+    while not (latched and len(latched[-1].field_tesla_per_shape)) and time.monotonic() - t0 < 10.0:
+        time.sleep(0.05)
+    assert list(latched[-1].field_tesla_per_shape) == fields and len(latched[-1].verified_dx_per_shape) == 6
+
+
+@pytest.mark.parametrize("desired, fields, angles, expected", [
+    ([0.001, 0.002, 0.003], [0.005, -0.005], [], "need 2 x 3"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, 0.05], [], "outside"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [0.0], "one per shape"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, float("nan")], [], "finite"),
+])
+def test_bad_multishape_requests_are_refused(lab, desired, fields, angles, expected):
+    node, client = lab
+    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
+        desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles))
+    assert not response.success and expected in response.message, response.message

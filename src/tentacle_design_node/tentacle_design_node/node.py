@@ -1,6 +1,7 @@
 """Node `tentacle_design`: inverse statics as a ROS 2 service (SPEC §3).
 
-Services ``/tentacle_design/design`` (DesignTentacle) and ``/tentacle_design/predict`` (PredictShape);
+Services ``/tentacle_design/design`` (DesignTentacle: one shape, or several (shape, field) pairs for
+one tentacle when ``field_tesla_per_shape`` is given) and ``/tentacle_design/predict`` (PredictShape);
 the latest accepted design is latched on ``/tentacle_design/current_design`` (transient local).
 The solver (dataset + surrogate) loads in a background thread; until it is ready, requests are
 answered with ``success = false`` and the reason, so the node is reachable from its first second.
@@ -19,7 +20,9 @@ from rclpy.node import Node
 
 from tentacle_core.config import CACHE_DIR
 from tentacle_core.physics import InputError, get_model
+from tentacle_core.physics.field import FieldVector, as_field
 from tentacle_core.scene import load_scene
+from tentacle_design_node.messages import design_message, fill_multishape, fill_single
 from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_ros.params import declare
@@ -46,6 +49,7 @@ class TentacleDesignNode(Node):
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
         self.scene = load_scene("tentacle", self.scene_file or None)
         self.solver = None
+        self.multishape = None
         self.solver_error = ""
         self.loading_status = "starting"
 
@@ -60,6 +64,7 @@ class TentacleDesignNode(Node):
     def _load_solver(self) -> None:
         """Load (or build and cache) the dataset and surrogate, logging progress."""
         from tentacle_core.design.inverse import DesignSolver, load_design_config
+        from tentacle_core.design.multishape import MultiShapeDesigner
 
         cache = Path(self.cache_dir) if self.cache_dir else CACHE_DIR
         t0 = time.perf_counter()
@@ -70,8 +75,10 @@ class TentacleDesignNode(Node):
 
         try:
             config = load_design_config(self.design_config or None)
-            self.solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress,
-                                                     config=config)
+            solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress,
+                                                config=config)
+            self.multishape = MultiShapeDesigner(solver)
+            self.solver = solver
         except Exception as exc:  # the node keeps serving predict with the physics models
             self.solver_error = f"design solver failed to load: {exc}"
             self.get_logger().error(self.solver_error + "\n" + traceback.format_exc())
@@ -95,13 +102,23 @@ class TentacleDesignNode(Node):
             return response
         try:
             field = self._field(request.field_tesla)
+            angle = as_field(FieldVector(field, request.field_angle_rad)).angle_rad
             method = request.method or self.method
             from tentacle_core.design.fidelity import FIDELITY_METHODS, design_at_fem3d  # with the solver: lazy
+            from tentacle_core.design.multishape import design_one_shape
 
-            if method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
-                result = design_at_fem3d(self.solver, _floats(request.desired_dx), field, verify=method == "fem3d+verify")
+            if len(request.field_tesla_per_shape):
+                fields = self._shape_fields(request)
+                field, angle = fields[0].tesla, fields[0].angle_rad
+                fill_multishape(response, self.multishape.design(_floats(request.desired_dx), fields))
+            elif method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
+                if angle:
+                    raise InputError(f"method {method} designs for a one-axis field: field_angle_rad must be 0")
+                fill_single(response, design_at_fem3d(self.solver, _floats(request.desired_dx), field,
+                                                      verify=method == "fem3d+verify"))
             else:
-                result = self.solver.design(_floats(request.desired_dx), field_tesla=field, method=method)
+                fill_single(response, design_one_shape(self.solver, _floats(request.desired_dx),
+                                                       FieldVector(field, angle), method))
         except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
             response.success = False
             response.message = str(exc)
@@ -112,48 +129,39 @@ class TentacleDesignNode(Node):
             response.message = f"design failed: {exc}"
             return response
         response.success = True
-        response.message = result.message
-        response.phi = _floats(result.phi_rad)
-        response.predicted_dx = _floats(result.predicted_dx_m)
-        response.verified_dx = _floats(result.verified_dx_m)
-        response.verified_by = result.verified_by
-        response.feasible = bool(result.feasible)
-        response.stable = bool(result.stable)
-        response.grid_phi = _floats(result.grid_phi_rad)
-        response.grid_predicted_dx = _floats(result.grid_predicted_dx_m)
-        response.error_mape = float(result.error_mape)
-        response.scale = float(result.scale)
-        response.min_field_tesla = float(result.min_field_tesla)
-        response.method_used = result.method_used
-        response.alternative_phi = [float(v) for alt in result.alternatives for v in alt]
         response.solve_time_s = time.perf_counter() - t0
         if request.publish:
-            self.current_design_pub.publish(self._design_message(request, response, field))
+            self.current_design_pub.publish(design_message(request, response, field, angle,
+                                                           self.get_clock().now().to_msg()))
         return response
 
-    def _design_message(self, request, response, field: float) -> TentacleDesign:  # noqa: ANN001
-        msg = TentacleDesign()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = "tentacle_base"
-        msg.phi, msg.grid_phi = response.phi, response.grid_phi
-        msg.field_tesla = field
-        msg.desired_dx = _floats(request.desired_dx)
-        msg.predicted_dx, msg.verified_dx = response.predicted_dx, response.verified_dx
-        msg.verified_by, msg.feasible, msg.stable = response.verified_by, response.feasible, response.stable
-        msg.method = response.method_used
-        return msg
+    def _shape_fields(self, request: DesignTentacle.Request) -> list[FieldVector]:
+        """The field of each pair of a multi-shape request, each within the coil's range."""
+        strengths = _floats(request.field_tesla_per_shape)
+        angles = _floats(request.field_angle_rad_per_shape) or [0.0] * len(strengths)
+        if len(angles) != len(strengths):
+            raise InputError(f"field_angle_rad_per_shape has {len(angles)} entries for {len(strengths)} "
+                             "shapes: give one per shape or none")
+        fields = [as_field(FieldVector(b, a)) for b, a in zip(strengths, angles)]
+        for j, f in enumerate(fields):
+            if abs(f.tesla) > self.max_field:
+                raise InputError(f"shape {j + 1}: field {f.tesla * 1e3:+.2f} mT is outside the configured range "
+                                 f"±{self.max_field * 1e3:.1f} mT")
+        return fields
 
     def on_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:
         """Forward statics of one design, by the surrogate or a named physics model."""
         t0 = time.perf_counter()
         model = request.model or self.predict_model
         try:
-            field = 0.0 if request.use_zero_field else self._field(request.field_tesla)
+            strength = 0.0 if request.use_zero_field else self._field(request.field_tesla)
+            field = as_field(FieldVector(strength, request.field_angle_rad))
             phi = _floats(request.phi)
             if model == "surrogate":
                 if self.solver is None:
                     raise InputError(self.solver_error or f"surrogate not ready yet ({self.loading_status})")
-                dx, dy = self.solver.predict(phi, field)
+                # the one-axis surrogate serves every angle through phi - alpha (physics/field.py)
+                dx, dy = self.solver.predict(_floats(field.equivalent_phi(phi)), field.tesla)
                 response.converged = response.stable = True
             else:
                 if model == "auto":

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from tentacle_core.design.babble import grid_angles_rad
-from tentacle_core.design.inverse import DesignRequestError, DesignSolver, distinct_rows
+from tentacle_core.design.inverse import DesignRequestError, DesignResult, DesignSolver, distinct_rows
 from tentacle_core.design.levenberg_marquardt import physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import mape
 from tentacle_core.physics import get_model
@@ -413,3 +413,23 @@ class _StackedSurrogate:
             dxs.append(np.asarray(dx) / t)
             jacs.append(np.asarray(jac) / t)
         return np.concatenate(dxs, axis=1), np.concatenate(jacs, axis=1)
+
+
+def design_one_shape(solver: DesignSolver, desired_dx_m: Sequence[float], field: FieldVector,
+                     method: str = "auto") -> DesignResult:
+    """A single-shape design at a field with an angle: the one-axis design at the signed strength,
+    every angle then turned by the field's angle (the identity of physics/field.py; the deflections,
+    errors and reachability answer are the one-axis ones, exactly). The "nearest grid design" is
+    then on the 15-degree grid turned by that angle, and its deflection is the dataset's.
+
+    Raises:
+        DesignRequestError: as :meth:`DesignSolver.design`.
+    """
+    result = solver.design(desired_dx_m, field_tesla=field.tesla, method=method)
+    if field.angle_rad:
+        for arr in [result.phi_rad, result.grid_phi_rad, result.shape_phi_rad, result.min_field_phi_rad,
+                    *result.alternatives]:
+            if arr.size:
+                arr[:] = np.mod(arr + field.angle_rad, 2 * math.pi)
+        result.message += f" (field at {math.degrees(field.angle_rad):.1f} deg: angles turned by it)"
+    return result

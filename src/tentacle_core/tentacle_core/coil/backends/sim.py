@@ -12,7 +12,9 @@ Physics per axis and sub-step h (at most ``max_substep_s``):
   would be) with Gaussian noise on every reading;
 * :attr:`SimCoilBackend.true_field_vector_tesla` is what the tentacle feels: the Biot–Savart field of
   every pair averaged over the hanging tentacle (``helmholtz.tentacle_coupling_matrix``), so each
-  pair's field falls off a little away from the centre and makes cross-axis components off its axis.
+  pair's field falls off a little away from the centre and makes cross-axis components off its axis;
+  option ``direction_errors`` (axis name -> small [ex, ey, ez] added to its direction, then
+  normalised) tilts the pairs as built away from the directions the driver is calibrated for.
 
 Fault injection for tests (:meth:`SimCoilBackend.inject_fault`): ``"over_temperature"`` heats the
 coil above the limit, ``"supply_limit"`` drops the compliance voltage so the commanded current cannot
@@ -25,12 +27,13 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from tentacle_core.coil.backends.base import BackendDisconnected, BackendError, CoilBackend, CoilReading
-from tentacle_core.coil.helmholtz import CoilConfig, tentacle_coupling_matrix
+from tentacle_core.coil.helmholtz import CoilAxis, CoilConfig, tentacle_coupling_matrix
 from tentacle_core.coil.thermal import ThermalModel
 
 FAULT_KINDS = ("over_temperature", "supply_limit", "backend_error", "disconnect")
@@ -69,11 +72,23 @@ class SimCoilBackend(CoilBackend):
         self.commanded_currents_a = np.zeros(n)
         self.enabled = False
         self.compliance_voltages_v = np.array([axis.supply.max_voltage_v for axis in config.axes])
-        self.coupling_matrix = tentacle_coupling_matrix(config)  # T/A, the tentacle's field per ampere
+        built = replace(config, axes=tuple(self._as_built(axis) for axis in config.axes))
+        self.coupling_matrix = tentacle_coupling_matrix(built)  # T/A, the tentacle's field per ampere
         self._voltage_limited = (False,) * n
         self._time_s: float | None = None
         self._pending_error = False
         self._disconnected = False
+
+    def _as_built(self, axis: CoilAxis) -> CoilAxis:
+        errors = self.options.get("direction_errors") or {}
+        if axis.name not in errors:
+            return axis
+        try:
+            d = np.asarray(axis.direction, dtype=float) + np.asarray(errors[axis.name], dtype=float).reshape(3)
+        except (TypeError, ValueError) as exc:
+            raise BackendError(f"sim backend: direction_errors.{axis.name} must be three numbers") from exc
+        d /= np.linalg.norm(d)
+        return replace(axis, direction=(float(d[0]), float(d[1]), float(d[2])))
 
     # -- fault injection ------------------------------------------------------------------------
     def inject_fault(self, kind: str, **kwargs: float) -> None:

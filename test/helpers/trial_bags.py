@@ -65,7 +65,8 @@ def shape_trial_bag(path: Path, scenario: str, requested_mm: Sequence[float], ve
     design = ts.types["tentacle_msgs/msg/TentacleDesign"](
         header=_header(ts, 1.1), phi=phi, grid_phi=phi, field_tesla=field_tesla, desired_dx=req,
         predicted_dx=req, verified_dx=np.asarray(verified_mm) * 1e-3, verified_by="elastica",
-        feasible=True, stable=True, method="test")
+        feasible=True, stable=True, method="test", field_angle_rad=0.0, field_tesla_per_shape=np.zeros(0),
+        field_angle_rad_per_shape=np.zeros(0), desired_dx_per_shape=np.zeros(0), verified_dx_per_shape=np.zeros(0))
     msgs.append((1.1, "/trial/design", design))
     msgs.append((1.2, "/trial/events", event(ts, 1.2, "design", trial_id, scenario)))
     for index, (b, t0) in enumerate(((0.0, 2.0), (field_tesla, 4.0))):

@@ -1,8 +1,8 @@
 """The `tentacle` command: one entry point for the lab's operator tasks.
 
     tentacle up [--config config/lab.yaml]       start the node graph
-    tentacle predict --model M --phi-deg A B C --field-mt F [--json]
-    tentacle design --dx-mm A B C [--field-mt F] [--json]
+    tentacle predict --model M --phi-deg A B C --field-mt F [--field-angle-deg A] [--json]
+    tentacle design --dx-mm A B C [--field-mt F] [--json]      (repeat --dx-mm/--field-mt: multi-shape)
     tentacle trial --scenario A|B|C|single-ramp | --dx-mm A B C
     tentacle analyze BAG... ; tentacle replay BAG ; tentacle record
     tentacle demo                                the whole simulated lab, end to end
@@ -25,6 +25,8 @@ def _predict(argv: list[str]) -> int:
     parser.add_argument("--model", default="auto", help="linear, elastica, fem2d, fem3d or auto (default)")
     parser.add_argument("--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees")
     parser.add_argument("--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)")
+    parser.add_argument("--field-angle-deg", type=float, default=0.0,
+                        help="field direction, degrees counter-clockwise from -y (0: one-axis; 90: along +x)")
     parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
                         help="a scene of config/scenes/ (tentacle, single, paper_strip, ...) or a scene file")
     parser.add_argument("--tolerance", type=float, default=0.02,
@@ -34,13 +36,15 @@ def _predict(argv: list[str]) -> int:
 
     from tentacle_core.physics import InputError
     from tentacle_core.physics.auto import predict
+    from tentacle_core.physics.field import FieldVector
     from tentacle_core.scene import SceneError, load_scene
 
     try:
         scene = load_scene(args.scene)
         field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
         phi = [math.radians(a) for a in args.phi_deg]
-        result, reason = predict(scene, phi, field_tesla, model=args.model, tolerance_fraction=args.tolerance)
+        field = FieldVector(field_tesla, math.radians(args.field_angle_deg))
+        result, reason = predict(scene, phi, field, model=args.model, tolerance_fraction=args.tolerance)
     except (InputError, SceneError) as exc:
         print(f"tentacle predict: {exc}", file=sys.stderr)
         return 2
@@ -49,13 +53,15 @@ def _predict(argv: list[str]) -> int:
     out["diagnostics"] = {k: v for k, v in out["diagnostics"].items() if not (isinstance(v, list) and len(v) > 8)}
     out["model_reason"] = reason
     out["field_tesla"] = field_tesla
+    out["field_angle_rad"] = math.radians(args.field_angle_deg)
     out["scene"] = scene.name
     out["phi_rad"] = phi
     if args.json:
         print(json.dumps(out))
     else:
         print(f"model: {result.model} ({reason})")
-        print(f"field: {field_tesla * 1e3:+.2f} mT   status: {result.status}   "
+        angle = f" at {args.field_angle_deg:g} deg" if args.field_angle_deg else ""
+        print(f"field: {field_tesla * 1e3:+.2f} mT{angle}   status: {result.status}   "
               f"converged: {result.converged}   stable: {result.stable}   time: {result.solve_time_s * 1e3:.1f} ms")
         for k, (dx, dy) in enumerate(zip(result.dx_m, result.dy_m)):
             print(f"  segment {k + 1}: phi {args.phi_deg[k]:7.1f} deg   dx {dx * 1e3:+8.3f} mm   dy {dy * 1e3:+8.3f} mm")

@@ -1,5 +1,6 @@
-"""`tentacle design --dx-mm A B C [--field-mt F] [--fidelity fem3d [--verify]] [--json]`: ask the running
-design service. ``--fidelity fem3d`` designs on the multi-fidelity model (elastica + a correction learned
+"""`tentacle design --dx-mm A B C [--field-mt F] [--field-angle-deg A] [--fidelity fem3d [--verify]] [--json]`:
+ask the running design service. Repeating ``--dx-mm A B C --field-mt F`` (and ``--field-angle-deg A``
+per pair) asks for ONE tentacle that makes each shape at its field (a multi-shape design). ``--fidelity fem3d`` designs on the multi-fidelity model (elastica + a correction learned
 from fem3d) and, with ``--verify``, checks the design in fem3d (service methods ``fem3d``, ``fem3d+verify``)."""
 
 from __future__ import annotations
@@ -14,12 +15,20 @@ SERVICE = "/tentacle_design/design"
 
 
 def request_design(session: Any, desired_dx_m: list[float], field_tesla: float = 0.0, method: str = "",
-                   publish: bool = False, timeout_s: float = 60.0) -> Any:
-    """Call the design service through a :class:`~tentacle_ros.client.RosSession`."""
+                   publish: bool = False, timeout_s: float = 60.0, field_angle_rad: float = 0.0,
+                   field_tesla_per_shape: list[float] | None = None,
+                   field_angle_rad_per_shape: list[float] | None = None) -> Any:
+    """Call the design service through a :class:`~tentacle_ros.client.RosSession`.
+
+    With ``field_tesla_per_shape`` it is a multi-shape request: ``desired_dx_m`` then holds every
+    shape, flattened shape by shape.
+    """
     from tentacle_msgs.srv import DesignTentacle
 
     request = DesignTentacle.Request(desired_dx=[float(v) for v in desired_dx_m], field_tesla=float(field_tesla),
-                                     method=method, publish=publish)
+                                     method=method, publish=publish, field_angle_rad=float(field_angle_rad),
+                                     field_tesla_per_shape=[float(b) for b in field_tesla_per_shape or []],
+                                     field_angle_rad_per_shape=[float(a) for a in field_angle_rad_per_shape or []])
     return session.call(DesignTentacle, SERVICE, request, timeout_s)
 
 
@@ -27,12 +36,47 @@ def response_to_dict(response: Any) -> dict[str, Any]:
     """The response as plain JSON data (SI units, as in the message)."""
     keys = ("success", "message", "phi", "predicted_dx", "verified_dx", "verified_by", "feasible", "stable",
             "solve_time_s", "grid_phi", "grid_predicted_dx", "error_mape", "scale", "min_field_tesla",
-            "method_used", "alternative_phi")
+            "method_used", "alternative_phi", "n_shapes", "error_max_per_shape", "error_mape_per_shape",
+            "error_max", "feasible_per_shape", "limiting_shape", "path_stable", "path_message")
     out = {}
     for key in keys:
         value = getattr(response, key)
-        out[key] = [float(v) for v in value] if not isinstance(value, (str, bool, float, int)) else value
+        if isinstance(value, (str, bool, float, int)):
+            out[key] = value
+        elif key == "feasible_per_shape":
+            out[key] = [bool(v) for v in value]
+        else:
+            out[key] = [float(v) for v in value]
     return out
+
+
+def format_multishape(desired_dx_m: list[float], fields_tesla: list[float], angles_rad: list[float],
+                      response: Any) -> str:
+    """One block per shape (requested and verified, mm), then the set's answer."""
+    if not response.success:
+        return f"design failed: {response.message}"
+    k = len(response.phi)
+    lines = ["phi (deg): " + ", ".join(f"{math.degrees(p):.1f}" for p in response.phi)
+             + "   nearest grid: " + ", ".join(f"{math.degrees(p):.1f}" for p in response.grid_phi)]
+    for j, b in enumerate(fields_tesla):
+        angle = f" at {math.degrees(angles_rad[j]):g} deg" if angles_rad and angles_rad[j] else ""
+        rows = slice(j * k, (j + 1) * k)
+        lines.append(f"shape {j + 1} at {b * 1e3:+.2f} mT{angle}: requested "
+                     + ", ".join(f"{v * 1e3:.3f}" for v in desired_dx_m[rows]) + " mm, verified "
+                     + ", ".join(f"{v * 1e3:.3f}" for v in response.verified_dx[rows])
+                     + f" mm, max error {response.error_max_per_shape[j] * 1e3:.3f} mm, "
+                     f"{response.error_mape_per_shape[j] * 100:.2f} % MAPE")
+    lines.append(f"feasible: {response.feasible}   stable at every field: {response.stable}   "
+                 f"field path: {'ok' if response.path_stable else 'NOT ok'}   worst error: "
+                 f"{response.error_max * 1e3:.3f} mm   method: {response.method_used}   "
+                 f"time: {response.solve_time_s * 1e3:.0f} ms")
+    if not response.feasible and response.limiting_shape >= 0:
+        lines.append(f"limiting pair: shape {response.limiting_shape + 1}")
+    if response.message:
+        lines.append(f"note: {response.message}")
+    if response.path_message and not response.path_stable:
+        lines.append(f"field path: {response.path_message}")
+    return "\n".join(lines)
 
 
 def format_table(desired_dx_m: list[float], response: Any) -> str:
@@ -64,8 +108,12 @@ def format_table(desired_dx_m: list[float], response: Any) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle design", description=__doc__)
-    parser.add_argument("--dx-mm", nargs="+", type=float, required=True, help="desired dx per segment, mm")
-    parser.add_argument("--field-mt", type=float, default=0.0, help="field in mT (0 = the node's default)")
+    parser.add_argument("--dx-mm", nargs="+", type=float, required=True, action="append",
+                        help="desired dx per segment, mm (repeat for a multi-shape design, one per --field-mt)")
+    parser.add_argument("--field-mt", type=float, action="append", default=[],
+                        help="field in mT (0 or none = the node's default; one per --dx-mm for several shapes)")
+    parser.add_argument("--field-angle-deg", type=float, action="append", default=[],
+                        help="field direction, degrees counter-clockwise from -y (one per pair, or none: 0)")
     parser.add_argument("--method", default="", help="design method ('' = the node's default)")
     parser.add_argument("--fidelity", choices=("elastica", "fem3d"), default="elastica",
                         help="model the design is refined on: elastica (default) or fem3d (the multi-fidelity "
@@ -83,17 +131,33 @@ def main(argv: list[str] | None = None) -> int:
         args.method = "fem3d+verify" if args.verify else "fem3d"
     elif args.verify:
         parser.error("--verify needs --fidelity fem3d (the default fidelity always verifies in the elastica)")
-    desired = [v * 1e-3 for v in args.dx_mm]
+    n = len(args.dx_mm)
+    if n > 1 and len(args.field_mt) != n:
+        parser.error(f"{n} shapes (--dx-mm) need {n} --field-mt, one after each, got {len(args.field_mt)}")
+    if n == 1 and len(args.field_mt) > 1:
+        parser.error("one --field-mt per --dx-mm")
+    if args.field_angle_deg and len(args.field_angle_deg) != n:
+        parser.error(f"give --field-angle-deg once per shape ({n}) or not at all")
+    desired = [v * 1e-3 for shape in args.dx_mm for v in shape]
+    fields = [b * 1e-3 for b in args.field_mt]
+    angles = [math.radians(a) for a in args.field_angle_deg]
     from tentacle_ros.client import RosSession, RosTimeout
 
     with RosSession("tentacle_design_cli") as session:
         try:
-            response = request_design(session, desired, args.field_mt * 1e-3, args.method, args.publish, args.timeout)
+            if n > 1:
+                response = request_design(session, desired, 0.0, args.method, args.publish, args.timeout,
+                                          field_tesla_per_shape=fields, field_angle_rad_per_shape=angles)
+            else:
+                response = request_design(session, desired, fields[0] if fields else 0.0, args.method, args.publish,
+                                          args.timeout, field_angle_rad=angles[0] if angles else 0.0)
         except RosTimeout as exc:
             print(f"tentacle design: {exc}", file=sys.stderr)
             return 3
     if args.json:
         print(json.dumps(response_to_dict(response)))
+    elif n > 1:
+        print(format_multishape(desired, fields, angles, response))
     else:
         print(format_table(desired, response))
     return 0 if response.success else 1

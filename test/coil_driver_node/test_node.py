@@ -3,6 +3,7 @@
 import math
 import time
 
+import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -116,6 +117,8 @@ def test_goal_reaches_setpoints_with_feedback_and_topics(rig):
     _, result = rig.run(setpoints, dwell=0.3)
     assert result.result.success, result.result.message
     assert result.result.final_field_tesla == pytest.approx(-0.002, rel=0.01)
+    assert result.result.hold_limit_s == 1200.0  # announced: the driver ramps a held field to zero after it
+    assert "holding -2.000 mT for at most 1200 s, then ramping to zero" in result.result.message
     # feedback flows throughout the goal (its rate, >= 20 Hz, is measured by bench/coil.py, not here)
     assert len(rig.feedback) >= 5
     assert {fb.setpoint_index for _, fb in rig.feedback} == {0, 1}
@@ -197,6 +200,8 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     rig.spin_for(1.2)
     names = {s.name: s for msg in diagnostics for s in msg.status}
     assert "coil_driver: field uniformity" in names
+    coil = {kv.key: kv.value for kv in names["coil_driver: coil"].values}
+    assert coil["max_hold_s"] == "1200" and float(coil["hold_remaining_s"]) > 1000.0
     values = {kv.key: kv.value for kv in names["coil_driver: field uniformity"].values}
     assert 0.0 < float(values["region_max_rel_deviation"]) < 0.01
 
@@ -216,3 +221,42 @@ def test_bad_backend_fails_configure_without_killing_the_node():
         assert r.node.trigger_configure() == SUCCESS
     finally:
         r.close()
+
+
+def test_a_three_axis_coil_takes_vector_goals_and_publishes_the_vector(ros):
+    """config/coil_3axis.yaml: a vector goal, the vector on /coil_driver/field, per-axis state, the hold."""
+    from tentacle_core.config import CONFIG_DIR
+
+    node = ros.add(CoilDriverNode(context=ros.context, parameter_overrides=[
+        Parameter("autostart", value=False), Parameter("coil_config_file", value=str(CONFIG_DIR / "coil_3axis.yaml"))]))
+    client = ros.node("coil_vector_client")
+    fields, states, feedback = [], [], []
+    client.create_subscription(MagneticField, "/coil_driver/field", fields.append, 50)
+    client.create_subscription(CoilState, "/coil_driver/state", states.append, 50)
+    action = ActionClient(client, RampField, "/coil_driver/ramp_field")
+    assert node.trigger_configure() == SUCCESS and node.trigger_activate() == SUCCESS
+    assert action.wait_for_server(timeout_sec=20.0)
+    target = [0.006, -0.008, 0.002]  # Bx, By, Bz in tentacle_base
+    goal = RampField.Goal(setpoint_vectors_tesla=target, dwell_s=0.2)
+    handle = ros.wait(action.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)))
+    assert handle.accepted, node.last_rejection
+    result = ros.wait(handle.get_result_async(), 15.0).result
+    assert result.success and "at most 300 s, then ramping to zero" in result.message
+    assert result.hold_limit_s == 300.0
+    np.testing.assert_allclose(result.final_field_vector_tesla, target, atol=1e-4)
+    assert result.final_field_tesla == pytest.approx(0.008, rel=0.01)  # the component along -y
+    assert feedback and list(feedback[-1].setpoint_vector_tesla) == target and len(feedback[-1].axis_current_a) == 3
+    assert ros.spin_until(lambda: fields and abs(fields[-1].magnetic_field.x - 0.006) < 6e-5, 5.0)
+    f = fields[-1].magnetic_field
+    np.testing.assert_allclose([f.x, f.y, f.z], target, atol=1e-4)
+    assert ros.spin_until(lambda: states and states[-1].hold_remaining_s > 0.0, 5.0)
+    state = states[-1]
+    assert list(state.axis_names) == ["x", "y", "z"] and len(state.axis_temperature_c) == 3
+    np.testing.assert_allclose(state.target_vector_tesla, target)
+    # a component the coil cannot make is refused, and the same goal as a scalar is refused with a reason
+    bad = ros.wait(action.send_goal_async(RampField.Goal(setpoint_vectors_tesla=[0.0, 0.0, 0.03], dwell_s=0.1)))
+    assert not bad.accepted and "field limit" in node.last_rejection
+    both = ros.wait(action.send_goal_async(RampField.Goal(setpoints_tesla=[0.001], setpoint_vectors_tesla=target)))
+    assert not both.accepted and "not both" in node.last_rejection
+    action.destroy()
+    assert node.trigger_deactivate() == SUCCESS

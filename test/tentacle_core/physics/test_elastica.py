@@ -98,7 +98,7 @@ def test_buckling_threshold_of_a_uniform_rod_is_pi_squared_over_four():
     uniform = load_scene("single").with_changes(gravity_m_per_s2=0.0)
     b_crit = straight_buckling_field(uniform, [math.pi], n_elements=48, max_field_tesla=0.1)
     lam_c = uniform.magneto_elastic_number(b_crit)
-    assert lam_c == pytest.approx(math.pi**2 / 4, rel=0.01)
+    assert lam_c == pytest.approx(math.pi**2 / 4, rel=1e-3)  # the README's 0.1 % (measured 0.009 %)
     assert math.isinf(straight_buckling_field(uniform, [0.0], 48, 0.1))  # parallel: never buckles
 
 

@@ -99,8 +99,9 @@ def test_strip_equivalent_scene_has_the_strip_section(scene):
 @pytest.mark.parametrize(("phi_deg", "angle_deg"), [((90.0, 90.0, 90.0), 0.0), ((0.0, 90.0, -45.0), 0.0),
                                                    ((0.0, 90.0, -45.0), 60.0)])
 def test_agrees_with_elastica_of_the_same_strip(scene, phi_deg, angle_deg):
-    """Moderate deflection (3 mT): within 2 % of the largest deflection (the FEM also stretches,
-    shears and carries the couple as tractions on the core faces; the elastica does none of it).
+    """Moderate deflection (3 mT): within 0.35 % of the largest deflection, as the README says
+    (measured 0.28-0.33 %: the FEM also stretches, shears and carries the couple as tractions on the
+    core faces; the elastica does none of it).
     At a field angle the FEM takes (Bx, By) as they are, the elastica phi - alpha (physics/field.py)."""
     phi = np.deg2rad(phi_deg)
     eq = strip_equivalent_scene(scene)
@@ -110,7 +111,7 @@ def test_agrees_with_elastica_of_the_same_strip(scene, phi_deg, angle_deg):
     assert res.valid and ref.valid
     scale = np.max(np.abs(ref.dx_m))
     assert scale > 1e-3  # a moderate, not a small, deflection
-    np.testing.assert_allclose(res.dx_m, ref.dx_m, atol=0.02 * scale)
+    np.testing.assert_allclose(res.dx_m, ref.dx_m, atol=0.0035 * scale)
 
 
 def test_mirror_design_mirrors_deflection(scene):

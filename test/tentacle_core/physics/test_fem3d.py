@@ -46,7 +46,8 @@ def test_mesh_has_the_round_section(scene):
 def test_uniform_couple_matches_cantilever_formula():
     """A fully doped round rod 20 diameters long, phi = 90 deg, no gravity, weak field: uniform
     couple c = M A B, tip -c L^3 / (3 E I) (in 3D the bending modulus is E whatever nu). Without the
-    reduced volumetric integration this came out 20 % stiff (locking); the clamp costs ~1 %."""
+    reduced volumetric integration this came out 20 % stiff (locking); the clamp costs ~1 %. The README
+    says 1.7 % (measured 1.59 %)."""
     base = load_scene("single")
     length = 0.030
     rod = base.with_changes(gravity_m_per_s2=0.0, length_m=length,
@@ -56,21 +57,21 @@ def test_uniform_couple_matches_cantilever_formula():
     assert res.valid
     couple = rod.cores.magnetisation_a_per_m * rod.core_area_m2 * field
     expected = -couple * length**3 / (3.0 * rod.bending_stiffness(True))
-    assert res.tip_dx_m == pytest.approx(expected, rel=0.025)
+    assert res.tip_dx_m == pytest.approx(expected, rel=0.017)
     assert abs(res.centreline_m[-1, 0] - res.poi_xy_m[0, 0]) > 0  # the centreline is the deformed axis
 
 
 def test_agrees_with_elastica_on_the_round_rod(scene):
-    """3 mT, phi = 90 deg everywhere: measured within 0.8 % of the largest deflection at level 0.
-    The bound, 3 %, allows for what the elastica leaves out: the gravity stretch (~0.3 %), shear and
-    the 3D stress state around the core ends and the clamp (over ~a diameter, D/L ~ 5 %), and the
-    couple carried by forces on the core end faces rather than spread along the core."""
+    """3 mT, phi = 90 deg everywhere: within 0.8 % of the largest deflection at level 0, as the README
+    says (measured 0.74 %). The rest is what the elastica leaves out: the gravity stretch (~0.3 %), shear
+    and the 3D stress state around the core ends and the clamp, and the couple carried by forces on the
+    core end faces rather than spread along the core."""
     phi = np.deg2rad([90.0, 90.0, 90.0])
     ref = get_model("elastica").solve(scene, phi, 3e-3, n_elements=192)
     res = fem3d.MODEL.solve(scene, phi, 3e-3, mesh_level=0)
     assert res.valid and ref.valid and res.diagnostics["stable"]
     scale = np.max(np.abs(ref.dx_m))
-    np.testing.assert_allclose(res.dx_m, ref.dx_m, atol=0.03 * scale)
+    np.testing.assert_allclose(res.dx_m, ref.dx_m, atol=0.008 * scale)
     assert np.all(np.abs(res.centreline_m[:, 0]) <= np.abs(res.centreline_m[-1, 0]) + 1e-9)
 
 

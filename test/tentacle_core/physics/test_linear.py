@@ -34,6 +34,19 @@ def test_agrees_with_elastica_at_tiny_field(scene, designs, stiffness, tol):
     assert (lin.status == STATUS_OK).all()
 
 
+@pytest.mark.parametrize("lam, tol", [(2.0, 0.006), (3.0, 0.014)])
+def test_error_against_elastica_is_what_the_readme_says(scene, lam, tol):
+    """The README: within 0.6 % of the elastica at lambda = 2 and 1.4 % at lambda = 3 (its flag),
+    worst of 200 random designs (measured 0.59 % and 1.34 %)."""
+    designs = np.random.default_rng(0).uniform(-np.pi, np.pi, (200, 3))
+    field = lam / scene.magneto_elastic_number(1.0)
+    lin = MODEL.solve_batch(scene, designs, field)
+    el = ELASTICA.solve_batch(scene, designs, field)
+    assert el.valid.all() and lin.valid.all()  # inside the flag, stable
+    rel = np.abs(lin.dx_m - el.dx_m).max(axis=1) / np.abs(el.dx_m).max(axis=1)
+    assert rel.max() < tol
+
+
 def test_pure_superposition_is_linear_in_field_and_additive(scene):
     a = MODEL.solve(scene, np.radians([90, 0, 0]), 1e-4, magnetic_stiffness=False).dx_m
     b = MODEL.solve(scene, np.radians([0, 0, 90]), 1e-4, magnetic_stiffness=False).dx_m

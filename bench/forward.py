@@ -14,6 +14,7 @@ Two references, two error columns per model:
   shooting to ~1e-9 in the tests). Error against it = discretisation (for elastica) or the difference
   from the planar inextensible rod (for the others).
 
+    .venv/bin/python -m bench.forward --add-multifidelity   (only the multi-fidelity row, from its fit file)
     .venv/bin/python -m bench.forward [--quick] [--fem3d-level 1] [--fem3d-budget-s 600]
         [--fem3d-fields-budget-s 200] [--fem-budget-s 150] [--fem3d-check-designs 2] [--fem3d-check-budget-s 300]
 """
@@ -171,8 +172,8 @@ def sweep(scene, step_deg: float) -> dict[str, Any]:
     }
 
 
-def single_design_time(scene, repeats: int) -> float:
-    el = get_model("elastica")
+def single_design_time(scene, repeats: int, model: str = "elastica") -> float:
+    el = get_model(model)
     phi = np.radians([45, -90, 135])
     el.solve(scene, phi, 0.005)
     times = []
@@ -310,6 +311,55 @@ def fem_accuracy_rows(scene, phi, field, conv: dict[str, list], ref_level: int, 
     return rows
 
 
+def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005,
+                      ref5: dict | None = None) -> dict[str, Any]:
+    """The multi-fidelity model's entry: worst error per regime on the held-out fem3d designs of its
+    dataset (its fit file) and, when given, on this benchmark's designs where fem3d converged; the
+    time per design of a batch and of one call."""
+    from tentacle_core.physics.multifidelity import dataset_path, fit_path
+
+    fit = json.loads(fit_path(dataset_path(scene, field)).read_text())
+    errors = dict(fit["held_out"]["held_out_errors_by_regime"])
+    model = get_model("multifidelity")
+    probe = phi if phi is not None else np.radians([[30.0, 100.0, 75.0], [10.0, 250.0, 300.0]])
+    model.solve_batch(scene, probe, field)  # loads the dataset and factorises the GP once
+    t0 = time.perf_counter()
+    batch = model.solve_batch(scene, np.tile(probe, (max(1, 200 // len(probe)), 1)), field)
+    per_design = (time.perf_counter() - t0) / batch.dx_m.shape[0]
+    single = single_design_time(scene, 50, "multifidelity")
+    row: dict[str, Any] = {"time_per_design_s": per_design, "time_single_call_s": single, "errors": errors,
+                           "note": f"held-out fem3d designs of {fit['dataset']} ({fit['held_out']['n_held_out']}; "
+                                   f"trained on {fit['held_out']['n_train']})"}
+    if phi is not None and ref5 is not None:
+        e = rel_errors(model.solve_batch(scene, phi, field).dx_m, ref5["ref"])
+        for p, ok, ei in zip(phi, ref5["ok"], e):
+            if ok and np.isfinite(ei):
+                key = regime_of(scene, p, field)
+                errors[key] = max(errors.get(key, 0.0), float(ei))
+        row["note"] += f" and {int(np.sum(ref5['ok']))} benchmark designs vs fem3d"
+    return row
+
+
+def add_multifidelity(stem: str = "forward") -> dict[str, Any]:
+    """Add the multi-fidelity model to an existing forward.json/png and config/model_accuracy.yaml
+    without rerunning the rest (``--add-multifidelity``: after a new dataset or fit)."""
+    scene = load_scene()
+    path = RESULTS / f"{stem}.json"
+    result = json.loads(path.read_text())
+    row = multifidelity_row(scene)
+    result["multifidelity"] = row
+    path.write_text(json.dumps(result, indent=1, default=float))
+    chart(result, RESULTS / f"{stem}.png")
+    if stem == "forward":
+        text = ACCURACY_FILE.read_text()
+        header = "".join(line + "\n" for line in text.splitlines() if line.startswith("#"))
+        table = yaml.safe_load(text)
+        table["models"]["multifidelity"] = {k: row[k] for k in ("time_per_design_s", "errors", "note")}
+        table["cost_order"] = list(COST_ORDER)
+        ACCURACY_FILE.write_text(header + yaml.safe_dump(table, sort_keys=False))
+    return row
+
+
 def chart(result: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -332,6 +382,10 @@ def chart(result: dict[str, Any], path: Path) -> None:
                 axis.loglog(t, np.maximum(e, 1e-8), "o-", label=name)
                 for ti, ei, tag in zip(t, e, tags):
                     axis.annotate(tag, (ti, max(ei, 1e-8)), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        mf = result.get("multifidelity")
+        if key == "max_rel_error" and mf:
+            worst = max(mf["errors"].values())
+            axis.loglog([mf["time_per_design_s"]], [worst], "*", ms=14, label="multifidelity (held-out fem3d)")
         axis.set_xlabel("time per design (s), 2 shared cores")
         axis.set_ylabel("max relative dx error over designs")
         axis.set_title(f"5 mT design set: {title}\n(labels: n_elements / mesh_level; the reference level: "
@@ -379,6 +433,8 @@ def fem3d_check(scene, phi, field, level: int, ref5: dict, ref_run_times: list, 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a small version (< 1 min) for smoke tests")
+    ap.add_argument("--add-multifidelity", action="store_true",
+                    help="only add the multi-fidelity model to the existing results and accuracy table")
     ap.add_argument("--fem3d-level", type=int, default=None, help="reference fem3d mesh level (1; quick: 0)")
     ap.add_argument("--fem3d-budget-s", type=float, default=None,
                     help="wall time for the fem3d reference on the 5 mT design set (600; quick: 8)")
@@ -391,6 +447,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--fem-budget-s", type=float, default=None,
                     help="wall time per FEM model and level of the convergence table (150; quick: 8)")
     args = ap.parse_args(argv)
+    if args.add_multifidelity:
+        return {"multifidelity": add_multifidelity()}
     quick = args.quick
     pick = lambda v, full, small: v if v is not None else (small if quick else full)  # noqa: E731
     level = pick(args.fem3d_level, 1, 0)
@@ -481,6 +539,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result["sweep"] = sweep(scene, 30.0 if quick else 15.0)
     fields = [0.005, 0.001] if quick else [5e-5, 2e-4, 5e-4, 1e-3, 2e-3, 0.005, 0.008]
     fem_rows = fem_accuracy_rows(scene, phi, field, result["convergence"], level, check)
+    if not quick:
+        result["multifidelity"] = multifidelity_row(scene, phi, field, ref5)
+        fem_rows["multifidelity"] = {k: result["multifidelity"][k] for k in ("time_per_design_s", "errors", "note")}
     table, per_field = accuracy_table(scene, phi, fields, ref5, fem_rows, level, budget_fields)
     result["model_accuracy"] = table
     result["fem3d_other_fields"] = per_field
@@ -500,6 +561,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 if __name__ == "__main__":
     res = main()
+    if "sweep" not in res:  # --add-multifidelity
+        print(json.dumps(res, indent=1, default=float))
+        raise SystemExit(0)
     print(json.dumps({"sweep": res["sweep"], "single_design_time_s": res["single_design_time_s"],
                       "fem3d_reference": {k: v for k, v in res["fem3d_reference_summary"].items()
                                           if k != "time_per_design_s"},

@@ -124,7 +124,7 @@ def test_dask_scheduler_address_and_other_designs_never_reuse_chunks(scene, tmp_
                       max_chunks=1) is None
     assert (tmp_path / "a.npz.parts" / "chunk_00000.npz").exists()
     other = first + 0.1
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
         data = run_babble(scene, FIELD_T, out, phi_rad=other, chunk_size=4, engine="dask",
                           dask_address=cluster.scheduler_address, progress=None,
                           header_extra={"sampling": "test"})

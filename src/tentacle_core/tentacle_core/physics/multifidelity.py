@@ -120,10 +120,14 @@ class ModelDataError(RuntimeError):
     """The dataset or fit file is missing, corrupt or made for another scene or field."""
 
 
-def _periodic_sqdist(a: np.ndarray, b: np.ndarray, length_rad: np.ndarray) -> np.ndarray:
-    """sum_k |(cos, sin)(a_k) - (cos, sin)(b_k)|^2 / l_k^2 = sum_k 4 sin^2((a_k - b_k) / 2) / l_k^2."""
-    half = 0.5 * (a[:, None, :] - b[None, :, :])
-    return np.asarray(np.sum((2.0 * np.sin(half) / length_rad) ** 2, axis=-1))
+def _periodic_terms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(K, Na, Nb) squared chord distances 4 sin^2((a_k - b_k) / 2) = |(cos, sin)(a_k) - (cos, sin)(b_k)|^2."""
+    return np.asarray(4.0 * np.sin(0.5 * (a.T[:, :, None] - b.T[:, None, :])) ** 2)
+
+
+def _kernel(terms: np.ndarray, length_rad: np.ndarray) -> np.ndarray:
+    """exp(-1/2 sum_k d_k / l_k^2): a product of periodic kernels, one per angle."""
+    return np.asarray(np.exp(-0.5 * np.tensordot(1.0 / length_rad**2, terms, axes=1)))
 
 
 def _features(phi_rad: np.ndarray, elastica_m: np.ndarray) -> np.ndarray:
@@ -134,80 +138,108 @@ def _features(phi_rad: np.ndarray, elastica_m: np.ndarray) -> np.ndarray:
                            elastica_m * 1e3], axis=1)
 
 
+def _fit_one(terms: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    """Length scales and nugget of one output (standardised ``y``) by the marginal likelihood, the
+    signal variance profiled out; analytic gradients."""
+    from scipy.optimize import minimize
+
+    k, n = terms.shape[0], y.size
+
+    def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
+        length, nugget = np.exp(theta[:k]), math.exp(theta[k])
+        r = _kernel(terms, length)
+        c = r + nugget * np.eye(n)
+        try:
+            chol = np.linalg.cholesky(c)
+        except np.linalg.LinAlgError:
+            return 1e30, np.zeros(k + 1)
+        alpha = _cho_solve(chol, y)
+        q = max(float(y @ alpha), 1e-300)
+        c_inv = _cho_solve(chol, np.eye(n))
+        value = 0.5 * n * math.log(q / n) + float(np.sum(np.log(np.diag(chol))))
+        # dC/dlog l_k = R * d_k / l_k^2, dC/dlog g = g I
+        w = c_inv - (n / q) * np.outer(alpha, alpha)
+        grad = [0.5 * float(np.sum(w * r * terms[j])) / length[j] ** 2 for j in range(k)]
+        grad.append(0.5 * nugget * float(np.trace(w)))
+        return value, np.array(grad)
+
+    bounds = [(math.log(0.05), math.log(20.0))] * k + [(math.log(1e-10), math.log(0.5))]
+    best = None
+    for start in (0.7, 2.0):
+        x0 = np.array([math.log(start)] * k + [math.log(1e-4)])
+        res = minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+        if best is None or res.fun < best.fun:
+            best = res
+    assert best is not None
+    return np.exp(best.x[:k]), float(math.exp(best.x[k]))
+
+
 @dataclass
 class ResidualGP:
-    """Gaussian process on the residual fem3d - elastica of the 2K outputs (dx then dy per core).
+    """Gaussian processes on the residual fem3d - elastica of the 2K outputs (dx then dy per core).
 
-    The prior mean is a least-squares fit in the features of :func:`_features`; the GP models what is
-    left, all outputs sharing one kernel (length scales per angle, a nugget) with a
-    signal variance per output.
+    The prior mean is a least-squares fit in the features of :func:`_features`; one GP per output
+    models what is left (its own length scale per angle, nugget and signal variance).
     """
 
     phi_rad: np.ndarray  # (N, K) training designs
-    elastica_m: np.ndarray  # (N, 2K) the elastica's outputs there
-    residual_m: np.ndarray  # (N, 2K)
-    length_rad: np.ndarray  # (K,)
-    nugget: float
+    elastica_m: np.ndarray  # (N, M) the elastica's outputs there
+    residual_m: np.ndarray  # (N, M)
+    length_rad: np.ndarray  # (M, K)
+    nugget: np.ndarray  # (M,)
     mean_coef: np.ndarray = field(init=False)
     scale_m: np.ndarray = field(init=False)
     signal_var: np.ndarray = field(init=False)
     alpha: np.ndarray = field(init=False)
-    chol: np.ndarray = field(init=False)
+    chol_inv: np.ndarray = field(init=False)  # (M, N, N) inverse Cholesky factors: variances by one product
 
     def __post_init__(self) -> None:
+        y = self._standardised()
+        terms = _periodic_terms(self.phi_rad, self.phi_rad)
+        n, m = y.shape
+        self.chol_inv = np.empty((m, n, n))
+        self.alpha = np.empty((m, n))
+        for j in range(m):
+            c = _kernel(terms, self.length_rad[j]) + self.nugget[j] * np.eye(n)
+            chol = np.linalg.cholesky(c)
+            self.alpha[j] = _cho_solve(chol, y[:, j])
+            self.chol_inv[j] = _solve_lower(chol, np.eye(n))
+        self.signal_var = np.einsum("nm,mn->m", y, self.alpha) / n
+
+    def _standardised(self) -> np.ndarray:
         h = _features(self.phi_rad, self.elastica_m)
         self.mean_coef = np.linalg.lstsq(h, self.residual_m, rcond=None)[0]
         rest = self.residual_m - h @ self.mean_coef
         self.scale_m = np.maximum(rest.std(axis=0), 1e-12)
-        y = rest / self.scale_m
-        c = np.exp(-0.5 * _periodic_sqdist(self.phi_rad, self.phi_rad, self.length_rad))
-        c[np.diag_indices_from(c)] += self.nugget
-        self.chol = np.linalg.cholesky(c)
-        self.alpha = _cho_solve(self.chol, y)
-        self.signal_var = np.sum(y * self.alpha, axis=0) / y.shape[0]
+        return np.asarray(rest / self.scale_m)
 
     @classmethod
     def fit(cls, phi_rad: np.ndarray, elastica_m: np.ndarray, residual_m: np.ndarray) -> ResidualGP:
-        """Length scales and nugget by the marginal likelihood (signal variances profiled out)."""
-        from scipy.optimize import minimize
+        """Hyperparameters of every output by its marginal likelihood."""
+        from threadpoolctl import threadpool_limits
 
-        k = phi_rad.shape[1]
-        h = _features(phi_rad, elastica_m)
-        rest = residual_m - h @ np.linalg.lstsq(h, residual_m, rcond=None)[0]
-        y = rest / np.maximum(rest.std(axis=0), 1e-12)
-        n, m = y.shape
-        d = [4.0 * np.sin(0.5 * (phi_rad[:, None, j] - phi_rad[None, :, j])) ** 2 for j in range(k)]
-
-        def negative_log_likelihood(theta: np.ndarray) -> float:
-            length, nugget = np.exp(theta[:k]), math.exp(theta[k])
-            c = np.exp(-0.5 * sum(dj / lj**2 for dj, lj in zip(d, length)))
-            c[np.diag_indices_from(c)] += nugget
-            try:
-                chol = np.linalg.cholesky(c)
-            except np.linalg.LinAlgError:
-                return 1e30
-            alpha = _cho_solve(chol, y)
-            s2 = np.maximum(np.sum(y * alpha, axis=0) / n, 1e-300)
-            return float(0.5 * n * np.sum(np.log(s2)) + m * np.sum(np.log(np.diag(chol))))
-
-        bounds = [(math.log(0.05), math.log(20.0))] * k + [(math.log(1e-9), math.log(0.5))]
-        best = None
-        for start in (0.5, 1.0, 2.0):
-            x0 = np.array([math.log(start)] * k + [math.log(1e-4)])
-            res = minimize(negative_log_likelihood, x0, method="L-BFGS-B", bounds=bounds)
-            if best is None or res.fun < best.fun:
-                best = res
-        assert best is not None
-        return cls(phi_rad, elastica_m, residual_m, np.exp(best.x[:k]), float(math.exp(best.x[k])))
+        m, k = residual_m.shape[1], phi_rad.shape[1]
+        probe = cls(phi_rad, elastica_m, residual_m, np.ones((m, k)), np.full(m, 1e-2))
+        y = probe._standardised()
+        terms = _periodic_terms(phi_rad, phi_rad)
+        # hundreds of small factorisations: BLAS threads only wait on each other (100x on a busy machine)
+        with threadpool_limits(limits=1, user_api="blas"):
+            fitted = [_fit_one(terms, y[:, j]) for j in range(m)]
+        return cls(phi_rad, elastica_m, residual_m, np.array([f[0] for f in fitted]),
+                   np.array([f[1] for f in fitted]))
 
     def predict(self, phi_rad: np.ndarray, elastica_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the residual at (N, K) designs whose elastica outputs are
-        ``elastica_m`` (N, 2K), both (N, 2K) in m."""
-        kx = np.exp(-0.5 * _periodic_sqdist(phi_rad, self.phi_rad, self.length_rad))
-        mean = _features(phi_rad, elastica_m) @ self.mean_coef + (kx @ self.alpha) * self.scale_m
-        v = _solve_lower(self.chol, kx.T)
-        var = np.maximum(1.0 + self.nugget - np.sum(v * v, axis=0), 0.0)
-        std = np.sqrt(var)[:, None] * np.sqrt(self.signal_var) * self.scale_m
+        ``elastica_m`` (N, M), both (N, M) in m."""
+        terms = _periodic_terms(phi_rad, self.phi_rad)
+        mean = _features(phi_rad, elastica_m) @ self.mean_coef
+        std = np.empty_like(mean)
+        for j in range(self.alpha.shape[0]):
+            kx = _kernel(terms, self.length_rad[j])
+            mean[:, j] += (kx @ self.alpha[j]) * self.scale_m[j]
+            v = self.chol_inv[j] @ kx.T
+            var = np.maximum(1.0 + self.nugget[j] - np.sum(v * v, axis=0), 0.0)
+            std[:, j] = np.sqrt(var * self.signal_var[j]) * self.scale_m[j]
         return mean, std
 
 
@@ -312,7 +344,7 @@ def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:
         "field_tesla": data.field_tesla,
         "target": f"{TARGET_MODEL} {TARGET_OPTIONS}",
         "length_scales_rad": gp.length_rad.tolist(),
-        "nugget": gp.nugget,
+        "nugget": gp.nugget.tolist(),
         "held_out": report,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "refit": "python -m tentacle_core.physics.multifidelity fit",
@@ -374,7 +406,7 @@ class MultiFidelityModel:
                 source = f"{path.name} (fitted at load: no matching {fit_path(path).name})"
             else:
                 gp = ResidualGP(data.phi_rad[train], y_el[train], residual[train], np.array(fit["length_scales_rad"]),
-                                float(fit["nugget"]))
+                                np.array(fit["nugget"]))
                 report, source = fit["held_out"], f"{path.name} + {fit_path(path).name}"
             self._loaded[key] = _Corrector(gp, data.field_tesla, report.get("held_out_max_rel_error"), source)
         return self._loaded[key]

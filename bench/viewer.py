@@ -249,8 +249,9 @@ def chart(result: dict, path: Path) -> None:
     ax.axhline(TARGETS["vision_hz"], color="tab:blue", ls="--", lw=1, label="vision target")
     ax.axhline(TARGETS["viewer_fps"], color="tab:orange", ls="--", lw=1, label="viewer target")
     ax.set_xticks(x, names)
-    ax.set_title(f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; "
-                 f"recorder lost {result['recorder']['lost_total']}")
+    ax.set_title(f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; recorder lost "
+                 f"{result['recorder']['lost_total']} with a viewer, "
+                 f"{result['recorder_without_viewer']['lost_total']} without", fontsize=9)
     ax.legend(fontsize=8)
     lat = np.asarray(phases["one viewer"]["latency_s"]) * 1e3
     if lat.size:
@@ -286,10 +287,15 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench_viewer_") as tmp:
         result = run_view(phase_s, Path(tmp))
-        recorded = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp), viewer=True)
+        # the same recording without and then with a viewer: what the viewer changes, on this machine now
+        for sub in ("without", "with"):
+            (Path(tmp) / sub).mkdir()
+        baseline = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp) / "without", viewer=False)
+        recorded = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp) / "with", viewer=True)
     result["recorder"] = {k: recorded[k] for k in ("duration_s", "published", "recorded", "lost", "zero_loss",
                                                     "messages_per_s", "viewer_received")}
     result["recorder"]["lost_total"] = sum(recorded["lost"].values())
+    result["recorder_without_viewer"] = {"lost": baseline["lost"], "lost_total": sum(baseline["lost"].values())}
     one = result["phases"]["one viewer"]
     result["targets"] = TARGETS
     result["met"] = {
@@ -303,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     (RESULTS / "viewer.json").write_text(json.dumps(result, indent=2) + "\n")
     chart(result, RESULTS / "viewer.png")
     summary = {n: {k: v for k, v in p.items() if not isinstance(v, list)} for n, p in result["phases"].items()}
-    print(json.dumps({"phases": summary, "recorder": result["recorder"], "met": result["met"]}, indent=2))
+    print(json.dumps({"phases": summary, "recorder": result["recorder"],
+                      "recorder_without_viewer": result["recorder_without_viewer"], "met": result["met"]}, indent=2))
     return 0 if all(result["met"].values()) else 1
 
 

@@ -10,13 +10,13 @@ babble:
 
 surrogate:
   hidden: [128, 128, 128]    # hidden widths of the forward MLP (SiLU)
-  epochs: 1000               # full training (cache build and benchmark): test MAPE 0.17 % (2000: 0.09 %)
+  epochs: 2000               # full training (benchmark, and config/trained/): test MAPE 0.09 % (bench/results/inverse.json)
   batch_size: 1024
   learning_rate: 1.0e-2
   test_fraction: 0.15
   val_fraction: 0.15
   seed: 0
-  threads: 2                 # torch.set_num_threads (the machine is shared)
+  threads: 1                 # torch.set_num_threads: on a loaded 2-core machine 2 threads trained 9x slower than 1
 
 paper_baseline:
   theta_max_deg: 1.5         # angular resolution of the redundancy removal (1,768 of 13,824 kept at 5 mT)

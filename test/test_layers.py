@@ -110,8 +110,8 @@ def test_importing_every_core_module_leaves_rclpy_out():
     code = ("import importlib, pkgutil, sys, tentacle_core\n"
             "for m in pkgutil.walk_packages(tentacle_core.__path__, 'tentacle_core.'):\n"
             "    importlib.import_module(m.name)\n"
-            "ros = sorted(k for k in sys.modules if k.split('.')[0] in %r)\n"
-            "print(','.join(ros))\n" % (ROS_MODULES,))
+            f"ros = sorted(k for k in sys.modules if k.split('.')[0] in {ROS_MODULES!r})\n"
+            "print(','.join(ros))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ""

@@ -9,6 +9,10 @@ whose header stamp lies in ``[settled, next setpoint/end/error)``. The paper's e
 * raw MAPE = sum|d - r| / sum|r| over segments and scenarios;
 * normalised MAPE: the same after scaling each measured scenario by sum|r| / sum|d|.
 
+A multi-shape trial (one design through several (shape, field) pairs, metadata ``shapes``) gives one
+:class:`ShapeResult` per pair: the window of setpoint j is shape j's measurement, and its MAPE is
+reported per shape; in the totals across trials each shape counts as a scenario.
+
 Everything a report shows is computed here; :mod:`tentacle_core.analysis.report` only lays it out and
 draws it (``tentacle analyze BAG... [-o DIR]`` does both).
 """
@@ -53,8 +57,12 @@ def _floats(values: Any) -> list[float]:
     return [float(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
+#: deflections of several scenarios, one row (sequence or array) per scenario
+Scenarios = Sequence[Sequence[float]] | Sequence[np.ndarray] | np.ndarray
+
+
 # -- the error measures -------------------------------------------------------------------------
-def mape_raw(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[float]]) -> float:
+def mape_raw(measured: Scenarios, requested: Scenarios) -> float:
     """sum|d - r| / sum|r| over all segments of all scenarios (a fraction, not %).
 
     Raises:
@@ -70,17 +78,16 @@ def mape_raw(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[f
     return math.fsum(float(np.sum(np.abs(a - b))) for a, b in zip(d, r)) / den
 
 
-def normalise_scenario(measured: Sequence[float], requested: Sequence[float]) -> np.ndarray:
+def normalise_scenario(measured: Sequence[float] | np.ndarray, requested: Sequence[float] | np.ndarray) -> np.ndarray:
     """The measured scenario scaled by sum|r| / sum|d| (the paper's shape normalisation)."""
     d, r = np.asarray(measured, dtype=float), np.asarray(requested, dtype=float)
     total = float(np.sum(np.abs(d)))
     return d if total == 0.0 else d * (float(np.sum(np.abs(r))) / total)
 
 
-def mape_normalised(measured: Sequence[Sequence[float]], requested: Sequence[Sequence[float]]) -> float:
+def mape_normalised(measured: Scenarios, requested: Scenarios) -> float:
     """MAPE after scaling each measured scenario by sum|r| / sum|d|."""
-    scaled: list[Sequence[float]] = [_floats(normalise_scenario(d, r)) for d, r in zip(measured, requested)]
-    return mape_raw(scaled, requested)
+    return mape_raw([normalise_scenario(d, r) for d, r in zip(measured, requested)], requested)
 
 
 # -- per-trial extraction -----------------------------------------------------------------------
@@ -99,6 +106,48 @@ class SetpointWindow:
     y_m: list[float] | None
     tip_dx_m: float | None
     ground_truth_dx_m: list[float] | None = None
+
+
+@dataclass
+class ShapeResult:
+    """One (shape, field) pair of a multi-shape trial: requested, verified and measured, and the errors."""
+
+    index: int
+    field_tesla: float
+    field_angle_rad: float
+    requested_dx_m: list[float]
+    numerical_dx_m: list[float] | None
+    measured_dx_m: list[float] | None
+    mape_raw: float | None
+    mape_normalised: float | None
+    numerical_mape: float | None
+
+
+def shape_results(metadata: dict[str, Any], design: Any, windows: Sequence[SetpointWindow]) -> list[ShapeResult]:
+    """Per-shape results of a multi-shape trial (empty for any other trial).
+
+    Shape j is measured in the last settled window of setpoint j; its verified deflections come
+    from the design message's ``verified_dx_per_shape``.
+    """
+    specs = metadata.get("shapes") or []
+    flat = list(getattr(design, "verified_dx_per_shape", [])) if design is not None else []
+    out = []
+    for j, spec in enumerate(specs):
+        requested = _floats(spec.get("requested_dx_m", []))
+        k = len(requested)
+        numerical = _floats(flat[j * k:(j + 1) * k]) if k and len(flat) >= (j + 1) * k else None
+        measured = next((w.dx_m for w in reversed(windows) if w.index == j and w.dx_m is not None), None)
+
+        def error(d: list[float] | None, normalised: bool = False, r: list[float] = requested) -> float | None:
+            if d is None or len(d) != len(r) or not any(r):
+                return None
+            return (mape_normalised if normalised else mape_raw)([d], [r])
+
+        out.append(ShapeResult(index=j, field_tesla=float(spec.get("field_tesla", 0.0)),
+                               field_angle_rad=float(spec.get("field_angle_rad", 0.0)), requested_dx_m=requested,
+                               numerical_dx_m=numerical, measured_dx_m=measured, mape_raw=error(measured),
+                               mape_normalised=error(measured, True), numerical_mape=error(numerical)))
+    return out
 
 
 @dataclass
@@ -124,6 +173,7 @@ class TrialAnalysis:
     shape_xy_m: list[list[float]] | None = None  # ground-truth centreline at the design field
     metadata: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    shapes: list[ShapeResult] = field(default_factory=list)  # a multi-shape trial's pairs, in order
 
     @property
     def is_single(self) -> bool:
@@ -207,9 +257,12 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
     phi = metadata.get("phi_rad", list(design.phi) if design is not None else None)
 
     setpoints = _windows(events, deflections, truths)
+    pairs = shape_results(metadata, design, setpoints)
     measured = measured_y = None
     chosen = [w for w in setpoints if w.dx_m is not None]
-    if field_tesla is not None:
+    if pairs:  # the trial-level numbers are shape 1's (its field may have an angle: match by index)
+        chosen = [w for w in chosen if w.index == 0]
+    elif field_tesla is not None:
         chosen = [w for w in chosen if abs(w.field_tesla - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
     if chosen:
         measured, measured_y = chosen[-1].dx_m, chosen[-1].y_m
@@ -232,6 +285,9 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
         return (mape_normalised if normalised else mape_raw)([d], [requested])
 
     numerical = _floats(design.verified_dx) if design is not None and len(design.verified_dx) else None
+    for pair in pairs:
+        if pair.measured_dx_m is None:
+            warnings.append(f"shape {pair.index + 1}: no valid vision measurement at its field")
     return TrialAnalysis(
         path=str(path), trial_id=trial_id, scenario=scenario, complete=contents.complete,
         field_tesla=field_tesla, phi_rad=_floats(phi) if phi is not None else None,
@@ -240,7 +296,7 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
         verified_by=design.verified_by if design is not None else "",
         measured_dx_m=measured, measured_y_m=measured_y, setpoints=setpoints,
         mape_raw=_mape(measured), mape_normalised=_mape(measured, True), numerical_mape=_mape(numerical),
-        shape_xy_m=shape_xy, metadata=metadata, warnings=warnings)
+        shape_xy_m=shape_xy, metadata=metadata, warnings=warnings, shapes=pairs)
 
 
 # -- model curves for Fig. 8 ---------------------------------------------------------------------
@@ -372,9 +428,12 @@ def analyze(paths: Iterable[str | Path], models: Iterable[str] = FIG8_MODELS) ->
         raise AnalysisError("no bag given: pass one or more trial bag folders")
     trials.sort(key=lambda t: (t.scenario, t.trial_id, t.path))
     pairs = [(t.measured_dx_m, t.requested_dx_m) for t in trials
-             if not t.is_single and t.mape_raw is not None]
+             if not t.is_single and not t.shapes and t.mape_raw is not None]
+    pairs += [(s.measured_dx_m, s.requested_dx_m) for t in trials for s in t.shapes if s.mape_raw is not None]
     numerical = [(t.numerical_dx_m, t.requested_dx_m) for t in trials
-                 if not t.is_single and t.numerical_mape is not None]
+                 if not t.is_single and not t.shapes and t.numerical_mape is not None]
+    numerical += [(s.numerical_dx_m, s.requested_dx_m) for t in trials for s in t.shapes
+                  if s.numerical_mape is not None]
     report = AnalysisReport(
         trials=trials,
         mape_raw=mape_raw(*zip(*pairs)) if pairs else None,

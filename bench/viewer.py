@@ -5,8 +5,9 @@ Processes, as in the lab: a camera (rendered 1280x720 bgr8 frames of the tentacl
 Foxglove client (``foxglove.sdk.v1``) in a process of its own, subscribed to the camera, the
 deflections and the debug image. This process counts the vision's deflections over ROS.
 
-Phases (each ``--phase-s`` long): no viewer; one viewer; one *slow* viewer (reads a message every
-0.25 s: its backlog fills and the server drops for it). Reported: frames per second at the viewer,
+Phases (each ``--phase-s`` long): no viewer; one viewer; one viewer without the debug image (the
+vision draws it only while someone watches); one *slow* viewer (reads a message every 0.25 s: its
+backlog fills and the server drops for it). Reported: frames per second at the viewer,
 frame-to-viewer latency (arrival wall time minus the frame's header stamp, same clock), the
 vision's rate in each phase. Then ``bench.bags`` runs with a viewer attached to every channel
 (``--viewer``) and its loss is reported. Targets: >= 15 fps at 1280x720 while the vision keeps
@@ -73,11 +74,15 @@ def camera(duration_s: float, fps: float) -> int:
     return 0
 
 
-def client(url: str, duration_s: float, out: Path, read_period_s: float, every_channel: bool = False) -> int:
+VIEWER_TOPICS = ("/camera/image_raw", "/vision/deflections", "/vision/debug_image")
+
+
+def client(url: str, duration_s: float, out: Path, read_period_s: float, every_channel: bool = False,
+           topics: list[str] | None = None) -> int:
     """The viewer process: subscribe, receive for ``duration_s``, write arrivals and latencies."""
     from tentacle_lab.viewer_client import FoxgloveClient, cdr_stamp_ns
 
-    topics = ["/camera/image_raw", "/vision/deflections", "/vision/debug_image"]
+    topics = list(topics or VIEWER_TOPICS)
     deadline = time.monotonic() + 30.0
     while True:
         try:
@@ -174,7 +179,7 @@ def run_view(phase_s: float, work: Path) -> dict:
     py, port = sys.executable, _free_port()
     url = f"ws://127.0.0.1:{port}"
     warmup_s = 6.0
-    total_s = warmup_s + 3 * phase_s + 4.0
+    total_s = warmup_s + 4 * phase_s + 8.0
     procs = {
         "vision": subprocess.Popen([str(Path(py).parent / "vision_node"), "--ros-args", "--params-file",
                                     str(REPO / "config" / "vision.yaml"), "-p", "auto_reference:=true"],
@@ -190,7 +195,9 @@ def run_view(phase_s: float, work: Path) -> dict:
         t_start = time.monotonic()
         time.sleep(warmup_s)
         phases = {}
-        for name, read_period in (("no viewer", None), ("one viewer", 0.0), ("slow viewer", 0.25)):
+        for name, read_period, topics in (("no viewer", None, []), ("one viewer", 0.0, VIEWER_TOPICS),
+                                          ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]),
+                                          ("slow viewer", 0.25, VIEWER_TOPICS)):
             t0 = time.monotonic()
             out = work / f"{name.replace(' ', '_')}.json"
             if read_period is None:
@@ -198,8 +205,8 @@ def run_view(phase_s: float, work: Path) -> dict:
                 viewer = {"arrivals": {}, "latency_s": []}
             else:
                 subprocess.run([py, "-m", "bench.viewer", "--client", url, "--duration", str(phase_s),
-                                "--out", str(out), "--read-period", str(read_period)], cwd=REPO, env=env,
-                               check=True, timeout=phase_s + 60)
+                                "--out", str(out), "--read-period", str(read_period), "--topics", *topics],
+                               cwd=REPO, env=env, check=True, timeout=phase_s + 60)
                 viewer = json.loads(out.read_text())
             t1 = time.monotonic()
             arrivals = viewer["arrivals"]
@@ -248,7 +255,7 @@ def chart(result: dict, path: Path) -> None:
     ax.bar(x + 0.2, [phases[n]["viewer_fps"] for n in names], 0.4, label="frames at the viewer (fps)")
     ax.axhline(TARGETS["vision_hz"], color="tab:blue", ls="--", lw=1, label="vision target")
     ax.axhline(TARGETS["viewer_fps"], color="tab:orange", ls="--", lw=1, label="viewer target")
-    ax.set_xticks(x, names)
+    ax.set_xticks(x, names, fontsize=8)
     ax.set_title(f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; recorder lost "
                  f"{result['recorder']['lost_total']} with a viewer, "
                  f"{result['recorder_without_viewer']['lost_total']} without", fontsize=9)
@@ -276,11 +283,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--read-period", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--every-channel", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--topics", nargs="+", default=None, help=argparse.SUPPRESS)
     opts = parser.parse_args(argv)
     if opts.camera:
         return camera(opts.duration, FPS)
     if opts.client is not None:
-        return client(opts.client, opts.duration, opts.out, opts.read_period, opts.every_channel)
+        return client(opts.client, opts.duration, opts.out, opts.read_period, opts.every_channel, opts.topics)
     phase_s = opts.phase_s or (8.0 if opts.quick else 20.0)
     bag_s = opts.bag_s or (10.0 if opts.quick else 30.0)
     from bench import bags

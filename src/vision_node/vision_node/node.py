@@ -15,7 +15,7 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from tentacle_core.scene import SceneError, load_scene
-from tentacle_core.vision.segmentation import DeflectionMeter, Measurement, SegmentationConfig, annotate
+from tentacle_core.vision.segmentation import DeflectionMeter, FrameMeasurement, SegmentationConfig, annotate
 from tentacle_msgs.msg import SegmentDeflections
 from tentacle_ros.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
 from tentacle_ros.params import declare
@@ -94,7 +94,7 @@ class VisionNode(Node):
         try:
             frame = msg_to_image(msg)
         except ConversionError as exc:
-            self._publish(Measurement.invalid(n, f"bad image: {exc}"), msg.header)
+            self._publish(FrameMeasurement.invalid(n, f"bad image: {exc}"), msg.header)
             return
         self._last_frame, self._last_header = frame, msg.header
         if self._auto_reference and not self._meter.has_reference:
@@ -108,7 +108,7 @@ class VisionNode(Node):
             image = annotate(frame, result, self._meter.reference, self._debug_scale)
             self._debug_pub.publish(image_to_msg(image, "bgr8", msg.header.frame_id, msg.header.stamp))
 
-    def _publish(self, result: Measurement, header) -> None:
+    def _publish(self, result: FrameMeasurement, header) -> None:
         out = segment_deflections_msg(
             result.dx_m, result.dy_m, result.valid, result.status, "vision",
             x_m=result.x_m, y_m=result.y_m, confidence=result.confidence,

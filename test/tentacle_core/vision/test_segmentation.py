@@ -16,6 +16,11 @@ STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
 SHAPES = [(-35.0, 0.0), (-20.0, -300.0), (-8.0, 200.0), (4.0, 0.0), (12.0, -250.0), (25.0, 300.0), (38.0, 0.0)]
 
 
+def _clean_ok(status):
+    """A valid measurement with nothing to report but its scale's source."""
+    return status.startswith("ok [scale: ") and ";" not in status
+
+
 def _rms_error_mm(meter, look, camera, rng, shapes=SHAPES):
     _, ref_truth = render_frame(SCENE, *STRAIGHT, camera, look, rng)
     errors = []
@@ -150,12 +155,12 @@ def _check_tips(scene, cases, look=Appearance(), seed=21):
     rng = np.random.default_rng(seed)
     meter = DeflectionMeter(SegmentationConfig.from_scene(scene), px_per_m=20000.0)
     ref = meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), look=look, rng=rng)[0])
-    assert ref.valid and ref.tip_found and ref.status == "ok", ref.status
+    assert ref.valid and ref.tip_found and _clean_ok(ref.status), ref.status
     assert ref.tip_dx_m == 0.0 and ref.tip_dy_m == 0.0
     for phi_deg, field_tesla in cases:
         image, truth, model = _elastica_frame(scene, phi_deg, field_tesla, rng, look=look)
         measured = meter.measure(image)
-        assert measured.valid and measured.tip_found and measured.status == "ok", measured.status
+        assert measured.valid and measured.tip_found and _clean_ok(measured.status), measured.status
         assert abs(measured.tip_dx_m - model.tip_dx_m) <= 5e-5, (phi_deg, field_tesla)
         assert abs(measured.tip_dy_m - (model.centreline_m[-1, 1] + scene.length_m)) <= 5e-5, (phi_deg, field_tesla)
         np.testing.assert_allclose(measured.tip_px, truth.tip_px, atol=1.0)
@@ -173,16 +178,17 @@ def test_tip_of_the_tentacle(background):
 
 
 def test_tip_outside_the_frame_is_nan_and_the_cores_stay_valid():
+    edge = CameraConfig(origin_px=(1061.0, 123.0))  # the clamp near the right edge of the view
     meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
-    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, rng=np.random.default_rng(2))[0]).tip_found
-    low = CameraConfig(origin_px=(639.5, 200.0))  # the tip lies 16 px below the bottom edge, core 3 in view
-    image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 5.0), low, rng=np.random.default_rng(3))
-    assert truth.tip_px[1] > 1023 and not truth.rod_in_frame
+    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, edge, rng=np.random.default_rng(2))[0]).tip_found
+    image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 14.0), edge, rng=np.random.default_rng(3))
+    assert truth.tip_px[0] > 1279 and not truth.rod_in_frame
     result = meter.measure(image)
     assert result.valid and np.all(np.isfinite(result.dx_m))
     assert not result.tip_found and np.isnan(result.tip_dx_m) and np.isnan(result.tip_dy_m)
     assert "tip outside the frame" in result.tip_status and "tip outside the frame" in result.status
     # a reference without its tip gives no tip deflections, and says why
+    low = CameraConfig(origin_px=(639.5, 200.0))  # the straight rod's tip lies 16 px below the bottom edge
     ref = meter.capture_reference(render_frame(SCENE, *STRAIGHT, low, rng=np.random.default_rng(4))[0])
     assert ref.valid and not ref.tip_found
     lifted, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 30.0), low, rng=np.random.default_rng(5))
@@ -192,12 +198,21 @@ def test_tip_outside_the_frame_is_nan_and_the_cores_stay_valid():
     assert "tip not in the reference" in result.tip_status
 
 
+def test_a_moved_camera_is_refused():
+    """The clamp is where the reference saw it: a frame from a moved camera is not measured."""
+    meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
+    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, rng=np.random.default_rng(2))[0]).valid
+    moved = CameraConfig(origin_px=(639.5, 200.0))
+    result = meter.measure(render_frame(SCENE, *arc_centreline(SCENE.length_m, 5.0), moved, rng=np.random.default_rng(3))[0])
+    assert not result.valid and "camera or the clamp moved" in result.status
+
+
 def test_invisible_rod_end_gives_nan_tip_with_the_reason():
     """A white rod on a background of its own grey: the cores are found, the end is not."""
     look = Appearance(background_level=235.0, rod_level=235.0)
     meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
     rng = np.random.default_rng(6)
     ref = meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=look, rng=rng)[0])
-    assert ref.valid and not ref.tip_found and "grey levels from the background" in ref.tip_status
+    assert ref.valid and not ref.tip_found and "differs from the background" in ref.tip_status
     result = meter.measure(render_frame(SCENE, *arc_centreline(SCENE.length_m, 10.0), look=look, rng=rng)[0])
-    assert result.valid and not result.tip_found and np.isnan(result.tip_dx_m) and result.status.startswith("ok;")
+    assert result.valid and not result.tip_found and np.isnan(result.tip_dx_m) and result.status.startswith("ok [scale:") and "; tip" in result.status

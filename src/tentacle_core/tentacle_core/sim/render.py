@@ -31,6 +31,7 @@ centreline.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -168,15 +169,15 @@ class RenderTruth:
     square_side_px: float
     rod_in_frame: bool  # the whole rod lies inside the image
     centreline_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) through the camera
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, object] = field(default_factory=dict)
 
 
 def _interp_centreline(s_m: np.ndarray, xy_m: np.ndarray, s_query: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(s_query, s_m, xy_m[:, 0]), np.interp(s_query, s_m, xy_m[:, 1])], axis=1)
 
 
-def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width_m: float | np.ndarray,
-                  step_m: float, half_width_of_s: object = None) -> np.ndarray:
+def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width_m: float,
+                  step_m: float, half_width_of_s: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
     """Outline (metres) of a band around the centreline between arc lengths s0 and s1.
 
     ``half_width_of_s`` (a function of arc length) gives a varying width; else ``width_m`` is constant.
@@ -191,7 +192,7 @@ def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width
     )
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-15)
     normal = np.stack([-t[:, 1], t[:, 0]], axis=1)
-    half = half_width_of_s(s)[:, None] if callable(half_width_of_s) else 0.5 * float(width_m)  # type: ignore[arg-type]
+    half = half_width_of_s(s)[:, None] if callable(half_width_of_s) else 0.5 * float(width_m)
     return np.concatenate([p + half * normal, (p - half * normal)[::-1]])
 
 

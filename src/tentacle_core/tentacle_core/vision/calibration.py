@@ -160,3 +160,177 @@ def find_reference_square(
     side_px, centre = _weighted_side_px(gray, best)
     corners = cv2.boxPoints(cv2.minAreaRect(best))
     return ScaleEstimate(px_per_m=side_px / side_m, side_px=side_px, centre_px=centre, corners_px=corners)
+
+
+# --- the lens and the plane: checkerboard calibration, undistortion, image -> plane metres ---------
+
+
+@dataclass
+class LensCalibration:
+    """Intrinsics and distortion of the camera (OpenCV's model), and where the tentacle's plane is.
+
+    ``plane_homography`` maps board metres in the tentacle's plane (x right, y up) to *undistorted*
+    pixels; it is the view of a board lying in that plane (None: the plane's scale comes from
+    elsewhere). Frames are undistorted with the same camera matrix, as image_pipeline's
+    camera_calibration does, before anything is measured.
+    """
+
+    camera_matrix: np.ndarray  # (3, 3)
+    dist_coeffs: np.ndarray  # (n,)
+    image_size: tuple[int, int]  # (width, height)
+    rms_px: float = 0.0
+    views: int = 0
+    plane_homography: np.ndarray | None = None
+    _maps: tuple[np.ndarray, np.ndarray] | None = None
+
+    def undistort(self, gray: np.ndarray) -> np.ndarray:
+        """The frame as an ideal pinhole camera with the same matrix would see it."""
+        h, w = gray.shape[:2]
+        if (w, h) != tuple(self.image_size):
+            raise CalibrationError(
+                f"frame is {w}x{h} px but the lens was calibrated at {self.image_size[0]}x{self.image_size[1]}")
+        if self._maps is None:
+            self._maps = cv2.initUndistortRectifyMap(self.camera_matrix, self.dist_coeffs, None, self.camera_matrix,
+                                                     (w, h), cv2.CV_16SC2)
+        return cv2.remap(gray, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+
+    def distort_points(self, uv_px: np.ndarray) -> np.ndarray:
+        """Undistorted pixels (..., 2) -> where they lie in the frame as the camera took it (NaN kept)."""
+        uv = np.asarray(uv_px, float)
+        flat = uv.reshape(-1, 2)
+        out = np.full_like(flat, np.nan)
+        ok = np.all(np.isfinite(flat), axis=1)
+        if ok.any():
+            k = self.camera_matrix
+            xn = (flat[ok] - k[:2, 2]) / np.array([k[0, 0], k[1, 1]])
+            obj = np.c_[xn, np.ones(len(xn))].reshape(-1, 1, 3)
+            img, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), k, self.dist_coeffs)
+            out[ok] = img.reshape(-1, 2)
+        return out.reshape(uv.shape)
+
+    def to_json(self) -> dict[str, object]:
+        """A plain-data form (the file :func:`load_lens_calibration` reads)."""
+        return {"camera_matrix": self.camera_matrix.tolist(), "dist_coeffs": self.dist_coeffs.ravel().tolist(),
+                "image_size": list(self.image_size), "rms_px": self.rms_px, "views": self.views,
+                "plane_homography": None if self.plane_homography is None else self.plane_homography.tolist()}
+
+
+def load_lens_calibration(path: str) -> LensCalibration:
+    """Read a lens calibration written by ``json.dump(calibration.to_json())``.
+
+    Raises:
+        CalibrationError: missing file or key, with the file's name.
+    """
+    import json
+
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+        plane = data.get("plane_homography")
+        return LensCalibration(np.array(data["camera_matrix"], float), np.array(data["dist_coeffs"], float),
+                               (int(data["image_size"][0]), int(data["image_size"][1])), float(data.get("rms_px", 0.0)),
+                               int(data.get("views", 0)), None if plane is None else np.array(plane, float))
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise CalibrationError(f"{path}: not a lens calibration ({exc})") from exc
+
+
+def find_board_corners(gray: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray | None:
+    """Inner corners (N, 2) of a checkerboard with ``pattern_size`` (columns, rows) inner corners."""
+    found, corners = cv2.findChessboardCornersSB(gray, pattern_size, flags=cv2.CALIB_CB_ACCURACY)
+    return corners.reshape(-1, 2).astype(np.float64) if found else None
+
+
+def calibrate_checkerboard(
+    views: list[np.ndarray], pattern_size: tuple[int, int], square_m: float, plane_view: int | None = -1
+) -> LensCalibration:
+    """Intrinsics and distortion from checkerboard views (cv2.calibrateCamera).
+
+    Args:
+        views: grey frames of the board at several orientations (at least 3 found).
+        pattern_size: inner corners (columns, rows).
+        square_m: the board's square side, m.
+        plane_view: the index of the view whose board lies in the tentacle's plane (it sets the
+            plane's scale and tilt); None: no plane.
+
+    Raises:
+        CalibrationError: too few views with the whole board found, or a bad fit.
+    """
+    cols, rows = pattern_size
+    board = np.array([[c * square_m, r * square_m, 0.0] for r in range(rows) for c in range(cols)], np.float32)
+    image_points, object_points, found_index = [], [], []
+    for i, gray in enumerate(views):
+        corners = find_board_corners(gray, pattern_size)
+        if corners is not None:
+            image_points.append(corners.astype(np.float32).reshape(-1, 1, 2))
+            object_points.append(board)
+            found_index.append(i)
+    if len(image_points) < 3:
+        raise CalibrationError(f"the {cols}x{rows} board was found in {len(image_points)} of {len(views)} views; "
+                               "calibration needs at least 3 (tilt the board between views, keep it whole in view)")
+    h, w = views[0].shape[:2]
+    flags = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+    rms, matrix, dist, _, _ = cv2.calibrateCamera(object_points, image_points, (w, h), None, None, flags=flags)
+    if not np.isfinite(rms) or rms > 2.0:
+        raise CalibrationError(f"checkerboard calibration fits badly (RMS {rms:.2f} px): check the board's size")
+    lens = LensCalibration(matrix, dist.ravel(), (w, h), float(rms), len(image_points))
+    if plane_view is not None:
+        index = plane_view % len(views)
+        if index not in found_index:
+            raise CalibrationError(f"the board was not found in the plane view (view {index})")
+        corners = image_points[found_index.index(index)]
+        ideal = cv2.undistortPoints(corners, matrix, dist, P=matrix).reshape(-1, 2)
+        plane_xy = np.c_[board[:, 0], -board[:, 1]].astype(np.float64)  # board rows go down: y up is -row
+        lens.plane_homography, _ = cv2.findHomography(plane_xy, ideal)
+    return lens
+
+
+@dataclass(frozen=True)
+class PlaneMapping:
+    """Undistorted pixels -> metres in the tentacle's plane (x right, y up, origin arbitrary).
+
+    A fronto-parallel camera is a scale (``homography`` None); a board in the plane gives a
+    homography (a tilted camera).
+    """
+
+    px_per_m: float  # the scale near the rod (for window sizes)
+    source: str  # where the scale came from, in words
+    homography: np.ndarray | None = None  # plane metres -> pixels
+
+    def to_plane(self, uv_px: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv_px, dtype=float)
+        if self.homography is None:
+            return np.stack([uv[..., 0] / self.px_per_m, -uv[..., 1] / self.px_per_m], axis=-1)
+        flat = uv.reshape(-1, 1, 2).astype(np.float64)
+        return cv2.perspectiveTransform(flat, np.linalg.inv(self.homography)).reshape(uv.shape)
+
+    def to_image(self, xy_m: np.ndarray) -> np.ndarray:
+        """Plane metres (..., 2) -> undistorted pixels (the inverse of :meth:`to_plane`)."""
+        xy = np.asarray(xy_m, dtype=float)
+        if self.homography is None:
+            return np.stack([xy[..., 0] * self.px_per_m, -xy[..., 1] * self.px_per_m], axis=-1)
+        return cv2.perspectiveTransform(xy.reshape(-1, 1, 2).astype(np.float64), self.homography).reshape(xy.shape)
+
+
+def local_scale_px_per_m(homography: np.ndarray, at_px: np.ndarray) -> float:
+    """Pixels per metre of a plane homography near the pixel ``at_px`` (the root of its Jacobian's determinant)."""
+    inv = np.linalg.inv(homography)
+    p = np.asarray(at_px, float)
+    pts = np.array([p, p + [1.0, 0.0], p + [0.0, 1.0]]).reshape(-1, 1, 2)
+    m = cv2.perspectiveTransform(pts, inv).reshape(-1, 2)
+    jac = np.c_[m[1] - m[0], m[2] - m[0]]
+    return float(1.0 / np.sqrt(abs(np.linalg.det(jac))))
+
+
+@dataclass(frozen=True)
+class TentacleFrame:
+    """``tentacle_base`` in the plane: the clamp and the hanging direction measured in the reference."""
+
+    clamp_m: np.ndarray  # (2,) in plane metres
+    hanging: np.ndarray  # (2,) unit vector from the clamp towards the tip (tentacle_base -y)
+
+    def to_base(self, plane_xy_m: np.ndarray) -> np.ndarray:
+        """(..., 2) plane metres -> (..., 2) tentacle_base (x across the hanging direction, y up)."""
+        d = np.asarray(plane_xy_m, float) - self.clamp_m
+        e_y = -self.hanging
+        e_x = np.array([e_y[1], -e_y[0]])
+        return np.stack([d[..., 0] * e_x[0] + d[..., 1] * e_x[1], d[..., 0] * e_y[0] + d[..., 1] * e_y[1]], axis=-1)

@@ -1,42 +1,75 @@
-"""Find the tentacle's dark cores in a camera frame and measure their deflections (no rclpy).
+"""Measure a tentacle's deflections in camera frames (no rclpy).
 
-Works on any fronto-parallel view with the clamp at the top and a plain background, light or dark:
-the cores are found as dark bands *inside* the lighter rod (a black top-hat with a window a little
-wider than a core), so the background's own level does not matter, and lighting that varies slowly
-across the view cancels. Each core's point is refined at full resolution to sub-pixel precision: the
-darkness-weighted centroid, moved onto the core's own centreline by a quadratic fit across its
-principal axis (for a bent core the area centroid lies off the centreline, on the inside of the
-bend). That point estimates the centreline at the core's mid arc length, the PoI of the forward models.
+Two kinds of rod (``SegmentationConfig.rod_kind``):
 
-:class:`DeflectionMeter` holds the reference frame (the unactuated tentacle, field off) and reports
-deflections relative to it. A frame it cannot measure gives ``valid = False`` with the reason in
-``status`` and NaN in every number, never a made-up value.
+* ``cores``: dark magnetised cores inside the rod (lighter or darker than its background). Each core
+  is found as a dark band *inside* the rod (a black top-hat a little wider than a core) and its
+  point is the darkness-weighted centroid of its silhouette, to sub-pixel precision.
+* ``uniform``: a rod whose cores do not show (or that is magnetic along its whole length), round or
+  a twisted ribbon. Its points of interest lie at arc-length stations of the traced centreline
+  (the scene's core centres by default); each is the mean of the centreline over the station's arc
+  (a core's length), which is the core centroid of SPEC §1 for a core centred on the station.
 
-The tip (the rod's free end, beyond the last core) is measured too (:func:`find_tip`): the rod is
-followed from the last core to its end, and the end point of the centreline is measured by areas to
-sub-pixel precision, for the white tentacle and for the fully doped (dark) single specimen alike.
-``tip_dx_m``/``tip_dy_m`` are relative to the reference frame's tip; a tip that is not found (outside
-the frame or too near its border, no contrast, not in the reference) gives NaN with ``tip_found``
-False and the reason in ``tip_status`` (and after "ok; " in ``status``): the cores stay valid.
+For both, the rod itself is followed (:mod:`tentacle_core.vision.rod`): the rod component attached to
+the clamp, its centreline traced from the clamp by cross-profiles against the local background and
+resampled by arc length, and its free end (the tip) where the centreline ends, accepted only if
+background continues beyond it and the traced length agrees with the reference's (a neck or a fleck
+never ends the rod: the trace looks past it).
+
+**Geometry measured, not assumed.** The reference frame (field off, rod hanging straight) gives the
+clamp point and the hanging direction, so a rolled camera still measures ``tentacle_base`` (x across
+the hanging direction, y up) right. The configured ``hangs_towards`` says which way the rod hangs in
+the image; a rod hanging another way (an upside-down or sideways camera) is refused with the reason.
+Cores are ordered by their arc length along the traced rod from the clamp, never by image position,
+so segments are never reported reversed.
+
+**Scale and lens.** In order: a lens calibration with a board in the tentacle's plane (checkerboard,
+``cv2.calibrateCamera``; frames are undistorted first, and the plane's homography also undoes a
+tilted camera), ``px_per_m``, the rod's known length in the reference, or the calibration square
+(:mod:`tentacle_core.vision.calibration`). The source is named in every measurement's ``status``
+(``"ok [scale: ...]"``), so it is recorded in every bag.
+
+**Light.** Saturation is judged on the rod, not over the frame (a clipped white background is
+fine); a frame whose background or rod level differs from the reference's gets a warning in its
+status; a refusal names the cause.
+
+:class:`DeflectionMeter` holds the reference frame and reports deflections relative to it. A frame it
+cannot measure gives ``valid = False`` with the reason in ``status`` and NaN in every number. A tip
+that is not found (outside the frame, something touching it, not in the reference) gives NaN tip
+numbers with the reason in ``tip_status`` (and after "; " in ``status``): the points stay valid.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from tentacle_core.vision.calibration import (
     CalibrationError,
+    LensCalibration,
     PlanarCamera,
+    PlaneMapping,
+    TentacleFrame,
     find_reference_square,
-    origin_from_straight_pose,
+    local_scale_px_per_m,
+)
+from tentacle_core.vision.rod import (
+    HANGING_DIRECTIONS,
+    EndEstimate,
+    RodError,
+    RodTrace,
+    find_clamp_edge,
+    find_free_end,
+    find_rod,
+    trace_rod,
 )
 
 STATUS_OK = "ok"
+ROD_KINDS = ("cores", "uniform")
 
 
 class FrameError(ValueError):
@@ -51,26 +84,44 @@ class SegmentationConfig:
     core_length_m: float = 0.007
     core_width_m: float = 0.0015
     rod_width_m: float = 0.002
-    rod_length_m: float = 0.042
+    rod_length_m: float = 0.042  # 0: not known (measured in the reference; stations scale with it)
     min_contrast: float = 30.0  # grey levels a core must be darker than the rod around it
     min_confidence: float = 0.2  # a core below this is not counted as found
+    rod_kind: str = "cores"  # cores or uniform (module docstring)
+    stations_m: tuple[float, ...] | None = None  # arc lengths of the points of interest (None: core centres)
+    hangs_towards: str = "down"  # image direction the rod hangs towards (down, up, left, right)
+    scene_length_m: float = 0.042  # the scene's rod length (stations scale with a rod of another length)
+
+    def __post_init__(self) -> None:
+        if self.rod_kind not in ROD_KINDS:
+            raise ValueError(f"rod_kind must be one of {ROD_KINDS}, got {self.rod_kind!r}")
+        if self.hangs_towards not in HANGING_DIRECTIONS:
+            raise ValueError(f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {self.hangs_towards!r}")
 
     @classmethod
-    def from_scene(cls, scene: object, **overrides: float) -> SegmentationConfig:
+    def from_scene(cls, scene: object, **overrides: object) -> SegmentationConfig:
         """The configuration of a :class:`tentacle_core.scene.Scene` (plus overrides)."""
-        values = dict(
+        values: dict[str, object] = dict(
             core_centres_m=tuple(float(c) for c in scene.cores.centres_m),  # type: ignore[attr-defined]
             core_length_m=float(scene.cores.length_m),  # type: ignore[attr-defined]
             core_width_m=float(scene.cores.diameter_m),  # type: ignore[attr-defined]
             rod_width_m=float(scene.host.diameter_m),  # type: ignore[attr-defined]
             rod_length_m=float(scene.length_m),  # type: ignore[attr-defined]
+            scene_length_m=float(scene.length_m),  # type: ignore[attr-defined]
         )
         values.update(overrides)
-        return cls(**values)
+        return cls(**values)  # type: ignore[arg-type]
 
     @property
     def n_cores(self) -> int:
-        return len(self.core_centres_m)
+        """Points of interest per frame (cores, or stations of a uniform rod)."""
+        return len(self.stations_m if self.stations_m is not None else self.core_centres_m)
+
+    def stations_for(self, rod_length_m: float) -> np.ndarray:
+        """The stations' arc lengths on a rod of ``rod_length_m`` (the scene's centres scaled to it)."""
+        if self.stations_m is not None:
+            return np.asarray(self.stations_m, float)
+        return np.asarray(self.core_centres_m, float) * (rod_length_m / self.scene_length_m)
 
 
 @dataclass
@@ -88,6 +139,8 @@ class CoreBlob:
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0]))  # (2,) principal axis (unit)
     normal: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0]))  # (2,) across it (unit)
     centreline_coef: np.ndarray = field(default_factory=lambda: np.zeros(3))  # b = c0 + c1 a + c2 a^2 about the centroid
+
+
 
 
 def to_gray(frame: np.ndarray) -> np.ndarray:
@@ -116,19 +169,20 @@ def to_gray(frame: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
+
+
 def check_exposure(gray: np.ndarray) -> None:
-    """Refuse frames that are black, saturated or without contrast.
+    """Refuse frames that are black, wholly over-exposed or without contrast (the rod is judged later).
 
     Raises:
         FrameError: with the reason and what to do.
     """
     hist = cv2.calcHist([gray], [0], None, [256], [0, 256]).ravel()
-    n = float(gray.size)
-    cdf = np.cumsum(hist) / n
+    cdf = np.cumsum(hist) / float(gray.size)
     p01, p99 = int(np.searchsorted(cdf, 0.01)), int(np.searchsorted(cdf, 0.99))
     if p99 < 20:
         raise FrameError("frame is black: check the light, the lens cap and the exposure")
-    if hist[255] / n > 0.25 or p01 > 235:
+    if p01 > 235:
         raise FrameError("frame is saturated: reduce the exposure or the light")
     if p99 - p01 < 15:
         raise FrameError("frame has no contrast: check the focus, the exposure and that the tentacle is in view")
@@ -139,13 +193,18 @@ def _odd(n: float) -> int:
     return k if k % 2 else k + 1
 
 
-def find_cores(gray: np.ndarray, config: SegmentationConfig, px_per_m: float) -> list[CoreBlob]:
-    """Every core-like dark band inside a lighter rod, in no particular order.
+def find_cores(gray: np.ndarray, config: SegmentationConfig, px_per_m: float,
+               oversized: list[float] | None = None) -> list[CoreBlob]:
+    """Every core-like dark band inside a rod (lighter or darker than its background), in no order.
+
+    The threshold is relative to the darkest bands in view, so a rod a little darker than its
+    background (whose own black top-hat is small) does not merge with its cores.
 
     Args:
         gray: (H, W) uint8 frame.
         config: nominal sizes and thresholds.
         px_per_m: image scale (sets the window sizes).
+        oversized: if given, receives the area (in core areas) of every dark band too big for a core.
     """
     core_w_px = config.core_width_m * px_per_m
     factor = max(1, int(core_w_px / 6.0))
@@ -154,12 +213,15 @@ def find_cores(gray: np.ndarray, config: SegmentationConfig, px_per_m: float) ->
     k_small = _odd(1.8 * core_w_px / factor)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k_small, k_small))
     hat = cv2.morphologyEx(small, cv2.MORPH_BLACKHAT, kernel)
-    _, mask = cv2.threshold(hat, 0.5 * config.min_contrast, 255, cv2.THRESH_BINARY)
+    level = max(0.5 * config.min_contrast, 0.4 * float(np.percentile(hat, 99.8)))
+    _, mask = cv2.threshold(hat, level, 255, cv2.THRESH_BINARY)
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     expected_area = config.core_length_m * config.core_width_m * px_per_m**2
     blobs = []
     for i in range(1, n):
         area = stats[i, cv2.CC_STAT_AREA] * factor**2
+        if area / expected_area >= 2.5 and oversized is not None:
+            oversized.append(float(area / expected_area))
         if not 0.3 < area / expected_area < 2.5:
             continue
         x, y, bw, bh = (int(v) * factor for v in stats[i, :4])
@@ -250,189 +312,15 @@ def order_along_rod(blobs: list[CoreBlob], start_px: np.ndarray) -> list[CoreBlo
     return ordered
 
 
-@dataclass(frozen=True)
-class TipEstimate:
-    """The rod's free end as found in one frame (pixel coordinates); NaN where not found."""
-
-    found: bool
-    status: str  # "ok", or why the tip was not measured
-    tip_px: np.ndarray  # (2,) estimate of the centreline's end point
-    tangent: np.ndarray  # (2,) unit tangent at the end, pointing out of the rod
-    width_px: float  # the rod's width just before its end
-
-    @classmethod
-    def missing(cls, status: str) -> TipEstimate:
-        nan2 = np.full(2, np.nan)
-        return cls(False, status, nan2, nan2.copy(), math.nan)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.hypot(v[0], v[1])), 1e-12)
-
-
-def _cross_profile(gray: np.ndarray, centre: np.ndarray, tangent: np.ndarray, b_px: np.ndarray,
-                   rows_px: np.ndarray) -> np.ndarray | None:
-    """Grey levels on lines across the rod: (len(rows), len(b)), or None if any sample leaves the image."""
-    normal = np.array([-tangent[1], tangent[0]])
-    pts = centre + rows_px[:, None, None] * tangent + b_px[None, :, None] * normal  # (rows, b, 2)
-    h, w = gray.shape
-    if pts[..., 0].min() < 0 or pts[..., 1].min() < 0 or pts[..., 0].max() > w - 1 or pts[..., 1].max() > h - 1:
-        return None
-    maps = pts.astype(np.float32)
-    return cv2.remap(gray, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(np.float64)
-
-
-def find_tip(gray: np.ndarray, core: CoreBlob, behind_px: np.ndarray, config: SegmentationConfig,
-             px_per_m: float) -> TipEstimate:
-    """The free end of the rod beyond its last core ``core``.
-
-    The rod is followed from the last core (from its far end when the rod goes on in host material,
-    from its middle when the core reaches the tip, as in the fully doped specimen) by cross profiles
-    until it ends. The end is then measured by areas, with no threshold: in a frame aligned with the
-    rod's end, the rod's area beyond a line a little inside it divided by its width there is the
-    distance to the end face, exact for a blurred, noisy flat end at any tilt; the lateral position is
-    the rod's centroid extrapolated to that distance. The result estimates the end of the centreline
-    (the centre of the end face; a rounded end gives the centre of the flat end of equal area).
-
-    Args:
-        gray: (H, W) uint8 frame.
-        core: the core nearest the tip.
-        behind_px: a point on the clamp's side of ``core`` (the previous core, or the clamp).
-        config: nominal geometry.
-        px_per_m: image scale.
-    """
-    w_px = config.rod_width_m * px_per_m
-    e_long, e_short = np.asarray(core.axis, float), np.asarray(core.normal, float)
-    c0, c1, c2 = (float(c) for c in core.centreline_coef)
-    if np.dot(core.centroid_px - np.asarray(behind_px, float), e_long) < 0:
-        e_long, c1 = -e_long, -c1
-    core_end_m = config.core_centres_m[-1] + 0.5 * config.core_length_m
-    gap_m = config.rod_length_m - core_end_m  # host material between the last core and the tip
-    host_tip = gap_m > 0.001
-    a0 = (0.5 * config.core_length_m + min(0.0006, 0.3 * gap_m)) * px_per_m if host_tip else 0.0
-    tip_len_m = gap_m if host_tip else config.core_length_m  # length of uniform material at the end
-    start = core.centroid_px + a0 * e_long + (c0 + c1 * a0 + c2 * a0 * a0) * e_short
-    tangent = _unit(e_long + (c1 + 2.0 * c2 * a0) * e_short)
-    outside = TipEstimate.missing("tip outside the frame (or too near its border to measure)")
-
-    # levels of the rod's end material and of the background around the start
-    b_px = np.arange(-1.5 * w_px, 1.5 * w_px + 0.25, 0.5)
-    prof = _cross_profile(gray, start, tangent, b_px, np.array([-1.0, 0.0, 1.0]))
-    if prof is None:
-        return outside
-    prof = prof.mean(axis=0)
-    rod_level = float(np.median(prof[np.abs(b_px) < 0.25 * w_px]))
-    bg_level = float(np.median(prof[np.abs(b_px) > 0.9 * w_px]))
-    if abs(rod_level - bg_level) < 0.5 * config.min_contrast:
-        return TipEstimate.missing(
-            f"tip not found: the rod's end is only {abs(rod_level - bg_level):.0f} grey levels from the "
-            "background (a dark rod needs a light background, a white one any other)")
-
-    # follow the rod until it ends
-    step = max(2.0, 0.25 * w_px)
-    remaining_px = (config.rod_length_m * px_per_m - a0 - config.core_centres_m[-1] * px_per_m)
-    point = start
-    for _ in range(int(math.ceil((remaining_px + 2.0 * w_px) / step)) + 1):
-        ahead = point + step * tangent
-        prof = _cross_profile(gray, ahead, tangent, b_px, np.array([-1.0, 0.0, 1.0]))
-        if prof is None:
-            return outside
-        f = np.clip((prof.mean(axis=0) - bg_level) / (rod_level - bg_level), 0.0, 1.0)
-        if 0.5 * f.sum() < 0.5 * w_px:
-            break
-        nxt = ahead + float((f * b_px).sum() / f.sum()) * np.array([-tangent[1], tangent[0]])
-        tangent, point = _unit(nxt - point), nxt
-    else:
-        return TipEstimate.missing("tip not found: the rod goes on beyond its length (something touches its end?)")
-    rows = np.arange(0.0, step + 3.0, 1.0)
-    prof = _cross_profile(gray, point, tangent, b_px, rows)
-    if prof is None:
-        return outside
-    width = 0.5 * np.clip((prof - bg_level) / (rod_level - bg_level), 0.0, 1.0).sum(axis=1)
-    below = np.nonzero(width < 0.5 * w_px)[0]
-    j = int(below[0]) if below.size else rows.size - 1
-    end_a = rows[j] if j == 0 else rows[j - 1] + (width[j - 1] - 0.5 * w_px) / max(width[j - 1] - width[j], 1e-9)
-
-    # measure the end by areas, twice (the second time aligned with the first's result)
-    margin = 3.0 + 0.15 * w_px
-    ell = max(4.0, min(0.001, 0.6 * tip_len_m) * px_per_m)
-    result = outside
-    for _ in range(2):
-        result, point, tangent, end_a = _tip_by_areas(gray, point, tangent, end_a, w_px, margin, ell, config)
-        if not result.found:
-            return result
-    return result
-
-
-def _tip_by_areas(gray: np.ndarray, point: np.ndarray, tangent: np.ndarray, end_a: float, w_px: float,
-                  margin: float, ell: float, config: SegmentationConfig
-                  ) -> tuple[TipEstimate, np.ndarray, np.ndarray, float]:
-    """One area measurement of the end near ``point + end_a * tangent`` (see :func:`find_tip`)."""
-    fail = TipEstimate.missing("tip outside the frame (or too near its border to measure)")
-    normal = np.array([-tangent[1], tangent[0]])
-    a_ref = end_a - margin
-    far = end_a + margin + 2.0
-    band, outer = 0.5 * w_px + margin, 1.5 * w_px + margin
-    corners = np.array([point + a * tangent + b * normal for a in (a_ref - ell - 1.0, far + 0.5 * w_px + 1.0)
-                        for b in (-outer - 1.0, outer + 1.0)])
-    h, w = gray.shape
-    u0, v0 = np.floor(corners.min(axis=0)).astype(int)
-    u1, v1 = np.ceil(corners.max(axis=0)).astype(int) + 1
-    if u0 < 0 or v0 < 0 or u1 > w or v1 > h:
-        return fail, point, tangent, end_a
-    roi = gray[v0:v1, u0:u1].astype(np.float64)
-    du = np.arange(u0, u1, dtype=np.float64) - point[0]
-    dv = np.arange(v0, v1, dtype=np.float64) - point[1]
-    da = du[None, :] * tangent[0] + dv[:, None] * tangent[1]
-    db = du[None, :] * normal[0] + dv[:, None] * normal[1]
-    adb = np.abs(db)
-    in_range = (da > a_ref - ell) & (da < far + 0.5 * w_px)
-    bg = in_range & (adb < outer) & ((adb > band + 2.0) | (da > far))
-    if bg.sum() < 20:
-        return fail, point, tangent, end_a
-    # background: a plane fitted to the pixels around the end
-    x, y, z = da[bg], db[bg], roi[bg]
-    design = np.stack([np.ones_like(x), x, y], axis=1)
-    coef = np.linalg.solve(design.T @ design, design.T @ z)
-    background = coef[0] + coef[1] * da + coef[2] * db
-    slab_w = np.clip(da - (a_ref - ell) + 0.5, 0.0, 1.0) * np.clip(a_ref - da + 0.5, 0.0, 1.0) * (adb < band)
-    centre = (slab_w > 0.99) & (adb < 0.25 * w_px)
-    if centre.sum() < 4:
-        return fail, point, tangent, end_a
-    contrast = float(np.median(roi[centre] - background[centre]))
-    if abs(contrast) < 0.5 * config.min_contrast:
-        return TipEstimate.missing("tip not found: the rod's end has too little contrast"), point, tangent, end_a
-    f = (roi - background) / contrast
-    beyond_w = np.clip(da - a_ref + 0.5, 0.0, 1.0) * (da < far) * (adb < band)
-    width = float((f * slab_w).sum()) / ell
-    if not 0.6 * w_px < width < 1.6 * w_px:
-        return TipEstimate.missing(
-            f"tip not found: the rod is {width / w_px * config.rod_width_m * 1e3:.2f} mm wide near its end, "
-            f"expected {config.rod_width_m * 1e3:.2f} mm"), point, tangent, end_a
-    tip_a = a_ref + float((f * beyond_w).sum()) / width
-    if abs(tip_a - end_a) > margin:
-        return TipEstimate.missing("tip not found: the rod's end is not a clean end"), point, tangent, end_a
-    # lateral: the rod's centroid in the two halves of the slab, extrapolated to the end
-    half_near = slab_w * np.clip(da - (a_ref - 0.5 * ell) + 0.5, 0.0, 1.0)  # soft: no row split in two
-    half_far = slab_w - half_near
-    fb_near, fb_far = f * half_near, f * half_far
-    c_near = float((fb_near * db).sum() / fb_near.sum())
-    c_far = float((fb_far * db).sum() / fb_far.sum())
-    slope = (c_near - c_far) / (0.5 * ell)
-    c_tip = c_near + slope * (tip_a - (a_ref - 0.25 * ell))
-    tip = point + tip_a * tangent + c_tip * normal
-    new_tangent = _unit(tangent + slope * normal)
-    new_point = point + (a_ref - 0.5 * ell) * tangent + 0.5 * (c_near + c_far) * normal
-    new_end = float(np.dot(tip - new_point, new_tangent))
-    return TipEstimate(True, STATUS_OK, tip, new_tangent, width), new_point, new_tangent, new_end
 
 
 @dataclass
-class Measurement:
-    """Deflections of one frame (SI, tentacle_base); NaN everywhere when not valid.
+class FrameMeasurement:
+    """Deflections of one frame's points of interest (SI, tentacle_base); NaN everywhere when not valid.
 
-    The tip is measured separately: ``tip_found`` False (``tip_dx_m``/``tip_dy_m`` NaN, the reason in
-    ``tip_status`` and appended to ``status``) leaves a valid measurement of the cores valid.
+    Pixel coordinates are those of the frame as given (distorted, when a lens calibration undistorts
+    it for measuring). The tip is measured separately: ``tip_found`` False (``tip_dx_m``/``tip_dy_m``
+    NaN, the reason in ``tip_status`` and appended to ``status``) leaves the points valid.
     """
 
     valid: bool
@@ -442,18 +330,26 @@ class Measurement:
     x_m: np.ndarray
     y_m: np.ndarray
     confidence: np.ndarray
-    cores_px: np.ndarray  # (K, 2)
+    poi_px: np.ndarray  # (K, 2)
     tip_dx_m: float = math.nan
     tip_dy_m: float = math.nan
     px_per_m: float = math.nan
     elapsed_s: float = 0.0
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, object] = field(default_factory=dict)
     tip_found: bool = False
     tip_status: str = "tip not measured"
     tip_px: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    centreline_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # resampled by arc length
+    scale_source: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def cores_px(self) -> np.ndarray:
+        """The points of interest in pixels (the cores' centroids for a cored rod)."""
+        return self.poi_px
 
     @classmethod
-    def invalid(cls, n: int, status: str, px_per_m: float = math.nan, **kw: object) -> Measurement:
+    def invalid(cls, n: int, status: str, px_per_m: float = math.nan, **kw: object) -> FrameMeasurement:
         """A measurement that says why it failed and carries no numbers."""
         nan = np.full(n, np.nan)
         return cls(False, status, nan.copy(), nan.copy(), nan.copy(), nan.copy(), np.zeros(n),
@@ -462,29 +358,83 @@ class Measurement:
 
 @dataclass(frozen=True)
 class Reference:
-    """The unactuated tentacle as measured in the reference frame."""
+    """The unactuated tentacle as measured in the reference frame (pixels undistorted)."""
 
-    cores_px: np.ndarray  # (K, 2)
-    camera: PlanarCamera
+    camera: PlanarCamera  # the scale near the rod and the clamp pixel
     frame_shape: tuple[int, int]
-    tip: TipEstimate = field(default_factory=lambda: TipEstimate.missing("tip not measured"))
+    mapping: PlaneMapping
+    frame: TentacleFrame
+    clamp_px: np.ndarray  # (2,)
+    hanging_px: np.ndarray  # (2,) unit image direction from the clamp to the tip
+    half_width_px: float  # half the rod's widest apparent width
+    stations_m: np.ndarray  # (K,) arc lengths of the points of interest
+    traced: bool  # False: the rod itself could not be followed (cores only)
+    trace_limit_px: float = math.inf  # a trace longer than this has run past the rod's end
+    background: float = math.nan
+    contrast: float = math.nan
+    rod_length_m: float = math.nan  # traced, clamp to tip (NaN: tip not seen)
+    poi_base_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    poi_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    tip_base_m: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    tip: EndEstimate = field(default_factory=lambda: EndEstimate.missing("tip not measured"))
+    note: str = ""  # why the rod was not traced
+
+    @property
+    def start_offset_px(self) -> float:
+        """Traces start this far from the clamp along the hanging direction (clear of the block's blur)."""
+        return 4.0
+
+    @property
+    def cores_px(self) -> np.ndarray:
+        return self.poi_px
+
+
+@dataclass
+class _Points:
+    """One frame's points before they become deflections (base coordinates and undistorted pixels)."""
+
+    poi_base: np.ndarray
+    poi_px: np.ndarray
+    confidence: np.ndarray
+    trace: RodTrace | None
+    tip: EndEstimate
+    tip_base: np.ndarray
+    tip_status: str
+    length_m: float = math.nan
+    warnings: list[str] = field(default_factory=list)
+
+
+def _principal_direction(points: np.ndarray, towards: np.ndarray) -> np.ndarray:
+    """Unit direction of the best line through ``points``, oriented along ``towards``."""
+    centred = points - points.mean(axis=0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    d = vecs[:, 1]
+    return d if float(np.dot(d, towards)) >= 0 else -d
 
 
 class DeflectionMeter:
-    """Measures core deflections relative to a reference frame taken with the field off.
+    """Measures deflections relative to a reference frame taken with the field off.
 
     Args:
-        config: nominal geometry and thresholds.
-        px_per_m: image scale; 0 finds it from the calibration square in the reference frame.
+        config: nominal geometry, rod kind, orientation and thresholds.
+        px_per_m: image scale; 0: from another source (see the module docstring).
         reference_square_m: side of the calibration square, m.
+        lens: a lens calibration (frames are undistorted; with a plane, it also gives the scale).
+        scale_from_rod_length: take the scale from the rod's known length (``config.rod_length_m``)
+            in the reference (when ``px_per_m`` is 0 and the lens has no plane).
     """
 
-    def __init__(self, config: SegmentationConfig, px_per_m: float = 0.0, reference_square_m: float = 0.005) -> None:
+    def __init__(self, config: SegmentationConfig, px_per_m: float = 0.0, reference_square_m: float = 0.005,
+                 lens: LensCalibration | None = None, scale_from_rod_length: bool = False) -> None:
         if px_per_m < 0 or not math.isfinite(px_per_m):
             raise ValueError(f"px_per_m must be >= 0 (0: from the calibration square), got {px_per_m}")
+        if scale_from_rod_length and not config.rod_length_m > 0:
+            raise ValueError("a scale from the rod's length needs rod_length_m > 0")
         self.config = config
         self.px_per_m = float(px_per_m)
         self.reference_square_m = float(reference_square_m)
+        self.lens = lens
+        self.scale_from_rod_length = bool(scale_from_rod_length)
         self.reference: Reference | None = None
 
     @property
@@ -495,29 +445,25 @@ class DeflectionMeter:
         """Forget the reference frame (and the scale found in it)."""
         self.reference = None
 
-    def _cores(self, gray: np.ndarray, px_per_m: float, start_px: np.ndarray | None) -> list[CoreBlob]:
-        """The cores in order along the rod; raises FrameError when they are not all there."""
-        n = self.config.n_cores
-        blobs = [b for b in find_cores(gray, self.config, px_per_m) if b.confidence >= self.config.min_confidence]
-        if len(blobs) != n:
-            raise FrameError(f"found {len(blobs)} core(s), expected {n}: is the whole tentacle in view and lit?")
-        if start_px is None:  # straight pose: the top-most core is next to the clamp
-            start_px = min((b.point_px for b in blobs), key=lambda p: p[1])
-        blobs = order_along_rod(blobs, start_px)
-        for i, b in enumerate(blobs):
-            if b.touches_border:
-                raise FrameError(f"core {i + 1} touches the image border: the rod leaves the frame")
-        spacing_m = np.diff(self.config.core_centres_m)
-        for i, arc_m in enumerate(spacing_m):
-            chord_px = float(np.linalg.norm(blobs[i + 1].point_px - blobs[i].point_px))
-            if chord_px > 1.1 * arc_m * px_per_m + 3.0 or chord_px < 0.3 * arc_m * px_per_m:
-                raise FrameError(
-                    f"cores {i + 1} and {i + 2} are {chord_px / px_per_m * 1e3:.1f} mm apart, "
-                    f"the rod allows at most {arc_m * 1e3:.1f} mm: a foreign dark blob in view?"
-                )
-        return blobs
+    # --- frames ---------------------------------------------------------------------------------
 
-    def capture_reference(self, frame: np.ndarray) -> Measurement:
+    def _prepare(self, frame: np.ndarray) -> np.ndarray:
+        gray = to_gray(frame)
+        check_exposure(gray)
+        if self.lens is not None:
+            try:
+                gray = self.lens.undistort(gray)
+            except CalibrationError as exc:
+                raise FrameError(str(exc)) from exc
+        return gray
+
+    def _to_frame_px(self, uv: np.ndarray) -> np.ndarray:
+        """Undistorted pixels -> the pixels of the frame as given."""
+        return self.lens.distort_points(uv) if self.lens is not None else np.asarray(uv, float)
+
+    # --- the reference --------------------------------------------------------------------------
+
+    def capture_reference(self, frame: np.ndarray) -> FrameMeasurement:
         """Take ``frame`` (field off, tentacle hanging straight) as the reference.
 
         Returns a valid measurement of zero deflection when the reference was taken, otherwise an
@@ -526,27 +472,259 @@ class DeflectionMeter:
         t0 = time.perf_counter()
         n = self.config.n_cores
         try:
-            gray = to_gray(frame)
-            check_exposure(gray)
-            scale = self.px_per_m
-            if scale <= 0:
-                scale = find_reference_square(gray, self.reference_square_m).px_per_m
-            blobs = self._cores(gray, scale, None)
-        except (FrameError, CalibrationError) as exc:
-            return Measurement.invalid(n, f"reference not taken: {exc}", elapsed_s=time.perf_counter() - t0)
-        cores = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
-        origin = origin_from_straight_pose(cores, np.asarray(self.config.core_centres_m), scale)
-        tip = self._tip(gray, blobs, scale, np.asarray(origin))
-        self.reference = Reference(cores, PlanarCamera(scale, origin), gray.shape, tip)
-        return self._result(blobs, tip, time.perf_counter() - t0)
+            gray = self._prepare(frame)
+            reference = self._locate(gray)
+            points = self._points(gray, reference)
+        except (FrameError, CalibrationError, RodError) as exc:
+            return FrameMeasurement.invalid(n, f"reference not taken: {exc}", elapsed_s=time.perf_counter() - t0)
+        length = math.nan
+        if points.tip.found:
+            length = points.length_m
+        self.reference = replace(reference, poi_base_m=points.poi_base, poi_px=points.poi_px, tip=points.tip,
+                                 tip_base_m=points.tip_base, rod_length_m=length,
+                                 background=points.trace.background if points.trace else math.nan)
+        return self._result(points, time.perf_counter() - t0)
 
-    def measure(self, frame: np.ndarray) -> Measurement:
-        """Deflections of the cores in ``frame`` relative to the reference frame."""
+    def _locate(self, gray: np.ndarray) -> Reference:
+        """Clamp, hanging direction, scale and stations from the straight reference frame."""
+        config = self.config
+        try:
+            return self._locate_by_rod(gray)
+        except RodError as exc:
+            if config.rod_kind != "cores":
+                raise
+            note = str(exc)
+        # a cored rod whose host does not show: the cores alone, hanging as configured
+        mapping = self._scale(gray, None, None)
+        down = np.asarray(HANGING_DIRECTIONS[config.hangs_towards])
+        blobs = self._find_cores(gray, mapping.px_per_m)
+        blobs.sort(key=lambda blob: float(np.dot(blob.centroid_px, down)))
+        poi_m = mapping.to_plane(np.array([b.centroid_px for b in blobs]))
+        hanging_m = _principal_direction(poi_m, mapping.to_plane(down) - mapping.to_plane(np.zeros(2)))
+        stations = config.stations_for(config.rod_length_m if config.rod_length_m > 0 else config.scene_length_m)
+        clamp_m = (poi_m - stations[:, None] * hanging_m).mean(axis=0)
+        clamp_px = mapping.to_image(clamp_m)
+        hanging_px = _principal_direction(np.array([b.centroid_px for b in blobs]), down)
+        half = 0.5 * config.rod_width_m * mapping.px_per_m + 2.0
+        return Reference(PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))), gray.shape,
+                         mapping, TentacleFrame(clamp_m, hanging_m), clamp_px, hanging_px, half, stations, False,
+                         note=note)
+
+    def _locate_by_rod(self, gray: np.ndarray) -> Reference:
+        config = self.config
+        sighting = find_rod(gray, config.hangs_towards)
+        half = 0.5 * sighting.max_width_px + 1.0
+        rough = sighting.free_end_px - sighting.clamp_end_px
+        span_px = float(np.linalg.norm(rough))
+        back = trace_rod(gray, sighting.free_end_px, -rough, half, 1.5 * span_px + 10.0 * half)
+        along = back.points_px[::-1]
+        hanging_px = _principal_direction(along, rough)
+        clamp_px = self._clamp_point(gray, back, hanging_px, half)
+        start = clamp_px + 4.0 * hanging_px
+        forward = trace_rod(gray, start, hanging_px, half, 1.5 * span_px + 10.0 * half, contrast=back.contrast)
+        tip = find_free_end(gray, forward, half)
+        mapping = self._scale(gray, clamp_px, tip)
+        points_m = mapping.to_plane(forward.points_px)
+        hanging_m = _principal_direction(points_m, points_m[-1] - points_m[0])
+        clamp_m = mapping.to_plane(clamp_px)
+        if config.rod_length_m > 0:
+            rod_length = config.rod_length_m
+            if tip.found and "rod length" not in mapping.source:
+                # the tip is measured precisely, the clamp block's edge less so: the clamp lies a rod's length above the tip
+                clamp_m = mapping.to_plane(tip.end_px) - rod_length * hanging_m
+        elif tip.found:
+            rod_length = float(np.dot(mapping.to_plane(tip.end_px) - clamp_m, hanging_m))
+        else:
+            raise RodError(f"the rod's length is not known and its tip is not seen in the reference ({tip.status})")
+        stations = config.stations_for(rod_length)
+        if config.rod_kind == "cores":
+            blobs = self._find_cores(gray, mapping.px_per_m)
+            blobs.sort(key=lambda blob: float(np.dot(blob.centroid_px - clamp_px, hanging_px)))
+            poi_m = mapping.to_plane(np.array([b.centroid_px for b in blobs]))
+            clamp_m = (poi_m - stations[:, None] * hanging_m).mean(axis=0)
+        clamp_px = mapping.to_image(clamp_m)
+        return Reference(PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))), gray.shape,
+                         mapping, TentacleFrame(clamp_m, hanging_m), clamp_px, hanging_px, half, stations, True,
+                         1.5 * span_px + 10.0 * half, contrast=forward.contrast)
+
+    def _clamp_point(self, gray: np.ndarray, back: RodTrace, hanging_px: np.ndarray, half: float) -> np.ndarray:
+        """Where the rod leaves the clamp: the block's edge, or the rod's own end there, on the rod's axis."""
+        near = back.points_px[-1]
+        edge = find_clamp_edge(gray, near, hanging_px, half)
+        if edge is None:
+            end = find_free_end(gray, back, half)
+            edge = end.end_px if end.found else near
+        axis_point = back.points_px.mean(axis=0)
+        return axis_point + float(np.dot(edge - axis_point, hanging_px)) * hanging_px
+
+    def _scale(self, gray: np.ndarray, clamp_px: np.ndarray | None, tip: EndEstimate | None) -> PlaneMapping:
+        """The image scale and where it came from (module docstring: Scale and lens)."""
+        lens = self.lens
+        if lens is not None and lens.plane_homography is not None:
+            at = clamp_px if clamp_px is not None else np.array([gray.shape[1] / 2.0, gray.shape[0] / 2.0])
+            scale = local_scale_px_per_m(lens.plane_homography, at)
+            return PlaneMapping(scale, f"checkerboard plane, lens RMS {lens.rms_px:.2f} px over {lens.views} views, "
+                                       f"{scale / 1e3:.2f} px/mm", lens.plane_homography)
+        if self.px_per_m > 0:
+            return PlaneMapping(self.px_per_m, f"px_per_m {self.px_per_m / 1e3:.2f} px/mm")
+        if self.scale_from_rod_length:
+            if tip is None or clamp_px is None or not tip.found:
+                why = tip.status if tip is not None else "the rod is not traced"
+                raise RodError(f"the scale from the rod's length needs its tip in the reference ({why})")
+            length_px = float(np.linalg.norm(tip.end_px - clamp_px))
+            scale = length_px / self.config.rod_length_m
+            return PlaneMapping(scale, f"rod length {self.config.rod_length_m * 1e3:.1f} mm in the reference, "
+                                       f"{scale / 1e3:.2f} px/mm")
+        square = find_reference_square(gray, self.reference_square_m)
+        return PlaneMapping(square.px_per_m, f"calibration square {self.reference_square_m * 1e3:.1f} mm, "
+                                             f"{square.px_per_m / 1e3:.2f} px/mm")
+
+    # --- the points of a frame ------------------------------------------------------------------
+
+    def _find_cores(self, gray: np.ndarray, px_per_m: float) -> list[CoreBlob]:
+        """Exactly the configured number of confident cores, or a FrameError naming the cause."""
+        n = self.config.n_cores
+        oversized: list[float] = []
+        blobs = [b for b in find_cores(gray, self.config, px_per_m, oversized) if b.confidence >= self.config.min_confidence]
+        if len(blobs) != n:
+            hint = ": is the whole tentacle in view and lit?"
+            if oversized and len(blobs) < n:
+                hint = (f"; a dark band {max(oversized):.0f}x a core's area is in view: a uniform rod? "
+                        "set rod_kind: uniform")
+            raise FrameError(f"found {len(blobs)} core(s), expected {n}{hint}")
+        for i, b in enumerate(blobs):
+            if b.touches_border:
+                raise FrameError(f"a core touches the image border: the rod leaves the frame (core {i + 1} found)")
+        return blobs
+
+    def _points(self, gray: np.ndarray, ref: Reference) -> _Points:
+        """The points of interest, the centreline and the tip of one (undistorted) frame."""
+        config = self.config
+        mapping, frame = ref.mapping, ref.frame
+        warnings: list[str] = []
+        trace = None
+        arc_m = points_base = np.zeros(0)
+        if ref.traced:
+            start = ref.clamp_px + ref.start_offset_px * ref.hanging_px
+            limit = ref.trace_limit_px
+            if math.isfinite(ref.rod_length_m):
+                limit = 1.25 * ref.rod_length_m * mapping.px_per_m + 4.0 * ref.half_width_px
+            try:
+                trace = trace_rod(gray, start, ref.hanging_px, ref.half_width_px, limit, contrast=ref.contrast)
+            except RodError as exc:
+                raise FrameError(f"{exc}") from exc
+            if trace.saturated_fraction > 0.05:
+                raise FrameError(f"the rod is saturated ({trace.saturated_fraction:.0%} of its pixels clipped): "
+                                 "reduce the exposure or the light")
+            if trace.contrast < 0.4 * ref.contrast:
+                raise FrameError(f"the rod is only {trace.contrast:.0f} grey levels from its background "
+                                 f"({ref.contrast:.0f} in the reference): the light or the exposure changed")
+            if math.isfinite(ref.background) and abs(trace.background - ref.background) > max(8.0, 0.06 * ref.background):
+                warnings.append(f"exposure differs from the reference (background {trace.background:.0f}, "
+                                f"reference {ref.background:.0f})")
+            points_m = mapping.to_plane(trace.points_px)
+            points_base = frame.to_base(points_m)
+            steps = np.linalg.norm(np.diff(points_m, axis=0), axis=1)
+            arc_m = float(np.linalg.norm(points_m[0] - frame.clamp_m)) + np.concatenate([[0.0], np.cumsum(steps)])
+        if config.rod_kind == "cores":
+            blobs = self._cores_on_trace(gray, trace, mapping.px_per_m) if trace is not None else None
+            if blobs is None:
+                blobs = self._find_cores(gray, mapping.px_per_m)
+            blobs = self._order_cores(blobs, ref, trace, arc_m)
+            poi_px = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
+            poi_base = frame.to_base(mapping.to_plane(poi_px))
+            confidence = np.array([b.confidence for b in blobs])
+        else:
+            assert trace is not None
+            half_arc = 0.5 * config.core_length_m
+            needed = float(ref.stations_m[-1]) + half_arc
+            if arc_m[-1] < needed - 0.5 / mapping.px_per_m:
+                raise FrameError(f"the rod was followed only {arc_m[-1] * 1e3:.1f} mm from the clamp (it "
+                                 f"{_ENDINGS[trace.ended]}); the last point of interest needs {needed * 1e3:.1f} mm")
+            poi_base = np.array([
+                np.stack([np.interp(q, arc_m, points_base[:, 0]), np.interp(q, arc_m, points_base[:, 1])], axis=1).mean(axis=0)
+                for q in (np.linspace(s - half_arc, s + half_arc, 201) for s in ref.stations_m)])
+            poi_px = np.stack([np.interp(ref.stations_m, arc_m, trace.points_px[:, 0]),
+                               np.interp(ref.stations_m, arc_m, trace.points_px[:, 1])], axis=1)
+            confidence = np.ones(len(ref.stations_m))
+        tip, tip_base, length = EndEstimate.missing(f"tip not measured: {ref.note}" if ref.note else "tip not measured"), \
+            np.full(2, np.nan), math.nan
+        tip_status = tip.status
+        if trace is not None:
+            tip = find_free_end(gray, trace, ref.half_width_px)
+            tip_status = tip.status
+            if tip.found:
+                tip_m = mapping.to_plane(tip.end_px)
+                base = tip.base_index
+                length = float(arc_m[base] + np.linalg.norm(tip_m - mapping.to_plane(trace.points_px[base])))
+                tolerance = max(3.0 / mapping.px_per_m, 0.01 * ref.rod_length_m)
+                if math.isfinite(ref.rod_length_m) and abs(length - ref.rod_length_m) > tolerance:
+                    tip_status = (f"tip not found: the rod traced to its end is {length * 1e3:.2f} mm long, "
+                                  f"{ref.rod_length_m * 1e3:.2f} mm in the reference (its end hidden or touched?)")
+                    tip = EndEstimate.missing(tip_status)
+                else:
+                    tip_base = frame.to_base(tip_m)
+        return _Points(poi_base, poi_px, confidence, trace, tip, tip_base, tip_status, length, warnings)
+
+    def _cores_on_trace(self, gray: np.ndarray, trace: RodTrace, px_per_m: float) -> list[CoreBlob] | None:
+        """The cores as dark stretches of the traced centreline, each refined in its own box.
+
+        Much cheaper than a search of the whole frame; None (search the frame) unless exactly the
+        configured number of confident cores is found this way.
+        """
+        levels = trace.centre_level
+        if levels.size < 4:
+            return None
+        host = float(np.percentile(levels, 90))
+        dark = levels < host - self.config.min_contrast
+        edges = np.diff(np.r_[0, dark.astype(np.int8), 0])
+        starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+        if len(starts) != self.config.n_cores:
+            return None
+        pad = 0.5 * self.config.core_width_m * px_per_m + 3.0
+        h, w = gray.shape
+        blobs = []
+        for i0, i1 in zip(starts, stops):
+            run = trace.points_px[i0:i1]
+            u0, v0 = np.floor(run.min(axis=0) - pad).astype(int)
+            u1, v1 = np.ceil(run.max(axis=0) + pad).astype(int)
+            box = (max(0, int(u0)), max(0, int(v0)), min(w, int(u1)), min(h, int(v1)))
+            blob = _refine(gray, box, self.config, px_per_m)
+            if blob is None or blob.confidence < self.config.min_confidence or blob.touches_border:
+                return None
+            blobs.append(blob)
+        return blobs
+
+    def _order_cores(self, blobs: list[CoreBlob], ref: Reference, trace: RodTrace | None,
+                     arc_m: np.ndarray) -> list[CoreBlob]:
+        """Cores from the clamp to the tip: by arc length along the traced rod (else from the clamp)."""
+        if trace is None or len(trace.points_px) < 3:
+            return order_along_rod(blobs, ref.clamp_px)
+        placed = []
+        for b in blobs:
+            gaps = np.linalg.norm(trace.points_px - b.centroid_px, axis=1)
+            i = int(np.argmin(gaps))
+            if gaps[i] > ref.half_width_px + 3.0:
+                raise FrameError("a core-like dark band lies off the traced rod: a foreign dark blob in view, "
+                                 f"or the rod was lost (it {_ENDINGS[trace.ended]})")
+            placed.append((float(arc_m[i]), b))
+        placed.sort(key=lambda item: item[0])
+        spacing = float(np.min(np.diff(ref.stations_m))) if len(ref.stations_m) > 1 else self.config.core_length_m
+        for k, (s, _) in enumerate(placed):
+            if abs(s - float(ref.stations_m[k])) > 0.4 * spacing:
+                raise FrameError(f"core {k + 1} lies {s * 1e3:.1f} mm along the rod, expected "
+                                 f"{ref.stations_m[k] * 1e3:.1f} mm: a foreign dark blob, or the rod is not the reference's")
+        return [b for _, b in placed]
+
+    # --- deflections ----------------------------------------------------------------------------
+
+    def measure(self, frame: np.ndarray) -> FrameMeasurement:
+        """Deflections of the points of interest in ``frame`` relative to the reference frame."""
         t0 = time.perf_counter()
         n = self.config.n_cores
         ref = self.reference
         if ref is None:
-            return Measurement.invalid(n, "no reference frame: capture one with the field off")
+            return FrameMeasurement.invalid(n, "no reference frame: capture one with the field off")
         try:
             gray = to_gray(frame)
             if gray.shape != ref.frame_shape:
@@ -554,54 +732,59 @@ class DeflectionMeter:
                     f"frame is {gray.shape[1]}x{gray.shape[0]} px but the reference was "
                     f"{ref.frame_shape[1]}x{ref.frame_shape[0]}: capture a new reference"
                 )
-            check_exposure(gray)
-            blobs = self._cores(gray, ref.camera.px_per_m, np.asarray(ref.camera.origin_px))
+            points = self._points(self._prepare(frame), ref)
         except FrameError as exc:
-            return Measurement.invalid(n, str(exc), ref.camera.px_per_m, elapsed_s=time.perf_counter() - t0)
-        tip = self._tip(gray, blobs, ref.camera.px_per_m, np.asarray(ref.camera.origin_px))
-        return self._result(blobs, tip, time.perf_counter() - t0)
+            return FrameMeasurement.invalid(n, str(exc), ref.camera.px_per_m, elapsed_s=time.perf_counter() - t0,
+                                            scale_source=ref.mapping.source)
+        return self._result(points, time.perf_counter() - t0)
 
-    def _tip(self, gray: np.ndarray, blobs: list[CoreBlob], px_per_m: float, origin_px: np.ndarray) -> TipEstimate:
-        """The tip beyond the last core (never raises: a failure is a status)."""
-        behind = blobs[-2].point_px if len(blobs) > 1 else origin_px
-        try:
-            return find_tip(gray, blobs[-1], behind, self.config, px_per_m)
-        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError, cv2.error) as exc:  # a degenerate end
-            return TipEstimate.missing(f"tip not found: {exc}")
-
-    def _result(self, blobs: list[CoreBlob], tip: TipEstimate, elapsed_s: float) -> Measurement:
+    def _result(self, points: _Points, elapsed_s: float) -> FrameMeasurement:
         ref = self.reference
         assert ref is not None
-        cam = ref.camera
-        cores = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
-        xy = cam.to_metres(cores)
-        d_px = cores - ref.cores_px
-        tip_status = tip.status
-        if tip.found and not ref.tip.found:
+        d = points.poi_base - ref.poi_base_m if len(ref.poi_base_m) else np.zeros_like(points.poi_base)
+        tip_status = points.tip_status
+        tip_found = points.tip.found and ref.tip.found
+        if points.tip.found and not ref.tip.found:
             tip_status = f"tip not in the reference ({ref.tip.status}): capture a new reference"
-        tip_found = tip.found and ref.tip.found
-        d_tip = (tip.tip_px - ref.tip.tip_px) if tip_found else np.full(2, np.nan)
-        return Measurement(
+        d_tip = points.tip_base - ref.tip_base_m if tip_found else np.full(2, np.nan)
+        status = f"{STATUS_OK} [scale: {ref.mapping.source}]"
+        status += "".join(f"; warning: {w}" for w in points.warnings)
+        if not tip_found:
+            status += f"; {tip_status}"
+        centreline = np.zeros((0, 2))
+        if points.trace is not None:
+            trace_px = points.trace.points_px
+            arc = points.trace.arc_px
+            q = np.linspace(0.0, arc[-1], 64)
+            centreline = np.stack([np.interp(q, arc, trace_px[:, 0]), np.interp(q, arc, trace_px[:, 1])], axis=1)
+        return FrameMeasurement(
             valid=True,
-            status=STATUS_OK if tip_found else f"{STATUS_OK}; {tip_status}",
-            dx_m=d_px[:, 0] / cam.px_per_m,
-            dy_m=-d_px[:, 1] / cam.px_per_m,
-            x_m=xy[:, 0],
-            y_m=xy[:, 1],
-            confidence=np.array([b.confidence for b in blobs]),
-            cores_px=cores,
-            tip_dx_m=float(d_tip[0]) / cam.px_per_m,
-            tip_dy_m=-float(d_tip[1]) / cam.px_per_m,
-            px_per_m=cam.px_per_m,
+            status=status,
+            dx_m=d[:, 0],
+            dy_m=d[:, 1],
+            x_m=points.poi_base[:, 0],
+            y_m=points.poi_base[:, 1],
+            confidence=points.confidence,
+            poi_px=self._to_frame_px(points.poi_px),
+            tip_dx_m=float(d_tip[0]),
+            tip_dy_m=float(d_tip[1]),
+            px_per_m=ref.mapping.px_per_m,
             elapsed_s=elapsed_s,
             tip_found=tip_found,
             tip_status=STATUS_OK if tip_found else tip_status,
-            tip_px=tip.tip_px.copy() if tip.found else np.full(2, np.nan),
+            tip_px=self._to_frame_px(points.tip.end_px) if points.tip.found else np.full(2, np.nan),
+            centreline_px=self._to_frame_px(centreline),
+            scale_source=ref.mapping.source,
+            warnings=points.warnings,
         )
 
 
-def annotate(frame: np.ndarray, result: Measurement, reference: Reference | None, scale: float = 1.0) -> np.ndarray:
-    """A BGR debug image: reference cores (blue), measured cores (green), deflections, status text."""
+_ENDINGS = {"end": "ends there", "border": "leaves the frame", "blob": "runs into something",
+            "too long": "goes on beyond its length"}
+
+
+def annotate(frame: np.ndarray, result: FrameMeasurement, reference: Reference | None, scale: float = 1.0) -> np.ndarray:
+    """A BGR debug image: the centreline (yellow), reference points (blue), measured points (green), status."""
     gray = to_gray(frame)
     image = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     if scale != 1.0:
@@ -611,11 +794,13 @@ def annotate(frame: np.ndarray, result: Measurement, reference: Reference | None
     def pt(p: np.ndarray) -> tuple[int, int]:
         return int(round(p[0] * scale)), int(round(p[1] * scale))
 
+    if result.valid and len(result.centreline_px) > 1 and np.all(np.isfinite(result.centreline_px)):
+        cv2.polylines(image, [np.round(result.centreline_px * scale).astype(np.int32)], False, (0, 200, 230), 1, cv2.LINE_AA)
     if reference is not None:
-        for p in reference.cores_px:
+        for p in reference.poi_px:
             cv2.drawMarker(image, pt(p), (255, 128, 0), cv2.MARKER_CROSS, size, 1, cv2.LINE_AA)
-    if reference is not None and reference.tip.found:
-        cv2.drawMarker(image, pt(reference.tip.tip_px), (255, 128, 0), cv2.MARKER_DIAMOND, size, 1, cv2.LINE_AA)
+        if reference.tip.found:
+            cv2.drawMarker(image, pt(reference.tip.end_px), (255, 128, 0), cv2.MARKER_DIAMOND, size, 1, cv2.LINE_AA)
     if result.valid and np.all(np.isfinite(result.tip_px)):
         cv2.drawMarker(image, pt(result.tip_px), (0, 200, 0), cv2.MARKER_DIAMOND, size, 2, cv2.LINE_AA)
         if result.tip_found:
@@ -623,7 +808,7 @@ def annotate(frame: np.ndarray, result: Measurement, reference: Reference | None
             cv2.putText(image, text, (pt(result.tip_px)[0] + size, pt(result.tip_px)[1] + size),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 160, 0), 1, cv2.LINE_AA)
     if result.valid:
-        for k, p in enumerate(result.cores_px):
+        for k, p in enumerate(result.poi_px):
             cv2.drawMarker(image, pt(p), (0, 200, 0), cv2.MARKER_TILTED_CROSS, size, 2, cv2.LINE_AA)
             text = f"{k + 1}: dx {result.dx_m[k] * 1e3:+.2f} mm"
             cv2.putText(image, text, (pt(p)[0] + size, pt(p)[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 160, 0), 1, cv2.LINE_AA)

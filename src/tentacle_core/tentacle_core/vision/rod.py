@@ -1,0 +1,493 @@
+"""The rod as a whole (no rclpy): found in the reference frame, traced from the clamp, and its free end.
+
+Nothing here knows what the rod looks like inside (cores or not, round or a twisted ribbon): the rod
+is whatever differs from the *local* background, lighter or darker. Each cross-profile of the rod
+estimates its own background from samples beyond the rod's widest extent, so uneven light, an
+over-exposed (clipped) background and an exposure change between frames cancel.
+
+1. :func:`find_rod` (reference frame only): a coarse foreground (the frame against its median-filtered
+   self, Otsu's threshold) in a region of interest; the longest thin component is the rod; of its two
+   ends the clamp end is the one towards the configured top of the image, and it must look attached
+   (the clamp block or the image border lies beyond it) unless neither end does (a white clamp on a
+   white background); a rod that hangs the wrong way is refused with the reason.
+2. :func:`trace_rod`: from a point on the rod, along a direction, by cross-profiles: each step's
+   point is the profile's weighted centroid. A profile without rod does not end the rod at once: the
+   trace looks ahead by up to ``gap`` for the rod to go on (a neck of a twisted ribbon, a specular
+   fleck), and ends only when there is nothing ahead. The coarse trace is then refined by
+   one batch of profiles every 1.5 px and smoothed; the arc length follows from the refined points.
+3. :func:`find_free_end`: the end of the centreline, where the rod's width along its axis falls to
+   half its value just before the end (the 50 % point of a blurred flat end), the lateral position
+   extrapolated from the centroids just before it; accepted only if background continues beyond.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+#: image directions the rod may hang towards (unit (du, dv)), for the configured camera orientation
+HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {"down": (0.0, 1.0), "up": (0.0, -1.0),
+                                                      "right": (1.0, 0.0), "left": (-1.0, 0.0)}
+
+
+class RodError(ValueError):
+    """The rod cannot be found or followed; the message says why and what to do."""
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) / max(float(np.hypot(v[0], v[1])), 1e-12)
+
+
+def _direction_words(d: np.ndarray) -> tuple[str, str]:
+    """(the image side a direction points to, its ``HANGING_DIRECTIONS`` name)."""
+    names = {"down": "bottom", "up": "top", "right": "right", "left": "left"}
+    best = max(HANGING_DIRECTIONS, key=lambda k: float(np.dot(d, HANGING_DIRECTIONS[k])))
+    return names[best], best
+
+
+@dataclass(frozen=True)
+class RodSighting:
+    """The rod as found (coarsely) in the reference frame."""
+
+    clamp_end_px: np.ndarray  # (2,)
+    free_end_px: np.ndarray  # (2,)
+    width_px: float  # typical apparent width
+    max_width_px: float  # widest apparent width (a ribbon seen flat)
+    attached: str  # how the clamp end was recognised
+
+
+def _background(gray: np.ndarray) -> np.ndarray:
+    """A frame's background: the frame median-filtered over a window much wider than a rod."""
+    k = max(5, (min(gray.shape) // 8) | 1)
+    k = min(k, 255)
+    return cv2.medianBlur(gray, k)
+
+
+def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int, int, int] | None = None) -> RodSighting:
+    """The rod in a reference frame (tentacle hanging straight): its two ends and width.
+
+    Args:
+        gray: (H, W) uint8 frame (undistorted).
+        hangs_towards: the image direction the rod hangs towards (``HANGING_DIRECTIONS``).
+        roi: (u0, v0, u1, v1) to search in (None: the whole frame).
+
+    Raises:
+        RodError: no rod, or a rod hanging another way than configured.
+    """
+    if hangs_towards not in HANGING_DIRECTIONS:
+        raise RodError(f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {hangs_towards!r}")
+    h, w = gray.shape
+    u0, v0, u1, v1 = roi or (0, 0, w, h)
+    factor = 4 if min(v1 - v0, u1 - u0) >= 400 else 2 if min(v1 - v0, u1 - u0) >= 128 else 1
+    crop = gray[v0:v1, u0:u1]
+    small = cv2.resize(crop, ((u1 - u0) // factor, (v1 - v0) // factor), interpolation=cv2.INTER_AREA) if factor > 1 else crop
+    bg = _background(small)
+    diff = cv2.absdiff(small, bg)
+    noise = 1.4826 * float(np.median(cv2.absdiff(small, cv2.GaussianBlur(small, (3, 3), 0))))
+    # low enough for a white host around dark cores, high enough for the noise and the light's unevenness
+    level = max(6.0 * noise, 10.0)
+    fg = cv2.morphologyEx((diff > level).astype(np.uint8), cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    best, best_len = -1, 0.0
+    shapes: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
+    min_len = 0.15 * min(small.shape)
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < 10 or max(stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]) < min_len:
+            continue
+        vv, uu = np.nonzero(labels == i)
+        pts = np.c_[uu, vv].astype(float)
+        mean = pts.mean(axis=0)
+        evals, evecs = np.linalg.eigh(np.cov((pts - mean).T))
+        length = math.sqrt(12.0 * max(evals[1], 0.0))
+        width = pts.shape[0] / max(length, 1e-9)
+        if length < min_len or length < 5.0 * width:
+            continue
+        shapes[i] = (mean, evecs[:, 1], length, width)
+        if length > best_len:
+            best, best_len = i, length
+    if best < 0:
+        raise RodError("no rod in view: nothing long and thin differs from the background "
+                       "(is the tentacle in view, lit and in focus? set the region of interest)")
+    mean, axis, length, width = shapes[best]
+    vv, uu = np.nonzero(labels == best)
+    pts = np.c_[uu, vv].astype(float)
+    proj = (pts - mean) @ axis
+    span = max(2.0, width)
+    end_hi = pts[proj > proj.max() - span].mean(axis=0)
+    end_lo = pts[proj < proj.min() + span].mean(axis=0)
+
+    def to_full(p: np.ndarray) -> np.ndarray:
+        return p * factor + (factor - 1) / 2.0 + np.array([u0, v0], float)
+
+    expected = np.asarray(HANGING_DIRECTIONS[hangs_towards])
+    # the clamp end: towards the configured top; check the rod hangs that way
+    a, b = (end_lo, end_hi) if float(np.dot(end_hi - end_lo, expected)) > 0 else (end_hi, end_lo)
+    hang = _unit(b - a)
+    attached_a = _attached(small, bg, a, -hang, width, level)
+    attached_b = _attached(small, bg, b, hang, width, level)
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, abs(float(np.dot(hang, expected)))))))
+    if angle > 35.0:
+        where, name = _direction_words(hang if attached_a or not attached_b else -hang)
+        raise RodError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
+                       f"is the camera rotated? set hangs_towards: {name}")
+    if attached_b and not attached_a:
+        where, name = _direction_words(-hang)
+        raise RodError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
+                       f"upside down? set hangs_towards: {name}")
+    # widths of slices across the rod, well away from the clamp (its block's edge may join the rod)
+    along = (pts - a) @ hang
+    bins = np.floor(along / 2.0).astype(int)
+    slice_widths = np.bincount(bins[bins >= 0]) / 2.0
+    lo_bin, hi_bin = int(0.3 * len(slice_widths)), max(int(0.9 * len(slice_widths)), 1)
+    middle = slice_widths[lo_bin:hi_bin]
+    max_width = float(np.percentile(middle[middle > 0], 90)) * factor if (middle > 0).any() else width * factor
+    how = "the clamp block or the border beyond it" if attached_a else "the configured top (no clamp seen)"
+    return RodSighting(to_full(a), to_full(b), float(width * factor), max_width, how)
+
+
+def _attached(small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.ndarray, width: float, level: float) -> bool:
+    """Does something other than background (or the image border) lie just beyond a rod end?"""
+    h, w = small.shape
+    normal = np.array([-outward[1], outward[0]])
+    a = np.arange(1.0 * width + 2.0, 3.0 * width + 4.0, 1.0)
+    b = np.arange(-1.5 * width - 2.0, 1.5 * width + 2.5, 1.0)
+    pts = end + a[:, None, None] * outward + b[None, :, None] * normal
+    inside = (pts[..., 0] >= 0) & (pts[..., 0] <= w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= h - 1)
+    if inside.mean() < 0.6:
+        return True  # the rod enters from the border
+    maps = pts.astype(np.float32)
+    seen = cv2.remap(small, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(float)
+    # the rod's side background, from beside the end
+    side = end + np.array([-2.5 * width - 3.0, 2.5 * width + 3.0])[:, None] * normal - 0.5 * width * outward
+    side = np.clip(side, 0, [w - 1, h - 1]).astype(int)
+    side_level = float(np.median([bg[v, u] for u, v in side]))
+    return bool(np.mean(np.abs(seen[inside] - side_level) > level) > 0.3)
+
+
+@dataclass
+class RodTrace:
+    """A rod's centreline traced from a start point: refined points, arc length, how it ended."""
+
+    points_px: np.ndarray  # (n, 2) the centreline, from the start
+    width_px: np.ndarray  # (n,) apparent width at each point (weights summed across the rod)
+    background: float  # median local background level along the rod
+    contrast: float  # median |rod - background| at the rod's centre
+    saturated_fraction: float  # of the rod's pixels at 255 (or 0)
+    ended: str  # "end" (background beyond), "border", "blob" (ran into something), "too long"
+    polarity: float  # +1 the rod is lighter than its background, -1 darker
+    centre_level: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,) grey level on the centreline
+
+    @property
+    def arc_px(self) -> np.ndarray:
+        d = np.linalg.norm(np.diff(self.points_px, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(d)])
+
+
+class _Sampler:
+    """Cross-profiles of a frame (bilinear), NaN outside it."""
+
+    def __init__(self, gray: np.ndarray) -> None:
+        self.gray = gray
+        self.h, self.w = gray.shape
+
+    def profiles(self, centres: np.ndarray, tangents: np.ndarray, b: np.ndarray) -> np.ndarray:
+        normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
+        pts = centres[:, None, :] + b[None, :, None] * normals[:, None, :]
+        maps = pts.astype(np.float32)
+        out = cv2.remap(self.gray, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(np.float64)
+        inside = (pts[..., 0] >= 0) & (pts[..., 0] <= self.w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= self.h - 1)
+        out[~inside] = np.nan
+        return out
+
+
+def _weights(prof: np.ndarray, b: np.ndarray, half_w: float, contrast: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the local background (median beyond the rod) and soft rod weights (0..1)."""
+    outer = prof[:, np.abs(b) > half_w + 3.0]
+    if np.isnan(outer).any():  # near the frame's border (rare: nanmedian is slow)
+        with np.errstate(all="ignore"):
+            bg = np.nanmedian(outer, axis=1)
+    else:
+        bg = np.median(outer, axis=1)
+    d = np.abs(prof - bg[:, None])
+    weights = np.clip((d - 0.12 * contrast) / (0.4 * contrast), 0.0, 1.0)
+    return bg, np.nan_to_num(weights)
+
+
+def trace_rod(
+    gray: np.ndarray,
+    start_px: np.ndarray,
+    direction: np.ndarray,
+    half_width_px: float,
+    max_length_px: float,
+    contrast: float | None = None,
+    gap_px: float | None = None,
+) -> RodTrace:
+    """Follow the rod from ``start_px`` along ``direction`` until it ends (see the module docstring).
+
+    Args:
+        gray: (H, W) uint8 frame.
+        start_px: a point on the rod's centreline.
+        direction: the rod's direction there (unit not needed).
+        half_width_px: half the rod's widest apparent width.
+        max_length_px: stop (``ended = "too long"``) beyond this arc length.
+        contrast: |rod - background| expected (None: measured at the start).
+        gap_px: how far a rod-less stretch may reach before the rod counts as ended (default 1.5 widths).
+
+    Raises:
+        RodError: no rod at the start point.
+    """
+    sampler = _Sampler(gray)
+    half = float(half_width_px)
+    reach = half + 4.0 + max(6.0, 0.6 * half)
+    b = np.arange(-reach, reach + 0.5, 1.0)
+    inner = np.abs(b) <= half + 2.5
+    step = max(4.0, 0.8 * half)
+    gap = 3.0 * half if gap_px is None else float(gap_px)
+    point, tangent = np.asarray(start_px, float), _unit(np.asarray(direction, float))
+    first = sampler.profiles(point[None], tangent[None], b)[0]
+    if np.isnan(first).any():
+        raise RodError("the rod's start lies outside the frame")
+    bg0 = float(np.median(first[~inner]))
+    seen = float(np.percentile(np.abs(first[np.abs(b) < 0.5 * half] - bg0), 75))
+    if seen < max(8.0, 0.3 * (contrast or 0.0)):
+        raise RodError(f"no rod where it leaves the clamp: only {seen:.0f} grey levels from the background there "
+                       "(the camera or the clamp moved? capture a new reference)")
+    contrast = seen if contrast is None else contrast
+    h, w = gray.shape
+    b_inner, outer = b[inner], ~inner
+    lo, scale = 0.12 * contrast, 0.4 * contrast
+    min_total = max(1.5, 0.12 * half)
+
+    def sample(centre: np.ndarray, normal: np.ndarray) -> np.ndarray | None:
+        """One cross-profile (None if it leaves the frame)."""
+        ends = (centre[0] - reach * normal[0], centre[1] - reach * normal[1],
+                centre[0] + reach * normal[0], centre[1] + reach * normal[1])
+        if min(ends[0], ends[2]) < 0 or min(ends[1], ends[3]) < 0 or max(ends[0], ends[2]) > w - 1 \
+                or max(ends[1], ends[3]) > h - 1:
+            return None
+        mx = (centre[0] + b * normal[0]).astype(np.float32).reshape(1, -1)
+        my = (centre[1] + b * normal[1]).astype(np.float32).reshape(1, -1)
+        return cv2.remap(gray, mx, my, cv2.INTER_LINEAR).ravel().astype(np.float64)
+
+    coarse, ended, length, last_bg = [point.copy()], "too long", 0.0, bg0
+    while length < max_length_px:
+        ahead = None
+        normal = np.array([-tangent[1], tangent[0]])
+        for jump in np.arange(step, step + gap + 0.01, step):
+            cand = point + jump * tangent
+            prof = sample(cand, normal)
+            if prof is None:
+                # the frame ends here: the rod leaves it if it went on up to here, else it ended before
+                ended = "border" if jump == step else "end"
+                break
+            bg = float(np.median(prof[outer]))
+            if abs(bg - last_bg) > 0.6 * contrast:
+                ended = "blob"
+                break
+            wts = np.clip((np.abs(prof[inner] - bg) - lo) / scale, 0.0, 1.0)
+            total = float(wts.sum())
+            if total > min_total:
+                ahead = (cand, float((wts * b_inner).sum()) / total, bg)
+                break
+        else:
+            ended = "end"
+        if ahead is None:
+            if ended == "too long":  # the look-ahead found nothing
+                ended = "end"
+            break
+        cand, offset, last_bg = ahead
+        nxt = cand + offset * normal
+        chord = _unit(nxt - point)
+        # constant curvature ahead: turn the next direction by as much as this step turned
+        turn = math.atan2(tangent[0] * chord[1] - tangent[1] * chord[0], float(np.dot(tangent, chord)))
+        c, s = math.cos(turn), math.sin(turn)
+        tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
+        length += float(np.linalg.norm(nxt - point))
+        point = nxt
+        coarse.append(point.copy())
+        ended = "too long"
+    return _refine_trace(sampler, np.array(coarse), b, half, contrast, ended)
+
+
+def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    d = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(d)])
+    if s[-1] <= spacing:
+        return points.copy()
+    q = np.arange(0.0, s[-1] + 1e-9, spacing)
+    if s[-1] - q[-1] > 0.25 * spacing:
+        q = np.append(q, s[-1])
+    return np.stack([np.interp(q, s, points[:, 0]), np.interp(q, s, points[:, 1])], axis=1)
+
+
+def _tangents(points: np.ndarray, span: int) -> np.ndarray:
+    n = len(points)
+    i0 = np.clip(np.arange(n) - span, 0, n - 1)
+    i1 = np.clip(np.arange(n) + span, 0, n - 1)
+    t = points[i1] - points[i0]
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def _smooth(points: np.ndarray, k: int) -> np.ndarray:
+    """Moving average over 2k+1 points; near the ends the window shrinks symmetrically (the ends stay)."""
+    n = len(points)
+    if n < 2 * k + 1 or k < 1:
+        return points
+    c = np.cumsum(np.vstack([np.zeros((1, 2)), points]), axis=0)
+    i = np.arange(n)
+    r = np.minimum(np.minimum(i, n - 1 - i), k)
+    return (c[i + r + 1] - c[i - r]) / (2 * r + 1)[:, None]
+
+
+def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: float, contrast: float,
+                  ended: str) -> RodTrace:
+    """Centroids of dense cross-profiles along the coarse trace, twice; widths, levels, saturation."""
+    inner = np.abs(b) <= half + 2.5
+    pts = _resample(coarse, 1.5)
+    bg = np.array([np.nan])
+    wts = np.zeros((1, b.size))
+    prof = np.zeros((1, b.size))
+    for _ in range(2):
+        tang = _tangents(pts, 4)
+        prof = sampler.profiles(pts, tang, b)
+        bg, wts = _weights(prof, b, half, contrast)
+        wi = wts[:, inner]
+        total = wi.sum(axis=1)
+        ok = total > 1e-6
+        offset = np.where(ok, (wi * b[inner]).sum(axis=1) / np.maximum(total, 1e-9), 0.0)
+        normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
+        pts = _smooth(pts + offset[:, None] * normals, 3)
+    core = (wts > 0.9) & inner[None, :]
+    rod_levels = prof[core]
+    saturated = float(np.mean((rod_levels >= 254.5) | (rod_levels <= 0.5))) if rod_levels.size else 0.0
+    diff = prof - bg[:, None]
+    polarity = 1.0 if float(np.nanmedian(diff[core])) > 0 else -1.0 if rod_levels.size else 1.0
+    width = wts[:, inner].sum(axis=1)
+    if ended == "end" and len(pts) > 8:
+        # the last points may lie past the end, on its blurred edge: keep those on the full rod
+        typical = float(np.median(width[max(0, len(width) - 40):]))
+        keep = int(np.nonzero(width >= 0.5 * typical)[0][-1]) + 1 if (width >= 0.5 * typical).any() else len(pts)
+        pts, width, prof, bg, wts, diff = pts[:keep], width[:keep], prof[:keep], bg[:keep], wts[:keep], diff[:keep]
+        core = core[:keep]
+    middle = np.abs(b) <= max(1.0, 0.2 * half)
+    centre_level = np.nanmedian(prof[:, middle], axis=1) if np.isnan(prof[:, middle]).any() else \
+        np.median(prof[:, middle], axis=1)
+    return RodTrace(pts, width, float(np.nanmedian(bg)), float(np.nanmedian(np.abs(diff[core]))) if rod_levels.size
+                    else 0.0, saturated, ended, polarity, centre_level)
+
+
+@dataclass(frozen=True)
+class EndEstimate:
+    """The free end of a traced rod (pixels); NaN where not found."""
+
+    found: bool
+    status: str
+    end_px: np.ndarray
+    tangent: np.ndarray
+    width_px: float
+    base_index: int = -1  # the trace point the end was measured from (the trace beyond it is not used)
+
+    @classmethod
+    def missing(cls, status: str) -> EndEstimate:
+        return cls(False, status, np.full(2, np.nan), np.full(2, np.nan), math.nan)
+
+
+def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_margin_px: float = 3.0) -> EndEstimate:
+    """The end of the rod's centreline beyond a trace that ended on background (module docstring, 3)."""
+    if trace.ended == "border":
+        return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
+    if trace.ended == "blob":
+        return EndEstimate.missing("tip not found: the rod runs into something (clutter, a shadow?) before its end")
+    if trace.ended == "too long":
+        return EndEstimate.missing("tip not found: the rod goes on beyond its length (something touches its end?)")
+    pts = trace.points_px
+    if len(pts) < 6:
+        return EndEstimate.missing("tip not found: too little of the rod traced")
+    half = float(half_width_px)
+    # the last points may curl over the end's blurred edge: measure from a little before them
+    skip = min(len(pts) // 3, int(round(1.0 * half / 1.5)))
+    base_index = len(pts) - 1 - skip
+    back = min(base_index, max(3, int(round(1.2 * half / 1.5))))
+    tangent = _unit(pts[base_index] - pts[base_index - back])
+    base = pts[base_index]
+    a = np.arange(-2.0 * half - 4.0, 3.0 * half + 8.0, 0.5)
+    reach = half + 4.0 + max(6.0, 0.6 * half)
+    b = np.arange(-reach, reach + 0.5, 1.0)
+    inner = np.abs(b) <= half + 2.5
+    sampler = _Sampler(gray)
+    rows = base[None, :] + a[:, None] * tangent[None, :]
+    prof = sampler.profiles(rows, np.repeat(tangent[None], len(a), axis=0), b)
+    if np.isnan(prof[:, inner]).any():
+        return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
+    outer = ~inner
+    # one background for the whole end (a plane along a would be better under steep light gradients)
+    bg = float(np.nanmedian(prof[:, outer]))
+    f = trace.polarity * (prof - bg)
+    centre = np.abs(b) < 0.3 * half
+    plateau_rows = (a > -2.0 * half) & (a < -0.3 * half)
+    level = float(np.median(f[plateau_rows][:, centre])) if plateau_rows.any() else 0.0
+    if level < 8.0:
+        return EndEstimate.missing(f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
+                                   "background (a dark rod needs a light background, a white one any other)")
+    frac = np.clip(f / level, -0.5, 1.5) * inner[None, :]
+    width = frac.sum(axis=1)
+    w0 = float(np.median(width[plateau_rows]))
+    if w0 <= 1.0:
+        return EndEstimate.missing("tip not found: the rod vanishes before its end")
+    below = np.nonzero((width < 0.5 * w0) & (a > -0.5 * half))[0]
+    if not below.size:
+        return EndEstimate.missing("tip not found: the rod goes on beyond the traced end")
+    j = int(below[0])
+    if j == 0:
+        return EndEstimate.missing("tip not found: no clean end")
+    a_end = a[j - 1] + (width[j - 1] - 0.5 * w0) / max(width[j - 1] - width[j], 1e-9) * (a[j] - a[j - 1])
+    beyond = a > a_end + blur_margin_px
+    if not beyond.any() or float(np.max(width[beyond])) > 0.25 * w0:
+        return EndEstimate.missing("tip not found: something lies just beyond the rod's end")
+    # lateral: the centroid of the rows before the end, fitted by a line in a and extrapolated
+    fit_rows = (a > a_end - 1.6 * half - 3.0) & (a < a_end - blur_margin_px)
+    weights = np.clip(frac[fit_rows], 0.0, None)
+    tot = weights.sum(axis=1)
+    good = tot > 0.5
+    if good.sum() < 3:
+        return EndEstimate.missing("tip not found: the rod's end is too short to measure")
+    cents = (weights[good] * b[None, :]).sum(axis=1) / tot[good]
+    coef = np.polyfit(a[fit_rows][good], cents, 1)
+    normal = np.array([-tangent[1], tangent[0]])
+    end = base + a_end * tangent + float(np.polyval(coef, a_end)) * normal
+    new_tangent = _unit(tangent + float(coef[0]) * normal)
+    return EndEstimate(True, "ok", end, new_tangent, w0, base_index)
+
+
+def find_clamp_edge(gray: np.ndarray, near_px: np.ndarray, hanging: np.ndarray, half_width_px: float) -> np.ndarray | None:
+    """Where the rod leaves its clamp: the clamp block's edge beside the rod, along the rod's axis.
+
+    Rows across the rod around ``near_px`` (a point just below the clamp); in each, the level beside
+    the rod (beyond its width); the edge is where that level is half-way from the background's to
+    the clamp block's. None when the block does not differ from the background (a white block on a
+    white background: the rod's own end there is the clamp point, :func:`find_free_end`).
+    """
+    half = float(half_width_px)
+    g = _unit(hanging)
+    a = np.arange(-3.0 * half - 8.0, 3.0 * half + 8.0, 0.5)  # along -g: towards the clamp
+    reach = half + 4.0 + max(10.0, 1.0 * half)
+    b = np.concatenate([np.arange(-reach, -half - 3.0, 1.0), np.arange(half + 3.5, reach + 0.5, 1.0)])
+    rows = np.asarray(near_px, float)[None, :] - a[:, None] * g[None, :]
+    prof = _Sampler(gray).profiles(rows, np.repeat(-g[None], len(a), axis=0), b)
+    level = np.nanmedian(prof, axis=1)
+    if np.isnan(level).any():
+        return None
+    bg, clamp = float(np.median(level[: len(a) // 6])), float(np.median(level[-len(a) // 6:]))
+    if abs(clamp - bg) < 15.0:
+        return None
+    crossing = np.nonzero((level - bg) / (clamp - bg) > 0.5)[0]
+    if not crossing.size or crossing[0] == 0:
+        return None
+    j = int(crossing[0])
+    t = (0.5 * (clamp - bg) + bg - level[j - 1]) / max(level[j] - level[j - 1], 1e-9) if clamp > bg else \
+        (level[j - 1] - (0.5 * (clamp - bg) + bg)) / max(level[j - 1] - level[j], 1e-9)
+    edge_a = a[j - 1] + float(np.clip(t, 0.0, 1.0)) * (a[j] - a[j - 1])
+    return np.asarray(near_px, float) - edge_a * g

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -107,4 +108,43 @@ def single_trial_bag(path: Path, fields_tesla: Sequence[float], tip_mm: Sequence
     rows.append(("/trial/events", event(ts, t + 1.0, "end", trial_id, "single-ramp")))
     types = {tp: m for tp, (m, _) in bagio.TRIAL_TOPICS.items()}
     out = [(tp, types[tp], 1_000 + i, msg) for i, (tp, msg) in enumerate(rows)]
+    return bagio.write_bag(path, out)
+
+
+def multishape_trial_bag(path: Path, shapes: Sequence[tuple[Sequence[float], float, float]],
+                         verified_mm: Sequence[Sequence[float]], frames_mm: Sequence[Sequence[Sequence[float]]]) -> Path:
+    """A multi-shape trial: setpoint j is shape j's field ((requested mm, field T, angle rad) each);
+    ``frames_mm[j]`` are the frames in its settled window (a transient frame before each)."""
+    ts = bagio.typestore()
+    trial_id, scenario = "trial_multishape", "multishape"
+    phi = np.deg2rad([60.0, 120.0, 200.0])
+    specs = [{"requested_dx_m": (np.asarray(r) * 1e-3).tolist(), "field_tesla": b, "field_angle_rad": a}
+             for r, b, a in shapes]
+    start = {"scenario": scenario, "requested_dx_m": specs[0]["requested_dx_m"], "field_tesla": shapes[0][1],
+             "phi_rad": phi.tolist(), "shapes": specs}
+    rows = [(1.0, "/trial/events", event(ts, 1.0, "start", trial_id, scenario, detail=start))]
+    flat = np.concatenate([np.asarray(v) * 1e-3 for v in verified_mm])
+    k = len(phi)
+    design = ts.types["tentacle_msgs/msg/TentacleDesign"](
+        header=_header(ts, 1.1), phi=phi, grid_phi=phi, field_tesla=shapes[0][1],
+        desired_dx=np.asarray(specs[0]["requested_dx_m"]), predicted_dx=flat[:k], verified_dx=flat[:k],
+        verified_by="elastica", feasible=True, stable=True, method="test", field_angle_rad=shapes[0][2],
+        field_tesla_per_shape=np.array([b for _, b, _ in shapes]),
+        field_angle_rad_per_shape=np.array([a for _, _, a in shapes]),
+        desired_dx_per_shape=np.concatenate([np.asarray(s["requested_dx_m"]) for s in specs]),
+        verified_dx_per_shape=flat)
+    rows.append((1.1, "/trial/design", design))
+    t0 = 2.0
+    for j, ((_, b, a), frames) in enumerate(zip(shapes, frames_mm)):
+        reported = b * math.cos(a)  # the coil reports the component along -y
+        rows.append((t0, "/trial/events", event(ts, t0, "setpoint", trial_id, scenario, j, b)))
+        rows.append((t0 + 0.2, "/vision/deflections", deflection(ts, t0 + 0.2, [9e-3, 9e-3, 9e-3])))  # transient
+        rows.append((t0 + 0.5, "/trial/events", event(ts, t0 + 0.5, "settled", trial_id, scenario, j, reported)))
+        for i, f in enumerate(frames):
+            rows.append((t0 + 0.6 + 0.1 * i, "/vision/deflections",
+                         deflection(ts, t0 + 0.6 + 0.1 * i, np.asarray(f) * 1e-3)))
+        t0 += 2.0
+    rows.append((t0, "/trial/events", event(ts, t0, "end", trial_id, scenario)))
+    types = {t: m for t, (m, _) in bagio.TRIAL_TOPICS.items()}
+    out = [(topic, types[topic], int(t * NS), msg) for t, topic, msg in rows]
     return bagio.write_bag(path, out)

@@ -4,6 +4,8 @@ A tentacle trial requests a design, has the plant "fabricate" it (the simulated 
 latched design; a real lab fabricates by hand and starts the trial after), takes the vision
 reference frame at zero field, ramps the field to the design field, waits until the measurement
 settles, and ramps back to zero. The single-segment trial ramps −10…+10 mT in 2 mT steps (SPEC §1).
+A multi-shape trial (``--dx-mm … --field-mt … --dx-mm … --field-mt …``) requests ONE design for all
+its (shape, field) pairs and visits their fields in order, recording the settled shape at each.
 A recorder process writes every trial topic into ``runs/<trial_id>`` (rosbag2, MCAP by default);
 the trial's milestones go to ``/trial/events`` so the bag explains itself.
 """
@@ -66,6 +68,24 @@ class TrialPlan:
     metadata: dict[str, Any] = field(default_factory=dict)
     scene: str = "tentacle"  # what the plant fabricates and vision measures: a config/scenes/ name or a file
     trim: bool = False  # after the setpoints, trim the field to the request from the vision's deflections
+    #: multi-shape trials: (desired dx (m), field strength (T), field angle (rad)) per shape, visited in order
+    shapes: tuple[tuple[tuple[float, ...], float, float], ...] = ()
+
+    @property
+    def is_multishape(self) -> bool:
+        return bool(self.shapes)
+
+    @classmethod
+    def multishape(cls, shapes: list[tuple[tuple[float, ...], float, float]], **kwargs: Any) -> TrialPlan:
+        """A trial of one design through several (shape, field) pairs; setpoint j is shape j's field."""
+        if len(shapes) < 2:
+            raise TrialError("a multi-shape trial needs at least two (shape, field) pairs")
+        return cls("multishape", tuple(shapes[0][0]), shapes[0][1], tuple(b for _, b, _ in shapes),
+                   shapes=tuple((tuple(d), float(b), float(a)) for d, b, a in shapes), **kwargs)
+
+    def setpoint_angle_rad(self, index: int) -> float:
+        """The field angle of setpoint ``index`` (0 outside a multi-shape trial's shapes)."""
+        return self.shapes[index][2] if index < len(self.shapes) else 0.0
 
     @property
     def is_single(self) -> bool:
@@ -156,12 +176,17 @@ class TrialRunner:
             raise TrialError(f"{service}: {response.message}")
         return response.message
 
-    def ramp(self, setpoints: tuple[float, ...], dwell_s: float) -> Any:
-        """Send a RampField goal and wait for its result."""
+    def ramp(self, setpoints: tuple[float, ...], dwell_s: float, angles_rad: tuple[float, ...] = ()) -> Any:
+        """Send a RampField goal and wait for its result (vector setpoints where a field has an angle)."""
+        from tentacle_core.physics.field import FieldVector
         from tentacle_msgs.action import RampField
 
         client = self.session.action_client(RampField, "/coil_driver/ramp_field")
         goal = RampField.Goal(setpoints_tesla=[float(b) for b in setpoints], dwell_s=float(dwell_s))
+        if any(angles_rad):  # a scalar goal keeps working on a one-axis coil; a vector needs the axes
+            goal.setpoints_tesla = []
+            goal.setpoint_vectors_tesla = [float(c) for b, a in zip(setpoints, angles_rad)
+                                           for c in FieldVector(b, a).components_tesla]
         handle = self.session.wait_for(client.send_goal_async(goal), 10.0, "ramp_field goal")
         if not handle.accepted:
             raise TrialError(f"coil driver rejected the ramp {list(setpoints)} T")
@@ -189,8 +214,10 @@ class TrialRunner:
     def run(self) -> dict[str, Any]:
         plan = self.plan
         scene = "single" if plan.is_single else plan.scene
+        shapes = [{"requested_dx_m": list(d), "field_tesla": b, "field_angle_rad": a} for d, b, a in plan.shapes]
         self.event("start", **plan.metadata, scene=scene, requested_dx_m=list(plan.desired_dx_m), field_tesla=plan.field_tesla,
-                   setpoints_tesla=list(plan.setpoints_tesla), git_commit=git_commit(), trial_id=self.trial_id)
+                   setpoints_tesla=list(plan.setpoints_tesla), git_commit=git_commit(), trial_id=self.trial_id,
+                   **({"shapes": shapes} if shapes else {}))
         self.ramp((0.0,), 0.2)
         summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario, "scene": scene}
         if plan.is_single:
@@ -209,7 +236,7 @@ class TrialRunner:
         for index, setpoint in enumerate(plan.setpoints_tesla):
             self.event("setpoint", index, setpoint)
             t_sent = time.time()
-            result = self.ramp((setpoint,), plan.dwell_s)
+            result = self.ramp((setpoint,), plan.dwell_s, (plan.setpoint_angle_rad(index),))
             settled, dx = self.wait_settled(t_sent)
             self.event("settled", index, result.final_field_tesla, settled=settled,
                        dx_m=None if dx is None else dx.tolist())
@@ -260,19 +287,35 @@ class TrialRunner:
         from tentacle_lab.design_client import request_design
         from tentacle_msgs.msg import TentacleDesign
 
-        response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
+        shapes = self.plan.shapes
+        if shapes:  # one design for every (shape, field) pair
+            response = request_design(self.session, [v for d, _, _ in shapes for v in d], publish=True,
+                                      field_tesla_per_shape=[b for _, b, _ in shapes],
+                                      field_angle_rad_per_shape=[a for _, _, a in shapes])
+        else:
+            response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
         if not response.success:
             self.event("error", reason=response.message)
             raise TrialError(f"design failed: {response.message}")
+        k = len(response.phi)
         msg = TentacleDesign(phi=response.phi, grid_phi=response.grid_phi, field_tesla=self.plan.field_tesla,
-                             desired_dx=list(self.plan.desired_dx_m), predicted_dx=response.predicted_dx,
-                             verified_dx=response.verified_dx, verified_by=response.verified_by,
+                             desired_dx=list(self.plan.desired_dx_m), predicted_dx=response.predicted_dx[:k],
+                             verified_dx=response.verified_dx[:k], verified_by=response.verified_by,
                              feasible=response.feasible, stable=response.stable, method=response.method_used)
+        if shapes:
+            msg.field_angle_rad = shapes[0][2]
+            msg.field_tesla_per_shape = [b for _, b, _ in shapes]
+            msg.field_angle_rad_per_shape = [a for _, _, a in shapes]
+            msg.desired_dx_per_shape = [v for d, _, _ in shapes for v in d]
+            msg.verified_dx_per_shape = list(response.verified_dx)
         msg.header.stamp = self.session.node.get_clock().now().to_msg()
         self.design_pub.publish(msg)
         self.event("design", phi_rad=list(response.phi), verified_dx_m=list(response.verified_dx),
                    feasible=response.feasible, error_mape=response.error_mape, scale=response.scale,
-                   min_field_tesla=response.min_field_tesla, message=response.message)
+                   min_field_tesla=response.min_field_tesla, message=response.message,
+                   error_mape_per_shape=list(response.error_mape_per_shape),
+                   limiting_shape=response.limiting_shape, path_stable=response.path_stable,
+                   path_message=response.path_message)
         summary.update(phi_deg=[math.degrees(p) for p in response.phi], feasible=response.feasible,
                        verified_dx_m=list(response.verified_dx))
         self.log(f"  {self.plan.scenario}: design phi = {', '.join(f'{math.degrees(p):.1f}' for p in response.phi)} deg, "
@@ -340,8 +383,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle trial", description=__doc__.splitlines()[0])
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--scenario", choices=["A", "B", "C", "single-ramp"])
-    what.add_argument("--dx-mm", nargs="+", type=float, help="a custom request: dx per segment, mm")
-    parser.add_argument("--field-mt", type=float, default=5.0, help="design field, mT (default 5)")
+    what.add_argument("--dx-mm", nargs="+", type=float, action="append",
+                      help="a custom request: dx per segment, mm (repeat, each with its --field-mt: a multi-shape "
+                           "trial of one design through the fields in order)")
+    parser.add_argument("--field-mt", type=float, action="append", default=[],
+                        help="design field, mT (default 5; one per --dx-mm for a multi-shape trial)")
+    parser.add_argument("--field-angle-deg", type=float, action="append", default=[],
+                        help="multi-shape trial: each field's angle, degrees counter-clockwise from -y (needs a "
+                             "2- or 3-axis coil; default 0)")
     parser.add_argument("--camera-every", type=int, default=1, help="record every N-th frame (0: none)")
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
     parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
@@ -351,12 +400,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trim", action="store_true",
                         help="then trim the field (within the coil's limit) to the request from the vision's deflections")
     args = parser.parse_args(argv)
-    field_tesla = args.field_mt * 1e-3
-    if args.scenario:
+    n_shapes = len(args.dx_mm or [])
+    if n_shapes > 1:
+        if len(args.field_mt) != n_shapes or len(args.field_angle_deg) not in (0, n_shapes):
+            parser.error(f"{n_shapes} shapes need {n_shapes} --field-mt (and --field-angle-deg once per shape or never)")
+        if args.identify or args.trim:
+            parser.error("--identify and --trim are for single-shape trials")
+    elif len(args.field_mt) > 1 or args.field_angle_deg:
+        parser.error("several --field-mt or a --field-angle-deg need several --dx-mm (a multi-shape trial)")
+    field_tesla = (args.field_mt[0] if args.field_mt else 5.0) * 1e-3
+    if n_shapes > 1:
+        angles = args.field_angle_deg or [0.0] * n_shapes
+        plan = TrialPlan.multishape([(tuple(v * 1e-3 for v in d), b * 1e-3, math.radians(a))
+                                     for d, b, a in zip(args.dx_mm, args.field_mt, angles)],
+                                    record_camera_every=args.camera_every, scene=args.scene)
+    elif args.scenario:
         plan = TrialPlan.from_scenario(args.scenario, field_tesla, identify=args.identify,
                                        record_camera_every=args.camera_every, scene=args.scene, trim=args.trim)
     else:
-        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm), field_tesla,
+        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm[0]), field_tesla,
                          setpoints_for(field_tesla, args.identify), record_camera_every=args.camera_every,
                          scene=args.scene, trim=args.trim)
     try:

@@ -6,12 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
+from trial_bags import FRAMES_A, FRAMES_B, shape_trial_bag, single_trial_bag
 
 from tentacle_core import bags as bagio
 from tentacle_core.analysis import compute as analysis
 from tentacle_core.analysis.report import markdown, write_report
 from tentacle_lab.analyze import main as analyze_main
-from trial_bags import FRAMES_A, FRAMES_B, shape_trial_bag, single_trial_bag
 
 
 @pytest.fixture
@@ -123,3 +123,25 @@ def test_analyze_main_prints_and_writes(bags, tmp_path: Path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["mape_raw"] == pytest.approx(0.9 / 17)
     assert (tmp_path / "r" / "fig9.png").is_file()
+
+
+def test_multishape_trial_reports_mape_per_shape(tmp_path):
+    """Two shapes of one design (+5 mT, then -5 mT at 30 deg): each window is its shape's measurement."""
+    import math
+
+    from trial_bags import multishape_trial_bag
+
+    shapes = [([1.0, 2.0, 4.0], 0.005, 0.0), ([-1.0, -2.0, 2.0], -0.005, math.radians(30.0))]
+    frames = [[[1.1, 2.0, 4.0]] * 3, [[-1.0, -2.2, 2.0], [-1.0, -2.2, 2.0], [-1.0, -2.0, 2.0]]]
+    bag = multishape_trial_bag(tmp_path / "ms", shapes, [[1.0, 2.0, 4.0], [-1.0, -2.0, 2.1]], frames)
+    trial = analysis.analyze_bag(bag)
+    assert [s.index for s in trial.shapes] == [0, 1]
+    first, second = trial.shapes
+    assert first.mape_raw == pytest.approx(0.1 / 7.0) and second.mape_raw == pytest.approx(0.2 / 5.0)
+    assert second.numerical_mape == pytest.approx(0.1 / 5.0) and second.field_angle_rad == pytest.approx(math.radians(30))
+    assert trial.measured_dx_m == pytest.approx([1.1e-3, 2.0e-3, 4.0e-3])  # shape 1, matched by index not field
+    report = analysis.analyze([bag])
+    assert report.mape_raw == pytest.approx(0.3 / 12.0)  # each shape counts as a scenario
+    assert report.to_json()["trials"][0]["shapes"][1]["mape_raw"] == pytest.approx(0.04)
+    text = markdown(report)
+    assert "shape 2 (-5.0 mT at 30 deg)" in text and "| 4.0 % |" in text

@@ -10,6 +10,7 @@ row (requested, numerical or measured), which compares shapes independently of t
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -58,6 +59,17 @@ def markdown(report: AnalysisReport) -> str:
         ]
         for t in shape:
             label = f"{t.scenario or 'custom'} ({t.trial_id})" if t.trial_id else (t.scenario or "custom")
+            if t.shapes:  # a multi-shape trial: one group of rows per (shape, field) pair
+                for s in t.shapes:
+                    at = f"{s.field_tesla * 1e3:+.1f} mT" + (
+                        f" at {math.degrees(s.field_angle_rad):.0f} deg" if s.field_angle_rad else "")
+                    lines.append(f"| {label} shape {s.index + 1} ({at}) | requested | "
+                                 + " | ".join(_row(s.requested_dx_m, n)) + " | | |")
+                    lines.append(f"| | numerical ({t.verified_by or 'n/a'}) | " + " | ".join(_row(s.numerical_dx_m, n))
+                                 + f" | {_pct(s.numerical_mape)} | |")
+                    lines.append("| | measured | " + " | ".join(_row(s.measured_dx_m, n))
+                                 + f" | {_pct(s.mape_raw)} | {_pct(s.mape_normalised)} |")
+                continue
             lines.append(f"| {label} | requested | " + " | ".join(_row(t.requested_dx_m, n)) + " | | |")
             lines.append(f"| | numerical ({t.verified_by or 'n/a'}) | " + " | ".join(_row(t.numerical_dx_m, n))
                          + f" | {_pct(t.numerical_mape)} | |")

@@ -17,7 +17,7 @@ diameters are read:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +87,6 @@ class Scene:
     host: HostMaterial
     cores: Cores
     section: str = "round"  # "round" or "strip" (plane strain, per unit depth)
-    extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
     def n_segments(self) -> int:

@@ -20,9 +20,8 @@ import numpy as np
 from skfem import Basis, ElementQuad2, MeshQuad
 
 from tentacle_core.physics.fem_common import (
-    DEFAULT_POISSON,
     FemModel,
-    RodMesh,
+    FemRodMesh,
     breakpoints_along_rod,
     element_materials,
 )
@@ -43,7 +42,7 @@ GRADING = 0.8
 DEFAULT_LEVEL = 2
 
 
-def build_mesh(scene: Scene, mesh_level: int) -> RodMesh:
+def build_mesh(scene: Scene, mesh_level: int) -> FemRodMesh:
     """The structured strip mesh of ``scene`` at ``mesh_level`` (0 = coarsest)."""
     n_host, n_core, h_m = _LEVELS[mesh_level]
     half_w, half_c = 0.5 * scene.host.diameter_m, 0.5 * scene.cores.diameter_m
@@ -59,12 +58,7 @@ def build_mesh(scene: Scene, mesh_level: int) -> RodMesh:
     youngs, rho, core = element_materials(scene, -mid[1], np.abs(mid[0]))
     axis = np.flatnonzero(np.abs(basis.doflocs[0]) < 1e-12)
     axis = axis[np.argsort(-basis.doflocs[1, axis])]
-    return RodMesh(basis, youngs, rho, core, axis)
-
-
-def effective_plane_strain_modulus(youngs_modulus_pa: float, poisson_ratio: float = DEFAULT_POISSON) -> float:
-    """E / (1 - nu^2): the bending modulus the plane-strain strip actually has."""
-    return youngs_modulus_pa / (1.0 - poisson_ratio**2)
+    return FemRodMesh(basis, youngs, rho, core, axis)
 
 
 MODEL = FemModel("fem2d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL)

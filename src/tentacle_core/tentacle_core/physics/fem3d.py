@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from skfem import Basis, ElementHex2, MeshHex, MeshHex2
 
-from tentacle_core.physics.fem_common import FemModel, RodMesh, breakpoints_along_rod, element_materials
+from tentacle_core.physics.fem_common import FemModel, FemRodMesh, breakpoints_along_rod, element_materials
 from tentacle_core.scene import Scene
 
 #: mesh levels, coarse to fine: (cells across the host ring, cells across the core diameter, element
@@ -50,7 +50,7 @@ def square_to_disc(a: np.ndarray, b: np.ndarray, core_level: float) -> tuple[np.
     return a * factor, b * factor
 
 
-def build_mesh(scene: Scene, mesh_level: int) -> RodMesh:
+def build_mesh(scene: Scene, mesh_level: int) -> FemRodMesh:
     """The mapped hexahedral cylinder of ``scene`` at ``mesh_level`` (0 = coarsest)."""
     n_host, n_core, h_m = _LEVELS[mesh_level]
     radius = 0.5 * scene.host.diameter_m
@@ -77,7 +77,7 @@ def build_mesh(scene: Scene, mesh_level: int) -> RodMesh:
     dl = basis.doflocs
     axis = np.flatnonzero((np.abs(dl[0]) < 1e-12) & (np.abs(dl[2]) < 1e-12))
     axis = axis[np.argsort(-dl[1, axis])]
-    return RodMesh(basis, youngs, rho, core, axis, volumetric_basis=volumetric)
+    return FemRodMesh(basis, youngs, rho, core, axis, volumetric_basis=volumetric)
 
 
 MODEL = FemModel("fem3d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL,

@@ -90,7 +90,7 @@ def magnetic_piola(remanence_ref_tesla: np.ndarray, field_vec_tesla: np.ndarray)
 
 # -- the discretised rod --------------------------------------------------------------------------
 @dataclass
-class RodMesh:
+class FemRodMesh:
     """A meshed rod with per-element materials, built by fem2d / fem3d.
 
     Attributes:
@@ -141,9 +141,9 @@ def element_materials(scene: Scene, s_mid_m: np.ndarray, r_mid_m: np.ndarray) ->
 
 
 class HyperelasticRod:
-    """Residual, tangent and post-processing of one :class:`RodMesh` (vector field, blocked dofs)."""
+    """Residual, tangent and post-processing of one :class:`FemRodMesh` (vector field, blocked dofs)."""
 
-    def __init__(self, mesh: RodMesh, poisson_ratio: float = DEFAULT_POISSON) -> None:
+    def __init__(self, mesh: FemRodMesh, poisson_ratio: float = DEFAULT_POISSON) -> None:
         b = mesh.basis
         self.mesh = mesh
         self.dim = b.mesh.dim()
@@ -623,7 +623,7 @@ class FemModel:
     """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
 
-    def __init__(self, name: str, build_mesh: Callable[[Scene, int], RodMesh], n_levels: int, default_level: int,
+    def __init__(self, name: str, build_mesh: Callable[[Scene, int], FemRodMesh], n_levels: int, default_level: int,
                  predictor: str = "none") -> None:
         self.name = name
         self._build_mesh = build_mesh

@@ -3,7 +3,7 @@
 Holds the tentacle of the latched design ``/tentacle_design/current_design`` (or of the parameter
 ``phi_deg`` when set) as made with the reality gap of its parameters (``tentacle_core.sim.plant``:
 a new random deviation per tentacle made, the same systematic ones), follows ``/coil_driver/field``
-(field_tesla = -magnetic_field.y, SPEC §1), solves the shape with the plant model ``model`` (cached by
+(field_tesla = -magnetic_field.y, SPEC §1; with an x component the in-plane vector), solves the shape with the plant model ``model`` (cached by
 field) and publishes at ``rate_hz``:
 ``/camera/image_raw`` and ``/camera/camera_info`` (best effort, like real cameras),
 ``/sim_camera/ground_truth`` (SegmentDeflections, source "ground_truth") and ``/sim_camera/shape``.
@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 
+from tentacle_core.physics.field import FieldVector
 from tentacle_core.scene import SceneError, load_scene
 from tentacle_core.sim.plant import Fabrication, ShapeCache, fabricate, smooth_centreline
 from tentacle_core.sim.render import Appearance, CameraConfig, expose, render_clean
@@ -46,7 +47,7 @@ class SimCameraNode(Node):
         self._scene_name = scene_name = d("scene", "tentacle", "which rod is fabricated: tentacle or single (the specimen)")
         rate_hz = d("rate_hz", 15.0, "frame rate, Hz", (0.1, 120.0))
         self._resolution = d("field_cache_resolution_tesla", 1e-6, "fields closer than this share a shape, T", (1e-9, 1e-3))
-        self._field_tesla = d("initial_field_tesla", 0.0, "field until /coil_driver/field arrives, T", (-0.1, 0.1))
+        self._field: float | FieldVector = d("initial_field_tesla", 0.0, "field until /coil_driver/field arrives, T", (-0.1, 0.1))
         width, height = d("width_px", 1280, "image width", (64, 8192)), d("height_px", 1024, "image height", (64, 8192))
         px_per_m = d("px_per_m", 20000.0, "image scale, px/m", (100.0, 1e7))
         origin_u, origin_v = d("origin_u_px", -1.0, "clamp column (-1: centre)", (-1.0, 8192.0)), d(
@@ -150,18 +151,19 @@ class SimCameraNode(Node):
                                f"{(np.diff(made.core_bounds_m, axis=1).ravel() * 1e3).round(2).tolist()} mm")
 
     def _on_field(self, msg: MagneticField) -> None:
-        """Follow the coil: field_tesla is the component along -y."""
-        value = -float(msg.magnetic_field.y)
-        if math.isfinite(value):
-            self._field_tesla = value
+        """Follow the coil: the scalar along -y (the one-axis case, exactly as before), or the in-plane
+        vector when the field has an x component (a 2- or 3-axis coil)."""
+        bx, by = float(msg.magnetic_field.x), float(msg.magnetic_field.y)
+        if math.isfinite(bx) and math.isfinite(by):
+            self._field = -by if bx == 0.0 else FieldVector.from_components(bx, by)
 
     def _on_timer(self) -> None:
         """Solve (cached), render (cached per shape), expose and publish one frame."""
         if not self.context.ok():  # shutting down (SIGINT/SIGTERM)
             return
-        key = self._shapes.key(self._field_tesla)
+        key = self._shapes.key(self._field)
         if key != self._rendered_key:
-            result = self._shapes.solve(self._field_tesla)
+            result = self._shapes.solve(self._field)
             if np.all(np.isfinite(result.centreline_m)) or self._clean is None:
                 s, xy = smooth_centreline(result.s_m, np.nan_to_num(result.centreline_m))
                 self._clean, self._truth = render_clean(self._scene, s, xy, self._camera, self._look, self._rng,
@@ -194,7 +196,9 @@ class SimCameraNode(Node):
         shape.s = to_float_list(r.s_m)
         shape.x, shape.y = to_float_list(r.centreline_m[:, 0]), to_float_list(r.centreline_m[:, 1])
         shape.poi_x, shape.poi_y = to_float_list(r.poi_xy_m[:, 0]), to_float_list(r.poi_xy_m[:, 1])
-        shape.field_tesla = self._shapes.key(self._field_tesla) * self._shapes.resolution_tesla
+        rounded = self._shapes.field_of(self._shapes.key(self._field))
+        shape.field_tesla = (-float(rounded.components_tesla[1]) if isinstance(rounded, FieldVector)
+                             else float(rounded))  # the component along -y, as the coil reports it
         shape.phi = to_float_list(tentacle.design_phi_rad)  # what was made; how well is the plant's secret
         shape.model, shape.valid = r.model, bool(r.valid)
         self._shape_pub.publish(shape)

@@ -85,3 +85,20 @@ def test_smooth_centreline_keeps_the_nodes():
     fine_s, fine_xy = smooth_centreline(s, xy, 1e-4)
     assert fine_s[0] == 0 and fine_s[-1] == pytest.approx(0.042)
     np.testing.assert_allclose(np.interp(s, fine_s, fine_xy[:, 0]), xy[:, 0], atol=1e-7)
+
+
+def test_plant_follows_the_field_vector():
+    """A field along +x (90 deg) swings an axially magnetised tentacle to +x; the plant's own rod model
+    (per-core shooting) agrees with the elastica there, and the cache keys vectors by (Bx, By)."""
+    from tentacle_core.physics.field import FieldVector
+
+    made = fabricate(SCENE, np.zeros(3), Fabrication(), np.random.default_rng(0))
+    field = FieldVector(0.004, math.radians(90.0))
+    real = PlantSolver(made).solve(field)
+    reference = get_model("elastica").solve(SCENE, np.zeros(3), field)
+    assert real.valid and np.all(real.dx_m > 0)
+    np.testing.assert_allclose(real.dx_m, reference.dx_m, atol=1e-5)
+    cache = ShapeCache(made, "elastica", 1e-6)
+    first = cache.solve(field)
+    assert cache.key(field) == (4000, 0) and cache.solve(FieldVector.from_components(0.0040002, 0.0)) is first
+    assert cache.solve(0.004) is not first  # the scalar is the one-axis field, a different shape

@@ -35,6 +35,7 @@ from scipy.optimize import newton
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import STATUS_NOT_CONVERGED, STATUS_OK, ForwardResult
 from tentacle_core.physics.elastica import DEFAULT_N_ELEMENTS, build_mesh
+from tentacle_core.physics.field import FieldLike, FieldVector
 from tentacle_core.physics.shooting import ShootingModel
 from tentacle_core.scene import Scene
 
@@ -119,8 +120,11 @@ class FabricatedTentacle:
         host = replace(self.scene.host, youngs_modulus_pa=self.scene.host.youngs_modulus_pa * f.modulus_scale)
         return self.scene.with_changes(cores=cores, host=host)
 
-    def actual_field(self, reported_field_tesla: float) -> float:
-        """The field the tentacle feels when the coil driver reports ``reported_field_tesla``."""
+    def actual_field(self, reported_field_tesla: FieldLike) -> FieldLike:
+        """The field the tentacle feels when the coil driver reports ``reported_field_tesla`` (a scalar
+        along -y or a vector: the gain scales every axis)."""
+        if isinstance(reported_field_tesla, FieldVector):
+            return reported_field_tesla.scaled(self.fabrication.field_gain)
         return self.fabrication.field_gain * float(reported_field_tesla)
 
 
@@ -217,15 +221,15 @@ class PlantSolver:
         self._options = {"n_elements": _stable_element_count(self._mean_scene)} if self._guide.name == "elastica" else {}
         self._rod = _FabricatedRod(tentacle) if model == PLANT_MODEL else None
 
-    def solve(self, reported_field_tesla: float) -> ForwardResult:
-        """The tentacle's equilibrium when the coil reports ``reported_field_tesla``."""
+    def solve(self, reported_field_tesla: FieldLike) -> ForwardResult:
+        """The tentacle's equilibrium when the coil reports ``reported_field_tesla`` (scalar or vector)."""
         field = self.tentacle.actual_field(reported_field_tesla)
         guide = self._guide.solve(self._mean_scene, self.tentacle.phi_rad, field, **self._options)
         if self._rod is None:
             return guide
         return self._shoot(field, guide)
 
-    def _shoot(self, field: float, guide: ForwardResult) -> ForwardResult:
+    def _shoot(self, field: FieldLike, guide: ForwardResult) -> ForwardResult:
         """Shoot on M(L) = 0 from the guide's clamp moment; the guide (marked) where shooting fails."""
         rod, t = self._rod, self.tentacle
         assert rod is not None
@@ -256,8 +260,9 @@ class PlantSolver:
                 poi[seg] += (after[4:6] - before[4:6]) / lengths[seg]
         straight = np.stack([np.zeros(k), -t.core_bounds_m.mean(axis=1)], axis=1)
         d = poi - straight
-        diagnostics: dict[str, Any] = {"clamp_moment_n_m": m0, "actual_field_tesla": field,
-                                       "guide_status": guide.status}
+        actual = field if isinstance(field, FieldVector) else FieldVector(float(field))
+        diagnostics: dict[str, Any] = {"clamp_moment_n_m": m0, "actual_field_tesla": actual.tesla,
+                                       "actual_field_angle_rad": actual.angle_rad, "guide_status": guide.status}
         return ForwardResult(
             model=f"plant:{PLANT_MODEL}", s_m=out["s"], centreline_m=out["xy"], poi_xy_m=poi,
             dx_m=d[:, 0], dy_m=d[:, 1], converged=True,
@@ -294,19 +299,28 @@ class ShapeCache:
         self.tentacle = tentacle
         self.resolution_tesla = float(resolution_tesla)
         self.size = int(size)
-        self._cache: OrderedDict[int, ForwardResult] = OrderedDict()
+        self._cache: OrderedDict[int | tuple[int, int], ForwardResult] = OrderedDict()
 
-    def key(self, field_tesla: float) -> int:
-        """The cache key of a field."""
+    def key(self, field_tesla: FieldLike) -> int | tuple[int, int]:
+        """The cache key of a field: a scalar rounded, a vector's (Bx, By) rounded (Bz is out of plane)."""
+        if isinstance(field_tesla, FieldVector):
+            bx, by, _ = field_tesla.components_tesla
+            return int(round(bx / self.resolution_tesla)), int(round(by / self.resolution_tesla))
         return int(round(field_tesla / self.resolution_tesla))
 
-    def solve(self, field_tesla: float) -> ForwardResult:
+    def field_of(self, key: int | tuple[int, int]) -> FieldLike:
+        """The (rounded) field a key stands for."""
+        if isinstance(key, tuple):
+            return FieldVector.from_components(key[0] * self.resolution_tesla, key[1] * self.resolution_tesla)
+        return key * self.resolution_tesla
+
+    def solve(self, field_tesla: FieldLike) -> ForwardResult:
         """The equilibrium at the rounded reported field (solved once)."""
         key = self.key(field_tesla)
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        result = self.solver.solve(key * self.resolution_tesla)
+        result = self.solver.solve(self.field_of(key))
         self._cache[key] = result
         if len(self._cache) > self.size:
             self._cache.popitem(last=False)

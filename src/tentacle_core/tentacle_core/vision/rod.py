@@ -37,6 +37,10 @@ class RodError(ValueError):
     """The rod cannot be found or followed; the message says why and what to do."""
 
 
+class OrientationError(RodError):
+    """The rod hangs another way than the camera is configured for (upside down, sideways)."""
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return np.asarray(v, float) / max(float(np.hypot(v[0], v[1])), 1e-12)
 
@@ -130,12 +134,12 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
     attached_b = _attached(small, bg, b, hang, width, level)
     angle = math.degrees(math.acos(max(-1.0, min(1.0, abs(float(np.dot(hang, expected)))))))
     if angle > 35.0:
-        where, name = _direction_words(hang if attached_a or not attached_b else -hang)
-        raise RodError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
+        where, name = _direction_words(hang if attached_a or attached_b is not True else -hang)
+        raise OrientationError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
                        f"is the camera rotated? set hangs_towards: {name}")
-    if attached_b and not attached_a:
+    if attached_b and attached_a is not True:
         where, name = _direction_words(-hang)
-        raise RodError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
+        raise OrientationError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
                        f"upside down? set hangs_towards: {name}")
     # widths of slices across the rod, well away from the clamp (its block's edge may join the rod)
     along = (pts - a) @ hang
@@ -148,16 +152,17 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
     return RodSighting(to_full(a), to_full(b), float(width * factor), max_width, how)
 
 
-def _attached(small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.ndarray, width: float, level: float) -> bool:
-    """Does something other than background (or the image border) lie just beyond a rod end?"""
+def _attached(small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.ndarray, width: float,
+              level: float) -> bool | None:
+    """Does something other than background lie just beyond a rod end? (None: the frame ends there)."""
     h, w = small.shape
     normal = np.array([-outward[1], outward[0]])
-    a = np.arange(1.0 * width + 2.0, 3.0 * width + 4.0, 1.0)
+    a = np.arange(0.5 * width + 2.0, 1.5 * width + 4.0, 1.0)
     b = np.arange(-1.5 * width - 2.0, 1.5 * width + 2.5, 1.0)
     pts = end + a[:, None, None] * outward + b[None, :, None] * normal
     inside = (pts[..., 0] >= 0) & (pts[..., 0] <= w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= h - 1)
     if inside.mean() < 0.6:
-        return True  # the rod enters from the border
+        return None
     maps = pts.astype(np.float32)
     seen = cv2.remap(small, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(float)
     # the rod's side background, from beside the end

@@ -60,6 +60,7 @@ from tentacle_core.vision.calibration import (
 from tentacle_core.vision.rod import (
     HANGING_DIRECTIONS,
     EndEstimate,
+    OrientationError,
     RodError,
     RodTrace,
     find_clamp_edge,
@@ -490,6 +491,8 @@ class DeflectionMeter:
         config = self.config
         try:
             return self._locate_by_rod(gray)
+        except OrientationError:
+            raise
         except RodError as exc:
             if config.rod_kind != "cores":
                 raise
@@ -506,6 +509,13 @@ class DeflectionMeter:
         clamp_px = mapping.to_image(clamp_m)
         hanging_px = _principal_direction(np.array([b.centroid_px for b in blobs]), down)
         half = 0.5 * config.rod_width_m * mapping.px_per_m + 2.0
+        # a clamp block seen at the far end, none at the near one: the camera is upside down
+        length_px = (config.rod_length_m if config.rod_length_m > 0 else config.scene_length_m) * mapping.px_per_m
+        near = find_clamp_edge(gray, clamp_px + 4.0 * hanging_px, hanging_px, half)
+        far = find_clamp_edge(gray, clamp_px + (length_px - 4.0) * hanging_px, -hanging_px, half)
+        if far is not None and near is None:
+            raise OrientationError(f"the cores hang from a clamp at the far end: is the camera upside down or "
+                                   f"rotated? set hangs_towards (now {config.hangs_towards})")
         return Reference(PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))), gray.shape,
                          mapping, TentacleFrame(clamp_m, hanging_m), clamp_px, hanging_px, half, stations, False,
                          note=note)

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 def _predict(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="tentacle predict", description="Forward statics of one design.")
-    parser.add_argument("--model", default="auto", help="linear, elastica, fem2d, fem3d or auto (default)")
+    parser.add_argument("--model", default="auto", help="linear, elastica, multifidelity (elastica + fem3d correction), fem2d, fem3d or auto (default)")
     parser.add_argument("--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees")
     parser.add_argument("--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)")
     parser.add_argument("--field-angle-deg", type=float, default=0.0,

@@ -375,14 +375,18 @@ def _run_dask(
         threads = {var: "1" for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
         extra: dict[str, Any] = {"env": threads} if processes else {}
         # dashboard on a free port: a second cluster on this machine must not fight for 8787
-        cluster = LocalCluster(n_workers=min(n_workers, len(jobs)), threads_per_worker=1, processes=processes,
-                               dashboard_address=":0", **extra)
-    with Client(address or cluster) as client:
-        futures = {client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i for i, c in jobs}
-        for fut in as_completed(list(futures)):
-            finished(futures[fut], fut.result())
-    if cluster is not None:
-        cluster.close()
+        cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed ships no annotations here
+            n_workers=min(n_workers, len(jobs)), threads_per_worker=1, processes=processes,
+            dashboard_address=":0", **extra)
+    try:
+        with Client(address or cluster) as client:  # type: ignore[no-untyped-call]
+            futures = {client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i
+                       for i, c in jobs}
+            for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]
+                finished(futures[fut], fut.result())
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 def load_or_run_babble(

@@ -55,9 +55,10 @@ def design_at_fem3d(solver: DesignSolver, desired_dx_m: Sequence[float], field_t
     twin.model = model
     result = twin.design(desired_dx_m, b, method="auto", search_min_field=False)
     d = np.asarray(desired_dx_m, dtype=float)
-    predicted = model.solve(solver.scene, result.phi_rad, b)
-    spread_m = 2.0 * np.asarray(predicted.diagnostics["residual_std_m"]["dx"], dtype=float)
-    result.predicted_dx_m = predicted.dx_m.copy()
+    predicted = model.solve_batch(solver.scene, result.phi_rad[None, :], b)
+    k = solver.scene.n_segments
+    spread_m = 2.0 * np.asarray(predicted.diagnostics["residual_std_m"][0, :k], dtype=float)
+    result.predicted_dx_m = predicted.dx_m[0].copy()
     held = corrector.held_out_max_rel_error
     held_text = f"{held:.2%} of the largest deflection" if held is not None else "not measured"
     if verify:
@@ -69,7 +70,7 @@ def design_at_fem3d(solver: DesignSolver, desired_dx_m: Sequence[float], field_t
         result.stable = bool(check.valid)
         result.error_mape, result.error_max_m = mape(check.dx_m, d), err
         result.feasible = bool(check.valid and err <= tol)
-        gap = float(np.max(np.abs(check.dx_m - predicted.dx_m))) if check.valid else math.nan
+        gap = float(np.max(np.abs(check.dx_m - result.predicted_dx_m))) if check.valid else math.nan
         result.message = (f"verified in fem3d mesh_level {TARGET_OPTIONS['mesh_level']} ({check.solve_time_s:.1f} s, "
                           f"{check.status}): error {result.error_mape:.2%} MAPE, max {err * 1e3:.3f} mm against the "
                           f"request; the multi-fidelity prediction was {gap * 1e3:.3f} mm from fem3d "

@@ -82,7 +82,8 @@ def dataset_designs(n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N
     sobol = qmc.Sobol(d=n_segments, scramble=True, seed=SOBOL_SEED).random(n_sobol)[:n_train]
     train = 2.0 * math.pi * sobol
     held = np.random.default_rng(HELD_OUT_SEED).uniform(0.0, 2.0 * math.pi, size=(n_held_out, n_segments))
-    designs, mask = [], []
+    designs: list[np.ndarray] = []
+    mask: list[bool] = []
     ti = hi = 0
     while ti < n_train or hi < n_held_out:
         take_held = hi < n_held_out and (len(designs) % held_out_every == held_out_every - 1 or ti >= n_train)
@@ -436,7 +437,7 @@ class MultiFidelityModel:
         covered = corrector is not None and math.isclose(abs(vector.tesla), corrector.field_tesla, rel_tol=1e-6)
         info: dict[str, Any] = {
             "corrected": bool(covered),
-            "source": corrector.source if corrector else f"no dataset in {self.directory} for this scene",
+            "source": corrector.source if corrector else f"no {dataset_path(scene, vector.tesla, self.directory)}",
             "held_out_max_rel_error": corrector.held_out_max_rel_error if corrector else None,
             "dataset_field_tesla": corrector.field_tesla if corrector else None,
         }

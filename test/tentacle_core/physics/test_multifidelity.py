@@ -1,0 +1,136 @@
+"""The multi-fidelity model: its sample, the residual GP, and the shipped fem3d correction."""
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from tentacle_core.design.babble import BabbleDataset
+from tentacle_core.physics import InputError, get_model
+from tentacle_core.physics.auto import predict
+from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
+from tentacle_core.physics.multifidelity import (
+    HELD_OUT_EVERY,
+    ModelDataError,
+    MultiFidelityModel,
+    ResidualGP,
+    dataset_designs,
+    dataset_path,
+    fit_path,
+    relative_errors,
+    training_split,
+)
+from tentacle_core.scene import load_scene
+
+FIELD_T = 0.005
+MODEL = get_model("multifidelity")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene()
+
+
+@pytest.fixture(scope="module")
+def shipped(scene):
+    path = dataset_path(scene, FIELD_T)
+    assert path.is_file(), f"the fem3d dataset {path} is shipped (python -m tentacle_core.physics.multifidelity build)"
+    return BabbleDataset.load(path), json.loads(fit_path(path).read_text())
+
+
+def test_the_sample_is_space_filling_periodic_and_prefix_stable():
+    designs, held = dataset_designs(3, 56, 8)
+    assert designs.shape == (64, 3) and np.all((designs >= 0) & (designs < 2 * math.pi))
+    assert np.array_equal(np.flatnonzero(held), np.arange(HELD_OUT_EVERY - 1, 64, HELD_OUT_EVERY))
+    longer, held_longer = dataset_designs(3, 112, 16)
+    assert np.array_equal(longer[:64], designs) and np.array_equal(held_longer[:64], held)  # a cut build is a prefix
+    # space-filling: every octant of the cube holds training designs
+    octant = (designs[~held] // math.pi).astype(int) @ np.array([4, 2, 1])
+    assert set(octant) == set(range(8))
+
+
+def test_residual_gp_learns_a_periodic_function_with_honest_uncertainty():
+    rng = np.random.default_rng(3)
+    train, _ = dataset_designs(3, 160, 0)
+    test = rng.uniform(0, 2 * math.pi, (60, 3))
+
+    def truth(phi):
+        f = np.sin(phi[:, 0]) * np.cos(phi[:, 1]) + 0.3 * np.cos(2 * phi[:, 2] + phi[:, 0])
+        g = np.cos(phi[:, 0] - phi[:, 2]) * np.sin(phi[:, 1])
+        return 1e-5 * np.stack([f, 0.5 * g], axis=1)  # tens of micrometres, like the fem3d gap
+
+    no_elastica = np.zeros((len(train), 2))
+    gp = ResidualGP.fit(train, no_elastica, truth(train))
+    mean, std = gp.predict(test, np.zeros((len(test), 2)))
+    err = np.abs(mean - truth(test))
+    assert np.max(err) < 0.05 * np.max(np.abs(truth(test)))
+    assert np.all(std > 0) and np.mean(err <= 2 * std) > 0.8
+    shifted, _ = gp.predict(test + 2 * math.pi, np.zeros((len(test), 2)))  # periodic in every angle
+    assert np.allclose(shifted, mean, atol=1e-12)
+    at_data, std_at_data = gp.predict(train[:5], no_elastica[:5])
+    assert np.allclose(at_data, truth(train[:5]), atol=1e-7) and np.all(std_at_data < np.max(std))
+
+
+def test_shipped_dataset_is_bound_to_the_scene_and_field(scene, shipped):
+    data, fit = shipped
+    assert data.matches(scene, FIELD_T, "fem3d") and data.header["model_options"] == {"mesh_level": 1}
+    assert "Sobol" in data.header["sampling"] and "multifidelity build" in data.header["rebuild"]
+    assert fit["scene_fingerprint"] == scene.fingerprint() and fit["held_out"]["n_held_out"] >= 8
+
+
+def test_held_out_designs_reproduce_the_reported_error(scene, shipped):
+    data, fit = shipped
+    _, held = training_split(data)
+    batch = MODEL.solve_batch(scene, data.phi_rad[held], FIELD_T)
+    err = relative_errors(batch.dx_m, data.dx_m[held])
+    assert np.max(err) == pytest.approx(fit["held_out"]["held_out_max_rel_error"], rel=1e-6)
+    elastica = get_model("elastica").solve_batch(scene, data.phi_rad[held], FIELD_T)
+    assert np.max(err) < np.max(relative_errors(elastica.dx_m, data.dx_m[held]))  # the correction helps
+    std = batch.diagnostics["residual_std_m"]
+    assert std.shape == (int(held.sum()), 6) and np.all(np.isfinite(std) & (std > 0))
+    assert batch.diagnostics["corrected"] and batch.model == "multifidelity"
+
+
+def test_single_solve_reports_its_uncertainty_and_matches_the_batch(scene):
+    phi = np.radians([30.0, 200.0, 75.0])
+    one = MODEL.solve(scene, phi, FIELD_T)
+    batch = MODEL.solve_batch(scene, phi[None, :], FIELD_T)
+    assert one.valid and one.model == "multifidelity" and one.diagnostics["corrected"]
+    assert np.allclose(one.dx_m, batch.dx_m[0]) and len(one.diagnostics["residual_std_m"]["dx"]) == 3
+    plain = get_model("elastica").solve(scene, phi, FIELD_T)
+    assert 0 < np.max(np.abs(one.dx_m - plain.dx_m)) < 0.05 * np.max(np.abs(plain.dx_m))
+    assert np.allclose(one.poi_xy_m[:, 0] - plain.poi_xy_m[:, 0], one.dx_m - plain.dx_m)
+
+
+def test_a_negative_field_is_the_flipped_design(scene):
+    phi = np.radians([10.0, 100.0, 250.0])
+    neg = MODEL.solve(scene, phi, -FIELD_T)
+    pos = MODEL.solve(scene, phi + math.pi, FIELD_T)
+    assert neg.diagnostics["corrected"] and np.allclose(neg.dx_m, pos.dx_m, atol=1e-9)
+
+
+def test_elsewhere_it_says_it_has_no_correction(scene):
+    result = MODEL.solve(scene, np.radians([10.0, 100.0, 250.0]), 0.004)
+    assert result.status == STATUS_OUTSIDE_VALIDITY and "no fem3d correction" in result.message
+    assert not result.diagnostics["corrected"]
+    with pytest.raises(InputError, match="no options"):
+        MODEL.solve(scene, [0.1, 0.2, 0.3], FIELD_T, n_elements=48)
+    with pytest.raises(InputError):
+        MODEL.solve(scene, [0.1, math.nan, 0.3], FIELD_T)
+
+
+def test_a_dataset_of_another_scene_is_refused(scene, tmp_path):
+    other = tmp_path / dataset_path(scene, FIELD_T).name
+    shutil.copy(dataset_path(scene, FIELD_T), other)
+    data = BabbleDataset.load(other)
+    data.header["scene_fingerprint"] = "0" * 16
+    data.save(other)
+    with pytest.raises(ModelDataError, match="made for scene"):
+        MultiFidelityModel(tmp_path).solve(scene, [0.1, 0.2, 0.3], FIELD_T)
+
+
+def test_auto_answers_with_it_at_two_percent(scene):
+    result, reason = predict(scene, np.radians([30.0, 100.0, 75.0]), FIELD_T, tolerance_fraction=0.02)
+    assert result.model == "multifidelity" and "multifidelity: measured error" in reason

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from tentacle_core.bags import read_messages
+from tentacle_core.values import float_list, json_safe
 
 TOPIC_EVENTS = "/trial/events"
 TOPIC_DESIGN = "/trial/design"
@@ -51,10 +52,6 @@ class AnalysisError(ValueError):
 def stamp_ns(msg: Any) -> int:
     """A message's header stamp in nanoseconds."""
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-def _floats(values: Any) -> list[float]:
-    return [float(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
 #: deflections of several scenarios, one row (sequence or array) per scenario
@@ -133,9 +130,9 @@ def shape_results(metadata: dict[str, Any], design: Any, windows: Sequence[Setpo
     flat = list(getattr(design, "verified_dx_per_shape", [])) if design is not None else []
     out = []
     for j, spec in enumerate(specs):
-        requested = _floats(spec.get("requested_dx_m", []))
+        requested = float_list(spec.get("requested_dx_m", []))
         k = len(requested)
-        numerical = _floats(flat[j * k:(j + 1) * k]) if k and len(flat) >= (j + 1) * k else None
+        numerical = float_list(flat[j * k:(j + 1) * k]) if k and len(flat) >= (j + 1) * k else None
         measured = next((w.dx_m for w in reversed(windows) if w.index == j and w.dx_m is not None), None)
 
         def error(d: list[float] | None, normalised: bool = False, r: list[float] = requested) -> float | None:
@@ -184,7 +181,7 @@ class TrialAnalysis:
 def _median(rows: Sequence[Sequence[float]]) -> list[float] | None:
     if not rows or any(len(r) != len(rows[0]) for r in rows) or not len(rows[0]):
         return None
-    return _floats(np.median(np.asarray(rows, dtype=float), axis=0))
+    return float_list(np.median(np.asarray(rows, dtype=float), axis=0))
 
 
 def _windows(events: list[Any], deflections: list[Any], truths: list[Any]) -> list[SetpointWindow]:
@@ -251,7 +248,7 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
     requested = metadata.get("requested_dx_m")
     if requested is None and design is not None and len(design.desired_dx):
         requested = list(design.desired_dx)
-    requested = _floats(requested) if requested is not None else None
+    requested = float_list(requested) if requested is not None else None
     field_tesla = metadata.get("field_tesla", design.field_tesla if design is not None else None)
     field_tesla = float(field_tesla) if field_tesla is not None else None
     phi = metadata.get("phi_rad", list(design.phi) if design is not None else None)
@@ -277,22 +274,22 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
         shapes = [s for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
                   if s.valid and abs(float(s.field_tesla) - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
         if shapes:
-            shape_xy = [_floats(shapes[-1].x), _floats(shapes[-1].y)]
+            shape_xy = [float_list(shapes[-1].x), float_list(shapes[-1].y)]
 
     def _mape(d: list[float] | None, normalised: bool = False) -> float | None:
         if d is None or requested is None or len(d) != len(requested) or not any(requested):
             return None
         return (mape_normalised if normalised else mape_raw)([d], [requested])
 
-    numerical = _floats(design.verified_dx) if design is not None and len(design.verified_dx) else None
+    numerical = float_list(design.verified_dx) if design is not None and len(design.verified_dx) else None
     for pair in pairs:
         if pair.measured_dx_m is None:
             warnings.append(f"shape {pair.index + 1}: no valid vision measurement at its field")
     return TrialAnalysis(
         path=str(path), trial_id=trial_id, scenario=scenario, complete=contents.complete,
-        field_tesla=field_tesla, phi_rad=_floats(phi) if phi is not None else None,
+        field_tesla=field_tesla, phi_rad=float_list(phi) if phi is not None else None,
         requested_dx_m=requested, numerical_dx_m=numerical,
-        predicted_dx_m=_floats(design.predicted_dx) if design is not None else None,
+        predicted_dx_m=float_list(design.predicted_dx) if design is not None else None,
         verified_by=design.verified_by if design is not None else "",
         measured_dx_m=measured, measured_y_m=measured_y, setpoints=setpoints,
         mape_raw=_mape(measured), mape_normalised=_mape(measured, True), numerical_mape=_mape(numerical),
@@ -394,7 +391,7 @@ class AnalysisReport:
 
     def to_json(self) -> dict[str, Any]:
         """Plain data (NaN/inf become None); ``json.dumps`` of it is the report.json."""
-        return _clean({
+        return json_safe({
             "mape_raw": self.mape_raw, "mape_normalised": self.mape_normalised,
             "numerical_mape": self.numerical_mape,
             "trials": [asdict(t) for t in self.trials],
@@ -402,18 +399,6 @@ class AnalysisReport:
             "fig9_centrelines": self.fig9_centrelines, "core_centres_m": self.core_centres_m,
             "warnings": self.warnings,
         })
-
-
-def _clean(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_clean(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def analyze(paths: Iterable[str | Path], models: Iterable[str] = FIG8_MODELS) -> AnalysisReport:

@@ -4,7 +4,8 @@ sim_camera:
     # phi_deg: [90.0, 90.0, 90.0]   # set to override the latched design topic
     scene_file: ""
     rate_hz: 15.0
-    field_cache_resolution_tesla: 1.0e-6
+    field_cache_resolution_tesla: 2.0e-5   # solved-field grid; shapes between are interpolated (< 0.1 um)
+    render_deadband_tesla: 5.0e-6   # redraw when the field moves more (the read-back jitters by a few uT)
     initial_field_tesla: 0.0
     width_px: 1280              # config/camera.yaml
     height_px: 1024

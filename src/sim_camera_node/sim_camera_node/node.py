@@ -46,7 +46,10 @@ class SimCameraNode(Node):
         self._scene_file = scene_file
         self._scene_name = scene_name = d("scene", "tentacle", "which rod is fabricated: tentacle or single (the specimen)")
         rate_hz = d("rate_hz", 15.0, "frame rate, Hz", (0.1, 120.0))
-        self._resolution = d("field_cache_resolution_tesla", 1e-6, "fields closer than this share a shape, T", (1e-9, 1e-3))
+        self._resolution = d("field_cache_resolution_tesla", 1e-6, "grid of solved fields (shapes between are "
+                             "interpolated), T", (1e-9, 1e-3))
+        self._deadband = d("render_deadband_tesla", 0.0, "the frame is drawn anew when the field moves more than "
+                           "this (the coil read-back's noise is a few uT), T", (0.0, 1e-3))
         self._field: float | FieldVector = d("initial_field_tesla", 0.0, "field until /coil_driver/field arrives, T", (-0.1, 0.1))
         width, height = d("width_px", 1280, "image width", (64, 8192)), d("height_px", 1024, "image height", (64, 8192))
         px_per_m = d("px_per_m", 20000.0, "image scale, px/m", (100.0, 1e7))
@@ -84,7 +87,7 @@ class SimCameraNode(Node):
         origin = None if origin_u < 0 or origin_v < 0 else (origin_u, origin_v)
         self._camera = CameraConfig(width, height, px_per_m, origin)
         self._design_note = ""
-        self._rendered_key = None
+        self._rendered_field = None
         self._clean = self._truth = self._result = None
         phi = np.radians(self._phi_param) if self._phi_param else np.zeros(self._scene.n_segments)
         if not self._phi_param:
@@ -105,7 +108,7 @@ class SimCameraNode(Node):
     def _set_design(self, phi_rad: np.ndarray) -> None:
         tentacle = fabricate(self._scene, np.asarray(phi_rad, dtype=float), self._fabrication, self._rng)
         self._shapes = ShapeCache(tentacle, self._model_name, self._resolution)
-        self._rendered_key = None
+        self._rendered_field = None
 
     def _check_parameters(self, parameters: list) -> SetParametersResult:
         """Refuse a scene that does not load, or angles that do not fit it."""
@@ -161,14 +164,13 @@ class SimCameraNode(Node):
         """Solve (cached), render (cached per shape), expose and publish one frame."""
         if not self.context.ok():  # shutting down (SIGINT/SIGTERM)
             return
-        key = self._shapes.key(self._field)
-        if key != self._rendered_key:
+        if self._rendered_field is None or _field_distance(self._field, self._rendered_field) > self._deadband:
             result = self._shapes.solve(self._field)
             if np.all(np.isfinite(result.centreline_m)) or self._clean is None:
                 s, xy = smooth_centreline(result.s_m, np.nan_to_num(result.centreline_m))
                 self._clean, self._truth = render_clean(self._scene, s, xy, self._camera, self._look, self._rng,
                                                         self._shapes.tentacle.core_bounds_m)
-            self._result, self._rendered_key = result, key
+            self._result, self._rendered_field = result, self._field
         stamp = self.get_clock().now().to_msg()
         frame = expose(self._clean, self._look, self._rng)
         self._image_pub.publish(image_to_msg(frame, self._encoding if frame.ndim == 3 else "mono8", "camera", stamp))
@@ -196,12 +198,20 @@ class SimCameraNode(Node):
         shape.s = to_float_list(r.s_m)
         shape.x, shape.y = to_float_list(r.centreline_m[:, 0]), to_float_list(r.centreline_m[:, 1])
         shape.poi_x, shape.poi_y = to_float_list(r.poi_xy_m[:, 0]), to_float_list(r.poi_xy_m[:, 1])
-        rounded = self._shapes.field_of(self._shapes.key(self._field))
-        shape.field_tesla = (-float(rounded.components_tesla[1]) if isinstance(rounded, FieldVector)
-                             else float(rounded))  # the component along -y, as the coil reports it
+        shown = self._rendered_field  # the field of the shape drawn and told
+        shape.field_tesla = (-float(shown.components_tesla[1]) if isinstance(shown, FieldVector)
+                             else float(shown))  # the component along -y, as the coil reports it
         shape.phi = to_float_list(tentacle.design_phi_rad)  # what was made; how well is the plant's secret
         shape.model, shape.valid = r.model, bool(r.valid)
         self._shape_pub.publish(shape)
+
+
+def _field_distance(a: float | FieldVector, b: float | FieldVector) -> float:
+    """|a - b| of two fields, each a scalar along -y or a vector (in-plane components)."""
+    def xy(f: float | FieldVector) -> np.ndarray:
+        return np.asarray(f.components_tesla[:2]) if isinstance(f, FieldVector) else np.array([0.0, -float(f)])
+
+    return float(np.linalg.norm(xy(a) - xy(b)))
 
 
 def main(args: list[str] | None = None) -> None:

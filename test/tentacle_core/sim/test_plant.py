@@ -71,11 +71,11 @@ def test_real_tentacle_deflects_less_and_each_core_counts():
     assert np.max(np.abs(real.dx_m - mean_core.dx_m)) > 1e-5  # per-core lengths are not the mean
 
 
-def test_cache_shares_solutions_within_its_resolution():
+def test_cache_shares_solutions_on_its_grid():
     cache = ShapeCache(fabricate(SCENE, PHI, Fabrication(), np.random.default_rng(0)), "elastica", 1e-6)
-    first = cache.solve(0.0050001)
-    assert cache.solve(0.0050003) is first
-    assert cache.solve(0.0050020) is not first
+    first = cache.solve(0.005)
+    assert cache.solve(0.005 + 1e-13) is first
+    assert cache.solve(0.005002) is not first
     assert first.dx_m[0] < 0  # SPEC sanity example: phi = 90 deg at +5 mT bends towards -x
 
 
@@ -102,3 +102,16 @@ def test_plant_follows_the_field_vector():
     first = cache.solve(field)
     assert cache.key(field) == (4000, 0) and cache.solve(FieldVector.from_components(0.0040002, 0.0)) is first
     assert cache.solve(0.004) is not first  # the scalar is the one-axis field, a different shape
+
+
+def test_cache_interpolates_between_grid_fields():
+    made = fabricate(SCENE, PHI, Fabrication(), np.random.default_rng(0))
+    cache = ShapeCache(made, "elastica", resolution_tesla=2e-5)
+    between = cache.solve(0.0050073)
+    exact = get_model("elastica").solve(SCENE, PHI, 0.0050073)
+    np.testing.assert_allclose(between.dx_m, exact.dx_m, atol=1e-7)  # well below the camera's resolution
+    solved = []
+    plain = cache.solver.solve
+    cache.solver.solve = lambda b: solved.append(b) or plain(b)
+    cache.solve(0.0050071)
+    assert solved == []  # a field that jitters inside the grid cell costs no new solve

@@ -149,7 +149,14 @@ class CoilController:
         self.calibration = config.calibration_matrix()
         self.currents_per_tesla = np.linalg.pinv(self.calibration)
         self.k_tesla_per_a = float(np.linalg.norm(self.calibration[:, 0]))  # the first axis's constant
-        self.transverse_rel = [u.region_max_transverse_rel for u in field_uniformity(config)]
+        # the field covariance's constant parts, per axis (see field_covariance_t2)
+        noise_a = float(backend.options.get("current_noise_a", 0.0))
+        self._constants = np.array([a.field_constant_tesla_per_a for a in config.axes])
+        self._noise_var = (self._constants * noise_a) ** 2
+        self._calibration_rel = np.array([a.coil.field_constant_uncertainty_rel for a in config.axes])
+        self._transverse_rel = np.array([u.region_max_transverse_rel for u in field_uniformity(config)])
+        self._along = np.array([np.outer(a.direction, a.direction) for a in config.axes])
+        self._across = np.eye(3)[None, :, :] - self._along
         self.settle_rel = settle_tolerance_rel
         self.settle_abs = settle_tolerance_abs_tesla
         self.settle_timeout_s = settle_timeout_s
@@ -187,15 +194,10 @@ class CoilController:
         Each axis adds its read-back noise and field-constant calibration along its direction, and
         the same plus its largest transverse field over the tentacle (Biot–Savart, relative) across it.
         """
-        noise_a = float(self.backend.options.get("current_noise_a", 0.0))
-        cov = np.zeros((3, 3))
-        for axis, current, transverse in zip(self.config.axes, currents_a, self.transverse_rel):
-            k, d = axis.field_constant_tesla_per_a, np.asarray(axis.direction)
-            field = k * current
-            var = (k * noise_a) ** 2 + (axis.coil.field_constant_uncertainty_rel * field) ** 2
-            along = np.outer(d, d)
-            cov += var * along + (var + (transverse * field) ** 2) * (np.eye(3) - along)
-        return cov
+        fields = self._constants * np.asarray(currents_a, dtype=float)
+        var = self._noise_var + (self._calibration_rel * fields) ** 2
+        return np.asarray(np.einsum("k,kij->ij", var, self._along)
+                          + np.einsum("k,kij->ij", var + (self._transverse_rel * fields) ** 2, self._across))
 
     def _latch(self, reason: str) -> None:
         if not self.fault_reason:

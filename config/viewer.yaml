@@ -9,6 +9,7 @@ viewer:
     port: 8765
     message_backlog: 24       # messages queued per viewer before the oldest is dropped
     latched_refresh_s: 1.0    # resend the latched design this often (viewers that connect later)
+    max_frame_rate_hz: 20.0   # frames per second of each camera topic to viewers (0: every frame)
     topics:
       - /camera/image_raw
       - /vision/debug_image

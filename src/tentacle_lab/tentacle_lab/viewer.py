@@ -217,6 +217,9 @@ def _bridge_node_class() -> Any:
             backlog = declare(self, "message_backlog", DEFAULT_BACKLOG,
                               "messages queued per viewer before the oldest is dropped", (1, 10000))
             refresh_s = declare(self, "latched_refresh_s", 1.0, "resend latched topics this often, s", (0.1, 60.0))
+            max_frame_hz = declare(self, "max_frame_rate_hz", 20.0,
+                                   "frames per second per frame topic to viewers (0: every frame)", (0.0, 1000.0))
+            self._min_frame_interval_ns = int(1e9 / max_frame_hz) if max_frame_hz > 0 else 0
             table = topic_table(list(declare(self, "topics", topics, "topics served")),
                                 list(declare(self, "topic_types", types, "message type of each topic")),
                                 list(declare(self, "topic_kinds", kinds, "frames, stream or latched, per topic")))
@@ -236,12 +239,21 @@ def _bridge_node_class() -> Any:
 
         def _subscribe(self, topic: str) -> None:
             kind = self.table[topic][1]
+            next_due_ns = [0]
 
             def forward(data: bytes) -> None:
                 self.server.forward(topic, data, time.time_ns())
 
+            def forward_frame(data: bytes) -> None:
+                """At most max_frame_rate_hz on average: the viewer does not need every frame, the lab does."""
+                now = time.time_ns()
+                if now >= next_due_ns[0]:
+                    # the schedule advances by the interval (30 fps capped at 20 gives 20, not 15)
+                    next_due_ns[0] = max(next_due_ns[0] + self._min_frame_interval_ns, now - self._min_frame_interval_ns)
+                    self.server.forward(topic, data, now)
+
             self._viewer_subscriptions[topic] = self.create_subscription(
-                self._classes[topic], topic, forward, profiles[kind], raw=True)
+                self._classes[topic], topic, forward_frame if kind == "frames" else forward, profiles[kind], raw=True)
 
         def _follow_viewers(self) -> None:
             """Subscribe to camera frames while a viewer watches them, and only then."""

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -332,7 +332,6 @@ class PathState:
     cuts: int = 0
     converged: bool = True
     message: str = ""
-    history: list[tuple[float, int]] = field(default_factory=list)
     last_negative: int = 0  # negative pivots of the last Newton factorisation
 
 
@@ -403,7 +402,6 @@ def continuation(rod: HyperelasticRod, state: PathState, load_at: Callable[[floa
             t += dt
             state.u = u_new
             state.steps += 1
-            state.history.append((t, used))
             if used <= 5:
                 dt *= 1.5
         else:

@@ -48,12 +48,18 @@ from tentacle_core.physics.field import FieldVector, as_field
 #: defaults of the ``multishape`` section of config/design.yaml
 DEFAULTS: dict[str, Any] = {
     "max_shapes": 8,  # more pairs than this in one request are refused
+    "n_starts": 16,  # distinct grid basins refined on the surrogate (a set's landscape is sharper than one shape's)
+    "physics_candidates_without_surrogate": 6,  # grid starts taken to the physics where no surrogate exists
     "physics_iterations_without_surrogate": 12,  # LM steps on the physics from grid starts
-    "path_samples": 12,  # samples of each straight field path B_j -> B_(j+1)
-    "path_jump_rad": 0.05,  # a larger change of any tangent angle between samples is examined
+    "path_samples": 10,  # samples of each straight field path B_j -> B_(j+1)
+    "path_jump_rad": 0.15,  # a larger change of any tangent angle between samples is examined
     "path_refinements": 5,  # ... by halving the step this often; a jump that survives is a snap
     "path_match_rad": 1.0e-3,  # the path must end this close to the shape verified at B_(j+1)
 }
+
+
+#: LM evaluations warm-start from the previous shapes when no angle moved more than this (rad)
+WARM_START_RAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -176,10 +182,10 @@ class MultiShapeDesigner:
             candidates = self.refine_on_surrogate(pairs, tol, starts)
             iterations, method = int(self.solver.cfg["physics_iterations"]), "surrogate+physics"
         else:
-            candidates = starts[: self.solver.cfg["physics_candidates"]]
+            candidates = starts[: int(self.cfg["physics_candidates_without_surrogate"])]
             iterations, method = int(self.cfg["physics_iterations_without_surrogate"]), "grid+physics"
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
-        phi, scaled, _, valid = physics_lm(self._stacked_physics(pairs, tol), candidates, target, 0.0,
+        phi, scaled, _, valid = physics_lm(self._stacked_physics(pairs, tol, warm=True), candidates, target, 0.0,
                                            iterations, self.solver.cfg["fd_step_rad"], 0.2)
         worst = np.where(valid, np.max(np.abs(scaled - target), axis=1), np.inf)
         best = np.mod(phi[int(np.argmin(worst))], 2 * math.pi)
@@ -212,7 +218,7 @@ class MultiShapeDesigner:
             err = np.where(data.valid[flat], err, np.inf)
             cost = err if cost is None else cost + err
         assert cost is not None
-        n = int(self.solver.cfg["n_starts"])
+        n = int(self.cfg["n_starts"])
         top = np.argpartition(cost, min(cost.size - 1, 50 * n))[: 50 * n]
         order = top[np.argsort(cost[top])]
         return distinct_rows(grid_phi[order], math.radians(self.solver.cfg["basin_separation_deg"]), n)
@@ -225,13 +231,34 @@ class MultiShapeDesigner:
         keep = int(self.solver.cfg["physics_candidates"])
         return phi[np.argsort(err)][:keep]
 
-    def _stacked_physics(self, pairs: list[ShapeRequest], tol: np.ndarray) -> Any:
+    def _stacked_physics(self, pairs: list[ShapeRequest], tol: np.ndarray, warm: bool = False) -> Any:
         """``(phi (N, K), _) -> (scaled dx (N, S K), dy (N, S K), valid (N,))``: every pair of one
-        strength in one batched call of the solver's physics model."""
+        strength in one batched call of the solver's physics model.
+
+        With ``warm`` (the LM iterations) an elastica call starts Newton from the previous call's
+        shapes where the designs moved less than ``WARM_START_RAD`` (the LM's steps and its
+        finite-difference perturbations), which is 2-3 times faster than the ramp from zero; the
+        answer is always verified with ``warm=False``, so a warm start that found another
+        equilibrium shows as an error there, never as a wrong design.
+        """
         by_strength: dict[float, list[int]] = {}
         for j, p in enumerate(pairs):
             by_strength.setdefault(abs(p.field.tesla), []).append(j)
         k = self.solver.scene.n_segments
+        use_warm = warm and self.solver.model.name == "elastica"
+        previous: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+        def solve(batch: np.ndarray, strength: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            if not use_warm:
+                return self.solver.physics(batch, strength)
+            last = previous.get(strength)
+            start = None
+            if last is not None and last[0].shape == batch.shape and np.max(np.abs(batch - last[0])) < WARM_START_RAD:
+                start = np.nan_to_num(last[1])
+            res = self.elastica.solve_batch(self.solver.scene, batch, strength, initial_theta=start)
+            previous[strength] = (batch.copy(), res.diagnostics["theta_rad"])
+            ok = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+            return np.asarray(res.dx_m), np.asarray(res.dy_m), ok
 
         def physics(phi: np.ndarray, _field: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             n = phi.shape[0]
@@ -240,7 +267,7 @@ class MultiShapeDesigner:
             valid = np.ones(n, dtype=bool)
             for strength, members in by_strength.items():
                 batch = np.concatenate([phi - pairs[j].shift_rad for j in members])
-                bdx, bdy, bvalid = self.solver.physics(batch, strength)
+                bdx, bdy, bvalid = solve(batch, strength)
                 for i, j in enumerate(members):
                     rows = slice(i * n, (i + 1) * n)
                     dx[:, j * k:(j + 1) * k] = bdx[rows] / tol[j]

@@ -26,7 +26,9 @@ def solver_files(tmp_path_factory):
     """A cache folder and a small training config, shared by the module (built by the first test)."""
     folder = tmp_path_factory.mktemp("design")
     config = load_design_config()
-    config["surrogate"]["epochs"] = 60  # a quick surrogate: the physics refinement does the accuracy
+    # a tiny, quick surrogate (seconds): the physics refinement does the accuracy
+    config["surrogate"].update(hidden=[32, 32], epochs=60, threads=1)
+    config["babble"]["engine"] = "serial"  # a process pool's start-up costs more than the 13,824 solves
     config_file = folder / "design.yaml"
     config_file.write_text(yaml.safe_dump(config))
     return folder / "cache", config_file

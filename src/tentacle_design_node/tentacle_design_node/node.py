@@ -22,16 +22,13 @@ from tentacle_core.config import CACHE_DIR
 from tentacle_core.physics import InputError, get_model
 from tentacle_core.physics.field import FieldVector, as_field
 from tentacle_core.scene import load_scene
+from tentacle_core.values import float_list
 from tentacle_design_node.messages import design_message, fill_multishape, fill_single
 from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_ros.params import declare
 from tentacle_ros.qos import LATCHED
 from tentacle_ros.spin import spin_node
-
-
-def _floats(values) -> list[float]:  # noqa: ANN001
-    return [float(v) for v in values]
 
 
 class TentacleDesignNode(Node):
@@ -110,14 +107,14 @@ class TentacleDesignNode(Node):
             if len(request.field_tesla_per_shape):
                 fields = self._shape_fields(request)
                 field, angle = fields[0].tesla, fields[0].angle_rad
-                fill_multishape(response, self.multishape.design(_floats(request.desired_dx), fields))
+                fill_multishape(response, self.multishape.design(float_list(request.desired_dx), fields))
             elif method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
                 if angle:
                     raise InputError(f"method {method} designs for a one-axis field: field_angle_rad must be 0")
-                fill_single(response, design_at_fem3d(self.solver, _floats(request.desired_dx), field,
+                fill_single(response, design_at_fem3d(self.solver, float_list(request.desired_dx), field,
                                                       verify=method == "fem3d+verify"))
             else:
-                fill_single(response, design_one_shape(self.solver, _floats(request.desired_dx),
+                fill_single(response, design_one_shape(self.solver, float_list(request.desired_dx),
                                                        FieldVector(field, angle), method))
         except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
             response.success = False
@@ -137,8 +134,8 @@ class TentacleDesignNode(Node):
 
     def _shape_fields(self, request: DesignTentacle.Request) -> list[FieldVector]:
         """The field of each pair of a multi-shape request, each within the coil's range."""
-        strengths = _floats(request.field_tesla_per_shape)
-        angles = _floats(request.field_angle_rad_per_shape) or [0.0] * len(strengths)
+        strengths = float_list(request.field_tesla_per_shape)
+        angles = float_list(request.field_angle_rad_per_shape) or [0.0] * len(strengths)
         if len(angles) != len(strengths):
             raise InputError(f"field_angle_rad_per_shape has {len(angles)} entries for {len(strengths)} "
                              "shapes: give one per shape or none")
@@ -156,12 +153,12 @@ class TentacleDesignNode(Node):
         try:
             strength = 0.0 if request.use_zero_field else self._field(request.field_tesla)
             field = as_field(FieldVector(strength, request.field_angle_rad))
-            phi = _floats(request.phi)
+            phi = float_list(request.phi)
             if model == "surrogate":
                 if self.solver is None:
                     raise InputError(self.solver_error or f"surrogate not ready yet ({self.loading_status})")
                 # the one-axis surrogate serves every angle through phi - alpha (physics/field.py)
-                dx, dy = self.solver.predict(_floats(field.equivalent_phi(phi)), field.tesla)
+                dx, dy = self.solver.predict(float_list(field.equivalent_phi(phi)), field.tesla)
                 response.converged = response.stable = True
             else:
                 if model == "auto":
@@ -173,14 +170,14 @@ class TentacleDesignNode(Node):
                 if not result.valid:
                     raise InputError(f"{result.model}: {result.status} {result.message}".strip())
                 dx, dy, model = result.dx_m, result.dy_m, result.model
-                response.centreline_x = _floats(result.centreline_m[:, 0])
-                response.centreline_y = _floats(result.centreline_m[:, 1])
+                response.centreline_x = float_list(result.centreline_m[:, 0])
+                response.centreline_y = float_list(result.centreline_m[:, 1])
                 response.converged, response.stable = bool(result.converged), bool(result.stable)
         except ValueError as exc:
             response.success, response.message = False, str(exc)
             return response
         response.success = True
-        response.dx, response.dy = _floats(dx), _floats(dy)
+        response.dx, response.dy = float_list(dx), float_list(dy)
         response.model = model
         response.solve_time_s = time.perf_counter() - t0
         return response

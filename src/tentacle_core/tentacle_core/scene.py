@@ -200,10 +200,6 @@ class Scene:
 
 
 # -- loading ------------------------------------------------------------------------------------
-def _number(section: dict[str, Any], key: str, where: str, positive: bool = True) -> float:
-    return read_number(section, key, where, SceneError, positive)
-
-
 def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
     """Build and validate a :class:`Scene` from the plain-data form of a ``config/scenes/`` file."""
     if not isinstance(data, dict):
@@ -213,27 +209,27 @@ def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
             raise SceneError(f"{where}: missing mapping '{key}'")
     h, c = data["host"], data["cores"]
     host = HostMaterial(
-        diameter_m=_number(h, "diameter_m", f"{where}.host"),
-        youngs_modulus_pa=_number(h, "youngs_modulus_pa", f"{where}.host"),
-        poisson_ratio=_number(h, "poisson_ratio", f"{where}.host"),
-        density_kg_per_m3=_number(h, "density_kg_per_m3", f"{where}.host"),
+        diameter_m=read_number(h, "diameter_m", f"{where}.host", SceneError),
+        youngs_modulus_pa=read_number(h, "youngs_modulus_pa", f"{where}.host", SceneError),
+        poisson_ratio=read_number(h, "poisson_ratio", f"{where}.host", SceneError),
+        density_kg_per_m3=read_number(h, "density_kg_per_m3", f"{where}.host", SceneError),
     )
     centres = c.get("centres_m")
     if not isinstance(centres, (list, tuple)) or not centres:
         raise SceneError(f"{where}.cores.centres_m: expected a non-empty list of arc lengths")
     cores = Cores(
-        length_m=_number(c, "length_m", f"{where}.cores"),
-        diameter_m=_number(c, "diameter_m", f"{where}.cores"),
-        youngs_modulus_pa=_number(c, "youngs_modulus_pa", f"{where}.cores"),
-        density_kg_per_m3=_number(c, "density_kg_per_m3", f"{where}.cores"),
-        remanence_tesla=_number(c, "remanence_tesla", f"{where}.cores"),
+        length_m=read_number(c, "length_m", f"{where}.cores", SceneError),
+        diameter_m=read_number(c, "diameter_m", f"{where}.cores", SceneError),
+        youngs_modulus_pa=read_number(c, "youngs_modulus_pa", f"{where}.cores", SceneError),
+        density_kg_per_m3=read_number(c, "density_kg_per_m3", f"{where}.cores", SceneError),
+        remanence_tesla=read_number(c, "remanence_tesla", f"{where}.cores", SceneError),
         centres_m=tuple(float(x) for x in centres),
     )
     scene = Scene(
         name=str(data.get("name", where)),
-        length_m=_number(data, "length_m", where),
-        gravity_m_per_s2=_number(data, "gravity_m_per_s2", where, positive=False),
-        default_field_tesla=_number(data, "default_field_tesla", where, positive=False),
+        length_m=read_number(data, "length_m", where, SceneError),
+        gravity_m_per_s2=read_number(data, "gravity_m_per_s2", where, SceneError, positive=False),
+        default_field_tesla=read_number(data, "default_field_tesla", where, SceneError, positive=False),
         host=host,
         cores=cores,
         section=str(data.get("section", "round")),

@@ -46,3 +46,13 @@ solver:
   alternative_separation_deg: 10.0
   bifurcation_field_step: 0.02   # relative field step of the near-bifurcation probe
   bifurcation_gain: 5.0          # flag when |d dx / d log B| exceeds this times |dx|
+
+multishape:                  # one magnetisation for several (shape, field) pairs (design/multishape.py)
+  max_shapes: 8              # more pairs than this in one request are refused
+  n_starts: 16               # distinct grid basins refined on the (stacked) surrogate
+  physics_candidates_without_surrogate: 6   # grid starts taken to the physics where no surrogate exists
+  physics_iterations_without_surrogate: 12  # LM steps on the physics from grid starts
+  path_samples: 10           # samples of each straight field path B_j -> B_(j+1)
+  path_jump_rad: 0.15        # a larger tangent change between samples is examined by halving the step
+  path_refinements: 5        # ... this often; a jump that survives is a snap-through
+  path_match_rad: 1.0e-3     # the path must end this close to the shape verified at B_(j+1)

@@ -35,8 +35,6 @@ import yaml
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
-#: a request the realistic plant reaches at 5 mT (mm): the calibrated design reaches it within 0.01 mm
-REQUEST_MM = (-0.5, -2.0, 1.0)
 FIELD_TESLA = 0.005
 NOISE_M = 3e-6
 DESIGNS_DEG = ((90.0, 90.0, 90.0), (40.0, 50.0, 265.0), (60.0, 120.0, 200.0), (100.0, 30.0, 250.0), (45.0, 135.0, 90.0))
@@ -127,14 +125,14 @@ def lab_files(folder: Path) -> Path:
 
 def live(rounds: int, out_dir: Path) -> dict:
     """A campaign and a trim on the running lab."""
-    from tentacle_lab.campaign import run_campaign, wait_for_designs
+    from tentacle_lab.campaign import REACHABLE_REQUEST_MM, run_campaign, wait_for_designs
     from tentacle_lab.demo import _Prefixed
     from tentacle_lab.launcher import load_lab_config
     from tentacle_lab.launcher import run as run_lab
     from tentacle_lab.trial import TrialPlan, run_trial, setpoints_for
     from tentacle_ros.client import RosSession
 
-    request = tuple(v * 1e-3 for v in REQUEST_MM)
+    request = tuple(v * 1e-3 for v in REACHABLE_REQUEST_MM)
     with tempfile.TemporaryDirectory() as tmp:
         config = load_lab_config(lab_files(Path(tmp)))
         stop, all_up = threading.Event(), threading.Event()
@@ -225,7 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     out_dir = ROOT / "runs" / time.strftime("bench_campaign_%Y%m%d_%H%M%S")
     t0 = time.monotonic()
-    result: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "request_mm": REQUEST_MM,
+    from tentacle_lab.campaign import REACHABLE_REQUEST_MM
+
+    result: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "request_mm": REACHABLE_REQUEST_MM,
                     "field_tesla": FIELD_TESLA, "quick": args.quick}
     print("offline calibration study", flush=True)
     result["offline"] = offline(1 if args.quick else 3)

@@ -35,6 +35,9 @@ from tentacle_core.config import RUNS_DIR
 
 DESIGN_NODE = "tentacle_design"
 PLANT_NODE = "sim_camera"
+#: a request the shipped plant (config/sim_camera.yaml) reaches at +5 mT, in mm: the demo's and the
+#: benchmark's (the paper's A, B and C are out of the round rod's reach at 5 mT; see the README)
+REACHABLE_REQUEST_MM = (-0.7, -4.0, -9.5)
 #: the plant's reality-gap parameters (SPEC §3)
 PLANT_PARAMETERS = ("remanence_scale", "modulus_scale", "twist_deg", "field_gain", "angle_error_deg",
                     "segment_length_mean_m", "segment_length_sigma_m")

@@ -3,7 +3,9 @@
 Starts the node graph of ``config/lab.yaml``, waits until the design solver is ready (the first run
 builds and caches the dataset and surrogate), runs the paper's scenarios A, B and C and the
 single-segment ramp as recorded trials, analyses the bags, prints the Table-I style report and
-writes the charts. Everything lands under ``runs/demo_<time>/``.
+writes the charts, then runs a short campaign (`tentacle campaign`: design with the nominal scene,
+calibrate from the bags, redesign) on the default plant and prints its before and after.
+Everything lands under ``runs/demo_<time>/``.
 """
 
 from __future__ import annotations
@@ -53,12 +55,38 @@ def wait_for_design_solver(timeout_s: float) -> None:
     raise TrialError(f"the design solver was not ready within {timeout_s:.0f} s")
 
 
+def run_demo_campaign(rounds: int, out_dir: Path) -> str:
+    """A short `tentacle campaign` on the running lab; returns its before/after lines ('' for 0 rounds)."""
+    if rounds <= 0:
+        return ""
+    from tentacle_lab.campaign import REACHABLE_REQUEST_MM, CampaignError, markdown, run_campaign
+
+    request = tuple(v * 1e-3 for v in REACHABLE_REQUEST_MM)
+    print(f"[demo] campaign: {rounds} rounds of design, trial, calibration and redesign for {REACHABLE_REQUEST_MM} mm")
+    try:
+        report = run_campaign(request, 0.005, rounds, out_dir, "demo-campaign")
+    except CampaignError as exc:
+        raise TrialError(f"campaign: {exc}") from exc
+    first, last = report["rounds"][0], report["rounds"][-1]
+    c, truth = last["calibration"], report.get("truth_simulation_only") or {}
+    lines = [markdown(report),
+             f"[demo] campaign before/after: raw MAPE {100 * first['raw_mape']:.1f} % (nominal design) -> "
+             f"{100 * last['raw_mape']:.1f} % (round {last['round']}, calibrated); moment_scale "
+             f"{c['moment_scale']:.3f} +- {c['moment_scale_stderr']:.3f}, modulus_scale {c['modulus_scale']:.3f} +- "
+             f"{c['modulus_scale_stderr']:.3f}"
+             + (f" (plant truth, simulation only: {truth['moment_scale']:.3f}, {truth['modulus_scale']:.3f})" if truth else ""),
+             f"[demo] campaign report: {out_dir / 'campaign.md'}"]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle demo", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(DEFAULT_LAB_FILE))
     parser.add_argument("--scenarios", nargs="+", default=["A", "B", "C", "single-ramp"])
     parser.add_argument("--camera-every", type=int, default=5, help="record every N-th camera frame")
     parser.add_argument("--verbose", action="store_true", help="show every node's log")
+    parser.add_argument("--campaign-rounds", type=int, default=2,
+                        help="rounds of the design-calibrate-redesign campaign after the trials (0: none)")
     args = parser.parse_args(argv)
     try:
         config = load_lab_config(args.config)
@@ -87,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             bag, _summary = run_trial(plan, out_dir)
             bags.append(bag)
         print(f"[demo] {len(bags)} trials recorded in {time.monotonic() - t_trials:.1f} s")
+        campaign = run_demo_campaign(args.campaign_rounds, out_dir / "campaign")
     except (TrialError, TimeoutError) as exc:
         print(f"[demo] stopped: {exc}", file=sys.stderr)
         return 1
@@ -104,5 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     report_dir = out_dir / "report"
     write_report(report, report_dir)
     print(markdown(report))
+    if campaign:
+        print(campaign)
     print(f"[demo] bags: {out_dir}\n[demo] report and charts: {report_dir}\n[demo] total {time.monotonic() - t0:.1f} s")
     return 0

@@ -4,7 +4,7 @@ Reads the vision's settled deflections at every recorded field of every trial ba
 ``moment_scale`` (Br x field gain x cos twist: one product), ``modulus_scale``, the cores' mean
 length and each tentacle's own angle offsets and core moments (:mod:`tentacle_core.analysis.calibrate`),
 prints the estimates with their standard errors, and with ``--out`` writes a calibrated scene file
-that ``tentacle predict --scene-file FILE``, the design node (``scene_file``) and the analysis load.
+that ``tentacle predict --scene FILE``, the design node (``scene_file``) and the analysis load.
 No running lab is needed.
 """
 

@@ -345,14 +345,15 @@ def dense_tip_curves(trial: TrialAnalysis, models: Iterable[str] = FIG8_MODELS, 
 
 
 def numerical_centreline(trial: TrialAnalysis) -> list[list[float]] | None:
-    """The centreline (m) of the trial's design by its verifying model (elastica when unknown)."""
+    """The centreline (m) of the trial's design by its verifying model (elastica when unknown), in the
+    scene it was designed in (a campaign's calibrated scene file, recorded as ``design_scene``)."""
     if trial.phi_rad is None or trial.field_tesla is None:
         return None
     try:
         from tentacle_core.physics import get_model
         from tentacle_core.scene import load_scene
 
-        scene = load_scene("tentacle")
+        scene = load_scene(str(trial.metadata.get("design_scene") or "tentacle"))
         name = trial.verified_by if trial.verified_by in ("linear", "elastica") else "elastica"
         result = get_model(name).solve(scene, np.asarray(trial.phi_rad), trial.field_tesla)
     except (ImportError, ValueError, ArithmeticError):

@@ -3,7 +3,7 @@ coil_driver:
   ros__parameters:
     autostart: true                 # configure + activate at start (the launcher relies on it)
     backend: sim                    # registry name (backends/__init__.py) or 'module:Class'
-    coil_config_file: ""            # empty: config/coil.yaml of this checkout
+    coil_config_file: ""            # empty: config/coil.yaml of this checkout (config/coil_3axis.yaml: three axes)
     frame_id: tentacle_base
     cancel_behaviour: ramp_to_zero  # or 'hold'
     control_rate_hz: 100.0

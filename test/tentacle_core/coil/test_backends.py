@@ -108,3 +108,30 @@ def test_fault_injection():
         sim.set_currents([float("nan")])
     with pytest.raises(BackendError, match="needs 1 currents"):
         sim.set_currents([1.0, 2.0])
+
+
+def test_the_mean_square_current_over_a_step_is_exact():
+    from tentacle_core.coil.backends.sim import mean_square_current
+
+    tau, h = 0.01, 0.03
+    t = [h * (i + 0.5) / 20000 for i in range(20000)]
+    numeric = sum((1.0 + (3.0 - 1.0) * math.exp(-s / tau)) ** 2 for s in t) / len(t)
+    assert mean_square_current(3.0, 1.0, tau, h) == pytest.approx(numeric, rel=1e-6)
+    assert mean_square_current(2.0, 2.0, tau, 5.0) == pytest.approx(4.0)
+
+
+def test_the_three_axis_sim_has_cross_axis_coupling_the_driver_does_not_know():
+    import numpy as np
+
+    from tentacle_core.coil.helmholtz import CONFIG_DIR
+
+    config = load_coil_config(CONFIG_DIR / "coil_3axis.yaml")
+    sim = SimCoilBackend(config, config.backends["sim"])
+    a = config.calibration_matrix()
+    c = sim.coupling_matrix
+    assert c[1, 0] / a[0, 0] == pytest.approx(0.004, rel=0.01)  # the x pair, tilted 0.23 deg towards y
+    assert c[0, 2] / a[2, 2] == pytest.approx(0.003, rel=0.01)
+    assert np.all(np.abs(np.diag(c) / np.diag(a) - 1.0) < 2e-3)  # each pair a little weaker off its centre
+    assert abs(c[1, 1] / a[1, 1] - 1.0) > 1e-4
+    with pytest.raises(BackendError, match="direction_errors.x"):
+        SimCoilBackend(config, {"direction_errors": {"x": [1.0, 2.0]}})

@@ -34,3 +34,21 @@ def test_cools_without_power(thermal):
 def test_hot_copper_dissipates_more():
     coil = load_coil_config().axes[0].coil
     assert dissipation_w(coil, 4.0, 80.0) > dissipation_w(coil, 4.0, 20.0) == pytest.approx(16 * 4.8)
+
+
+def test_the_winding_temperature_with_its_coefficient_matches_a_fine_integration():
+    from tentacle_core.coil.thermal import predict_winding_temperature_c, steady_winding_temperature_c
+
+    config = load_coil_config()
+    coil, thermal = config.axes[0].coil, config.axes[0].thermal
+    current = 0.0105 / config.axes[0].field_constant_tesla_per_a
+    t, h = 30.0, 0.05
+    for _ in range(int(600 / h)):  # explicit Euler of C dT/dt = I^2 R(T) - (T - T_amb) / R_th
+        t += h * (current**2 * coil.resistance_at(t) - (t - thermal.ambient_c) / thermal.thermal_resistance_k_per_w) / (
+            thermal.heat_capacity_j_per_k)
+    assert predict_winding_temperature_c(coil, thermal, 30.0, current, 600.0) == pytest.approx(t, abs=0.01)
+    # steady state above the constant-power one, and none at all past runaway (I^2 R0 a R_th >= 1)
+    hot = steady_winding_temperature_c(coil, thermal, current)
+    assert hot > steady_temperature_c(thermal, current**2 * coil.resistance_ohm)
+    assert steady_winding_temperature_c(coil, thermal, 20.0) == float("inf")
+    assert predict_winding_temperature_c(coil, thermal, 30.0, 20.0, 1e6) == float("inf")

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tentacle_core.coil.backends.base import BackendError, CoilBackend, CoilReading
+from tentacle_core.coil.backends.base import BackendError, CoilBackend, CoilReading, largest_magnitude
 from tentacle_core.coil.helmholtz import CoilConfig, field_uniformity
 from tentacle_core.coil.limits import (
     FAULT_BACKEND,
@@ -108,11 +108,11 @@ class CoilSnapshot:
 
     @property
     def current_a(self) -> float:
-        return max(self.currents_a, key=abs)
+        return largest_magnitude(self.currents_a)
 
     @property
     def voltage_v(self) -> float:
-        return max(self.voltages_v, key=abs)
+        return largest_magnitude(self.voltages_v)
 
     @property
     def temperature_c(self) -> float:

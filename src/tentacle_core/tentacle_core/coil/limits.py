@@ -358,7 +358,9 @@ def validate_goal(
     if len(vectors) > limits.max_setpoints:
         raise GoalRejected(f"{len(vectors)} setpoints exceed the limit of {limits.max_setpoints}: split the goal")
     for name, value in (("dwell_s", dwell_s), ("max_rate_tesla_per_s", max_rate_tesla_per_s)):
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
+        if not isinstance(value, (int, float)):
+            raise GoalRejected(f"{name} = {value!r} is not a number")
+        if not math.isfinite(value):
             raise GoalRejected(f"{name} = {value} is not finite")
     if dwell_s < 0.0 or dwell_s > limits.max_dwell_s:
         raise GoalRejected(f"dwell_s = {dwell_s} s outside [0, {limits.max_dwell_s}] s")

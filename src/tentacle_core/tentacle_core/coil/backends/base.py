@@ -37,7 +37,7 @@ class BackendDisconnected(BackendError):
     """The backend lost its link to the supply; reconnect it, then reset the fault."""
 
 
-def _largest(values: tuple[float, ...]) -> float:
+def largest_magnitude(values: tuple[float, ...]) -> float:
     """The value of largest magnitude, with its sign (the one-axis value for one axis)."""
     return max(values, key=abs) if values else 0.0
 
@@ -63,12 +63,12 @@ class CoilReading:
     @property
     def current_a(self) -> float:
         """The current of largest magnitude (the coil's current for one axis)."""
-        return _largest(self.currents_a)
+        return largest_magnitude(self.currents_a)
 
     @property
     def voltage_v(self) -> float:
         """The voltage of largest magnitude."""
-        return _largest(self.voltages_v)
+        return largest_magnitude(self.voltages_v)
 
     @property
     def temperature_c(self) -> float:

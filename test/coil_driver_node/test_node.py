@@ -40,10 +40,12 @@ class Rig:
         assert future.done(), "timed out"
         return future.result()
 
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+    def spin_until(self, condition, timeout=20.0):
+        """Spin until ``condition()`` holds (no fixed waits: a loaded machine only makes it later)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not condition():
             self.executor.spin_once(timeout_sec=0.01)
+        return bool(condition())
 
     def up(self):
         assert self.node.trigger_configure() == SUCCESS
@@ -125,8 +127,8 @@ def test_goal_reaches_setpoints_with_feedback_and_topics(rig):
     settled = [fb for _, fb in rig.feedback if fb.settled]
     for fb in settled:
         assert abs(fb.field_tesla - setpoints[fb.setpoint_index]) <= 0.01 * abs(setpoints[fb.setpoint_index])
-    rig.spin_for(0.3)
-    assert fields and fields[-1].header.frame_id == "tentacle_base"
+    assert rig.spin_until(lambda: bool(fields) and bool(states) and abs(fields[-1].magnetic_field.y - 0.002) <= 2e-5)
+    assert fields[-1].header.frame_id == "tentacle_base"
     assert fields[-1].magnetic_field.y == pytest.approx(0.002, rel=0.01)  # (0, -field_tesla, 0)
     assert fields[-1].magnetic_field.x == 0.0 and fields[-1].magnetic_field_covariance[4] > 0.0
     assert states[-1].lifecycle_state == "active" and states[-1].backend == "sim"
@@ -139,7 +141,7 @@ def test_cancel(rig, behaviour):
     rig.up()
     handle = rig.send([0.008], dwell=10.0, rate=0.01)
     assert handle.accepted
-    rig.spin_for(0.4)
+    assert rig.spin_until(lambda: rig.backend.true_field_tesla > 0.0025)  # mid-ramp (0.01 T/s towards 8 mT)
     rig.wait(handle.cancel_goal_async())
     result = rig.wait(handle.get_result_async())
     assert result.status == 5  # GoalStatus.STATUS_CANCELED
@@ -184,12 +186,11 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     reset = rig.client_node.create_client(Trigger, "/coil_driver/reset_fault")
     handle = rig.send([0.008], dwell=10.0)
     assert handle.accepted
-    rig.spin_for(0.5)
+    assert rig.spin_until(lambda: rig.backend.true_field_tesla > 0.001)  # ramping
     rig.backend.inject_fault("over_temperature")
     result = rig.wait(handle.get_result_async())
     assert not result.result.success and "over_temperature" in result.result.message
-    rig.spin_for(0.5)
-    assert abs(rig.backend.true_field_tesla) < 1e-5
+    assert rig.spin_until(lambda: abs(rig.backend.true_field_tesla) < 1e-5)
     assert not rig.send([0.001]).accepted and "reset_fault" in rig.node.last_rejection
     assert reset.wait_for_service(timeout_sec=20.0)
     answer = rig.wait(reset.call_async(Trigger.Request()))
@@ -197,7 +198,8 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     rig.backend.clear_fault("over_temperature")
     assert rig.wait(reset.call_async(Trigger.Request())).success
     assert rig.run([0.002], dwell=0.05)[1].result.success
-    rig.spin_for(1.2)
+    wanted = {"coil_driver: coil", "coil_driver: field uniformity"}
+    assert rig.spin_until(lambda: wanted <= {s.name for msg in diagnostics for s in msg.status})
     names = {s.name: s for msg in diagnostics for s in msg.status}
     assert "coil_driver: field uniformity" in names
     coil = {kv.key: kv.value for kv in names["coil_driver: coil"].values}

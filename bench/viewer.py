@@ -107,8 +107,15 @@ def client(url: str, duration_s: float, out: Path, read_period_s: float, every_c
                 arrivals[msg.topic].append(time.monotonic())
                 if msg.topic == "/camera/image_raw":
                     latency.append((msg.received_ns - cdr_stamp_ns(msg.payload)) * 1e-9)
-    out.write_text(json.dumps({"arrivals": arrivals, "latency_s": latency}))
+    out.write_text(json.dumps({"arrivals": arrivals, "latency_s": latency, "cpu_s": time.process_time(),
+                               "wall_s": duration_s}))
     return 0
+
+
+def cpu_s(pid: int) -> float:
+    """CPU time (user + system) a process has used so far, s (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _free_port() -> int:
@@ -199,6 +206,7 @@ def run_view(phase_s: float, work: Path) -> dict:
                                           ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]),
                                           ("slow viewer", 0.25, VIEWER_TOPICS)):
             t0 = time.monotonic()
+            cpu0 = {k: cpu_s(procs[k].pid) for k in ("vision", "viewer", "camera")}
             out = work / f"{name.replace(' ', '_')}.json"
             if read_period is None:
                 time.sleep(phase_s)
@@ -209,11 +217,15 @@ def run_view(phase_s: float, work: Path) -> dict:
                                cwd=REPO, env=env, check=True, timeout=phase_s + 60)
                 viewer = json.loads(out.read_text())
             t1 = time.monotonic()
+            # share of one core each process used in this phase (the machine's other load aside)
+            cpu = {k: (cpu_s(procs[k].pid) - cpu0[k]) / (t1 - t0) for k in cpu0}
+            cpu["viewer client"] = viewer.get("cpu_s", 0.0) / viewer.get("wall_s", 1.0)
             arrivals = viewer["arrivals"]
             frames = arrivals.get("/camera/image_raw", [])
             window = (frames[len(frames) // 10], frames[-1]) if len(frames) > 10 else (t0, t1)
             phases[name] = {
                 "vision_hz": counter.rate_between(t0, t1),
+                "cpu_cores": cpu,
                 "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
                 "viewer_frames": len(frames),
                 "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
@@ -250,7 +262,7 @@ def chart(result: dict, path: Path) -> None:
     phases = result["phases"]
     names = list(phases)
     x = np.arange(len(names))
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (ax, cx, bx) = plt.subplots(1, 3, figsize=(16, 4.5))
     ax.bar(x - 0.2, [phases[n]["vision_hz"] for n in names], 0.4, label="vision deflections (Hz)")
     ax.bar(x + 0.2, [phases[n]["viewer_fps"] for n in names], 0.4, label="frames at the viewer (fps)")
     ax.axhline(TARGETS["vision_hz"], color="tab:blue", ls="--", lw=1, label="vision target")
@@ -260,6 +272,15 @@ def chart(result: dict, path: Path) -> None:
                  f"{result['recorder']['lost_total']} with a viewer, "
                  f"{result['recorder_without_viewer']['lost_total']} without", fontsize=9)
     ax.legend(fontsize=8)
+    bottom = np.zeros(len(names))
+    for proc in ("camera", "vision", "viewer", "viewer client"):
+        share = np.array([phases[n]["cpu_cores"].get(proc, 0.0) for n in names])
+        cx.bar(x, share, 0.6, bottom=bottom, label="bridge" if proc == "viewer" else proc)
+        bottom += share
+    cx.set_xticks(x, names, fontsize=8)
+    cx.set_ylabel("CPU cores used")
+    cx.set_title(f"load average {result['load_average'][0]:.1f} on 2 cores", fontsize=9)
+    cx.legend(fontsize=8)
     lat = np.asarray(phases["one viewer"]["latency_s"]) * 1e3
     if lat.size:
         bx.hist(lat, bins=40, color="tab:green")
@@ -312,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
         "latency_p95_s": one["latency_p95_s"] <= TARGETS["latency_p95_s"],
         "recorder_lost": result["recorder"]["lost_total"] == 0,
     }
-    result.update(quick=opts.quick, phase_s=phase_s, note="2 shared CPU cores; timings are noisy")
+    result.update(quick=opts.quick, phase_s=phase_s, load_average=os.getloadavg(),
+                  note="2 CPU cores shared with other jobs (load_average at the end); timings are noisy")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "viewer.json").write_text(json.dumps(result, indent=2) + "\n")
     chart(result, RESULTS / "viewer.png")

@@ -195,10 +195,13 @@ def _replay_to_viewer(opts: argparse.Namespace) -> int:
             node = Replayer(opts.bag, opts.topics, parse_remaps(opts.remap))
         print(f"replay: serving {opts.bag} on {server.url} (Foxglove: open connection, {server.url})", flush=True)
         topics = opts.topics if opts.topics is not None else list(server.channels)
-        last_ns = 0
+        last_ns, next_refresh = 0, time.monotonic() + 1.0
         for msg in on_schedule(iter_messages(opts.bag, topics), opts.rate):
             server.forward(msg.topic, msg.data, msg.log_time_ns)
             last_ns = msg.log_time_ns
+            if time.monotonic() >= next_refresh:  # the design again, for viewers that joined meanwhile
+                next_refresh += 1.0
+                server.refresh(last_ns)
             if node is not None:
                 node.publish_message(msg)
         print(" ".join(f"{t}={n}" for t, n in server.forwarded.items()), flush=True)

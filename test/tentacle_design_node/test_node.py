@@ -176,14 +176,15 @@ def test_multishape_design_at_plus_and_minus_5_mT_is_verified_and_latched(lab):
     assert list(latched[-1].field_tesla_per_shape) == fields and len(latched[-1].verified_dx_per_shape) == 6
 
 
-@pytest.mark.parametrize("desired, fields, angles, expected", [
-    ([0.001, 0.002, 0.003], [0.005, -0.005], [], "need 2 x 3"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, 0.05], [], "outside"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [0.0], "one per shape"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, float("nan")], [], "finite"),
+@pytest.mark.parametrize("desired, fields, angles, method, expected", [
+    ([0.001, 0.002, 0.003], [0.005, -0.005], [], "", "need 2 x 3"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, 0.05], [], "", "outside"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [0.0], "", "one per shape"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, float("nan")], [], "", "finite"),
+    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [], "paper_baseline", "designs one shape"),
 ])
-def test_bad_multishape_requests_are_refused(lab, desired, fields, angles, expected):
+def test_bad_multishape_requests_are_refused(lab, desired, fields, angles, method, expected):
     node, client = lab
     response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
-        desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles))
+        desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles, method=method))
     assert not response.success and expected in response.message, response.message

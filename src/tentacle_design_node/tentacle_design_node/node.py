@@ -15,13 +15,14 @@ import time
 import traceback
 from pathlib import Path
 
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 
 from tentacle_core.config import CACHE_DIR
 from tentacle_core.physics import InputError, get_model
 from tentacle_core.physics.field import FieldVector, as_field
-from tentacle_core.scene import load_scene
+from tentacle_core.scene import SceneError, load_scene
 from tentacle_core.values import float_list
 from tentacle_design_node.messages import design_message, fill_multishape, fill_single
 from tentacle_msgs.msg import TentacleDesign
@@ -44,7 +45,10 @@ class TentacleDesignNode(Node):
         self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline, "
                              "fem3d (multi-fidelity), fem3d+verify")
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
+        self.train_surrogate = declare(self, "train_surrogate", True, "train a surrogate for a scene that has none "
+                                       "(minutes); false: such a scene designs by grid + physics (seconds)")
         self.scene = load_scene("tentacle", self.scene_file or None)
+        self.solver_generation = 0  # a scene change starts a new load; an older one that finishes late is dropped
         self.solver = None
         self.multishape = None
         self.solver_error = ""
@@ -56,9 +60,37 @@ class TentacleDesignNode(Node):
         self.create_service(DesignTentacle, "~/design", self.on_design,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
-        threading.Thread(target=self._load_solver, daemon=True).start()
+        # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters)
+        threading.Thread(target=self._load_solver, args=(0,), daemon=True).start()
 
-    def _load_solver(self) -> None:
+    def _check_parameters(self, parameters: list) -> SetParametersResult:  # noqa: ANN001
+        """Refuse a scene_file that does not load."""
+        for p in parameters:
+            if p.name == "scene_file":
+                try:
+                    load_scene("tentacle", p.value or None)
+                except SceneError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_parameters(self, parameters: list) -> None:  # noqa: ANN001
+        """A new scene_file (or train_surrogate): load the solver for it; until then designs say "not ready"."""
+        names = {p.name: p.value for p in parameters}
+        if "train_surrogate" in names:
+            self.train_surrogate = bool(names["train_surrogate"])
+        if "scene_file" not in names:
+            return
+        self.scene_file = names["scene_file"]
+        self.scene = load_scene("tentacle", self.scene_file or None)
+        self.solver_generation += 1
+        self.solver, self.multishape, self.solver_error = None, None, ""
+        self.loading_status = f"loading scene {self.scene.name}"
+        self.get_logger().info(f"scene_file = {self.scene_file!r}: loading the design solver for {self.scene.name}")
+        threading.Thread(target=self._load_solver, args=(self.solver_generation,), daemon=True).start()
+
+    def _load_solver(self, generation: int) -> None:
         """Load (or build and cache) the dataset and surrogate, logging progress."""
         from tentacle_core.design.inverse import DesignSolver, load_design_config
         from tentacle_core.design.multishape import MultiShapeDesigner
@@ -73,10 +105,14 @@ class TentacleDesignNode(Node):
         try:
             config = load_design_config(self.design_config or None)
             solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress,
-                                                config=config)
+                                                config=config, train_surrogate=self.train_surrogate)
+            if generation != self.solver_generation:
+                return
             self.multishape = MultiShapeDesigner(solver)
             self.solver = solver
         except Exception as exc:  # the node keeps serving predict with the physics models
+            if generation != self.solver_generation:
+                return
             self.solver_error = f"design solver failed to load: {exc}"
             self.get_logger().error(self.solver_error + "\n" + traceback.format_exc())
             return
@@ -105,6 +141,9 @@ class TentacleDesignNode(Node):
             from tentacle_core.design.multishape import design_one_shape
 
             if len(request.field_tesla_per_shape):
+                if request.method and request.method not in ("auto", "surrogate+physics", "grid+physics"):
+                    raise InputError(f"method {request.method!r} designs one shape: a multi-shape request takes "
+                                     "'' or 'auto' (surrogate+physics where a surrogate exists, else grid+physics)")
                 fields = self._shape_fields(request)
                 field, angle = fields[0].tesla, fields[0].angle_rad
                 fill_multishape(response, self.multishape.design(float_list(request.desired_dx), fields))

@@ -1,14 +1,12 @@
-"""The coil_driver lifecycle node in-process: one rclpy Context per test, an executor bound to it."""
+"""The coil_driver lifecycle node in-process, on the shared ``ros`` fixture (a fresh Context per test)."""
 
 import math
 import time
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import MagneticField
@@ -23,15 +21,13 @@ SUCCESS = TransitionCallbackReturn.SUCCESS
 
 
 class Rig:
-    def __init__(self, **params):
-        self.context = rclpy.context.Context()
-        rclpy.init(context=self.context)
+    """The coil driver and a client node on the shared ``ros`` fixture (test/conftest.py)."""
+
+    def __init__(self, ros, **params):
+        self.context, self.executor = ros.context, ros.executor
         overrides = [Parameter("autostart", value=False)] + [Parameter(k, value=v) for k, v in params.items()]
-        self.node = CoilDriverNode(context=self.context, parameter_overrides=overrides)
-        self.client_node = rclpy.create_node("coil_test_client", context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.client_node)
+        self.node = ros.add(CoilDriverNode(context=self.context, parameter_overrides=overrides))
+        self.client_node = ros.node("coil_test_client")
         self.action = ActionClient(self.client_node, RampField, "/coil_driver/ramp_field")
         self.feedback = []
 
@@ -67,16 +63,12 @@ class Rig:
         return self.node.controller.backend
 
     def close(self):
-        self.executor.shutdown(timeout_sec=2.0)
-        self.action.destroy()
-        self.client_node.destroy_node()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        self.action.destroy()  # the nodes and the context go with the ros fixture
 
 
 @pytest.fixture
-def rig():
-    r = Rig()
+def rig(ros):
+    r = Rig(ros)
     yield r
     r.close()
 
@@ -101,8 +93,8 @@ def test_lifecycle_and_field_goes_to_zero_on_deactivate(rig):
     assert rig.node.lifecycle_label == "finalized"
 
 
-def test_autostart_configures_and_activates():
-    r = Rig(autostart=True)
+def test_autostart_configures_and_activates(ros):
+    r = Rig(ros, autostart=True)
     try:
         assert r.node.autostart_if_requested()
         assert r.node.lifecycle_label == "active"
@@ -214,8 +206,8 @@ def test_parameters_are_checked(rig):
     assert rig.node.set_parameters([Parameter("cancel_behaviour", value="hold")])[0].successful
 
 
-def test_bad_backend_fails_configure_without_killing_the_node():
-    r = Rig(backend="no_such_backend")
+def test_bad_backend_fails_configure_without_killing_the_node(ros):
+    r = Rig(ros, backend="no_such_backend")
     try:
         assert r.node.trigger_configure() == TransitionCallbackReturn.FAILURE
         assert r.node.lifecycle_label == "unconfigured"

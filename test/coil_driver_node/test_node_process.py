@@ -7,11 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
-import rclpy
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 
 from tentacle_msgs.action import RampField
 
@@ -34,16 +32,8 @@ def driver_process():
 
 
 @pytest.fixture
-def client():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("coil_process_test", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
+def client(ros):
+    return ros.node("coil_process_test"), ros.executor
 
 
 def call(executor, future, timeout=10.0):

@@ -45,7 +45,14 @@ from scipy.linalg import solveh_banded
 from scipy.optimize import least_squares
 
 from tentacle_core.physics import get_model
-from tentacle_core.physics.elastica import RodMesh, build_mesh, element_angles, gradient_hessian
+from tentacle_core.physics.elastica import (
+    RodMesh,
+    build_mesh,
+    element_angles,
+    gradient_hessian,
+    negative_eigenvalue_count,
+    newton_direction,
+)
 from tentacle_core.scene import Scene, load_scene
 
 #: |correlation| above which two estimates are reported as not separable by the data
@@ -235,21 +242,23 @@ def _bending_gradient(mesh: RodMesh, theta: np.ndarray) -> np.ndarray:
     return grad
 
 
-def _polish(mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, field_tesla: float,
-            iterations: int = 12) -> tuple[np.ndarray, bool]:
-    """Newton on one design from a nearby equilibrium (another moment distribution); (theta, stable)."""
-    fields = np.array([field_tesla])
-    th = theta[None, :].copy()
+def _newton(mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, fields_tesla: np.ndarray,
+            iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Newton on designs (N, n) from nearby equilibria; returns (theta, converged to a stable minimum)."""
+    th = theta.copy()
+    done = np.zeros(th.shape[0], dtype=bool)
     for _ in range(iterations):
-        grad, diag, off = gradient_hessian(mesh, th, phi_el[None, :], fields)
-        try:
-            step = solveh_banded(np.vstack([np.concatenate([[0.0], off]), diag[0]]), -grad[0])
-        except np.linalg.LinAlgError:
-            return th[0], False
-        th[0] += step
-        if np.abs(step).max() < 1e-11:
-            return th[0], True
-    return th[0], False
+        grad, diag, off = gradient_hessian(mesh, th, phi_el, fields_tesla)
+        step, pd = newton_direction(diag, off, grad)
+        size = np.abs(step).max(axis=1)
+        scale = np.minimum(1.0, 0.2 / np.maximum(size, 1e-300))[:, None]  # no jumps to another basin
+        th += np.where(done[:, None], 0.0, scale * step)
+        done |= pd & (size < 1e-11)
+        if done.all():
+            break
+    _, diag, off = gradient_hessian(mesh, th, phi_el, fields_tesla)
+    stable = done & (negative_eigenvalue_count(diag, off) == 0)
+    return th, stable & np.all(np.isfinite(th), axis=1)
 
 
 class _Model:
@@ -287,6 +296,8 @@ class _Model:
         self.levels = [(float(fields[keys == key][0]), np.flatnonzero(keys == key)) for key in np.unique(keys)]
         self.solver = get_model("elastica")
         self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._tentacle_of_row = np.array([t for t, _ in rows], dtype=int)
+        self._warm: dict[int, np.ndarray] = {}  # mesh size -> last equilibria (NaN where none)
         self.n_solves = 0
 
     def unpack(self, x: np.ndarray) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
@@ -343,30 +354,47 @@ class _Model:
         model = np.zeros(2 * k * n_rows)
         jac_u = np.zeros((2 * k * n_rows, self.n_global + self.n_offsets + (n_u if self.fit_core_moments else 0)))
         valid = np.zeros(n_rows, dtype=bool)
+        theta = np.zeros((n_rows, mesh.n))
+        phi_el = np.zeros((n_rows, mesh.n))
+        fields = np.array([self.data.tentacles[t].fields_tesla[i] for t, i in self.rows])
+        for j, (t, _) in enumerate(self.rows):
+            phi_el[j] = element_angles(mesh, self.data.tentacles[t].phi_rad + offsets[t])[0]
+        # warm start: each observation's equilibrium of the last evaluation on a mesh of this size
+        warm = self._warm.get(mesh.n)
+        cold = np.ones(n_rows, dtype=bool) if warm is None else ~np.all(np.isfinite(warm), axis=1)
+        if warm is not None:
+            theta[~cold] = warm[~cold]
+        for t in range(self.n_tentacles):
+            rows = np.flatnonzero((self._tentacle_of_row == t) & ~cold)
+            if rows.size:
+                theta[rows], valid[rows] = _newton(meshes[t], theta[rows], phi_el[rows], fields[rows])
+        retry = ~valid  # continuation from zero field (the branch the plant's ramp follows)
         for b, idx in self.levels:
-            tentacle = np.array([self.rows[j][0] for j in idx])
+            idx = idx[retry[idx]]
+            if not idx.size:
+                continue
+            tentacle = self._tentacle_of_row[idx]
             phi = np.stack([self.data.tentacles[t].phi_rad for t in tentacle]) + offsets[tentacle]
             batch = self.solver.solve_batch(scene, phi, b)
             self.n_solves += 1
             ok = np.asarray(batch.converged & batch.stable) & np.all(np.isfinite(batch.dx_m), axis=1)
-            theta_all = np.nan_to_num(np.asarray(batch.diagnostics["theta_rad"], dtype=float))
-            phi_el_all = element_angles(mesh, phi)
+            start = np.nan_to_num(np.asarray(batch.diagnostics["theta_rad"], dtype=float))
             for j, row in enumerate(idx):
-                t = tentacle[j]
-                m_t, theta, phi_el = meshes[t], theta_all[j], phi_el_all[j]
-                if ok[j] and self.fit_core_moments:
-                    theta, ok[j] = _polish(m_t, theta, phi_el, b)
-                if not ok[j]:
-                    continue
-                valid[row] = True
-                span = slice(2 * k * row, 2 * k * (row + 1))
-                ends = np.zeros((m_t.n + 1, 2))
-                ends[1:, 0] = np.cumsum(m_t.length_m * np.sin(theta))
-                ends[1:, 1] = -np.cumsum(m_t.length_m * np.cos(theta))
-                poi = _core_centroids(m_t, 0.5 * (ends[:-1] + ends[1:]), k) - straight
-                model[span] = np.concatenate([poi[:, 0], poi[:, 1]])
-                if need_jacobian:
-                    jac_u[span] = self._jacobian_block(m_t, theta, phi_el, b, s_m, s_e, a_map, masks, t)
+                if ok[j]:
+                    th, good = _newton(meshes[tentacle[j]], start[j : j + 1], phi_el[row : row + 1], fields[row : row + 1])
+                    theta[row], valid[row] = th[0], good[0]
+        self._warm[mesh.n] = np.where(valid[:, None], theta, np.nan)
+        for row in np.flatnonzero(valid):
+            t = self._tentacle_of_row[row]
+            m_t = meshes[t]
+            span = slice(2 * k * row, 2 * k * (row + 1))
+            ends = np.zeros((m_t.n + 1, 2))
+            ends[1:, 0] = np.cumsum(m_t.length_m * np.sin(theta[row]))
+            ends[1:, 1] = -np.cumsum(m_t.length_m * np.cos(theta[row]))
+            poi = _core_centroids(m_t, 0.5 * (ends[:-1] + ends[1:]), k) - straight
+            model[span] = np.concatenate([poi[:, 0], poi[:, 1]])
+            if need_jacobian:
+                jac_u[span] = self._jacobian_block(m_t, theta[row], phi_el[row], fields[row], s_m, s_e, a_map, masks, t)
         return model, jac_u, valid
 
     def _jacobian_block(self, mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, b: float, s_m: float,

@@ -4,8 +4,15 @@
    the ``elastica`` model (synthetic clothoids if it is unavailable), rendered across scales (px/mm),
    noise levels and light/dark backgrounds; the scale comes from the calibration square.
    The single specimen's tip (the paper's calibration test, SPEC §1) against elastica, light background.
-2. Segmentation (cores and tip) alone at 1280x720 on one core (``cv2.setNumThreads(1)``).
-3. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
+2. Conditions (issue 13), 20 px/mm: rolled, upside-down and sideways cameras (refused unless
+   configured), lens distortion (with and without a checkerboard calibration), a tilted camera, rods
+   darker and lighter than their background, uniform rods, twisted ribbons with necks and specular
+   flecks on an over-exposed (clipped) background with a white clamp block and the scale from the
+   rod's length, an exposure change after the reference, a saturated rod, clutter near the rod, and a
+   uniform rod measured as a cored one. Each reports PoI and tip errors and counts the frames
+   reported valid with an error above 0.5 mm (the target: none, anywhere).
+3. Segmentation alone at 1280x720 on one core (``cv2.setNumThreads(1)``): cored, uniform and ribbon rods.
+4. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
    of /camera/image_raw and /vision/deflections seen by a third process.
 
 Run: ``.venv/bin/python -m bench.vision [--quick]``; writes bench/results/vision.json and vision.png.
@@ -27,7 +34,15 @@ import numpy as np
 
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.plant import smooth_centreline
-from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from tentacle_core.sim.render import (
+    Appearance,
+    CameraConfig,
+    arc_centreline,
+    clothoid_centreline,
+    render_board,
+    render_frame,
+)
+from tentacle_core.vision.calibration import LensCalibration, calibrate_checkerboard
 from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -78,9 +93,17 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
         ref_img, ref_truth = render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)
         ref = meter.capture_reference(ref_img)
         errors, tip_errors, invalid, out_of_frame, false_valid, tip_missed = [], [], 0, 0, 0, 0
+        over = 0
         for s, xy, _ in shapes[k : k + per_cell]:
             image, truth = render_frame(scene, s, xy, cam, look, rng)
             result = meter.measure(image)
+            if result.valid:  # every valid frame, in view or not, counts against the 0.5 mm bound
+                d = truth.poi_m - ref_truth.poi_m
+                worst = np.abs(np.r_[result.dx_m - d[:, 0], result.dy_m - d[:, 1]]).max()
+                if result.tip_found:
+                    d_tip = truth.tip_m - ref_truth.tip_m
+                    worst = max(worst, abs(result.tip_dx_m - d_tip[0]), abs(result.tip_dy_m - d_tip[1]))
+                over += int(worst > 0.0005)
             if not truth.rod_in_frame:
                 out_of_frame += 1
                 cores_in = np.all((truth.poi_px >= 0) & (truth.poi_px < [cam.width_px, cam.height_px]))
@@ -103,7 +126,7 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
             "px_per_mm": ppmm, "noise_sigma": noise, "background": bg, "reference_ok": bool(ref.valid),
             "scale_error_rel": (meter.reference.camera.px_per_m / cam.px_per_m - 1.0) if meter.has_reference else None,
             "frames": per_cell, "measured": len(errors), "invalid_in_frame": invalid, "out_of_frame": out_of_frame,
-            "valid_with_a_core_outside": false_valid,
+            "valid_with_a_core_outside": false_valid, "valid_with_error_over_0_5_mm": over,
             "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
             "p95_error_mm": float(np.percentile(e, 95)) if e.size else None,
             "max_error_mm": float(e.max()) if e.size else None,
@@ -156,27 +179,152 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
     return {"fields_mT": [1e3 * b for b, _, _ in shapes], "cells": cells}
 
 
+RIBBON = dict(rod_style="ribbon", rod_level=95.0, background_level=275.0, specular_flecks=15, clamp_level=250.0,
+              clamp_edge_level=205.0, calibration_card=False)
+
+
+def _lens(camera: CameraConfig) -> LensCalibration:
+    """A checkerboard calibration of ``camera``: six tilted views and one in the tentacle's plane."""
+    look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
+    rotations = [(0.35, 0, 0), (-0.35, 0, 0), (0, 0.35, 0), (0, -0.35, 0), (0.25, 0.25, 0.2), (-0.2, 0.3, -0.1), (0, 0, 0)]
+    views = [render_board(camera, look, rotation_rad=r, rng=np.random.default_rng(i))[0] for i, r in enumerate(rotations)]
+    return calibrate_checkerboard(views, (11, 8), 0.004, plane_view=-1)
+
+
+def _conditions() -> list[dict]:
+    """Every condition of the study: camera, look, what the meter is told, and what should happen."""
+    upright = CameraConfig()
+    return [
+        {"name": "cored, upright", "camera": upright, "look": Appearance(distractors=True)},
+        {"name": "cored, roll 3 deg", "camera": CameraConfig(roll_deg=3.0), "look": Appearance()},
+        {"name": "cored, roll -5 deg", "camera": CameraConfig(roll_deg=-5.0), "look": Appearance()},
+        {"name": "cored, upside-down camera", "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
+         "look": Appearance(), "expect": "refused"},
+        {"name": "cored, upside-down, configured", "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
+         "look": Appearance(), "hangs_towards": "up"},
+        {"name": "cored, rotated 90 deg", "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
+         "look": Appearance(), "expect": "refused"},
+        {"name": "cored, rotated 90 deg, configured", "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
+         "look": Appearance(), "hangs_towards": "left"},
+        {"name": "cored, lens distortion, no calibration", "camera": CameraConfig(distortion=(-0.5, 0.0)),
+         "look": Appearance(), "target": False},
+        {"name": "cored, lens distortion, checkerboard", "camera": CameraConfig(distortion=(-0.5, 0.0)),
+         "look": Appearance(), "lens": True},
+        {"name": "cored, tilted 10 deg, checkerboard", "camera": CameraConfig(tilt_deg=10.0), "look": Appearance(),
+         "lens": True, "target": False},
+        {"name": "cored, rod darker than background", "camera": upright, "look": Appearance(rod_level=175.0)},
+        {"name": "cored, dark background", "camera": upright, "look": Appearance(background_level=40.0)},
+        {"name": "cored, clutter 1.5 mm from the rod", "camera": upright,
+         "look": Appearance(distractors=True, clutter=12, distractor_clearance_m=0.0015)},
+        {"name": "uniform dark rod", "camera": upright, "look": Appearance(rod_style="uniform", rod_level=95.0,
+                                                                          background_level=230.0), "rod_kind": "uniform"},
+        {"name": "uniform light rod on grey", "camera": upright,
+         "look": Appearance(rod_style="uniform", rod_level=235.0, background_level=110.0), "rod_kind": "uniform"},
+        {"name": "uniform rod measured as cored", "camera": upright,
+         "look": Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0), "expect": "refused"},
+        {"name": "ribbon, clipped background, white clamp, scale from rod length", "camera": upright,
+         "look": Appearance(**RIBBON), "rod_kind": "uniform", "scale": "rod_length"},
+        {"name": "ribbon, exposure change after the reference", "camera": upright,
+         "look": Appearance(**RIBBON, exposure_gain=0.85), "reference_look": Appearance(**RIBBON),
+         "rod_kind": "uniform", "scale": "rod_length"},
+        {"name": "ribbon, roll 4 deg, lens distortion, checkerboard", "camera": CameraConfig(roll_deg=4.0, distortion=(-0.4, 0.0)),
+         "look": Appearance(**RIBBON), "rod_kind": "uniform", "lens": True},
+        {"name": "ribbon, saturated rod", "camera": upright, "look": Appearance(**RIBBON, exposure_gain=3.0),
+         "reference_look": Appearance(**RIBBON), "rod_kind": "uniform", "scale": "rod_length", "expect": "refused"},
+    ]
+
+
+def conditions(per_condition: int, rng: np.random.Generator) -> dict:
+    """PoI and tip errors per condition at 20 px/mm; frames valid with an error above 0.5 mm counted."""
+    scene = load_scene()
+    shapes = _shapes(scene, per_condition, rng)
+    rows = []
+    for cond in _conditions():
+        camera, look = cond["camera"], cond["look"]
+        config = SegmentationConfig.from_scene(scene, rod_kind=cond.get("rod_kind", "cores"),
+                                               hangs_towards=cond.get("hangs_towards", "down"))
+        lens = _lens(camera) if cond.get("lens") else None
+        by_length = cond.get("scale") == "rod_length"
+        meter = DeflectionMeter(config, px_per_m=0.0 if (lens or by_length) else camera.px_per_m, lens=lens,
+                                scale_from_rod_length=by_length)
+        ref_img, ref_truth = render_frame(scene, *arc_centreline(scene.length_m, 0.0), camera,
+                                          cond.get("reference_look", look), rng)
+        ref = meter.capture_reference(ref_img)
+        errors, tip_errors, valid, invalid, out_of_frame, over = [], [], 0, 0, 0, 0
+        statuses: dict[str, int] = {}
+        for s, xy, _ in shapes:
+            image, truth = render_frame(scene, s, xy, camera, look, rng)
+            result = meter.measure(image)
+            if not truth.rod_in_frame:
+                out_of_frame += 1
+            if not result.valid:
+                invalid += 1
+                key = result.status.split(":")[0][:70]
+                statuses[key] = statuses.get(key, 0) + 1
+                continue
+            valid += 1
+            d = truth.poi_m - ref_truth.poi_m
+            e = np.abs(np.r_[result.dx_m - d[:, 0], result.dy_m - d[:, 1]]) * 1e3
+            worst = float(e.max())
+            if truth.rod_in_frame:
+                errors.append(e)
+            if result.tip_found:
+                d_tip = truth.tip_m - ref_truth.tip_m
+                t = np.abs([result.tip_dx_m - d_tip[0], result.tip_dy_m - d_tip[1]]) * 1e3
+                tip_errors.append(t)
+                worst = max(worst, float(np.max(t)))
+            over += int(worst > 0.5)
+        e = np.array(errors) if errors else np.zeros((0, 6))
+        t = np.array(tip_errors) if tip_errors else np.zeros((0, 2))
+        row = {
+            "name": cond["name"], "expect": cond.get("expect", "measured"), "in_target": cond.get("target", True),
+            "reference_ok": bool(ref.valid), "reference_status": ref.status, "frames": len(shapes),
+            "valid": valid, "invalid": invalid, "rod_out_of_frame": out_of_frame, "invalid_reasons": statuses,
+            "valid_with_error_over_0_5_mm": over,
+            "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+            "max_error_mm": float(e.max()) if e.size else None,
+            "tip_measured": len(tip_errors),
+            "tip_rms_error_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
+            "tip_max_error_mm": float(t.max()) if t.size else None,
+            "lens_rms_px": lens.rms_px if lens else None,
+        }
+        rows.append(row)
+        print(f"  {cond['name']:<62} ref {'ok' if ref.valid else 'refused'}: valid {valid}/{len(shapes)}, "
+              f"rms {row['rms_error_mm']}, tip rms {row['tip_rms_error_mm']}, > 0.5 mm {over}"
+              + ("" if ref.valid else f" ({ref.status[:90]})"), flush=True)
+    return {"px_per_mm": 20.0, "frames_per_condition": per_condition, "shapes": shapes[0][2], "conditions": rows}
+
+
 def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
-    """Frames per second of DeflectionMeter.measure alone at 1280x720 bgr8, one thread."""
+    """Frames per second of DeflectionMeter.measure alone at 1280x720 bgr8, one thread, per rod kind."""
     scene = load_scene()
     cv2.setNumThreads(1)
     cam = CameraConfig(width_px=1280, height_px=720, px_per_m=15000.0, origin_px=(640.0, 50.0))
-    meter = DeflectionMeter(SegmentationConfig.from_scene(scene))
-    assert meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, rng=rng)[0]).valid
-    frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, rng=rng)[0]
-              for k in np.linspace(-30, 30, 10)]
-    times, tips = [], 0
-    for i in range(n):
-        t0 = time.perf_counter()
-        result = meter.measure(frames[i % len(frames)])
-        times.append(time.perf_counter() - t0)
-        assert result.valid, result.status
-        tips += int(result.tip_found)
-    cv2.setNumThreads(-1)
-    t = np.array(times)
-    return {"resolution": "1280x720 bgr8", "threads": 1, "frames": n, "median_ms": 1e3 * float(np.median(t)),
-            "p95_ms": 1e3 * float(np.percentile(t, 95)), "fps_median": 1.0 / float(np.median(t)),
-            "tip_found_fraction": tips / n, "includes": "cores and tip"}
+    kinds = {"cored": ("cores", Appearance()),
+             "uniform": ("uniform", Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0)),
+             "ribbon": ("uniform", Appearance(**RIBBON))}
+    out = {"resolution": "1280x720 bgr8", "threads": 1, "frames": n, "includes": "points of interest, centreline and tip"}
+    try:
+        for name, (kind, look) in kinds.items():
+            meter = DeflectionMeter(SegmentationConfig.from_scene(scene, rod_kind=kind), px_per_m=cam.px_per_m)
+            ref = meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)[0])
+            assert ref.valid, ref.status
+            frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, look, rng)[0]
+                      for k in np.linspace(-30, 30, 10)]
+            times, tips = [], 0
+            for i in range(n):
+                t0 = time.perf_counter()
+                result = meter.measure(frames[i % len(frames)])
+                times.append(time.perf_counter() - t0)
+                assert result.valid, result.status
+                tips += int(result.tip_found)
+            t = np.array(times)
+            out[name] = {"median_ms": 1e3 * float(np.median(t)), "p95_ms": 1e3 * float(np.percentile(t, 95)),
+                         "fps_median": 1.0 / float(np.median(t)), "tip_found_fraction": tips / n}
+    finally:
+        cv2.setNumThreads(-1)
+    out["fps_median"] = out["cored"]["fps_median"]
+    return out
 
 
 def end_to_end(duration_s: float) -> dict:
@@ -236,7 +384,7 @@ def chart(report: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5), gridspec_kw={"width_ratios": [1.0, 0.8, 1.4]})
     cells = report["accuracy"]["cells"]
     for noise in sorted({c["noise_sigma"] for c in cells}):
         for bg, style in ((200.0, "-o"), (40.0, "--s")):
@@ -256,15 +404,35 @@ def chart(report: dict, path: Path) -> None:
     axes[0].axhline(0.05, color="k", lw=0.8, ls=":", label="target 0.05 mm (>= 20 px/mm)")
     axes[0].set(xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)")
     axes[0].legend(fontsize=7)
-    fps = report["segmentation_fps"]["fps_median"]
-    bars = {"segmentation\n(1 core)": fps}
+    fps = report["segmentation_fps"]
+    bars = {f"{kind}\n(1 core)": fps[kind]["fps_median"] for kind in ("cored", "uniform", "ribbon") if kind in fps}
     if report.get("end_to_end"):
         bars["camera across\nprocesses"] = report["end_to_end"]["camera_fps_received"]
         bars["deflections\nend to end"] = report["end_to_end"]["deflections_fps"]
-    axes[1].bar(list(bars), list(bars.values()), color=["tab:blue", "tab:orange", "tab:green"][: len(bars)])
-    axes[1].axhline(60, color="k", lw=0.8, ls=":", label="target 60 fps (segmentation)")
+    axes[1].bar(list(bars), list(bars.values()), color="tab:blue")
+    axes[1].axhline(60, color="k", lw=0.8, ls=":", label="target: 60 fps cored")
+    axes[1].axhline(30, color="grey", lw=0.8, ls="--", label="target: 30 fps uniform")
     axes[1].set(ylabel="frames per second", title="1280x720 bgr8 (shared 2-core machine)")
+    axes[1].tick_params(axis="x", labelsize=7)
     axes[1].legend(fontsize=7)
+    rows = report.get("conditions", {}).get("conditions", [])
+    if rows:
+        y = np.arange(len(rows))
+        poi = [r["rms_error_mm"] or 0.0 for r in rows]
+        tip = [r["tip_rms_error_mm"] or 0.0 for r in rows]
+        axes[2].barh(y - 0.2, poi, 0.4, label="PoI RMS")
+        axes[2].barh(y + 0.2, tip, 0.4, label="tip RMS")
+        for i, r in enumerate(rows):
+            note = f"valid {r['valid']}/{r['frames']}, >0.5 mm: {r['valid_with_error_over_0_5_mm']}"
+            if r["expect"] == "refused":
+                note = f"expected refused: valid {r['valid']}/{r['frames']}"
+            axes[2].text(0.002, i, "  " + note, va="center", fontsize=6)
+        axes[2].set_yticks(y, [r["name"] for r in rows], fontsize=6)
+        axes[2].set_xscale("symlog", linthresh=0.01)
+        axes[2].axvline(0.05, color="k", lw=0.8, ls=":", label="target 0.05 mm")
+        axes[2].invert_yaxis()
+        axes[2].set(xlabel="RMS error, mm (20 px/mm)", title="conditions")
+        axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -281,8 +449,13 @@ def main(argv: list[str] | None = None) -> int:
     report = {"accuracy": accuracy(n, rng)}
     fields = np.array([-0.010, -0.004, 0.004, 0.010]) if args.quick else np.arange(-0.010, 0.0101, 0.002)
     report["single_specimen_tip"] = single_specimen_tip(fields, rng)
+    per = 6 if args.quick else 40
+    print(f"conditions, {per} frames each", flush=True)
+    report["conditions"] = conditions(per, rng)
     report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
-    print(f"segmentation: {report['segmentation_fps']['fps_median']:.1f} fps (1 thread)", flush=True)
+    fps = report["segmentation_fps"]
+    print("segmentation (1 thread): " + ", ".join(f"{k} {fps[k]['fps_median']:.1f} fps" for k in ("cored", "uniform", "ribbon")),
+          flush=True)
     if not args.no_end_to_end:
         report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
         print(f"end to end: {report['end_to_end']}", flush=True)
@@ -296,6 +469,20 @@ def main(argv: list[str] | None = None) -> int:
         "single_tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in single) if single else None,
         "single_tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in single) if single else None,
         "tip_missed_in_frame": sum(c["tip_missed_in_frame"] for c in report["accuracy"]["cells"]),
+        "conditions_worst_rms_error_mm_in_target": max(
+            (c["rms_error_mm"] for c in report["conditions"]["conditions"]
+             if c["in_target"] and c["expect"] == "measured" and c["rms_error_mm"] is not None), default=None),
+        "conditions_worst_tip_rms_error_mm_in_target": max(
+            (c["tip_rms_error_mm"] for c in report["conditions"]["conditions"]
+             if c["in_target"] and c["expect"] == "measured" and c["tip_rms_error_mm"] is not None), default=None),
+        "valid_with_error_over_0_5_mm_all_conditions": sum(
+            c["valid_with_error_over_0_5_mm"] for c in report["conditions"]["conditions"]),
+        "valid_with_error_over_0_5_mm_accuracy_grid": sum(c["valid_with_error_over_0_5_mm"] for c in report["accuracy"]["cells"]),
+        "valid_in_conditions_expected_refused": sum(
+            c["valid"] for c in report["conditions"]["conditions"] if c["expect"] == "refused"),
+        "segmentation_fps_cored": fps["cored"]["fps_median"],
+        "segmentation_fps_uniform": fps["uniform"]["fps_median"],
+        "segmentation_fps_ribbon": fps["ribbon"]["fps_median"],
         "invalid_in_frame": sum(c["invalid_in_frame"] for c in report["accuracy"]["cells"]),
         "note": "timings on a shared 2-core machine with other work running: noisy",
         "quick": bool(args.quick),

@@ -9,3 +9,8 @@ vision:
     debug_every_n: 1
     debug_scale: 0.5
     auto_reference: false       # true: the first measurable frame becomes the reference
+    rod_kind: cores             # cores (dark cores show in the rod) or uniform (a rod of one grey, e.g. fully doped)
+    hangs_towards: down         # image direction the rod hangs: down (clamp at the top), up, left, right
+    rod_length_m: 0.0           # the rod's free length; 0 = the scene's (config/scene.yaml)
+    scale_from_rod_length: false  # with px_per_m 0: the scale from the rod's length in the reference
+    lens_calibration_file: ""   # JSON from `tentacle measure --calibrate-out` ('' = no lens calibration)

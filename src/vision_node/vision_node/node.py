@@ -2,9 +2,10 @@
 
 Subscribes ``/camera/image_raw`` (sensor-data QoS), publishes ``/vision/deflections``
 (``tentacle_msgs/SegmentDeflections``, source "vision") for every frame — ``valid = false`` with the
-reason when a frame cannot be measured — and ``/vision/debug_image``. Services
-``/vision/capture_reference`` (the latest frame becomes the reference: take it with the field off)
-and ``/vision/reset``. Parameters: see ``config/vision.yaml``.
+reason when a frame cannot be measured; the source of the image scale in every status, so bags
+record it — and ``/vision/debug_image``. Services ``/vision/capture_reference`` (the latest frame
+becomes the reference: take it with the field off) and ``/vision/reset``. Parameters: see
+``config/vision.yaml`` (rod kind, camera orientation, scale source, lens calibration file).
 """
 
 from __future__ import annotations
@@ -15,7 +16,15 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from tentacle_core.scene import SceneError, load_scene
-from tentacle_core.vision.segmentation import DeflectionMeter, FrameMeasurement, SegmentationConfig, annotate
+from tentacle_core.vision.calibration import CalibrationError, LensCalibration, load_lens_calibration
+from tentacle_core.vision.rod import HANGING_DIRECTIONS
+from tentacle_core.vision.segmentation import (
+    ROD_KINDS,
+    DeflectionMeter,
+    FrameMeasurement,
+    SegmentationConfig,
+    annotate,
+)
 from tentacle_msgs.msg import SegmentDeflections
 from tentacle_ros.conversions import ConversionError, image_to_msg, msg_to_image, segment_deflections_msg
 from tentacle_ros.params import declare
@@ -37,14 +46,21 @@ class VisionNode(Node):
         self._debug_every = declare(self, "debug_every_n", 1, "publish every n-th debug image", (1, 1000))
         self._debug_scale = declare(self, "debug_scale", 0.5, "size of the debug image relative to the frame", (0.1, 1.0))
         self._auto_reference = declare(self, "auto_reference", False, "take the first measurable frame as the reference")
+        self._rod_kind = declare(self, "rod_kind", "cores", "cores (dark cores show) or uniform (a rod of one grey)")
+        self._hangs_towards = declare(self, "hangs_towards", "down", "image direction the rod hangs: down, up, left, right")
+        self._rod_length_m = declare(self, "rod_length_m", 0.0, "the rod's free length, m (0: the scene's)", (0.0, 10.0))
+        self._scale_from_rod_length = declare(self, "scale_from_rod_length", False,
+                                              "scale from the rod's length in the reference (when px_per_m is 0)")
+        self._lens_file = declare(self, "lens_calibration_file", "", "lens calibration JSON ('' = none)")
         try:
-            scene = load_scene(self._scene_name, self._scene_file or None)
+            self._scene = load_scene(self._scene_name, self._scene_file or None)
         except SceneError as exc:
             self.get_logger().error(f"{exc}; using the default scene")
-            scene = load_scene()
-        self._config = SegmentationConfig.from_scene(scene, min_contrast=self._min_contrast)
+            self._scene = load_scene()
+        self._lens = self._load_lens(self._lens_file)
+        self._config = self._segmentation_config()
         self.add_on_set_parameters_callback(self._check_parameters)
-        self._meter = DeflectionMeter(self._config, self._px_per_m, self._square_m)
+        self._meter = self._new_meter()
         self._last_frame = None
         self._last_header = None
         self._count = 0
@@ -55,37 +71,71 @@ class VisionNode(Node):
         self.create_service(Trigger, "~/capture_reference", self._on_capture_reference)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.get_logger().info(
-            f"vision ready: {self._config.n_cores} cores, scale "
+            f"vision ready: {self._config.rod_kind} rod hanging {self._hangs_towards}, {self._config.n_cores} points, "
+            + ("lens calibrated, " if self._lens is not None else "") + "scale "
             + (f"{self._px_per_m / 1e3:.2f} px/mm" if self._px_per_m > 0 else "from the calibration square")
         )
 
+    def _load_lens(self, path: str) -> LensCalibration | None:
+        if not path:
+            return None
+        try:
+            return load_lens_calibration(path)
+        except CalibrationError as exc:
+            self.get_logger().error(f"{exc}; measuring without a lens calibration")
+            return None
+
+    def _segmentation_config(self) -> SegmentationConfig:
+        overrides: dict[str, object] = {"min_contrast": self._min_contrast, "rod_kind": self._rod_kind,
+                                        "hangs_towards": self._hangs_towards}
+        if self._rod_length_m > 0:
+            overrides["rod_length_m"] = self._rod_length_m
+        return SegmentationConfig.from_scene(self._scene, **overrides)
+
+    def _new_meter(self) -> DeflectionMeter:
+        return DeflectionMeter(self._config, self._px_per_m, self._square_m, lens=self._lens,
+                               scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0)
+
     def _check_parameters(self, parameters: list) -> SetParametersResult:
-        """Refuse a scene that does not load, with the reason."""
+        """Refuse a scene that does not load, an unknown rod kind or orientation, with the reason."""
         for p in parameters:
+            reason = ""
             if p.name == "scene":
                 try:
                     load_scene(p.value, self._scene_file or None)
                 except SceneError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
+                    reason = str(exc)
+            elif p.name == "rod_kind" and p.value not in ROD_KINDS:
+                reason = f"rod_kind must be one of {ROD_KINDS}, got {p.value!r}"
+            elif p.name == "hangs_towards" and p.value not in HANGING_DIRECTIONS:
+                reason = f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {p.value!r}"
+            elif p.name == "lens_calibration_file" and p.value:
+                try:
+                    load_lens_calibration(p.value)
+                except CalibrationError as exc:
+                    reason = str(exc)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
+    _MEASURING = ("scene", "px_per_m", "reference_square_m", "min_contrast", "rod_kind", "hangs_towards",
+                  "rod_length_m", "scale_from_rod_length", "lens_calibration_file")
+
     def _on_parameters(self, parameters: list) -> None:
-        """Apply a new scale or thresholds (the reference is dropped: its scale may differ)."""
+        """Apply a new scale, rod or thresholds (the reference is dropped: its scale may differ)."""
         for p in parameters:
             if p.name == "scene":
-                scene = load_scene(p.value, self._scene_file or None)
-                self._config = SegmentationConfig.from_scene(scene, min_contrast=self._config.min_contrast)
-            elif p.name == "px_per_m":
-                self._px_per_m = float(p.value)
-            elif p.name == "reference_square_m":
-                self._square_m = float(p.value)
-            elif p.name == "min_contrast":
-                self._config = SegmentationConfig(**{**vars(self._config), "min_contrast": float(p.value)})
+                self._scene = load_scene(p.value, self._scene_file or None)
+            elif p.name == "lens_calibration_file":
+                self._lens = self._load_lens(p.value)
+            elif p.name in self._MEASURING:
+                setattr(self, "_square_m" if p.name == "reference_square_m" else f"_{p.name}", p.value)
             elif p.name in ("publish_debug", "debug_every_n", "debug_scale", "auto_reference"):
                 setattr(self, {"publish_debug": "_debug", "debug_every_n": "_debug_every",
                                "debug_scale": "_debug_scale", "auto_reference": "_auto_reference"}[p.name], p.value)
-        if any(p.name in ("scene", "px_per_m", "reference_square_m", "min_contrast") for p in parameters):
-            self._meter = DeflectionMeter(self._config, self._px_per_m, self._square_m)
+        if any(p.name in self._MEASURING for p in parameters):
+            self._config = self._segmentation_config()
+            self._meter = self._new_meter()
             self.get_logger().warning("parameters changed: reference cleared, capture a new one")
 
     def _on_image(self, msg: Image) -> None:
@@ -126,7 +176,7 @@ class VisionNode(Node):
         result = self._meter.capture_reference(self._last_frame)
         response.success = result.valid
         if result.valid:
-            response.message = f"reference taken at {result.px_per_m / 1e3:.3f} px/mm"
+            response.message = f"reference taken at {result.px_per_m / 1e3:.3f} px/mm ({result.scale_source})"
         else:
             response.message = result.status
         self.get_logger().info(response.message)

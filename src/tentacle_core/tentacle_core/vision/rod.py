@@ -95,7 +95,6 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
     level = max(6.0 * noise, 10.0)
     fg = cv2.morphologyEx((diff > level).astype(np.uint8), cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
-    best, best_len = -1, 0.0
     shapes: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
     min_len = 0.15 * min(small.shape)
     for i in range(1, n):
@@ -110,37 +109,52 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
         if length < min_len or length < 5.0 * width:
             continue
         shapes[i] = (mean, evecs[:, 1], length, width)
-        if length > best_len:
-            best, best_len = i, length
-    if best < 0:
+    if not shapes:
         raise RodError("no rod in view: nothing long and thin differs from the background "
                        "(is the tentacle in view, lit and in focus? set the region of interest)")
+    expected = np.asarray(HANGING_DIRECTIONS[hangs_towards])
+
+    def ends(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The component's pixels and its two ends, the one towards the configured top first."""
+        mean, axis, _, width = shapes[i]
+        vv, uu = np.nonzero(labels == i)
+        pts = np.c_[uu, vv].astype(float)
+        proj = (pts - mean) @ axis
+        span = max(2.0, width)
+        end_hi = pts[proj > proj.max() - span].mean(axis=0)
+        end_lo = pts[proj < proj.min() + span].mean(axis=0)
+        return (pts, end_lo, end_hi) if float(np.dot(end_hi - end_lo, expected)) > 0 else (pts, end_hi, end_lo)
+
+    def rank(i: int) -> tuple[bool, bool, float]:
+        """Hanging the configured way, then clamped at its top (a cable lying about is not the rod), then longest."""
+        upright = abs(float(np.dot(shapes[i][1], expected))) > math.cos(math.radians(35.0))
+        _, top, bottom = ends(i)
+        return upright, _attached(small, bg, top, _unit(top - bottom), shapes[i][3], level) is True, shapes[i][2]
+
+    best = max(shapes, key=rank)
     mean, axis, length, width = shapes[best]
-    vv, uu = np.nonzero(labels == best)
-    pts = np.c_[uu, vv].astype(float)
-    proj = (pts - mean) @ axis
-    span = max(2.0, width)
-    end_hi = pts[proj > proj.max() - span].mean(axis=0)
-    end_lo = pts[proj < proj.min() + span].mean(axis=0)
+    pts, a, b = ends(best)
 
     def to_full(p: np.ndarray) -> np.ndarray:
         return p * factor + (factor - 1) / 2.0 + np.array([u0, v0], float)
 
-    expected = np.asarray(HANGING_DIRECTIONS[hangs_towards])
     # the clamp end: towards the configured top; check the rod hangs that way
-    a, b = (end_lo, end_hi) if float(np.dot(end_hi - end_lo, expected)) > 0 else (end_hi, end_lo)
     hang = _unit(b - a)
     attached_a = _attached(small, bg, a, -hang, width, level)
     attached_b = _attached(small, bg, b, hang, width, level)
     angle = math.degrees(math.acos(max(-1.0, min(1.0, abs(float(np.dot(hang, expected)))))))
     if angle > 35.0:
-        where, name = _direction_words(hang if attached_a or attached_b is not True else -hang)
+        if (attached_a is True) != (attached_b is True):  # one end is clamped: it says which way the rod hangs
+            where, name = _direction_words(hang if attached_a is True else -hang)
+        else:
+            (where, name), (other, other_name) = _direction_words(hang), _direction_words(-hang)
+            where, name = f"{where} or {other}", f"{name} or {other_name}"
         raise OrientationError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
-                       f"is the camera rotated? set hangs_towards: {name}")
+                               f"is the camera rotated? set hangs_towards: {name}")
     if attached_b and attached_a is not True:
         where, name = _direction_words(-hang)
         raise OrientationError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
-                       f"upside down? set hangs_towards: {name}")
+                               f"upside down? set hangs_towards: {name}")
     # widths of slices across the rod, well away from the clamp (its block's edge may join the rod)
     along = (pts - a) @ hang
     bins = np.floor(along / 2.0).astype(int)
@@ -166,7 +180,7 @@ def _attached(small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.nd
     maps = pts.astype(np.float32)
     seen = cv2.remap(small, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(float)
     # the rod's side background, from beside the end
-    side = end + np.array([-2.5 * width - 3.0, 2.5 * width + 3.0])[:, None] * normal - 0.5 * width * outward
+    side = end + np.array([-1.5 * width - 3.0, 1.5 * width + 3.0])[:, None] * normal - 2.0 * width * outward
     side = np.clip(side, 0, [w - 1, h - 1]).astype(int)
     side_level = float(np.median([bg[v, u] for u, v in side]))
     return bool(np.mean(np.abs(seen[inside] - side_level) > level) > 0.3)
@@ -278,6 +292,7 @@ def trace_rod(
         return cv2.remap(gray, mx, my, cv2.INTER_LINEAR).ravel().astype(np.float64)
 
     coarse, ended, length, last_bg = [point.copy()], "too long", 0.0, bg0
+    prev_chord: np.ndarray | None = None
     while length < max_length_px:
         ahead = None
         normal = np.array([-tangent[1], tangent[0]])
@@ -306,10 +321,14 @@ def trace_rod(
         cand, offset, last_bg = ahead
         nxt = cand + offset * normal
         chord = _unit(nxt - point)
-        # constant curvature ahead: turn the next direction by as much as this step turned
-        turn = math.atan2(tangent[0] * chord[1] - tangent[1] * chord[0], float(np.dot(tangent, chord)))
+        # curvature ahead like the last two chords' (damped: a noisy centroid must not steer the trace off)
+        turn = 0.0
+        if prev_chord is not None:
+            turn = 0.75 * max(-0.3, min(0.3, math.atan2(prev_chord[0] * chord[1] - prev_chord[1] * chord[0],
+                                                        float(np.dot(prev_chord, chord)))))
         c, s = math.cos(turn), math.sin(turn)
         tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
+        prev_chord = chord
         length += float(np.linalg.norm(nxt - point))
         point = nxt
         coarse.append(point.copy())

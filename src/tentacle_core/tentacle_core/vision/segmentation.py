@@ -548,7 +548,8 @@ class DeflectionMeter:
             raise RodError(f"the rod's length is not known and its tip is not seen in the reference ({tip.status})")
         stations = config.stations_for(rod_length)
         if config.rod_kind == "cores":
-            blobs = self._find_cores(gray, mapping.px_per_m)
+            blobs = self._cores_on_trace(gray, forward, mapping.px_per_m) or \
+                self._find_cores(gray, mapping.px_per_m, forward, half)
             blobs.sort(key=lambda blob: float(np.dot(blob.centroid_px - clamp_px, hanging_px)))
             poi_m = mapping.to_plane(np.array([b.centroid_px for b in blobs]))
             clamp_m = (poi_m - stations[:, None] * hanging_m).mean(axis=0)
@@ -591,11 +592,16 @@ class DeflectionMeter:
 
     # --- the points of a frame ------------------------------------------------------------------
 
-    def _find_cores(self, gray: np.ndarray, px_per_m: float) -> list[CoreBlob]:
-        """Exactly the configured number of confident cores, or a FrameError naming the cause."""
+    def _find_cores(self, gray: np.ndarray, px_per_m: float, trace: RodTrace | None = None,
+                    half_width_px: float = 0.0) -> list[CoreBlob]:
+        """Exactly the configured number of confident cores (on the traced rod, if given), or a
+        FrameError naming the cause."""
         n = self.config.n_cores
         oversized: list[float] = []
         blobs = [b for b in find_cores(gray, self.config, px_per_m, oversized) if b.confidence >= self.config.min_confidence]
+        if trace is not None and len(trace.points_px) > 2:
+            blobs = [b for b in blobs
+                     if float(np.min(np.linalg.norm(trace.points_px - b.centroid_px, axis=1))) < half_width_px + 3.0]
         if len(blobs) != n:
             hint = ": is the whole tentacle in view and lit?"
             if oversized and len(blobs) < n:
@@ -639,7 +645,7 @@ class DeflectionMeter:
         if config.rod_kind == "cores":
             blobs = self._cores_on_trace(gray, trace, mapping.px_per_m) if trace is not None else None
             if blobs is None:
-                blobs = self._find_cores(gray, mapping.px_per_m)
+                blobs = self._find_cores(gray, mapping.px_per_m, trace, ref.half_width_px)
             blobs = self._order_cores(blobs, ref, trace, arc_m)
             poi_px = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
             poi_base = frame.to_base(mapping.to_plane(poi_px))

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from tentacle_core.scene import load_scene
-from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_board, render_frame
+from tentacle_core.sim.render import (
+    Appearance,
+    CameraConfig,
+    arc_centreline,
+    clothoid_centreline,
+    render_board,
+    render_frame,
+)
 from tentacle_core.vision.calibration import calibrate_checkerboard
 from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 

@@ -153,6 +153,7 @@ class DesignSolver:
         config: dict[str, Any] | None = None,
         model: str | ForwardModel | None = None,
         prebuild_levels: bool = False,
+        train_surrogate: bool = True,
     ) -> DesignSolver:
         """Load the dataset and surrogate for (scene, |field|) from ``cache_dir``, or build and cache them.
 
@@ -164,6 +165,8 @@ class DesignSolver:
             config: solver settings (default ``config/design.yaml``).
             model: forward model (default: the config's ``babble.model``).
             prebuild_levels: also run the babble of every field level (for the minimum-field search).
+            train_surrogate: train a surrogate when none is cached or shipped; False leaves the solver
+                without one (method "auto" then designs by grid + physics: seconds, not minutes).
         """
         config = config or load_design_config()
         model = model or config["babble"]["model"]
@@ -181,7 +184,9 @@ class DesignSolver:
                 say(f"loaded surrogate {surrogate_path}")
             except (SurrogateMismatchError, OSError, RuntimeError, KeyError) as exc:
                 say(f"rebuilding surrogate: {exc}")
-        if surrogate is None:
+        if surrogate is None and not train_surrogate:
+            say("no surrogate for this scene and train_surrogate is off: designs by grid + physics")
+        elif surrogate is None:
             s = config["surrogate"]
             say(f"training surrogate on {int(dataset.valid.sum())} designs ({s['epochs']} epochs)")
             surrogate, report = Surrogate.train(

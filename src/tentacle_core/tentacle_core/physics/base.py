@@ -8,15 +8,12 @@ valid when it is not: ``converged`` and ``stable`` say so, and ``status`` says w
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from tentacle_core.scene import Scene
 from tentacle_core.values import json_safe, real_array, real_number
-
-if TYPE_CHECKING:  # field.py imports InputError from here
-    from tentacle_core.physics.field import FieldLike
 
 #: status words a result may carry
 STATUS_OK = "ok"
@@ -119,12 +116,14 @@ class ForwardModel(Protocol):
 
     name: str
 
-    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any) -> ForwardResult:
+    # field_tesla: a scalar along -y or a physics.field.FieldVector (typed Any here: field.py imports
+    # this module, and the layer test forbids the cycle even for type checking)
+    def solve(self, scene: Scene, phi_rad: np.ndarray, field_tesla: Any, **options: Any) -> ForwardResult:
         """Equilibrium of one design (field: a scalar along -y or a ``physics.field.FieldVector``)."""
         ...
 
     def solve_batch(
-        self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, **options: Any
+        self, scene: Scene, phi_rad: np.ndarray, field_tesla: Any, **options: Any
     ) -> BatchResult:
         """Equilibria of many designs at once, (N, K) angles."""
         ...

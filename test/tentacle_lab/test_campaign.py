@@ -57,3 +57,22 @@ def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
         with pytest.raises(CampaignError, match="scene_file"):
             set_parameters(session, "tentacle_design", scene_file=str(tmp_path / "missing.yaml"))
     assert node.scene.name == "tentacle_calibrated" and node.solver is not None
+
+
+def test_calibrate_command_prints_the_contract_and_writes_a_scene(tmp_path, capsys):
+    from trial_bags import plant_trial_bag
+
+    from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
+    from tentacle_lab.calibrate import main
+
+    phi = np.radians([90.0, 90.0, 90.0])
+    tentacle = fabricate(SCENE, phi, Fabrication(0.75, 1.1), np.random.default_rng(0))
+    bag = plant_trial_bag(tmp_path / "bag", "cli", phi, PlantSolver(tentacle, "elastica"))
+    out = tmp_path / "calibrated.yaml"
+    assert main([str(bag), "--json", "--out", str(out)]) == 0
+    result = __import__("json").loads(capsys.readouterr().out)
+    for key in ("moment_scale", "moment_scale_stderr", "modulus_scale", "modulus_scale_stderr"):
+        assert math.isfinite(result[key])
+    assert result["moment_scale"] == pytest.approx(0.75, rel=0.03)
+    assert load_scene(out).cores.remanence_tesla == pytest.approx(SCENE.cores.remanence_tesla * result["moment_scale"])
+    assert main([str(tmp_path / "no_such_bag")]) == 2

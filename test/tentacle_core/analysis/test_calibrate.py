@@ -1,13 +1,11 @@
 """Calibration recovers what the plant made, from bags the plant's deflections were written into."""
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
-from trial_bags import _header, event
+from trial_bags import plant_trial_bag as plant_bag
 
-from tentacle_core import bags as bagio
 from tentacle_core.analysis.calibrate import (
     CalibrationData,
     CalibrationError,
@@ -25,46 +23,6 @@ FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an iden
 DESIGNS_DEG = ((90.0, 90.0, 90.0), (60.0, 120.0, 200.0))
 REAL = Fabrication(remanence_scale=0.78, modulus_scale=1.1, twist_rad=math.radians(15.0), field_gain=0.95,
                    angle_sigma_rad=math.radians(1.0), segment_length_mean_m=0.0074, segment_length_sigma_m=0.00043)
-
-
-def _message(ts, name, **values):
-    """A message of ``name`` with ``values``; fields this test does not know get empty defaults."""
-    cls = ts.types[name]
-    for f in dataclasses.fields(cls):
-        if f.name not in values and f.name != "__msgtype__":
-            kind = str(f.type)
-            values[f.name] = ("" if "str" in kind else False if "bool" in kind else
-                              np.zeros(0) if "ndarray" in kind or "list" in kind.lower() else 0.0)
-    return cls(**values)
-
-
-def plant_bag(path, trial_id, phi_rad, solver, fields=FIELDS, noise_m=3e-6, rng=None):
-    """A trial bag whose settled windows hold the plant's deflections (plus camera-like noise)."""
-    ts = bagio.typestore()
-    rng = rng or np.random.default_rng(0)
-    rows = [("/trial/events", event(ts, 1.0, "start", trial_id, "custom",
-                                    detail={"scene": "tentacle", "requested_dx_m": [1e-3, 2e-3, 3e-3],
-                                            "field_tesla": fields[0]}))]
-    rows.append(("/trial/design", _message(ts, "tentacle_msgs/msg/TentacleDesign",
-        header=_header(ts, 1.1), phi=np.asarray(phi_rad), grid_phi=np.asarray(phi_rad), field_tesla=fields[0],
-        desired_dx=np.array([1e-3, 2e-3, 3e-3]), predicted_dx=np.zeros(3), verified_dx=np.zeros(3),
-        verified_by="elastica", feasible=True, stable=True, method="test")))
-    t = 2.0
-    for index, b in enumerate(fields):
-        truth = solver.solve(b)
-        rows.append(("/trial/events", event(ts, t, "setpoint", trial_id, "custom", index, b)))
-        rows.append(("/trial/events", event(ts, t + 0.5, "settled", trial_id, "custom", index, b)))
-        for k in range(3):
-            dx = truth.dx_m + rng.normal(0.0, noise_m, 3)
-            dy = truth.dy_m + rng.normal(0.0, noise_m, 3)
-            rows.append(("/vision/deflections", _message(ts, "tentacle_msgs/msg/SegmentDeflections",
-                header=_header(ts, t + 0.6 + 0.1 * k), dx=dx, dy=dy, confidence=np.ones(3), x=dx,
-                y=dy - np.asarray(SCENE.cores.centres_m), tip_dx=float("nan"), tip_dy=0.0, valid=True,
-                status="ok", source="vision")))
-        t += 1.0
-    rows.append(("/trial/events", event(ts, t, "end", trial_id, "custom")))
-    types = {tp: m for tp, (m, _) in bagio.TRIAL_TOPICS.items()}
-    return bagio.write_bag(path, [(tp, types[tp], i + 1000, msg) for i, (tp, msg) in enumerate(rows)])
 
 
 @pytest.fixture(scope="module")

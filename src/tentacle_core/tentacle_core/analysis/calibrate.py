@@ -467,7 +467,12 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     if not fit_modulus:
         warnings.append("one field level only: moment_scale and modulus_scale cannot be separated; modulus_scale "
                         "held at 1 (record an identification ramp: `tentacle trial --identify`)")
-    fit_length = fit_core_length and fit_modulus and scene.cores.length_m < scene.length_m
+    several = len(data.tentacles) >= 2
+    if not several and (fit_core_length or fit_core_moments):
+        warnings.append("one tentacle: the cores' length and their moments relative to each other are not fitted "
+                        "(only several tentacles separate them from the modulus)")
+    fit_length = fit_core_length and several and fit_modulus and scene.cores.length_m < scene.length_m
+    fit_core_moments = fit_core_moments and several
     model = _Model(scene, data, fit_modulus, fit_length, fit_offsets, fit_core_moments)
     n_values = model.measured.size
     if n_values < 2 * model.n_params and (fit_offsets or fit_core_moments):
@@ -484,7 +489,9 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     upper = np.concatenate([[hi for _, hi in global_bounds], bound])
     fit = least_squares(lambda x: model.evaluate(x)[0], x0, jac=lambda x: model.evaluate(x)[1],
                         bounds=(lower, upper), method="trf", x_scale="jac", xtol=1e-10, ftol=1e-12,
-                        gtol=1e-12, max_nfev=60)
+                        gtol=1e-12, max_nfev=100)
+    if fit.status == 0:
+        warnings.append(f"the fit stopped after {fit.nfev} evaluations before its tolerances: treat it with care")
     residual, jac, valid = model.evaluate(fit.x)
     k = model.k
     n_used = int(valid.sum()) * 2 * k

@@ -72,7 +72,7 @@ def test_upside_down_or_sideways_is_refused_unless_configured(roll_deg, hangs):
     refused = DeflectionMeter(SegmentationConfig.from_scene(SCENE), px_per_m=20000.0).capture_reference(image)
     assert not refused.valid and "set hangs_towards: " in refused.status and hangs in refused.status
     meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE, hangs_towards=hangs), px_per_m=20000.0)
-    poi, tip, _ = _errors_mm(meter, camera, Appearance(), shapes=BENT[:2])
+    poi, tip, _ = _errors_mm(meter, camera, Appearance(), shapes=[(-15.0, 0.0), (12.0, -250.0)])
     assert poi <= 0.05 and tip <= 0.05, (poi, tip)
 
 

@@ -14,7 +14,7 @@ over-exposed (clipped) background and an exposure change between frames cancel.
    point is the profile's weighted centroid. A profile without rod does not end the rod at once: the
    trace looks ahead by up to ``gap`` for the rod to go on (a neck of a twisted ribbon, a specular
    fleck), and ends only when there is nothing ahead. The coarse trace is then refined by
-   one batch of profiles every 1.5 px and smoothed; the arc length follows from the refined points.
+   one batch of profiles every ``POINT_SPACING_PX`` and smoothed; the arc length follows from the refined points.
 3. :func:`find_free_end`: the end of the centreline, where the rod's width along its axis falls to
    half its value just before the end (the 50 % point of a blurred flat end), the lateral position
    extrapolated from the centroids just before it; accepted only if background continues beyond.
@@ -31,6 +31,9 @@ import numpy as np
 #: image directions the rod may hang towards (unit (du, dv)), for the configured camera orientation
 HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {"down": (0.0, 1.0), "up": (0.0, -1.0),
                                                       "right": (1.0, 0.0), "left": (-1.0, 0.0)}
+
+
+POINT_SPACING_PX = 2.0  # of the refined centreline
 
 
 class RodError(ValueError):
@@ -263,7 +266,7 @@ def trace_rod(
     reach = half + 4.0 + max(6.0, 0.6 * half)
     b = np.arange(-reach, reach + 0.5, 1.0)
     inner = np.abs(b) <= half + 2.5
-    step = max(4.0, 0.8 * half)
+    step = max(4.0, 1.2 * half)
     gap = 3.0 * half if gap_px is None else float(gap_px)
     point, tangent = np.asarray(start_px, float), _unit(np.asarray(direction, float))
     first = sampler.profiles(point[None], tangent[None], b)[0]
@@ -317,6 +320,8 @@ def trace_rod(
         if ahead is None:
             if ended == "too long":  # the look-ahead found nothing
                 ended = "end"
+            if ended == "end":  # the rod ends within the next step: let the refinement see that stretch
+                coarse.append(point + step * tangent)
             break
         cand, offset, last_bg = ahead
         nxt = cand + offset * normal
@@ -370,11 +375,11 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
                   ended: str) -> RodTrace:
     """Centroids of dense cross-profiles along the coarse trace, twice; widths, levels, saturation."""
     inner = np.abs(b) <= half + 2.5
-    pts = _resample(coarse, 1.5)
+    pts = _resample(coarse, POINT_SPACING_PX)
     bg = np.array([np.nan])
     wts = np.zeros((1, b.size))
     prof = np.zeros((1, b.size))
-    for _ in range(2):
+    for _ in range(2):  # a second pass only where the first moved the points by more than half a pixel
         tang = _tangents(pts, 4)
         prof = sampler.profiles(pts, tang, b)
         bg, wts = _weights(prof, b, half, contrast)
@@ -384,6 +389,8 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
         offset = np.where(ok, (wi * b[inner]).sum(axis=1) / np.maximum(total, 1e-9), 0.0)
         normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
         pts = _smooth(pts + offset[:, None] * normals, 3)
+        if float(np.max(np.abs(offset))) < 0.5:
+            break
     core = (wts > 0.9) & inner[None, :]
     rod_levels = prof[core]
     saturated = float(np.mean((rod_levels >= 254.5) | (rod_levels <= 0.5))) if rod_levels.size else 0.0
@@ -432,9 +439,9 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
         return EndEstimate.missing("tip not found: too little of the rod traced")
     half = float(half_width_px)
     # the last points may curl over the end's blurred edge: measure from a little before them
-    skip = min(len(pts) // 3, int(round(1.0 * half / 1.5)))
+    skip = min(len(pts) // 3, int(round(1.0 * half / POINT_SPACING_PX)))
     base_index = len(pts) - 1 - skip
-    back = min(base_index, max(3, int(round(1.2 * half / 1.5))))
+    back = min(base_index, max(3, int(round(1.2 * half / POINT_SPACING_PX))))
     tangent = _unit(pts[base_index] - pts[base_index - back])
     base = pts[base_index]
     a = np.arange(-2.0 * half - 4.0, 3.0 * half + 8.0, 0.5)

@@ -178,8 +178,9 @@ def check_exposure(gray: np.ndarray) -> None:
     Raises:
         FrameError: with the reason and what to do.
     """
-    hist = cv2.calcHist([gray], [0], None, [256], [0, 256]).ravel()
-    cdf = np.cumsum(hist) / float(gray.size)
+    sample = gray[::3, ::3]  # the levels' distribution, at a ninth of the cost
+    hist = cv2.calcHist([sample], [0], None, [256], [0, 256]).ravel()
+    cdf = np.cumsum(hist) / float(sample.size)
     p01, p99 = int(np.searchsorted(cdf, 0.01)), int(np.searchsorted(cdf, 0.99))
     if p99 < 20:
         raise FrameError("frame is black: check the light, the lens cap and the exposure")
@@ -449,7 +450,7 @@ class DeflectionMeter:
     # --- frames ---------------------------------------------------------------------------------
 
     def _prepare(self, frame: np.ndarray) -> np.ndarray:
-        gray = to_gray(frame)
+        gray = frame if frame.ndim == 2 and frame.dtype == np.uint8 else to_gray(frame)
         check_exposure(gray)
         if self.lens is not None:
             try:
@@ -748,7 +749,7 @@ class DeflectionMeter:
                     f"frame is {gray.shape[1]}x{gray.shape[0]} px but the reference was "
                     f"{ref.frame_shape[1]}x{ref.frame_shape[0]}: capture a new reference"
                 )
-            points = self._points(self._prepare(frame), ref)
+            points = self._points(self._prepare(gray), ref)
         except FrameError as exc:
             return FrameMeasurement.invalid(n, str(exc), ref.camera.px_per_m, elapsed_s=time.perf_counter() - t0,
                                             scale_source=ref.mapping.source)

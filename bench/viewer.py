@@ -5,12 +5,13 @@ Processes, as in the lab: a camera (rendered 1280x720 bgr8 frames of the tentacl
 Foxglove client (``foxglove.sdk.v1``) in a process of its own, subscribed to the camera, the
 deflections and the debug image. This process counts the vision's deflections over ROS.
 
-Phases (each ``--phase-s`` long): no viewer; one viewer; one viewer without the debug image (the
+Phases (each ``--phase-s`` long, all of them ``--rounds`` times in turn, because the machine's
+other load shifts; rates are medians over the rounds): no viewer; one viewer; one viewer without the debug image (the
 vision draws it only while someone watches); one *slow* viewer (reads a message every 0.25 s: its
 backlog fills and the server drops for it). Reported: frames per second at the viewer,
 frame-to-viewer latency (arrival wall time minus the frame's header stamp, same clock), the
 vision's rate in each phase. Then ``bench.bags`` runs with a viewer attached to every channel
-(``--viewer``) and its loss is reported. Targets: >= 15 fps at 1280x720 while the vision keeps
+(``--viewer``), in turn with the same recording without one, and both losses are reported. Targets: >= 15 fps at 1280x720 while the vision keeps
 >= 20 Hz, latency <= 100 ms, 0 messages lost by the recorder.
 
 Writes bench/results/viewer.json and bench/results/viewer.png.
@@ -178,15 +179,35 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def run_view(phase_s: float, work: Path) -> dict:
-    """The three phases; returns their numbers."""
+PHASES = (("no viewer", None, ()), ("one viewer", 0.0, VIEWER_TOPICS),
+          ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]), ("slow viewer", 0.25, VIEWER_TOPICS))
+
+
+def _aggregate(runs: list[dict]) -> dict:
+    """One phase over its rounds: medians of the rates, latencies pooled, CPU averaged."""
+    import numpy as np
+
+    latency = [v for r in runs for v in r["latency_s"]]
+    cpu = {k: float(np.mean([r["cpu_cores"][k] for r in runs])) for k in runs[0]["cpu_cores"]}
+    out = {k: float(np.median([r[k] for r in runs])) for k in
+           ("vision_hz", "viewer_fps", "viewer_deflections_hz", "viewer_debug_image_hz")}
+    out.update(
+        vision_hz_by_round=[r["vision_hz"] for r in runs], viewer_fps_by_round=[r["viewer_fps"] for r in runs],
+        viewer_frames=sum(r["viewer_frames"] for r in runs), cpu_cores=cpu,
+        latency_p50_s=_percentile(latency, 50), latency_p95_s=_percentile(latency, 95),
+        latency_max_s=max(latency) if latency else float("nan"), latency_s=latency)
+    return out
+
+
+def run_view(phase_s: float, rounds: int, work: Path) -> dict:
+    """The phases, interleaved ``rounds`` times (the machine's other load shifts); returns their numbers."""
     env = {**os.environ, "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(120 + os.getpid() % 30)),
            "PYTHONUNBUFFERED": "1"}
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     py, port = sys.executable, _free_port()
     url = f"ws://127.0.0.1:{port}"
     warmup_s = 6.0
-    total_s = warmup_s + 4 * phase_s + 8.0
+    total_s = warmup_s + rounds * len(PHASES) * (phase_s + 3.0) + 8.0
     procs = {
         "vision": subprocess.Popen([str(Path(py).parent / "vision_node"), "--ros-args", "--params-file",
                                     str(REPO / "config" / "vision.yaml"), "-p", "auto_reference:=true"],
@@ -199,43 +220,37 @@ def run_view(phase_s: float, work: Path) -> dict:
         time.sleep(2.0)
         procs["camera"] = subprocess.Popen([py, "-m", "bench.viewer", "--camera", "--duration", str(total_s)],
                                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        t_start = time.monotonic()
         time.sleep(warmup_s)
-        phases = {}
-        for name, read_period, topics in (("no viewer", None, []), ("one viewer", 0.0, VIEWER_TOPICS),
-                                          ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]),
-                                          ("slow viewer", 0.25, VIEWER_TOPICS)):
-            t0 = time.monotonic()
-            cpu0 = {k: cpu_s(procs[k].pid) for k in ("vision", "viewer", "camera")}
-            out = work / f"{name.replace(' ', '_')}.json"
-            if read_period is None:
-                time.sleep(phase_s)
-                viewer = {"arrivals": {}, "latency_s": []}
-            else:
-                subprocess.run([py, "-m", "bench.viewer", "--client", url, "--duration", str(phase_s),
-                                "--out", str(out), "--read-period", str(read_period), "--topics", *topics],
-                               cwd=REPO, env=env, check=True, timeout=phase_s + 60)
-                viewer = json.loads(out.read_text())
-            t1 = time.monotonic()
-            # share of one core each process used in this phase (the machine's other load aside)
-            cpu = {k: (cpu_s(procs[k].pid) - cpu0[k]) / (t1 - t0) for k in cpu0}
-            cpu["viewer client"] = viewer.get("cpu_s", 0.0) / viewer.get("wall_s", 1.0)
-            arrivals = viewer["arrivals"]
-            frames = arrivals.get("/camera/image_raw", [])
-            window = (frames[len(frames) // 10], frames[-1]) if len(frames) > 10 else (t0, t1)
-            phases[name] = {
-                "vision_hz": counter.rate_between(t0, t1),
-                "cpu_cores": cpu,
-                "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
-                "viewer_frames": len(frames),
-                "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
-                "viewer_debug_image_hz": _rate(arrivals.get("/vision/debug_image", []), *window),
-                "latency_p50_s": _percentile(viewer["latency_s"], 50),
-                "latency_p95_s": _percentile(viewer["latency_s"], 95),
-                "latency_max_s": max(viewer["latency_s"]) if viewer["latency_s"] else float("nan"),
-                "latency_s": viewer["latency_s"],
-                "vision_times_s": [t - t_start for t in counter.times if t0 <= t < t1],
-            }
+        measured: dict[str, list[dict]] = {name: [] for name, _, _ in PHASES}
+        for k in range(rounds):
+            for name, read_period, topics in PHASES:
+                t0 = time.monotonic()
+                cpu0 = {p: cpu_s(procs[p].pid) for p in ("vision", "viewer", "camera")}
+                out = work / f"{name.replace(' ', '_').replace(',', '')}_{k}.json"
+                if read_period is None:
+                    time.sleep(phase_s)
+                    viewer = {"arrivals": {}, "latency_s": []}
+                else:
+                    subprocess.run([py, "-m", "bench.viewer", "--client", url, "--duration", str(phase_s),
+                                    "--out", str(out), "--read-period", str(read_period), "--topics", *topics],
+                                   cwd=REPO, env=env, check=True, timeout=phase_s + 60)
+                    viewer = json.loads(out.read_text())
+                t1 = time.monotonic()
+                # share of one core each process used in this phase (the machine's other load aside)
+                cpu = {p: (cpu_s(procs[p].pid) - cpu0[p]) / (t1 - t0) for p in cpu0}
+                cpu["viewer client"] = viewer.get("cpu_s", 0.0) / viewer.get("wall_s", 1.0)
+                arrivals = viewer["arrivals"]
+                frames = arrivals.get("/camera/image_raw", [])
+                window = (frames[len(frames) // 10], frames[-1]) if len(frames) > 10 else (t0, t1)
+                measured[name].append({
+                    "vision_hz": counter.rate_between(t0, t1), "cpu_cores": cpu,
+                    "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
+                    "viewer_frames": len(frames),
+                    "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
+                    "viewer_debug_image_hz": _rate(arrivals.get("/vision/debug_image", []), *window),
+                    "latency_s": viewer["latency_s"],
+                })
+        phases = {name: _aggregate(runs) for name, runs in measured.items()}
         cam_out, _ = procs["camera"].communicate(timeout=total_s + 30)
         camera_stats = json.loads(cam_out.decode().strip().splitlines()[-1])
     finally:
@@ -248,7 +263,7 @@ def run_view(phase_s: float, work: Path) -> dict:
                 proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 proc.kill()
-    return {"camera": camera_stats, "phases": phases, "valid_deflections": counter.valid}
+    return {"camera": camera_stats, "phases": phases, "rounds": rounds, "valid_deflections": counter.valid}
 
 
 def chart(result: dict, path: Path) -> None:
@@ -295,8 +310,9 @@ def chart(result: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="8 s phases and a 10 s bag instead of 20 s and 30 s")
-    parser.add_argument("--phase-s", type=float, default=None)
+    parser.add_argument("--quick", action="store_true", help="one round of 8 s phases and 10 s bags")
+    parser.add_argument("--phase-s", type=float, default=None, help="length of each phase (default 12 s)")
+    parser.add_argument("--rounds", type=int, default=None, help="rounds of the phases (default 2)")
     parser.add_argument("--bag-s", type=float, default=None)
     parser.add_argument("--camera", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--client", default=None, help=argparse.SUPPRESS)
@@ -310,26 +326,32 @@ def main(argv: list[str] | None = None) -> int:
         return camera(opts.duration, FPS)
     if opts.client is not None:
         return client(opts.client, opts.duration, opts.out, opts.read_period, opts.every_channel, opts.topics)
-    phase_s = opts.phase_s or (8.0 if opts.quick else 20.0)
-    bag_s = opts.bag_s or (10.0 if opts.quick else 30.0)
+    phase_s = opts.phase_s or (8.0 if opts.quick else 12.0)
+    rounds = opts.rounds or (1 if opts.quick else 2)
+    bag_s = opts.bag_s or (10.0 if opts.quick else 20.0)
     from bench import bags
 
     with tempfile.TemporaryDirectory(prefix="bench_viewer_") as tmp:
-        result = run_view(phase_s, Path(tmp))
-        # the same recording without and then with a viewer: what the viewer changes, on this machine now
-        for sub in ("without", "with"):
-            (Path(tmp) / sub).mkdir()
-        baseline = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp) / "without", viewer=False)
-        recorded = bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", Path(tmp) / "with", viewer=True)
-    result["recorder"] = {k: recorded[k] for k in ("duration_s", "published", "recorded", "lost", "zero_loss",
-                                                    "messages_per_s", "viewer_received")}
-    result["recorder"]["lost_total"] = sum(recorded["lost"].values())
-    result["recorder_without_viewer"] = {"lost": baseline["lost"], "lost_total": sum(baseline["lost"].values())}
+        result = run_view(phase_s, rounds, Path(tmp))
+        # the same recording without and with a viewer, interleaved: what the viewer changes, here and now
+        recordings: dict[bool, list[dict]] = {False: [], True: []}
+        for k in range(rounds):
+            for with_viewer in (False, True):
+                folder = Path(tmp) / f"bag_{k}_{'with' if with_viewer else 'without'}"
+                folder.mkdir()
+                recordings[with_viewer].append(bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", folder, viewer=with_viewer))
+    last = recordings[True][-1]
+    result["recorder"] = {k: last[k] for k in ("duration_s", "published", "recorded", "lost", "zero_loss",
+                                                "messages_per_s", "viewer_received")}
+    result["recorder"]["lost_total"] = sum(sum(r["lost"].values()) for r in recordings[True])
+    result["recorder"]["lost_by_round"] = [r["lost"] for r in recordings[True]]
+    result["recorder_without_viewer"] = {"lost_by_round": [r["lost"] for r in recordings[False]],
+                                         "lost_total": sum(sum(r["lost"].values()) for r in recordings[False])}
     one = result["phases"]["one viewer"]
     result["targets"] = TARGETS
     result["met"] = {
         "viewer_fps": one["viewer_fps"] >= TARGETS["viewer_fps"],
-        "vision_hz": min(p["vision_hz"] for p in result["phases"].values()) >= TARGETS["vision_hz"],
+        "vision_hz": min(p["vision_hz"] for n, p in result["phases"].items() if n != "no viewer") >= TARGETS["vision_hz"],
         "latency_p95_s": one["latency_p95_s"] <= TARGETS["latency_p95_s"],
         "recorder_lost": result["recorder"]["lost_total"] == 0,
     }

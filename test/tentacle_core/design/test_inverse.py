@@ -1,11 +1,22 @@
 """The design solver: recovery of known designs, reachability, minimum field, bad requests."""
 
+import shutil
 import time
 
 import numpy as np
 import pytest
 
-from tentacle_core.design.inverse import DesignRequestError, DesignSolver, load_design_config, shape_scale
+from tentacle_core.design import inverse
+from tentacle_core.design.inverse import (
+    SHIPPED_DIR,
+    DesignRequestError,
+    DesignSolver,
+    load_design_config,
+    load_surrogate,
+    shape_scale,
+    training_settings,
+)
+from tentacle_core.design.surrogate import SurrogateMismatchError
 from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
 
@@ -16,8 +27,9 @@ ELASTICA = get_model("elastica")
 def small_config():
     cfg = load_design_config()
     cfg["babble"].update(step_deg=30.0, engine="serial")
-    cfg["surrogate"].update(hidden=[64, 64], epochs=300, batch_size=512)
-    cfg["paper_baseline"].update(max_epochs=5)
+    # tiny solvers (seconds): one torch thread, since two contend badly on a loaded 2-core machine
+    cfg["surrogate"].update(hidden=[64, 64], epochs=300, batch_size=512, threads=1)
+    cfg["paper_baseline"].update(max_epochs=5, hidden_layers=2, hidden_width=8)
     cfg["solver"]["field_levels_tesla"] = [0.005, 0.009]
     return cfg
 
@@ -38,8 +50,39 @@ def test_builds_then_loads_from_cache(built):
     t0 = time.perf_counter()
     solver = DesignSolver.load_or_build(scene, FIELD_T, cache, progress=again.append, config=small_config())
     assert time.perf_counter() - t0 < 30.0
-    assert any("loaded surrogate" in line for line in again) and not any("training" in line for line in again)
+    assert any("loaded cached surrogate" in line for line in again) and not any("training" in line for line in again)
     assert solver.predict([0.1, 0.2, 0.3])[0].shape == (3,)
+
+
+def test_a_shipped_surrogate_is_used_only_when_scene_field_and_settings_match(built, tmp_path, monkeypatch):
+    scene, cache, _, _ = built
+    name = f"surrogate_{DesignSolver._stem(scene, FIELD_T)}.pt"
+    shipped = tmp_path / "trained"
+    shipped.mkdir()
+    shutil.copyfile(cache / name, shipped / name)
+    monkeypatch.setattr(inverse, "SHIPPED_DIR", shipped)
+    log: list[str] = []  # a fresh clone: empty cache, the babble rebuilds in a second, nothing is trained
+    DesignSolver.load_or_build(scene, FIELD_T, tmp_path / "fresh", progress=log.append, config=small_config())
+    assert any("loaded shipped surrogate" in line for line in log) and not any("training" in line for line in log)
+    settings = training_settings(small_config(), "elastica")
+    other = small_config()
+    other["surrogate"]["epochs"] += 1
+    with pytest.raises(SurrogateMismatchError, match="epochs"):
+        load_surrogate(shipped / name, scene, FIELD_T, training_settings(other, "elastica"))
+    with pytest.raises(SurrogateMismatchError, match="scene"):  # a changed scene is rebuilt
+        load_surrogate(shipped / name, scene.with_changes(length_m=0.043), FIELD_T, settings)
+    with pytest.raises(SurrogateMismatchError, match="T"):
+        load_surrogate(shipped / name, scene, 0.006, settings)
+
+
+def test_the_shipped_surrogate_fits_the_shipped_scene_and_config():
+    scene, cfg = load_scene(), load_design_config()
+    field = abs(scene.default_field_tesla)
+    path = SHIPPED_DIR / f"surrogate_{DesignSolver._stem(scene, field)}.pt"
+    assert path.exists(), "no shipped surrogate for this scene: python -m tentacle_core.design.inverse --ship"
+    surrogate = load_surrogate(path, scene, field, training_settings(cfg, cfg["babble"]["model"]))
+    assert surrogate.meta["report"]["test_mape_dx"] < 0.01
+    assert path.stat().st_size < 1_000_000  # small enough to ship in the repository
 
 
 def test_recovers_a_known_designs_shape(built):

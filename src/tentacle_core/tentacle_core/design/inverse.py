@@ -48,6 +48,9 @@ from tentacle_core.scene import Scene
 from tentacle_core.values import real_array, real_number
 
 DEFAULT_DESIGN_FILE = CONFIG_DIR / "design.yaml"
+#: trained surrogates shipped with the configuration (``make demo`` on a fresh clone trains nothing): one is
+#: used only when its scene fingerprint, field and training settings match; otherwise it is trained anew
+SHIPPED_DIR = CONFIG_DIR / "trained"
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
 
 
@@ -176,14 +179,17 @@ class DesignSolver:
         if b == 0.0:
             raise DesignRequestError("the design field must be nonzero: at 0 T nothing deflects")
         dataset = cls._dataset(scene, b, cache_dir, config, model, say)
-        surrogate_path = cache_dir / f"surrogate_{cls._stem(scene, b)}.pt"
+        name = f"surrogate_{cls._stem(scene, b)}.pt"
+        surrogate_path = cache_dir / name
+        settings = training_settings(config, model)
         surrogate = None
-        if surrogate_path.exists():
-            try:
-                surrogate = Surrogate.load(surrogate_path, scene.fingerprint(), b)
-                say(f"loaded surrogate {surrogate_path}")
-            except (SurrogateMismatchError, OSError, RuntimeError, KeyError) as exc:
-                say(f"rebuilding surrogate: {exc}")
+        for candidate, where in ((surrogate_path, "cached"), (SHIPPED_DIR / name, "shipped")):
+            if surrogate is None and candidate.exists():
+                try:
+                    surrogate = load_surrogate(candidate, scene, b, settings)
+                    say(f"loaded {where} surrogate {candidate}")
+                except (SurrogateMismatchError, OSError, RuntimeError, KeyError) as exc:
+                    say(f"not using the {where} surrogate: {exc}")
         if surrogate is None and not train_surrogate:
             say("no surrogate for this scene and train_surrogate is off: designs by grid + physics")
         elif surrogate is None:
@@ -194,6 +200,7 @@ class DesignSolver:
                 learning_rate=s["learning_rate"], val_fraction=s["val_fraction"],
                 test_fraction=s["test_fraction"], seed=s["seed"], threads=s["threads"],
             )
+            surrogate.meta["training"] = settings
             surrogate.save(surrogate_path)
             say(f"surrogate test MAPE {100 * report.test_mape_dx:.2f} % in {report.train_time_s:.0f} s")
         solver = cls(scene, b, dataset, surrogate, config, model, cache_dir, progress)
@@ -464,6 +471,33 @@ class DesignSolver:
         return self.baseline
 
 
+def training_settings(config: dict[str, Any], model: str | ForwardModel) -> dict[str, Any]:
+    """What a trained surrogate depends on besides scene and field: the babble that made its data and
+    the training settings of ``config`` (``threads`` only changes the speed)."""
+    s, c = config["surrogate"], config["babble"]
+    return {
+        "babble_model": model if isinstance(model, str) else str(model.name),
+        "step_deg": float(c["step_deg"]),
+        "hidden": [int(h) for h in s["hidden"]],
+        **{key: float(s[key]) for key in ("learning_rate", "val_fraction", "test_fraction")},
+        **{key: int(s[key]) for key in ("epochs", "batch_size", "seed")},
+    }
+
+
+def load_surrogate(path: Path, scene: Scene, field_tesla: float, settings: dict[str, Any]) -> Surrogate:
+    """A saved surrogate, if it was trained for this scene, field and these :func:`training_settings`.
+
+    Raises:
+        SurrogateMismatchError: another scene, field, format or training settings.
+    """
+    surrogate = Surrogate.load(path, scene.fingerprint(), field_tesla)
+    trained = surrogate.meta.get("training")
+    if trained != settings:
+        changed = sorted(k for k in settings if not isinstance(trained, dict) or trained.get(k) != settings[k])
+        raise SurrogateMismatchError(f"{path}: trained with other settings ({', '.join(changed) or 'none recorded'})")
+    return surrogate
+
+
 def circular_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Largest per-segment angle between two designs, on the circle (radians, 0..pi)."""
     diff = np.mod(np.asarray(a) - np.asarray(b) + math.pi, 2 * math.pi) - math.pi
@@ -495,3 +529,45 @@ def distinct_rows_idx(phi: np.ndarray, mask: np.ndarray, best: int, separation_r
         if all(circular_distance(phi[i], phi[j]) > separation_rad for j in picked):
             picked.append(int(i))
     return picked[1:]
+
+
+def ship_surrogate(cache_dir: Path, progress: Callable[[str], None] | None = print) -> Path:
+    """Build (or load from ``cache_dir``) the surrogate of the shipped scene and ``config/design.yaml`` at the
+    scene's default field and copy it into :data:`SHIPPED_DIR`, where a fresh clone finds it."""
+    import shutil
+
+    from tentacle_core.scene import load_scene
+
+    scene = load_scene()
+    field_tesla = abs(scene.default_field_tesla)
+    DesignSolver.load_or_build(scene, field_tesla, cache_dir, progress=progress)
+    name = f"surrogate_{DesignSolver._stem(scene, field_tesla)}.pt"
+    source = Path(cache_dir) / name
+    if not source.exists():  # the cache had none: the shipped one matched and was loaded
+        return SHIPPED_DIR / name
+    SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
+    for stale in SHIPPED_DIR.glob("surrogate_*.pt"):  # one scene, one shipped surrogate
+        stale.unlink()
+    shutil.copyfile(source, SHIPPED_DIR / name)
+    return SHIPPED_DIR / name
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tentacle_core.design.inverse --ship``: refresh the shipped surrogate after a scene change."""
+    import argparse
+
+    from tentacle_core.config import CACHE_DIR
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--ship", action="store_true", help="train (or take from the cache) and copy to config/trained/")
+    parser.add_argument("--cache-dir", type=Path, default=CACHE_DIR)
+    args = parser.parse_args(argv)
+    if not args.ship:
+        parser.print_help()
+        return 2
+    print(f"shipped {ship_surrogate(args.cache_dir)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -208,6 +208,12 @@ def _windows(events: list[Any], deflections: list[Any], truths: list[Any]) -> li
     return windows
 
 
+def _same_field(read_back_tesla: float, setpoint_tesla: float) -> bool:
+    """Whether a settled read-back belongs to a setpoint: the read-back jitters by a few uT (the coil
+    driver's measurement); a trial's design field and identification levels lie at least 1 mT apart."""
+    return abs(read_back_tesla - setpoint_tesla) <= 2e-5 + 1e-2 * abs(setpoint_tesla)
+
+
 def analyze_bag(path: str | Path) -> TrialAnalysis:
     """Analyse one trial bag (a truncated bag gives a partial analysis with warnings).
 
@@ -260,7 +266,7 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
     if pairs:  # the trial-level numbers are shape 1's (its field may have an angle: match by index)
         chosen = [w for w in chosen if w.index == 0]
     elif field_tesla is not None:
-        chosen = [w for w in chosen if abs(w.field_tesla - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
+        chosen = [w for w in chosen if _same_field(w.field_tesla, field_tesla)]
     if chosen:
         measured, measured_y = chosen[-1].dx_m, chosen[-1].y_m
     elif scenario not in SINGLE_SCENARIOS:
@@ -272,7 +278,7 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
     shape_xy = None
     if field_tesla is not None:
         shapes = [s for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
-                  if s.valid and abs(float(s.field_tesla) - field_tesla) <= 1e-6 + 1e-3 * abs(field_tesla)]
+                  if s.valid and _same_field(float(s.field_tesla), field_tesla)]
         if shapes:
             shape_xy = [float_list(shapes[-1].x), float_list(shapes[-1].y)]
 

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from tentacle_core.scene import load_scene
-from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, polygon_coverage, render_frame
+from tentacle_core.sim.render import (
+    Appearance,
+    CameraConfig,
+    arc_centreline,
+    polygon_coverage,
+    render_frame,
+    ribbon_half_width_m,
+)
 
 SCENE = load_scene()
 CLEAN = Appearance(noise_sigma=0.0, blur_sigma_px=0.0, lighting_gradient=0.0, vignetting=0.0, colour=False)
@@ -71,3 +78,73 @@ def test_noise_is_seeded():
     b, _ = render_frame(SCENE, s, xy, rng=np.random.default_rng(7))
     c, _ = render_frame(SCENE, s, xy, rng=np.random.default_rng(8))
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_the_renderer_shares_nothing_with_the_measurement():
+    """It must not test the vision code with the vision code's own assumptions."""
+    import subprocess
+    import sys
+
+    code = "import sys, tentacle_core.sim.render; print(any(m.startswith('tentacle_core.vision') for m in sys.modules))"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def test_roll_turns_the_image_about_the_clamp():
+    s, xy = arc_centreline(SCENE.length_m, 0.0)
+    cam = CameraConfig(roll_deg=90.0, origin_px=(1100.0, 500.0))
+    _, truth = render_frame(SCENE, s, xy, cam, CLEAN, np.random.default_rng(0))
+    # hanging along -y turns into the image's -u (left) at 90 deg, length preserved
+    np.testing.assert_allclose(truth.tip_px, [1100.0 - SCENE.length_m * 20000.0, 500.0], atol=1e-6)
+    upside = CameraConfig(roll_deg=180.0, origin_px=(640.0, 900.0))
+    _, truth = render_frame(SCENE, s, xy, upside, CLEAN, np.random.default_rng(0))
+    np.testing.assert_allclose(truth.tip_px, [640.0, 900.0 - SCENE.length_m * 20000.0], atol=1e-6)
+
+
+def test_lens_distortion_is_radial_about_the_image_centre():
+    cam = CameraConfig(distortion=(-0.5, 0.0)).camera()
+    centre = np.array(cam.centre_px)
+    ideal = CameraConfig().camera()
+    for xy in ([0.0, 0.0], [0.01, -0.03], [-0.02, -0.04]):
+        a, b = cam.to_pixels(np.array(xy)) - centre, ideal.to_pixels(np.array(xy)) - centre
+        r2 = float(np.sum((b / cam.focal_px) ** 2))
+        np.testing.assert_allclose(a, b * (1.0 - 0.5 * r2), atol=1e-9)  # barrel: pulled towards the centre
+
+
+def test_twisted_ribbon_width_swings_between_thickness_and_width():
+    look = Appearance(rod_style="ribbon")
+    s = np.linspace(0.0, SCENE.length_m, 4001)
+    width = 2.0 * ribbon_half_width_m(s, look)
+    assert width.min() == pytest.approx(look.ribbon_thickness_m, rel=1e-3)
+    assert width.max() == pytest.approx(np.hypot(look.ribbon_width_m, look.ribbon_thickness_m), rel=1e-3)  # a rectangle seen askew
+    narrow = width[1:-1] < 0.5 * (look.ribbon_width_m + look.ribbon_thickness_m)  # edge-on, not face-on
+    necks = np.nonzero((width[1:-1] < width[:-2]) & (width[1:-1] < width[2:]) & narrow)[0]
+    assert np.allclose(np.diff(s[necks + 1]), look.ribbon_half_turn_m, atol=2e-5)  # a neck every half turn
+    image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), look=Appearance(
+        rod_style="ribbon", rod_level=95.0, background_level=275.0, noise_sigma=0.0, colour=False), rng=np.random.default_rng(0))
+    assert np.all(np.isnan(truth.core_centroid_px))  # no cores drawn
+    assert 0.3 < np.mean(image == 255) < 0.8  # an over-exposed background clips
+
+
+def test_exposure_gain_scales_the_frame():
+    s, xy = arc_centreline(SCENE.length_m, 0.0)
+    look = Appearance(noise_sigma=0.0, colour=False)
+    from tentacle_core.sim.render import expose, render_clean
+
+    clean, _ = render_clean(SCENE, s, xy, look=look, rng=np.random.default_rng(0))
+    a = expose(clean, look, np.random.default_rng(0)).astype(float)
+    b = expose(clean, Appearance(noise_sigma=0.0, colour=False, exposure_gain=0.5), np.random.default_rng(0)).astype(float)
+    assert abs(np.median(b) - 0.5 * np.median(a)) <= 1.0
+
+
+def test_checkerboard_truth_matches_opencv():
+    import cv2
+
+    from tentacle_core.sim.render import render_board
+
+    image, truth = render_board(CameraConfig(), Appearance(colour=False, noise_sigma=1.0), rng=np.random.default_rng(0))
+    found, corners = cv2.findChessboardCornersSB(image, truth.pattern_size, flags=cv2.CALIB_CB_ACCURACY)
+    assert found
+    corners = corners.reshape(-1, 2)
+    if np.linalg.norm(corners[0] - truth.corners_px[0]) > np.linalg.norm(corners[-1] - truth.corners_px[0]):
+        corners = corners[::-1]  # OpenCV may start from either end
+    np.testing.assert_allclose(corners, truth.corners_px, atol=0.1)

@@ -132,6 +132,16 @@ def unreachable(designer, n: int, rng: np.random.Generator) -> dict:
     return {"sets_each": n, "opposite_at_one_field_flagged": opposite, "tripled_second_flagged_with_pair_2": scaled}
 
 
+def issue_example(designer) -> dict:
+    """The issue's example, `--dx-mm 1 0 -5 --field-mt 5 --dx-mm -1 -2 1 --field-mt -5` (paper C at +5 mT,
+    paper B at -5 mT; neither is reachable alone at 5 mT in this scene, see the README)."""
+    r = designer.design([[1e-3, 0.0, -5e-3], [-1e-3, -2e-3, 1e-3]], [FIELD_T, -FIELD_T])
+    return {"feasible": r.feasible, "limiting_shape": r.limiting_shape, "feasible_alone": r.feasible_per_shape.tolist(),
+            "nearest_reachable_set_mm": (r.verified_dx_m * 1e3).round(3).tolist(),
+            "error_max_mm": (r.error_max_m * 1e3).round(3).tolist(), "path_stable": r.path.stable,
+            "message": r.message, "time_ms": 1e3 * r.solve_time_s}
+
+
 def service_latency(n: int) -> dict:
     from tentacle_ros.dds import configure_environment
 
@@ -178,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python -m bench.multishape" + (" --quick" if args.quick else ""),
         "makeable_sets": cases,
         "unreachable_sets": unreachable(designer, n_bad, rng),
+        "issue_example": issue_example(designer),
         "service_two_shapes": service_latency(n_calls),
         "targets": {"mape_per_shape": 0.02, "service_p95_ms": 200.0, "unreachable_flagged": "all"},
     }

@@ -24,6 +24,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -266,7 +267,6 @@ def design_service_up(timeout_s: float = 3.0) -> bool:
 @contextlib.contextmanager
 def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[None]:
     """The lab of ``lab_file`` running for the duration (the demo's way); nothing when one already runs."""
-    from tentacle_lab.demo import _Prefixed
     from tentacle_lab.launcher import load_lab_config
     from tentacle_lab.launcher import run as run_lab
 
@@ -275,7 +275,8 @@ def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[
         return
     config = load_lab_config(lab_file)
     stop, all_up = threading.Event(), threading.Event()
-    lab = threading.Thread(target=run_lab, args=(config, stop, all_up.set, _Prefixed(not verbose)), daemon=True)
+    sink = sys.stdout if verbose else open(os.devnull, "w")  # noqa: SIM115 (closed below)
+    lab = threading.Thread(target=run_lab, args=(config, stop, all_up.set, sink), daemon=True)
     lab.start()
     try:
         if not all_up.wait(config.startup_timeout_s):
@@ -284,6 +285,8 @@ def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[
     finally:
         stop.set()
         lab.join(timeout=30)
+        if sink is not sys.stdout:
+            sink.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -179,7 +179,7 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
     return {"fields_mT": [1e3 * b for b, _, _ in shapes], "cells": cells}
 
 
-RIBBON = dict(rod_style="ribbon", rod_level=95.0, background_level=275.0, specular_flecks=15, clamp_level=250.0,
+RIBBON = dict(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=15, clamp_level=250.0,
               clamp_edge_level=205.0, calibration_card=False)
 
 

@@ -12,7 +12,7 @@ from tentacle_lab.measure import main
 
 SCENE = load_scene()
 #: like the issue's photographs: a dark twisted ribbon on an over-exposed white background, a white clamp block
-RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=275.0, specular_flecks=10,
+RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=10,
                     clamp_level=250.0, clamp_edge_level=205.0, calibration_card=False, colour=False)
 
 

@@ -120,9 +120,9 @@ def test_twisted_ribbon_width_swings_between_thickness_and_width():
     necks = np.nonzero((width[1:-1] < width[:-2]) & (width[1:-1] < width[2:]) & narrow)[0]
     assert np.allclose(np.diff(s[necks + 1]), look.ribbon_half_turn_m, atol=2e-5)  # a neck every half turn
     image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), look=Appearance(
-        rod_style="ribbon", rod_level=95.0, background_level=275.0, noise_sigma=0.0, colour=False), rng=np.random.default_rng(0))
+        rod_style="ribbon", rod_level=95.0, background_level=261.0, noise_sigma=0.0, colour=False), rng=np.random.default_rng(0))
     assert np.all(np.isnan(truth.core_centroid_px))  # no cores drawn
-    assert 0.3 < np.mean(image == 255) < 0.8  # an over-exposed background clips
+    assert 0.3 < np.mean(image == 255) < 0.7  # an over-exposed background clips (about half of it, as in the issue)
 
 
 def test_exposure_gain_scales_the_frame():

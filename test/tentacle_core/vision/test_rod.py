@@ -21,7 +21,7 @@ SCENE = load_scene()
 STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
 BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]  # (curvature 1/m, rate 1/m^2): both ways, strongly bent
 #: the issue's photographs: a dark twisted ribbon, over-exposed white background, a white clamp block, no card
-RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=275.0, specular_flecks=15,
+RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=15,
                     clamp_level=250.0, clamp_edge_level=205.0, calibration_card=False)
 
 

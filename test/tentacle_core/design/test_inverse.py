@@ -155,6 +155,10 @@ def test_other_methods_return_verified_designs(built, method):
         ([0.001, 0.002, 0.003], {"method": "magic"}, "unknown method"),
         ([0.001, 0.002, 0.003], {"field_tesla": 0.05}, "outside the configured range"),
         (["a", "b", "c"], {}, "numbers"),
+        ([True, False, True], {}, "numbers"),
+        ([[0.001, 0.002, 0.003]], {}, "shape"),  # a nested list is not one request
+        ([0.001, 0.002, 0.003], {"field_tesla": "0.005"}, "field must be a number"),
+        ([0.001, 0.002, 0.003], {"field_tesla": [0.005]}, "field must be a number"),
     ],
 )
 def test_bad_requests_raise(built, request_dx, kwargs, match):
@@ -171,3 +175,7 @@ def test_predict_is_close_to_the_physics(built):
     assert np.max(np.abs(dx - truth.dx_m)) < 0.1 * np.max(np.abs(truth.dx_m))
     with pytest.raises(DesignRequestError):
         solver.predict([0.1, 0.2])
+    with pytest.raises(DesignRequestError, match="numbers"):
+        solver.predict(["0.1", "0.2", "0.3"])
+    with pytest.raises(DesignRequestError, match="field must be a number"):
+        solver.predict(phi, "0.005")

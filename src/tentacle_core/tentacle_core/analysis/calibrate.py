@@ -470,7 +470,9 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     several = len(data.tentacles) >= 2
     if not several and (fit_core_length or fit_core_moments):
         warnings.append("one tentacle: the cores' length and their moments relative to each other are not fitted "
-                        "(only several tentacles separate them from the modulus)")
+                        "(only several tentacles separate them from the modulus), so the standard errors leave out "
+                        "a core length other than the scene's (bench/campaign.py: one bag misses moment_scale by up "
+                        "to 5 % and modulus_scale by up to 20 %; calibrate from three bags or more)")
     fit_length = fit_core_length and several and fit_modulus and scene.cores.length_m < scene.length_m
     fit_core_moments = fit_core_moments and several
     model = _Model(scene, data, fit_modulus, fit_length, fit_offsets, fit_core_moments)

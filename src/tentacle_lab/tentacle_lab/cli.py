@@ -92,6 +92,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags; --out scene file"),
     "campaign": (_lazy("tentacle_lab.campaign"), "design, trial, calibrate, redesign: rounds on the running lab"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
+    "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced in its own scene, its experiment predicted"),
     "measure": (_lazy("tentacle_lab.measure"), "measure deflections on image files against a reference frame"),
 }
 

@@ -171,6 +171,7 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
                 errors.append([result.tip_dx_m - r.tip_dx_m, result.tip_dy_m - (r.centreline_m[-1, 1] + scene.length_m)])
             e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 2))
             cells.append({"px_per_mm": ppmm, "noise_sigma": noise, "reference_ok": bool(ref.valid and ref.tip_found),
+                          "reference_status": ref.status,
                           "frames": len(shapes), "tip_measured": len(errors), "tip_missed": missed,
                           "tip_rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
                           "tip_max_error_mm": float(e.max()) if e.size else None})

@@ -114,3 +114,38 @@ def test_parameters_have_ranges(graph):
     refused = node.set_parameters([Parameter("px_per_m", value=-5.0)])[0]
     assert not refused.successful
     assert node.set_parameters([Parameter("px_per_m", value=20000.0)])[0].successful
+
+
+def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
+    """Issue 13: a uniform dark rod scaled by its length; bad rod kinds or orientations are refused."""
+    from rclpy.parameter import Parameter
+
+    from tentacle_core.sim.render import Appearance, clothoid_centreline
+
+    node = ros.add(VisionNode(context=ros.context))
+    probe = ros.node("vision_probe_13")
+    inbox = []
+    probe.create_subscription(SegmentDeflections, "/vision/deflections", inbox.append, QoSProfile(depth=10))
+    pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    assert not node.set_parameters([Parameter("rod_kind", value="ribbon")])[0].successful
+    assert not node.set_parameters([Parameter("hangs_towards", value="sideways")])[0].successful
+    assert all(r.successful for r in node.set_parameters([Parameter("rod_kind", value="uniform"),
+                                                          Parameter("scale_from_rod_length", value=True)]))
+    look = Appearance(rod_style="uniform", rod_level=95.0, background_level=240.0, calibration_card=False)
+    rng = np.random.default_rng(3)
+    straight, ref_truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), look=look, rng=rng)
+    bent, truth = render_frame(SCENE, *clothoid_centreline(SCENE.length_m, 20.0, 0.0), look=look, rng=rng)
+
+    def receive(image):
+        start = len(inbox)
+        assert ros.spin_until(lambda: (pub.publish(image_to_msg(image, "bgr8")), len(inbox) > start)[1], 10.0)
+        return inbox[-1]
+
+    receive(straight)
+    capture = probe.create_client(Trigger, "/vision/capture_reference")
+    assert capture.wait_for_service(timeout_sec=5.0)
+    answer = ros.wait(capture.call_async(Trigger.Request()))
+    assert answer.success and "rod length 42.0 mm" in answer.message, answer.message
+    result = receive(bent)
+    assert result.valid and result.status.startswith("ok [scale: rod length 42.0 mm"), result.status
+    np.testing.assert_allclose(result.dx, truth.poi_m[:, 0] - ref_truth.poi_m[:, 0], atol=5e-5)

@@ -108,7 +108,10 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
         mean = pts.mean(axis=0)
         evals, evecs = np.linalg.eigh(np.cov((pts - mean).T))
         length = math.sqrt(12.0 * max(evals[1], 0.0))
-        width = pts.shape[0] / max(length, 1e-9)
+        # the typical width of slices across it (a blob at one end, e.g. the clamp's, does not count)
+        proj = (pts - mean) @ evecs[:, 1]
+        slices = np.bincount(np.floor((proj - proj.min()) / 2.0).astype(int)) / 2.0
+        width = float(np.median(slices[slices > 0]))
         if length < min_len or length < 5.0 * width:
             continue
         shapes[i] = (mean, evecs[:, 1], length, width)

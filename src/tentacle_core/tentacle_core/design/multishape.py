@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from tentacle_core.design.babble import grid_angles_rad
 from tentacle_core.design.inverse import DesignRequestError, DesignResult, DesignSolver, distinct_rows
@@ -57,6 +58,11 @@ DEFAULTS: dict[str, Any] = {
     "path_match_rad": 1.0e-3,  # the path must end this close to the shape verified at B_(j+1)
 }
 
+
+#: BLAS threads are limited to one inside a design: its matrices are small (16 starts x 6 residuals
+#: x 128 units), and multi-threaded OpenBLAS on a shared 2-core machine turned a 0.1 ms product into
+#: 2 ms (measured), the surrogate LM from 30 ms into 1.7 s
+_BLAS = ThreadpoolController()
 
 #: LM evaluations warm-start from the previous shapes when no angle moved more than this (rad)
 WARM_START_RAD = 0.5
@@ -173,6 +179,11 @@ class MultiShapeDesigner:
         Raises:
             DesignRequestError: as :meth:`requests`.
         """
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return self._design(desired_dx_m, fields)
+
+    def _design(self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
+                fields: Sequence[float | FieldVector]) -> MultiShapeResult:
         t0 = time.perf_counter()
         pairs = self.requests(desired_dx_m, fields)
         tol = np.array([self.solver._tolerance(p.desired_dx_m) for p in pairs])
@@ -219,7 +230,7 @@ class MultiShapeDesigner:
             cost = err if cost is None else cost + err
         assert cost is not None
         n = int(self.cfg["n_starts"])
-        top = np.argpartition(cost, min(cost.size - 1, 50 * n))[: 50 * n]
+        top = np.argpartition(cost, min(cost.size - 1, 20 * n))[: 20 * n]
         order = top[np.argsort(cost[top])]
         return distinct_rows(grid_phi[order], math.radians(self.solver.cfg["basin_separation_deg"]), n)
 
@@ -227,7 +238,8 @@ class MultiShapeDesigner:
         """Stacked LM on the surrogate(s); the best ``physics_candidates`` (step 2, first half)."""
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
         stacked = _StackedSurrogate(self.solver, pairs, tol)
-        phi, err = surrogate_lm(stacked, starts, target, int(self.solver.cfg["surrogate_iterations"]), 1e-2)
+        # tolerance-scaled residuals: stop when every start is within a tenth of its tolerance
+        phi, err = surrogate_lm(stacked, starts, target, int(self.solver.cfg["surrogate_iterations"]), 0.1)
         keep = int(self.solver.cfg["physics_candidates"])
         return phi[np.argsort(err)][:keep]
 

@@ -11,7 +11,8 @@ way. Derived channels (``/viewer/scene``, ``/viewer/deflections``) come from
 but the latched design, and camera frames subscribed only while a viewer watches them (the vision
 draws ``/vision/debug_image`` only when someone subscribes). A slow viewer never slows the lab: the
 server queues at most ``message_backlog`` messages per client and drops the oldest, and a best-effort
-reader never holds up a writer. Replays stream into the same kind of server
+reader never holds up a writer; ``tentacle view`` also runs at a lower CPU priority (nice +10), so
+where the CPU is short the lab goes first. Replays stream into the same kind of server
 (``tentacle replay BAG --view``).
 
 ``tentacle view [--host 127.0.0.1] [--port 8765]``; parameters in ``config/viewer.yaml``.
@@ -20,6 +21,7 @@ reader never holds up a writer. Replays stream into the same kind of server
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -36,6 +38,7 @@ from tentacle_lab.viewer_scene import DerivedViews
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+DEFAULT_NICE = 10  # `tentacle view` runs below the lab's CPU priority
 DEFAULT_BACKLOG = 24  # messages per client: ~1 s of the lab's traffic, at most ~24 frames in memory
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "viewer.yaml"
 LAYOUT_FILE = CONFIG_DIR / "foxglove_layout.json"
@@ -311,6 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", default=None, help=f"address to serve on (default {DEFAULT_HOST}: this machine only)")
     parser.add_argument("--port", type=int, default=None, help=f"WebSocket port (default {DEFAULT_PORT})")
     parser.add_argument("--params-file", default=str(DEFAULT_PARAMS_FILE))
+    parser.add_argument("--nice", type=int, default=DEFAULT_NICE,
+                        help=f"CPU priority below the lab's (default +{DEFAULT_NICE}; 0: the same)")
     parser.add_argument("--probe", nargs="?", const=f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}", default=None, metavar="URL",
                         help="do not serve: connect to a running viewer as a client and print its channels and rates")
     parser.add_argument("--probe-s", type=float, default=3.0, help="how long --probe listens, s")
@@ -327,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from tentacle_ros.spin import spin_node
 
+    if opts.nice > 0:
+        os.nice(opts.nice)  # where CPU is short the vision and the recorder go first, the viewer waits
     try:
         spin_node(make_bridge, args)
     except ViewerError as exc:

@@ -95,3 +95,25 @@ def test_takes_the_latched_design(graph):
     design_pub.publish(design)
     truth = _wait(executor, truths, where=lambda m: "no design" not in m.status)
     np.testing.assert_allclose(truth.dx, 0.0, atol=1e-12)  # still no field
+
+
+REALITY_GAP = [Parameter("phi_deg", value=[90.0, 90.0, 90.0]), Parameter("model", value="shooting"),
+               Parameter("remanence_scale", value=0.78), Parameter("modulus_scale", value=1.1),
+               Parameter("twist_deg", value=15.0), Parameter("field_gain", value=0.95),
+               Parameter("angle_error_deg", value=1.0), Parameter("segment_length_mean_m", value=0.0074),
+               Parameter("segment_length_sigma_m", value=0.00043), Parameter("initial_field_tesla", value=0.005)]
+
+
+@pytest.mark.parametrize("graph", [REALITY_GAP], indirect=True)
+def test_the_plant_is_not_its_design(graph):
+    executor, node, probe = graph
+    truths, shapes = [], []
+    probe.create_subscription(SegmentDeflections, "/sim_camera/ground_truth", truths.append, 10)
+    probe.create_subscription(TentacleShape, "/sim_camera/shape", shapes.append, 10)
+    truth = _wait(executor, truths)
+    designed = get_model("elastica").solve(SCENE, np.radians([90.0] * 3), 0.005)
+    ratio = np.asarray(truth.dx) / designed.dx_m
+    assert truth.valid and np.all((ratio > 0.6) & (ratio < 0.9))  # weaker, stiffer, twisted: 25-40 % less
+    shape = _wait(executor, shapes)
+    assert shape.model == "plant:shooting"
+    np.testing.assert_allclose(shape.phi, np.radians([90.0] * 3))  # the design it was asked to make

@@ -7,6 +7,7 @@ with the ``mcap`` reader and ``mcap-ros2-support`` (no ROS workspace involved).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -185,6 +186,22 @@ def test_shipped_layout_is_current_and_names_served_topics():
     for topic in ("/vision/debug_image", "/camera/image_raw", SCENE_TOPIC, DEFLECTIONS_TOPIC,
                   "/coil_driver/state", "/trial/events"):
         assert f'"{topic}' in text
+    # the app's import form: every panel the tree (and the tabs) name is configured, and no other
+    layout = json.loads(text)
+    named: set[str] = set()
+
+    def walk(node) -> None:
+        if isinstance(node, dict):
+            walk(node["first"])
+            walk(node["second"])
+            assert 0 < node["splitPercentage"] < 100
+        else:
+            named.add(node)
+            for tab in layout["configById"][node].get("tabs", []):
+                walk(tab["layout"])
+
+    walk(layout["layout"])
+    assert named == set(layout["configById"]) and {n.split("!")[0] for n in named} == {"Tab", "Image", "3D", "Plot", "RawMessages"}
 
 
 # -- the lab file --------------------------------------------------------------------------------

@@ -483,16 +483,21 @@ def _draw_distractors(
     rng: np.random.Generator,
     ss: int,
 ) -> None:
-    """Dust specks, a thin cable and clutter, at least ``distractor_clearance_m`` from the rod and the card."""
+    """Dust specks, a thin cable and clutter, at least ``distractor_clearance_m`` from the rod, its clamp
+    block and the card."""
     h, w = image.shape
     corners = cam.to_metres_nominal(np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]]))
     lo, hi = corners.min(axis=0), corners.max(axis=0)
     clearance = look.distractor_clearance_m
     card_clear_m = 0.003 + 0.5 * look.square_side_m + look.card_margin_m
 
+    half_clamp = 0.5 * look.clamp_width_m
+
     def clear(p: np.ndarray, radius: float = 0.0) -> bool:
         far_rod = np.min(np.linalg.norm(rod_xy_m - p, axis=1)) > clearance + radius
-        return bool(far_rod and np.max(np.abs(p - np.asarray(card_centre_m))) > card_clear_m + radius)
+        # nor on the clamp block (x within its half-width, y above the clamp), which is part of the rig
+        off_clamp = abs(p[0]) > half_clamp + clearance + radius or p[1] < -(clearance + radius)
+        return bool(far_rod and off_clamp and np.max(np.abs(p - np.asarray(card_centre_m))) > card_clear_m + radius)
 
     def anywhere() -> np.ndarray:
         return np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1])])

@@ -156,7 +156,8 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
             (where, name), (other, other_name) = _direction_words(hang), _direction_words(-hang)
             where, name = f"{where} or {other}", f"{name} or {other_name}"
         raise OrientationError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
-                               f"is the camera rotated? set hangs_towards: {name}")
+                               f"is the camera rotated? set hangs_towards: {name} (or does something long touch "
+                               "the rod or its clamp?)")
     if attached_b and attached_a is not True:
         where, name = _direction_words(-hang)
         raise OrientationError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "

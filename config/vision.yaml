@@ -14,3 +14,4 @@ vision:
     rod_length_m: 0.0           # the rod's free length; 0 = the scene's (config/scene.yaml)
     scale_from_rod_length: false  # with px_per_m 0: the scale from the rod's length in the reference
     lens_calibration_file: ""   # JSON from `tentacle measure --calibrate-out` ('' = no lens calibration)
+    # roi_px: [0, 0, 1280, 1024]  # where the reference looks for the rod (unset = the whole frame)

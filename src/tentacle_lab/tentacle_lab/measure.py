@@ -1,7 +1,7 @@
 """`tentacle measure`: the vision measurement on image files (a lab's own photographs).
 
     tentacle measure --reference REF.png FRAME.png... [--rod cores|uniform]
-                     [--px-per-mm S | --rod-length-mm L] [--hangs-towards down|up|left|right]
+                     [--px-per-mm S | --rod-length-mm L] [--hangs-towards down|up|left|right] [--roi U0 V0 U1 V1]
                      [--lens LENS.json | --calibrate BOARD.png... --board 11x8 --board-square-mm 4
                       [--calibrate-out LENS.json]] [--json]
 
@@ -60,6 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--hangs-towards", choices=("down", "up", "left", "right"), default="down",
                         help="image direction the rod hangs towards (default down: clamp at the top)")
     parser.add_argument("--scene", choices=("tentacle", "single"), default="tentacle", help="the nominal rod")
+    parser.add_argument("--roi", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"),
+                        help="where to look for the rod in the reference, px (default: the whole frame)")
     parser.add_argument("--stations-mm", type=float, nargs="+", help="arc lengths of the points of interest, mm")
     parser.add_argument("--lens", help="lens calibration JSON (from --calibrate-out)")
     parser.add_argument("--calibrate", nargs="+", metavar="BOARD", help="checkerboard views; the last lies in the rod's plane")
@@ -112,8 +114,12 @@ def main(argv: list[str]) -> int:
                     json.dump(lens.to_json(), handle, indent=2)
     except (SceneError, CalibrationError, ValueError) as exc:
         return fail(str(exc))
-    meter = DeflectionMeter(config, px_per_m=(args.px_per_mm or 0.0) * 1e3, reference_square_m=args.square_mm * 1e-3,
-                            lens=lens, scale_from_rod_length=bool(args.rod_length_mm) and lens is None)
+    try:
+        meter = DeflectionMeter(config, px_per_m=(args.px_per_mm or 0.0) * 1e3, reference_square_m=args.square_mm * 1e-3,
+                                lens=lens, scale_from_rod_length=bool(args.rod_length_mm) and lens is None,
+                                roi_px=tuple(args.roi) if args.roi else None)
+    except ValueError as exc:
+        return fail(str(exc))
     reference = _read(args.reference)
     if reference is None:
         return fail(f"cannot read the reference {args.reference}")

@@ -10,8 +10,9 @@ becomes the reference: take it with the field off) and ``/vision/reset``. Parame
 
 from __future__ import annotations
 
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
@@ -52,6 +53,9 @@ class VisionNode(Node):
         self._scale_from_rod_length = declare(self, "scale_from_rod_length", False,
                                               "scale from the rod's length in the reference (when px_per_m is 0)")
         self._lens_file = declare(self, "lens_calibration_file", "", "lens calibration JSON ('' = none)")
+        roi_desc = ParameterDescriptor(description="where the reference looks for the rod: [u0, v0, u1, v1] px; [] = all",
+                                       type=ParameterType.PARAMETER_INTEGER_ARRAY)
+        self._roi_px = list(self.declare_parameter("roi_px", Parameter.Type.INTEGER_ARRAY, roi_desc).value or [])
         try:
             self._scene = load_scene(self._scene_name, self._scene_file or None)
         except SceneError as exc:
@@ -94,7 +98,8 @@ class VisionNode(Node):
 
     def _new_meter(self) -> DeflectionMeter:
         return DeflectionMeter(self._config, self._px_per_m, self._square_m, lens=self._lens,
-                               scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0)
+                               scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0,
+                               roi_px=tuple(self._roi_px) if len(self._roi_px) == 4 else None)
 
     def _check_parameters(self, parameters: list) -> SetParametersResult:
         """Refuse a scene that does not load, an unknown rod kind or orientation, with the reason."""
@@ -109,6 +114,9 @@ class VisionNode(Node):
                 reason = f"rod_kind must be one of {ROD_KINDS}, got {p.value!r}"
             elif p.name == "hangs_towards" and p.value not in HANGING_DIRECTIONS:
                 reason = f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {p.value!r}"
+            elif p.name == "roi_px" and p.value and not (len(p.value) == 4 and p.value[0] < p.value[2]
+                                                          and p.value[1] < p.value[3] and min(p.value) >= 0):
+                reason = f"roi_px must be [] or [u0, v0, u1, v1] with u0 < u1, v0 < v1, got {list(p.value)}"
             elif p.name == "lens_calibration_file" and p.value:
                 try:
                     load_lens_calibration(p.value)
@@ -119,7 +127,7 @@ class VisionNode(Node):
         return SetParametersResult(successful=True)
 
     _MEASURING = ("scene", "px_per_m", "reference_square_m", "min_contrast", "rod_kind", "hangs_towards",
-                  "rod_length_m", "scale_from_rod_length", "lens_calibration_file")
+                  "rod_length_m", "scale_from_rod_length", "lens_calibration_file", "roi_px")
 
     def _on_parameters(self, parameters: list) -> None:
         """Apply a new scale, rod or thresholds (the reference is dropped: its scale may differ)."""
@@ -128,6 +136,8 @@ class VisionNode(Node):
                 self._scene = load_scene(p.value, self._scene_file or None)
             elif p.name == "lens_calibration_file":
                 self._lens = self._load_lens(p.value)
+            elif p.name == "roi_px":
+                self._roi_px = list(p.value or [])
             elif p.name in self._MEASURING:
                 setattr(self, "_square_m" if p.name == "reference_square_m" else f"_{p.name}", p.value)
             elif p.name in ("publish_debug", "debug_every_n", "debug_scale", "auto_reference"):

@@ -105,7 +105,11 @@ def test_refusals_name_the_cause():
     as_cored = DeflectionMeter(SegmentationConfig.from_scene(SCENE), px_per_m=20000.0)
     refused = as_cored.capture_reference(render_frame(SCENE, *STRAIGHT, look=uniform, rng=rng)[0])
     assert not refused.valid and "uniform rod? set rod_kind: uniform" in refused.status
-    meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE, rod_kind="uniform"), scale_from_rod_length=True)
+    config = SegmentationConfig.from_scene(SCENE, rod_kind="uniform")
+    elsewhere = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(0, 0, 300, 1024))  # left of the rod
+    missed = elsewhere.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0])
+    assert not missed.valid and "no rod in view" in missed.status and "region of interest" in missed.status
+    meter = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(400, 0, 900, 1024))
     assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0]).valid
     bent = clothoid_centreline(SCENE.length_m, 20.0, 0.0)
     darker = meter.measure(render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 0.85}), rng=rng)[0])

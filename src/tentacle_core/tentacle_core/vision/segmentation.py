@@ -129,7 +129,7 @@ class SegmentationConfig:
 class CoreBlob:
     """One core found in a frame (pixel coordinates, pixel centres at integers)."""
 
-    point_px: np.ndarray  # (2,) estimate of the centreline at the core's mid arc length
+    point_px: np.ndarray  # (2,) the core's fitted centreline across from its centroid (ordering only; the PoI is centroid_px)
     centroid_px: np.ndarray  # (2,) darkness-weighted area centroid
     area_px: float
     length_px: float  # extent along the principal axis (sqrt(12) x its standard deviation)
@@ -424,10 +424,12 @@ class DeflectionMeter:
         lens: a lens calibration (frames are undistorted; with a plane, it also gives the scale).
         scale_from_rod_length: take the scale from the rod's known length (``config.rod_length_m``)
             in the reference (when ``px_per_m`` is 0 and the lens has no plane).
+        roi_px: (u0, v0, u1, v1) where the reference looks for the rod (None: the whole frame).
     """
 
     def __init__(self, config: SegmentationConfig, px_per_m: float = 0.0, reference_square_m: float = 0.005,
-                 lens: LensCalibration | None = None, scale_from_rod_length: bool = False) -> None:
+                 lens: LensCalibration | None = None, scale_from_rod_length: bool = False,
+                 roi_px: tuple[int, int, int, int] | None = None) -> None:
         if px_per_m < 0 or not math.isfinite(px_per_m):
             raise ValueError(f"px_per_m must be >= 0 (0: from the calibration square), got {px_per_m}")
         if scale_from_rod_length and not config.rod_length_m > 0:
@@ -437,6 +439,9 @@ class DeflectionMeter:
         self.reference_square_m = float(reference_square_m)
         self.lens = lens
         self.scale_from_rod_length = bool(scale_from_rod_length)
+        if roi_px is not None and not (len(roi_px) == 4 and 0 <= roi_px[0] < roi_px[2] and 0 <= roi_px[1] < roi_px[3]):
+            raise ValueError(f"roi_px must be (u0, v0, u1, v1) with u0 < u1 and v0 < v1, got {roi_px}")
+        self.roi_px = None if roi_px is None else tuple(int(v) for v in roi_px)
         self.reference: Reference | None = None
 
     @property
@@ -523,7 +528,12 @@ class DeflectionMeter:
 
     def _locate_by_rod(self, gray: np.ndarray) -> Reference:
         config = self.config
-        sighting = find_rod(gray, config.hangs_towards)
+        roi = None
+        if self.roi_px is not None:
+            h, w = gray.shape
+            u0, v0, u1, v1 = self.roi_px
+            roi = (min(u0, w - 1), min(v0, h - 1), min(u1, w), min(v1, h))
+        sighting = find_rod(gray, config.hangs_towards, roi)
         half = 0.5 * sighting.max_width_px + 1.0
         rough = sighting.free_end_px - sighting.clamp_end_px
         span_px = float(np.linalg.norm(rough))

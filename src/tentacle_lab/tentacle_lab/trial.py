@@ -225,7 +225,9 @@ class TrialRunner:
             self.set_parameters("vision", scene="single")
             expected_phi = [math.radians(SINGLE_PHI_DEG)]
         else:
-            self.set_parameters("sim_camera", scene=scene, phi_deg=[])
+            # phi_deg first: the service sets one parameter after the other, and the single specimen's
+            # one angle would not fit the tentacle's scene
+            self.set_parameters("sim_camera", phi_deg=[], scene=scene)
             self.set_parameters("vision", scene=scene)
             expected_phi = self.design(summary)
         self.wait_for_fabrication(expected_phi)

@@ -527,13 +527,30 @@ def gap_decomposition(numerical: dict[str, Any]) -> list[dict[str, Any]]:
         return []
     rows = []
     paper_exp_sum = float(sum(np.sum(np.abs(p)) for p in paper_exp))
-    for label, scene in gap_steps():
+
+    def medians_in(scene: Scene) -> list[np.ndarray]:
         physics = elastica_physics(scene)
-        medians = []
+        out = []
         for k in SCENARIOS_MM:
             dx, _, valid = physics(np.asarray(numerical[k]["_distinct_phi_rad"]), DESIGN_FIELD_TESLA)
-            medians.append(np.median(dx[valid], axis=0) if np.any(valid) else np.full(3, math.nan))
-        total = float(sum(np.sum(np.abs(m)) for m in medians))
+            out.append(np.median(dx[valid], axis=0) if np.any(valid) else np.full(3, math.nan))
+        return out
+
+    def summed(medians: list[np.ndarray]) -> float:
+        return float(sum(np.sum(np.abs(m)) for m in medians))
+
+    # the alternative explanation of the amplitude: the paper's own model with a weaker moment, the
+    # remanence scale s bisected until the summed |dx| equals the experiment's
+    paper = load_scene(PAPER_SCENE)
+    lo, hi = 0.05, 1.0
+    for _ in range(12):
+        s = 0.5 * (lo + hi)
+        weak = paper.with_changes(cores=replace(paper.cores, remanence_tesla=paper.cores.remanence_tesla * s))
+        lo, hi = (s, hi) if summed(medians_in(weak)) < paper_exp_sum else (lo, s)
+    steps = [*gap_steps(), (f"alternative: the paper model with Br x {s:.2f} (fitted to the summed |dx|)", weak)]
+    for label, scene in steps:
+        medians = medians_in(scene)
+        total = summed(medians)
         rows.append({"step": label, "scene": scene.name, "dx_mm": {k: _mm(m) for k, m in zip(SCENARIOS_MM, medians)},
                      "summed_abs_dx_mm": total * 1e3, "ratio_to_paper_experiment": total / paper_exp_sum,
                      "normalised_mape_vs_request": mape_normalised(medians, requests),

@@ -50,6 +50,7 @@ solver:
 multishape:                  # one magnetisation for several (shape, field) pairs (design/multishape.py)
   max_shapes: 8              # more pairs than this in one request are refused
   n_starts: 16               # distinct grid basins refined on the (stacked) surrogate
+  surrogate_iterations: 12   # LM steps on the stacked surrogate (the physics LM finishes the job)
   physics_candidates_without_surrogate: 6   # grid starts taken to the physics where no surrogate exists
   physics_iterations_without_surrogate: 12  # LM steps on the physics from grid starts
   path_samples: 10           # samples of each straight field path B_j -> B_(j+1)

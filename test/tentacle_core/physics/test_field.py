@@ -135,3 +135,24 @@ def test_fem3d_at_an_angle_agrees_with_elastica(scene):
     ref = ELASTICA.solve(scene, phi, field, n_elements=192)
     assert res.valid and ref.valid and res.diagnostics["out_of_plane_field_used"]
     np.testing.assert_allclose(res.dx_m, ref.dx_m, atol=0.03 * np.max(np.abs(ref.dx_m)))
+
+
+def test_following_the_field_path_loses_the_straight_antiparallel_pose_at_its_buckling_field(scene):
+    """Quasi-static loading from the straight pose: the path ends at the first field past the buckling
+    field found by bisection on the straight pose's Hessian (an independent computation)."""
+    from tentacle_core.physics.elastica import build_mesh, follow_field_path, straight_buckling_field
+
+    phi = np.full(3, math.pi)
+    buckling = straight_buckling_field(scene, phi, max_field_tesla=0.01)
+    fields = list(np.linspace(0.0005, 0.008, 16))
+    path = follow_field_path(scene, phi, fields, np.zeros(build_mesh(scene).n))
+    first_lost = int(np.argmin(path["stable"]))
+    assert fields[first_lost] > buckling > fields[first_lost - 1]
+    assert np.all(path["stable"][:first_lost]) and np.abs(path["theta_rad"][:first_lost]).max() < 1e-9
+    # a field that turns at a constant strength is followed smoothly, and ends where a cold solve does
+    turn = [FieldVector(0.004, a) for a in np.linspace(0.0, math.radians(60.0), 13)]
+    warm = ELASTICA.solve(scene, np.radians([90, 30, 200]), turn[0]).diagnostics["theta_rad"]
+    smooth = follow_field_path(scene, np.radians([90, 30, 200]), turn[1:], warm)
+    cold = ELASTICA.solve(scene, np.radians([90, 30, 200]), turn[-1]).diagnostics["theta_rad"]
+    assert smooth["stable"].all()
+    np.testing.assert_allclose(smooth["theta_rad"][-1], cold, atol=1e-8)

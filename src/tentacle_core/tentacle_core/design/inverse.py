@@ -508,7 +508,9 @@ def distinct_rows(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
     """The first ``n`` rows of ``phi`` (in order) that are farther than ``separation_rad`` apart."""
     picked: list[int] = []
     for i in range(phi.shape[0]):
-        if all(circular_distance(phi[i], phi[j]) > separation_rad for j in picked):
+        # circular_distance to every picked row at once (the multi-shape solver screens 320 rows)
+        gaps = np.mod(phi[picked] - phi[i] + math.pi, 2 * math.pi) - math.pi
+        if not picked or bool(np.all(np.max(np.abs(gaps), axis=1) > separation_rad)):
             picked.append(i)
             if len(picked) == n:
                 break

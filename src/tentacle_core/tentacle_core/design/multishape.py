@@ -44,12 +44,14 @@ from tentacle_core.design.inverse import DesignRequestError, DesignResult, Desig
 from tentacle_core.design.levenberg_marquardt import physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import mape
 from tentacle_core.physics import get_model
+from tentacle_core.physics.elastica import follow_field_path
 from tentacle_core.physics.field import FieldVector, as_field
 
 #: defaults of the ``multishape`` section of config/design.yaml
 DEFAULTS: dict[str, Any] = {
     "max_shapes": 8,  # more pairs than this in one request are refused
     "n_starts": 16,  # distinct grid basins refined on the surrogate (a set's landscape is sharper than one shape's)
+    "surrogate_iterations": 12,  # LM steps on the stacked surrogate (the physics LM finishes the job)
     "physics_candidates_without_surrogate": 6,  # grid starts taken to the physics where no surrogate exists
     "physics_iterations_without_surrogate": 12,  # LM steps on the physics from grid starts
     "path_samples": 10,  # samples of each straight field path B_j -> B_(j+1)
@@ -239,7 +241,7 @@ class MultiShapeDesigner:
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
         stacked = _StackedSurrogate(self.solver, pairs, tol)
         # tolerance-scaled residuals: stop when every start is within a tenth of its tolerance
-        phi, err = surrogate_lm(stacked, starts, target, int(self.solver.cfg["surrogate_iterations"]), 0.1)
+        phi, err = surrogate_lm(stacked, starts, target, int(self.cfg["surrogate_iterations"]), 0.1)
         keep = int(self.solver.cfg["physics_candidates"])
         return phi[np.argsort(err)][:keep]
 
@@ -371,16 +373,15 @@ class MultiShapeDesigner:
 
         def solve(t: float, warm: np.ndarray) -> tuple[np.ndarray | None, str]:
             bx, by, bz = (1.0 - t) * a + t * b
-            res = self.elastica.solve_batch(scene, phi[None, :], FieldVector.from_components(bx, by, bz),
-                                            initial_theta=warm)
+            res = follow_field_path(scene, phi, [FieldVector.from_components(bx, by, bz)], warm)
             check.n_solves += 1
             where = f"{t:.3f} of the way ({bx * 1e3:+.2f}, {by * 1e3:+.2f}) mT"
-            if not bool(res.converged[0]) or int(res.diagnostics["continuation_steps"][0]) != 1:
-                # Newton from the last shape found no minimum there: a saddle (lost stability) or a fold
-                return None, f"the equilibrium followed is lost at {where}: it becomes unstable or ends at a fold"
-            if int(res.diagnostics["negative_eigenvalues"][0]) > 0:
-                return None, f"the equilibrium becomes unstable at {where}"
-            return res.diagnostics["theta_rad"], ""
+            if not bool(res["converged"][0]):
+                # Newton from the last shape found no equilibrium there: the followed one ended at a fold
+                return None, f"the equilibrium followed is lost at {where}: it ends at a fold (snap-through)"
+            if int(res["negative_eigenvalues"][0]) > 0:
+                return None, f"the equilibrium followed becomes unstable at {where}"
+            return np.asarray(res["theta_rad"][0]), ""
 
         def advance(t0: float, t1: float, warm: np.ndarray, depth: int) -> tuple[np.ndarray | None, str]:
             th, problem = solve(t1, warm)

@@ -498,6 +498,45 @@ def _solve_field(
     }
 
 
+def follow_field_path(
+    scene: Scene, phi_rad: Any, fields: list[FieldLike], initial_theta: np.ndarray,
+    n_elements: int = DEFAULT_N_ELEMENTS,
+) -> dict[str, np.ndarray]:
+    """Quasi-static loading: the equilibrium of one design at each field in turn, Newton started from
+    the previous one (``initial_theta`` (n,) at the field before the first). No continuation from zero
+    and no branch switching: the path ends at the first field where Newton fails or the equilibrium
+    is not a minimum, which is what a design's field path must not do (design/multishape.py).
+
+    Returns ``theta_rad`` (M, n), ``converged`` (M,), ``stable`` (M,), ``negative_eigenvalues`` (M,);
+    entries after the end are NaN / False.
+
+    Raises:
+        InputError: malformed angles, fields or initial shape.
+    """
+    phi, _ = check_design(scene, phi_rad, 0.0)
+    mesh = build_mesh(scene, int(n_elements))
+    theta = np.asarray(initial_theta, dtype=float).reshape(1, -1)
+    if theta.shape[1] != mesh.n or not np.all(np.isfinite(theta)):
+        raise InputError(f"initial_theta must be {mesh.n} finite angles, got shape {np.shape(initial_theta)}")
+    m = len(fields)
+    out = {"theta_rad": np.full((m, mesh.n), np.nan), "converged": np.zeros(m, dtype=bool),
+           "stable": np.zeros(m, dtype=bool), "negative_eigenvalues": np.zeros(m, dtype=int)}
+    opts = _Options(n_elements=int(n_elements))
+    for j, raw in enumerate(fields):
+        field = as_field(raw)
+        phi_el = element_angles(mesh, field.equivalent_phi(phi)[None, :])
+        strength = np.array([field.tesla])
+        theta, converged, _, _, _ = _minimise(mesh, theta, phi_el, strength, opts)
+        _, diag, off = gradient_hessian(mesh, theta, phi_el, strength)
+        negative = int(negative_eigenvalue_count(diag, off)[0])
+        out["theta_rad"][j], out["converged"][j] = theta[0], bool(converged[0])
+        out["negative_eigenvalues"][j] = negative
+        out["stable"][j] = bool(converged[0]) and negative == 0
+        if not out["stable"][j]:
+            break
+    return out
+
+
 class ElasticaModel:
     """The batched magnetic elastica (``get_model("elastica")``)."""
 

@@ -23,9 +23,10 @@ Steps (each a function below):
    stable minimum without a jump (a jump that does not shrink when the step is halved is a
    snap-through) and must arrive at the shape verified at B_(j+1) (else the order of the fields
    matters: the trial would see another shape);
-5. **decide**: feasible when every pair is within its tolerance; otherwise the limiting pair is the
-   one with the largest error / tolerance, each pair is also tried alone (is it the pair or the
-   combination that cannot be made?), and the verified deflections are the nearest reachable set.
+5. **decide**: feasible when every pair is within its tolerance; otherwise each pair is also tried
+   alone (is it the pair or the combination that cannot be made?), the limiting pair is the one with
+   the largest error / tolerance among those unreachable alone (among all when each is reachable
+   alone), and the verified deflections are the nearest reachable set.
 """
 
 from __future__ import annotations
@@ -313,9 +314,12 @@ class MultiShapeDesigner:
         alone = np.ones(len(pairs), dtype=bool)
         limiting = -1
         if not feasible:
-            limiting = int(np.argmax(np.nan_to_num(ratio, posinf=np.finfo(float).max)))
             alone = np.array([self.solver.design(p.desired_dx_m.tolist(), p.field.tesla, search_min_field=False).feasible
                               for p in pairs])
+            # a pair out of reach on its own limits the set whatever the compromise sacrificed; among
+            # those (or among all, when each is reachable alone) the largest error / tolerance
+            score = np.nan_to_num(ratio, posinf=np.finfo(float).max)
+            limiting = int(np.argmax(np.where(~alone, score, -1.0))) if not alone.all() else int(np.argmax(score))
         grid_phi, _ = self.solver._grid_design(self.solver.levels[self.solver._key(self.solver.field_tesla)], phi)
         result = MultiShapeResult(
             phi_rad=phi, fields=[p.field for p in pairs], desired_dx_m=desired, verified_dx_m=dx,

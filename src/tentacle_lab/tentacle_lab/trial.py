@@ -369,7 +369,12 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
             if recorder.poll() is not None:
                 raise TrialError(f"the recorder exited with code {recorder.returncode}")
             runner = TrialRunner(session, plan, trial_id, log)
-            session.spin_for(0.5)  # let the recorder match our publishers
+            # the events are not latched: the recorder must have matched our publishers before "start"
+            # (a discovered subscriber is not yet a matched one; on a loaded machine 0.5 s was too short)
+            session.wait_until(lambda: runner.events.get_subscription_count() > 0
+                               and runner.design_pub.get_subscription_count() > 0, 30.0,
+                               "the recorder matching the trial's publishers")
+            session.spin_for(0.5)
             try:
                 summary = runner.run()
             except Exception as exc:

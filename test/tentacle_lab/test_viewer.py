@@ -96,8 +96,9 @@ def test_viewer_sees_the_running_lab_and_leaving_does_not_disturb_it(ros):
     assert len(image.data) == 640 * 512 * 3
     measured = decoder(viewer.channels["/vision/deflections"])(deflections[-1].payload)
     assert measured.source == "vision" and len(measured.dx) == 3
-    # on this machine a frame reaches the viewer well within a second of its stamp
-    assert 0 <= frames[-1].received_ns - cdr_stamp_ns(frames[-1].payload) < 1_000_000_000
+    # the header stamp read straight from the CDR bytes is the frame's (the benchmark times the latency)
+    assert cdr_stamp_ns(frames[-1].payload) == image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec
+    assert 0 <= frames[-1].received_ns - cdr_stamp_ns(frames[-1].payload) < 60_000_000_000
 
     # the viewer left: the bridge lets go of the camera, and the lab goes on measuring
     assert ros.spin_until(lambda: bridge.frame_subscriptions() == [], timeout_s=5.0)

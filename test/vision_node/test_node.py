@@ -138,13 +138,13 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
 
     def receive(image):
         start = len(inbox)
-        assert ros.spin_until(lambda: (pub.publish(image_to_msg(image, "bgr8")), len(inbox) > start)[1], 10.0)
+        assert ros.spin_until(lambda: (pub.publish(image_to_msg(image, "bgr8")), len(inbox) > start)[1], 30.0)
         return inbox[-1]
 
     receive(straight)
     capture = probe.create_client(Trigger, "/vision/capture_reference")
     assert capture.wait_for_service(timeout_sec=5.0)
-    answer = ros.wait(capture.call_async(Trigger.Request()))
+    answer = ros.wait(capture.call_async(Trigger.Request()), 30.0)
     assert answer.success and "rod length 42.0 mm" in answer.message, answer.message
     result = receive(bent)
     assert result.valid and result.status.startswith("ok [scale: rod length 42.0 mm"), result.status

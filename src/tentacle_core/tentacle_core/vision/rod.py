@@ -300,15 +300,19 @@ def trace_rod(
 
     coarse, ended, length, last_bg = [point.copy()], "too long", 0.0, bg0
     prev_chord: np.ndarray | None = None
+    turn = 0.0
     while length < max_length_px:
         ahead = None
         normal = np.array([-tangent[1], tangent[0]])
-        for jump in np.arange(step, step + gap + 0.01, step):
+        # shorter steps where the rod turns fast: a corner cut by a long step can leave the
+        # profile's window on one edge of the rod only
+        here = step if abs(turn) < 0.04 else max(4.0, 0.5 * step)
+        for jump in np.arange(here, here + gap + 0.01, here):
             cand = point + jump * tangent
             prof = sample(cand, normal)
             if prof is None:
                 # the frame ends here: the rod leaves it if it went on up to here, else it ended before
-                ended = "border" if jump == step else "end"
+                ended = "border" if jump == here else "end"
                 break
             bg = float(np.median(prof[outer]))
             if abs(bg - last_bg) > 0.6 * contrast:
@@ -325,7 +329,7 @@ def trace_rod(
             if ended == "too long":  # the look-ahead found nothing
                 ended = "end"
             if ended == "end":  # the rod ends within the next step: let the refinement see that stretch
-                coarse.append(point + step * tangent)
+                coarse.append(point + here * tangent)
             break
         cand, offset, last_bg = ahead
         nxt = cand + offset * normal
@@ -383,14 +387,22 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
     bg = np.array([np.nan])
     wts = np.zeros((1, b.size))
     prof = np.zeros((1, b.size))
-    for _ in range(2):  # a second pass only where the first moved the points by more than half a pixel
+    width = np.zeros(1)
+    for _ in range(3):  # another pass only while the last moved the points by more than half a pixel
         tang = _tangents(pts, 4)
         prof = sampler.profiles(pts, tang, b)
         bg, wts = _weights(prof, b, half, contrast)
+        width = wts[:, inner].sum(axis=1)
+        if ended == "end" and len(pts) > 8:
+            # the last points may lie past the end, on its blurred edge: keep those on the full rod, so
+            # that the next pass's tangents there come from the rod alone
+            typical = float(np.median(width[max(0, len(width) - 40):]))
+            good = np.nonzero(width >= 0.5 * typical)[0]
+            keep = int(good[-1]) + 1 if good.size else len(pts)
+            pts, tang, prof, bg, wts, width = pts[:keep], tang[:keep], prof[:keep], bg[:keep], wts[:keep], width[:keep]
         wi = wts[:, inner]
         total = wi.sum(axis=1)
-        ok = total > 1e-6
-        offset = np.where(ok, (wi * b[inner]).sum(axis=1) / np.maximum(total, 1e-9), 0.0)
+        offset = np.where(total > 1e-6, (wi * b[inner]).sum(axis=1) / np.maximum(total, 1e-9), 0.0)
         normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
         pts = _smooth(pts + offset[:, None] * normals, 3)
         if float(np.max(np.abs(offset))) < 0.5:
@@ -400,13 +412,6 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
     saturated = float(np.mean((rod_levels >= 254.5) | (rod_levels <= 0.5))) if rod_levels.size else 0.0
     diff = prof - bg[:, None]
     polarity = 1.0 if float(np.nanmedian(diff[core])) > 0 else -1.0 if rod_levels.size else 1.0
-    width = wts[:, inner].sum(axis=1)
-    if ended == "end" and len(pts) > 8:
-        # the last points may lie past the end, on its blurred edge: keep those on the full rod
-        typical = float(np.median(width[max(0, len(width) - 40):]))
-        keep = int(np.nonzero(width >= 0.5 * typical)[0][-1]) + 1 if (width >= 0.5 * typical).any() else len(pts)
-        pts, width, prof, bg, wts, diff = pts[:keep], width[:keep], prof[:keep], bg[:keep], wts[:keep], diff[:keep]
-        core = core[:keep]
     middle = np.abs(b) <= max(1.0, 0.2 * half)
     centre_level = np.nanmedian(prof[:, middle], axis=1) if np.isnan(prof[:, middle]).any() else \
         np.median(prof[:, middle], axis=1)
@@ -494,6 +499,10 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
     normal = np.array([-tangent[1], tangent[0]])
     end = base + a_end * tangent + float(np.polyval(coef, a_end)) * normal
     new_tangent = _unit(tangent + float(coef[0]) * normal)
+    # the trace's last points may curl over the end: the arc to the tip is measured from a trace point
+    # a rod's width back from it (the end of a rod is straight there)
+    anchor = end - (2.0 * half + 2.0) * new_tangent
+    base_index = int(np.argmin(np.linalg.norm(pts[: base_index + 1] - anchor, axis=1)))
     return EndEstimate(True, "ok", end, new_tangent, w0, base_index)
 
 

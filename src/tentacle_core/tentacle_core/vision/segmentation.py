@@ -781,7 +781,9 @@ class DeflectionMeter:
         centreline = np.zeros((0, 2))
         if points.trace is not None:
             trace_px = points.trace.points_px
-            arc = points.trace.arc_px
+            if points.tip.found:  # up to the tip, not the trace's last points over the end
+                trace_px = np.vstack([trace_px[: points.tip.base_index + 1], points.tip.end_px])
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(trace_px, axis=0), axis=1))])
             q = np.linspace(0.0, arc[-1], 64)
             centreline = np.stack([np.interp(q, arc, trace_px[:, 0]), np.interp(q, arc, trace_px[:, 1])], axis=1)
         return FrameMeasurement(

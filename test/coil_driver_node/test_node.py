@@ -48,7 +48,9 @@ class Rig:
         assert self.node.trigger_activate() == SUCCESS
 
     def send(self, setpoints, dwell=0.1, rate=0.0):
-        assert self.action.wait_for_server(timeout_sec=20.0)
+        # discovery of the in-process server is the first wait of every goal: on a loaded machine it
+        # once took more than 20 s, so wait on the matched server for up to a minute
+        assert self.spin_until(self.action.server_is_ready, 60.0), "action server not discovered"
         goal = RampField.Goal(setpoints_tesla=list(setpoints), dwell_s=dwell, max_rate_tesla_per_s=rate)
         callback = lambda fb: self.feedback.append((time.monotonic(), fb.feedback))  # noqa: E731
         return self.wait(self.action.send_goal_async(goal, feedback_callback=callback))
@@ -184,7 +186,7 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     assert not result.result.success and "over_temperature" in result.result.message
     assert rig.spin_until(lambda: abs(rig.backend.true_field_tesla) < 1e-5)
     assert not rig.send([0.001]).accepted and "reset_fault" in rig.node.last_rejection
-    assert reset.wait_for_service(timeout_sec=20.0)
+    assert rig.spin_until(reset.service_is_ready, 60.0)
     answer = rig.wait(reset.call_async(Trigger.Request()))
     assert not answer.success and "cool" in answer.message
     rig.backend.clear_fault("over_temperature")
@@ -229,7 +231,7 @@ def test_a_three_axis_coil_takes_vector_goals_and_publishes_the_vector(ros):
     client.create_subscription(CoilState, "/coil_driver/state", states.append, 50)
     action = ActionClient(client, RampField, "/coil_driver/ramp_field")
     assert node.trigger_configure() == SUCCESS and node.trigger_activate() == SUCCESS
-    assert action.wait_for_server(timeout_sec=20.0)
+    assert ros.spin_until(action.server_is_ready, 60.0)
     target = [0.006, -0.008, 0.002]  # Bx, By, Bz in tentacle_base
     goal = RampField.Goal(setpoint_vectors_tesla=target, dwell_s=0.2)
     handle = ros.wait(action.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)))

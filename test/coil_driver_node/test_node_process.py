@@ -44,7 +44,7 @@ def call(executor, future, timeout=10.0):
 
 def call_service(executor, client, request, attempts=5, timeout=3.0):
     """A service call that survives the discovery race (a reply lost before the reader matched)."""
-    assert client.wait_for_service(timeout_sec=20.0), f"{client.srv_name} did not come up"
+    assert client.wait_for_service(timeout_sec=60.0), f"{client.srv_name} did not come up"
     for _ in range(attempts):
         future = client.call_async(request)
         executor.spin_until_future_complete(future, timeout_sec=timeout)
@@ -60,14 +60,14 @@ def test_drive_lifecycle_and_a_goal_across_processes(driver_process, client):
     get = node.create_client(GetState, "/coil_driver/get_state")
     # GetState is idempotent: retried until the request/reply path is matched both ways
     assert call_service(executor, get, GetState.Request()).current_state.label == "unconfigured"
-    assert change.wait_for_service(timeout_sec=20.0)
+    assert change.wait_for_service(timeout_sec=60.0)
     for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
         request = ChangeState.Request(transition=Transition(id=transition))
         assert call(executor, change.call_async(request), timeout=20.0).success  # not idempotent: no retry
     assert call_service(executor, get, GetState.Request()).current_state.label == "active"
 
     action = ActionClient(node, RampField, "/coil_driver/ramp_field")
-    assert action.wait_for_server(timeout_sec=20.0)
+    assert action.wait_for_server(timeout_sec=60.0)
     feedback = []
     goal = RampField.Goal(setpoints_tesla=[0.002, -0.002], dwell_s=0.2, max_rate_tesla_per_s=0.0)
     handle = call(executor, action.send_goal_async(goal, feedback_callback=feedback.append))

@@ -48,7 +48,7 @@ def lab(ros, solver_files):
 
 def call(client_node, srv_type, name, request, timeout_s=60.0):
     client = client_node.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=20.0), f"{name} not available"
+    assert client.wait_for_service(timeout_sec=60.0), f"{name} not available"  # discovery is slow under load
     future = client.call_async(request)
     event = threading.Event()
     future.add_done_callback(lambda _f: event.set())

@@ -43,7 +43,7 @@ def _replay_into_recorder(ctx, source: Path, target: Path, rate: float, **kwargs
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
     try:
-        assert replayer.wait_for_subscribers(10.0)
+        assert replayer.wait_for_subscribers(60.0)
         counts = replayer.play(rate)
         end = time.monotonic() + 10.0
         while sum(recorder.received.values()) < sum(counts.values()) and time.monotonic() < end:
@@ -89,7 +89,7 @@ def test_topic_subset_and_remap(ctx, tmp_path: Path):
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
     try:
-        assert replayer.wait_for_subscribers(10.0)
+        assert replayer.wait_for_subscribers(60.0)
         counts = replayer.play(rate=20.0)
         end = time.monotonic() + 5
         while len(got) < counts["/trial/events"] and time.monotonic() < end:

@@ -47,7 +47,7 @@ def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0):
 
 
 def _call(executor, client, timeout_s=5.0):
-    assert client.wait_for_service(timeout_sec=timeout_s)
+    assert client.wait_for_service(timeout_sec=60.0)  # discovery: slow only on a loaded machine
     future = client.call_async(Trigger.Request())
     executor.spin_until_future_complete(future, timeout_sec=timeout_s)
     assert future.done()
@@ -143,7 +143,7 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
 
     receive(straight)
     capture = probe.create_client(Trigger, "/vision/capture_reference")
-    assert capture.wait_for_service(timeout_sec=5.0)
+    assert capture.wait_for_service(timeout_sec=60.0)
     answer = ros.wait(capture.call_async(Trigger.Request()), 30.0)
     assert answer.success and "rod length 42.0 mm" in answer.message, answer.message
     result = receive(bent)

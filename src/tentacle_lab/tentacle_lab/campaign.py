@@ -117,7 +117,7 @@ def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: in
         raise CampaignError("--rounds must be at least 1")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    campaign_id = out_dir.name
+    campaign_id = out_dir.name if out_dir.name.startswith("campaign_") else f"{out_dir.parent.name}/{out_dir.name}"
     with RosSession("tentacle_campaign") as session:
         original = get_parameters(session, DESIGN_NODE, ["scene_file", "train_surrogate"])
         nominal_spec = original.get("scene_file") or "tentacle"
@@ -186,7 +186,7 @@ def markdown(report: dict[str, Any]) -> str:
              f"{len(report['rounds'])} round(s) in {report.get('duration_s', 0.0):.0f} s. Round 1 designs with the "
              f"nominal scene '{report['nominal_scene']}', each later round with the calibration from every bag before it.",
              "", "| round | designed with | predicted (mm) | measured (mm) | raw MAPE | normalised MAPE | "
-             "moment_scale | modulus_scale | core length (mm) | fit |",
+             "moment_scale | modulus_scale | core length (mm; a nuisance parameter) | fit |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["rounds"]:
         c = r["calibration"]

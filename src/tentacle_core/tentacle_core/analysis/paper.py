@@ -547,7 +547,7 @@ def gap_decomposition(numerical: dict[str, Any]) -> list[dict[str, Any]]:
         s = 0.5 * (lo + hi)
         weak = paper.with_changes(cores=replace(paper.cores, remanence_tesla=paper.cores.remanence_tesla * s))
         lo, hi = (s, hi) if summed(medians_in(weak)) < paper_exp_sum else (lo, s)
-    steps = [*gap_steps(), (f"alternative: the paper model with Br x {s:.2f} (fitted to the summed |dx|)", weak)]
+    steps = [*gap_steps(), (f"alternative: the paper model with Br x {s:.2f} (fitted to the summed deflection)", weak)]
     for label, scene in steps:
         medians = medians_in(scene)
         total = summed(medians)

@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--square-mm", type=float, default=5.0, help="calibration square side, mm (default 5)")
     parser.add_argument("--hangs-towards", choices=("down", "up", "left", "right"), default="down",
                         help="image direction the rod hangs towards (default down: clamp at the top)")
-    parser.add_argument("--scene", choices=("tentacle", "single"), default="tentacle", help="the nominal rod")
+    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
+                        help="the nominal rod: a scene of config/scenes/ (tentacle, single, ...) or a scene file")
     parser.add_argument("--roi", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"),
                         help="where to look for the rod in the reference, px (default: the whole frame)")
     parser.add_argument("--stations-mm", type=float, nargs="+", help="arc lengths of the points of interest, mm")

@@ -417,7 +417,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=0, help="local processes (0: all cores)")
     parser.add_argument("--engine", choices=("local", "serial", "auto", "dask"), default="local")
     parser.add_argument("--dask-address", default=None, help="Dask scheduler (default: a local cluster)")
-    parser.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
+    parser.add_argument("--scene", default=None, metavar="NAME|FILE",
+                        help="a scene of config/scenes/ or a scene file (default: tentacle)")
     args = parser.parse_args(argv)
     scene = load_scene(path=args.scene)
     field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3

@@ -156,8 +156,20 @@ def _record_process(tmp_path: Path, n: int) -> tuple[subprocess.Popen, dict]:
     publisher = subprocess.run([PYTHON, str(script), str(tmp_path / "counts.json"), str(n)], cwd=REPO,
                                env=os.environ.copy(), timeout=60, capture_output=True, text=True)
     assert publisher.returncode == 0, publisher.stderr
-    time.sleep(1.5)  # two flush periods
-    return recorder, json.loads((tmp_path / "counts.json").read_text())
+    published = json.loads((tmp_path / "counts.json").read_text())
+    # the recorder flushes every 0.5 s: wait until everything published is on disk (no fixed wait)
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and not _all_on_disk(tmp_path / "bag", published):
+        time.sleep(0.1)
+    return recorder, published
+
+
+def _all_on_disk(bag: Path, published: dict) -> bool:
+    try:
+        contents = bagio.read_messages(bag)
+    except (bagio.BagError, OSError, ValueError):  # not created yet, or caught mid-write
+        return False
+    return all(len(contents.on(topic)) >= count for topic, count in published.items())
 
 
 def test_cross_process_sigterm_leaves_a_closed_bag_both_readers_agree(tmp_path: Path):

@@ -59,6 +59,8 @@ def markdown(report: AnalysisReport) -> str:
         ]
         for t in shape:
             label = f"{t.scenario or 'custom'} ({t.trial_id})" if t.trial_id else (t.scenario or "custom")
+            if t.metadata.get("scene"):  # the scene the plant made and vision measured (trial start event)
+                label += f", scene {t.metadata['scene']}"
             if t.shapes:  # a multi-shape trial: one group of rows per (shape, field) pair
                 for s in t.shapes:
                     at = f"{s.field_tesla * 1e3:+.1f} mT" + (

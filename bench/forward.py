@@ -514,8 +514,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rows.append(summarise("fem3d", {"mesh_level": level + 1}, fine, {k: v[idx] for k, v in refs.items()},
                               phi[idx], scene, field))
     result["convergence"]["fem3d"] = rows
-    result["fem_notes"] = (f"fem2d levels {fem2d_levels} (level 3 on 4 designs), fem3d levels "
-                           f"{sorted({0, level})} on all designs and {level + 1} on {n_check}; "
+    ran = {int(r["options"]["mesh_level"]): int(r["n_designs"]) for r in rows}  # a level's budget may stop it early
+    result["fem_notes"] = (f"fem2d levels {fem2d_levels} (level 3 on 4 designs), fem3d designs solved per level "
+                           f"{ran} of {len(phi)} ({level + 1} on {n_check} by design); "
                            f"budget {budget_fem:.0f} s per level ({budget3:.0f} s for the reference)")
     print(f"fem convergence done, {time.perf_counter() - t_start:.0f} s", flush=True)
     # per design: which reference, and how far each model is from it

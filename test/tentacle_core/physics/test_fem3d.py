@@ -104,3 +104,8 @@ def test_default_level_converged_to_half_a_percent(scene):
     default = fem3d.MODEL.solve(scene, phi, 5e-3, mesh_level=fem3d.DEFAULT_LEVEL)
     assert coarse.valid and default.valid
     assert abs(default.tip_dx_m - coarse.tip_dx_m) < 5e-3 * abs(default.tip_dx_m)
+
+
+def test_a_strip_scene_is_refused_not_meshed_as_a_cylinder():
+    with pytest.raises(InputError, match="round rod"):
+        fem3d.MODEL.solve(load_scene("paper_strip"), np.deg2rad([90.0, 90.0, 90.0]), 5e-3, mesh_level=0)

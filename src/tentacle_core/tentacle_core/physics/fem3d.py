@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from skfem import Basis, ElementHex2, MeshHex, MeshHex2
 
+from tentacle_core.physics.base import InputError
 from tentacle_core.physics.fem_common import FemModel, FemRodMesh, breakpoints_along_rod, element_materials
 from tentacle_core.scene import Scene
 
@@ -51,7 +52,14 @@ def square_to_disc(a: np.ndarray, b: np.ndarray, core_level: float) -> tuple[np.
 
 
 def build_mesh(scene: Scene, mesh_level: int) -> FemRodMesh:
-    """The mapped hexahedral cylinder of ``scene`` at ``mesh_level`` (0 = coarsest)."""
+    """The mapped hexahedral cylinder of ``scene`` at ``mesh_level`` (0 = coarsest).
+
+    Raises:
+        InputError: the scene is a plane-strain strip (``section: strip``), which a cylinder is not.
+    """
+    if scene.section != "round":
+        raise InputError(f"fem3d models a round rod; scene '{scene.name}' has a {scene.section} section "
+                         "(use fem2d or the elastica)")
     n_host, n_core, h_m = _LEVELS[mesh_level]
     radius = 0.5 * scene.host.diameter_m
     core_level = min(1.0, scene.cores.diameter_m / scene.host.diameter_m)

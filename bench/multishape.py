@@ -122,14 +122,20 @@ def accuracy(designer, kind: str, n: int, rng: np.random.Generator) -> dict:
 
 def unreachable(designer, n: int, rng: np.random.Generator) -> dict:
     """Sets that are not makeable: a shape and its opposite at one field; a shape and 3x a shape."""
-    opposite = scaled = 0
+    opposite = scaled = limit_two = 0
+    others = []
     for desired, _fields, _phi in makeable_sets("plus_minus_5mT", n, rng):
         a = desired[0]
         r1 = designer.design([a, -a], [FIELD_T, FIELD_T])
         opposite += int(not r1.feasible and r1.limiting_shape in (0, 1))
         r2 = designer.design([a, 3.0 * desired[1]], [FIELD_T, -FIELD_T])
-        scaled += int(not r2.feasible and r2.limiting_shape == 1)
-    return {"sets_each": n, "opposite_at_one_field_flagged": opposite, "tripled_second_flagged_with_pair_2": scaled}
+        scaled += int(not r2.feasible)
+        limit_two += int(not r2.feasible and r2.limiting_shape == 1)
+        if r2.feasible or r2.limiting_shape != 1:
+            others.append({"feasible": r2.feasible, "limiting_shape": r2.limiting_shape,
+                           "feasible_alone": r2.feasible_per_shape.tolist(), "message": r2.message})
+    return {"sets_each": n, "opposite_at_one_field_flagged": opposite, "tripled_second_flagged": scaled,
+            "tripled_second_limited_by_pair_2": limit_two, "tripled_other_answers": others}
 
 
 def issue_example(designer) -> dict:

@@ -140,6 +140,7 @@ class MultiShapeDesigner:
             raise ValueError(f"config/design.yaml multishape: unknown key(s) {sorted(unknown)}")
         self.cfg = {**DEFAULTS, **section}
         self.elastica = get_model("elastica")
+        self._shifted_rows: dict[tuple[float, int], np.ndarray] = {}
 
     # -- requests --------------------------------------------------------------------------------
     def requests(self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
@@ -225,9 +226,12 @@ class MultiShapeDesigner:
                 raise DesignRequestError(f"the dataset at {abs(p.field.tesla) * 1e3:.2f} mT holds {len(data)} "
                                          f"designs, not the whole {n_axis}^{k} grid: rebuild the cache")
             grid_phi = data.phi_rad
-            index = np.mod(np.rint(np.mod(data.phi_rad, 2 * math.pi) / step).astype(int), n_axis)
-            shifted = np.mod(index - int(round(p.shift_rad / step)), n_axis)  # the one-axis equivalent
-            flat = np.ravel_multi_index(tuple(shifted.T), (n_axis,) * k)
+            shift = int(round(p.shift_rad / step)) % n_axis
+            key = (self.solver._key(abs(p.field.tesla)), shift)
+            if key not in self._shifted_rows:  # the grid row of each design's one-axis equivalent
+                index = np.mod(np.rint(np.mod(data.phi_rad, 2 * math.pi) / step).astype(int), n_axis)
+                self._shifted_rows[key] = np.ravel_multi_index(tuple(np.mod(index - shift, n_axis).T), (n_axis,) * k)
+            flat = self._shifted_rows[key]
             err = np.sum(((data.dx_m[flat] - p.desired_dx_m) / t) ** 2, axis=1)
             err = np.where(data.valid[flat], err, np.inf)
             cost = err if cost is None else cost + err

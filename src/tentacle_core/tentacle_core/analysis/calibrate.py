@@ -64,8 +64,10 @@ LOG_CORE_MOMENT_BOUND = math.log(2.0)
 CORE_LENGTH_BOUNDS = (0.5, 1.5)
 #: relative step of the core length's forward difference (the mesh changes with it)
 LENGTH_STEP = 1e-2
-#: fields closer than this are one field level (T)
+#: fields closer than this are solved in one batch (T; each design keeps its exact read-back field otherwise)
 FIELD_LEVEL_RESOLUTION_TESLA = 1e-7
+#: fields closer than this count as one field level for identifiability (the read-back jitters by a few uT)
+IDENTIFICATION_LEVEL_TESLA = 1e-4
 
 IDENTIFIABILITY = (
     "moment_scale = Br x field gain x cos(twist) (x mean core length / the scene's): one product, the "
@@ -108,7 +110,7 @@ class CalibrationData:
     def n_field_levels(self) -> int:
         """Distinct field magnitudes over all tentacles (what separates modulus from moment)."""
         fields = np.concatenate([np.abs(t.fields_tesla) for t in self.tentacles]) if self.tentacles else np.zeros(0)
-        return int(np.unique(np.round(fields / FIELD_LEVEL_RESOLUTION_TESLA)).size)
+        return int(np.unique(np.round(fields / IDENTIFICATION_LEVEL_TESLA)).size)
 
 
 def data_from_bags(paths: Iterable[str | Path], scene: str | None = None) -> CalibrationData:
@@ -139,7 +141,7 @@ def data_from_bags(paths: Iterable[str | Path], scene: str | None = None) -> Cal
             skipped.append(f"{label}: no design in the bag, left out")
             continue
         rows = [w for w in trial.setpoints if w.dx_m is not None and w.dy_m is not None
-                and abs(w.field_tesla) > FIELD_LEVEL_RESOLUTION_TESLA and len(w.dx_m) == len(trial.phi_rad)]
+                and abs(w.field_tesla) > IDENTIFICATION_LEVEL_TESLA and len(w.dx_m) == len(trial.phi_rad)]
         skipped += [f"{label}: setpoint {w.index} ({w.field_tesla * 1e3:+.2f} mT) has no valid measurement"
                     for w in trial.setpoints if w.dx_m is None]
         if not rows:

@@ -26,8 +26,7 @@ import yaml
 from scipy.special import ellipe, ellipk
 
 from tentacle_core.config import CONFIG_DIR, read_number
-
-MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A (the same constant as tentacle_core.scene)
+from tentacle_core.scene import MU0
 
 DEFAULT_COIL_FILE = CONFIG_DIR / "coil.yaml"
 

@@ -338,6 +338,11 @@ def _stamp(msg: Any) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
+def _recorder_subscribed(node: Any, topic: str) -> bool:
+    """Whether the recorder node (named ``recorder``) has a subscription on ``topic``."""
+    return any(info.node_name == "recorder" for info in node.get_subscriptions_info_by_topic(topic))
+
+
 def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Popen:
     exe = str(Path(sys.executable).parent / "tentacle")
     return subprocess.Popen([exe, "record", "-o", str(bag), "--camera-every", str(camera_every),
@@ -364,16 +369,22 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
     recorder = start_recorder(bag, trial_id, plan.record_camera_every)
     try:
         with RosSession("tentacle_trial_" + "".join(c if c.isalnum() else "_" for c in trial_id)) as session:
-            session.wait_until(lambda: session.node.count_subscribers("/trial/events") > 0 or recorder.poll() is not None,
+            # the recorder itself, not any subscriber: the live view subscribes to every topic too
+            session.wait_until(lambda: _recorder_subscribed(session.node, "/trial/events") or recorder.poll() is not None,
                                30.0, "the recorder subscribing")
             if recorder.poll() is not None:
                 raise TrialError(f"the recorder exited with code {recorder.returncode}")
             runner = TrialRunner(session, plan, trial_id, log)
-            # the events are not latched: the recorder must have matched our publishers before "start"
-            # (a discovered subscriber is not yet a matched one; on a loaded machine 0.5 s was too short)
-            session.wait_until(lambda: runner.events.get_subscription_count() > 0
-                               and runner.design_pub.get_subscription_count() > 0, 30.0,
-                               "the recorder matching the trial's publishers")
+            # the events are not latched: every subscriber must have matched our publishers before
+            # "start" (a discovered subscriber is not yet a matched one; on a loaded machine with the
+            # viewer up the start and design events were lost)
+            try:
+                session.wait_until(lambda: all(
+                    publisher.get_subscription_count() >= len(session.node.get_subscriptions_info_by_topic(topic))
+                    for publisher, topic in ((runner.events, "/trial/events"), (runner.design_pub, "/trial/design"))),
+                    10.0, "every subscriber matching the trial's publishers")
+            except TimeoutError as exc:  # a subscriber with incompatible QoS never matches: go on
+                log(f"  warning: {exc}")
             session.spin_for(0.5)
             try:
                 summary = runner.run()

@@ -96,7 +96,7 @@ def markdown(report: dict[str, Any]) -> str:
               "| model | " + " | ".join(f"{b:+.0f}" for b in fig8["fields_mt"]) + " |",
               "|---|" + "---|" * len(fig8["fields_mt"])]
     for label, tips in fig8["tip_dx_mm"].items():
-        lines.append(f"| {label} | " + " | ".join("n/a" if math.isnan(v) else f"{v:+.2f}" for v in tips) + " |")
+        lines.append(f"| {label} | " + " | ".join("n/a" if v is None else f"{v:+.2f}" for v in tips) + " |")
     lines += [""] + [f"- Gap of the {label} to the physical elastica: **{_pct(g)}** (the paper's FEM against its "
                      f"experiment: {_pct(fig8['paper_fem_vs_experiment_gap'])})."
                      for label, g in fig8["gap_paper_model_to_physical"].items()]

@@ -48,6 +48,7 @@ from tentacle_core.design.paper_baseline import (
 from tentacle_core.physics import get_model
 from tentacle_core.scene import Scene, load_scene
 from tentacle_core.sim.plant import PLANT_MODEL, Fabrication, PlantSolver, fabricate
+from tentacle_core.values import json_safe
 
 # -- what the paper reports (Table I, Sec. IV, Fig. 8) ---------------------------------------------
 SCENARIOS_MM: dict[str, tuple[float, float, float]] = {"A": (2.0, 6.0, 5.0), "B": (-1.0, -2.0, 1.0), "C": (1.0, 0.0, -5.0)}
@@ -585,7 +586,7 @@ def fig8_curves(settings: StudySettings, progress: Progress = _quiet) -> dict[st
 
 # -- the whole study ------------------------------------------------------------------------------------
 def run_study(cache_dir: Path, settings: StudySettings | None = None, progress: Progress = _quiet) -> dict[str, Any]:
-    """All of the above; returns the JSON-ready report (``scenarios`` keyed A, B, C first)."""
+    """All of the above; returns the JSON-ready report (``scenarios`` keyed A, B, C first; NaN as None)."""
     settings = settings or StudySettings()
     t0 = time.perf_counter()
     timing: dict[str, float] = {}
@@ -635,10 +636,10 @@ def run_study(cache_dir: Path, settings: StudySettings | None = None, progress: 
     for row in numerical.values():
         row.pop("_distinct_phi_rad", None)
     timing["total_s"] = time.perf_counter() - t0
-    return {
+    return json_safe({
         "scene": paper.name, "physical_scene": physical.name, "field_tesla": DESIGN_FIELD_TESLA,
         "scenarios": scenarios, "choices": choices, "numerical": numerical, "pipeline": pipeline,
         "experiment": experiment, "experiment_cores_ending_14_28_42": experiment_ends,
         "gap_decomposition": gap, "fig8": fig8,
         "timing_s": timing,
-    }
+    })

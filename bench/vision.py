@@ -312,16 +312,19 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
             assert ref.valid, ref.status
             frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, look, rng)[0]
                       for k in np.linspace(-30, 30, 10)]
-            times, tips = [], 0
+            times, cpu, tips = [], [], 0
             for i in range(n):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 result = meter.measure(frames[i % len(frames)])
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
                 assert result.valid, result.status
                 tips += int(result.tip_found)
-            t = np.array(times)
+            t, c = np.array(times), np.array(cpu)
+            # wall-clock time counts the other jobs on a shared machine; CPU time is this process's own
             out[name] = {"median_ms": 1e3 * float(np.median(t)), "p95_ms": 1e3 * float(np.percentile(t, 95)),
-                         "fps_median": 1.0 / float(np.median(t)), "tip_found_fraction": tips / n}
+                         "fps_median": 1.0 / float(np.median(t)), "cpu_ms_mean": 1e3 * float(np.mean(c)),
+                         "fps_cpu": 1.0 / max(float(np.mean(c)), 1e-9), "tip_found_fraction": tips / n}
     finally:
         cv2.setNumThreads(-1)
     out["fps_median"] = out["cored"]["fps_median"]
@@ -340,7 +343,7 @@ def end_to_end(duration_s: float) -> dict:
     sim = [str(bin_dir / "sim_camera_node"), "--ros-args", "--params-file", str(ROOT / "config/sim_camera.yaml"),
            "-p", "width_px:=1280", "-p", "height_px:=720", "-p", "px_per_m:=15000.0", "-p", "origin_v_px:=50.0",
            "-p", "origin_u_px:=640.0", "-p", "rate_hz:=30.0", "-p", "phi_deg:=[90.0,90.0,90.0]",
-           "-p", "initial_field_tesla:=0.005"]
+           "-p", "initial_field_tesla:=0.0"]  # field off: the first frame is a valid (straight) reference
     vis = [str(bin_dir / "vision_node"), "--ros-args", "--params-file", str(ROOT / "config/vision.yaml"),
            "-p", "auto_reference:=true", "-p", "publish_debug:=false"]
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for cmd in (sim, vis)]
@@ -407,6 +410,7 @@ def chart(report: dict, path: Path) -> None:
     axes[0].legend(fontsize=7)
     fps = report["segmentation_fps"]
     bars = {f"{kind}\n(1 core)": fps[kind]["fps_median"] for kind in ("cored", "uniform", "ribbon") if kind in fps}
+    bars.update({f"{kind}\nCPU time": fps[kind]["fps_cpu"] for kind in ("cored", "uniform", "ribbon") if "fps_cpu" in fps.get(kind, {})})
     if report.get("end_to_end"):
         bars["camera across\nprocesses"] = report["end_to_end"]["camera_fps_received"]
         bars["deflections\nend to end"] = report["end_to_end"]["deflections_fps"]
@@ -455,8 +459,8 @@ def main(argv: list[str] | None = None) -> int:
     report["conditions"] = conditions(per, rng)
     report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
     fps = report["segmentation_fps"]
-    print("segmentation (1 thread): " + ", ".join(f"{k} {fps[k]['fps_median']:.1f} fps" for k in ("cored", "uniform", "ribbon")),
-          flush=True)
+    print("segmentation (1 thread): " + ", ".join(f"{k} {fps[k]['fps_median']:.1f} fps wall, {fps[k]['fps_cpu']:.1f} by CPU time"
+                                                 for k in ("cored", "uniform", "ribbon")), flush=True)
     if not args.no_end_to_end:
         report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
         print(f"end to end: {report['end_to_end']}", flush=True)
@@ -484,6 +488,9 @@ def main(argv: list[str] | None = None) -> int:
         "segmentation_fps_cored": fps["cored"]["fps_median"],
         "segmentation_fps_uniform": fps["uniform"]["fps_median"],
         "segmentation_fps_ribbon": fps["ribbon"]["fps_median"],
+        "segmentation_fps_cpu_cored": fps["cored"]["fps_cpu"],
+        "segmentation_fps_cpu_uniform": fps["uniform"]["fps_cpu"],
+        "segmentation_fps_cpu_ribbon": fps["ribbon"]["fps_cpu"],
         "invalid_in_frame": sum(c["invalid_in_frame"] for c in report["accuracy"]["cells"]),
         "note": "timings on a shared 2-core machine with other work running: noisy",
         "quick": bool(args.quick),

@@ -460,8 +460,12 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
     sampler = _Sampler(gray)
     rows = base[None, :] + a[:, None] * tangent[None, :]
     prof = sampler.profiles(rows, np.repeat(tangent[None], len(a), axis=0), b)
-    if np.isnan(prof[:, inner]).any():
-        return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
+    cut = np.isnan(prof[:, inner]).any(axis=1)  # rows leaving the frame: measure with those before them
+    if cut.any():
+        first_cut = int(np.argmax(cut))
+        if first_cut < len(a) // 3:
+            return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
+        a, prof = a[:first_cut], prof[:first_cut]
     outer = ~inner
     # one background for the whole end (a plane along a would be better under steep light gradients)
     bg = float(np.nanmedian(prof[:, outer]))
@@ -485,7 +489,9 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
         return EndEstimate.missing("tip not found: no clean end")
     a_end = a[j - 1] + (width[j - 1] - 0.5 * w0) / max(width[j - 1] - width[j], 1e-9) * (a[j] - a[j - 1])
     beyond = a > a_end + blur_margin_px
-    if not beyond.any() or float(np.max(width[beyond])) > 0.25 * w0:
+    if a[-1] < a_end + blur_margin_px + 0.75 * half:  # too little of the frame left beyond the end to be sure
+        return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
+    if float(np.max(width[beyond])) > 0.25 * w0:
         return EndEstimate.missing("tip not found: something lies just beyond the rod's end")
     # lateral: the centroid of the rows before the end, fitted by a line in a and extrapolated
     fit_rows = (a > a_end - 1.6 * half - 3.0) & (a < a_end - blur_margin_px)
@@ -521,9 +527,9 @@ def find_clamp_edge(gray: np.ndarray, near_px: np.ndarray, hanging: np.ndarray, 
     b = np.concatenate([np.arange(-reach, -half - 3.0, 1.0), np.arange(half + 3.5, reach + 0.5, 1.0)])
     rows = np.asarray(near_px, float)[None, :] - a[:, None] * g[None, :]
     prof = _Sampler(gray).profiles(rows, np.repeat(-g[None], len(a), axis=0), b)
-    level = np.nanmedian(prof, axis=1)
-    if np.isnan(level).any():
+    if np.isnan(prof).all(axis=1).any():  # rows wholly outside the frame: no edge to measure
         return None
+    level = np.nanmedian(prof, axis=1)
     bg, clamp = float(np.median(level[: len(a) // 6])), float(np.median(level[-len(a) // 6:]))
     if abs(clamp - bg) < 15.0:
         return None

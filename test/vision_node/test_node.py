@@ -137,8 +137,18 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
     bent, truth = render_frame(SCENE, *clothoid_centreline(SCENE.length_m, 20.0, 0.0), look=look, rng=rng)
 
     def receive(image):
-        start = len(inbox)
-        assert ros.spin_until(lambda: (pub.publish(image_to_msg(image, "bgr8")), len(inbox) > start)[1], 30.0)
+        """Publish ``image`` every 0.2 s until one more result arrives (not a flood the node must drain)."""
+        import time
+
+        start, msg, last = len(inbox), image_to_msg(image, "bgr8"), [0.0]
+
+        def arrived():
+            if time.monotonic() - last[0] > 0.2:
+                pub.publish(msg)
+                last[0] = time.monotonic()
+            return len(inbox) > start
+
+        assert ros.spin_until(arrived, 30.0)
         return inbox[-1]
 
     receive(straight)

@@ -3,13 +3,13 @@
     tentacle measure --reference REF.png FRAME.png... [--rod cores|uniform]
                      [--px-per-mm S | --rod-length-mm L] [--hangs-towards down|up|left|right] [--roi U0 V0 U1 V1]
                      [--lens LENS.json | --calibrate BOARD.png... --board 11x8 --board-square-mm 4
-                      [--calibrate-out LENS.json]] [--json]
+                      [--charuco --marker-mm 3 --dictionary DICT_4X4_50] [--calibrate-out LENS.json]] [--json]
 
 REF is a frame of the unactuated rod (field off, hanging straight); each FRAME is measured against
 it with the same code as the vision node (:mod:`tentacle_core.vision.segmentation`). The scale comes
-from ``--px-per-mm``, the rod's known length in the reference (``--rod-length-mm``), a checkerboard
-lens calibration whose last view lies in the tentacle's plane, or else the calibration square in
-the reference. A rod of another length than the scene's is normal: with ``--rod-length-mm`` (or the
+from ``--px-per-mm``, the rod's known length in the reference (``--rod-length-mm``), a checkerboard or
+ChArUco lens calibration whose last view lies in the tentacle's plane, or else the calibration square
+in the reference. A rod of another length than the scene's is normal: with ``--rod-length-mm`` (or the
 length traced in the reference) the points of interest sit at the scene's core centres scaled to it
 (``--stations-mm`` to set them). ``--json`` prints a list, one object per frame, SI units (NaN as
 null); without it, a table in mm.
@@ -68,6 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--calibrate", nargs="+", metavar="BOARD", help="checkerboard views; the last lies in the rod's plane")
     parser.add_argument("--board", type=_board, default=(11, 8), help="inner corners COLSxROWS (default 11x8)")
     parser.add_argument("--board-square-mm", type=float, default=4.0, help="checkerboard square side, mm (default 4)")
+    parser.add_argument("--charuco", action="store_true",
+                        help="the board is a ChArUco board: --board gives its squares (COLSxROWS), not inner corners")
+    parser.add_argument("--marker-mm", type=float, default=3.0, help="ChArUco marker side, mm (default 3)")
+    parser.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
     parser.add_argument("--calibrate-out", help="write the lens calibration to this JSON file")
     parser.add_argument("--json", action="store_true", help="print a JSON list, one object per frame (SI units)")
     return parser
@@ -82,14 +86,19 @@ def _read(path: str) -> np.ndarray | None:
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     from tentacle_core.scene import SceneError, load_scene
-    from tentacle_core.vision.calibration import CalibrationError, calibrate_checkerboard, load_lens_calibration
+    from tentacle_core.vision.calibration import (
+        CalibrationError,
+        calibrate_charuco,
+        calibrate_checkerboard,
+        load_lens_calibration,
+    )
     from tentacle_core.vision.segmentation import DeflectionMeter, FrameMeasurement, SegmentationConfig, to_gray
 
     def fail(message: str) -> int:
         print(f"tentacle measure: {message}", file=sys.stderr)
         return 2
 
-    for name in ("px_per_mm", "rod_length_mm", "square_mm", "board_square_mm"):
+    for name in ("px_per_mm", "rod_length_mm", "square_mm", "board_square_mm", "marker_mm"):
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             return fail(f"--{name.replace('_', '-')} must be a positive number, got {value}")
@@ -108,7 +117,11 @@ def main(argv: list[str]) -> int:
                 if image is None:
                     return fail(f"cannot read the board view {path}")
                 views.append(to_gray(image))
-            lens = calibrate_checkerboard(views, args.board, args.board_square_mm * 1e-3, plane_view=-1)
+            if args.charuco:
+                lens = calibrate_charuco(views, args.board, args.board_square_mm * 1e-3, args.marker_mm * 1e-3,
+                                         args.dictionary, plane_view=-1)
+            else:
+                lens = calibrate_checkerboard(views, args.board, args.board_square_mm * 1e-3, plane_view=-1)
             print(f"lens calibrated from {lens.views} views: RMS {lens.rms_px:.3f} px", file=sys.stderr)
             if args.calibrate_out:
                 with open(args.calibrate_out, "w", encoding="utf-8") as handle:

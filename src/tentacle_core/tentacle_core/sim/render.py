@@ -587,6 +587,68 @@ def render_board(
     return expose(_optics(image, look), look, rng), truth
 
 
+def render_bitmap_board(
+    bitmap: np.ndarray,
+    size_m: tuple[float, float],
+    camera: CameraConfig = CameraConfig(),
+    look: Appearance = Appearance(),
+    centre_m: tuple[float, float] = (0.0, -0.02),
+    rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    rng: np.random.Generator | None = None,
+    samples: int = 4,
+) -> np.ndarray:
+    """A printed board (``bitmap``: 0 black, 255 white, e.g. a ChArUco board's image) seen by ``camera``.
+
+    The board, ``size_m`` (width, height) in metres, lies as in :func:`render_board`. Each image pixel
+    is sampled on ``samples`` x ``samples`` points; each point is taken back through the camera (the
+    lens's distortion inverted by fixed-point iteration, then the board plane's homography) to the
+    bitmap (nearest cell). Levels: ``look.square_level`` black, ``look.card_level`` white.
+    """
+    rng = rng or np.random.default_rng()
+    cam = camera.camera()
+    h, w = camera.height_px, camera.width_px
+    rot, _ = cv2.Rodrigues(np.asarray(rotation_rad, float).reshape(3, 1))
+    half_w, half_h = 0.5 * size_m[0], 0.5 * size_m[1]
+    # board (bx right, by down from the top-left corner) -> camera: X = R_cam (local) + t, local = (x, -y, -z)
+    centre = np.array([centre_m[0], centre_m[1], 0.0])
+    ex = rot @ np.array([1.0, 0.0, 0.0])  # board +bx in tentacle_base
+    ey = rot @ np.array([0.0, -1.0, 0.0])  # board +by (down the board) in tentacle_base
+    origin = centre - half_w * ex - half_h * ey
+    flip = np.diag([1.0, -1.0, -1.0])  # tentacle_base (x, y, z) -> the projection's local axes
+    cols = [cam.rotation @ flip @ ex, cam.rotation @ flip @ ey, cam.rotation @ flip @ origin + cam.translation]
+    k = np.array([[cam.focal_px, 0.0, cam.centre_px[0]], [0.0, cam.focal_px, cam.centre_px[1]], [0.0, 0.0, 1.0]])
+    to_board = np.linalg.inv(k @ np.stack(cols, axis=1))
+    offsets = (np.arange(samples) + 0.5) / samples - 0.5
+    # only the pixels the board can cover (its corners' projection, with a margin for the lens)
+    corners = cam.to_pixels_3d(np.array([origin, origin + size_m[0] * ex, origin + size_m[1] * ey,
+                                         origin + size_m[0] * ex + size_m[1] * ey]))
+    u0, v0 = np.clip(np.floor(corners.min(axis=0)) - 8, 0, [w, h]).astype(int)
+    u1, v1 = np.clip(np.ceil(corners.max(axis=0)) + 9, 0, [w, h]).astype(int)
+    vv, uu = np.mgrid[v0:v1, u0:u1].astype(np.float64)
+    level = np.zeros(uu.shape, np.float64)
+    bh, bw = bitmap.shape
+    for dv in offsets:
+        for du in offsets:
+            xd, yd = (uu + du - cam.centre_px[0]) / cam.focal_px, (vv + dv - cam.centre_px[1]) / cam.focal_px
+            xn, yn = xd.copy(), yd.copy()
+            for _ in range(8):  # invert x_d = x_n (1 + k1 r^2 + k2 r^4)
+                r2 = xn * xn + yn * yn
+                radial = 1.0 + cam.k1 * r2 + cam.k2 * r2 * r2
+                xn, yn = xd / radial, yd / radial
+            ideal = np.stack([cam.centre_px[0] + cam.focal_px * xn, cam.centre_px[1] + cam.focal_px * yn,
+                              np.ones_like(xn)], axis=-1)
+            board = ideal @ to_board.T
+            bx, by = board[..., 0] / board[..., 2], board[..., 1] / board[..., 2]
+            col = np.floor(bx / size_m[0] * bw).astype(np.int64)
+            row = np.floor(by / size_m[1] * bh).astype(np.int64)
+            inside = (col >= 0) & (col < bw) & (row >= 0) & (row < bh) & (board[..., 2] > 0)
+            white = np.where(inside, bitmap[np.clip(row, 0, bh - 1), np.clip(col, 0, bw - 1)] > 127, False)
+            level += np.where(inside, np.where(white, look.card_level, look.square_level), look.background_level)
+    image = np.full((h, w), look.background_level, np.float32)
+    image[v0:v1, u0:u1] = level / samples**2
+    return expose(_optics(image, look), look, rng)
+
+
 def arc_centreline(length_m: float, curvature_per_m: float, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
     """A circular arc hanging from the clamp (tangent -y at s = 0); positive curvature bends to +x.
 

@@ -267,21 +267,66 @@ def calibrate_checkerboard(
     if len(image_points) < 3:
         raise CalibrationError(f"the {cols}x{rows} board was found in {len(image_points)} of {len(views)} views; "
                                "calibration needs at least 3 (tilt the board between views, keep it whole in view)")
-    h, w = views[0].shape[:2]
-    flags = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
-    rms, matrix, dist, _, _ = cv2.calibrateCamera(object_points, image_points, (w, h), None, None, flags=flags)
-    if not np.isfinite(rms) or rms > 2.0:
-        raise CalibrationError(f"checkerboard calibration fits badly (RMS {rms:.2f} px): check the board's size")
-    lens = LensCalibration(matrix, dist.ravel(), (w, h), float(rms), len(image_points))
+    plane = None
     if plane_view is not None:
         index = plane_view % len(views)
         if index not in found_index:
             raise CalibrationError(f"the board was not found in the plane view (view {index})")
-        corners = image_points[found_index.index(index)]
-        ideal = cv2.undistortPoints(corners, matrix, dist, P=matrix).reshape(-1, 2)
-        plane_xy = np.c_[board[:, 0], -board[:, 1]].astype(np.float64)  # board rows go down: y up is -row
-        lens.plane_homography, _ = cv2.findHomography(plane_xy, ideal)
+        plane = (np.c_[board[:, 0], -board[:, 1]], image_points[found_index.index(index)].reshape(-1, 2))  # y up
+    h, w = views[0].shape[:2]
+    return _lens_from_points(object_points, image_points, (w, h), plane)
+
+
+def _lens_from_points(object_points: list[np.ndarray], image_points: list[np.ndarray], image_size: tuple[int, int],
+                      plane: tuple[np.ndarray, np.ndarray] | None) -> LensCalibration:
+    """cv2.calibrateCamera on matched board points; ``plane`` (board xy, image points) sets the plane."""
+    flags = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+    rms, matrix, dist, _, _ = cv2.calibrateCamera(object_points, image_points, image_size, None, None, flags=flags)
+    if not np.isfinite(rms) or rms > 2.0:
+        raise CalibrationError(f"board calibration fits badly (RMS {rms:.2f} px): check the board's size")
+    lens = LensCalibration(matrix, dist.ravel(), image_size, float(rms), len(image_points))
+    if plane is not None:
+        board_xy, corners = plane
+        ideal = cv2.undistortPoints(corners.reshape(-1, 1, 2).astype(np.float64), matrix, dist, P=matrix).reshape(-1, 2)
+        lens.plane_homography, _ = cv2.findHomography(board_xy.astype(np.float64), ideal)
     return lens
+
+
+def calibrate_charuco(
+    views: list[np.ndarray], squares: tuple[int, int], square_m: float, marker_m: float,
+    dictionary: str = "DICT_4X4_50", plane_view: int | None = -1,
+) -> LensCalibration:
+    """Intrinsics and distortion from ChArUco board views (cv2.aruco.CharucoDetector + calibrateCamera).
+
+    Unlike a checkerboard, a ChArUco board need not be whole in view: each corner is identified by
+    its markers. Args as :func:`calibrate_checkerboard`; ``squares`` is the board's (columns, rows)
+    of squares, ``marker_m`` its markers' side, ``dictionary`` the cv2.aruco dictionary's name.
+
+    Raises:
+        CalibrationError: an unknown dictionary, too few views with enough corners, or a bad fit.
+    """
+    if not hasattr(cv2.aruco, dictionary):
+        raise CalibrationError(f"unknown ArUco dictionary {dictionary!r} (e.g. DICT_4X4_50, DICT_5X5_100)")
+    board = cv2.aruco.CharucoBoard(tuple(squares), square_m, marker_m,
+                                   cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)))
+    detector = cv2.aruco.CharucoDetector(board)
+    object_points, image_points, plane = [], [], None
+    for i, gray in enumerate(views):
+        corners, ids, _, _ = detector.detectBoard(gray)
+        if corners is None or len(corners) < 6:
+            continue
+        obj, img = board.matchImagePoints(corners, ids)  # type: ignore[call-overload]  # the stubs want a list
+        object_points.append(obj.astype(np.float32))
+        image_points.append(img.astype(np.float32))
+        if plane_view is not None and i == plane_view % len(views):
+            plane = (np.c_[obj.reshape(-1, 3)[:, 0], -obj.reshape(-1, 3)[:, 1]], img.reshape(-1, 2))
+    if len(image_points) < 3:
+        raise CalibrationError(f"the ChArUco board was found in {len(image_points)} of {len(views)} views; "
+                               "calibration needs at least 3 (tilt the board between views)")
+    if plane_view is not None and plane is None:
+        raise CalibrationError("the ChArUco board was not found in the plane view")
+    h, w = views[0].shape[:2]
+    return _lens_from_points(object_points, image_points, (w, h), plane)
 
 
 @dataclass(frozen=True)

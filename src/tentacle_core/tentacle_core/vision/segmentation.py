@@ -23,8 +23,8 @@ the image; a rod hanging another way (an upside-down or sideways camera) is refu
 Cores are ordered by their arc length along the traced rod from the clamp, never by image position,
 so segments are never reported reversed.
 
-**Scale and lens.** In order: a lens calibration with a board in the tentacle's plane (checkerboard,
-``cv2.calibrateCamera``; frames are undistorted first, and the plane's homography also undoes a
+**Scale and lens.** In order: a lens calibration with a board in the tentacle's plane (checkerboard
+or ChArUco, ``cv2.calibrateCamera``; frames are undistorted first, and the plane's homography also undoes a
 tilted camera), ``px_per_m``, the rod's known length in the reference, or the calibration square
 (:mod:`tentacle_core.vision.calibration`). The source is named in every measurement's ``status``
 (``"ok [scale: ...]"``), so it is recorded in every bag.

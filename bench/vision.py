@@ -5,7 +5,7 @@
    noise levels and light/dark backgrounds; the scale comes from the calibration square.
    The single specimen's tip (the paper's calibration test, SPEC §1) against elastica, light background.
 2. Conditions (issue 13), 20 px/mm: rolled, upside-down and sideways cameras (refused unless
-   configured), lens distortion (with and without a checkerboard calibration), a tilted camera, rods
+   configured), lens distortion (with and without a checkerboard or ChArUco calibration), a tilted camera, rods
    darker and lighter than their background, uniform rods, twisted ribbons with necks and specular
    flecks on an over-exposed (clipped) background with a white clamp block and the scale from the
    rod's length, an exposure change after the reference, a saturated rod, clutter near the rod, and a
@@ -39,10 +39,11 @@ from tentacle_core.sim.render import (
     CameraConfig,
     arc_centreline,
     clothoid_centreline,
+    render_bitmap_board,
     render_board,
     render_frame,
 )
-from tentacle_core.vision.calibration import LensCalibration, calibrate_checkerboard
+from tentacle_core.vision.calibration import LensCalibration, calibrate_charuco, calibrate_checkerboard
 from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -184,10 +185,16 @@ RIBBON = dict(rod_style="ribbon", rod_level=95.0, background_level=261.0, specul
               clamp_edge_level=205.0, calibration_card=False)
 
 
-def _lens(camera: CameraConfig) -> LensCalibration:
-    """A checkerboard calibration of ``camera``: six tilted views and one in the tentacle's plane."""
+def _lens(camera: CameraConfig, board: str = "checkerboard") -> LensCalibration:
+    """A board calibration of ``camera``: six tilted views and one in the tentacle's plane."""
     look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
     rotations = [(0.35, 0, 0), (-0.35, 0, 0), (0, 0.35, 0), (0, -0.35, 0), (0.25, 0.25, 0.2), (-0.2, 0.3, -0.1), (0, 0, 0)]
+    if board == "charuco":  # larger than the view at some poses: a ChArUco board need not be whole
+        charuco = cv2.aruco.CharucoBoard((14, 10), 0.004, 0.003, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_100))
+        bitmap = charuco.generateImage((14 * 48, 10 * 48), marginSize=0, borderBits=1)
+        views = [render_bitmap_board(bitmap, (0.056, 0.040), camera, look, (0.0, -0.021), r, np.random.default_rng(i))
+                 for i, r in enumerate(rotations)]
+        return calibrate_charuco(views, (14, 10), 0.004, 0.003, "DICT_4X4_100", plane_view=-1)
     views = [render_board(camera, look, rotation_rad=r, rng=np.random.default_rng(i))[0] for i, r in enumerate(rotations)]
     return calibrate_checkerboard(views, (11, 8), 0.004, plane_view=-1)
 
@@ -211,6 +218,8 @@ def _conditions() -> list[dict]:
          "look": Appearance(), "target": False},
         {"name": "cored, lens distortion, checkerboard", "camera": CameraConfig(distortion=(-0.5, 0.0)),
          "look": Appearance(), "lens": True},
+        {"name": "cored, lens distortion, ChArUco", "camera": CameraConfig(distortion=(-0.5, 0.0)),
+         "look": Appearance(), "lens": "charuco"},
         {"name": "cored, tilted 10 deg, checkerboard", "camera": CameraConfig(tilt_deg=10.0), "look": Appearance(),
          "lens": True, "target": False},
         {"name": "cored, rod darker than background", "camera": upright, "look": Appearance(rod_level=175.0)},
@@ -244,7 +253,7 @@ def conditions(per_condition: int, rng: np.random.Generator) -> dict:
         camera, look = cond["camera"], cond["look"]
         config = SegmentationConfig.from_scene(scene, rod_kind=cond.get("rod_kind", "cores"),
                                                hangs_towards=cond.get("hangs_towards", "down"))
-        lens = _lens(camera) if cond.get("lens") else None
+        lens = _lens(camera, "charuco" if cond.get("lens") == "charuco" else "checkerboard") if cond.get("lens") else None
         by_length = cond.get("scale") == "rod_length"
         meter = DeflectionMeter(config, px_per_m=0.0 if (lens or by_length) else camera.px_per_m, lens=lens,
                                 scale_from_rod_length=by_length)

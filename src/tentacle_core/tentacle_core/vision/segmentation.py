@@ -709,15 +709,20 @@ class DeflectionMeter:
         if len(starts) != self.config.n_cores:
             return None
         pad = 0.5 * self.config.core_width_m * px_per_m + 3.0
+        # a stretch may be short of its core (the trace on one edge of the rod): the box reaches a
+        # third of a core's length beyond the stretch, and a core cut short is not accepted
+        reach = int(round(self.config.core_length_m / 3.0 * px_per_m / 2.0))  # trace points are 2 px apart
         h, w = gray.shape
         blobs = []
         for i0, i1 in zip(starts, stops):
-            run = trace.points_px[i0:i1]
+            run = trace.points_px[max(0, i0 - reach): i1 + reach]
             u0, v0 = np.floor(run.min(axis=0) - pad).astype(int)
             u1, v1 = np.ceil(run.max(axis=0) + pad).astype(int)
             box = (max(0, int(u0)), max(0, int(v0)), min(w, int(u1)), min(h, int(v1)))
             blob = _refine(gray, box, self.config, px_per_m)
             if blob is None or blob.confidence < self.config.min_confidence or blob.touches_border:
+                return None
+            if not 0.85 < blob.length_px / (self.config.core_length_m * px_per_m) < 1.2:
                 return None
             blobs.append(blob)
         return blobs

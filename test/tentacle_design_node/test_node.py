@@ -188,3 +188,17 @@ def test_bad_multishape_requests_are_refused(lab, desired, fields, angles, metho
     response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
         desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles, method=method))
     assert not response.success and expected in response.message, response.message
+
+
+def test_single_design_at_a_field_angle_is_the_one_axis_design_turned(lab):
+    node, client = lab
+    from tentacle_core.physics.field import FieldVector
+
+    field = FieldVector(0.005, math.radians(60.0))
+    target = get_model("elastica").solve(load_scene(), [0.9, 2.2, 3.9], field).dx_m
+    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
+        desired_dx=list(target), field_tesla=0.005, field_angle_rad=field.angle_rad))
+    assert response.success and response.feasible and response.n_shapes == 1, response.message
+    check = get_model("elastica").solve(load_scene(), list(response.phi), field).dx_m
+    np.testing.assert_allclose(response.verified_dx, check, atol=1e-9)
+    assert np.max(np.abs(check - target)) <= 5e-5 and "turned" in response.message

@@ -148,3 +148,14 @@ def test_iteration_cap_gives_not_converged_without_exception(scene):
 def test_bad_inputs_raise_input_error(scene, phi, field, options):
     with pytest.raises(InputError):
         MODEL.solve(scene, phi, field, **options)
+
+
+def test_cores_off_the_mesh_spacing_solve():
+    """7.4 mm cores (the paper's fabricated mean): the mesh rebuilt for the result is the one solved."""
+    import dataclasses
+
+    scene = load_scene()
+    scene = dataclasses.replace(scene, cores=dataclasses.replace(scene.cores, length_m=0.0074))
+    for n_elements in (48, 60):  # 60 rebuilt from its own element count (61) gave another mesh
+        result = get_model("elastica").solve(scene, np.radians([90.0, 90.0, 90.0]), 0.005, n_elements=n_elements)
+        assert result.valid and np.all(result.dx_m < 0.0)

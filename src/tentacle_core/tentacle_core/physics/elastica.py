@@ -587,6 +587,9 @@ class ElasticaModel:
             "theta_rad": theta,
             "s_edges_m": mesh.edges_m,
             "n_elements": mesh.n,
+            # the target it was built from: rebuilding from mesh.n can give another mesh when the core
+            # ends do not fall on its spacing (e.g. 7.4 mm cores)
+            "mesh_target_elements": int(opts.n_elements),
             "magneto_elastic_number": lam,
             "negative_eigenvalues": n_negative,
             "energy_j": e,
@@ -641,7 +644,7 @@ class ElasticaModel:
         status = str(batch.status[0])
         message = ""
         if converged:
-            mesh = build_mesh(scene, int(d["n_elements"]))
+            mesh = build_mesh(scene, int(d["mesh_target_elements"]))
             _, diag, off = gradient_hessian(mesh, theta[None], element_angles(mesh, phi), np.array([field]))
             lowest = eigh_tridiagonal(diag[0], off, eigvals_only=True, select="i", select_range=(0, 0))
             diagnostics["min_hessian_eigenvalue"] = float(lowest[0])
@@ -664,7 +667,7 @@ class ElasticaModel:
                     "unstable eigenvector with the sign that moves the tip towards +x (the mirror "
                     "branch, tip towards -x, has the same energy)"
                 )
-                bcrit = straight_buckling_field(scene, phi, int(d["n_elements"]), field)
+                bcrit = straight_buckling_field(scene, phi, int(d["mesh_target_elements"]), field)
                 diagnostics["switch_field_tesla"] = bfield
                 diagnostics["buckling_field_tesla"] = bcrit
                 message = (
@@ -684,7 +687,7 @@ class ElasticaModel:
         elif status == STATUS_UNSTABLE:
             message = f"the equilibrium found has {n_neg} negative Hessian eigenvalue(s): not a minimum"
         poi = np.stack([batch.dx_m[0], batch.dy_m[0]], axis=1)
-        poi_xy = poi + straight_centroids(build_mesh(scene, int(d["n_elements"])), scene.n_segments)
+        poi_xy = poi + straight_centroids(build_mesh(scene, int(d["mesh_target_elements"])), scene.n_segments)
         return ForwardResult(
             model=self.name,
             s_m=mesh_edges,

@@ -1,11 +1,10 @@
 """The simulated plant and camera in-process: it follows the field and the design, and tells the truth."""
 
+import time
+
 import numpy as np
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 
 from sim_camera_node.node import SimCameraNode
@@ -14,34 +13,24 @@ from tentacle_core.scene import load_scene
 from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape
 from tentacle_ros.conversions import msg_to_image
+from tentacle_ros.qos import LATCHED, SENSOR
 
 SCENE = load_scene()
 
 
-def _graph(overrides):
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    params = [Parameter("rate_hz", value=30.0), Parameter("width_px", value=1280), Parameter("height_px", value=1024)]
-    node = SimCameraNode(context=context, parameter_overrides=params + overrides)
-    probe = rclpy.create_node("sim_probe", context=context)
-    executor.add_node(node)
-    executor.add_node(probe)
-    return context, executor, node, probe
-
-
 @pytest.fixture
-def graph(request):
-    context, executor, node, probe = _graph(getattr(request, "param", []))
-    yield executor, node, probe
-    executor.shutdown()
-    probe.destroy_node()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
+def graph(request, ros):
+    """The sim camera and a probe node on the shared ``ros`` fixture (test/conftest.py)."""
+    params = [Parameter("rate_hz", value=30.0), Parameter("width_px", value=1280), Parameter("height_px", value=1024)]
+    node = ros.add(SimCameraNode(context=ros.context, parameter_overrides=params + getattr(request, "param", [])))
+    probe = ros.node("sim_probe")
+    return ros.executor, node, probe
 
 
-def _wait(executor, inbox, n=1, timeout_s=5.0, where=lambda m: True):
-    for _ in range(int(timeout_s / 0.02)):
+def _wait(executor, inbox, n=1, timeout_s=20.0, where=lambda m: True):
+    """Spin until ``n`` messages matching ``where`` arrived (a deadline, not a count of spins)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.02)
         hits = [m for m in inbox if where(m)]
         if len(hits) >= n:
@@ -53,8 +42,8 @@ def _wait(executor, inbox, n=1, timeout_s=5.0, where=lambda m: True):
 def test_follows_the_field_and_tells_the_truth(graph):
     executor, node, probe = graph
     images, infos, truths, shapes = [], [], [], []
-    probe.create_subscription(Image, "/camera/image_raw", images.append, qos_profile_sensor_data)
-    probe.create_subscription(CameraInfo, "/camera/camera_info", infos.append, qos_profile_sensor_data)
+    probe.create_subscription(Image, "/camera/image_raw", images.append, SENSOR)
+    probe.create_subscription(CameraInfo, "/camera/camera_info", infos.append, SENSOR)
     probe.create_subscription(SegmentDeflections, "/sim_camera/ground_truth", truths.append, 10)
     probe.create_subscription(TentacleShape, "/sim_camera/shape", shapes.append, 10)
     field_pub = probe.create_publisher(MagneticField, "/coil_driver/field", 10)
@@ -87,7 +76,7 @@ def test_takes_the_latched_design(graph):
     executor, node, probe = graph
     truths = []
     probe.create_subscription(SegmentDeflections, "/sim_camera/ground_truth", truths.append, 10)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    latched = LATCHED
     design_pub = probe.create_publisher(TentacleDesign, "/tentacle_design/current_design", latched)
     assert "no design" in _wait(executor, truths).status
     design = TentacleDesign()

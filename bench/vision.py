@@ -418,16 +418,16 @@ def chart(report: dict, path: Path) -> None:
     axes[0].set(xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)")
     axes[0].legend(fontsize=7)
     fps = report["segmentation_fps"]
-    bars = {f"{kind}\n(1 core)": fps[kind]["fps_median"] for kind in ("cored", "uniform", "ribbon") if kind in fps}
-    bars.update({f"{kind}\nCPU time": fps[kind]["fps_cpu"] for kind in ("cored", "uniform", "ribbon") if "fps_cpu" in fps.get(kind, {})})
+    bars = {f"{kind}, wall": fps[kind]["fps_median"] for kind in ("cored", "uniform", "ribbon") if kind in fps}
+    bars.update({f"{kind}, CPU time": fps[kind]["fps_cpu"] for kind in ("cored", "uniform", "ribbon") if "fps_cpu" in fps.get(kind, {})})
     if report.get("end_to_end"):
-        bars["camera across\nprocesses"] = report["end_to_end"]["camera_fps_received"]
-        bars["deflections\nend to end"] = report["end_to_end"]["deflections_fps"]
+        bars["camera across processes"] = report["end_to_end"]["camera_fps_received"]
+        bars["deflections end to end"] = report["end_to_end"]["deflections_fps"]
     axes[1].bar(list(bars), list(bars.values()), color="tab:blue")
     axes[1].axhline(60, color="k", lw=0.8, ls=":", label="target: 60 fps cored")
     axes[1].axhline(30, color="grey", lw=0.8, ls="--", label="target: 30 fps uniform")
     axes[1].set(ylabel="frames per second", title="1280x720 bgr8 (shared 2-core machine)")
-    axes[1].tick_params(axis="x", labelsize=7)
+    axes[1].tick_params(axis="x", labelsize=7, labelrotation=60)
     axes[1].legend(fontsize=7)
     rows = report.get("conditions", {}).get("conditions", [])
     if rows:

@@ -298,7 +298,8 @@ def trace_rod(
         my = (centre[1] + b * normal[1]).astype(np.float32).reshape(1, -1)
         return cv2.remap(gray, mx, my, cv2.INTER_LINEAR).ravel().astype(np.float64)
 
-    coarse, ended, length, last_bg = [point.copy()], "too long", 0.0, bg0
+    coarse, ended, length, last_bg, last_total = [point.copy()], "too long", 0.0, bg0, 0.0
+    wide = np.abs(b) <= 1.35 * half + 2.5
     prev_chord: np.ndarray | None = None
     turn = 0.0
     while length < max_length_px:
@@ -321,7 +322,14 @@ def trace_rod(
             wts = np.clip((np.abs(prof[inner] - bg) - lo) / scale, 0.0, 1.0)
             total = float(wts.sum())
             if total > min_total:
-                ahead = (cand, float((wts * b_inner).sum()) / total, bg)
+                offset = float((wts * b_inner).sum()) / total
+                if total < 0.6 * last_total:
+                    # less rod than a step ago: a neck, a core showing only its edges - or the window
+                    # on one edge of the rod. A wider window that sees much more rod re-centres it.
+                    wide_w = np.clip((np.abs(prof[wide] - bg) - lo) / scale, 0.0, 1.0)
+                    if float(wide_w.sum()) > 1.5 * total:
+                        offset = float((wide_w * b[wide]).sum() / wide_w.sum())
+                ahead = (cand, offset, bg, total)
                 break
         else:
             ended = "end"
@@ -331,7 +339,7 @@ def trace_rod(
             if ended == "end":  # the rod ends within the next step: let the refinement see that stretch
                 coarse.append(point + here * tangent)
             break
-        cand, offset, last_bg = ahead
+        cand, offset, last_bg, last_total = ahead
         nxt = cand + offset * normal
         chord = _unit(nxt - point)
         # curvature ahead like the last two chords' (damped: a noisy centroid must not steer the trace off)

@@ -29,6 +29,7 @@ metric: max over designs of max_k |dx_k - ref_k| / max_k |ref_k|
 cost_order:
 - linear
 - elastica
+- multifidelity
 - fem2d
 - fem3d
 models:
@@ -69,3 +70,10 @@ models:
       lambda_8-30: 0.002770509509206829
     note: error of mesh_level 1 against mesh_level 2 on 2 designs (its own discretisation
       error)
+  multifidelity:
+    time_per_design_s: 0.000777492265001456
+    errors:
+      lambda_8-30_antiparallel: 0.0011893438886980694
+      lambda_8-30: 0.002119715496547865
+    note: held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz (16; trained
+      on 112)

@@ -73,7 +73,7 @@ class Recorder(Node):
             self.bag.add_topic(topic, msgtype, kind)
             self.received[topic] = 0
             self._bag_subscriptions.append(self.create_subscription(
-                message_class(msgtype), topic, self._make_callback(topic), qos_of_kind(kind), raw=True))
+                message_class(msgtype), topic, self._make_callback(topic), qos_of_kind(kind, recording=True), raw=True))
         self.create_timer(flush_period_s, self._on_flush_timer)
         self.get_logger().info(f"recording {len(self._bag_subscriptions)} topic(s) into {self.bag.path}")
 

@@ -14,15 +14,19 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 RELIABLE = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 #: ordinary state streams (deflections, shapes, coil state)
 STATE = QoSProfile(depth=10)
+#: a recorder's subscription to a sensor stream: best effort like its publishers (so it matches them),
+#: with a deep queue so that a recorder stalled for a moment by the disk or a busy CPU drops nothing
+SENSOR_RECORDING = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def qos_of_kind(kind: str) -> QoSProfile:
-    """The rclpy QoS of a :data:`tentacle_core.bags.QOS_KINDS` kind.
+def qos_of_kind(kind: str, recording: bool = False) -> QoSProfile:
+    """The rclpy QoS of a :data:`tentacle_core.bags.QOS_KINDS` kind (``recording``: a recorder's
+    subscription, which queues deeper on sensor streams).
 
     Raises:
         BagError: not one of the kinds.
     """
-    profiles = {"sensor": SENSOR, "latched": LATCHED, "reliable": RELIABLE}
+    profiles = {"sensor": SENSOR_RECORDING if recording else SENSOR, "latched": LATCHED, "reliable": RELIABLE}
     if kind not in profiles:
         raise BagError(f"unknown QoS kind '{kind}': expected one of {', '.join(QOS_KINDS)}")
     return profiles[kind]

@@ -31,6 +31,13 @@ def driver_process():
         proc.wait(timeout=5)
 
 
+def _driver_output(proc: subprocess.Popen) -> str:
+    """The driver's log, for a failure message (the process is stopped to read it)."""
+    if proc.poll() is None:
+        proc.kill()
+    return f"driver exit code {proc.poll()}; its output:\n" + proc.communicate(timeout=5)[0][-4000:]
+
+
 @pytest.fixture
 def client(ros):
     return ros.node("coil_process_test"), ros.executor
@@ -60,7 +67,7 @@ def test_drive_lifecycle_and_a_goal_across_processes(driver_process, client):
     get = node.create_client(GetState, "/coil_driver/get_state")
     # GetState is idempotent: retried until the request/reply path is matched both ways
     assert call_service(executor, get, GetState.Request()).current_state.label == "unconfigured"
-    assert change.wait_for_service(timeout_sec=60.0)
+    assert change.wait_for_service(timeout_sec=60.0), _driver_output(driver_process)
     for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
         request = ChangeState.Request(transition=Transition(id=transition))
         assert call(executor, change.call_async(request), timeout=20.0).success  # not idempotent: no retry

@@ -202,3 +202,24 @@ def test_single_design_at_a_field_angle_is_the_one_axis_design_turned(lab):
     check = get_model("elastica").solve(load_scene(), list(response.phi), field).dx_m
     np.testing.assert_allclose(response.verified_dx, check, atol=1e-9)
     assert np.max(np.abs(check - target)) <= 5e-5 and "turned" in response.message
+
+
+def test_design_at_fem3d_fidelity_through_the_service(lab):
+    """method "fem3d": designed on the multi-fidelity model, which the response names; a field without
+    fem3d data is refused with the reason, and the node keeps serving."""
+    _, client = lab
+    from tentacle_core.design.babble import BabbleDataset
+    from tentacle_core.physics.multifidelity import dataset_path, training_split
+
+    data = BabbleDataset.load(dataset_path(load_scene(), 0.005))
+    target = data.dx_m[training_split(data)[1]][0]  # a shape fem3d makes (a held-out design)
+    response = call(client, DesignTentacle, "/tentacle_design/design",
+                    DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, method="fem3d"))
+    assert response.success and response.feasible, response.message
+    assert response.verified_by == "multifidelity" and "predicted fem3d error" in response.message
+    np.testing.assert_allclose(
+        response.verified_dx, get_model("multifidelity").solve(load_scene(), list(response.phi), 0.005).dx_m,
+        atol=1e-9)
+    refused = call(client, DesignTentacle, "/tentacle_design/design",
+                   DesignTentacle.Request(desired_dx=list(target), field_tesla=0.004, method="fem3d"))
+    assert not refused.success and "no fem3d data" in refused.message

@@ -23,6 +23,16 @@ def test_pairs_that_do_not_match_are_refused_before_any_call(argv, needle, capsy
     assert exit_info.value.code == 2 and needle in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, needle", [
+    (["--dx-mm", "1", "2", "3", "--verify"], "--verify needs --fidelity fem3d"),
+    (["--dx-mm", "1", "2", "3", "--fidelity", "fem3d", "--method", "grid"], "drop --method"),
+])
+def test_fidelity_options_that_do_not_fit_are_refused_before_any_call(argv, needle, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        design_client.main(argv)
+    assert exit_info.value.code == 2 and needle in capsys.readouterr().err
+
+
 def test_multishape_table_shows_each_shape_and_the_limiting_pair():
     response = DesignTentacle.Response(
         success=True, message="not reachable as a set: shape 2 limits it", phi=[1.0, 2.0, 3.0],

@@ -25,18 +25,6 @@ import sys
 import numpy as np
 
 
-def _numbers(values: np.ndarray) -> list[float | None] | list[list[float | None]]:
-    """Arrays as JSON lists, NaN as null."""
-    arr = np.asarray(values, float)
-    if arr.ndim == 2:
-        return [[None if not math.isfinite(v) else float(v) for v in row] for row in arr]
-    return [None if not math.isfinite(v) else float(v) for v in arr]
-
-
-def _number(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
 def _board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(v) for v in text.lower().split("x"))
@@ -159,14 +147,16 @@ def main(argv: list[str]) -> int:
 
 def _as_json(path: str, r: object) -> dict[str, object]:
     """One frame's result as plain data (SI units; NaN as null)."""
+    from tentacle_core.values import json_safe
     from tentacle_core.vision.segmentation import FrameMeasurement
 
     assert isinstance(r, FrameMeasurement)
-    return {
+    data: dict[str, object] = json_safe({
         "file": path, "valid": bool(r.valid), "status": r.status,
-        "dx_m": _numbers(r.dx_m), "dy_m": _numbers(r.dy_m), "x_m": _numbers(r.x_m), "y_m": _numbers(r.y_m),
-        "poi_px": _numbers(r.poi_px), "tip_px": _numbers(r.tip_px),
-        "tip_dx_m": _number(r.tip_dx_m), "tip_dy_m": _number(r.tip_dy_m), "tip_found": bool(r.tip_found),
-        "centreline_px": _numbers(r.centreline_px), "scale_source": r.scale_source,
-        "px_per_m": _number(r.px_per_m), "warnings": list(r.warnings),
-    }
+        "dx_m": r.dx_m, "dy_m": r.dy_m, "x_m": r.x_m, "y_m": r.y_m,
+        "poi_px": r.poi_px, "tip_px": r.tip_px,
+        "tip_dx_m": r.tip_dx_m, "tip_dy_m": r.tip_dy_m, "tip_found": bool(r.tip_found),
+        "centreline_px": r.centreline_px, "scale_source": r.scale_source,
+        "px_per_m": r.px_per_m, "warnings": list(r.warnings),
+    })
+    return data

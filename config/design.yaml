@@ -6,7 +6,7 @@ babble:
   chunk_size: 576            # designs per chunk (one resumable file each)
   workers: 0                 # processes of the local pool; 0 means os.cpu_count()
   engine: auto               # local (process pool) | serial | auto (pool only when slow) | dask
-  dask_address: ""           # scheduler address for engine = dask ("" starts a local cluster)
+  dask_address: ""           # engine = dask: a cluster's scheduler, e.g. tcp://10.0.0.5:8786 ("" starts a LocalCluster of `workers` processes; README: Running a babble on a cluster)
 
 surrogate:
   hidden: [128, 128, 128]    # hidden widths of the forward MLP (SiLU)

@@ -48,9 +48,11 @@ DATASET_DIR = CONFIG_DIR / "datasets"
 #: the fidelity the correction is learned towards, and its options (auto's reference level)
 TARGET_MODEL = "fem3d"
 TARGET_OPTIONS: dict[str, Any] = {"mesh_level": 1}
-#: the dataset's sample: Sobol training designs, every HELD_OUT_EVERY-th design an independent one
-N_TRAIN = 448
-N_HELD_OUT = 64
+#: the dataset's sample: Sobol training designs, every HELD_OUT_EVERY-th design an independent one.
+#: The size is what one worker solved in 60 minutes on the shared 2-core machine (about 60 s a fem3d
+#: design under that load); a longer list starts with the same designs, so a bigger build extends it
+N_TRAIN = 112
+N_HELD_OUT = 16
 HELD_OUT_EVERY = 8
 SOBOL_SEED = 0
 HELD_OUT_SEED = 1

@@ -139,3 +139,11 @@ def test_a_dataset_of_another_scene_is_refused(scene, tmp_path):
 def test_auto_answers_with_it_at_two_percent(scene):
     result, reason = predict(scene, np.radians([30.0, 100.0, 75.0]), FIELD_T, tolerance_fraction=0.02)
     assert result.model == "multifidelity" and "multifidelity: measured error" in reason
+
+
+def test_the_command_line_refuses_bad_requests_with_a_reason(tmp_path, capsys):
+    from tentacle_core.physics.multifidelity import main
+
+    assert main(["build", "--n-train", "0"]) == 2 and "n_train >= 1" in capsys.readouterr().err
+    assert main(["fit", "--dataset", str(tmp_path / "none.npz")]) == 2
+    assert "not a babble dataset" in capsys.readouterr().err

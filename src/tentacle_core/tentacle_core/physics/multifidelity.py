@@ -1,28 +1,32 @@
 """multifidelity: the elastica plus a learned correction towards fem3d, at the elastica's speed.
 
-The elastica is a few tenths of a millimetre (up to 2.35 % of the largest deflection at 5 mT) away
-from fem3d, and that gap is the rod model's form (a Kirchhoff rod against a 3D solid with round cores),
-not its discretisation; fem3d costs ~6 s a design. This model learns the gap from a fem3d dataset:
+The elastica is tens of micrometres (2.35 % of the largest deflection at worst on the forward
+benchmark's designs, 4.2 % on small-deflection ones) away from fem3d, and that gap is the rod model's
+form (a Kirchhoff rod against a 3D solid with round cores), not its discretisation; fem3d costs ~6 s
+a design. This model learns the gap from a fem3d dataset:
 
     y_fem3d(phi) = y_elastica(phi) + r(phi),   y = (dx_1..dx_K, dy_1..dy_K),
 
-with the residual r a Gaussian process in the periodic features (sin phi_k, cos phi_k) of the angles,
-so the correction is the same at phi and phi + 2 pi. The kernel is a squared exponential on those
-features (a product of periodic kernels, one per angle) with one length scale per angle, fitted by
-the marginal likelihood; one GP per output, sharing the length scales. The predictive standard
-deviation is the uncertainty of each prediction (``diagnostics["residual_std_m"]``).
+each output of r being a least-squares part in (1, sin phi_k, cos phi_k, the elastica's outputs)
+plus a Gaussian process on what is left. The GP's kernel is exp(-1/2 sum_k 4 sin^2(dphi_k / 2) / l_k^2),
+a squared exponential on the features (cos phi_k, sin phi_k), i.e. a product of periodic kernels, so
+the correction is the same at phi and phi + 2 pi; each output has its own length scale per angle,
+nugget and signal variance, fitted by the marginal likelihood. The predictive standard deviation is
+the uncertainty of each prediction (``diagnostics["residual_std_m"]``).
 
 Data: fem3d (mesh level 1, the reference of ``auto``) solved on a scrambled Sobol sample of the
 three angles (space-filling over the periodic cube [0, 2 pi)^K) plus an independent uniform sample
 held out for the error, all at the design field, by the babble on Dask (``build`` below). The
 dataset file ``config/datasets/fem3d_<scene fingerprint>_<field uT>uT.npz`` is bound to the scene
-and field; the model answers only there (elsewhere, or for a design the fem3d data could not cover,
-the status is ``outside_validity`` and ``auto`` moves on).
+and field; the model answers only there (at another strength the answer is the elastica's, with
+status ``outside_validity``, and ``auto`` moves on). The centreline is the elastica's: only the points
+of interest are corrected.
 
 Rebuild the dataset (resumes chunk by chunk; ``--engine dask`` on a LocalCluster, or
 ``--dask-address`` for a lab's cluster)::
 
     python -m tentacle_core.physics.multifidelity build --workers 1
+    python -m tentacle_core.physics.multifidelity fit      # hyperparameters and held-out error
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -103,7 +108,13 @@ def build_dataset(scene: Scene, field_tesla: float, out_path: Path | None = None
                   n_held_out: int = N_HELD_OUT, engine: str = "dask", workers: int | None = 1,
                   dask_address: str | None = None, chunk_size: int = CHUNK_SIZE,
                   progress: bool = True) -> BabbleDataset | None:
-    """Solve the dataset's designs in fem3d with the babble (resumable) and write the file."""
+    """Solve the dataset's designs in fem3d with the babble (resumable) and write the file.
+
+    Raises:
+        ValueError: fewer than one training design or a negative number held out.
+    """
+    if n_train < 1 or n_held_out < 0:
+        raise ValueError(f"need n_train >= 1 and n_held_out >= 0, got {n_train} and {n_held_out}")
     designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out)
     out = out_path or dataset_path(scene, field_tesla)
     extra = {
@@ -111,7 +122,7 @@ def build_dataset(scene: Scene, field_tesla: float, out_path: Path | None = None
                      f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"),
         "held_out_every": HELD_OUT_EVERY,
         "held_out_index": np.flatnonzero(held_out).tolist(),
-        "rebuild": "python -m tentacle_core.physics.multifidelity build",
+        "rebuild": f"python -m tentacle_core.physics.multifidelity build --n-train {n_train} --n-held-out {n_held_out}",
     }
     return run_babble(scene, field_tesla, out, model=TARGET_MODEL, chunk_size=chunk_size, workers=workers,
                       engine=engine, dask_address=dask_address, progress=progress, phi_rad=designs,
@@ -544,13 +555,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     scene = load_scene(path=args.scene)
     field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
-    if args.command == "fit":
-        fit = write_fit(scene, args.dataset or dataset_path(scene, field_tesla))
-        print(json.dumps({k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"}, indent=1))
-        return 0
-    t0 = time.perf_counter()
-    data = build_dataset(scene, field_tesla, args.out, args.n_train, args.n_held_out, args.engine,
-                         args.workers or None, args.dask_address)
+    from tentacle_core.design.babble import BabbleError
+
+    try:
+        if args.command == "fit":
+            fit = write_fit(scene, args.dataset or dataset_path(scene, field_tesla))
+            print(json.dumps({k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"}, indent=1))
+            return 0
+        t0 = time.perf_counter()
+        data = build_dataset(scene, field_tesla, args.out, args.n_train, args.n_held_out, args.engine,
+                             args.workers or None, args.dask_address)
+    except (BabbleError, ModelDataError, ValueError) as exc:
+        print(f"multifidelity {args.command}: {exc}", file=sys.stderr)
+        return 2
     assert data is not None
     print(f"{len(data)} designs, {int(np.count_nonzero(data.valid))} converged and stable, "
           f"{time.perf_counter() - t0:.0f} s")

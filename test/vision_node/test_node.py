@@ -1,5 +1,7 @@
 """The vision node in-process: synthetic frames in, deflections out; bad frames do not stop it."""
 
+import time
+
 import numpy as np
 import pytest
 import rclpy
@@ -18,31 +20,34 @@ SCENE = load_scene()
 
 
 @pytest.fixture
-def graph():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    node = VisionNode(context=context)
-    probe = rclpy.create_node("vision_probe", context=context)
+def graph(ros):
+    """The vision node and a probe node in the shared ``ros`` fixture's context (test/conftest.py),
+    on a single-threaded executor: each frame's result arrives in the order the frames were sent."""
+    node = VisionNode(context=ros.context)
+    probe = rclpy.create_node("vision_probe", context=ros.context)
+    executor = SingleThreadedExecutor(context=ros.context)
     executor.add_node(node)
     executor.add_node(probe)
     yield executor, node, probe
     executor.shutdown()
     probe.destroy_node()
     node.destroy_node()
-    rclpy.shutdown(context=context)
 
 
-def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0):
-    """Publish ``msg`` until one more deflection arrives; return it."""
+def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0, where=lambda m: True):
+    """Publish ``msg`` until one more deflection (matching ``where``) arrives; return it.
+
+    """
     start = len(inbox)
-    for _ in range(int(timeout_s / 0.1)):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
         pub.publish(msg)
         executor.spin_once(timeout_sec=0.1)
         for _ in range(5):
             executor.spin_once(timeout_sec=0.01)
-        if len(inbox) > start:
-            return inbox[-1]
+        hits = [m for m in inbox[start:] if where(m)]
+        if hits:
+            return hits[-1]
     raise AssertionError("no deflection published")
 
 
@@ -102,8 +107,8 @@ def test_bad_frames_give_invalid_results_and_the_node_keeps_running(graph):
         result = _send_and_receive(executor, probe, pub, msg, inbox)
         assert not result.valid and result.status, name
         assert all(np.isnan(result.dx)), name
-    result = _send_and_receive(executor, probe, pub, image_to_msg(good, "bgr8"), inbox)
-    assert result.valid, result.status
+    result = _send_and_receive(executor, probe, pub, image_to_msg(good, "bgr8"), inbox, where=lambda m: m.valid)
+    assert result.valid, result.status  # the node still measures after every bad frame
     np.testing.assert_allclose(result.dx, 0.0, atol=2e-5)
 
 

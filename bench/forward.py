@@ -319,7 +319,10 @@ def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005
     from tentacle_core.physics.multifidelity import dataset_path, fit_path
 
     fit = json.loads(fit_path(dataset_path(scene, field)).read_text())
-    errors = dict(fit["held_out"]["held_out_errors_by_regime"])
+    held = fit["held_out"]
+    # the worse of the held-out set and the cross-validation over all designs, per regime
+    errors = {k: max(v, held.get("cv8_errors_by_regime", {}).get(k, 0.0))
+              for k, v in held["held_out_errors_by_regime"].items()}
     model = get_model("multifidelity")
     probe = phi if phi is not None else np.radians([[30.0, 100.0, 75.0], [10.0, 250.0, 300.0]])
     model.solve_batch(scene, probe, field)  # loads the dataset and factorises the GP once
@@ -328,8 +331,8 @@ def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005
     per_design = (time.perf_counter() - t0) / batch.dx_m.shape[0]
     single = single_design_time(scene, 50, "multifidelity")
     row: dict[str, Any] = {"time_per_design_s": per_design, "time_single_call_s": single, "errors": errors,
-                           "note": f"held-out fem3d designs of {fit['dataset']} ({fit['held_out']['n_held_out']}; "
-                                   f"trained on {fit['held_out']['n_train']})"}
+                           "note": f"worst of {held['n_held_out']} held-out fem3d designs of {fit['dataset']} "
+                                   f"(trained on {held['n_train']}) and 8-fold cross-validation over all of them"}
     if phi is not None and ref5 is not None:
         e = rel_errors(model.solve_batch(scene, phi, field).dx_m, ref5["ref"])
         for p, ok, ei in zip(phi, ref5["ok"], e):

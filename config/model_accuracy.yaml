@@ -71,9 +71,9 @@ models:
     note: error of mesh_level 1 against mesh_level 2 on 2 designs (its own discretisation
       error)
   multifidelity:
-    time_per_design_s: 0.000777492265001456
+    time_per_design_s: 0.0007368841900006373
     errors:
-      lambda_8-30_antiparallel: 0.0011893438886980694
-      lambda_8-30: 0.002119715496547865
-    note: held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz (16; trained
-      on 112)
+      lambda_8-30_antiparallel: 0.006517834103046247
+      lambda_8-30: 0.0030720034555286554
+    note: worst of 16 held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz
+      (trained on 112) and 8-fold cross-validation over all of them

@@ -341,9 +341,34 @@ def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dic
         "held_out_within_2_std": covered,
         "held_out_rel_errors": err.tolist(),
         "fit_time_s": fit_s,
+        **cross_validation(scene, field_tesla, data.phi_rad[train | held], y_el[train | held], y_fem[train | held]),
         "metric": "max over designs of max_k |dx_k - fem3d_k| / max_k |fem3d_k|",
     }
     return gp, report
+
+
+def cross_validation(scene: Scene, field_tesla: float, phi_rad: np.ndarray, elastica_m: np.ndarray,
+                     fem3d_m: np.ndarray, folds: int = 8) -> dict[str, Any]:
+    """``folds``-fold cross-validation over every valid design (held-out ones included): a second,
+    larger estimate of the worst case than the held-out set alone."""
+    from tentacle_core.physics.auto import regime_of
+
+    n_segments = scene.n_segments
+    fold = np.arange(phi_rad.shape[0]) % folds
+    err = np.empty(phi_rad.shape[0])
+    for f in range(folds):
+        test = fold == f
+        gp = ResidualGP.fit(phi_rad[~test], elastica_m[~test], (fem3d_m - elastica_m)[~test])
+        mean, _ = gp.predict(phi_rad[test], elastica_m[test])
+        err[test] = relative_errors((elastica_m[test] + mean)[:, :n_segments], fem3d_m[test][:, :n_segments])
+    worst = int(np.argmax(err))
+    by_regime: dict[str, float] = {}
+    for p, e in zip(phi_rad, err):
+        name = regime_of(scene, p, field_tesla)
+        by_regime[name] = max(by_regime.get(name, 0.0), float(e))
+    return {f"cv{folds}_errors_by_regime": by_regime,f"cv{folds}_max_rel_error": float(err[worst]), f"cv{folds}_median_rel_error": float(np.median(err)),
+            f"cv{folds}_worst_design_deg": np.degrees(phi_rad[worst]).round(1).tolist(),
+            f"cv{folds}_worst_design_largest_dx_m": float(np.max(np.abs(fem3d_m[worst, :n_segments])))}
 
 
 def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:

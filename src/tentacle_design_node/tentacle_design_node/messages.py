@@ -5,20 +5,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
 from tentacle_core.design.inverse import shape_scale
 from tentacle_core.design.multishape import MultiShapeResult
 from tentacle_core.design.paper_baseline import mape
+from tentacle_core.values import float_list as floats
 from tentacle_msgs.msg import TentacleDesign
 
 
-def floats(values: Any) -> list[float]:
-    return [float(v) for v in np.asarray(values, dtype=float).ravel()]
-
-
-def fill_single(response: Any, result: Any) -> None:
-    """A single-shape DesignResult into the response (its multi-shape fields as one shape)."""
+def _fill_common(response: Any, result: Any) -> None:
+    """The fields a single-shape and a multi-shape result share."""
     response.message = result.message
     response.phi = floats(result.phi_rad)
     response.predicted_dx = floats(result.predicted_dx_m)
@@ -27,6 +22,11 @@ def fill_single(response: Any, result: Any) -> None:
     response.feasible = bool(result.feasible)
     response.stable = bool(result.stable)
     response.grid_phi = floats(result.grid_phi_rad)
+
+
+def fill_single(response: Any, result: Any) -> None:
+    """A single-shape DesignResult into the response (its multi-shape fields as one shape)."""
+    _fill_common(response, result)
     response.grid_predicted_dx = floats(result.grid_predicted_dx_m)
     response.error_mape = float(result.error_mape)
     response.scale = float(result.scale)
@@ -44,14 +44,7 @@ def fill_single(response: Any, result: Any) -> None:
 
 def fill_multishape(response: Any, result: MultiShapeResult) -> None:
     """A MultiShapeResult into the response (per-shape arrays flattened shape by shape)."""
-    response.message = result.message
-    response.phi = floats(result.phi_rad)
-    response.predicted_dx = floats(result.predicted_dx_m)
-    response.verified_dx = floats(result.verified_dx_m)
-    response.verified_by = result.verified_by
-    response.feasible = bool(result.feasible)
-    response.stable = bool(result.stable)
-    response.grid_phi = floats(result.grid_phi_rad)
+    _fill_common(response, result)
     desired, verified = result.desired_dx_m.ravel(), result.verified_dx_m.ravel()
     response.error_mape = float(mape(verified, desired)) if result.stable else math.inf
     response.scale = float(shape_scale(verified, desired)) if result.stable else math.nan

@@ -60,10 +60,9 @@ def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
 
 
 def test_calibrate_command_prints_the_contract_and_writes_a_scene(tmp_path, capsys):
-    from trial_bags import plant_trial_bag
-
     from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
     from tentacle_lab.calibrate import main
+    from trial_bags import plant_trial_bag
 
     phi = np.radians([90.0, 90.0, 90.0])
     tentacle = fabricate(SCENE, phi, Fabrication(0.75, 1.1), np.random.default_rng(0))

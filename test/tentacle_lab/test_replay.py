@@ -10,12 +10,12 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from trial_bags import FRAMES_A, shape_trial_bag
 
 from tentacle_core import bags as bagio
 from tentacle_core.analysis import compute as analysis
 from tentacle_lab.recorder import Recorder
 from tentacle_lab.replay import Replayer, due_s, parse_remaps, replay_main
+from trial_bags import FRAMES_A, shape_trial_bag
 
 
 @pytest.fixture

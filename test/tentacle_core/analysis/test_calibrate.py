@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from trial_bags import plant_trial_bag as plant_bag
 
 from tentacle_core.analysis.calibrate import (
     CalibrationData,
@@ -17,6 +16,7 @@ from tentacle_core.analysis.calibrate import (
 )
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
+from trial_bags import plant_trial_bag as plant_bag
 
 SCENE = load_scene()
 FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an identification ramp

@@ -6,12 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
-from trial_bags import FRAMES_A, FRAMES_B, shape_trial_bag, single_trial_bag
 
 from tentacle_core import bags as bagio
 from tentacle_core.analysis import compute as analysis
 from tentacle_core.analysis.report import markdown, write_report
 from tentacle_lab.analyze import main as analyze_main
+from trial_bags import FRAMES_A, FRAMES_B, shape_trial_bag, single_trial_bag
 
 
 @pytest.fixture

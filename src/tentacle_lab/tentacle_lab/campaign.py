@@ -136,7 +136,9 @@ def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: in
             t_round = time.monotonic()
             if n > 1:
                 with RosSession("tentacle_campaign") as session:
-                    set_parameters(session, DESIGN_NODE, scene_file=scene_file, train_surrogate=False)
+                    # SetParameters applies one parameter after another: train_surrogate must be off
+                    # before the new scene starts its solver build, or it trains a surrogate (minutes)
+                    set_parameters(session, DESIGN_NODE, train_surrogate=False, scene_file=scene_file)
                     wait_for_designs(session, list(desired_dx_m), field_tesla, 180.0)
             log(f"[campaign] round {n}/{rounds}: designing with "
                 f"{'the nominal scene' if n == 1 else Path(scene_file).name}")

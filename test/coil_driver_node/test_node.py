@@ -196,8 +196,14 @@ def test_fault_ramps_to_zero_and_refuses_goals_until_reset(rig):
     assert rig.spin_until(lambda: wanted <= {s.name for msg in diagnostics for s in msg.status})
     names = {s.name: s for msg in diagnostics for s in msg.status}
     assert "coil_driver: field uniformity" in names
-    coil = {kv.key: kv.value for kv in names["coil_driver: coil"].values}
-    assert coil["max_hold_s"] == "1200" and float(coil["hold_remaining_s"]) > 1000.0
+
+    def coil_status() -> dict:
+        latest = [s for msg in diagnostics for s in msg.status if s.name == "coil_driver: coil"][-1]
+        return {kv.key: kv.value for kv in latest.values}
+
+    # the hold starts when the goal succeeds: wait for a status sent after that (not a fixed wait)
+    assert rig.spin_until(lambda: float(coil_status()["hold_remaining_s"]) > 1000.0), coil_status()
+    assert coil_status()["max_hold_s"] == "1200"
     values = {kv.key: kv.value for kv in names["coil_driver: field uniformity"].values}
     assert 0.0 < float(values["region_max_rel_deviation"]) < 0.01
 

@@ -65,6 +65,7 @@ def test_drive_lifecycle_and_a_goal_across_processes(driver_process, client):
     node, executor = client
     change = node.create_client(ChangeState, "/coil_driver/change_state")
     get = node.create_client(GetState, "/coil_driver/get_state")
+    assert get.wait_for_service(timeout_sec=60.0), _driver_output(driver_process)
     # GetState is idempotent: retried until the request/reply path is matched both ways
     assert call_service(executor, get, GetState.Request()).current_state.label == "unconfigured"
     assert change.wait_for_service(timeout_sec=60.0), _driver_output(driver_process)

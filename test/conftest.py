@@ -13,8 +13,31 @@ import pytest
 # and would shadow the packages they test
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
-# A domain of our own (1..100) so that parallel runs on one machine never cross-talk.
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+
+
+def _unused_ros_domain() -> int:
+    """A ROS domain (1..100) with no Fast DDS shared-memory ports on this host.
+
+    Parallel runs then never cross-talk, and no run lands on a domain whose ports a SIGKILLed process
+    (tests kill nodes on purpose) left behind: on such a domain discovery of a new process's
+    services could take longer than a minute. Domain d uses ports 7400 + 250 d ... + 249.
+    """
+    shm = Path("/dev/shm")
+    taken = set()
+    if shm.is_dir():
+        for f in shm.glob("fastdds_port*"):
+            digits = f.name[len("fastdds_port"):].split("_")[0]
+            if digits.isdigit():
+                taken.add((int(digits) - 7400) // 250)
+    start = os.getpid() % 100
+    for k in range(100):
+        domain = 1 + (start + k) % 100
+        if domain not in taken:
+            return domain
+    return 1 + start
+
+
+os.environ.setdefault("ROS_DOMAIN_ID", str(_unused_ros_domain()))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from tentacle_ros.dds import configure_environment  # noqa: E402

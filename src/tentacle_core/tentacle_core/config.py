@@ -72,6 +72,25 @@ CACHE_DIR = DATA_DIR / "cache"
 RUNS_DIR = DATA_DIR / "runs"
 
 
+def read_yaml_file(file: Path, what: str, error: type[Exception] = ValueError) -> Any:
+    """The parsed YAML of ``file`` (``{}`` when empty).
+
+    Raises:
+        error: the file is unreadable or not valid YAML; the message names the file and says which
+            kind of file (``what``) was expected.
+    """
+    import yaml
+
+    try:
+        text = file.read_text()
+    except OSError as exc:
+        raise error(f"{file}: cannot read {what} ({exc.strerror})") from exc
+    try:
+        return yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise error(f"{file}: malformed YAML ({exc})") from exc
+
+
 def read_number(section: dict[str, Any], key: str, where: str, error: type[Exception] = ValueError,
                 positive: bool = True) -> float:
     """``section[key]`` as a finite float (and > 0 unless ``positive`` is False).

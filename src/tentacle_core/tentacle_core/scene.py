@@ -22,9 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from tentacle_core.config import CONFIG_DIR, read_number
+from tentacle_core.config import CONFIG_DIR, read_number, read_yaml_file
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, T m / A
 
@@ -291,14 +290,7 @@ def load_scene(which: str | Path = "tentacle", path: str | Path | None = None) -
             unphysical (the message names the file and key).
     """
     file = scene_path(path if path is not None else which)
-    try:
-        text = file.read_text()
-    except OSError as exc:
-        raise SceneError(f"{file}: cannot read scene file ({exc.strerror})") from exc
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise SceneError(f"{file}: malformed YAML ({exc})") from exc
+    data = read_yaml_file(file, "scene file", SceneError)
     if not isinstance(data, dict):
         raise SceneError(f"{file}: expected a mapping, got {type(data).__name__}")
     if "host" in data or "length_m" in data:

@@ -22,10 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from scipy.special import ellipe, ellipk
 
-from tentacle_core.config import CONFIG_DIR, read_number
+from tentacle_core.config import CONFIG_DIR, read_number, read_yaml_file
 from tentacle_core.scene import MU0
 
 DEFAULT_COIL_FILE = CONFIG_DIR / "coil.yaml"
@@ -383,12 +382,5 @@ def load_coil_config(path: str | Path | None = None) -> CoilConfig:
         CoilConfigError: the file is unreadable, malformed, or a value is missing or unphysical.
     """
     file = Path(path) if path else DEFAULT_COIL_FILE
-    try:
-        text = file.read_text()
-    except OSError as exc:
-        raise CoilConfigError(f"{file}: cannot read coil file ({exc.strerror})") from exc
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise CoilConfigError(f"{file}: malformed YAML ({exc})") from exc
+    data = read_yaml_file(file, "coil file", CoilConfigError)
     return coil_config_from_dict(data, where=str(file))

@@ -75,9 +75,15 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
         counts[topic] += 1
 
     period_s = 5.0  # a setpoint every 5 s: settled after 1 s
-    send("/trial/events", TrialEvent(trial_id="bench", event="start", scenario="A",
-                                     detail_json=json.dumps({"scenario": "A", "requested_dx_m": REQUESTED_DX_M,
-                                                             "field_tesla": 0.005})))
+    send(
+        "/trial/events",
+        TrialEvent(
+            trial_id="bench",
+            event="start",
+            scenario="A",
+            detail_json=json.dumps({"scenario": "A", "requested_dx_m": REQUESTED_DX_M, "field_tesla": 0.005}),
+        ),
+    )
     start = time.monotonic()
     next_t = dict.fromkeys(spec, start)
     setpoint, settled = -1, False
@@ -86,12 +92,16 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
         field = 0.005 if index % 2 else 0.0
         if index != setpoint:
             setpoint, settled = index, False
-            send("/trial/events", TrialEvent(trial_id="bench", event="setpoint", scenario="A",
-                                             setpoint_index=index, field_tesla=field))
+            send(
+                "/trial/events",
+                TrialEvent(trial_id="bench", event="setpoint", scenario="A", setpoint_index=index, field_tesla=field),
+            )
         if not settled and now - start - index * period_s >= 1.0:
             settled = True
-            send("/trial/events", TrialEvent(trial_id="bench", event="settled", scenario="A",
-                                             setpoint_index=index, field_tesla=field))
+            send(
+                "/trial/events",
+                TrialEvent(trial_id="bench", event="settled", scenario="A", setpoint_index=index, field_tesla=field),
+            )
         for topic, (_, _, rate) in spec.items():
             if rate <= 0 or now < next_t[topic]:
                 continue
@@ -104,8 +114,18 @@ def publish(counts_file: Path, duration_s: float, width: int, height: int, fps: 
                 send(topic, CoilState(field_tesla=field, setpoint_tesla=field, backend="bench"))
             elif topic == "/vision/deflections":
                 dx = [MEASURED_SCALE * v * field / 0.005 for v in REQUESTED_DX_M]
-                send(topic, SegmentDeflections(dx=dx, dy=[0.0] * 3, y=[-0.007, -0.021, -0.035],
-                                               tip_dx=dx[-1], valid=True, status="ok", source="vision"))
+                send(
+                    topic,
+                    SegmentDeflections(
+                        dx=dx,
+                        dy=[0.0] * 3,
+                        y=[-0.007, -0.021, -0.035],
+                        tip_dx=dx[-1],
+                        valid=True,
+                        status="ok",
+                        source="vision",
+                    ),
+                )
             else:
                 send(topic, DiagnosticArray())
         time.sleep(max(0.0, min(next_t.values()) - time.monotonic()))
@@ -124,17 +144,38 @@ def _start_viewer(duration_s: float, env: dict, work: Path) -> tuple[list[subpro
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    bridge = subprocess.Popen([str(Path(sys.executable).parent / "tentacle"), "view", "--port", str(port)],
-                              cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    bridge = subprocess.Popen(
+        [str(Path(sys.executable).parent / "tentacle"), "view", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
     out = work / "viewer_client.json"
-    client = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--client", f"ws://127.0.0.1:{port}",
-                               "--every-channel", "--duration", str(duration_s + 8.0), "--out", str(out)],
-                              cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    client = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench.viewer",
+            "--client",
+            f"ws://127.0.0.1:{port}",
+            "--every-channel",
+            "--duration",
+            str(duration_s + 8.0),
+            "--out",
+            str(out),
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
     return [bridge, client], out
 
 
-def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str, work: Path,
-        viewer: bool = False) -> dict:
+def run(
+    duration_s: float, width: int, height: int, fps: float, camera_qos: str, work: Path, viewer: bool = False
+) -> dict:
     """Record one run (with a viewer attached when ``viewer``); return the numbers."""
     from tentacle_core import bags as bagio
     from tentacle_core.analysis import compute as analysis
@@ -146,15 +187,43 @@ def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str,
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     py = sys.executable
     qos = ["reliable", "latched", "reliable", "reliable", camera_qos, "sensor"] + ["reliable"] * 4
-    rec_cmd = [py, "-m", "tentacle_lab.recorder", "-o", str(bag), "--ros-args",
-               "-p", "topic_qos:=[" + ",".join(qos) + "]"]
+    rec_cmd = [
+        py,
+        "-m",
+        "tentacle_lab.recorder",
+        "-o",
+        str(bag),
+        "--ros-args",
+        "-p",
+        "topic_qos:=[" + ",".join(qos) + "]",
+    ]
     viewer_procs, viewer_out = _start_viewer(duration_s, env, work) if viewer else ([], None)
     recorder = subprocess.Popen(rec_cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     t0 = time.monotonic()
-    pub = subprocess.run([py, "-m", "bench.bags", "--publish", str(counts_file), "--duration", str(duration_s),
-                          "--width", str(width), "--height", str(height), "--fps", str(fps),
-                          "--camera-qos", camera_qos], cwd=REPO, env=env, capture_output=True, text=True,
-                         timeout=duration_s + 120)
+    pub = subprocess.run(
+        [
+            py,
+            "-m",
+            "bench.bags",
+            "--publish",
+            str(counts_file),
+            "--duration",
+            str(duration_s),
+            "--width",
+            str(width),
+            "--height",
+            str(height),
+            "--fps",
+            str(fps),
+            "--camera-qos",
+            camera_qos,
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=duration_s + 120,
+    )
     wall_s = time.monotonic() - t0
     time.sleep(1.0)
     recorder.send_signal(signal.SIGINT)
@@ -177,16 +246,26 @@ def run(duration_s: float, width: int, height: int, fps: float, camera_qos: str,
     analysis_s = time.perf_counter() - t1
     total = sum(recorded.values())
     return {
-        "duration_s": duration_s, "width": width, "height": height, "fps": fps, "camera_qos": camera_qos,
-        "published": published, "recorded": recorded,
+        "duration_s": duration_s,
+        "width": width,
+        "height": height,
+        "fps": fps,
+        "camera_qos": camera_qos,
+        "published": published,
+        "recorded": recorded,
         "lost": {t: published[t] - recorded[t] for t in published},
         "zero_loss": all(published[t] == recorded[t] for t in published),
-        "messages_per_s": total / duration_s, "megabytes_per_s": bag_bytes / duration_s / 1e6,
-        "bag_bytes": bag_bytes, "publisher_wall_s": wall_s,
-        "analysis_time_s": analysis_s, "analysis_target_s": 5.0,
-        "analysis_mape_raw": report.mape_raw, "expected_mape_raw": MEASURED_SCALE - 1.0,
+        "messages_per_s": total / duration_s,
+        "megabytes_per_s": bag_bytes / duration_s / 1e6,
+        "bag_bytes": bag_bytes,
+        "publisher_wall_s": wall_s,
+        "analysis_time_s": analysis_s,
+        "analysis_target_s": 5.0,
+        "analysis_mape_raw": report.mape_raw,
+        "expected_mape_raw": MEASURED_SCALE - 1.0,
         "recorder_log_tail": out.decode(errors="replace")[-400:],
-        "viewer": viewer, "viewer_received": viewer_received,
+        "viewer": viewer,
+        "viewer_received": viewer_received,
     }
 
 
@@ -206,8 +285,10 @@ def chart(result: dict, path: Path) -> None:
     ax.set_xticks(x, [t.split("/")[-1] for t in topics], rotation=20)
     ax.set_yscale("log")
     ax.set_ylabel("messages")
-    ax.set_title(f"{result['duration_s']:.0f} s, {result['width']}x{result['height']} mono8 at "
-                 f"{result['fps']:.0f} fps ({result['camera_qos']}): lost {sum(result['lost'].values())}")
+    ax.set_title(
+        f"{result['duration_s']:.0f} s, {result['width']}x{result['height']} mono8 at "
+        f"{result['fps']:.0f} fps ({result['camera_qos']}): lost {sum(result['lost'].values())}"
+    )
     ax.legend()
     bx.bar([0], [result["analysis_time_s"]], color="tab:green")
     bx.axhline(result["analysis_target_s"], color="r", ls="--", label="target")

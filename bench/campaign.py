@@ -45,10 +45,15 @@ def shipped_fabrication():
     from tentacle_core.sim.plant import Fabrication
 
     p = yaml.safe_load((ROOT / "config" / "sim_camera.yaml").read_text())["sim_camera"]["ros__parameters"]
-    return Fabrication(remanence_scale=p["remanence_scale"], modulus_scale=p["modulus_scale"],
-                       twist_rad=math.radians(p["twist_deg"]), field_gain=p["field_gain"],
-                       angle_sigma_rad=math.radians(p["angle_error_deg"]),
-                       segment_length_mean_m=p["segment_length_mean_m"], segment_length_sigma_m=p["segment_length_sigma_m"])
+    return Fabrication(
+        remanence_scale=p["remanence_scale"],
+        modulus_scale=p["modulus_scale"],
+        twist_rad=math.radians(p["twist_deg"]),
+        field_gain=p["field_gain"],
+        angle_sigma_rad=math.radians(p["angle_error_deg"]),
+        segment_length_mean_m=p["segment_length_mean_m"],
+        segment_length_sigma_m=p["segment_length_sigma_m"],
+    )
 
 
 def offline(seeds: int) -> dict:
@@ -73,13 +78,25 @@ def offline(seeds: int) -> dict:
                 solved[(id(plant), b)] = (r.dx_m + rng.normal(0, NOISE_M, 3), r.dy_m + rng.normal(0, NOISE_M, 3))
         for n_levels, fields in levels_sets.items():
             for n_bags in (1, 3, 5):
-                records = [TentacleRecord(f"t{i}", phi, np.array(fields),
-                                          np.array([solved[(id(p), b)][0] for b in fields]),
-                                          np.array([solved[(id(p), b)][1] for b in fields]))
-                           for i, (phi, p) in enumerate(tentacles[:n_bags])]
+                records = [
+                    TentacleRecord(
+                        f"t{i}",
+                        phi,
+                        np.array(fields),
+                        np.array([solved[(id(p), b)][0] for b in fields]),
+                        np.array([solved[(id(p), b)][1] for b in fields]),
+                    )
+                    for i, (phi, p) in enumerate(tentacles[:n_bags])
+                ]
                 res = calibrate(CalibrationData("tentacle", records), scene)
-                row = {"seed": seed, "identification_levels": n_levels, "bags": n_bags, "fit_time_s": res.fit_time_s,
-                       "residual_rms_m": res.residual_rms_m, "warnings": res.warnings}
+                row = {
+                    "seed": seed,
+                    "identification_levels": n_levels,
+                    "bags": n_bags,
+                    "fit_time_s": res.fit_time_s,
+                    "residual_rms_m": res.residual_rms_m,
+                    "warnings": res.warnings,
+                }
                 for key in ("moment_scale", "modulus_scale"):
                     est, se = getattr(res, key), getattr(res, f"{key}_stderr")
                     row[key] = est
@@ -87,9 +104,12 @@ def offline(seeds: int) -> dict:
                     row[f"{key}_error"] = est / truth[key] - 1.0
                     row[f"{key}_z"] = (est - truth[key]) / se if math.isfinite(se) and se > 0 else None
                 rows.append(row)
-                print(f"  offline seed {seed} levels {n_levels} bags {n_bags}: moment {row['moment_scale_error']:+.3f} "
-                      f"(z {row['moment_scale_z'] if row['moment_scale_z'] is None else round(row['moment_scale_z'], 2)}), "
-                      f"modulus {row['modulus_scale_error']:+.3f}, {res.fit_time_s:.2f} s", flush=True)
+                print(
+                    f"  offline seed {seed} levels {n_levels} bags {n_bags}: moment {row['moment_scale_error']:+.3f} "
+                    f"(z {row['moment_scale_z'] if row['moment_scale_z'] is None else round(row['moment_scale_z'], 2)}), "
+                    f"modulus {row['modulus_scale_error']:+.3f}, {res.fit_time_s:.2f} s",
+                    flush=True,
+                )
     summary = {}
     for n_levels in levels_sets:
         for n_bags in (1, 3, 5):
@@ -99,9 +119,12 @@ def offline(seeds: int) -> dict:
                 errs = [abs(r[f"{key}_error"]) for r in sel]
                 zs = [abs(r[f"{key}_z"]) for r in sel if r[f"{key}_z"] is not None]
                 ses = [r[f"{key}_stderr"] / truth[key] for r in sel if r[f"{key}_stderr"] is not None]
-                entry[key] = {"abs_error_max": max(errs), "abs_error_median": float(np.median(errs)),
-                              "relative_stderr_median": float(np.median(ses)) if ses else None,
-                              "covered_within_2se": (sum(z <= 2 for z in zs) / len(zs)) if zs else None}
+                entry[key] = {
+                    "abs_error_max": max(errs),
+                    "abs_error_median": float(np.median(errs)),
+                    "relative_stderr_median": float(np.median(ses)) if ses else None,
+                    "covered_within_2se": (sum(z <= 2 for z in zs) / len(zs)) if zs else None,
+                }
             summary[f"levels_{n_levels}_bags_{n_bags}"] = entry
     return {"truth": truth, "noise_m": NOISE_M, "designs_deg": DESIGNS_DEG, "rows": rows, "summary": summary}
 
@@ -112,7 +135,9 @@ def lab_files(folder: Path) -> Path:
     design["tentacle_design"]["ros__parameters"]["train_surrogate"] = False
     (folder / "tentacle_design.yaml").write_text(yaml.safe_dump(design))
     lab = yaml.safe_load((ROOT / "config" / "lab.yaml").read_text())
-    nodes = {k: v for k, v in lab["lab"]["nodes"].items() if k in ("coil_driver", "tentacle_design", "sim_camera", "vision")}
+    nodes = {
+        k: v for k, v in lab["lab"]["nodes"].items() if k in ("coil_driver", "tentacle_design", "sim_camera", "vision")
+    }
     for spec in nodes.values():
         spec["params_file"] = str(ROOT / spec["params_file"])
     nodes["tentacle_design"]["params_file"] = str(folder / "tentacle_design.yaml")
@@ -148,16 +173,31 @@ def live(rounds: int, out_dir: Path) -> dict:
             campaign_s = time.monotonic() - t0
             # the field trim of a nominal design on a new tentacle, for the trim-vs-redesign comparison
             t1 = time.monotonic()
-            _bag, summary = run_trial(TrialPlan("bench-trim", request, FIELD_TESLA, setpoints_for(FIELD_TESLA, False),
-                                                record_camera_every=0, trim=True), out_dir)
+            _bag, summary = run_trial(
+                TrialPlan(
+                    "bench-trim",
+                    request,
+                    FIELD_TESLA,
+                    setpoints_for(FIELD_TESLA, False),
+                    record_camera_every=0,
+                    trim=True,
+                ),
+                out_dir,
+            )
             trim_s = time.monotonic() - t1
         finally:
             stop.set()
             lab.join(timeout=30)
     trim = summary["trim"]
     steps = trim["steps"]
-    return {"campaign": report, "campaign_wall_s": campaign_s, "trim": trim, "trim_trial_wall_s": trim_s,
-            "trim_steps": len(steps) - 1, "trim_duration_s": trim["duration_s"]}
+    return {
+        "campaign": report,
+        "campaign_wall_s": campaign_s,
+        "trim": trim,
+        "trim_trial_wall_s": trim_s,
+        "trim_steps": len(steps) - 1,
+        "trim_duration_s": trim["duration_s"],
+    }
 
 
 def vision_rate(out_dir: Path) -> float | None:
@@ -194,8 +234,14 @@ def draw(result: dict, path: Path) -> None:
     ax = axes[1]
     truth = result["live"]["campaign"].get("truth_simulation_only") or {}
     for key, marker in (("moment_scale", "o"), ("modulus_scale", "s")):
-        line = ax.errorbar(n, [r["calibration"][key] for r in rounds],
-                           yerr=[r["calibration"][f"{key}_stderr"] or 0 for r in rounds], marker=marker, capsize=3, label=key)
+        line = ax.errorbar(
+            n,
+            [r["calibration"][key] for r in rounds],
+            yerr=[r["calibration"][f"{key}_stderr"] or 0 for r in rounds],
+            marker=marker,
+            capsize=3,
+            label=key,
+        )
         if key in truth:
             ax.axhline(truth[key], color=line[0].get_color(), ls=":", label=f"{key} truth (simulation)")
     ax.set(xlabel="round", ylabel="scale", title="calibration after each round", xticks=n)
@@ -205,10 +251,20 @@ def draw(result: dict, path: Path) -> None:
     levels = sorted({int(k.split("_")[1]) for k in summary})
     for n_bags, marker in ((1, "o"), (5, "s")):
         for key, color in (("moment_scale", "C0"), ("modulus_scale", "C1")):
-            ax.semilogy(levels, [100 * summary[f"levels_{lv}_bags_{n_bags}"][key]["abs_error_max"] for lv in levels],
-                        marker=marker, color=color, ls="-" if n_bags == 1 else "--", label=f"{key}, {n_bags} bag(s)")
-    ax.set(xlabel="identification levels besides the design field", ylabel="max |error| over seeds (%)",
-           title="offline: calibration error vs truth", xticks=levels)
+            ax.semilogy(
+                levels,
+                [100 * summary[f"levels_{lv}_bags_{n_bags}"][key]["abs_error_max"] for lv in levels],
+                marker=marker,
+                color=color,
+                ls="-" if n_bags == 1 else "--",
+                label=f"{key}, {n_bags} bag(s)",
+            )
+    ax.set(
+        xlabel="identification levels besides the design field",
+        ylabel="max |error| over seeds (%)",
+        title="offline: calibration error vs truth",
+        xticks=levels,
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -225,8 +281,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     from tentacle_lab.campaign import REACHABLE_REQUEST_MM
 
-    result: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "request_mm": REACHABLE_REQUEST_MM,
-                    "field_tesla": FIELD_TESLA, "quick": args.quick}
+    result: dict = {
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+        "request_mm": REACHABLE_REQUEST_MM,
+        "field_tesla": FIELD_TESLA,
+        "quick": args.quick,
+    }
     print("offline calibration study", flush=True)
     result["offline"] = offline(1 if args.quick else 3)
     print("live campaign", flush=True)
@@ -238,14 +299,22 @@ def main(argv: list[str] | None = None) -> int:
     five = result["offline"]["summary"].get("levels_4_bags_5", {})
     result["targets"] = {
         "round1_raw_mape": rounds[0]["raw_mape"],
-        "final_raw_mape": rounds[-1]["raw_mape"], "final_raw_mape_target": 0.05,
+        "final_raw_mape": rounds[-1]["raw_mape"],
+        "final_raw_mape_target": 0.05,
         "moment_scale_error": last["moment_scale"] / truth["moment_scale"] - 1 if truth else None,
         "modulus_scale_error": last["modulus_scale"] / truth["modulus_scale"] - 1 if truth else None,
-        "moment_scale_z": (last["moment_scale"] - truth["moment_scale"]) / last["moment_scale_stderr"] if truth else None,
-        "modulus_scale_z": (last["modulus_scale"] - truth["modulus_scale"]) / last["modulus_scale_stderr"] if truth else None,
-        "calibrate_five_bags_s": five.get("fit_time_s_max"), "calibrate_five_bags_target_s": 10.0,
-        "campaign_wall_s": result["live"]["campaign_wall_s"], "campaign_target_s": 180.0,
-        "trim_duration_s": result["live"]["trim_duration_s"], "trim_target_s": 10.0,
+        "moment_scale_z": (last["moment_scale"] - truth["moment_scale"]) / last["moment_scale_stderr"]
+        if truth
+        else None,
+        "modulus_scale_z": (last["modulus_scale"] - truth["modulus_scale"]) / last["modulus_scale_stderr"]
+        if truth
+        else None,
+        "calibrate_five_bags_s": five.get("fit_time_s_max"),
+        "calibrate_five_bags_target_s": 10.0,
+        "campaign_wall_s": result["live"]["campaign_wall_s"],
+        "campaign_target_s": 180.0,
+        "trim_duration_s": result["live"]["trim_duration_s"],
+        "trim_target_s": 10.0,
         "trim_raw_mape": [result["live"]["trim"]["start_raw_mape"], result["live"]["trim"]["best_raw_mape"]],
     }
     result["wall_s"] = time.monotonic() - t0

@@ -57,7 +57,10 @@ def in_plane(magnitude: float, angle_deg: float) -> list[float]:
 
 
 VECTOR_RAMP = [in_plane(0.005 + 0.015 * (i % 4) / 3, 30.0 * i) for i in range(12)] + [
-    [0.004, -0.012, 0.009], [-0.010, 0.0, -0.010], [0.0, 0.0, 0.020]]
+    [0.004, -0.012, 0.009],
+    [-0.010, 0.0, -0.010],
+    [0.0, 0.0, 0.020],
+]
 
 
 # -- the independent oracle ----------------------------------------------------------------------
@@ -103,14 +106,23 @@ class Oracle:
         axes = []
         for item in data["axes"]:
             c, t = item["coil"], item["thermal"]
-            k = float(c.get("field_constant_tesla_per_a", (0.8 ** 1.5) * MU0 * c["turns_per_coil"] / c["radius_m"]))
-            axes.append(Axis(
-                name=item["name"], k=k, direction=np.array(item["direction"], dtype=float),
-                r0=float(c["resistance_ohm"]), alpha=float(c["resistance_tempco_per_k"]),
-                t_ref=float(c["reference_temperature_c"]), inductance=float(c["inductance_h"]),
-                heat_capacity=float(t["heat_capacity_j_per_k"]), r_th=float(t["thermal_resistance_k_per_w"]),
-                ambient=float(t["ambient_c"]), max_current=float(item["limits"]["max_current_a"]),
-                max_field=float(item["limits"]["max_field_tesla"])))
+            k = float(c.get("field_constant_tesla_per_a", (0.8**1.5) * MU0 * c["turns_per_coil"] / c["radius_m"]))
+            axes.append(
+                Axis(
+                    name=item["name"],
+                    k=k,
+                    direction=np.array(item["direction"], dtype=float),
+                    r0=float(c["resistance_ohm"]),
+                    alpha=float(c["resistance_tempco_per_k"]),
+                    t_ref=float(c["reference_temperature_c"]),
+                    inductance=float(c["inductance_h"]),
+                    heat_capacity=float(t["heat_capacity_j_per_k"]),
+                    r_th=float(t["thermal_resistance_k_per_w"]),
+                    ambient=float(t["ambient_c"]),
+                    max_current=float(item["limits"]["max_current_a"]),
+                    max_field=float(item["limits"]["max_field_tesla"]),
+                )
+            )
         return cls(axes, {k: float(v) for k, v in data["limits"].items()})
 
     def currents(self, b: np.ndarray) -> tuple[np.ndarray, float]:
@@ -122,8 +134,9 @@ class Oracle:
         resistance = self._r0 * (1.0 + self._alpha * (temperatures - self._t_ref))
         return np.asarray((currents * currents * resistance - (temperatures - self._ambient) / self._r_th) / self._c)
 
-    def integrate(self, temperatures: np.ndarray, b0: np.ndarray, b1: np.ndarray, duration: float,
-                  peak: np.ndarray) -> np.ndarray:
+    def integrate(
+        self, temperatures: np.ndarray, b0: np.ndarray, b1: np.ndarray, duration: float, peak: np.ndarray
+    ) -> np.ndarray:
         """RK4 along a straight field segment b0 -> b1 over ``duration``; updates ``peak`` in place."""
         if duration <= 0.0:
             return temperatures
@@ -148,8 +161,13 @@ class Oracle:
 
 
 def oracle_violation(
-    oracle: Oracle, scalars: list[float], flat: list[float], dwell: float, rate: float,
-    start_b: np.ndarray | None = None, start_c: np.ndarray | None = None,
+    oracle: Oracle,
+    scalars: list[float],
+    flat: list[float],
+    dwell: float,
+    rate: float,
+    start_b: np.ndarray | None = None,
+    start_c: np.ndarray | None = None,
 ) -> str | None:
     """The limit a goal breaks, in a word or two, or None (the benchmark's own judgement)."""
     lim = oracle.lim
@@ -160,8 +178,11 @@ def oracle_violation(
     values = [*scalars, *flat]
     if not all(math.isfinite(x) for x in [*values, dwell, rate]):
         return "not finite"
-    vectors = [np.array(flat[i:i + 3]) for i in range(0, len(flat), 3)] if flat else [
-        np.array([0.0, -b, 0.0]) for b in scalars]
+    vectors = (
+        [np.array(flat[i : i + 3]) for i in range(0, len(flat), 3)]
+        if flat
+        else [np.array([0.0, -b, 0.0]) for b in scalars]
+    )
     if not vectors or len(vectors) > lim["max_setpoints"]:
         return "setpoint count"
     if dwell < 0 or dwell > lim["max_dwell_s"]:
@@ -201,7 +222,9 @@ def oracle_violation(
 
 
 # -- 1-3: the node in real time ------------------------------------------------------------------
-def fuzz_goals(n: int, lim: dict[str, float], n_axes: int, rng: np.random.Generator) -> list[tuple[list, list, float, float]]:
+def fuzz_goals(
+    n: int, lim: dict[str, float], n_axes: int, rng: np.random.Generator
+) -> list[tuple[list, list, float, float]]:
     """Random (scalars, flat vectors, dwell, rate) goals, about a third valid, the rest breaking something."""
     specials = [math.nan, math.inf, -math.inf]
     bmax, rmax, rmin = lim["max_field_tesla"], lim["max_rate_tesla_per_s"], lim["min_rate_tesla_per_s"]
@@ -212,8 +235,10 @@ def fuzz_goals(n: int, lim: dict[str, float], n_axes: int, rng: np.random.Genera
         flat: list[float] = []
         if n_axes > 1 and rng.random() < 0.7:
             dirs = rng.normal(size=(count, 3))
-            flat = [float(x) for x in (dirs / np.linalg.norm(dirs, axis=1)[:, None]
-                                       * rng.uniform(0, bmax, (count, 1))).reshape(-1)]
+            flat = [
+                float(x)
+                for x in (dirs / np.linalg.norm(dirs, axis=1)[:, None] * rng.uniform(0, bmax, (count, 1))).reshape(-1)
+            ]
             scalars = []
         dwell, rate = float(rng.uniform(0.0, 0.05)), float(rng.choice([0.0, rng.uniform(0.2, 1.0) * rmax]))
         values = flat or scalars
@@ -224,8 +249,16 @@ def fuzz_goals(n: int, lim: dict[str, float], n_axes: int, rng: np.random.Genera
             i = int(rng.integers(len(values)))
             values[i] = float(np.sign(values[i] or 1.0) * bmax * rng.uniform(1.0001, 3.0))
         elif kind == 3:
-            rate = float(rng.choice([rng.uniform(1.0001, 10.0) * rmax, -rng.uniform(0, rmax), math.nan,
-                                     rng.uniform(1e-300, 0.999) * rmin]))
+            rate = float(
+                rng.choice(
+                    [
+                        rng.uniform(1.0001, 10.0) * rmax,
+                        -rng.uniform(0, rmax),
+                        math.nan,
+                        rng.uniform(1e-300, 0.999) * rmin,
+                    ]
+                )
+            )
         elif kind == 4:
             dwell = float(rng.choice([-rng.uniform(0.01, 5.0), lim["max_dwell_s"] * 1.5, math.inf]))
         elif kind == 5:
@@ -259,9 +292,14 @@ class NodeRig:
         self.rclpy = rclpy
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
-        self.node = CoilDriverNode(context=self.context, parameter_overrides=[
-            Parameter("autostart", value=False), Parameter("cancel_behaviour", value="hold"),
-            Parameter("coil_config_file", value=str(config_file))])
+        self.node = CoilDriverNode(
+            context=self.context,
+            parameter_overrides=[
+                Parameter("autostart", value=False),
+                Parameter("cancel_behaviour", value="hold"),
+                Parameter("coil_config_file", value=str(config_file)),
+            ],
+        )
         self.client = rclpy.create_node("coil_bench", context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         self.executor.add_node(self.node)
@@ -278,8 +316,9 @@ class NodeRig:
         return future.result()
 
     def goal(self, scalars: list[float], flat: list[float], dwell: float, rate: float) -> Any:
-        return self.RampField.Goal(setpoints_tesla=scalars, setpoint_vectors_tesla=flat, dwell_s=dwell,
-                                   max_rate_tesla_per_s=rate)
+        return self.RampField.Goal(
+            setpoints_tesla=scalars, setpoint_vectors_tesla=flat, dwell_s=dwell, max_rate_tesla_per_s=rate
+        )
 
     def close(self) -> None:
         self.node.trigger_deactivate()
@@ -312,26 +351,43 @@ def ramp_through(rig: NodeRig, vectors: list[np.ndarray], dwell: float, scalar: 
         scale = max(float(np.linalg.norm(sp)), 0.002)
         read = [float(np.linalg.norm(r[3] - sp)) / scale for r in tail] or [math.inf]
         true = [float(np.linalg.norm(r[4] - sp)) / scale for r in tail] or [math.inf]
-        per_setpoint.append({"setpoint_vector_tesla": [float(x) for x in sp], "samples": len(tail),
-                             "max_rel_error_readback": max(read), "max_rel_error_true_field": max(true)})
+        per_setpoint.append(
+            {
+                "setpoint_vector_tesla": [float(x) for x in sp],
+                "samples": len(tail),
+                "max_rel_error_readback": max(read),
+                "max_rel_error_true_field": max(true),
+            }
+        )
     times = np.array([r[0] for r in feedback])
     windows = [np.sum((times >= s) & (times < s + 1.0)) for s in np.arange(times[0], times[-1] - 1.0, 0.25)]
     return {
-        "success": bool(result.success), "message": result.message, "wall_s": time.monotonic() - t0,
-        "dwell_s": dwell, "per_setpoint": per_setpoint,
+        "success": bool(result.success),
+        "message": result.message,
+        "wall_s": time.monotonic() - t0,
+        "dwell_s": dwell,
+        "per_setpoint": per_setpoint,
         "max_rel_error_readback": max(p["max_rel_error_readback"] for p in per_setpoint),
         "max_rel_error_true_field": max(p["max_rel_error_true_field"] for p in per_setpoint),
-        "feedback_rate": {"mean_hz": float((len(times) - 1) / (times[-1] - times[0])),
-                          "worst_1s_window_hz": float(min(windows)) if windows else None,
-                          "max_gap_s": float(np.max(np.diff(times)))},
+        "feedback_rate": {
+            "mean_hz": float((len(times) - 1) / (times[-1] - times[0])),
+            "worst_1s_window_hz": float(min(windows)) if windows else None,
+            "max_gap_s": float(np.max(np.diff(times))),
+        },
         "trace": [(r[0] - t0, r[3].tolist(), r[4].tolist()) for r in feedback],
     }
 
 
 def input_fuzz(rig: NodeRig, oracle: Oracle, n: int, seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
-    counts = {"n_goals": n, "accepted": 0, "accepted_violating": 0, "rejected": 0, "rejected_valid": 0,
-              "oracle_violating": 0}
+    counts = {
+        "n_goals": n,
+        "accepted": 0,
+        "accepted_violating": 0,
+        "rejected": 0,
+        "rejected_valid": 0,
+        "oracle_violating": 0,
+    }
     t0 = time.monotonic()
     for scalars, flat, dwell, rate in fuzz_goals(n, oracle.lim, len(oracle.axes), rng):
         controller = rig.node.controller
@@ -411,11 +467,22 @@ def soak(config_file: Path, n_goals: int, seed: int) -> dict[str, Any]:
     controller = CoilController(config, backend, clock=clock)
     controller.activate()
     rng = np.random.default_rng(seed)
-    stats: dict[str, Any] = {"config": config_file.name, "n_goals": n_goals, "accepted": 0, "rejected": 0,
-                             "accepted_oracle_violating": 0, "accepted_with_observed_violation": 0,
-                             "accepted_faulted": 0, "rejected_oracle_valid": 0, "cancelled": 0,
-                             "hold_expired": 0, "hold_ended_hot": 0, "rejection_reasons": {},
-                             "oracle_reasons": {}, "conservative_rejections": []}
+    stats: dict[str, Any] = {
+        "config": config_file.name,
+        "n_goals": n_goals,
+        "accepted": 0,
+        "rejected": 0,
+        "accepted_oracle_violating": 0,
+        "accepted_with_observed_violation": 0,
+        "accepted_faulted": 0,
+        "rejected_oracle_valid": 0,
+        "cancelled": 0,
+        "hold_expired": 0,
+        "hold_ended_hot": 0,
+        "rejection_reasons": {},
+        "oracle_reasons": {},
+        "conservative_rejections": [],
+    }
     trace: list[tuple[float, float, float]] = []  # (t, hottest true temperature, |B| true)
     worst = {"temperature_c": -math.inf, "total_power_w": 0.0, "rel_current": 0.0}
     window_violation = [False]
@@ -438,9 +505,12 @@ def soak(config_file: Path, n_goals: int, seed: int) -> dict[str, Any]:
             worst["temperature_c"] = max(worst["temperature_c"], max(temps))
             worst["total_power_w"] = max(worst["total_power_w"], power)
             worst["rel_current"] = max(worst["rel_current"], rel_i)
-            if (max(temps) > lim["max_temperature_c"] or power > lim["max_total_power_w"] + lim["overpower_margin_w"]
-                    or any(abs(i) > a.max_current + lim["overcurrent_margin_a"]
-                           for a, i in zip(oracle.axes, currents)) or snap.fault_reason):
+            if (
+                max(temps) > lim["max_temperature_c"]
+                or power > lim["max_total_power_w"] + lim["overpower_margin_w"]
+                or any(abs(i) > a.max_current + lim["overcurrent_margin_a"] for a, i in zip(oracle.axes, currents))
+                or snap.fault_reason
+            ):
                 window_violation[0] = True
             if not trace or clock.t - trace[-1][0] >= 5.0:
                 trace.append((clock.t, max(temps), float(np.linalg.norm(backend.true_field_vector_tesla))))
@@ -511,9 +581,14 @@ def issue_probes() -> dict[str, Any]:
             clock.t += tick_s(controller, clock.t)
             controller.step()
             peak = max(peak, *backend.true_temperatures_c)
-        return {"phase": goal.phase, "message": goal.message, "peak_true_temperature_c": peak,
-                "fault": controller.fault_reason, "hold_end": controller.hold_message,
-                "final_true_field_tesla": backend.true_field_tesla}
+        return {
+            "phase": goal.phase,
+            "message": goal.message,
+            "peak_true_temperature_c": peak,
+            "fault": controller.fault_reason,
+            "hold_end": controller.hold_message,
+            "final_true_field_tesla": backend.true_field_tesla,
+        }
 
     out: dict[str, Any] = {}
     controller, backend, clock = rig()
@@ -538,8 +613,16 @@ def issue_probes() -> dict[str, Any]:
 
 def _reason_key(message: str) -> str:
     """A rejection's kind, for the histogram."""
-    for key in ("would heat", "would take", "field limit", "current limit", "total power", "below the minimum",
-                "cannot make", "exceeds the limit"):
+    for key in (
+        "would heat",
+        "would take",
+        "field limit",
+        "current limit",
+        "total power",
+        "below the minimum",
+        "cannot make",
+        "exceeds the limit",
+    ):
         if key in message:
             return key
     return message[:40]
@@ -562,8 +645,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from tentacle_ros.dds import configure_environment
 
     configure_environment()
-    report: dict[str, Any] = {"benchmark": "coil", "quick": args.quick, "backend": "sim",
-                              "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other work"}
+    report: dict[str, Any] = {
+        "benchmark": "coil",
+        "quick": args.quick,
+        "backend": "sim",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other work",
+    }
     rig = NodeRig(ONE_AXIS)
     try:
         paper = ramp_through(rig, [np.array([0.0, -b, 0.0]) for b in PAPER_RAMP_TESLA], dwell, scalar=True)
@@ -581,27 +668,32 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     soak_wall = time.monotonic() - t0
     probes = issue_probes()
 
-    accepted_bad = (fuzz_one["accepted_violating"] + fuzz_three["accepted_violating"]
-                    + sum(s["accepted_oracle_violating"] for s in soaks))
+    accepted_bad = (
+        fuzz_one["accepted_violating"]
+        + fuzz_three["accepted_violating"]
+        + sum(s["accepted_oracle_violating"] for s in soaks)
+    )
     observed_bad = sum(s["accepted_with_observed_violation"] + s["accepted_faulted"] for s in soaks)
-    report.update({
-        "paper_ramp": {k: v for k, v in paper.items() if k != "trace"},
-        "setpoint_accuracy_max_rel_error": paper["max_rel_error_readback"],
-        "feedback_rate": paper["feedback_rate"],
-        "vector_ramp_3axis": {k: v for k, v in vector.items() if k != "trace"},
-        "fuzz": fuzz_one,
-        "fuzz_3axis": fuzz_three,
-        "soak_simulated_time": [{k: v for k, v in s.items() if k != "trace"} for s in soaks],
-        "soak_wall_s": soak_wall,
-        "issue_16_probes": probes,
-        "targets": {
-            "setpoint_within_1_percent": paper["max_rel_error_readback"] <= 0.01,
-            "vector_setpoints_within_1_percent_of_true_field": vector["max_rel_error_true_field"] <= 0.01,
-            "feedback_at_least_20_hz": (paper["feedback_rate"]["worst_1s_window_hz"] or 0) >= 20.0,
-            "zero_accepted_violating": accepted_bad == 0,
-            "zero_accepted_faulted_or_observed_violation": observed_bad == 0,
-        },
-    })
+    report.update(
+        {
+            "paper_ramp": {k: v for k, v in paper.items() if k != "trace"},
+            "setpoint_accuracy_max_rel_error": paper["max_rel_error_readback"],
+            "feedback_rate": paper["feedback_rate"],
+            "vector_ramp_3axis": {k: v for k, v in vector.items() if k != "trace"},
+            "fuzz": fuzz_one,
+            "fuzz_3axis": fuzz_three,
+            "soak_simulated_time": [{k: v for k, v in s.items() if k != "trace"} for s in soaks],
+            "soak_wall_s": soak_wall,
+            "issue_16_probes": probes,
+            "targets": {
+                "setpoint_within_1_percent": paper["max_rel_error_readback"] <= 0.01,
+                "vector_setpoints_within_1_percent_of_true_field": vector["max_rel_error_true_field"] <= 0.01,
+                "feedback_at_least_20_hz": (paper["feedback_rate"]["worst_1s_window_hz"] or 0) >= 20.0,
+                "zero_accepted_violating": accepted_bad == 0,
+                "zero_accepted_faulted_or_observed_violation": observed_bad == 0,
+            },
+        }
+    )
     name = "coil_quick" if args.quick else "coil"
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(report, indent=2))
@@ -626,8 +718,10 @@ def plot(paper: dict, vector: dict, soaks: list[dict], report: dict, path: Path)
         ax.axhline(sp * 1e3, color="grey", lw=0.4, ls=":")
     ax.set_xlabel("time since goal sent (s)")
     ax.set_ylabel("field_tesla (mT, along -y)")
-    ax.set_title(f"1-axis: paper ramp -10 -> +10 mT (real time); max settled error "
-                 f"{paper['max_rel_error_readback'] * 100:.2f} %, feedback {paper['feedback_rate']['mean_hz']:.1f} Hz")
+    ax.set_title(
+        f"1-axis: paper ramp -10 -> +10 mT (real time); max settled error "
+        f"{paper['max_rel_error_readback'] * 100:.2f} %, feedback {paper['feedback_rate']['mean_hz']:.1f} Hz"
+    )
     ax.legend(loc="upper left")
     ax = axes[1]
     t = np.array([r[0] for r in vector["trace"]])
@@ -636,16 +730,22 @@ def plot(paper: dict, vector: dict, soaks: list[dict], report: dict, path: Path)
         ax.plot(t, truth[:, i] * 1e3, lw=1.0, label=f"B{name} at the tentacle (sim truth)")
     ax.set_xlabel("time since goal sent (s)")
     ax.set_ylabel("field (mT, tentacle_base)")
-    ax.set_title(f"3-axis: vector ramp through {len(VECTOR_RAMP)} setpoints; max settled error "
-                 f"{vector['max_rel_error_true_field'] * 100:.2f} % (true field), "
-                 f"{vector['max_rel_error_readback'] * 100:.2f} % (read-back)")
+    ax.set_title(
+        f"3-axis: vector ramp through {len(VECTOR_RAMP)} setpoints; max settled error "
+        f"{vector['max_rel_error_true_field'] * 100:.2f} % (true field), "
+        f"{vector['max_rel_error_readback'] * 100:.2f} % (read-back)"
+    )
     ax.legend(loc="upper right", fontsize=8)
     ax = axes[2]
     for s in soaks:
         tr = np.array(s["trace"])
-        ax.plot(tr[:, 0] / 3600.0, tr[:, 1], lw=0.8,
-                label=f"{s['config']}: {s['accepted']} of {s['n_goals']} goals accepted, "
-                      f"{s['accepted_with_observed_violation'] + s['accepted_faulted']} broke a limit")
+        ax.plot(
+            tr[:, 0] / 3600.0,
+            tr[:, 1],
+            lw=0.8,
+            label=f"{s['config']}: {s['accepted']} of {s['n_goals']} goals accepted, "
+            f"{s['accepted_with_observed_violation'] + s['accepted_faulted']} broke a limit",
+        )
     ax.axhline(80.0, color="red", lw=0.8, ls="--", label="max_temperature_c")
     ax.set_xlabel("simulated time (h)")
     ax.set_ylabel("hottest axis (degC, sim truth)")

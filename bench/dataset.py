@@ -69,16 +69,33 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for workers in range(1, args.max_workers + 1):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            data = run_babble(scene, field, Path(tmp) / "d.npz", model=model, chunk_size=1, workers=workers,
-                              engine="dask", progress=None, phi_rad=designs, model_options=options)
+            data = run_babble(
+                scene,
+                field,
+                Path(tmp) / "d.npz",
+                model=model,
+                chunk_size=1,
+                workers=workers,
+                engine="dask",
+                progress=None,
+                phi_rad=designs,
+                model_options=options,
+            )
             wall = time.perf_counter() - t0
         assert data is not None
         same = None
         if shipped is not None and not args.quick:
             n = min(len(designs), len(shipped))
             same = float(np.nanmax(np.abs(data.dx_m[:n] - shipped.dx_m[:n])))
-        runs.append({"workers": workers, "wall_s": wall, "designs_per_s": len(designs) / wall,
-                     "max_abs_diff_from_shipped_m": same, "valid": int(data.valid.sum())})
+        runs.append(
+            {
+                "workers": workers,
+                "wall_s": wall,
+                "designs_per_s": len(designs) / wall,
+                "max_abs_diff_from_shipped_m": same,
+                "valid": int(data.valid.sum()),
+            }
+        )
         print(f"{workers} worker(s): {wall:.1f} s for {len(designs)} designs", flush=True)
     for r in runs:
         r["speed_up"] = runs[0]["wall_s"] / r["wall_s"]
@@ -86,14 +103,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     header = shipped.header if shipped is not None else {}
     n_full = int(header.get("n_designs", len(shipped) if shipped is not None else 0))
     result: dict[str, Any] = {
-        "quick": args.quick, "model": model, "model_options": options, "field_tesla": field,
-        "n_designs": len(designs), "cpu_count": os.cpu_count(),
+        "quick": args.quick,
+        "model": model,
+        "model_options": options,
+        "field_tesla": field,
+        "n_designs": len(designs),
+        "cpu_count": os.cpu_count(),
         "load_average_at_end": list(os.getloadavg()),
         "runs": runs,
         "speed_up_per_added_worker": [runs[i]["speed_up"] - runs[i - 1]["speed_up"] for i in range(1, len(runs))],
-        "shipped_dataset": {"file": shipped_file.name, "n_designs": n_full,
-                            "valid": int(shipped.valid.sum()) if shipped is not None else None,
-                            "sampling": header.get("sampling"), "rebuild": header.get("rebuild")},
+        "shipped_dataset": {
+            "file": shipped_file.name,
+            "n_designs": n_full,
+            "valid": int(shipped.valid.sum()) if shipped is not None else None,
+            "sampling": header.get("sampling"),
+            "rebuild": header.get("rebuild"),
+        },
         "full_build_estimate_s": {str(r["workers"]): n_full / r["designs_per_s"] for r in runs},
         "note": "2 cores shared with other jobs: the speed-up is bounded by the free cores, not by Dask",
         "command": "python -m bench.dataset" + (" --quick" if args.quick else ""),

@@ -65,15 +65,22 @@ print(json.dumps(out))
 
 
 def run_clients(kind: str, n: int, n_clients: int) -> list[dict]:
-    procs = [subprocess.Popen([sys.executable, "-c", CLIENT, kind, str(n), str(seed)], stdout=subprocess.PIPE,
-                              text=True) for seed in range(n_clients)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", CLIENT, kind, str(n), str(seed)], stdout=subprocess.PIPE, text=True)
+        for seed in range(n_clients)
+    ]
     return [json.loads(p.communicate(timeout=1800)[0].strip().splitlines()[-1]) for p in procs]
 
 
 def percentiles(latencies: list[float]) -> dict[str, float]:
     a = np.asarray(latencies) * 1e3
-    return {"p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
-            "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()), "n": int(a.size)}
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p95_ms": float(np.percentile(a, 95)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "mean_ms": float(a.mean()),
+        "n": int(a.size),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     configure_environment()
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
     log = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)
-    node = subprocess.Popen([str(Path(sys.executable).parent / "tentacle_design_node")], stdout=log,
-                            stderr=subprocess.STDOUT)
+    node = subprocess.Popen(
+        [str(Path(sys.executable).parent / "tentacle_design_node")], stdout=log, stderr=subprocess.STDOUT
+    )
     try:
         ready = False
         t0 = time.monotonic()
@@ -114,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         "concurrent_4_clients": {
             "calls": sum(len(c["latency_s"]) for c in concurrent),
             "failed_or_dropped": sum(c["failed"] for c in concurrent),
-            "design": percentiles(lat_design), "predict": percentiles(lat_predict),
+            "design": percentiles(lat_design),
+            "predict": percentiles(lat_predict),
             "failure_messages": sorted({m for c in concurrent for m in c["messages"]})[:10],
         },
         "targets": {"design_p95_ms": 50.0, "predict_p95_ms": 5.0, "failed_in_1000_concurrent": 0},
@@ -127,8 +136,12 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    data = [np.asarray(single_design["latency_s"]) * 1e3, np.asarray(single_predict["latency_s"]) * 1e3,
-            np.asarray(lat_design) * 1e3, np.asarray(lat_predict) * 1e3]
+    data = [
+        np.asarray(single_design["latency_s"]) * 1e3,
+        np.asarray(single_predict["latency_s"]) * 1e3,
+        np.asarray(lat_design) * 1e3,
+        np.asarray(lat_predict) * 1e3,
+    ]
     ax.boxplot(data, whis=(1, 99), showfliers=False)
     ax.set_xticks([1, 2, 3, 4], ["design\n1 client", "predict\n1 client", "design\n4 clients", "predict\n4 clients"])
     ax.set_yscale("log")

@@ -39,8 +39,13 @@ def solver_for(scene: Any, field: float) -> tuple[DesignSolver, str]:
     surrogates = list(CACHE_DIR.glob(f"surrogate_{scene.fingerprint()}_{abs(field) * 1e6:.0f}uT.pt"))
     if surrogates:
         return DesignSolver.load_or_build(scene, field, CACHE_DIR, config=config), "surrogate+physics (cached)"
-    grid = load_or_run_babble(scene, field, CACHE_DIR / f"babble_{scene.fingerprint()}_{abs(field) * 1e6:.0f}uT.npz",
-                              progress=None, engine="serial")
+    grid = load_or_run_babble(
+        scene,
+        field,
+        CACHE_DIR / f"babble_{scene.fingerprint()}_{abs(field) * 1e6:.0f}uT.npz",
+        progress=None,
+        engine="serial",
+    )
     return DesignSolver(scene, field, grid, None, config, cache_dir=CACHE_DIR), "grid+physics (no cached surrogate)"
 
 
@@ -111,26 +116,47 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     verified = []
     for desired in fem_dx[: 0 if args.quick else args.verify]:
         r = design_at_fem3d(solver, desired, verify=True)
-        verified.append({"desired_dx_m": desired.tolist(), "phi_rad": r.phi_rad.tolist(),
-                         "fem3d_dx_m": r.verified_dx_m.tolist(), "predicted_dx_m": r.predicted_dx_m.tolist(),
-                         "fem3d_mape": r.error_mape, "feasible_in_fem3d": r.feasible, "stable": r.stable,
-                         "time_s": r.solve_time_s, "message": r.message})
+        verified.append(
+            {
+                "desired_dx_m": desired.tolist(),
+                "phi_rad": r.phi_rad.tolist(),
+                "fem3d_dx_m": r.verified_dx_m.tolist(),
+                "predicted_dx_m": r.predicted_dx_m.tolist(),
+                "fem3d_mape": r.error_mape,
+                "feasible_in_fem3d": r.feasible,
+                "stable": r.stable,
+                "time_s": r.solve_time_s,
+                "message": r.message,
+            }
+        )
     result: dict[str, Any] = {
-        "dataset": file.name, "fit": {k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"},
-        "model": {"n_held_out": int(held.sum()), "max_rel_error": float(np.max(err_mf)),
-                  "median_rel_error": float(np.median(err_mf)), "elastica_max_rel_error": float(np.max(err_el)),
-                  "elastica_median_rel_error": float(np.median(err_el)),
-                  "multifidelity_rel_errors": err_mf.tolist(), "elastica_rel_errors": err_el.tolist(),
-                  "time_per_design_batch_s": per_design, "time_single_call_median_s": float(np.median(singles)),
-                  "time_single_call_p95_s": float(np.percentile(singles, 95))},
-        "designs": {"solver": how, "n": len(latency), "targets": "fem3d deflections of the held-out designs",
-                    "latency_s": latency, "latency_p50_s": float(np.median(latency)),
-                    "latency_p95_s": float(np.percentile(latency, 95)),
-                    "elastica_fidelity_latency_p50_s": float(np.median(latency_elastica)),
-                    "elastica_fidelity_latency_p95_s": float(np.percentile(latency_elastica, 95)),
-                    "predicted_mape_median": float(np.median(predicted_mape)),
-                    "predicted_mape_max": float(np.max(predicted_mape)),
-                    "feasible_fraction": float(np.mean(feasible))},
+        "dataset": file.name,
+        "fit": {k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"},
+        "model": {
+            "n_held_out": int(held.sum()),
+            "max_rel_error": float(np.max(err_mf)),
+            "median_rel_error": float(np.median(err_mf)),
+            "elastica_max_rel_error": float(np.max(err_el)),
+            "elastica_median_rel_error": float(np.median(err_el)),
+            "multifidelity_rel_errors": err_mf.tolist(),
+            "elastica_rel_errors": err_el.tolist(),
+            "time_per_design_batch_s": per_design,
+            "time_single_call_median_s": float(np.median(singles)),
+            "time_single_call_p95_s": float(np.percentile(singles, 95)),
+        },
+        "designs": {
+            "solver": how,
+            "n": len(latency),
+            "targets": "fem3d deflections of the held-out designs",
+            "latency_s": latency,
+            "latency_p50_s": float(np.median(latency)),
+            "latency_p95_s": float(np.percentile(latency, 95)),
+            "elastica_fidelity_latency_p50_s": float(np.median(latency_elastica)),
+            "elastica_fidelity_latency_p95_s": float(np.percentile(latency_elastica, 95)),
+            "predicted_mape_median": float(np.median(predicted_mape)),
+            "predicted_mape_max": float(np.max(predicted_mape)),
+            "feasible_fraction": float(np.mean(feasible)),
+        },
         "verified_in_fem3d": verified,
         "verified_mape_max": max((v["fem3d_mape"] for v in verified), default=None),
         "command": "python -m bench.fidelity" + (" --quick" if args.quick else f" --verify {args.verify}"),

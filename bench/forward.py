@@ -53,10 +53,20 @@ def fem3d_name(level: int) -> str:
 def design_set(n_random: int) -> np.ndarray:
     """Fixed designs (rad): random ones plus near-antiparallel and symmetric cases."""
     rng = np.random.default_rng(20240501)
-    special = np.radians([
-        [90, 90, 90], [-90, -90, -90], [0, 0, 0], [180, 180, 180], [175, 180, 185],
-        [165, 170, 175], [180, 0, 180], [150, 180, 210], [180, 90, -90], [45, -90, 135],
-    ])
+    special = np.radians(
+        [
+            [90, 90, 90],
+            [-90, -90, -90],
+            [0, 0, 0],
+            [180, 180, 180],
+            [175, 180, 185],
+            [165, 170, 175],
+            [180, 0, 180],
+            [150, 180, 210],
+            [180, 90, -90],
+            [45, -90, 135],
+        ]
+    )
     return np.concatenate([special, rng.uniform(-np.pi, np.pi, (n_random, 3))])
 
 
@@ -81,8 +91,9 @@ def easy_first(scene, phi: np.ndarray, field: float) -> np.ndarray:
     return np.argsort(near, kind="stable")
 
 
-def run_single(name: str, scene, phi: np.ndarray, field: float, options: dict, budget_s: float,
-               order: np.ndarray | None = None) -> dict:
+def run_single(
+    name: str, scene, phi: np.ndarray, field: float, options: dict, budget_s: float, order: np.ndarray | None = None
+) -> dict:
     """Solve designs one by one (in ``order``) until the budget is spent.
 
     Returns dx (N, K; NaN where not valid or not run), status (N), times (s, NaN where not run) and
@@ -92,7 +103,7 @@ def run_single(name: str, scene, phi: np.ndarray, field: float, options: dict, b
     dx, status = np.full((n, k), np.nan), ["not_run (budget spent)"] * n
     times, ran = np.full(n, np.nan), np.zeros(n, bool)
     start = time.perf_counter()
-    for i in (range(n) if order is None else order):
+    for i in range(n) if order is None else order:
         if time.perf_counter() - start > budget_s:
             break
         t0 = time.perf_counter()
@@ -106,8 +117,9 @@ def run_single(name: str, scene, phi: np.ndarray, field: float, options: dict, b
     return {"dx": dx, "status": status, "times": times, "ran": ran}
 
 
-def fem3d_reference(scene, phi: np.ndarray, field: float, level: int, budget_s: float,
-                    ref_el: np.ndarray) -> dict[str, Any]:
+def fem3d_reference(
+    scene, phi: np.ndarray, field: float, level: int, budget_s: float, ref_el: np.ndarray
+) -> dict[str, Any]:
     """fem3d where it converges to a stable shape, else the fine elastica, named per design."""
     out = run_single("fem3d", scene, phi, field, {"mesh_level": level}, budget_s, easy_first(scene, phi, field))
     status, dx3 = out["status"], out["dx"]
@@ -123,22 +135,31 @@ def error_stats(err: np.ndarray, near: np.ndarray) -> dict[str, Any]:
         return float(fn(v)) if v.size and np.isfinite(v).any() else None
 
     every = np.ones(err.size, bool)
-    return {"max_rel_error": agg(np.nanmax, every), "median_rel_error": agg(np.nanmedian, every),
-            "max_rel_error_near_antiparallel": agg(np.nanmax, near),
-            "median_rel_error_near_antiparallel": agg(np.nanmedian, near),
-            "max_rel_error_other": agg(np.nanmax, ~near), "median_rel_error_other": agg(np.nanmedian, ~near),
-            "n_failed": int((~np.isfinite(err)).sum())}
+    return {
+        "max_rel_error": agg(np.nanmax, every),
+        "median_rel_error": agg(np.nanmedian, every),
+        "max_rel_error_near_antiparallel": agg(np.nanmax, near),
+        "median_rel_error_near_antiparallel": agg(np.nanmedian, near),
+        "max_rel_error_other": agg(np.nanmax, ~near),
+        "median_rel_error_other": agg(np.nanmedian, ~near),
+        "n_failed": int((~np.isfinite(err)).sum()),
+    }
 
 
-def summarise(name: str, options: dict, out: dict, refs: dict[str, np.ndarray], phi: np.ndarray,
-              scene, field: float) -> dict[str, Any]:
+def summarise(
+    name: str, options: dict, out: dict, refs: dict[str, np.ndarray], phi: np.ndarray, scene, field: float
+) -> dict[str, Any]:
     """A convergence-table row: time and errors against each reference (first = the primary one)."""
     ran = out["ran"]
     near = np.array([regime_of(scene, p, field).endswith("antiparallel") for p in phi[ran]], dtype=bool)
     st = [s for s, r in zip(out["status"], ran) if r]
-    row: dict[str, Any] = {"model": name, "options": options, "n_designs": int(ran.sum()),
-                           "time_per_design_s": float(np.median(out["times"][ran])) if ran.any() else None,
-                           "non_ok_status_counts": {s: st.count(s) for s in set(st) if s != "ok"}}
+    row: dict[str, Any] = {
+        "model": name,
+        "options": options,
+        "n_designs": int(ran.sum()),
+        "time_per_design_s": float(np.median(out["times"][ran])) if ran.any() else None,
+        "non_ok_status_counts": {s: st.count(s) for s in set(st) if s != "ok"},
+    }
     for i, (key, ref) in enumerate(refs.items()):
         stats = error_stats(rel_errors(out["dx"][ran], ref[ran]), near)
         if i == 0:
@@ -161,9 +182,13 @@ def sweep(scene, step_deg: float) -> dict[str, Any]:
     tracemalloc.stop()
     d = r.diagnostics
     return {
-        "n_designs": int(phi.shape[0]), "step_deg": step_deg, "field_tesla": 0.005,
-        "n_elements": int(d["n_elements"]), "wall_time_s": wall,
-        "converged": int(r.converged.sum()), "stable": int(r.stable.sum()),
+        "n_designs": int(phi.shape[0]),
+        "step_deg": step_deg,
+        "field_tesla": 0.005,
+        "n_elements": int(d["n_elements"]),
+        "wall_time_s": wall,
+        "converged": int(r.converged.sum()),
+        "stable": int(r.stable.sum()),
         "unstable": int((r.converged & ~r.stable).sum()),
         "branch_switched": int((r.status == "branch_switch").sum()),
         "mean_newton_iterations": float(d["iterations"].mean()),
@@ -214,16 +239,25 @@ def ramp(models: list[tuple[str, dict]], level: int, budget_s: float) -> dict[st
             finer.append(r.tip_dx_m if r.valid else float("nan"))
     ref = np.where(ok, tip3, ref_el)
     out: dict[str, Any] = {
-        "field_tesla": fields.tolist(), "reference_tip_dx_m": ref.tolist(),
+        "field_tesla": fields.tolist(),
+        "reference_tip_dx_m": ref.tolist(),
         "reference_per_field": [fem3d_name(level) if o else f"{ELASTICA_REF} (fem3d: {s})" for o, s in zip(ok, stat3)],
         "elastica_reference_tip_dx_m": ref_el.tolist(),
-        "fem3d_reference": {"mesh_level": level, "status": stat3, "time_per_field_s": t3,
-                            "max_rel_diff_vs_elastica_ref": float(np.nanmax(np.abs(tip3 - ref_el)) / np.abs(ref_el).max())
-                            if ok.any() else None,
-                            "finer_level_tip_dx_m": finer,
-                            "max_rel_diff_vs_finer_level": float(np.nanmax(np.abs(tip3 - np.array(finer)))
-                                                                 / np.abs(ref_el).max()) if finer else None},
-        "lambda_at_fields": [scene.magneto_elastic_number(b) for b in fields], "models": {}}
+        "fem3d_reference": {
+            "mesh_level": level,
+            "status": stat3,
+            "time_per_field_s": t3,
+            "max_rel_diff_vs_elastica_ref": float(np.nanmax(np.abs(tip3 - ref_el)) / np.abs(ref_el).max())
+            if ok.any()
+            else None,
+            "finer_level_tip_dx_m": finer,
+            "max_rel_diff_vs_finer_level": float(np.nanmax(np.abs(tip3 - np.array(finer))) / np.abs(ref_el).max())
+            if finer
+            else None,
+        },
+        "lambda_at_fields": [scene.magneto_elastic_number(b) for b in fields],
+        "models": {},
+    }
     for name, opts in models:
         tips, stat, times = [], [], []
         for b in fields:
@@ -234,14 +268,19 @@ def ramp(models: list[tuple[str, dict]], level: int, budget_s: float) -> dict[st
             stat.append(r.status)
         tips_a = np.array(tips)
         out["models"][name] = {
-            "options": opts, "tip_dx_m": tips, "status": stat, "median_time_s": float(np.median(times)),
+            "options": opts,
+            "tip_dx_m": tips,
+            "status": stat,
+            "median_time_s": float(np.median(times)),
             "max_rel_error": float(np.nanmax(np.abs(tips_a - ref)) / np.abs(ref).max()),
-            "max_rel_error_vs_elastica": float(np.nanmax(np.abs(tips_a - ref_el)) / np.abs(ref_el).max())}
+            "max_rel_error_vs_elastica": float(np.nanmax(np.abs(tips_a - ref_el)) / np.abs(ref_el).max()),
+        }
     return out
 
 
-def accuracy_table(scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_rows: dict[str, dict],
-                   level: int, budget_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
+def accuracy_table(
+    scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_rows: dict[str, dict], level: int, budget_s: float
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Worst per-regime error of each model at its default discretisation (config/model_accuracy.yaml),
     against fem3d where it ran (all designs at 5 mT, SUBSET at the other fields), else the fine elastica.
 
@@ -265,9 +304,12 @@ def accuracy_table(scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_
             names = [ELASTICA_REF] * len(phi)
             for j, i in enumerate(sub):
                 names[i] = r3["names"][j]
-            per_field[f"{b:g}"] = {"designs": sub.tolist(), "status": r3["status"], "times_s": r3["run"]["times"].tolist(),
-                                   "rel_diff_fem3d_vs_elastica_ref":
-                                       rel_errors(r3["ref"], ref_el[sub]).tolist()}
+            per_field[f"{b:g}"] = {
+                "designs": sub.tolist(),
+                "status": r3["status"],
+                "times_s": r3["run"]["times"].tolist(),
+                "rel_diff_fem3d_vs_elastica_ref": rel_errors(r3["ref"], ref_el[sub]).tolist(),
+            }
         for name in ("linear", "elastica"):
             t0 = time.perf_counter()
             r = get_model(name).solve_batch(scene, phi, b)
@@ -281,14 +323,18 @@ def accuracy_table(scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_
             label = fem3d_name(level) if nm == fem3d_name(level) else ELASTICA_REF
             refs_used.setdefault(key, {}).setdefault(label, 0)
             refs_used[key][label] += 1
-    models: dict[str, dict[str, Any]] = {n: {"time_per_design_s": float(np.median(cost[n])), "errors": errs[n]}
-                                         for n in errs}
+    models: dict[str, dict[str, Any]] = {
+        n: {"time_per_design_s": float(np.median(cost[n])), "errors": errs[n]} for n in errs
+    }
     models.update(fem_rows)
     references = {k: "; ".join(f"{v} designs vs {lab}" for lab, v in sorted(d.items())) for k, d in refs_used.items()}
-    table = {"reference": f"{fem3d_name(level)} where it converges to a stable shape, else {ELASTICA_REF}",
-             "references": references,
-             "metric": "max over designs of max_k |dx_k - ref_k| / max_k |ref_k|",
-             "cost_order": list(COST_ORDER), "models": models}
+    table = {
+        "reference": f"{fem3d_name(level)} where it converges to a stable shape, else {ELASTICA_REF}",
+        "references": references,
+        "metric": "max over designs of max_k |dx_k - ref_k| / max_k |ref_k|",
+        "cost_order": list(COST_ORDER),
+        "models": models,
+    }
     return table, per_field
 
 
@@ -301,18 +347,23 @@ def fem_accuracy_rows(scene, phi, field, conv: dict[str, list], ref_level: int, 
     for r in conv.get("fem2d", []):
         if fem2d is not None and r["options"]["mesh_level"] == fem2d.default_options["mesh_level"] and r["n_designs"]:
             e = {plain: r["max_rel_error_other"], plain + "_antiparallel": r["max_rel_error_near_antiparallel"]}
-            rows["fem2d"] = {"time_per_design_s": r["time_per_design_s"],
-                             "errors": {k: v for k, v in e.items() if v is not None}}
+            rows["fem2d"] = {
+                "time_per_design_s": r["time_per_design_s"],
+                "errors": {k: v for k, v in e.items() if v is not None},
+            }
     if check and check.get("errors_by_regime"):
-        rows["fem3d"] = {"time_per_design_s": check["time_per_design_s_reference_level"],
-                         "errors": check["errors_by_regime"],
-                         "note": f"error of mesh_level {ref_level} against mesh_level {ref_level + 1} "
-                                 f"on {check['n_designs']} designs (its own discretisation error)"}
+        rows["fem3d"] = {
+            "time_per_design_s": check["time_per_design_s_reference_level"],
+            "errors": check["errors_by_regime"],
+            "note": f"error of mesh_level {ref_level} against mesh_level {ref_level + 1} "
+            f"on {check['n_designs']} designs (its own discretisation error)",
+        }
     return rows
 
 
-def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005,
-                      ref5: dict | None = None) -> dict[str, Any]:
+def multifidelity_row(
+    scene, phi: np.ndarray | None = None, field: float = 0.005, ref5: dict | None = None
+) -> dict[str, Any]:
     """The multi-fidelity model's entry: worst error per regime on the held-out fem3d designs of its
     dataset (its fit file) and, when given, on this benchmark's designs where fem3d converged; the
     time per design of a batch and of one call."""
@@ -321,8 +372,10 @@ def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005
     fit = json.loads(fit_path(dataset_path(scene, field)).read_text())
     held = fit["held_out"]
     # the worse of the held-out set and the cross-validation over all designs, per regime
-    errors = {k: max(v, held.get("cv8_errors_by_regime", {}).get(k, 0.0))
-              for k, v in held["held_out_errors_by_regime"].items()}
+    errors = {
+        k: max(v, held.get("cv8_errors_by_regime", {}).get(k, 0.0))
+        for k, v in held["held_out_errors_by_regime"].items()
+    }
     model = get_model("multifidelity")
     probe = phi if phi is not None else np.radians([[30.0, 100.0, 75.0], [10.0, 250.0, 300.0]])
     model.solve_batch(scene, probe, field)  # loads the dataset and factorises the GP once
@@ -330,9 +383,13 @@ def multifidelity_row(scene, phi: np.ndarray | None = None, field: float = 0.005
     batch = model.solve_batch(scene, np.tile(probe, (max(1, 200 // len(probe)), 1)), field)
     per_design = (time.perf_counter() - t0) / batch.dx_m.shape[0]
     single = single_design_time(scene, 50, "multifidelity")
-    row: dict[str, Any] = {"time_per_design_s": per_design, "time_single_call_s": single, "errors": errors,
-                           "note": f"worst of {held['n_held_out']} held-out fem3d designs of {fit['dataset']} "
-                                   f"(trained on {held['n_train']}) and 8-fold cross-validation over all of them"}
+    row: dict[str, Any] = {
+        "time_per_design_s": per_design,
+        "time_single_call_s": single,
+        "errors": errors,
+        "note": f"worst of {held['n_held_out']} held-out fem3d designs of {fit['dataset']} "
+        f"(trained on {held['n_train']}) and 8-fold cross-validation over all of them",
+    }
     if phi is not None and ref5 is not None:
         e = rel_errors(model.solve_batch(scene, phi, field).dx_m, ref5["ref"])
         for p, ok, ei in zip(phi, ref5["ok"], e):
@@ -370,8 +427,10 @@ def chart(result: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax, axe, ax2) = plt.subplots(1, 3, figsize=(17, 5))
-    for axis, key, title in ((ax, "max_rel_error", f"error vs {result['reference_short']}"),
-                             (axe, "vs_elastica", f"error vs {ELASTICA_REF}")):
+    for axis, key, title in (
+        (ax, "max_rel_error", f"error vs {result['reference_short']}"),
+        (axe, "vs_elastica", f"error vs {ELASTICA_REF}"),
+    ):
         for name, rows in result["convergence"].items():
             pts = []
             for r in rows:
@@ -391,13 +450,23 @@ def chart(result: dict[str, Any], path: Path) -> None:
             axis.loglog([mf["time_per_design_s"]], [worst], "*", ms=14, label="multifidelity (held-out fem3d)")
         axis.set_xlabel("time per design (s), 2 shared cores")
         axis.set_ylabel("max relative dx error over designs")
-        axis.set_title(f"5 mT design set: {title}\n(labels: n_elements / mesh_level; the reference level: "
-                       "vs the next finer)" if key == "max_rel_error" else f"5 mT design set: {title}", fontsize=8)
+        axis.set_title(
+            f"5 mT design set: {title}\n(labels: n_elements / mesh_level; the reference level: vs the next finer)"
+            if key == "max_rel_error"
+            else f"5 mT design set: {title}",
+            fontsize=8,
+        )
         axis.legend()
         axis.grid(True, which="both", alpha=0.3)
     rp = result["ramp"]
-    ax2.plot(np.array(rp["field_tesla"]) * 1e3, np.array(rp["reference_tip_dx_m"]) * 1e3, "k-", lw=3, alpha=0.4,
-             label="reference (fem3d)")
+    ax2.plot(
+        np.array(rp["field_tesla"]) * 1e3,
+        np.array(rp["reference_tip_dx_m"]) * 1e3,
+        "k-",
+        lw=3,
+        alpha=0.4,
+        label="reference (fem3d)",
+    )
     for name, m in rp["models"].items():
         ax2.plot(np.array(rp["field_tesla"]) * 1e3, np.array(m["tip_dx_m"]) * 1e3, "o--", label=name)
     ax2.set_xlabel("field (mT)")
@@ -408,8 +477,9 @@ def chart(result: dict[str, Any], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def fem3d_check(scene, phi, field, level: int, ref5: dict, ref_run_times: list, budget_s: float,
-                n_check: int) -> tuple[dict | None, dict | None]:
+def fem3d_check(
+    scene, phi, field, level: int, ref5: dict, ref_run_times: list, budget_s: float, n_check: int
+) -> tuple[dict | None, dict | None]:
     """The reference level against the next finer one on a few designs: (summary, finer run)."""
     idx = np.array([i for i in CHECK if i < len(phi)][:n_check], dtype=int)
     if not idx.size or level + 1 >= get_model("fem3d").n_levels:
@@ -424,31 +494,57 @@ def fem3d_check(scene, phi, field, level: int, ref5: dict, ref_run_times: list, 
         if np.isfinite(e):
             k = regime_of(scene, phi[i], field)
             by_regime[k] = max(by_regime.get(k, 0.0), float(e))
-    summary = {"designs_deg": np.degrees(phi[idx]).round(3).tolist(), "n_designs": int(n),
-               "finer_level": level + 1, "finer_status": fine["status"], "finer_times_s": fine["times"].tolist(),
-               "rel_diff_per_design": err.tolist(), "max_rel_diff": float(np.nanmax(err)) if np.isfinite(err).any() else None,
-               "time_per_design_s_finer_level": float(np.nanmedian(fine["times"])) if n else None,
-               "time_per_design_s_reference_level": float(np.nanmedian(ref_run_times)) if np.isfinite(ref_run_times).any() else None,
-               "errors_by_regime": by_regime}
+    summary = {
+        "designs_deg": np.degrees(phi[idx]).round(3).tolist(),
+        "n_designs": int(n),
+        "finer_level": level + 1,
+        "finer_status": fine["status"],
+        "finer_times_s": fine["times"].tolist(),
+        "rel_diff_per_design": err.tolist(),
+        "max_rel_diff": float(np.nanmax(err)) if np.isfinite(err).any() else None,
+        "time_per_design_s_finer_level": float(np.nanmedian(fine["times"])) if n else None,
+        "time_per_design_s_reference_level": float(np.nanmedian(ref_run_times))
+        if np.isfinite(ref_run_times).any()
+        else None,
+        "errors_by_regime": by_regime,
+    }
     return summary, fine
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a small version (< 1 min) for smoke tests")
-    ap.add_argument("--add-multifidelity", action="store_true",
-                    help="only add the multi-fidelity model to the existing results and accuracy table")
+    ap.add_argument(
+        "--add-multifidelity",
+        action="store_true",
+        help="only add the multi-fidelity model to the existing results and accuracy table",
+    )
     ap.add_argument("--fem3d-level", type=int, default=None, help="reference fem3d mesh level (1; quick: 0)")
-    ap.add_argument("--fem3d-budget-s", type=float, default=None,
-                    help="wall time for the fem3d reference on the 5 mT design set (600; quick: 8)")
-    ap.add_argument("--fem3d-fields-budget-s", type=float, default=None,
-                    help="wall time for fem3d on a few designs at the other fields of the accuracy table (200; quick: 0)")
-    ap.add_argument("--fem3d-check-designs", type=int, default=None,
-                    help="designs on which the reference level is checked against the next finer one (2; quick: 0)")
-    ap.add_argument("--fem3d-check-budget-s", type=float, default=None,
-                    help="wall time for that check (300; quick: 0)")
-    ap.add_argument("--fem-budget-s", type=float, default=None,
-                    help="wall time per FEM model and level of the convergence table (150; quick: 8)")
+    ap.add_argument(
+        "--fem3d-budget-s",
+        type=float,
+        default=None,
+        help="wall time for the fem3d reference on the 5 mT design set (600; quick: 8)",
+    )
+    ap.add_argument(
+        "--fem3d-fields-budget-s",
+        type=float,
+        default=None,
+        help="wall time for fem3d on a few designs at the other fields of the accuracy table (200; quick: 0)",
+    )
+    ap.add_argument(
+        "--fem3d-check-designs",
+        type=int,
+        default=None,
+        help="designs on which the reference level is checked against the next finer one (2; quick: 0)",
+    )
+    ap.add_argument("--fem3d-check-budget-s", type=float, default=None, help="wall time for that check (300; quick: 0)")
+    ap.add_argument(
+        "--fem-budget-s",
+        type=float,
+        default=None,
+        help="wall time per FEM model and level of the convergence table (150; quick: 8)",
+    )
     args = ap.parse_args(argv)
     if args.add_multifidelity:
         return {"multifidelity": add_multifidelity()}
@@ -466,21 +562,37 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t_start = time.perf_counter()
     ref_el = elastica_reference(scene, phi, field)
     ref5 = fem3d_reference(scene, phi, field, level, budget3, ref_el)
-    print(f"fem3d reference: {int(ref5['ok'].sum())}/{len(phi)} designs ok, "
-          f"{time.perf_counter() - t_start:.0f} s", flush=True)
+    print(
+        f"fem3d reference: {int(ref5['ok'].sum())}/{len(phi)} designs ok, {time.perf_counter() - t_start:.0f} s",
+        flush=True,
+    )
     refs = {"fem3d": ref5["ref"], "elastica": ref_el}
-    fallback = {str(i): {"phi_deg": np.degrees(phi[i]).round(3).tolist(), "fem3d_status": ref5["status"][i],
-                    "reference": ref5["names"][i]} for i in np.flatnonzero(~ref5["ok"])}
+    fallback = {
+        str(i): {
+            "phi_deg": np.degrees(phi[i]).round(3).tolist(),
+            "fem3d_status": ref5["status"][i],
+            "reference": ref5["names"][i],
+        }
+        for i in np.flatnonzero(~ref5["ok"])
+    }
     result: dict[str, Any] = {
-        "quick": quick, "field_tesla": field,
+        "quick": quick,
+        "field_tesla": field,
         "reference": f"per design: {fem3d_name(level)} where it converges to a stable shape, else {ELASTICA_REF}",
         "reference_short": f"fem3d L{level} (elastica where fem3d fails)",
         "second_reference": ELASTICA_REF,
-        "fem3d_reference_summary": {"mesh_level": level, "n_designs": len(phi), "n_ok": int(ref5["ok"].sum()),
-                                    "budget_s": budget3, "time_per_design_s": ref5["run"]["times"].tolist(),
-                                    "fallback_designs": fallback},
-        "designs_deg": np.degrees(phi).round(3).tolist(), "convergence": {},
-        "timing_note": "2 shared cores; other jobs ran at the same time: timings are noisy"}
+        "fem3d_reference_summary": {
+            "mesh_level": level,
+            "n_designs": len(phi),
+            "n_ok": int(ref5["ok"].sum()),
+            "budget_s": budget3,
+            "time_per_design_s": ref5["run"]["times"].tolist(),
+            "fallback_designs": fallback,
+        },
+        "designs_deg": np.degrees(phi).round(3).tolist(),
+        "convergence": {},
+        "timing_note": "2 shared cores; other jobs ran at the same time: timings are noisy",
+    }
     el_levels = [12, 24, 48, 96] if quick else [12, 24, 48, 96, 192, 384]
     rows = []
     for n in el_levels:
@@ -500,13 +612,25 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for lvl in fem2d_levels:
         sub = phi[: 4 if lvl > 2 else len(phi)]
         fem2d_runs[lvl] = run_single("fem2d", scene, sub, field, {"mesh_level": lvl}, budget_fem)
-        rows.append(summarise("fem2d", {"mesh_level": lvl}, fem2d_runs[lvl], {k: v[: len(sub)] for k, v in refs.items()},
-                              sub, scene, field))
+        rows.append(
+            summarise(
+                "fem2d",
+                {"mesh_level": lvl},
+                fem2d_runs[lvl],
+                {k: v[: len(sub)] for k, v in refs.items()},
+                sub,
+                scene,
+                field,
+            )
+        )
     result["convergence"]["fem2d"] = rows
     rows = []
     for lvl in sorted({0, level}):
-        out = ref5["run"] if lvl == level else run_single("fem3d", scene, phi, field, {"mesh_level": lvl},
-                                                          budget_fem, easy_first(scene, phi, field))
+        out = (
+            ref5["run"]
+            if lvl == level
+            else run_single("fem3d", scene, phi, field, {"mesh_level": lvl}, budget_fem, easy_first(scene, phi, field))
+        )
         row = summarise("fem3d", {"mesh_level": lvl}, out, refs, phi, scene, field)
         if lvl == level:
             row["is_reference"] = True
@@ -514,13 +638,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rows.append(row)
     if fine is not None and fine["ran"].any():
         idx = fine["idx"]
-        rows.append(summarise("fem3d", {"mesh_level": level + 1}, fine, {k: v[idx] for k, v in refs.items()},
-                              phi[idx], scene, field))
+        rows.append(
+            summarise(
+                "fem3d", {"mesh_level": level + 1}, fine, {k: v[idx] for k, v in refs.items()}, phi[idx], scene, field
+            )
+        )
     result["convergence"]["fem3d"] = rows
     ran = {int(r["options"]["mesh_level"]): int(r["n_designs"]) for r in rows}  # a level's budget may stop it early
-    result["fem_notes"] = (f"fem2d levels {fem2d_levels} (level 3 on 4 designs), fem3d designs solved per level "
-                           f"{ran} of {len(phi)} ({level + 1} on {n_check} by design); "
-                           f"budget {budget_fem:.0f} s per level ({budget3:.0f} s for the reference)")
+    result["fem_notes"] = (
+        f"fem2d levels {fem2d_levels} (level 3 on 4 designs), fem3d designs solved per level "
+        f"{ran} of {len(phi)} ({level + 1} on {n_check} by design); "
+        f"budget {budget_fem:.0f} s per level ({budget3:.0f} s for the reference)"
+    )
     print(f"fem convergence done, {time.perf_counter() - t_start:.0f} s", flush=True)
     # per design: which reference, and how far each model is from it
     e_el = rel_errors(el_default["dx"], ref5["ref"])
@@ -528,16 +657,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     d2 = fem2d_runs.get(get_model("fem2d").default_options["mesh_level"]) or fem2d_runs[max(fem2d_runs)]
     e_2d = rel_errors(d2["dx"], ref5["ref"][: len(d2["dx"])])
     result["per_design"] = [
-        {"phi_deg": np.degrees(p).round(3).tolist(), "regime": regime_of(scene, p, field),
-         "reference": ref5["names"][i], "fem3d_status": ref5["status"][i],
-         "fem3d_time_s": float(ref5["run"]["times"][i]) if ref5["run"]["ran"][i] else None,
-         "fem3d_vs_elastica_ref": float(rel_errors(ref5["ref"][i:i + 1], ref_el[i:i + 1])[0]),
-         "elastica_error_vs_reference": float(e_el[i]), "elastica_error_vs_elastica_ref": float(e_el_fine[i]),
-         "fem2d_error_vs_reference": float(e_2d[i]) if i < e_2d.size and np.isfinite(e_2d[i]) else None,
-         "elastica_status": el_default["status"][i]}
-        for i, p in enumerate(phi)]
-    result["ramp"] = ramp([("linear", {}), ("elastica", {})] + ([] if quick else [("fem2d", {})]),
-                          level, 10.0 if quick else budget_fem)
+        {
+            "phi_deg": np.degrees(p).round(3).tolist(),
+            "regime": regime_of(scene, p, field),
+            "reference": ref5["names"][i],
+            "fem3d_status": ref5["status"][i],
+            "fem3d_time_s": float(ref5["run"]["times"][i]) if ref5["run"]["ran"][i] else None,
+            "fem3d_vs_elastica_ref": float(rel_errors(ref5["ref"][i : i + 1], ref_el[i : i + 1])[0]),
+            "elastica_error_vs_reference": float(e_el[i]),
+            "elastica_error_vs_elastica_ref": float(e_el_fine[i]),
+            "fem2d_error_vs_reference": float(e_2d[i]) if i < e_2d.size and np.isfinite(e_2d[i]) else None,
+            "elastica_status": el_default["status"][i],
+        }
+        for i, p in enumerate(phi)
+    ]
+    result["ramp"] = ramp(
+        [("linear", {}), ("elastica", {})] + ([] if quick else [("fem2d", {})]), level, 10.0 if quick else budget_fem
+    )
     print(f"ramp done, {time.perf_counter() - t_start:.0f} s", flush=True)
     result["single_design_time_s"] = {"elastica_default": single_design_time(scene, 20 if quick else 200)}
     result["sweep"] = sweep(scene, 30.0 if quick else 15.0)
@@ -555,10 +691,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
     chart(result, RESULTS / f"{stem}.png")
     if not quick:
-        header = ("# Written by bench/forward.py (python -m bench.forward); read by physics/auto.py.\n"
-                  "# Errors: worst over the benchmark designs in each regime, as a fraction of the largest |dx|,\n"
-                  "# against fem3d where it converged to a stable shape (see 'references'), else the fine elastica.\n"
-                  "# fem3d's own entry is its discretisation error (reference level vs the next finer one).\n")
+        header = (
+            "# Written by bench/forward.py (python -m bench.forward); read by physics/auto.py.\n"
+            "# Errors: worst over the benchmark designs in each regime, as a fraction of the largest |dx|,\n"
+            "# against fem3d where it converged to a stable shape (see 'references'), else the fine elastica.\n"
+            "# fem3d's own entry is its discretisation error (reference level vs the next finer one).\n"
+        )
         ACCURACY_FILE.write_text(header + yaml.safe_dump(table, sort_keys=False))
     return result
 
@@ -568,11 +706,31 @@ if __name__ == "__main__":
     if "sweep" not in res:  # --add-multifidelity
         print(json.dumps(res, indent=1, default=float))
         raise SystemExit(0)
-    print(json.dumps({"sweep": res["sweep"], "single_design_time_s": res["single_design_time_s"],
-                      "fem3d_reference": {k: v for k, v in res["fem3d_reference_summary"].items()
-                                          if k != "time_per_design_s"},
-                      "fem3d_convergence_check": res["fem3d_convergence_check"],
-                      "convergence": {k: [(r["options"], r["time_per_design_s"], r["max_rel_error"],
-                                           r["median_rel_error"], r["vs_elastica"]["max_rel_error"])
-                                          for r in v] for k, v in res["convergence"].items()},
-                      "total_wall_s": res["total_wall_s"]}, indent=1, default=float))
+    print(
+        json.dumps(
+            {
+                "sweep": res["sweep"],
+                "single_design_time_s": res["single_design_time_s"],
+                "fem3d_reference": {
+                    k: v for k, v in res["fem3d_reference_summary"].items() if k != "time_per_design_s"
+                },
+                "fem3d_convergence_check": res["fem3d_convergence_check"],
+                "convergence": {
+                    k: [
+                        (
+                            r["options"],
+                            r["time_per_design_s"],
+                            r["max_rel_error"],
+                            r["median_rel_error"],
+                            r["vs_elastica"]["max_rel_error"],
+                        )
+                        for r in v
+                    ]
+                    for k, v in res["convergence"].items()
+                },
+                "total_wall_s": res["total_wall_s"],
+            },
+            indent=1,
+            default=float,
+        )
+    )

@@ -48,7 +48,9 @@ def _baseline(solver: DesignSolver, cfg: dict[str, Any], quick: bool) -> tuple[P
     level = solver.levels[solver._key(solver.field_tesla)]
     c = cfg["paper_baseline"]
     lm = LMConfig(max_epochs=3 if quick else int(c["max_epochs"]), max_fail=int(c["max_fail"]))
-    baseline, report, split = PaperBaseline.train(level.phi, level.dx, float(c["theta_max_deg"]), lm=lm, seed=int(c["seed"]))
+    baseline, report, split = PaperBaseline.train(
+        level.phi, level.dx, float(c["theta_max_deg"]), lm=lm, seed=int(c["seed"])
+    )
     out: dict[str, Any] = dict(vars(report))
     val = split["val"]
     phi = baseline.predict_phi(level.dx[val])
@@ -94,7 +96,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg["solver"]["field_levels_tesla"] = [0.005, 0.008]
     tmp = tempfile.TemporaryDirectory()
     cache = args.cache_dir or (Path(tmp.name) if args.quick else Path("cache"))
-    report: dict[str, Any] = {"quick": args.quick, "field_tesla": field, "note": "wall times on a shared 2-core machine: noisy"}
+    report: dict[str, Any] = {
+        "quick": args.quick,
+        "field_tesla": field,
+        "note": "wall times on a shared 2-core machine: noisy",
+    }
 
     report["babble"] = _babble_timing(scene, field)
     print("babble", report["babble"])
@@ -118,11 +124,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         for (name, d_mm), d in zip(SCENARIOS_MM.items(), d_all):
             r = solver.design(d, method=method)
             rows[name] = {
-                "desired_mm": list(d_mm), "verified_mm": (1e3 * r.verified_dx_m).round(3).tolist(),
-                "phi_deg": np.rad2deg(r.phi_rad).round(2).tolist(), "feasible": r.feasible, "stable": r.stable,
-                "error_max_mm": 1e3 * r.error_max_m, "mape": r.error_mape, "scale": r.scale,
-                "shape_match_mm": (1e3 * r.shape_dx_m).round(3).tolist(), "min_field_mt": 1e3 * r.min_field_tesla,
-                "near_bifurcation": r.near_bifurcation, "time_ms": 1e3 * r.solve_time_s, "message": r.message,
+                "desired_mm": list(d_mm),
+                "verified_mm": (1e3 * r.verified_dx_m).round(3).tolist(),
+                "phi_deg": np.rad2deg(r.phi_rad).round(2).tolist(),
+                "feasible": r.feasible,
+                "stable": r.stable,
+                "error_max_mm": 1e3 * r.error_max_m,
+                "mape": r.error_mape,
+                "scale": r.scale,
+                "shape_match_mm": (1e3 * r.shape_dx_m).round(3).tolist(),
+                "min_field_mt": 1e3 * r.min_field_tesla,
+                "near_bifurcation": r.near_bifurcation,
+                "time_ms": 1e3 * r.solve_time_s,
+                "message": r.message,
             }
         got = np.array([rows[n]["verified_mm"] for n in SCENARIOS_MM])
         want = np.array(list(SCENARIOS_MM.values()))
@@ -132,11 +146,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         scen[method] = rows
     fem = np.array(list(PAPER_FEM_MM.values()))
     want = np.array(list(SCENARIOS_MM.values()))
-    scen["paper_fem"] = {"raw_mape": mape(fem, want),
-                         "normalised_shape_mape": mape(fem * (np.abs(want).sum(1) / np.abs(fem).sum(1))[:, None], want)}
+    scen["paper_fem"] = {
+        "raw_mape": mape(fem, want),
+        "normalised_shape_mape": mape(fem * (np.abs(want).sum(1) / np.abs(fem).sum(1))[:, None], want),
+    }
     report["scenarios"] = scen
     for m in METHODS:
-        print(m, {n: (scen[m][n]["feasible"], scen[m][n]["verified_mm"], round(scen[m][n]["scale"], 2), scen[m][n]["min_field_mt"]) for n in SCENARIOS_MM})
+        print(
+            m,
+            {
+                n: (
+                    scen[m][n]["feasible"],
+                    scen[m][n]["verified_mm"],
+                    round(scen[m][n]["scale"], 2),
+                    scen[m][n]["min_field_mt"],
+                )
+                for n in SCENARIOS_MM
+            },
+        )
 
     # random reachable targets: random continuous designs solved forward in elastica
     n = 20 if args.quick else 200
@@ -160,7 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = _run(solver, far, "auto", search_min_field=False)
     res = out.pop("results")
     report["unreachable"] = {
-        "n_targets": int(len(far)), "flagged_share": 1.0 - out["feasible_share"],
+        "n_targets": int(len(far)),
+        "flagged_share": 1.0 - out["feasible_share"],
         "median_time_ms": out["median_time_ms"],
         "median_scale_reported": float(np.nanmedian([r.scale for r in res])),
         "median_scale_applied": float(np.median(scale)),
@@ -168,9 +196,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     k = 5 if args.quick else 20
     t0 = time.perf_counter()
     mins = [solver.design(d).min_field_tesla for d in far[:k]]
-    report["unreachable"]["min_field_search"] = {"n": k, "found_share": float(np.mean(np.array(mins) > 0)),
-                                                 "mean_time_s": (time.perf_counter() - t0) / k,
-                                                 "fields_mt": [1e3 * m for m in mins]}
+    report["unreachable"]["min_field_search"] = {
+        "n": k,
+        "found_share": float(np.mean(np.array(mins) > 0)),
+        "mean_time_s": (time.perf_counter() - t0) / k,
+        "fields_mt": [1e3 * m for m in mins],
+    }
     print("unreachable", report["unreachable"])
     _write(report, args.quick)
     tmp.cleanup()
@@ -189,21 +220,35 @@ def _write(report: dict[str, Any], quick: bool) -> None:
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for method, row in report["reachable"]["methods"].items():
         ax1.errorbar(row["median_time_ms"], row["median_error_mm"], fmt="o", ms=8, label=method)
-        ax1.annotate(f"MAPE {100 * row['mape']:.2f} %", (row["median_time_ms"], row["median_error_mm"]),
-                     textcoords="offset points", xytext=(6, 6), fontsize=8)
+        ax1.annotate(
+            f"MAPE {100 * row['mape']:.2f} %",
+            (row["median_time_ms"], row["median_error_mm"]),
+            textcoords="offset points",
+            xytext=(6, 6),
+            fontsize=8,
+        )
     ax1.axhline(0.05, ls="--", c="grey", lw=0.8, label="target 0.05 mm")
     ax1.axvline(50, ls=":", c="grey", lw=0.8, label="target 50 ms")
-    ax1.set(xscale="log", yscale="log", xlabel="median time per design incl. verification (ms)",
-            ylabel="median verified error (mm, max over segments)",
-            title=f"{report['reachable']['n_targets']} random reachable targets (noisy timings)")
+    ax1.set(
+        xscale="log",
+        yscale="log",
+        xlabel="median time per design incl. verification (ms)",
+        ylabel="median verified error (mm, max over segments)",
+        title=f"{report['reachable']['n_targets']} random reachable targets (noisy timings)",
+    )
     ax1.legend(fontsize=8)
     names = list(SCENARIOS_MM)
     x = np.arange(len(names))
     for i, method in enumerate(METHODS):
         err = [report["scenarios"][method][n]["error_max_mm"] for n in names]
         ax2.bar(x + (i - 1) * 0.27, err, 0.27, label=method)
-    ax2.set(xticks=x, xticklabels=[f"{n} {SCENARIOS_MM[n]}" for n in names], yscale="log",
-            ylabel="verified error (mm, max over segments)", title="paper scenarios at +5 mT (nearest reachable)")
+    ax2.set(
+        xticks=x,
+        xticklabels=[f"{n} {SCENARIOS_MM[n]}" for n in names],
+        yscale="log",
+        ylabel="verified error (mm, max over segments)",
+        title="paper scenarios at +5 mT (nearest reachable)",
+    )
     ax2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(RESULTS / f"{name}.png", dpi=120)

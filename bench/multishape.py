@@ -111,9 +111,16 @@ def accuracy(designer, kind: str, n: int, rng: np.random.Generator) -> dict:
             recheck.append(float(np.max(np.abs(check.dx_m - result.verified_dx_m[j]))) if check.valid else math.inf)
     m = np.asarray(mapes)
     return {
-        "sets": n, "shapes_per_set": len(fields), "feasible_sets": feasible, "path_stable_sets": path_ok,
-        "mape_per_shape": {"median": float(np.median(m)), "p95": float(np.percentile(m, 95)), "max": float(m.max()),
-                           "share_within_2_percent": float(np.mean(m <= 0.02))},
+        "sets": n,
+        "shapes_per_set": len(fields),
+        "feasible_sets": feasible,
+        "path_stable_sets": path_ok,
+        "mape_per_shape": {
+            "median": float(np.median(m)),
+            "p95": float(np.percentile(m, 95)),
+            "max": float(m.max()),
+            "share_within_2_percent": float(np.mean(m <= 0.02)),
+        },
         "verified_equals_recheck_max_m": float(np.max(recheck)),
         "design_time_ms": {"median": 1e3 * float(np.median(times)), "p95": 1e3 * float(np.percentile(times, 95))},
         "mapes": m.tolist(),
@@ -132,20 +139,37 @@ def unreachable(designer, n: int, rng: np.random.Generator) -> dict:
         scaled += int(not r2.feasible)
         limit_two += int(not r2.feasible and r2.limiting_shape == 1)
         if r2.feasible or r2.limiting_shape != 1:
-            others.append({"feasible": r2.feasible, "limiting_shape": r2.limiting_shape,
-                           "feasible_alone": r2.feasible_per_shape.tolist(), "message": r2.message})
-    return {"sets_each": n, "opposite_at_one_field_flagged": opposite, "tripled_second_flagged": scaled,
-            "tripled_second_limited_by_pair_2": limit_two, "tripled_other_answers": others}
+            others.append(
+                {
+                    "feasible": r2.feasible,
+                    "limiting_shape": r2.limiting_shape,
+                    "feasible_alone": r2.feasible_per_shape.tolist(),
+                    "message": r2.message,
+                }
+            )
+    return {
+        "sets_each": n,
+        "opposite_at_one_field_flagged": opposite,
+        "tripled_second_flagged": scaled,
+        "tripled_second_limited_by_pair_2": limit_two,
+        "tripled_other_answers": others,
+    }
 
 
 def issue_example(designer) -> dict:
     """The issue's example, `--dx-mm 1 0 -5 --field-mt 5 --dx-mm -1 -2 1 --field-mt -5` (paper C at +5 mT,
     paper B at -5 mT; neither is reachable alone at 5 mT in this scene, see the README)."""
     r = designer.design([[1e-3, 0.0, -5e-3], [-1e-3, -2e-3, 1e-3]], [FIELD_T, -FIELD_T])
-    return {"feasible": r.feasible, "limiting_shape": r.limiting_shape, "feasible_alone": r.feasible_per_shape.tolist(),
-            "nearest_reachable_set_mm": (r.verified_dx_m * 1e3).round(3).tolist(),
-            "error_max_mm": (r.error_max_m * 1e3).round(3).tolist(), "path_stable": r.path.stable,
-            "message": r.message, "time_ms": 1e3 * r.solve_time_s}
+    return {
+        "feasible": r.feasible,
+        "limiting_shape": r.limiting_shape,
+        "feasible_alone": r.feasible_per_shape.tolist(),
+        "nearest_reachable_set_mm": (r.verified_dx_m * 1e3).round(3).tolist(),
+        "error_max_mm": (r.error_max_m * 1e3).round(3).tolist(),
+        "path_stable": r.path.stable,
+        "message": r.message,
+        "time_ms": 1e3 * r.solve_time_s,
+    }
 
 
 def service_latency(n: int) -> dict:
@@ -154,25 +178,34 @@ def service_latency(n: int) -> dict:
     configure_environment()
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
     log = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)
-    node = subprocess.Popen([str(Path(sys.executable).parent / "tentacle_design_node")], stdout=log,
-                            stderr=subprocess.STDOUT)
+    node = subprocess.Popen(
+        [str(Path(sys.executable).parent / "tentacle_design_node")], stdout=log, stderr=subprocess.STDOUT
+    )
     try:
         t0 = time.monotonic()
         while "design solver ready" not in Path(log.name).read_text():
             time.sleep(0.5)
             if node.poll() is not None or time.monotonic() - t0 > 1800:
                 raise SystemExit("design node did not come up:\n" + Path(log.name).read_text()[-3000:])
-        client = subprocess.run([sys.executable, "-c", CLIENT, str(n), "7", str(FIELD_T)], capture_output=True,
-                                text=True, timeout=1800)
+        client = subprocess.run(
+            [sys.executable, "-c", CLIENT, str(n), "7", str(FIELD_T)], capture_output=True, text=True, timeout=1800
+        )
         out = json.loads(client.stdout.strip().splitlines()[-1])
     finally:
         node.send_signal(signal.SIGINT)
         node.wait(timeout=30)
     a = np.asarray(out["latency_s"]) * 1e3
-    return {"calls": int(a.size), "failed": out["failed"], "feasible": out["feasible"],
-            "p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
-            "p99_ms": float(np.percentile(a, 99)), "server_median_ms": 1e3 * float(np.median(out["server_s"])),
-            "failure_messages": sorted(set(out["messages"]))[:5], "latency_ms": a.tolist()}
+    return {
+        "calls": int(a.size),
+        "failed": out["failed"],
+        "feasible": out["feasible"],
+        "p50_ms": float(np.percentile(a, 50)),
+        "p95_ms": float(np.percentile(a, 95)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "server_median_ms": 1e3 * float(np.median(out["server_s"])),
+        "failure_messages": sorted(set(out["messages"]))[:5],
+        "latency_ms": a.tolist(),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

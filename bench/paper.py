@@ -35,8 +35,15 @@ def main(argv: list[str] | None = None) -> int:
     tmp = None
     cache = Path(args.cache_dir) if args.cache_dir else CACHE_DIR
     if args.quick:
-        settings = StudySettings(n_starts=4, physics_iterations=6, fem_iterations=1, fabrication_draws=2,
-                                 fig8_fem=False, step_deg=45.0, baseline_epochs=3)
+        settings = StudySettings(
+            n_starts=4,
+            physics_iterations=6,
+            fem_iterations=1,
+            fabrication_draws=2,
+            fig8_fem=False,
+            step_deg=45.0,
+            baseline_epochs=3,
+        )
         tmp = tempfile.TemporaryDirectory()
         cache = Path(tmp.name)
 
@@ -55,18 +62,26 @@ def main(argv: list[str] | None = None) -> int:
     sc, exp, pipe = report["scenarios"], report["experiment"], report["pipeline"]
     result = {
         "quick": args.quick,
-        "first_run_s": build_s, "warm_run_s": warm_s, "target_warm_run_s": 180.0,
+        "first_run_s": build_s,
+        "warm_run_s": warm_s,
+        "target_warm_run_s": 180.0,
         "phases_s": report["timing_s"],
-        "numerical_mape_fem2d": {k: r["numerical_mape"] for k, r in sc.items()}, "target_numerical_mape": 0.01,
-        "validation_mape_vectors": pipe["validation_mape_vectors"], "paper_validation_mape": pipe["paper_validation_mape"],
-        "network_designs_mape": pipe["designs_mape"], "paper_designs_mape": pipe["paper_designs_mape"],
-        "n_unique": pipe["n_unique"], "paper_n_unique": pipe["paper_n_unique"],
+        "numerical_mape_fem2d": {k: r["numerical_mape"] for k, r in sc.items()},
+        "target_numerical_mape": 0.01,
+        "validation_mape_vectors": pipe["validation_mape_vectors"],
+        "paper_validation_mape": pipe["paper_validation_mape"],
+        "network_designs_mape": pipe["designs_mape"],
+        "paper_designs_mape": pipe["paper_designs_mape"],
+        "n_unique": pipe["n_unique"],
+        "paper_n_unique": pipe["paper_n_unique"],
         "predicted_summed_abs_dx_mm": exp.get("summed_abs_dx_mm"),
         "paper_experiment_summed_abs_dx_mm": exp.get("paper_summed_abs_dx_mm"),
-        "ratio_to_paper_experiment": exp.get("ratio_to_paper_experiment"), "target_ratio": [1 / 1.5, 1.5],
+        "ratio_to_paper_experiment": exp.get("ratio_to_paper_experiment"),
+        "target_ratio": [1 / 1.5, 1.5],
         "predicted_normalised_mape_vs_request": exp.get("normalised_mape_vs_request"),
         "paper_normalised_mape_vs_request": exp.get("paper_normalised_mape_vs_request"),
-        "fig8_gap": report["fig8"]["gap_paper_model_to_physical"], "paper_fig8_gap": report["fig8"]["paper_fem_vs_experiment_gap"],
+        "fig8_gap": report["fig8"]["gap_paper_model_to_physical"],
+        "paper_fig8_gap": report["fig8"]["paper_fem_vs_experiment_gap"],
         "scenarios": sc,
     }
     RESULTS.mkdir(parents=True, exist_ok=True)

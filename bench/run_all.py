@@ -12,7 +12,20 @@ import time
 
 from tentacle_core.progress import Progress
 
-BENCHMARKS = ("forward", "inverse", "vision", "coil", "bags", "design_service", "viewer", "dataset", "fidelity", "multishape", "campaign", "paper")
+BENCHMARKS = (
+    "forward",
+    "inverse",
+    "vision",
+    "coil",
+    "bags",
+    "design_service",
+    "viewer",
+    "dataset",
+    "fidelity",
+    "multishape",
+    "campaign",
+    "paper",
+)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -54,8 +54,10 @@ def camera(duration_s: float, fps: float) -> int:
     scene = load_scene()
     cam = CameraConfig(width_px=WIDTH, height_px=HEIGHT, px_per_m=12000.0)
     rng = np.random.default_rng(0)
-    frames = [render_frame(scene, *arc_centreline(scene.length_m, curvature), cam, rng=rng)[0]
-              for curvature in (0.0, 0.0, 5.0, 10.0, 15.0, 10.0, 5.0)]
+    frames = [
+        render_frame(scene, *arc_centreline(scene.length_m, curvature), cam, rng=rng)[0]
+        for curvature in (0.0, 0.0, 5.0, 10.0, 15.0, 10.0, 5.0)
+    ]
     msgs = [image_to_msg(f, "bgr8", "camera") for f in frames]
     rclpy.init()
     node = rclpy.create_node("bench_viewer_camera")
@@ -78,8 +80,14 @@ def camera(duration_s: float, fps: float) -> int:
 VIEWER_TOPICS = ("/camera/image_raw", "/vision/deflections", "/vision/debug_image")
 
 
-def client(url: str, duration_s: float, out: Path, read_period_s: float, every_channel: bool = False,
-           topics: list[str] | None = None) -> int:
+def client(
+    url: str,
+    duration_s: float,
+    out: Path,
+    read_period_s: float,
+    every_channel: bool = False,
+    topics: list[str] | None = None,
+) -> int:
     """The viewer process: subscribe, receive for ``duration_s``, write arrivals and latencies."""
     from tentacle_lab.viewer_client import FoxgloveClient, cdr_stamp_ns
 
@@ -108,8 +116,9 @@ def client(url: str, duration_s: float, out: Path, read_period_s: float, every_c
                 arrivals[msg.topic].append(time.monotonic())
                 if msg.topic == "/camera/image_raw":
                     latency.append((msg.received_ns - cdr_stamp_ns(msg.payload)) * 1e-9)
-    out.write_text(json.dumps({"arrivals": arrivals, "latency_s": latency, "cpu_s": time.process_time(),
-                               "wall_s": duration_s}))
+    out.write_text(
+        json.dumps({"arrivals": arrivals, "latency_s": latency, "cpu_s": time.process_time(), "wall_s": duration_s})
+    )
     return 0
 
 
@@ -179,8 +188,12 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-PHASES = (("no viewer", None, ()), ("one viewer", 0.0, VIEWER_TOPICS),
-          ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]), ("slow viewer", 0.25, VIEWER_TOPICS))
+PHASES = (
+    ("no viewer", None, ()),
+    ("one viewer", 0.0, VIEWER_TOPICS),
+    ("viewer, no debug image", 0.0, VIEWER_TOPICS[:2]),
+    ("slow viewer", 0.25, VIEWER_TOPICS),
+)
 
 
 def _aggregate(runs: list[dict]) -> dict:
@@ -189,37 +202,66 @@ def _aggregate(runs: list[dict]) -> dict:
 
     latency = [v for r in runs for v in r["latency_s"]]
     cpu = {k: float(np.mean([r["cpu_cores"][k] for r in runs])) for k in runs[0]["cpu_cores"]}
-    out = {k: float(np.median([r[k] for r in runs])) for k in
-           ("vision_hz", "viewer_fps", "viewer_deflections_hz", "viewer_debug_image_hz")}
+    out = {
+        k: float(np.median([r[k] for r in runs]))
+        for k in ("vision_hz", "viewer_fps", "viewer_deflections_hz", "viewer_debug_image_hz")
+    }
     out.update(
-        vision_hz_by_round=[r["vision_hz"] for r in runs], viewer_fps_by_round=[r["viewer_fps"] for r in runs],
-        viewer_frames=sum(r["viewer_frames"] for r in runs), cpu_cores=cpu,
-        latency_p50_s=_percentile(latency, 50), latency_p95_s=_percentile(latency, 95),
-        latency_max_s=max(latency) if latency else float("nan"), latency_s=latency)
+        vision_hz_by_round=[r["vision_hz"] for r in runs],
+        viewer_fps_by_round=[r["viewer_fps"] for r in runs],
+        viewer_frames=sum(r["viewer_frames"] for r in runs),
+        cpu_cores=cpu,
+        latency_p50_s=_percentile(latency, 50),
+        latency_p95_s=_percentile(latency, 95),
+        latency_max_s=max(latency) if latency else float("nan"),
+        latency_s=latency,
+    )
     return out
 
 
 def run_view(phase_s: float, rounds: int, work: Path) -> dict:
     """The phases, interleaved ``rounds`` times (the machine's other load shifts); returns their numbers."""
-    env = {**os.environ, "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(120 + os.getpid() % 30)),
-           "PYTHONUNBUFFERED": "1"}
+    env = {
+        **os.environ,
+        "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", str(120 + os.getpid() % 30)),
+        "PYTHONUNBUFFERED": "1",
+    }
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     py, port = sys.executable, _free_port()
     url = f"ws://127.0.0.1:{port}"
     warmup_s = 6.0
     total_s = warmup_s + rounds * len(PHASES) * (phase_s + 3.0) + 8.0
     procs = {
-        "vision": subprocess.Popen([str(Path(py).parent / "vision_node"), "--ros-args", "--params-file",
-                                    str(REPO / "config" / "vision.yaml"), "-p", "auto_reference:=true"],
-                                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT),
-        "viewer": subprocess.Popen([str(Path(py).parent / "tentacle"), "view", "--port", str(port)],
-                                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT),
+        "vision": subprocess.Popen(
+            [
+                str(Path(py).parent / "vision_node"),
+                "--ros-args",
+                "--params-file",
+                str(REPO / "config" / "vision.yaml"),
+                "-p",
+                "auto_reference:=true",
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        ),
+        "viewer": subprocess.Popen(
+            [str(Path(py).parent / "tentacle"), "view", "--port", str(port)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        ),
     }
     counter = DeflectionCounter()
     try:
         time.sleep(2.0)
-        procs["camera"] = subprocess.Popen([py, "-m", "bench.viewer", "--camera", "--duration", str(total_s)],
-                                           cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        procs["camera"] = subprocess.Popen(
+            [py, "-m", "bench.viewer", "--camera", "--duration", str(total_s)],
+            cwd=REPO,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         time.sleep(warmup_s)
         measured: dict[str, list[dict]] = {name: [] for name, _, _ in PHASES}
         for k in range(rounds):
@@ -231,9 +273,27 @@ def run_view(phase_s: float, rounds: int, work: Path) -> dict:
                     time.sleep(phase_s)
                     viewer = {"arrivals": {}, "latency_s": []}
                 else:
-                    subprocess.run([py, "-m", "bench.viewer", "--client", url, "--duration", str(phase_s),
-                                    "--out", str(out), "--read-period", str(read_period), "--topics", *topics],
-                                   cwd=REPO, env=env, check=True, timeout=phase_s + 60)
+                    subprocess.run(
+                        [
+                            py,
+                            "-m",
+                            "bench.viewer",
+                            "--client",
+                            url,
+                            "--duration",
+                            str(phase_s),
+                            "--out",
+                            str(out),
+                            "--read-period",
+                            str(read_period),
+                            "--topics",
+                            *topics,
+                        ],
+                        cwd=REPO,
+                        env=env,
+                        check=True,
+                        timeout=phase_s + 60,
+                    )
                     viewer = json.loads(out.read_text())
                 t1 = time.monotonic()
                 # share of one core each process used in this phase (the machine's other load aside)
@@ -242,14 +302,17 @@ def run_view(phase_s: float, rounds: int, work: Path) -> dict:
                 arrivals = viewer["arrivals"]
                 frames = arrivals.get("/camera/image_raw", [])
                 window = (frames[len(frames) // 10], frames[-1]) if len(frames) > 10 else (t0, t1)
-                measured[name].append({
-                    "vision_hz": counter.rate_between(t0, t1), "cpu_cores": cpu,
-                    "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
-                    "viewer_frames": len(frames),
-                    "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
-                    "viewer_debug_image_hz": _rate(arrivals.get("/vision/debug_image", []), *window),
-                    "latency_s": viewer["latency_s"],
-                })
+                measured[name].append(
+                    {
+                        "vision_hz": counter.rate_between(t0, t1),
+                        "cpu_cores": cpu,
+                        "viewer_fps": _rate(frames, *window) if len(frames) > 10 else 0.0,
+                        "viewer_frames": len(frames),
+                        "viewer_deflections_hz": _rate(arrivals.get("/vision/deflections", []), *window),
+                        "viewer_debug_image_hz": _rate(arrivals.get("/vision/debug_image", []), *window),
+                        "latency_s": viewer["latency_s"],
+                    }
+                )
         phases = {name: _aggregate(runs) for name, runs in measured.items()}
         cam_out, _ = procs["camera"].communicate(timeout=total_s + 30)
         camera_stats = json.loads(cam_out.decode().strip().splitlines()[-1])
@@ -283,9 +346,12 @@ def chart(result: dict, path: Path) -> None:
     ax.axhline(TARGETS["vision_hz"], color="tab:blue", ls="--", lw=1, label="vision target")
     ax.axhline(TARGETS["viewer_fps"], color="tab:orange", ls="--", lw=1, label="viewer target")
     ax.set_xticks(x, names, fontsize=8)
-    ax.set_title(f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; recorder lost "
-                 f"{result['recorder']['lost_total']} with a viewer, "
-                 f"{result['recorder_without_viewer']['lost_total']} without", fontsize=9)
+    ax.set_title(
+        f"camera {WIDTH}x{HEIGHT} bgr8 at {result['camera']['rate_hz']:.0f} fps; recorder lost "
+        f"{result['recorder']['lost_total']} with a viewer, "
+        f"{result['recorder_without_viewer']['lost_total']} without",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     bottom = np.zeros(len(names))
     for proc in ("camera", "vision", "viewer", "viewer client"):
@@ -339,30 +405,50 @@ def main(argv: list[str] | None = None) -> int:
             for with_viewer in (False, True):
                 folder = Path(tmp) / f"bag_{k}_{'with' if with_viewer else 'without'}"
                 folder.mkdir()
-                recordings[with_viewer].append(bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", folder, viewer=with_viewer))
+                recordings[with_viewer].append(
+                    bags.run(bag_s, WIDTH, HEIGHT, FPS, "sensor", folder, viewer=with_viewer)
+                )
     last = recordings[True][-1]
-    result["recorder"] = {k: last[k] for k in ("duration_s", "published", "recorded", "lost", "zero_loss",
-                                                "messages_per_s", "viewer_received")}
+    result["recorder"] = {
+        k: last[k]
+        for k in ("duration_s", "published", "recorded", "lost", "zero_loss", "messages_per_s", "viewer_received")
+    }
     result["recorder"]["lost_total"] = sum(sum(r["lost"].values()) for r in recordings[True])
     result["recorder"]["lost_by_round"] = [r["lost"] for r in recordings[True]]
-    result["recorder_without_viewer"] = {"lost_by_round": [r["lost"] for r in recordings[False]],
-                                         "lost_total": sum(sum(r["lost"].values()) for r in recordings[False])}
+    result["recorder_without_viewer"] = {
+        "lost_by_round": [r["lost"] for r in recordings[False]],
+        "lost_total": sum(sum(r["lost"].values()) for r in recordings[False]),
+    }
     one = result["phases"]["one viewer"]
     result["targets"] = TARGETS
     result["met"] = {
         "viewer_fps": one["viewer_fps"] >= TARGETS["viewer_fps"],
-        "vision_hz": min(p["vision_hz"] for n, p in result["phases"].items() if n != "no viewer") >= TARGETS["vision_hz"],
+        "vision_hz": min(p["vision_hz"] for n, p in result["phases"].items() if n != "no viewer")
+        >= TARGETS["vision_hz"],
         "latency_p95_s": one["latency_p95_s"] <= TARGETS["latency_p95_s"],
         "recorder_lost": result["recorder"]["lost_total"] == 0,
     }
-    result.update(quick=opts.quick, phase_s=phase_s, load_average=os.getloadavg(),
-                  note="2 CPU cores shared with other jobs (load_average at the end); timings are noisy")
+    result.update(
+        quick=opts.quick,
+        phase_s=phase_s,
+        load_average=os.getloadavg(),
+        note="2 CPU cores shared with other jobs (load_average at the end); timings are noisy",
+    )
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "viewer.json").write_text(json.dumps(result, indent=2) + "\n")
     chart(result, RESULTS / "viewer.png")
     summary = {n: {k: v for k, v in p.items() if not isinstance(v, list)} for n, p in result["phases"].items()}
-    print(json.dumps({"phases": summary, "recorder": result["recorder"],
-                      "recorder_without_viewer": result["recorder_without_viewer"], "met": result["met"]}, indent=2))
+    print(
+        json.dumps(
+            {
+                "phases": summary,
+                "recorder": result["recorder"],
+                "recorder_without_viewer": result["recorder_without_viewer"],
+                "met": result["met"],
+            },
+            indent=2,
+        )
+    )
     return 0 if all(result["met"].values()) else 1
 
 

@@ -123,21 +123,36 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
         k += per_cell
         t = np.abs(np.array(tip_errors)) * 1e3 if tip_errors else np.zeros((0, 2))
         e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 6))
-        cells.append({
-            "px_per_mm": ppmm, "noise_sigma": noise, "background": bg, "reference_ok": bool(ref.valid),
-            "scale_error_rel": (meter.reference.camera.px_per_m / cam.px_per_m - 1.0) if meter.has_reference else None,
-            "frames": per_cell, "measured": len(errors), "invalid_in_frame": invalid, "out_of_frame": out_of_frame,
-            "valid_with_a_core_outside": false_valid, "valid_with_error_over_0_5_mm": over,
-            "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
-            "p95_error_mm": float(np.percentile(e, 95)) if e.size else None,
-            "max_error_mm": float(e.max()) if e.size else None,
-            "tip_measured": len(tip_errors), "tip_missed_in_frame": tip_missed,
-            "tip_rms_error_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
-            "tip_max_error_mm": float(t.max()) if t.size else None,
-        })
-        print(f"  {ppmm:4.0f} px/mm noise {noise:.0f} bg {bg:3.0f}: rms {cells[-1]['rms_error_mm']} mm, "
-              f"tip rms {cells[-1]['tip_rms_error_mm']} mm, invalid {invalid}, tip missed {tip_missed}, "
-              f"out of frame {out_of_frame}", flush=True)
+        cells.append(
+            {
+                "px_per_mm": ppmm,
+                "noise_sigma": noise,
+                "background": bg,
+                "reference_ok": bool(ref.valid),
+                "scale_error_rel": (meter.reference.camera.px_per_m / cam.px_per_m - 1.0)
+                if meter.has_reference
+                else None,
+                "frames": per_cell,
+                "measured": len(errors),
+                "invalid_in_frame": invalid,
+                "out_of_frame": out_of_frame,
+                "valid_with_a_core_outside": false_valid,
+                "valid_with_error_over_0_5_mm": over,
+                "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+                "p95_error_mm": float(np.percentile(e, 95)) if e.size else None,
+                "max_error_mm": float(e.max()) if e.size else None,
+                "tip_measured": len(tip_errors),
+                "tip_missed_in_frame": tip_missed,
+                "tip_rms_error_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
+                "tip_max_error_mm": float(t.max()) if t.size else None,
+            }
+        )
+        print(
+            f"  {ppmm:4.0f} px/mm noise {noise:.0f} bg {bg:3.0f}: rms {cells[-1]['rms_error_mm']} mm, "
+            f"tip rms {cells[-1]['tip_rms_error_mm']} mm, invalid {invalid}, tip missed {tip_missed}, "
+            f"out of frame {out_of_frame}",
+            flush=True,
+        )
     return {"shapes": shapes[0][2], "frames": per_cell * len(grid), "cells": cells}
 
 
@@ -169,33 +184,67 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
                 if not (result.valid and result.tip_found):
                     missed += 1
                     continue
-                errors.append([result.tip_dx_m - r.tip_dx_m, result.tip_dy_m - (r.centreline_m[-1, 1] + scene.length_m)])
+                errors.append(
+                    [result.tip_dx_m - r.tip_dx_m, result.tip_dy_m - (r.centreline_m[-1, 1] + scene.length_m)]
+                )
             e = np.abs(np.array(errors)) * 1e3 if errors else np.zeros((0, 2))
-            cells.append({"px_per_mm": ppmm, "noise_sigma": noise, "reference_ok": bool(ref.valid and ref.tip_found),
-                          "reference_status": ref.status,
-                          "frames": len(shapes), "tip_measured": len(errors), "tip_missed": missed,
-                          "tip_rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
-                          "tip_max_error_mm": float(e.max()) if e.size else None})
-            print(f"  single {ppmm:4.0f} px/mm noise {noise:.0f}: tip rms {cells[-1]['tip_rms_error_mm']} mm, "
-                  f"max {cells[-1]['tip_max_error_mm']} mm, missed {missed}", flush=True)
+            cells.append(
+                {
+                    "px_per_mm": ppmm,
+                    "noise_sigma": noise,
+                    "reference_ok": bool(ref.valid and ref.tip_found),
+                    "reference_status": ref.status,
+                    "frames": len(shapes),
+                    "tip_measured": len(errors),
+                    "tip_missed": missed,
+                    "tip_rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+                    "tip_max_error_mm": float(e.max()) if e.size else None,
+                }
+            )
+            print(
+                f"  single {ppmm:4.0f} px/mm noise {noise:.0f}: tip rms {cells[-1]['tip_rms_error_mm']} mm, "
+                f"max {cells[-1]['tip_max_error_mm']} mm, missed {missed}",
+                flush=True,
+            )
     return {"fields_mT": [1e3 * b for b, _, _ in shapes], "cells": cells}
 
 
-RIBBON = dict(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=15, clamp_level=250.0,
-              clamp_edge_level=205.0, calibration_card=False)
+RIBBON = dict(
+    rod_style="ribbon",
+    rod_level=95.0,
+    background_level=261.0,
+    specular_flecks=15,
+    clamp_level=250.0,
+    clamp_edge_level=205.0,
+    calibration_card=False,
+)
 
 
 def _lens(camera: CameraConfig, board: str = "checkerboard") -> LensCalibration:
     """A board calibration of ``camera``: six tilted views and one in the tentacle's plane."""
     look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
-    rotations = [(0.35, 0, 0), (-0.35, 0, 0), (0, 0.35, 0), (0, -0.35, 0), (0.25, 0.25, 0.2), (-0.2, 0.3, -0.1), (0, 0, 0)]
+    rotations = [
+        (0.35, 0, 0),
+        (-0.35, 0, 0),
+        (0, 0.35, 0),
+        (0, -0.35, 0),
+        (0.25, 0.25, 0.2),
+        (-0.2, 0.3, -0.1),
+        (0, 0, 0),
+    ]
     if board == "charuco":  # larger than the view at some poses: a ChArUco board need not be whole
-        charuco = cv2.aruco.CharucoBoard((14, 10), 0.004, 0.003, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_100))
+        charuco = cv2.aruco.CharucoBoard(
+            (14, 10), 0.004, 0.003, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_100)
+        )
         bitmap = charuco.generateImage((14 * 48, 10 * 48), marginSize=0, borderBits=1)
-        views = [render_bitmap_board(bitmap, (0.056, 0.040), camera, look, (0.0, -0.021), r, np.random.default_rng(i))
-                 for i, r in enumerate(rotations)]
+        views = [
+            render_bitmap_board(bitmap, (0.056, 0.040), camera, look, (0.0, -0.021), r, np.random.default_rng(i))
+            for i, r in enumerate(rotations)
+        ]
         return calibrate_charuco(views, (14, 10), 0.004, 0.003, "DICT_4X4_100", plane_view=-1)
-    views = [render_board(camera, look, rotation_rad=r, rng=np.random.default_rng(i))[0] for i, r in enumerate(rotations)]
+    views = [
+        render_board(camera, look, rotation_rad=r, rng=np.random.default_rng(i))[0] for i, r in enumerate(rotations)
+    ]
     return calibrate_checkerboard(views, (11, 8), 0.004, plane_view=-1)
 
 
@@ -206,41 +255,111 @@ def _conditions() -> list[dict]:
         {"name": "cored, upright", "camera": upright, "look": Appearance(distractors=True)},
         {"name": "cored, roll 3 deg", "camera": CameraConfig(roll_deg=3.0), "look": Appearance()},
         {"name": "cored, roll -5 deg", "camera": CameraConfig(roll_deg=-5.0), "look": Appearance()},
-        {"name": "cored, upside-down camera", "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
-         "look": Appearance(), "expect": "refused"},
-        {"name": "cored, upside-down, configured", "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
-         "look": Appearance(), "hangs_towards": "up"},
-        {"name": "cored, rotated 90 deg", "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
-         "look": Appearance(), "expect": "refused"},
-        {"name": "cored, rotated 90 deg, configured", "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
-         "look": Appearance(), "hangs_towards": "left"},
-        {"name": "cored, lens distortion, no calibration", "camera": CameraConfig(distortion=(-0.5, 0.0)),
-         "look": Appearance(), "target": False},
-        {"name": "cored, lens distortion, checkerboard", "camera": CameraConfig(distortion=(-0.5, 0.0)),
-         "look": Appearance(), "lens": True},
-        {"name": "cored, lens distortion, ChArUco", "camera": CameraConfig(distortion=(-0.5, 0.0)),
-         "look": Appearance(), "lens": "charuco"},
-        {"name": "cored, tilted 10 deg, checkerboard", "camera": CameraConfig(tilt_deg=10.0), "look": Appearance(),
-         "lens": True, "target": False},
+        {
+            "name": "cored, upside-down camera",
+            "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
+            "look": Appearance(),
+            "expect": "refused",
+        },
+        {
+            "name": "cored, upside-down, configured",
+            "camera": CameraConfig(roll_deg=180.0, origin_px=(639.5, 900.0)),
+            "look": Appearance(),
+            "hangs_towards": "up",
+        },
+        {
+            "name": "cored, rotated 90 deg",
+            "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
+            "look": Appearance(),
+            "expect": "refused",
+        },
+        {
+            "name": "cored, rotated 90 deg, configured",
+            "camera": CameraConfig(roll_deg=90.0, origin_px=(1200.0, 512.0)),
+            "look": Appearance(),
+            "hangs_towards": "left",
+        },
+        {
+            "name": "cored, lens distortion, no calibration",
+            "camera": CameraConfig(distortion=(-0.5, 0.0)),
+            "look": Appearance(),
+            "target": False,
+        },
+        {
+            "name": "cored, lens distortion, checkerboard",
+            "camera": CameraConfig(distortion=(-0.5, 0.0)),
+            "look": Appearance(),
+            "lens": True,
+        },
+        {
+            "name": "cored, lens distortion, ChArUco",
+            "camera": CameraConfig(distortion=(-0.5, 0.0)),
+            "look": Appearance(),
+            "lens": "charuco",
+        },
+        {
+            "name": "cored, tilted 10 deg, checkerboard",
+            "camera": CameraConfig(tilt_deg=10.0),
+            "look": Appearance(),
+            "lens": True,
+            "target": False,
+        },
         {"name": "cored, rod darker than background", "camera": upright, "look": Appearance(rod_level=175.0)},
         {"name": "cored, dark background", "camera": upright, "look": Appearance(background_level=40.0)},
-        {"name": "cored, clutter 1.5 mm from the rod", "camera": upright,
-         "look": Appearance(distractors=True, clutter=12, distractor_clearance_m=0.0015)},
-        {"name": "uniform dark rod", "camera": upright, "look": Appearance(rod_style="uniform", rod_level=95.0,
-                                                                          background_level=230.0), "rod_kind": "uniform"},
-        {"name": "uniform light rod on grey", "camera": upright,
-         "look": Appearance(rod_style="uniform", rod_level=235.0, background_level=110.0), "rod_kind": "uniform"},
-        {"name": "uniform rod measured as cored", "camera": upright,
-         "look": Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0), "expect": "refused"},
-        {"name": "ribbon, clipped background, white clamp, scale from rod length", "camera": upright,
-         "look": Appearance(**RIBBON), "rod_kind": "uniform", "scale": "rod_length"},
-        {"name": "ribbon, exposure change after the reference", "camera": upright,
-         "look": Appearance(**RIBBON, exposure_gain=0.85), "reference_look": Appearance(**RIBBON),
-         "rod_kind": "uniform", "scale": "rod_length"},
-        {"name": "ribbon, roll 4 deg, lens distortion, checkerboard", "camera": CameraConfig(roll_deg=4.0, distortion=(-0.4, 0.0)),
-         "look": Appearance(**RIBBON), "rod_kind": "uniform", "lens": True},
-        {"name": "ribbon, saturated rod", "camera": upright, "look": Appearance(**RIBBON, exposure_gain=3.0),
-         "reference_look": Appearance(**RIBBON), "rod_kind": "uniform", "scale": "rod_length", "expect": "refused"},
+        {
+            "name": "cored, clutter 1.5 mm from the rod",
+            "camera": upright,
+            "look": Appearance(distractors=True, clutter=12, distractor_clearance_m=0.0015),
+        },
+        {
+            "name": "uniform dark rod",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0),
+            "rod_kind": "uniform",
+        },
+        {
+            "name": "uniform light rod on grey",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=235.0, background_level=110.0),
+            "rod_kind": "uniform",
+        },
+        {
+            "name": "uniform rod measured as cored",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0),
+            "expect": "refused",
+        },
+        {
+            "name": "ribbon, clipped background, white clamp, scale from rod length",
+            "camera": upright,
+            "look": Appearance(**RIBBON),
+            "rod_kind": "uniform",
+            "scale": "rod_length",
+        },
+        {
+            "name": "ribbon, exposure change after the reference",
+            "camera": upright,
+            "look": Appearance(**RIBBON, exposure_gain=0.85),
+            "reference_look": Appearance(**RIBBON),
+            "rod_kind": "uniform",
+            "scale": "rod_length",
+        },
+        {
+            "name": "ribbon, roll 4 deg, lens distortion, checkerboard",
+            "camera": CameraConfig(roll_deg=4.0, distortion=(-0.4, 0.0)),
+            "look": Appearance(**RIBBON),
+            "rod_kind": "uniform",
+            "lens": True,
+        },
+        {
+            "name": "ribbon, saturated rod",
+            "camera": upright,
+            "look": Appearance(**RIBBON, exposure_gain=3.0),
+            "reference_look": Appearance(**RIBBON),
+            "rod_kind": "uniform",
+            "scale": "rod_length",
+            "expect": "refused",
+        },
     ]
 
 
@@ -251,14 +370,19 @@ def conditions(per_condition: int, rng: np.random.Generator) -> dict:
     rows = []
     for cond in _conditions():
         camera, look = cond["camera"], cond["look"]
-        config = SegmentationConfig.from_scene(scene, rod_kind=cond.get("rod_kind", "cores"),
-                                               hangs_towards=cond.get("hangs_towards", "down"))
-        lens = _lens(camera, "charuco" if cond.get("lens") == "charuco" else "checkerboard") if cond.get("lens") else None
+        config = SegmentationConfig.from_scene(
+            scene, rod_kind=cond.get("rod_kind", "cores"), hangs_towards=cond.get("hangs_towards", "down")
+        )
+        lens = (
+            _lens(camera, "charuco" if cond.get("lens") == "charuco" else "checkerboard") if cond.get("lens") else None
+        )
         by_length = cond.get("scale") == "rod_length"
-        meter = DeflectionMeter(config, px_per_m=0.0 if (lens or by_length) else camera.px_per_m, lens=lens,
-                                scale_from_rod_length=by_length)
-        ref_img, ref_truth = render_frame(scene, *arc_centreline(scene.length_m, 0.0), camera,
-                                          cond.get("reference_look", look), rng)
+        meter = DeflectionMeter(
+            config, px_per_m=0.0 if (lens or by_length) else camera.px_per_m, lens=lens, scale_from_rod_length=by_length
+        )
+        ref_img, ref_truth = render_frame(
+            scene, *arc_centreline(scene.length_m, 0.0), camera, cond.get("reference_look", look), rng
+        )
         ref = meter.capture_reference(ref_img)
         errors, tip_errors, valid, invalid, out_of_frame, over = [], [], 0, 0, 0, 0
         statuses: dict[str, int] = {}
@@ -287,9 +411,16 @@ def conditions(per_condition: int, rng: np.random.Generator) -> dict:
         e = np.array(errors) if errors else np.zeros((0, 6))
         t = np.array(tip_errors) if tip_errors else np.zeros((0, 2))
         row = {
-            "name": cond["name"], "expect": cond.get("expect", "measured"), "in_target": cond.get("target", True),
-            "reference_ok": bool(ref.valid), "reference_status": ref.status, "frames": len(shapes),
-            "valid": valid, "invalid": invalid, "rod_out_of_frame": out_of_frame, "invalid_reasons": statuses,
+            "name": cond["name"],
+            "expect": cond.get("expect", "measured"),
+            "in_target": cond.get("target", True),
+            "reference_ok": bool(ref.valid),
+            "reference_status": ref.status,
+            "frames": len(shapes),
+            "valid": valid,
+            "invalid": invalid,
+            "rod_out_of_frame": out_of_frame,
+            "invalid_reasons": statuses,
             "valid_with_error_over_0_5_mm": over,
             "rms_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
             "max_error_mm": float(e.max()) if e.size else None,
@@ -299,9 +430,12 @@ def conditions(per_condition: int, rng: np.random.Generator) -> dict:
             "lens_rms_px": lens.rms_px if lens else None,
         }
         rows.append(row)
-        print(f"  {cond['name']:<62} ref {'ok' if ref.valid else 'refused'}: valid {valid}/{len(shapes)}, "
-              f"rms {row['rms_error_mm']}, tip rms {row['tip_rms_error_mm']}, > 0.5 mm {over}"
-              + ("" if ref.valid else f" ({ref.status[:90]})"), flush=True)
+        print(
+            f"  {cond['name']:<62} ref {'ok' if ref.valid else 'refused'}: valid {valid}/{len(shapes)}, "
+            f"rms {row['rms_error_mm']}, tip rms {row['tip_rms_error_mm']}, > 0.5 mm {over}"
+            + ("" if ref.valid else f" ({ref.status[:90]})"),
+            flush=True,
+        )
     return {"px_per_mm": 20.0, "frames_per_condition": per_condition, "shapes": shapes[0][2], "conditions": rows}
 
 
@@ -310,17 +444,26 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
     scene = load_scene()
     cv2.setNumThreads(1)
     cam = CameraConfig(width_px=1280, height_px=720, px_per_m=15000.0, origin_px=(640.0, 50.0))
-    kinds = {"cored": ("cores", Appearance()),
-             "uniform": ("uniform", Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0)),
-             "ribbon": ("uniform", Appearance(**RIBBON))}
-    out = {"resolution": "1280x720 bgr8", "threads": 1, "frames": n, "includes": "points of interest, centreline and tip"}
+    kinds = {
+        "cored": ("cores", Appearance()),
+        "uniform": ("uniform", Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0)),
+        "ribbon": ("uniform", Appearance(**RIBBON)),
+    }
+    out = {
+        "resolution": "1280x720 bgr8",
+        "threads": 1,
+        "frames": n,
+        "includes": "points of interest, centreline and tip",
+    }
     try:
         for name, (kind, look) in kinds.items():
             meter = DeflectionMeter(SegmentationConfig.from_scene(scene, rod_kind=kind), px_per_m=cam.px_per_m)
             ref = meter.capture_reference(render_frame(scene, *arc_centreline(scene.length_m, 0.0), cam, look, rng)[0])
             assert ref.valid, ref.status
-            frames = [render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, look, rng)[0]
-                      for k in np.linspace(-30, 30, 10)]
+            frames = [
+                render_frame(scene, *clothoid_centreline(scene.length_m, k, 0.0), cam, look, rng)[0]
+                for k in np.linspace(-30, 30, 10)
+            ]
             times, cpu, tips = [], [], 0
             for i in range(n):
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -331,9 +474,14 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
                 tips += int(result.tip_found)
             t, c = np.array(times), np.array(cpu)
             # wall-clock time counts the other jobs on a shared machine; CPU time is this process's own
-            out[name] = {"median_ms": 1e3 * float(np.median(t)), "p95_ms": 1e3 * float(np.percentile(t, 95)),
-                         "fps_median": 1.0 / float(np.median(t)), "cpu_ms_mean": 1e3 * float(np.mean(c)),
-                         "fps_cpu": 1.0 / max(float(np.mean(c)), 1e-9), "tip_found_fraction": tips / n}
+            out[name] = {
+                "median_ms": 1e3 * float(np.median(t)),
+                "p95_ms": 1e3 * float(np.percentile(t, 95)),
+                "fps_median": 1.0 / float(np.median(t)),
+                "cpu_ms_mean": 1e3 * float(np.mean(c)),
+                "fps_cpu": 1.0 / max(float(np.mean(c)), 1e-9),
+                "tip_found_fraction": tips / n,
+            }
     finally:
         cv2.setNumThreads(-1)
     out["fps_median"] = out["cored"]["fps_median"]
@@ -347,14 +495,46 @@ def end_to_end(duration_s: float) -> dict:
     env = dict(os.environ)
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     configure_environment(env)
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE") if k in env})
+    os.environ.update(
+        {
+            k: env[k]
+            for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+            if k in env
+        }
+    )
     bin_dir = Path(sys.executable).parent
-    sim = [str(bin_dir / "sim_camera_node"), "--ros-args", "--params-file", str(ROOT / "config/sim_camera.yaml"),
-           "-p", "width_px:=1280", "-p", "height_px:=720", "-p", "px_per_m:=15000.0", "-p", "origin_v_px:=50.0",
-           "-p", "origin_u_px:=640.0", "-p", "rate_hz:=30.0", "-p", "phi_deg:=[90.0,90.0,90.0]",
-           "-p", "initial_field_tesla:=0.0"]  # field off: the first frame is a valid (straight) reference
-    vis = [str(bin_dir / "vision_node"), "--ros-args", "--params-file", str(ROOT / "config/vision.yaml"),
-           "-p", "auto_reference:=true", "-p", "publish_debug:=false"]
+    sim = [
+        str(bin_dir / "sim_camera_node"),
+        "--ros-args",
+        "--params-file",
+        str(ROOT / "config/sim_camera.yaml"),
+        "-p",
+        "width_px:=1280",
+        "-p",
+        "height_px:=720",
+        "-p",
+        "px_per_m:=15000.0",
+        "-p",
+        "origin_v_px:=50.0",
+        "-p",
+        "origin_u_px:=640.0",
+        "-p",
+        "rate_hz:=30.0",
+        "-p",
+        "phi_deg:=[90.0,90.0,90.0]",
+        "-p",
+        "initial_field_tesla:=0.0",
+    ]  # field off: the first frame is a valid (straight) reference
+    vis = [
+        str(bin_dir / "vision_node"),
+        "--ros-args",
+        "--params-file",
+        str(ROOT / "config/vision.yaml"),
+        "-p",
+        "auto_reference:=true",
+        "-p",
+        "publish_debug:=false",
+    ]
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for cmd in (sim, vis)]
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
@@ -365,8 +545,12 @@ def end_to_end(duration_s: float) -> dict:
     rclpy.init()
     node = rclpy.create_node("bench_vision_probe")
     images, results = [], []
-    node.create_subscription(Image, "/camera/image_raw", lambda m: images.append(time.perf_counter()), qos_profile_sensor_data)
-    node.create_subscription(SegmentDeflections, "/vision/deflections", lambda m: results.append((time.perf_counter(), m.valid)), 10)
+    node.create_subscription(
+        Image, "/camera/image_raw", lambda m: images.append(time.perf_counter()), qos_profile_sensor_data
+    )
+    node.create_subscription(
+        SegmentDeflections, "/vision/deflections", lambda m: results.append((time.perf_counter(), m.valid)), 10
+    )
     try:
         warm = time.perf_counter() + 20.0
         while not results and time.perf_counter() < warm:
@@ -386,9 +570,14 @@ def end_to_end(duration_s: float) -> dict:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-    return {"resolution": "1280x720 bgr8", "camera_rate_setting_hz": 30.0, "duration_s": elapsed,
-            "camera_fps_received": len(images) / elapsed, "deflections_fps": len(results) / elapsed,
-            "valid_fraction": (sum(v for _, v in results) / len(results)) if results else 0.0}
+    return {
+        "resolution": "1280x720 bgr8",
+        "camera_rate_setting_hz": 30.0,
+        "duration_s": elapsed,
+        "camera_fps_received": len(images) / elapsed,
+        "deflections_fps": len(results) / elapsed,
+        "valid_fraction": (sum(v for _, v in results) / len(results)) if results else 0.0,
+    }
 
 
 def chart(report: dict, path: Path) -> None:
@@ -401,25 +590,42 @@ def chart(report: dict, path: Path) -> None:
     cells = report["accuracy"]["cells"]
     for noise in sorted({c["noise_sigma"] for c in cells}):
         for bg, style in ((200.0, "-o"), (40.0, "--s")):
-            pts = [(c["px_per_mm"], c["rms_error_mm"]) for c in cells
-                   if c["noise_sigma"] == noise and c["background"] == bg and c["rms_error_mm"] is not None]
+            pts = [
+                (c["px_per_mm"], c["rms_error_mm"])
+                for c in cells
+                if c["noise_sigma"] == noise and c["background"] == bg and c["rms_error_mm"] is not None
+            ]
             if pts:
                 axes[0].plot(*zip(*pts), style, label=f"noise {noise:.0f}, {'light' if bg > 128 else 'dark'}")
     for bg, style in ((200.0, "-^"), (40.0, "--v")):
-        pts = [(c["px_per_mm"], c["tip_rms_error_mm"]) for c in cells
-               if c["noise_sigma"] == 2.0 and c["background"] == bg and c["tip_rms_error_mm"] is not None]
+        pts = [
+            (c["px_per_mm"], c["tip_rms_error_mm"])
+            for c in cells
+            if c["noise_sigma"] == 2.0 and c["background"] == bg and c["tip_rms_error_mm"] is not None
+        ]
         if pts:
             axes[0].plot(*zip(*pts), style, color="grey", label=f"tip, noise 2, {'light' if bg > 128 else 'dark'}")
-    single = [(c["px_per_mm"], c["tip_rms_error_mm"]) for c in report.get("single_specimen_tip", {}).get("cells", [])
-              if c["noise_sigma"] == 2.0 and c["tip_rms_error_mm"] is not None]
+    single = [
+        (c["px_per_mm"], c["tip_rms_error_mm"])
+        for c in report.get("single_specimen_tip", {}).get("cells", [])
+        if c["noise_sigma"] == 2.0 and c["tip_rms_error_mm"] is not None
+    ]
     if single:
         axes[0].plot(*zip(*single), "k*", label="tip, single specimen, noise 2")
     axes[0].axhline(0.05, color="k", lw=0.8, ls=":", label="target 0.05 mm (>= 20 px/mm)")
-    axes[0].set(xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)")
+    axes[0].set(
+        xlabel="scale, px/mm", ylabel="RMS deflection error, mm", title=f"error ({report['accuracy']['shapes']} shapes)"
+    )
     axes[0].legend(fontsize=7)
     fps = report["segmentation_fps"]
     bars = {f"{kind}, wall": fps[kind]["fps_median"] for kind in ("cored", "uniform", "ribbon") if kind in fps}
-    bars.update({f"{kind}, CPU time": fps[kind]["fps_cpu"] for kind in ("cored", "uniform", "ribbon") if "fps_cpu" in fps.get(kind, {})})
+    bars.update(
+        {
+            f"{kind}, CPU time": fps[kind]["fps_cpu"]
+            for kind in ("cored", "uniform", "ribbon")
+            if "fps_cpu" in fps.get(kind, {})
+        }
+    )
     if report.get("end_to_end"):
         bars["camera across processes"] = report["end_to_end"]["camera_fps_received"]
         bars["deflections end to end"] = report["end_to_end"]["deflections_fps"]
@@ -468,32 +674,66 @@ def main(argv: list[str] | None = None) -> int:
     report["conditions"] = conditions(per, rng)
     report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
     fps = report["segmentation_fps"]
-    print("segmentation (1 thread): " + ", ".join(f"{k} {fps[k]['fps_median']:.1f} fps wall, {fps[k]['fps_cpu']:.1f} by CPU time"
-                                                 for k in ("cored", "uniform", "ribbon")), flush=True)
+    print(
+        "segmentation (1 thread): "
+        + ", ".join(
+            f"{k} {fps[k]['fps_median']:.1f} fps wall, {fps[k]['fps_cpu']:.1f} by CPU time"
+            for k in ("cored", "uniform", "ribbon")
+        ),
+        flush=True,
+    )
     if not args.no_end_to_end:
         report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
         print(f"end to end: {report['end_to_end']}", flush=True)
-    cells = [c for c in report["accuracy"]["cells"] if c["px_per_mm"] >= 20 and c["noise_sigma"] <= 2 and c["rms_error_mm"] is not None]
+    cells = [
+        c
+        for c in report["accuracy"]["cells"]
+        if c["px_per_mm"] >= 20 and c["noise_sigma"] <= 2 and c["rms_error_mm"] is not None
+    ]
     tip_cells = [c for c in cells if c["tip_rms_error_mm"] is not None]
-    single = [c for c in report["single_specimen_tip"]["cells"] if c["noise_sigma"] <= 2 and c["tip_rms_error_mm"] is not None]
+    single = [
+        c for c in report["single_specimen_tip"]["cells"] if c["noise_sigma"] <= 2 and c["tip_rms_error_mm"] is not None
+    ]
     report["summary"] = {
         "rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["rms_error_mm"] for c in cells) if cells else None,
-        "tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in tip_cells) if tip_cells else None,
-        "tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in tip_cells) if tip_cells else None,
-        "single_tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in single) if single else None,
-        "single_tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in single) if single else None,
+        "tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in tip_cells)
+        if tip_cells
+        else None,
+        "tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in tip_cells)
+        if tip_cells
+        else None,
+        "single_tip_rms_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_rms_error_mm"] for c in single)
+        if single
+        else None,
+        "single_tip_max_error_mm_at_ge_20_px_per_mm_default_noise": max(c["tip_max_error_mm"] for c in single)
+        if single
+        else None,
         "tip_missed_in_frame": sum(c["tip_missed_in_frame"] for c in report["accuracy"]["cells"]),
         "conditions_worst_rms_error_mm_in_target": max(
-            (c["rms_error_mm"] for c in report["conditions"]["conditions"]
-             if c["in_target"] and c["expect"] == "measured" and c["rms_error_mm"] is not None), default=None),
+            (
+                c["rms_error_mm"]
+                for c in report["conditions"]["conditions"]
+                if c["in_target"] and c["expect"] == "measured" and c["rms_error_mm"] is not None
+            ),
+            default=None,
+        ),
         "conditions_worst_tip_rms_error_mm_in_target": max(
-            (c["tip_rms_error_mm"] for c in report["conditions"]["conditions"]
-             if c["in_target"] and c["expect"] == "measured" and c["tip_rms_error_mm"] is not None), default=None),
+            (
+                c["tip_rms_error_mm"]
+                for c in report["conditions"]["conditions"]
+                if c["in_target"] and c["expect"] == "measured" and c["tip_rms_error_mm"] is not None
+            ),
+            default=None,
+        ),
         "valid_with_error_over_0_5_mm_all_conditions": sum(
-            c["valid_with_error_over_0_5_mm"] for c in report["conditions"]["conditions"]),
-        "valid_with_error_over_0_5_mm_accuracy_grid": sum(c["valid_with_error_over_0_5_mm"] for c in report["accuracy"]["cells"]),
+            c["valid_with_error_over_0_5_mm"] for c in report["conditions"]["conditions"]
+        ),
+        "valid_with_error_over_0_5_mm_accuracy_grid": sum(
+            c["valid_with_error_over_0_5_mm"] for c in report["accuracy"]["cells"]
+        ),
         "valid_in_conditions_expected_refused": sum(
-            c["valid"] for c in report["conditions"]["conditions"] if c["expect"] == "refused"),
+            c["valid"] for c in report["conditions"]["conditions"] if c["expect"] == "refused"
+        ),
         "segmentation_fps_cored": fps["cored"]["fps_median"],
         "segmentation_fps_uniform": fps["uniform"]["fps_median"],
         "segmentation_fps_ribbon": fps["ribbon"]["fps_median"],

@@ -14,7 +14,6 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
-
 def _unused_ros_domain() -> int:
     """A ROS domain (1..100) with no Fast DDS shared-memory ports on this host.
 
@@ -26,7 +25,7 @@ def _unused_ros_domain() -> int:
     taken = set()
     if shm.is_dir():
         for f in shm.glob("fastdds_port*"):
-            digits = f.name[len("fastdds_port"):].split("_")[0]
+            digits = f.name[len("fastdds_port") :].split("_")[0]
             if digits.isdigit():
                 taken.add((int(digits) - 7400) // 250)
     start = os.getpid() % 100

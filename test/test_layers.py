@@ -22,14 +22,31 @@ ALLOWED = {
     "coil_driver_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
     "vision_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
     "sim_camera_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
-    "tentacle_lab": {"tentacle_core", "tentacle_ros", "tentacle_msgs", "tentacle_design_node", "coil_driver_node",
-                     "vision_node", "sim_camera_node"},
+    "tentacle_lab": {
+        "tentacle_core",
+        "tentacle_ros",
+        "tentacle_msgs",
+        "tentacle_design_node",
+        "coil_driver_node",
+        "vision_node",
+        "sim_camera_node",
+    },
 }
 FIRST_PARTY = set(ALLOWED) | {"tentacle_msgs"}
 #: packages a package runs (as processes) without importing: the launcher starts the nodes
 RUNS = {"tentacle_lab": {"tentacle_design_node", "coil_driver_node", "vision_node", "sim_camera_node"}}
-ROS_MODULES = ("rclpy", "rcl_interfaces", "sensor_msgs", "std_msgs", "std_srvs", "diagnostic_msgs",
-               "geometry_msgs", "lifecycle_msgs", "builtin_interfaces", "tentacle_msgs")
+ROS_MODULES = (
+    "rclpy",
+    "rcl_interfaces",
+    "sensor_msgs",
+    "std_msgs",
+    "std_srvs",
+    "diagnostic_msgs",
+    "geometry_msgs",
+    "lifecycle_msgs",
+    "builtin_interfaces",
+    "tentacle_msgs",
+)
 
 
 def _modules(package: str) -> dict[str, Path]:
@@ -78,8 +95,12 @@ def test_packages_import_only_the_layers_below(package: str):
 
 
 def test_the_core_imports_nothing_of_ros():
-    wrong = [f"{module} imports {target}" for module, path in _modules("tentacle_core").items()
-             for target in _imports(module, path) if target.split(".")[0] in ROS_MODULES]
+    wrong = [
+        f"{module} imports {target}"
+        for module, path in _modules("tentacle_core").items()
+        for target in _imports(module, path)
+        if target.split(".")[0] in ROS_MODULES
+    ]
     assert not wrong, "\n".join(sorted(wrong))
 
 
@@ -94,7 +115,7 @@ def test_no_module_import_cycle():
         stack.append(node)
         for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
-                cycles.append(stack[stack.index(nxt):] + [nxt])
+                cycles.append(stack[stack.index(nxt) :] + [nxt])
             elif nxt not in state:
                 visit(nxt, stack)
         stack.pop()
@@ -107,11 +128,13 @@ def test_no_module_import_cycle():
 
 
 def test_importing_every_core_module_leaves_rclpy_out():
-    code = ("import importlib, pkgutil, sys, tentacle_core\n"
-            "for m in pkgutil.walk_packages(tentacle_core.__path__, 'tentacle_core.'):\n"
-            "    importlib.import_module(m.name)\n"
-            f"ros = sorted(k for k in sys.modules if k.split('.')[0] in {ROS_MODULES!r})\n"
-            "print(','.join(ros))\n")
+    code = (
+        "import importlib, pkgutil, sys, tentacle_core\n"
+        "for m in pkgutil.walk_packages(tentacle_core.__path__, 'tentacle_core.'):\n"
+        "    importlib.import_module(m.name)\n"
+        f"ros = sorted(k for k in sys.modules if k.split('.')[0] in {ROS_MODULES!r})\n"
+        "print(','.join(ros))\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ""

@@ -229,8 +229,15 @@ def test_a_three_axis_coil_takes_vector_goals_and_publishes_the_vector(ros):
     """config/coil_3axis.yaml: a vector goal, the vector on /coil_driver/field, per-axis state, the hold."""
     from tentacle_core.config import CONFIG_DIR
 
-    node = ros.add(CoilDriverNode(context=ros.context, parameter_overrides=[
-        Parameter("autostart", value=False), Parameter("coil_config_file", value=str(CONFIG_DIR / "coil_3axis.yaml"))]))
+    node = ros.add(
+        CoilDriverNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("autostart", value=False),
+                Parameter("coil_config_file", value=str(CONFIG_DIR / "coil_3axis.yaml")),
+            ],
+        )
+    )
     client = ros.node("coil_vector_client")
     fields, states, feedback = [], [], []
     client.create_subscription(MagneticField, "/coil_driver/field", fields.append, 50)

@@ -21,9 +21,11 @@ EXE = Path(sys.executable).parent / "coil_driver_node"
 @pytest.fixture
 def driver_process():
     proc = subprocess.Popen(
-        [str(EXE), "--ros-args", "--params-file", str(ROOT / "config" / "coil_driver.yaml"),
-         "-p", "autostart:=false"],
-        env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [str(EXE), "--ros-args", "--params-file", str(ROOT / "config" / "coil_driver.yaml"), "-p", "autostart:=false"],
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     yield proc
     if proc.poll() is None:

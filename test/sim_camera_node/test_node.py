@@ -86,11 +86,18 @@ def test_takes_the_latched_design(graph):
     np.testing.assert_allclose(truth.dx, 0.0, atol=1e-12)  # still no field
 
 
-REALITY_GAP = [Parameter("phi_deg", value=[90.0, 90.0, 90.0]), Parameter("model", value="shooting"),
-               Parameter("remanence_scale", value=0.78), Parameter("modulus_scale", value=1.1),
-               Parameter("twist_deg", value=15.0), Parameter("field_gain", value=0.95),
-               Parameter("angle_error_deg", value=1.0), Parameter("segment_length_mean_m", value=0.0074),
-               Parameter("segment_length_sigma_m", value=0.00043), Parameter("initial_field_tesla", value=0.005)]
+REALITY_GAP = [
+    Parameter("phi_deg", value=[90.0, 90.0, 90.0]),
+    Parameter("model", value="shooting"),
+    Parameter("remanence_scale", value=0.78),
+    Parameter("modulus_scale", value=1.1),
+    Parameter("twist_deg", value=15.0),
+    Parameter("field_gain", value=0.95),
+    Parameter("angle_error_deg", value=1.0),
+    Parameter("segment_length_mean_m", value=0.0074),
+    Parameter("segment_length_sigma_m", value=0.00043),
+    Parameter("initial_field_tesla", value=0.005),
+]
 
 
 @pytest.mark.parametrize("graph", [REALITY_GAP], indirect=True)

@@ -16,9 +16,11 @@ NS = 1_000_000_000
 def _image(ts, i: int, height: int = 120, width: int = 160):
     data = np.full(height * width, i % 256, dtype=np.uint8)
     header = ts.types["std_msgs/msg/Header"](
-        stamp=ts.types["builtin_interfaces/msg/Time"](sec=i, nanosec=0), frame_id="camera")
-    return ts.types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding="mono8",
-                                             is_bigendian=0, step=width, data=data)
+        stamp=ts.types["builtin_interfaces/msg/Time"](sec=i, nanosec=0), frame_id="camera"
+    )
+    return ts.types["sensor_msgs/msg/Image"](
+        header=header, height=height, width=width, encoding="mono8", is_bigendian=0, step=width, data=data
+    )
 
 
 def _fill(writer: bagio.BagWriter, n: int) -> None:
@@ -48,7 +50,10 @@ def test_roundtrip_keeps_bytes_topics_qos_and_custom_data(tmp_path: Path, storag
     assert contents.complete and contents.warning == ""
     assert contents.custom_data["trial_id"] == "t1"
     assert {t: i.qos for t, i in contents.topics.items()} == {
-        "/trial/events": "reliable", "/vision/deflections": "reliable", "/camera/image_raw": "sensor"}
+        "/trial/events": "reliable",
+        "/vision/deflections": "reliable",
+        "/camera/image_raw": "sensor",
+    }
     assert len(contents) == 15
     events = [m.decode() for m in contents.on("/trial/events")]
     assert [e.setpoint_index for e in events] == [0, 1, 2, 3, 4]

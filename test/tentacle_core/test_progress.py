@@ -23,8 +23,10 @@ def test_rate_and_time_left_and_throttling():
     clock.t += 6.0
     meter(1000)  # the end is always reported
     lines = out.getvalue().splitlines()
-    assert lines == ["babble: 250/1000 designs (25%), 125 designs/s, 6 s left",
-                     "babble: 1000/1000 designs (100%), 118 designs/s, done in 8 s"]
+    assert lines == [
+        "babble: 250/1000 designs (25%), 125 designs/s, 6 s left",
+        "babble: 1000/1000 designs (100%), 118 designs/s, done in 8 s",
+    ]
 
 
 def test_emit_and_unknown_total():

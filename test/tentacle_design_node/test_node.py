@@ -37,8 +37,15 @@ def solver_files(tmp_path_factory):
 @pytest.fixture
 def lab(ros, solver_files):
     cache_dir, config_file = solver_files
-    node = ros.add(TentacleDesignNode(context=ros.context, parameter_overrides=[
-        Parameter("cache_dir", value=str(cache_dir)), Parameter("design_config_file", value=str(config_file))]))
+    node = ros.add(
+        TentacleDesignNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("cache_dir", value=str(cache_dir)),
+                Parameter("design_config_file", value=str(config_file)),
+            ],
+        )
+    )
     client_node = ros.node("design_test_client")
     ros.spin_in_background()
     ready = ros.spin_until(lambda: node.solver is not None or bool(node.solver_error), timeout_s=600.0)
@@ -61,13 +68,18 @@ def test_predict_with_physics_and_surrogate(lab):
     node, client = lab
     phi = [math.radians(a) for a in (60.0, 120.0, 90.0)]
     truth = get_model("elastica").solve(load_scene(), phi, 0.005)
-    by_physics = call(client, PredictShape, "/tentacle_design/predict",
-                      PredictShape.Request(phi=phi, field_tesla=0.005, model="elastica"))
+    by_physics = call(
+        client,
+        PredictShape,
+        "/tentacle_design/predict",
+        PredictShape.Request(phi=phi, field_tesla=0.005, model="elastica"),
+    )
     assert by_physics.success and by_physics.model == "elastica"
     np.testing.assert_allclose(by_physics.dx, truth.dx_m, rtol=1e-9)
     assert len(by_physics.centreline_x) == len(truth.s_m)
-    by_surrogate = call(client, PredictShape, "/tentacle_design/predict",
-                        PredictShape.Request(phi=phi, field_tesla=0.005))
+    by_surrogate = call(
+        client, PredictShape, "/tentacle_design/predict", PredictShape.Request(phi=phi, field_tesla=0.005)
+    )
     assert by_surrogate.success and by_surrogate.model == "surrogate"
     assert np.max(np.abs(np.subtract(by_surrogate.dx, truth.dx_m))) < 0.1 * np.max(np.abs(truth.dx_m))
 
@@ -76,8 +88,12 @@ def test_design_reachable_target_is_verified_and_latched(lab):
     node, client = lab
     phi_true = [math.radians(a) for a in (50.0, 130.0, 80.0)]
     target = get_model("elastica").solve(load_scene(), phi_true, 0.005).dx_m
-    response = call(client, DesignTentacle, "/tentacle_design/design",
-                    DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, publish=True))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, publish=True),
+    )
     assert response.success, response.message
     assert response.feasible and response.stable
     assert response.verified_by == "elastica"
@@ -99,22 +115,33 @@ def test_design_reachable_target_is_verified_and_latched(lab):
     assert latched[0].field_tesla == pytest.approx(0.005)
 
 
-@pytest.mark.parametrize("desired, field, method, expected", [
-    ([0.001, 0.002], 0.0, "", "segment"),
-    ([0.001, float("nan"), 0.0], 0.0, "", "nan"),
-    ([0.001, float("inf"), 0.0], 0.0, "", "inf"),
-    ([0.001, 0.002, 0.003], 0.05, "", "outside"),
-    ([0.001, 0.002, 0.003], 0.0, "telepathy", "method"),
-    ([1.0, 1.0, 1.0], 0.0, "", "reach"),
-])
+@pytest.mark.parametrize(
+    "desired, field, method, expected",
+    [
+        ([0.001, 0.002], 0.0, "", "segment"),
+        ([0.001, float("nan"), 0.0], 0.0, "", "nan"),
+        ([0.001, float("inf"), 0.0], 0.0, "", "inf"),
+        ([0.001, 0.002, 0.003], 0.05, "", "outside"),
+        ([0.001, 0.002, 0.003], 0.0, "telepathy", "method"),
+        ([1.0, 1.0, 1.0], 0.0, "", "reach"),
+    ],
+)
 def test_bad_requests_are_refused_and_node_keeps_serving(lab, desired, field, method, expected):
     node, client = lab
-    response = call(client, DesignTentacle, "/tentacle_design/design",
-                    DesignTentacle.Request(desired_dx=desired, field_tesla=field, method=method))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=desired, field_tesla=field, method=method),
+    )
     assert not response.success
     assert expected in response.message.lower(), response.message
-    again = call(client, PredictShape, "/tentacle_design/predict",
-                 PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005, model="elastica"))
+    again = call(
+        client,
+        PredictShape,
+        "/tentacle_design/predict",
+        PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005, model="elastica"),
+    )
     assert again.success
 
 
@@ -130,8 +157,15 @@ def test_predict_is_not_blocked_by_concurrent_designs(lab):
     threads = [threading.Thread(target=design) for _ in range(3)]
     for t in threads:
         t.start()
-    predictions = [call(client, PredictShape, "/tentacle_design/predict",
-                        PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005)) for _ in range(20)]
+    predictions = [
+        call(
+            client,
+            PredictShape,
+            "/tentacle_design/predict",
+            PredictShape.Request(phi=[1.0, 2.0, 3.0], field_tesla=0.005),
+        )
+        for _ in range(20)
+    ]
     for t in threads:
         t.join(timeout=120)
     assert all(p.success for p in predictions)
@@ -145,8 +179,12 @@ def test_predict_at_a_field_angle_by_physics_and_surrogate(lab):
 
     truth = get_model("elastica").solve(load_scene(), phi, FieldVector(0.005, angle))
     for model in ("elastica", ""):
-        answer = call(client, PredictShape, "/tentacle_design/predict",
-                      PredictShape.Request(phi=phi, field_tesla=0.005, field_angle_rad=angle, model=model))
+        answer = call(
+            client,
+            PredictShape,
+            "/tentacle_design/predict",
+            PredictShape.Request(phi=phi, field_tesla=0.005, field_angle_rad=angle, model=model),
+        )
         assert answer.success, answer.message
         np.testing.assert_allclose(answer.dx, truth.dx_m, atol=1e-9 if model else 0.1 * np.max(np.abs(truth.dx_m)))
 
@@ -156,14 +194,18 @@ def test_multishape_design_at_plus_and_minus_5_mT_is_verified_and_latched(lab):
     scene, phi_true = load_scene(), [1.0, 2.0, 4.0]
     fields = [0.005, -0.005]
     desired = [get_model("elastica").solve(scene, phi_true, b).dx_m for b in fields]
-    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
-        desired_dx=list(np.concatenate(desired)), field_tesla_per_shape=fields, publish=True))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(np.concatenate(desired)), field_tesla_per_shape=fields, publish=True),
+    )
     assert response.success and response.feasible and response.n_shapes == 2, response.message
     assert len(response.verified_dx) == 6 and len(response.error_max_per_shape) == 2
     assert response.limiting_shape == -1 and response.path_stable, response.path_message
     for j, b in enumerate(fields):  # the response tells the truth at each field
         check = get_model("elastica").solve(scene, list(response.phi), b).dx_m
-        np.testing.assert_allclose(response.verified_dx[3 * j:3 * j + 3], check, atol=1e-9)
+        np.testing.assert_allclose(response.verified_dx[3 * j : 3 * j + 3], check, atol=1e-9)
         assert np.sum(np.abs(check - desired[j])) / np.sum(np.abs(desired[j])) < 0.02
     latched: list[TentacleDesign] = []
     client.create_subscription(TentacleDesign, "/tentacle_design/current_design", latched.append, LATCHED)
@@ -176,17 +218,26 @@ def test_multishape_design_at_plus_and_minus_5_mT_is_verified_and_latched(lab):
     assert list(latched[-1].field_tesla_per_shape) == fields and len(latched[-1].verified_dx_per_shape) == 6
 
 
-@pytest.mark.parametrize("desired, fields, angles, method, expected", [
-    ([0.001, 0.002, 0.003], [0.005, -0.005], [], "", "need 2 x 3"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, 0.05], [], "", "outside"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [0.0], "", "one per shape"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, float("nan")], [], "", "finite"),
-    ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [], "paper_baseline", "designs one shape"),
-])
+@pytest.mark.parametrize(
+    "desired, fields, angles, method, expected",
+    [
+        ([0.001, 0.002, 0.003], [0.005, -0.005], [], "", "need 2 x 3"),
+        ([0.001, 0.002, 0.003] * 2, [0.005, 0.05], [], "", "outside"),
+        ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [0.0], "", "one per shape"),
+        ([0.001, 0.002, 0.003] * 2, [0.005, float("nan")], [], "", "finite"),
+        ([0.001, 0.002, 0.003] * 2, [0.005, -0.005], [], "paper_baseline", "designs one shape"),
+    ],
+)
 def test_bad_multishape_requests_are_refused(lab, desired, fields, angles, method, expected):
     node, client = lab
-    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
-        desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles, method=method))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(
+            desired_dx=desired, field_tesla_per_shape=fields, field_angle_rad_per_shape=angles, method=method
+        ),
+    )
     assert not response.success and expected in response.message, response.message
 
 
@@ -196,8 +247,12 @@ def test_single_design_at_a_field_angle_is_the_one_axis_design_turned(lab):
 
     field = FieldVector(0.005, math.radians(60.0))
     target = get_model("elastica").solve(load_scene(), [0.9, 2.2, 3.9], field).dx_m
-    response = call(client, DesignTentacle, "/tentacle_design/design", DesignTentacle.Request(
-        desired_dx=list(target), field_tesla=0.005, field_angle_rad=field.angle_rad))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(target), field_tesla=0.005, field_angle_rad=field.angle_rad),
+    )
     assert response.success and response.feasible and response.n_shapes == 1, response.message
     check = get_model("elastica").solve(load_scene(), list(response.phi), field).dx_m
     np.testing.assert_allclose(response.verified_dx, check, atol=1e-9)
@@ -213,13 +268,21 @@ def test_design_at_fem3d_fidelity_through_the_service(lab):
 
     data = BabbleDataset.load(dataset_path(load_scene(), 0.005))
     target = data.dx_m[training_split(data)[1]][0]  # a shape fem3d makes (a held-out design)
-    response = call(client, DesignTentacle, "/tentacle_design/design",
-                    DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, method="fem3d"))
+    response = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(target), field_tesla=0.0, method="fem3d"),
+    )
     assert response.success and response.feasible, response.message
     assert response.verified_by == "multifidelity" and "predicted fem3d error" in response.message
     np.testing.assert_allclose(
-        response.verified_dx, get_model("multifidelity").solve(load_scene(), list(response.phi), 0.005).dx_m,
-        atol=1e-9)
-    refused = call(client, DesignTentacle, "/tentacle_design/design",
-                   DesignTentacle.Request(desired_dx=list(target), field_tesla=0.004, method="fem3d"))
+        response.verified_dx, get_model("multifidelity").solve(load_scene(), list(response.phi), 0.005).dx_m, atol=1e-9
+    )
+    refused = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(target), field_tesla=0.004, method="fem3d"),
+    )
     assert not refused.success and "no fem3d data" in refused.message

@@ -24,21 +24,46 @@ SCENE = load_scene()
 
 def _result(moment: float, modulus: float) -> CalibrationResult:
     return CalibrationResult(
-        moment_scale=moment, moment_scale_stderr=0.01, modulus_scale=modulus, modulus_scale_stderr=0.02,
-        core_length_m=0.0072, core_length_m_stderr=1e-4, angle_offsets_rad={}, angle_offsets_stderr_rad={},
-        core_moment_factors={}, residual_rms_m=1e-6, residual_max_m=2e-6, n_residuals=30, n_parameters=8,
-        n_tentacles=1, n_field_levels=5, correlation={}, warnings=[], fitted=[], scene_name=SCENE.name,
-        success=True, message="", fit_time_s=0.1, n_solves=1)
+        moment_scale=moment,
+        moment_scale_stderr=0.01,
+        modulus_scale=modulus,
+        modulus_scale_stderr=0.02,
+        core_length_m=0.0072,
+        core_length_m_stderr=1e-4,
+        angle_offsets_rad={},
+        angle_offsets_stderr_rad={},
+        core_moment_factors={},
+        residual_rms_m=1e-6,
+        residual_max_m=2e-6,
+        n_residuals=30,
+        n_parameters=8,
+        n_tentacles=1,
+        n_field_levels=5,
+        correlation={},
+        warnings=[],
+        fitted=[],
+        scene_name=SCENE.name,
+        success=True,
+        message="",
+        fit_time_s=0.1,
+        n_solves=1,
+    )
 
 
 def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
     config = load_design_config()
     config["babble"].update(step_deg=30.0, engine="serial")  # a small grid: the test is about the plumbing
     (tmp_path / "design.yaml").write_text(yaml.safe_dump(config))
-    node = ros.add(TentacleDesignNode(context=ros.context, parameter_overrides=[
-        Parameter("cache_dir", value=str(tmp_path / "cache")),
-        Parameter("design_config_file", value=str(tmp_path / "design.yaml")),
-        Parameter("train_surrogate", value=False)]))
+    node = ros.add(
+        TentacleDesignNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("cache_dir", value=str(tmp_path / "cache")),
+                Parameter("design_config_file", value=str(tmp_path / "design.yaml")),
+                Parameter("train_surrogate", value=False),
+            ],
+        )
+    )
     ros.spin_in_background()
     assert ros.spin_until(lambda: node.solver is not None or bool(node.solver_error), timeout_s=120.0), "not ready"
     assert node.solver is not None and node.solver.levels, node.solver_error
@@ -48,8 +73,9 @@ def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
         set_parameters(session, "tentacle_design", scene_file=str(scene_file), train_surrogate=False)
         assert get_parameters(session, "tentacle_design", ["scene_file"])["scene_file"] == str(scene_file)
         wait_for_designs(session, [-0.5e-3, -2e-3, 1e-3], 0.005, 120.0)
-        response = session.call(PredictShape, "/tentacle_design/predict",
-                                PredictShape.Request(phi=phi, field_tesla=0.005, model="elastica"))
+        response = session.call(
+            PredictShape, "/tentacle_design/predict", PredictShape.Request(phi=phi, field_tesla=0.005, model="elastica")
+        )
         expected = get_model("elastica").solve(calibrated_scene(SCENE, _result(0.7, 1.1)), phi, 0.005)
         assert response.success
         np.testing.assert_allclose(response.dx, expected.dx_m, rtol=1e-9)

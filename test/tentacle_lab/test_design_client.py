@@ -11,22 +11,45 @@ from tentacle_lab import cli, design_client
 from tentacle_msgs.srv import DesignTentacle
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--dx-mm", "1", "0", "-5", "--field-mt", "5", "--dx-mm", "-1", "-2", "1"], "need 2 --field-mt"),
-    (["--dx-mm", "1", "0", "-5", "--field-mt", "5", "--field-mt", "-5"], "one --field-mt per --dx-mm"),
-    (["--dx-mm", "1", "0", "-5", "--field-mt", "5", "--dx-mm", "-1", "-2", "1", "--field-mt", "-5",
-      "--field-angle-deg", "10"], "once per shape"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--dx-mm", "1", "0", "-5", "--field-mt", "5", "--dx-mm", "-1", "-2", "1"], "need 2 --field-mt"),
+        (["--dx-mm", "1", "0", "-5", "--field-mt", "5", "--field-mt", "-5"], "one --field-mt per --dx-mm"),
+        (
+            [
+                "--dx-mm",
+                "1",
+                "0",
+                "-5",
+                "--field-mt",
+                "5",
+                "--dx-mm",
+                "-1",
+                "-2",
+                "1",
+                "--field-mt",
+                "-5",
+                "--field-angle-deg",
+                "10",
+            ],
+            "once per shape",
+        ),
+    ],
+)
 def test_pairs_that_do_not_match_are_refused_before_any_call(argv, needle, capsys):
     with pytest.raises(SystemExit) as exit_info:
         design_client.main(argv)
     assert exit_info.value.code == 2 and needle in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--dx-mm", "1", "2", "3", "--verify"], "--verify needs --fidelity fem3d"),
-    (["--dx-mm", "1", "2", "3", "--fidelity", "fem3d", "--method", "grid"], "drop --method"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--dx-mm", "1", "2", "3", "--verify"], "--verify needs --fidelity fem3d"),
+        (["--dx-mm", "1", "2", "3", "--fidelity", "fem3d", "--method", "grid"], "drop --method"),
+    ],
+)
 def test_fidelity_options_that_do_not_fit_are_refused_before_any_call(argv, needle, capsys):
     with pytest.raises(SystemExit) as exit_info:
         design_client.main(argv)
@@ -35,13 +58,25 @@ def test_fidelity_options_that_do_not_fit_are_refused_before_any_call(argv, need
 
 def test_multishape_table_shows_each_shape_and_the_limiting_pair():
     response = DesignTentacle.Response(
-        success=True, message="not reachable as a set: shape 2 limits it", phi=[1.0, 2.0, 3.0],
-        grid_phi=[1.05, 2.09, 3.14], verified_dx=[1e-3, 0.0, -5e-3, -1e-3, -2e-3, 0.5e-3], feasible=False,
-        stable=True, n_shapes=2, error_max_per_shape=[1e-5, 5e-4], error_mape_per_shape=[0.001, 0.1],
-        error_max=5e-4, limiting_shape=1, path_stable=False, path_message="snap-through at 0.400 of the way",
-        method_used="surrogate+physics")
-    text = design_client.format_multishape([1e-3, 0.0, -5e-3, -1e-3, -2e-3, 1e-3], [5e-3, -5e-3],
-                                           [0.0, math.radians(30)], response)
+        success=True,
+        message="not reachable as a set: shape 2 limits it",
+        phi=[1.0, 2.0, 3.0],
+        grid_phi=[1.05, 2.09, 3.14],
+        verified_dx=[1e-3, 0.0, -5e-3, -1e-3, -2e-3, 0.5e-3],
+        feasible=False,
+        stable=True,
+        n_shapes=2,
+        error_max_per_shape=[1e-5, 5e-4],
+        error_mape_per_shape=[0.001, 0.1],
+        error_max=5e-4,
+        limiting_shape=1,
+        path_stable=False,
+        path_message="snap-through at 0.400 of the way",
+        method_used="surrogate+physics",
+    )
+    text = design_client.format_multishape(
+        [1e-3, 0.0, -5e-3, -1e-3, -2e-3, 1e-3], [5e-3, -5e-3], [0.0, math.radians(30)], response
+    )
     assert "shape 2 at -5.00 mT at 30 deg" in text and "limiting pair: shape 2" in text
     assert "10.00 % MAPE" in text and "snap-through" in text
     data = design_client.response_to_dict(response)
@@ -50,8 +85,25 @@ def test_multishape_table_shows_each_shape_and_the_limiting_pair():
 
 
 def test_predict_takes_a_field_angle(capsys):
-    assert cli.main(["predict", "--model", "elastica", "--phi-deg", "0", "0", "0", "--field-mt", "5",
-                     "--field-angle-deg", "90", "--json"]) == 0
+    assert (
+        cli.main(
+            [
+                "predict",
+                "--model",
+                "elastica",
+                "--phi-deg",
+                "0",
+                "0",
+                "0",
+                "--field-mt",
+                "5",
+                "--field-angle-deg",
+                "90",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["field_angle_rad"] == pytest.approx(math.pi / 2) and all(dx > 0 for dx in out["dx_m"])
     assert cli.main(["predict", "--model", "elastica", "--phi-deg", "0", "0", "0", "--field-angle-deg", "nan"]) == 2

@@ -35,20 +35,43 @@ def lab(tmp_path_factory):
     design["surrogate"]["epochs"] = 5
     (folder / "design.yaml").write_text(yaml.safe_dump(design))
     # a small, slow camera: the test checks the transport, and leaves the CPU to the other nodes
-    (folder / "config" / "sim_camera.yaml").write_text(yaml.safe_dump({"sim_camera": {"ros__parameters": {
-        "rate_hz": 5.0, "width_px": 640, "height_px": 480, "px_per_m": 10000.0}}}))
-    (folder / "config" / "tentacle_design.yaml").write_text(yaml.safe_dump({"tentacle_design": {"ros__parameters": {
-        "cache_dir": str(folder / "cache"), "design_config_file": str(folder / "design.yaml")}}}))
-    lab_file.write_text(textwrap.dedent(f"""
+    (folder / "config" / "sim_camera.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "sim_camera": {
+                    "ros__parameters": {"rate_hz": 5.0, "width_px": 640, "height_px": 480, "px_per_m": 10000.0}
+                }
+            }
+        )
+    )
+    (folder / "config" / "tentacle_design.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "tentacle_design": {
+                    "ros__parameters": {
+                        "cache_dir": str(folder / "cache"),
+                        "design_config_file": str(folder / "design.yaml"),
+                    }
+                }
+            }
+        )
+    )
+    lab_file.write_text(
+        textwrap.dedent(f"""
         lab:
           nodes:
-            coil_driver: {{executable: coil_driver_node, params_file: {REPO / 'config/coil_driver.yaml'}}}
-            tentacle_design: {{executable: tentacle_design_node, params_file: {folder / 'config/tentacle_design.yaml'}}}
-            sim_camera: {{executable: sim_camera_node, params_file: {folder / 'config/sim_camera.yaml'}}}
-    """))
+            coil_driver: {{executable: coil_driver_node, params_file: {REPO / "config/coil_driver.yaml"}}}
+            tentacle_design: {{executable: tentacle_design_node, params_file: {folder / "config/tentacle_design.yaml"}}}
+            sim_camera: {{executable: sim_camera_node, params_file: {folder / "config/sim_camera.yaml"}}}
+    """)
+    )
     log = open(folder / "up.log", "w")
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "tentacle"), "up", "--config", str(lab_file)],
-                            stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).parent / "tentacle"), "up", "--config", str(lab_file)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     deadline = time.monotonic() + 90
     while "all 3 nodes up" not in (folder / "up.log").read_text():
         if time.monotonic() > deadline or proc.poll() is not None:
@@ -90,8 +113,11 @@ def test_service_across_processes(session):
     assert response.model == "elastica"
     assert all(dx < 0 for dx in response.dx)  # SPEC §1 sanity example: phi = 90 deg bends towards -x
 
-    bad = session.call(PredictShape, "/tentacle_design/predict",
-                       PredictShape.Request(phi=[0.0, 1.0], field_tesla=0.005, model="elastica"))
+    bad = session.call(
+        PredictShape,
+        "/tentacle_design/predict",
+        PredictShape.Request(phi=[0.0, 1.0], field_tesla=0.005, model="elastica"),
+    )
     assert not bad.success and "3" in bad.message
 
 
@@ -101,8 +127,9 @@ def test_action_across_processes(session):
     client = session.action_client(RampField, "/coil_driver/ramp_field", timeout_s=30.0)
     feedback = []
     goal = RampField.Goal(setpoints_tesla=[0.002, 0.0], dwell_s=0.2)
-    handle = session.wait_for(client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback)),
-                              30.0, "goal")
+    handle = session.wait_for(
+        client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback)), 30.0, "goal"
+    )
     assert handle.accepted
     result = session.wait_for(handle.get_result_async(), 60.0, "result").result
     assert result.success, result.message

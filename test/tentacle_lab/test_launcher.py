@@ -36,8 +36,10 @@ def test_shipped_lab_file_is_valid():
     "body, expected",
     [
         ("lab: {nodes: {ghost: {executable: ghost_node}}}", "lab.nodes.ghost.executable: unknown node executable"),
-        ("lab: {nodes: {vision: {executable: vision_node, params_file: config/missing.yaml}}}",
-         "lab.nodes.vision.params_file: no such file"),
+        (
+            "lab: {nodes: {vision: {executable: vision_node, params_file: config/missing.yaml}}}",
+            "lab.nodes.vision.params_file: no such file",
+        ),
         ("lab: {nodes: {vision: {executable: vision_node, colour: red}}}", "lab.nodes.vision.colour: unknown key"),
         ("lab: {nodes: [vision\n", "malformed YAML"),
         ("other: 1\n", "missing mapping 'lab'"),
@@ -78,8 +80,13 @@ class LabProcess:
     """`tentacle up` as a subprocess, with its output collected line by line by a reader thread."""
 
     def __init__(self, lab: Path):
-        self.proc = subprocess.Popen([TENTACLE, "up", "--config", str(lab)], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            [TENTACLE, "up", "--config", str(lab)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read_all, daemon=True)
         self._reader.start()
@@ -107,18 +114,21 @@ class LabProcess:
 
 @pytest.mark.ros
 def test_sigterm_stops_every_node_and_crash_is_reported(tmp_path):
-    lab = write_lab(tmp_path, f"""
+    lab = write_lab(
+        tmp_path,
+        f"""
         lab:
           shutdown_timeout_s: 8.0
           nodes:
             vision:
               executable: vision_node
-              params_file: {REPO / 'config' / 'vision.yaml'}
+              params_file: {REPO / "config" / "vision.yaml"}
               restart: true
             coil_driver:
               executable: coil_driver_node
-              params_file: {REPO / 'config' / 'coil_driver.yaml'}
-    """)
+              params_file: {REPO / "config" / "coil_driver.yaml"}
+    """,
+    )
     up = LabProcess(lab)
     try:
         up.wait_for("all 2 nodes up", timeout_s=60)

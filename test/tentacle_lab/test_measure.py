@@ -12,8 +12,16 @@ from tentacle_lab.measure import main
 
 SCENE = load_scene()
 #: like the issue's photographs: a dark twisted ribbon on an over-exposed white background, a white clamp block
-RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=10,
-                    clamp_level=250.0, clamp_edge_level=205.0, calibration_card=False, colour=False)
+RIBBON = Appearance(
+    rod_style="ribbon",
+    rod_level=95.0,
+    background_level=261.0,
+    specular_flecks=10,
+    clamp_level=250.0,
+    clamp_edge_level=205.0,
+    calibration_card=False,
+    colour=False,
+)
 
 
 def _write(tmp_path, name, image):
@@ -28,8 +36,19 @@ def test_json_per_frame_with_the_scale_from_the_rod_length(tmp_path, capsys):
     reference, ref_truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), camera, RIBBON, rng)
     bent, truth = render_frame(SCENE, *clothoid_centreline(SCENE.length_m, 25.0, -200.0), camera, RIBBON, rng)
     files = [_write(tmp_path, "ref.png", reference), _write(tmp_path, "bent.png", bent)]
-    code = main(["--reference", files[0], files[1], str(tmp_path / "missing.png"), "--rod", "uniform",
-                 "--rod-length-mm", "42", "--json"])
+    code = main(
+        [
+            "--reference",
+            files[0],
+            files[1],
+            str(tmp_path / "missing.png"),
+            "--rod",
+            "uniform",
+            "--rod-length-mm",
+            "42",
+            "--json",
+        ]
+    )
     assert code == 1  # one frame could not be read
     rows = json.loads(capsys.readouterr().out)
     assert [r["file"] for r in rows] == [files[1], str(tmp_path / "missing.png")]
@@ -40,7 +59,9 @@ def test_json_per_frame_with_the_scale_from_the_rod_length(tmp_path, capsys):
     np.testing.assert_allclose(good["dx_m"], d[:, 0], atol=5e-5)
     np.testing.assert_allclose(good["dy_m"], d[:, 1], atol=5e-5)
     d_tip = truth.tip_m - ref_truth.tip_m
-    assert good["tip_dx_m"] == pytest.approx(d_tip[0], abs=5e-5) and good["tip_dy_m"] == pytest.approx(d_tip[1], abs=5e-5)
+    assert good["tip_dx_m"] == pytest.approx(d_tip[0], abs=5e-5) and good["tip_dy_m"] == pytest.approx(
+        d_tip[1], abs=5e-5
+    )
     np.testing.assert_allclose(good["tip_px"], truth.tip_px, atol=1.0)
     assert len(good["centreline_px"]) == 64 and len(good["centreline_px"][0]) == 2
     assert not missing["valid"] and "cannot read" in missing["status"] and missing["dx_m"] == [None, None, None]

@@ -17,8 +17,13 @@ def test_paper_json_contract_and_report_files(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert set(report["scenarios"]) == {"A", "B", "C"}
     for name, row in report["scenarios"].items():
-        for key in ("requested_mm", "numerical_mm", "paper_numerical_mm", "predicted_experimental_mm",
-                    "paper_experimental_mm"):
+        for key in (
+            "requested_mm",
+            "numerical_mm",
+            "paper_numerical_mm",
+            "predicted_experimental_mm",
+            "paper_experimental_mm",
+        ):
             assert key in row, (name, key)
         assert len(row["requested_mm"]) == 3 and len(row["paper_experimental_mm"]) == 3
     assert report["scene"] == "paper_strip" and report["physical_scene"] == "tentacle"
@@ -29,8 +34,22 @@ def test_paper_json_contract_and_report_files(tmp_path, capsys):
 
 
 def test_predict_takes_a_scene_by_name_and_reports_it(capsys):
-    rc = cli.main(["predict", "--scene", "paper_strip", "--model", "elastica", "--phi-deg", "90", "90", "90",
-                   "--field-mt", "5", "--json"])
+    rc = cli.main(
+        [
+            "predict",
+            "--scene",
+            "paper_strip",
+            "--model",
+            "elastica",
+            "--phi-deg",
+            "90",
+            "90",
+            "90",
+            "--field-mt",
+            "5",
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["scene"] == "paper_strip" and out["valid"]
     assert out["dx_m"][2] < -5e-3  # SPEC §1 sanity: (90, 90, 90) at +5 mT bends towards -x

@@ -78,9 +78,12 @@ def test_records_raw_bytes_decimates_frames_and_keeps_latched_topics(ctx, tmp_pa
             events.publish(TrialEvent(event="setpoint", setpoint_index=i))
             images.publish(_image(i))  # best effort: wait for each frame before the next
             assert _spin_until(executor, lambda i=i: recorder.received["/camera/image_raw"] == i + 1)
-        assert _spin_until(executor, lambda: recorder.received["/trial/events"] == 10
-                           and recorder.received["/camera/image_raw"] == 10
-                           and recorder.received["/trial/design"] == 1), recorder.received
+        assert _spin_until(
+            executor,
+            lambda: recorder.received["/trial/events"] == 10
+            and recorder.received["/camera/image_raw"] == 10
+            and recorder.received["/trial/design"] == 1,
+        ), recorder.received
         assert recorder.recorded["/camera/image_raw"] == 4, recorder.received  # frames 0, 3, 6, 9
     finally:
         recorder.close()
@@ -108,13 +111,18 @@ def test_no_camera_frames_when_decimation_is_zero(ctx, tmp_path: Path):
 
 def test_bad_configuration_is_refused_with_a_reason(ctx, tmp_path: Path):
     with pytest.raises(bagio.BagError, match="same length"):
-        Recorder(context=ctx, parameter_overrides=[
-            Parameter("bag_path", value=str(tmp_path / "b")), Parameter("topic_qos", value=["reliable"])])
+        Recorder(
+            context=ctx,
+            parameter_overrides=[
+                Parameter("bag_path", value=str(tmp_path / "b")),
+                Parameter("topic_qos", value=["reliable"]),
+            ],
+        )
     (tmp_path / "exists").mkdir()
     assert record_main(["-o", str(tmp_path / "exists"), "--duration", "0.1"]) == 1
 
 
-PUBLISHER = textwrap.dedent('''
+PUBLISHER = textwrap.dedent("""
     import json, sys, time
     from tentacle_ros.dds import configure_environment
     configure_environment()
@@ -145,16 +153,27 @@ PUBLISHER = textwrap.dedent('''
     open(sys.argv[1], "w").write(json.dumps(counts))
     time.sleep(0.5)
     node.destroy_node(); rclpy.shutdown()
-''')
+""")
 
 
 def _record_process(tmp_path: Path, n: int) -> tuple[subprocess.Popen, dict]:
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
-    recorder = subprocess.Popen([PYTHON, "-m", "tentacle_lab.recorder", "-o", str(tmp_path / "bag")],
-                                cwd=REPO, env=os.environ.copy(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    publisher = subprocess.run([PYTHON, str(script), str(tmp_path / "counts.json"), str(n)], cwd=REPO,
-                               env=os.environ.copy(), timeout=60, capture_output=True, text=True)
+    recorder = subprocess.Popen(
+        [PYTHON, "-m", "tentacle_lab.recorder", "-o", str(tmp_path / "bag")],
+        cwd=REPO,
+        env=os.environ.copy(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    publisher = subprocess.run(
+        [PYTHON, str(script), str(tmp_path / "counts.json"), str(n)],
+        cwd=REPO,
+        env=os.environ.copy(),
+        timeout=60,
+        capture_output=True,
+        text=True,
+    )
     assert publisher.returncode == 0, publisher.stderr
     published = json.loads((tmp_path / "counts.json").read_text())
     # the recorder flushes every 0.5 s: wait until everything published is on disk (no fixed wait)

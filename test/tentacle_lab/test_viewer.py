@@ -38,8 +38,9 @@ TENTACLE = str(Path(sys.executable).parent / "tentacle")
 
 def decoder(channel: dict):
     """A decoder built from an advertised channel's schema alone (what Foxglove does)."""
-    schema = Schema(id=1, name=channel["schemaName"], encoding=channel["schemaEncoding"],
-                    data=channel["schema"].encode())
+    schema = Schema(
+        id=1, name=channel["schemaName"], encoding=channel["schemaEncoding"], data=channel["schema"].encode()
+    )
     return DecoderFactory().decoder_for(channel["encoding"], schema)
 
 
@@ -58,8 +59,10 @@ class Viewer(threading.Thread):
             with FoxgloveClient(self.url) as client:
                 self.channels = dict(client.wait_for_channels(list(self.topics)))
                 client.subscribe(*self.topics)
-                self.messages = client.receive(self.timeout_s, until=lambda got: all(
-                    sum(m.topic == t for m in got) >= n for t, n in self.until.items()))
+                self.messages = client.receive(
+                    self.timeout_s,
+                    until=lambda got: all(sum(m.topic == t for m in got) >= n for t, n in self.until.items()),
+                )
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
 
@@ -73,9 +76,18 @@ def test_viewer_sees_the_running_lab_and_leaving_does_not_disturb_it(ros):
     from tentacle_msgs.msg import SegmentDeflections
     from vision_node.node import VisionNode
 
-    ros.add(SimCameraNode(context=ros.context, parameter_overrides=[
-        Parameter("rate_hz", value=20.0), Parameter("width_px", value=640), Parameter("height_px", value=512),
-        Parameter("px_per_m", value=10000.0), Parameter("phi_deg", value=[90.0, 90.0, 90.0])]))
+    ros.add(
+        SimCameraNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("rate_hz", value=20.0),
+                Parameter("width_px", value=640),
+                Parameter("height_px", value=512),
+                Parameter("px_per_m", value=10000.0),
+                Parameter("phi_deg", value=[90.0, 90.0, 90.0]),
+            ],
+        )
+    )
     ros.add(VisionNode(context=ros.context, parameter_overrides=[Parameter("auto_reference", value=True)]))
     bridge = ros.add(make_bridge(context=ros.context, parameter_overrides=[Parameter("port", value=0)]))
     lab_side = []
@@ -135,8 +147,11 @@ def test_replay_streams_a_bag_to_the_viewer_on_the_recorded_clock(tmp_path):
     recorded = [m for m in bagio.iter_messages(bag) if m.topic == "/vision/deflections"]
     server = view_bag(bag, "127.0.0.1", 0)
     try:
-        viewer = Viewer(server.url, ("/vision/deflections", DEFLECTIONS_TOPIC, SCENE_TOPIC),
-                        until={"/vision/deflections": len(recorded)})
+        viewer = Viewer(
+            server.url,
+            ("/vision/deflections", DEFLECTIONS_TOPIC, SCENE_TOPIC),
+            until={"/vision/deflections": len(recorded)},
+        )
         viewer.start()
         time.sleep(0.5)  # the viewer subscribes; a viewer that comes later sees the rest of the bag
         for msg in on_schedule(bagio.iter_messages(bag), rate=50.0):
@@ -184,8 +199,14 @@ def test_every_channel_of_our_bag_decodes_from_its_embedded_schema(tmp_path):
 def test_shipped_layout_is_current_and_names_served_topics():
     text = LAYOUT_FILE.read_text()
     assert text == layout_json(), "run `python -m tentacle_lab.viewer_layout`"
-    for topic in ("/vision/debug_image", "/camera/image_raw", SCENE_TOPIC, DEFLECTIONS_TOPIC,
-                  "/coil_driver/state", "/trial/events"):
+    for topic in (
+        "/vision/debug_image",
+        "/camera/image_raw",
+        SCENE_TOPIC,
+        DEFLECTIONS_TOPIC,
+        "/coil_driver/state",
+        "/trial/events",
+    ):
         assert f'"{topic}' in text
     # the app's import form: every panel the tree (and the tabs) name is configured, and no other
     layout = json.loads(text)
@@ -202,7 +223,13 @@ def test_shipped_layout_is_current_and_names_served_topics():
                 walk(tab["layout"])
 
     walk(layout["layout"])
-    assert named == set(layout["configById"]) and {n.split("!")[0] for n in named} == {"Tab", "Image", "3D", "Plot", "RawMessages"}
+    assert named == set(layout["configById"]) and {n.split("!")[0] for n in named} == {
+        "Tab",
+        "Image",
+        "3D",
+        "Plot",
+        "RawMessages",
+    }
 
 
 # -- the lab file --------------------------------------------------------------------------------
@@ -215,7 +242,9 @@ def test_lab_file_starts_the_viewer_unless_told_not_to(tmp_path):
 
     (tmp_path / "config").mkdir()
     lab = tmp_path / "config" / "lab.yaml"
-    lab.write_text("lab: {view: true, view_params_file: config/missing.yaml, nodes: {vision: {executable: vision_node}}}")
+    lab.write_text(
+        "lab: {view: true, view_params_file: config/missing.yaml, nodes: {vision: {executable: vision_node}}}"
+    )
     with pytest.raises(LabConfigError, match="lab.view_params_file: no such file"):
         load_lab_config(lab)
     lab.write_text("lab: {nodes: {viewer: {executable: vision_node}}}")
@@ -247,17 +276,24 @@ def test_tentacle_up_serves_the_viewer_and_stops_it(tmp_path):
     (tmp_path / "config").mkdir()
     (tmp_path / "config" / "viewer.yaml").write_text(params)
     lab = tmp_path / "config" / "lab.yaml"
-    lab.write_text(textwrap.dedent(f"""
+    lab.write_text(
+        textwrap.dedent(f"""
         lab:
           view: true
           view_params_file: config/viewer.yaml
           nodes:
             vision:
               executable: vision_node
-              params_file: {REPO / 'config' / 'vision.yaml'}
-    """))
-    up = subprocess.Popen([TENTACLE, "up", "--config", str(lab)], stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+              params_file: {REPO / "config" / "vision.yaml"}
+    """)
+    )
+    up = subprocess.Popen(
+        [TENTACLE, "up", "--config", str(lab)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True)
     reader.start()

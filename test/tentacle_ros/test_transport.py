@@ -48,10 +48,15 @@ def test_best_effort_frames_arrive_across_processes(ros, width, height):
     n_frames = 40
     node = ros.node("frame_subscriber")
     received = []
-    node.create_subscription(Image, "/transport_test/image_raw", lambda m: received.append(m.header.frame_id),
-                             qos_profile_sensor_data)
-    proc = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(width), str(height), str(n_frames)],
-                            env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    node.create_subscription(
+        Image, "/transport_test/image_raw", lambda m: received.append(m.header.frame_id), qos_profile_sensor_data
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, str(width), str(height), str(n_frames)],
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         ros.spin_until(lambda: proc.poll() is not None, timeout_s=40.0)
         ros.spin_until(lambda: len(set(received)) >= n_frames, timeout_s=1.0)  # frames still in flight

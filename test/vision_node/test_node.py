@@ -35,9 +35,7 @@ def graph(ros):
 
 
 def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0, where=lambda m: True):
-    """Publish ``msg`` until one more deflection (matching ``where``) arrives; return it.
-
-    """
+    """Publish ``msg`` until one more deflection (matching ``where``) arrives; return it."""
     start = len(inbox)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -134,8 +132,12 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
     pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
     assert not node.set_parameters([Parameter("rod_kind", value="ribbon")])[0].successful
     assert not node.set_parameters([Parameter("hangs_towards", value="sideways")])[0].successful
-    assert all(r.successful for r in node.set_parameters([Parameter("rod_kind", value="uniform"),
-                                                          Parameter("scale_from_rod_length", value=True)]))
+    assert all(
+        r.successful
+        for r in node.set_parameters(
+            [Parameter("rod_kind", value="uniform"), Parameter("scale_from_rod_length", value=True)]
+        )
+    )
     look = Appearance(rod_style="uniform", rod_level=95.0, background_level=240.0, calibration_card=False)
     rng = np.random.default_rng(3)
     straight, ref_truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), look=look, rng=rng)

@@ -31,19 +31,30 @@ def field_message(snap: CoilSnapshot, frame_id: str, stamp: Any) -> MagneticFiel
     return msg
 
 
-def state_message(snap: CoilSnapshot, frame_id: str, stamp: Any, lifecycle: str, backend: str,
-                  axis_names: Sequence[str]) -> CoilState:
+def state_message(
+    snap: CoilSnapshot, frame_id: str, stamp: Any, lifecycle: str, backend: str, axis_names: Sequence[str]
+) -> CoilState:
     """tentacle_msgs/CoilState: what the coil is doing, as read back."""
     msg = CoilState(
-        field_tesla=snap.field_tesla, setpoint_tesla=snap.setpoint_tesla, target_tesla=snap.target_tesla,
-        current_a=snap.current_a, voltage_v=snap.voltage_v, temperature_c=snap.temperature_c,
-        enabled=snap.enabled, fault=bool(snap.fault_reason), fault_reason=snap.fault_reason,
-        lifecycle_state=lifecycle, backend=backend,
+        field_tesla=snap.field_tesla,
+        setpoint_tesla=snap.setpoint_tesla,
+        target_tesla=snap.target_tesla,
+        current_a=snap.current_a,
+        voltage_v=snap.voltage_v,
+        temperature_c=snap.temperature_c,
+        enabled=snap.enabled,
+        fault=bool(snap.fault_reason),
+        fault_reason=snap.fault_reason,
+        lifecycle_state=lifecycle,
+        backend=backend,
         field_vector_tesla=[float(v) for v in snap.field_vector_tesla],
         setpoint_vector_tesla=[float(v) for v in snap.setpoint_vector_tesla],
         target_vector_tesla=[float(v) for v in snap.target_vector_tesla],
-        axis_names=list(axis_names), axis_current_a=list(snap.currents_a), axis_voltage_v=list(snap.voltages_v),
-        axis_temperature_c=list(snap.temperatures_c), total_power_w=snap.total_power_w,
+        axis_names=list(axis_names),
+        axis_current_a=list(snap.currents_a),
+        axis_voltage_v=list(snap.voltages_v),
+        axis_temperature_c=list(snap.temperatures_c),
+        total_power_w=snap.total_power_w,
         hold_remaining_s=snap.hold_remaining_s,
     )
     msg.header.stamp, msg.header.frame_id = stamp, frame_id
@@ -51,16 +62,29 @@ def state_message(snap: CoilSnapshot, frame_id: str, stamp: Any, lifecycle: str,
 
 
 def diagnostic_statuses(
-    snap: CoilSnapshot, lifecycle: str, backend: str, last_rejection: str,
-    uniformity: Sequence[Mapping[str, float]], axis_names: Sequence[str], max_hold_s: float,
+    snap: CoilSnapshot,
+    lifecycle: str,
+    backend: str,
+    last_rejection: str,
+    uniformity: Sequence[Mapping[str, float]],
+    axis_names: Sequence[str],
+    max_hold_s: float,
 ) -> list[DiagnosticStatus]:
     """The coil's health (ERROR when faulted, WARN when not active), its hold, and each axis's uniformity."""
     level = ERROR if snap.fault_reason else (OK if lifecycle == "active" else WARN)
     values: dict[str, Any] = {
-        "field_tesla": snap.field_tesla, "setpoint_tesla": snap.setpoint_tesla, "current_a": snap.current_a,
-        "voltage_v": snap.voltage_v, "temperature_c": snap.temperature_c, "enabled": snap.enabled,
-        "total_power_w": snap.total_power_w, "backend": backend, "last_rejection": last_rejection,
-        "max_hold_s": max_hold_s, "hold_remaining_s": snap.hold_remaining_s, "last_hold_end": snap.hold_message,
+        "field_tesla": snap.field_tesla,
+        "setpoint_tesla": snap.setpoint_tesla,
+        "current_a": snap.current_a,
+        "voltage_v": snap.voltage_v,
+        "temperature_c": snap.temperature_c,
+        "enabled": snap.enabled,
+        "total_power_w": snap.total_power_w,
+        "backend": backend,
+        "last_rejection": last_rejection,
+        "max_hold_s": max_hold_s,
+        "hold_remaining_s": snap.hold_remaining_s,
+        "last_hold_end": snap.hold_message,
     }
     for i, name in enumerate(axis_names):
         values[f"axis_{name}_current_a"] = snap.currents_a[i]
@@ -72,8 +96,12 @@ def diagnostic_statuses(
     for name, u in zip(axis_names, uniformity):
         deviation = u.get("region_max_rel_deviation", 0.0)
         label = "coil_driver: field uniformity" + ("" if len(axis_names) == 1 else f" ({name})")
-        statuses.append(build_status(
-            label, OK if deviation < 0.01 else WARN,
-            f"max relative deviation {deviation * 100:.3f} % over the tentacle", u,
-        ))
+        statuses.append(
+            build_status(
+                label,
+                OK if deviation < 0.01 else WARN,
+                f"max relative deviation {deviation * 100:.3f} % over the tentacle",
+                u,
+            )
+        )
     return statuses

@@ -77,8 +77,12 @@ class CoilDriverNode(LifecycleNode):
         self.uniformity: list[dict[str, float]] = []
         self._group = ReentrantCallbackGroup()
         self._action = ActionServer(
-            self, RampField, "~/ramp_field", execute_callback=self._execute,
-            goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+            self,
+            RampField,
+            "~/ramp_field",
+            execute_callback=self._execute,
+            goal_callback=self._on_goal,
+            cancel_callback=lambda _: CancelResponse.ACCEPT,
             callback_group=self._group,
         )
         self.create_service(Trigger, "~/reset_fault", self._on_reset, callback_group=self._group)
@@ -88,7 +92,9 @@ class CoilDriverNode(LifecycleNode):
         """Refuse a cancel_behaviour other than 'ramp_to_zero' or 'hold'."""
         for param in params:
             if param.name == "cancel_behaviour" and param.value not in CANCEL_BEHAVIOURS:
-                return SetParametersResult(successful=False, reason=f"cancel_behaviour must be one of {CANCEL_BEHAVIOURS}")
+                return SetParametersResult(
+                    successful=False, reason=f"cancel_behaviour must be one of {CANCEL_BEHAVIOURS}"
+                )
         return SetParametersResult(successful=True)
 
     def p(self, name: str) -> Any:
@@ -106,8 +112,12 @@ class CoilDriverNode(LifecycleNode):
             config = load_coil_config(self.p("coil_config_file") or None)
             backend = create_backend(self.p("backend"), config)
             self.controller = CoilController(
-                config, backend, CoilLimits.from_config(config),
-                self.p("settle_tolerance_rel"), self.p("settle_tolerance_abs_tesla"), self.p("settle_timeout_s"),
+                config,
+                backend,
+                CoilLimits.from_config(config),
+                self.p("settle_tolerance_rel"),
+                self.p("settle_tolerance_abs_tesla"),
+                self.p("settle_timeout_s"),
             )
             self.controller.step()
         except (ValueError, LookupError, BackendError) as exc:
@@ -197,7 +207,9 @@ class CoilDriverNode(LifecycleNode):
             if self.controller is None:
                 raise GoalRejected("coil_driver is not configured: configure and activate it first")
             self._reserved_goal = self.controller.reserve(
-                list(request.setpoints_tesla), request.dwell_s, request.max_rate_tesla_per_s,
+                list(request.setpoints_tesla),
+                request.dwell_s,
+                request.max_rate_tesla_per_s,
                 list(request.setpoint_vectors_tesla),
             )
         except GoalRejected as exc:
@@ -223,12 +235,18 @@ class CoilDriverNode(LifecycleNode):
                 controller.cancel(behaviour)
                 deadline = time.monotonic() + self.p("shutdown_ramp_timeout_s")
             snap = controller.snapshot()
-            goal_handle.publish_feedback(RampField.Feedback(
-                field_tesla=snap.field_tesla, setpoint_index=run.index, setpoint_tesla=run.setpoint_tesla,
-                settled=run.settled, current_a=snap.current_a,
-                field_vector_tesla=[float(v) for v in snap.field_vector_tesla],
-                setpoint_vector_tesla=[float(v) for v in run.setpoint_vector], axis_current_a=list(snap.currents_a),
-            ))
+            goal_handle.publish_feedback(
+                RampField.Feedback(
+                    field_tesla=snap.field_tesla,
+                    setpoint_index=run.index,
+                    setpoint_tesla=run.setpoint_tesla,
+                    settled=run.settled,
+                    current_a=snap.current_a,
+                    field_vector_tesla=[float(v) for v in snap.field_vector_tesla],
+                    setpoint_vector_tesla=[float(v) for v in run.setpoint_vector],
+                    axis_current_a=list(snap.currents_a),
+                )
+            )
             if run.done and (run.phase != CANCELLED or controller.at_rest() or time.monotonic() > (deadline or 0.0)):
                 break
             next_s += period
@@ -275,17 +293,32 @@ class CoilDriverNode(LifecycleNode):
     def _publish_state(self) -> None:
         """Publish CoilState."""
         if self.controller is not None:
-            self.state_pub.publish(state_message(
-                self.controller.snapshot(), self.p("frame_id"), self._stamp(), self.lifecycle_label,
-                self.controller.backend.name, self.controller.config.axis_names))
+            self.state_pub.publish(
+                state_message(
+                    self.controller.snapshot(),
+                    self.p("frame_id"),
+                    self._stamp(),
+                    self.lifecycle_label,
+                    self.controller.backend.name,
+                    self.controller.config.axis_names,
+                )
+            )
 
     def _publish_diagnostics(self) -> None:
         """Publish the coil's health and the field uniformity."""
         if self.controller is not None:
             controller = self.controller
-            self.diag.publish(diagnostic_statuses(
-                controller.snapshot(), self.lifecycle_label, controller.backend.name,
-                self.last_rejection, self.uniformity, controller.config.axis_names, controller.limits.max_hold_s))
+            self.diag.publish(
+                diagnostic_statuses(
+                    controller.snapshot(),
+                    self.lifecycle_label,
+                    controller.backend.name,
+                    self.last_rejection,
+                    self.uniformity,
+                    controller.config.axis_names,
+                    controller.limits.max_hold_s,
+                )
+            )
 
     def _stamp(self) -> Any:
         return self.get_clock().now().to_msg()
@@ -307,8 +340,9 @@ def _shut_down(node: CoilDriverNode) -> None:
 
 def main(args: list[str] | None = None) -> None:
     """Console script ``coil_driver_node``: spin until SIGINT/SIGTERM, then ramp to zero."""
-    spin_node(CoilDriverNode, args, num_threads=4,
-              on_start=CoilDriverNode.autostart_if_requested, on_shutdown=_shut_down)
+    spin_node(
+        CoilDriverNode, args, num_threads=4, on_start=CoilDriverNode.autostart_if_requested, on_shutdown=_shut_down
+    )
 
 
 if __name__ == "__main__":

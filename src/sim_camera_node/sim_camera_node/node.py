@@ -37,24 +37,44 @@ class SimCameraNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_camera", **kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
-        self._model_name = d("model", "elastica", "plant model: shooting (each core as made) or a forward model "
-                             "on the mean-core rod (elastica: with no deviation, the design's own model)")
-        phi_desc = ParameterDescriptor(description="magnetisation angles, deg (set: overrides the design topic)",
-                                       type=ParameterType.PARAMETER_DOUBLE_ARRAY)
+        self._model_name = d(
+            "model",
+            "elastica",
+            "plant model: shooting (each core as made) or a forward model "
+            "on the mean-core rod (elastica: with no deviation, the design's own model)",
+        )
+        phi_desc = ParameterDescriptor(
+            description="magnetisation angles, deg (set: overrides the design topic)",
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+        )
         self._phi_param = self.declare_parameter("phi_deg", Parameter.Type.DOUBLE_ARRAY, phi_desc).value
         scene_file = d("scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self._scene_file = scene_file
-        self._scene_name = scene_name = d("scene", "tentacle", "which rod is fabricated: tentacle or single (the specimen)")
+        self._scene_name = scene_name = d(
+            "scene", "tentacle", "which rod is fabricated: tentacle or single (the specimen)"
+        )
         rate_hz = d("rate_hz", 15.0, "frame rate, Hz", (0.1, 120.0))
-        self._resolution = d("field_cache_resolution_tesla", 1e-6, "grid of solved fields (shapes between are "
-                             "interpolated), T", (1e-9, 1e-3))
-        self._deadband = d("render_deadband_tesla", 0.0, "the frame is drawn anew when the field moves more than "
-                           "this (the coil read-back's noise is a few uT), T", (0.0, 1e-3))
-        self._field: float | FieldVector = d("initial_field_tesla", 0.0, "field until /coil_driver/field arrives, T", (-0.1, 0.1))
+        self._resolution = d(
+            "field_cache_resolution_tesla",
+            1e-6,
+            "grid of solved fields (shapes between are interpolated), T",
+            (1e-9, 1e-3),
+        )
+        self._deadband = d(
+            "render_deadband_tesla",
+            0.0,
+            "the frame is drawn anew when the field moves more than this (the coil read-back's noise is a few uT), T",
+            (0.0, 1e-3),
+        )
+        self._field: float | FieldVector = d(
+            "initial_field_tesla", 0.0, "field until /coil_driver/field arrives, T", (-0.1, 0.1)
+        )
         width, height = d("width_px", 1280, "image width", (64, 8192)), d("height_px", 1024, "image height", (64, 8192))
         px_per_m = d("px_per_m", 20000.0, "image scale, px/m", (100.0, 1e7))
-        origin_u, origin_v = d("origin_u_px", -1.0, "clamp column (-1: centre)", (-1.0, 8192.0)), d(
-            "origin_v_px", -1.0, "clamp row (-1: 12% from the top)", (-1.0, 8192.0))
+        origin_u, origin_v = (
+            d("origin_u_px", -1.0, "clamp column (-1: centre)", (-1.0, 8192.0)),
+            d("origin_v_px", -1.0, "clamp row (-1: 12% from the top)", (-1.0, 8192.0)),
+        )
         self._encoding = d("encoding", "bgr8", "bgr8 or mono8")
         self._look = Appearance(
             background_level=d("background_level", 200.0, "background grey level", (0.0, 255.0)),
@@ -66,7 +86,9 @@ class SimCameraNode(Node):
             square_side_m=d("reference_square_m", 0.005, "side of the calibration square, m", (1e-4, 0.1)),
             colour=self._encoding != "mono8",
         )
-        self._working_distance_m = d("working_distance_m", 0.2, "lens to tentacle, m (CameraInfo focal length)", (0.01, 10.0))
+        self._working_distance_m = d(
+            "working_distance_m", 0.2, "lens to tentacle, m (CameraInfo focal length)", (0.01, 10.0)
+        )
         # the reality gap (SPEC §3: only the plant reads these); the defaults here are the perfect plant,
         # config/sim_camera.yaml holds the lab's plausible real tentacle
         self._fabrication = Fabrication(
@@ -74,7 +96,9 @@ class SimCameraNode(Node):
             modulus_scale=d("modulus_scale", 1.0, "actual E / the scene's (host and cores)", (0.01, 10.0)),
             twist_rad=math.radians(d("twist_deg", 0.0, "out-of-plane twist of the magnetisation, deg", (0.0, 89.0))),
             field_gain=d("field_gain", 1.0, "actual field / the field the coil driver reports", (0.01, 10.0)),
-            angle_sigma_rad=math.radians(d("angle_error_deg", 0.0, "1-sigma magnetisation angle error, deg", (0.0, 45.0))),
+            angle_sigma_rad=math.radians(
+                d("angle_error_deg", 0.0, "1-sigma magnetisation angle error, deg", (0.0, 45.0))
+            ),
             segment_length_mean_m=d("segment_length_mean_m", 0.0, "mean core length, m (0: nominal)", (0.0, 0.05)),
             segment_length_sigma_m=d("segment_length_sigma_m", 0.0, "1-sigma core length, m", (0.0, 0.01)),
         )
@@ -103,7 +127,9 @@ class SimCameraNode(Node):
         self._truth_pub = self.create_publisher(SegmentDeflections, "~/ground_truth", STATE)
         self._shape_pub = self.create_publisher(TentacleShape, "~/shape", STATE)
         self.create_timer(1.0 / rate_hz, self._on_timer)
-        self.get_logger().info(f"sim_camera: {width}x{height} at {px_per_m / 1e3:.1f} px/mm, {rate_hz} Hz, model {self._model_name}")
+        self.get_logger().info(
+            f"sim_camera: {width}x{height} at {px_per_m / 1e3:.1f} px/mm, {rate_hz} Hz, model {self._model_name}"
+        )
 
     def _set_design(self, phi_rad: np.ndarray) -> None:
         tentacle = fabricate(self._scene, np.asarray(phi_rad, dtype=float), self._fabrication, self._rng)
@@ -119,8 +145,9 @@ class SimCameraNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         phi = names.get("phi_deg", self._phi_param)
         if phi and (len(phi) != scene.n_segments or not all(math.isfinite(v) for v in phi)):
-            return SetParametersResult(successful=False,
-                                       reason=f"phi_deg needs {scene.n_segments} finite angle(s), got {list(phi)}")
+            return SetParametersResult(
+                successful=False, reason=f"phi_deg needs {scene.n_segments} finite angle(s), got {list(phi)}"
+            )
         return SetParametersResult(successful=True)
 
     def _on_parameters(self, parameters: list) -> None:
@@ -144,14 +171,18 @@ class SimCameraNode(Node):
         if self._phi_param:
             return
         if len(msg.phi) != self._scene.n_segments or not all(math.isfinite(p) for p in msg.phi):
-            self.get_logger().error(f"design with {len(msg.phi)} angles ignored: expected {self._scene.n_segments} finite")
+            self.get_logger().error(
+                f"design with {len(msg.phi)} angles ignored: expected {self._scene.n_segments} finite"
+            )
             return
         self._design_note = ""
         self._set_design(np.asarray(msg.phi))
         made = self._shapes.tentacle
-        self.get_logger().info(f"fabricated design phi = {np.degrees(msg.phi).round(1).tolist()} deg as "
-                               f"{np.degrees(made.phi_rad).round(2).tolist()} deg, cores "
-                               f"{(np.diff(made.core_bounds_m, axis=1).ravel() * 1e3).round(2).tolist()} mm")
+        self.get_logger().info(
+            f"fabricated design phi = {np.degrees(msg.phi).round(1).tolist()} deg as "
+            f"{np.degrees(made.phi_rad).round(2).tolist()} deg, cores "
+            f"{(np.diff(made.core_bounds_m, axis=1).ravel() * 1e3).round(2).tolist()} mm"
+        )
 
     def _on_field(self, msg: MagneticField) -> None:
         """Follow the coil: the scalar along -y (the one-axis case, exactly as before), or the in-plane
@@ -168,17 +199,25 @@ class SimCameraNode(Node):
             result = self._shapes.solve(self._field)
             if np.all(np.isfinite(result.centreline_m)) or self._clean is None:
                 s, xy = smooth_centreline(result.s_m, np.nan_to_num(result.centreline_m))
-                self._clean, self._truth = render_clean(self._scene, s, xy, self._camera, self._look, self._rng,
-                                                        self._shapes.tentacle.core_bounds_m)
+                self._clean, self._truth = render_clean(
+                    self._scene, s, xy, self._camera, self._look, self._rng, self._shapes.tentacle.core_bounds_m
+                )
             self._result, self._rendered_field = result, self._field
         stamp = self.get_clock().now().to_msg()
         frame = expose(self._clean, self._look, self._rng)
         self._image_pub.publish(image_to_msg(frame, self._encoding if frame.ndim == 3 else "mono8", "camera", stamp))
         cam = self._camera.camera()
         focal = cam.px_per_m * self._working_distance_m
-        self._info_pub.publish(camera_info_msg(self._camera.width_px, self._camera.height_px, (focal, focal),
-                                               ((self._camera.width_px - 1) / 2, (self._camera.height_px - 1) / 2),
-                                               "camera", stamp))
+        self._info_pub.publish(
+            camera_info_msg(
+                self._camera.width_px,
+                self._camera.height_px,
+                (focal, focal),
+                ((self._camera.width_px - 1) / 2, (self._camera.height_px - 1) / 2),
+                "camera",
+                stamp,
+            )
+        )
         self._publish_truth(stamp)
 
     def _publish_truth(self, stamp) -> None:
@@ -187,8 +226,15 @@ class SimCameraNode(Node):
         if self._design_note:
             status = f"{status}; {self._design_note}"
         truth = segment_deflections_msg(
-            r.dx_m, r.dy_m, r.valid, status, "ground_truth", x_m=r.poi_xy_m[:, 0], y_m=r.poi_xy_m[:, 1],
-            confidence=np.ones(len(r.dx_m)), tip_dx_m=r.centreline_m[-1, 0],
+            r.dx_m,
+            r.dy_m,
+            r.valid,
+            status,
+            "ground_truth",
+            x_m=r.poi_xy_m[:, 0],
+            y_m=r.poi_xy_m[:, 1],
+            confidence=np.ones(len(r.dx_m)),
+            tip_dx_m=r.centreline_m[-1, 0],
             tip_dy_m=r.centreline_m[-1, 1] + self._scene.length_m,
         )
         truth.header.stamp = stamp
@@ -199,8 +245,9 @@ class SimCameraNode(Node):
         shape.x, shape.y = to_float_list(r.centreline_m[:, 0]), to_float_list(r.centreline_m[:, 1])
         shape.poi_x, shape.poi_y = to_float_list(r.poi_xy_m[:, 0]), to_float_list(r.poi_xy_m[:, 1])
         shown = self._rendered_field  # the field of the shape drawn and told
-        shape.field_tesla = (-float(shown.components_tesla[1]) if isinstance(shown, FieldVector)
-                             else float(shown))  # the component along -y, as the coil reports it
+        shape.field_tesla = (
+            -float(shown.components_tesla[1]) if isinstance(shown, FieldVector) else float(shown)
+        )  # the component along -y, as the coil reports it
         shape.phi = to_float_list(tentacle.design_phi_rad)  # what was made; how well is the plant's secret
         shape.model, shape.valid = r.model, bool(r.valid)
         self._shape_pub.publish(shape)
@@ -208,6 +255,7 @@ class SimCameraNode(Node):
 
 def _field_distance(a: float | FieldVector, b: float | FieldVector) -> float:
     """|a - b| of two fields, each a scalar along -y or a vector (in-plane components)."""
+
     def xy(f: float | FieldVector) -> np.ndarray:
         return np.asarray(f.components_tesla[:2]) if isinstance(f, FieldVector) else np.array([0.0, -float(f)])
 

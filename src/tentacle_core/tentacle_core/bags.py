@@ -401,13 +401,13 @@ def _read_rosbags(path: Path, wanted: set[str] | None) -> BagContents:
     with Reader(path) as reader:
         topics = {}
         for conn in reader.connections:
-            topics[conn.topic] = TopicInfo(
-                conn.msgtype, qos_kind(_offered_qos(conn)), conn.msgdef.data, conn.msgcount
-            )
+            topics[conn.topic] = TopicInfo(conn.msgtype, qos_kind(_offered_qos(conn)), conn.msgdef.data, conn.msgcount)
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        messages = [
-            BagMessage(c.topic, c.msgtype, t, bytes(d)) for c, t, d in reader.messages(connections=conns)
-        ] if conns else []
+        messages = (
+            [BagMessage(c.topic, c.msgtype, t, bytes(d)) for c, t, d in reader.messages(connections=conns)]
+            if conns
+            else []
+        )
         custom = dict(getattr(reader.storage.metadata, "custom", None) or {})
     size = storage_file(path).stat().st_size
     messages.sort(key=lambda m: m.log_time_ns)

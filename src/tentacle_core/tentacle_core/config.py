@@ -61,7 +61,8 @@ def message_definitions_dir() -> Path:
         if any(folder.glob("*.msg")):
             return folder
     raise ConfigLocationError(
-        f"no tentacle_msgs .msg files in {', '.join(map(str, candidates))}: set TENTACLE_MSGS_DIR")
+        f"no tentacle_msgs .msg files in {', '.join(map(str, candidates))}: set TENTACLE_MSGS_DIR"
+    )
 
 
 #: the lab's config folder
@@ -91,8 +92,9 @@ def read_yaml_file(file: Path, what: str, error: type[Exception] = ValueError) -
         raise error(f"{file}: malformed YAML ({exc})") from exc
 
 
-def read_number(section: dict[str, Any], key: str, where: str, error: type[Exception] = ValueError,
-                positive: bool = True) -> float:
+def read_number(
+    section: dict[str, Any], key: str, where: str, error: type[Exception] = ValueError, positive: bool = True
+) -> float:
     """``section[key]`` as a finite float (and > 0 unless ``positive`` is False).
 
     Raises:

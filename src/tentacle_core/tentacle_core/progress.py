@@ -41,9 +41,16 @@ class Progress:
         clock: seconds, monotonic (tests pass their own).
     """
 
-    def __init__(self, total: int, label: str, unit: str = "", stream: TextIO | None = None,
-                 min_interval_s: float = 1.0, emit: Callable[[str], None] | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(
+        self,
+        total: int,
+        label: str,
+        unit: str = "",
+        stream: TextIO | None = None,
+        min_interval_s: float = 1.0,
+        emit: Callable[[str], None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self.total = int(total)
         self.label = label
         self.unit = unit
@@ -72,7 +79,9 @@ class Progress:
             parts.append(f"{rate:.3g}{unit}/s")
         if self.total > 0:
             left = (self.total - done) / rate if rate and math.isfinite(rate) and rate > 0 else math.nan
-            parts.append(f"{format_duration(left)} left" if done < self.total else f"done in {format_duration(elapsed)}")
+            parts.append(
+                f"{format_duration(left)} left" if done < self.total else f"done in {format_duration(elapsed)}"
+            )
         if note:
             parts.append(note)
         return f"{self.label}: " + ", ".join(parts)

@@ -157,12 +157,7 @@ class Scene:
 
     def magneto_elastic_number(self, field_tesla: float) -> float:
         """lambda = m |B| L^2 / EI with the core's moment per length and stiffness."""
-        return (
-            self.moment_per_length_a_m
-            * abs(field_tesla)
-            * self.length_m**2
-            / self.bending_stiffness(True)
-        )
+        return self.moment_per_length_a_m * abs(field_tesla) * self.length_m**2 / self.bending_stiffness(True)
 
     def gravity_number(self) -> float:
         """w L^3 / EI with the host's weight and stiffness (how much gravity stiffens the rod)."""
@@ -269,8 +264,9 @@ def scene_path(spec: str | Path) -> Path:
     if not looks_like_path:
         file = SCENES_DIR / f"{text}.yaml"
         if not file.is_file():
-            raise SceneError(f"unknown scene '{text}': expected a scene file or one of "
-                             f"{', '.join(scene_names())} (config/scenes/)")
+            raise SceneError(
+                f"unknown scene '{text}': expected a scene file or one of {', '.join(scene_names())} (config/scenes/)"
+            )
         return file
     return Path(text)
 

@@ -59,8 +59,9 @@ def fill_multishape(response: Any, result: MultiShapeResult) -> None:
     response.path_message = result.path.message
 
 
-def design_message(request: Any, response: Any, field_tesla: float, field_angle_rad: float,
-                   stamp: Any) -> TentacleDesign:
+def design_message(
+    request: Any, response: Any, field_tesla: float, field_angle_rad: float, stamp: Any
+) -> TentacleDesign:
     """The latched design of an accepted response (per-shape fields filled for a multi-shape one)."""
     msg = TentacleDesign()
     msg.header.stamp = stamp
@@ -76,8 +77,9 @@ def design_message(request: Any, response: Any, field_tesla: float, field_angle_
         msg.verified_dx = floats(response.verified_dx)[:k]
         msg.predicted_dx = floats(response.predicted_dx)[:k]
         msg.field_tesla_per_shape = floats(request.field_tesla_per_shape)
-        msg.field_angle_rad_per_shape = (floats(request.field_angle_rad_per_shape)
-                                         or [0.0] * len(request.field_tesla_per_shape))
+        msg.field_angle_rad_per_shape = floats(request.field_angle_rad_per_shape) or [0.0] * len(
+            request.field_tesla_per_shape
+        )
         msg.desired_dx_per_shape = floats(request.desired_dx)
         msg.verified_dx_per_shape = floats(response.verified_dx)
     else:

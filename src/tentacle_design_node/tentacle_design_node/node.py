@@ -38,15 +38,29 @@ class TentacleDesignNode(Node):
     def __init__(self, **kwargs) -> None:  # noqa: ANN003
         super().__init__("tentacle_design", **kwargs)
         self.scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
-        self.default_field = declare(self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02))
-        self.max_field = declare(self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05))
+        self.default_field = declare(
+            self, "default_field_tesla", 0.005, "field for requests that give 0 (T)", (-0.02, 0.02)
+        )
+        self.max_field = declare(
+            self, "max_field_tesla", 0.010, "largest |field| a request may ask for (the coil's limit, T)", (0.0, 0.05)
+        )
         self.cache_dir = declare(self, "cache_dir", "", "dataset and surrogate cache ('' = <repo>/cache)")
         self.design_config = declare(self, "design_config_file", "", "solver settings YAML ('' = config/design.yaml)")
-        self.method = declare(self, "method", "auto", "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline, "
-                             "fem3d (multi-fidelity), fem3d+verify")
+        self.method = declare(
+            self,
+            "method",
+            "auto",
+            "default design method: auto, surrogate, surrogate+physics, grid, paper_baseline, "
+            "fem3d (multi-fidelity), fem3d+verify",
+        )
         self.predict_model = declare(self, "predict_model", "surrogate", "model for predict requests that name none")
-        self.train_surrogate = declare(self, "train_surrogate", True, "train a surrogate for a scene that has none "
-                                       "(minutes); false: such a scene designs by grid + physics (seconds)")
+        self.train_surrogate = declare(
+            self,
+            "train_surrogate",
+            True,
+            "train a surrogate for a scene that has none "
+            "(minutes); false: such a scene designs by grid + physics (seconds)",
+        )
         self.scene = load_scene("tentacle", self.scene_file or None)
         self.solver_generation = 0  # a scene change starts a new load; an older one that finishes late is dropped
         self.solver = None
@@ -57,8 +71,7 @@ class TentacleDesignNode(Node):
         self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
         # A design (seconds of verification at worst) must not hold up predict: separate groups, and
         # designs one at a time since the solver keeps torch state.
-        self.create_service(DesignTentacle, "~/design", self.on_design,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
         # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -104,8 +117,14 @@ class TentacleDesignNode(Node):
 
         try:
             config = load_design_config(self.design_config or None)
-            solver = DesignSolver.load_or_build(self.scene, self.default_field, cache, progress=progress,
-                                                config=config, train_surrogate=self.train_surrogate)
+            solver = DesignSolver.load_or_build(
+                self.scene,
+                self.default_field,
+                cache,
+                progress=progress,
+                config=config,
+                train_surrogate=self.train_surrogate,
+            )
             if generation != self.solver_generation:
                 return
             self.multishape = MultiShapeDesigner(solver)
@@ -123,7 +142,9 @@ class TentacleDesignNode(Node):
         if not math.isfinite(field):
             raise InputError("field_tesla must be finite (got NaN or inf)")
         if abs(field) > self.max_field:
-            raise InputError(f"field {field * 1e3:+.2f} mT is outside the configured range ±{self.max_field * 1e3:.1f} mT")
+            raise InputError(
+                f"field {field * 1e3:+.2f} mT is outside the configured range ±{self.max_field * 1e3:.1f} mT"
+            )
         return field
 
     def on_design(self, request: DesignTentacle.Request, response: DesignTentacle.Response) -> DesignTentacle.Response:
@@ -142,19 +163,27 @@ class TentacleDesignNode(Node):
 
             if len(request.field_tesla_per_shape):
                 if request.method and request.method not in ("auto", "surrogate+physics", "grid+physics"):
-                    raise InputError(f"method {request.method!r} designs one shape: a multi-shape request takes "
-                                     "'' or 'auto' (surrogate+physics where a surrogate exists, else grid+physics)")
+                    raise InputError(
+                        f"method {request.method!r} designs one shape: a multi-shape request takes "
+                        "'' or 'auto' (surrogate+physics where a surrogate exists, else grid+physics)"
+                    )
                 fields = self._shape_fields(request)
                 field, angle = fields[0].tesla, fields[0].angle_rad
                 fill_multishape(response, self.multishape.design(float_list(request.desired_dx), fields))
             elif method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
                 if angle:
                     raise InputError(f"method {method} designs for a one-axis field: field_angle_rad must be 0")
-                fill_single(response, design_at_fem3d(self.solver, float_list(request.desired_dx), field,
-                                                      verify=method == "fem3d+verify"))
+                fill_single(
+                    response,
+                    design_at_fem3d(
+                        self.solver, float_list(request.desired_dx), field, verify=method == "fem3d+verify"
+                    ),
+                )
             else:
-                fill_single(response, design_one_shape(self.solver, float_list(request.desired_dx),
-                                                       FieldVector(field, angle), method))
+                fill_single(
+                    response,
+                    design_one_shape(self.solver, float_list(request.desired_dx), FieldVector(field, angle), method),
+                )
         except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
             response.success = False
             response.message = str(exc)
@@ -167,8 +196,9 @@ class TentacleDesignNode(Node):
         response.success = True
         response.solve_time_s = time.perf_counter() - t0
         if request.publish:
-            self.current_design_pub.publish(design_message(request, response, field, angle,
-                                                           self.get_clock().now().to_msg()))
+            self.current_design_pub.publish(
+                design_message(request, response, field, angle, self.get_clock().now().to_msg())
+            )
         return response
 
     def _shape_fields(self, request: DesignTentacle.Request) -> list[FieldVector]:
@@ -176,13 +206,17 @@ class TentacleDesignNode(Node):
         strengths = float_list(request.field_tesla_per_shape)
         angles = float_list(request.field_angle_rad_per_shape) or [0.0] * len(strengths)
         if len(angles) != len(strengths):
-            raise InputError(f"field_angle_rad_per_shape has {len(angles)} entries for {len(strengths)} "
-                             "shapes: give one per shape or none")
+            raise InputError(
+                f"field_angle_rad_per_shape has {len(angles)} entries for {len(strengths)} "
+                "shapes: give one per shape or none"
+            )
         fields = [as_field(FieldVector(b, a)) for b, a in zip(strengths, angles)]
         for j, f in enumerate(fields):
             if abs(f.tesla) > self.max_field:
-                raise InputError(f"shape {j + 1}: field {f.tesla * 1e3:+.2f} mT is outside the configured range "
-                                 f"±{self.max_field * 1e3:.1f} mT")
+                raise InputError(
+                    f"shape {j + 1}: field {f.tesla * 1e3:+.2f} mT is outside the configured range "
+                    f"±{self.max_field * 1e3:.1f} mT"
+                )
         return fields
 
     def on_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:

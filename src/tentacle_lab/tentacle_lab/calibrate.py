@@ -20,6 +20,7 @@ from typing import Any
 
 def format_result(result: Any) -> str:
     """A readable summary of a :class:`~tentacle_core.analysis.calibrate.CalibrationResult`."""
+
     def pm(value: float, err: float, scale: float = 1.0, digits: int = 4) -> str:
         e = "n/a" if not math.isfinite(err) else f"{err * scale:.{digits}f}"
         return f"{value * scale:.{digits}f} +- {e}"
@@ -57,8 +58,12 @@ def run(bags: list[str], scene: str | None = None, out: str | None = None) -> tu
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle calibrate", description=__doc__.splitlines()[0])
     parser.add_argument("bags", nargs="+", help="trial bag folders (shape trials; an identification ramp helps)")
-    parser.add_argument("--scene", default=None, metavar="NAME|FILE",
-                        help="the nominal scene the designs were made in (default: the one the bags name)")
+    parser.add_argument(
+        "--scene",
+        default=None,
+        metavar="NAME|FILE",
+        help="the nominal scene the designs were made in (default: the one the bags name)",
+    )
     parser.add_argument("--out", default=None, metavar="FILE", help="write the calibrated scene file here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)

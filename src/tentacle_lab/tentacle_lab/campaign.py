@@ -40,8 +40,15 @@ PLANT_NODE = "sim_camera"
 #: benchmark's (the paper's A, B and C are out of the round rod's reach at 5 mT; see the README)
 REACHABLE_REQUEST_MM = (-0.7, -4.0, -9.5)
 #: the plant's reality-gap parameters (SPEC §3)
-PLANT_PARAMETERS = ("remanence_scale", "modulus_scale", "twist_deg", "field_gain", "angle_error_deg",
-                    "segment_length_mean_m", "segment_length_sigma_m")
+PLANT_PARAMETERS = (
+    "remanence_scale",
+    "modulus_scale",
+    "twist_deg",
+    "field_gain",
+    "angle_error_deg",
+    "segment_length_mean_m",
+    "segment_length_sigma_m",
+)
 
 
 class CampaignError(RuntimeError):
@@ -84,9 +91,14 @@ def plant_truth(session: Any, scene_spec: str = "tentacle") -> dict[str, float] 
     if set(PLANT_PARAMETERS) - set(p):
         return None
     fabrication = Fabrication(
-        remanence_scale=p["remanence_scale"], modulus_scale=p["modulus_scale"], twist_rad=math.radians(p["twist_deg"]),
-        field_gain=p["field_gain"], angle_sigma_rad=math.radians(p["angle_error_deg"]),
-        segment_length_mean_m=p["segment_length_mean_m"], segment_length_sigma_m=p["segment_length_sigma_m"])
+        remanence_scale=p["remanence_scale"],
+        modulus_scale=p["modulus_scale"],
+        twist_rad=math.radians(p["twist_deg"]),
+        field_gain=p["field_gain"],
+        angle_sigma_rad=math.radians(p["angle_error_deg"]),
+        segment_length_mean_m=p["segment_length_mean_m"],
+        segment_length_sigma_m=p["segment_length_sigma_m"],
+    )
     return fabrication.truth(load_scene(scene_spec))
 
 
@@ -104,8 +116,14 @@ def wait_for_designs(session: Any, desired_dx_m: list[float], field_tesla: float
 
 
 # -- the campaign --------------------------------------------------------------------------------
-def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: int, out_dir: Path,
-                 scenario: str = "custom", log: Callable[[str], None] = print) -> dict[str, Any]:
+def run_campaign(
+    desired_dx_m: tuple[float, ...],
+    field_tesla: float,
+    rounds: int,
+    out_dir: Path,
+    scenario: str = "custom",
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """Run ``rounds`` rounds on the running lab; returns the report (also written under ``out_dir``)."""
     from tentacle_core.analysis.calibrate import calibrate, data_from_bags, write_scene_file
     from tentacle_core.analysis.compute import analyze_bag, mape_normalised, mape_raw
@@ -125,8 +143,12 @@ def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: in
         wait_for_designs(session, list(desired_dx_m), field_tesla, 1800.0)  # a first start may train a surrogate
     nominal = load_scene(nominal_spec)
     report: dict[str, Any] = {
-        "campaign_id": campaign_id, "scenario": scenario, "requested_m": list(desired_dx_m),
-        "field_tesla": field_tesla, "rounds": [], "nominal_scene": nominal.name,
+        "campaign_id": campaign_id,
+        "scenario": scenario,
+        "requested_m": list(desired_dx_m),
+        "field_tesla": field_tesla,
+        "rounds": [],
+        "nominal_scene": nominal.name,
         "truth_simulation_only": truth,
     }
     bags: list[Path] = []
@@ -140,11 +162,18 @@ def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: in
                     # before the new scene starts its solver build, or it trains a surrogate (minutes)
                     set_parameters(session, DESIGN_NODE, train_surrogate=False, scene_file=scene_file)
                     wait_for_designs(session, list(desired_dx_m), field_tesla, 180.0)
-            log(f"[campaign] round {n}/{rounds}: designing with "
-                f"{'the nominal scene' if n == 1 else Path(scene_file).name}")
-            plan = TrialPlan(scenario, tuple(desired_dx_m), field_tesla, setpoints_for(field_tesla, True),
-                             record_camera_every=0, metadata={"campaign": campaign_id, "round": n,
-                                                              "design_scene": scene_file or nominal_spec})
+            log(
+                f"[campaign] round {n}/{rounds}: designing with "
+                f"{'the nominal scene' if n == 1 else Path(scene_file).name}"
+            )
+            plan = TrialPlan(
+                scenario,
+                tuple(desired_dx_m),
+                field_tesla,
+                setpoints_for(field_tesla, True),
+                record_camera_every=0,
+                metadata={"campaign": campaign_id, "round": n, "design_scene": scene_file or nominal_spec},
+            )
             bag, summary = run_trial(plan, out_dir, log=log)
             bags.append(bag)
             trial = analyze_bag(bag)
@@ -152,24 +181,39 @@ def run_campaign(desired_dx_m: tuple[float, ...], field_tesla: float, rounds: in
             if measured is None:
                 raise CampaignError(f"round {n}: no valid measurement at the design field ({trial.warnings})")
             result = calibrate(data_from_bags(bags, nominal_spec), nominal)
-            scene_file = str(write_scene_file(out_dir / f"round_{n}_scene.yaml", nominal, result, [str(b) for b in bags]))
+            scene_file = str(
+                write_scene_file(out_dir / f"round_{n}_scene.yaml", nominal, result, [str(b) for b in bags])
+            )
             entry = {
-                "round": n, "bag": str(bag), "design_scene": plan.metadata["design_scene"],
-                "phi_rad": trial.phi_rad, "requested_m": list(desired_dx_m), "predicted_m": trial.numerical_dx_m,
-                "measured_m": measured, "raw_mape": mape_raw([measured], [list(desired_dx_m)]),
+                "round": n,
+                "bag": str(bag),
+                "design_scene": plan.metadata["design_scene"],
+                "phi_rad": trial.phi_rad,
+                "requested_m": list(desired_dx_m),
+                "predicted_m": trial.numerical_dx_m,
+                "measured_m": measured,
+                "raw_mape": mape_raw([measured], [list(desired_dx_m)]),
                 "normalised_mape": mape_normalised([measured], [list(desired_dx_m)]),
-                "feasible": summary.get("feasible"), "calibration": result.to_json(),
-                "calibrated_scene_file": scene_file, "duration_s": time.monotonic() - t_round,
+                "feasible": summary.get("feasible"),
+                "calibration": result.to_json(),
+                "calibrated_scene_file": scene_file,
+                "duration_s": time.monotonic() - t_round,
             }
             report["rounds"].append(entry)
-            log(f"[campaign] round {n}: measured {_mm(measured)} for {_mm(desired_dx_m)}: raw MAPE "
+            log(
+                f"[campaign] round {n}: measured {_mm(measured)} for {_mm(desired_dx_m)}: raw MAPE "
                 f"{100 * entry['raw_mape']:.1f} %, normalised {100 * entry['normalised_mape']:.1f} %; calibrated "
                 f"moment_scale {result.moment_scale:.3f} +- {result.moment_scale_stderr:.3f}, modulus_scale "
-                f"{result.modulus_scale:.3f} +- {result.modulus_scale_stderr:.3f} ({result.fit_time_s:.1f} s)")
+                f"{result.modulus_scale:.3f} +- {result.modulus_scale_stderr:.3f} ({result.fit_time_s:.1f} s)"
+            )
     finally:
         with contextlib.suppress(Exception), RosSession("tentacle_campaign_restore") as session:
-            set_parameters(session, DESIGN_NODE, scene_file=original.get("scene_file", ""),
-                           train_surrogate=bool(original.get("train_surrogate", True)))
+            set_parameters(
+                session,
+                DESIGN_NODE,
+                scene_file=original.get("scene_file", ""),
+                train_surrogate=bool(original.get("train_surrogate", True)),
+            )
     report["duration_s"] = time.monotonic() - t0
     write_report(report, out_dir)
     return report
@@ -183,13 +227,17 @@ def _mm(values: Any) -> str:
 def markdown(report: dict[str, Any]) -> str:
     """The campaign as a Markdown report (numbers from the report; nothing recomputed)."""
     truth = report.get("truth_simulation_only")
-    lines = [f"# Campaign {report['campaign_id']}", "",
-             f"Request {_mm(report['requested_m'])} at {report['field_tesla'] * 1e3:+.2f} mT; "
-             f"{len(report['rounds'])} round(s) in {report.get('duration_s', 0.0):.0f} s. Round 1 designs with the "
-             f"nominal scene '{report['nominal_scene']}', each later round with the calibration from every bag before it.",
-             "", "| round | designed with | predicted (mm) | measured (mm) | raw MAPE | normalised MAPE | "
-             "moment_scale | modulus_scale | core length (mm; a nuisance parameter) | fit |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Campaign {report['campaign_id']}",
+        "",
+        f"Request {_mm(report['requested_m'])} at {report['field_tesla'] * 1e3:+.2f} mT; "
+        f"{len(report['rounds'])} round(s) in {report.get('duration_s', 0.0):.0f} s. Round 1 designs with the "
+        f"nominal scene '{report['nominal_scene']}', each later round with the calibration from every bag before it.",
+        "",
+        "| round | designed with | predicted (mm) | measured (mm) | raw MAPE | normalised MAPE | "
+        "moment_scale | modulus_scale | core length (mm; a nuisance parameter) | fit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["rounds"]:
         c = r["calibration"]
         pred = _mm(r["predicted_m"]) if r.get("predicted_m") else "-"
@@ -197,13 +245,17 @@ def markdown(report: dict[str, Any]) -> str:
             f"| {r['round']} | {Path(r['design_scene']).name} | {pred} | {_mm(r['measured_m'])} | "
             f"{100 * r['raw_mape']:.1f} % | {100 * r['normalised_mape']:.1f} % | "
             f"{_pm(c['moment_scale'], c['moment_scale_stderr'])} | {_pm(c['modulus_scale'], c['modulus_scale_stderr'])} | "
-            f"{_pm(c['core_length_m'], c['core_length_m_stderr'], 1e3)} | {c['fit_time_s']:.1f} s |")
+            f"{_pm(c['core_length_m'], c['core_length_m_stderr'], 1e3)} | {c['fit_time_s']:.1f} s |"
+        )
     if truth:
-        lines += ["", "**The plant's true values (simulation only; no calibration or design reads them):** "
-                  f"moment_scale {truth['moment_scale']:.4f} (Br x {truth['remanence_scale']:.3f}, field gain "
-                  f"{truth['field_gain']:.3f}, twist {truth['twist_deg']:.1f} deg), modulus_scale "
-                  f"{truth['modulus_scale']:.4f}, core length {truth['core_length_m'] * 1e3:.2f} +- "
-                  f"{truth['segment_length_sigma_m'] * 1e3:.2f} mm, angle error sigma {truth['angle_error_deg']:.2f} deg."]
+        lines += [
+            "",
+            "**The plant's true values (simulation only; no calibration or design reads them):** "
+            f"moment_scale {truth['moment_scale']:.4f} (Br x {truth['remanence_scale']:.3f}, field gain "
+            f"{truth['field_gain']:.3f}, twist {truth['twist_deg']:.1f} deg), modulus_scale "
+            f"{truth['modulus_scale']:.4f}, core length {truth['core_length_m'] * 1e3:.2f} +- "
+            f"{truth['segment_length_sigma_m'] * 1e3:.2f} mm, angle error sigma {truth['angle_error_deg']:.2f} deg.",
+        ]
     warnings = [w for r in report["rounds"] for w in r["calibration"].get("warnings", [])]
     lines += [""] + [f"- WARNING (round calibration): {w}" for w in dict.fromkeys(warnings)]
     return "\n".join(lines).rstrip() + "\n"
@@ -233,9 +285,13 @@ def draw_chart(report: dict[str, Any], path: Path) -> Path:
     for key, marker in (("moment_scale", "o"), ("modulus_scale", "s")):
         values = [r["calibration"][key] for r in report["rounds"]]
         errs = [r["calibration"][f"{key}_stderr"] or 0.0 for r in report["rounds"]]
-        line = ax_est.errorbar(rounds, values, yerr=errs, marker=marker, capsize=3, label=f"{key} (calibrated after round)")
+        line = ax_est.errorbar(
+            rounds, values, yerr=errs, marker=marker, capsize=3, label=f"{key} (calibrated after round)"
+        )
         if key in truth:
-            ax_est.axhline(truth[key], color=line[0].get_color(), ls=":", lw=1, label=f"{key}, plant truth (simulation)")
+            ax_est.axhline(
+                truth[key], color=line[0].get_color(), ls=":", lw=1, label=f"{key}, plant truth (simulation)"
+            )
     ax_est.set(xlabel="round", ylabel="scale", title="calibration by round", xticks=rounds)
     ax_est.legend(fontsize=7)
     fig.tight_layout()
@@ -303,8 +359,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
     parser.add_argument("--config", default=None, help="lab file to start when no lab runs (default config/lab.yaml)")
     parser.add_argument("--verbose", action="store_true", help="show the nodes' logs when the lab is started here")
-    parser.add_argument("--json", action="store_true",
-                        help='print {"rounds": [{"raw_mape", "normalised_mape", "calibration": {...}}, ...]}')
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help='print {"rounds": [{"raw_mape", "normalised_mape", "calibration": {...}}, ...]}',
+    )
     args = parser.parse_args(argv)
     if not 1 <= args.rounds <= 20:
         parser.error("--rounds must lie in 1..20")

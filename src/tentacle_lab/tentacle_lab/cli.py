@@ -22,15 +22,35 @@ from collections.abc import Callable
 
 def _predict(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="tentacle predict", description="Forward statics of one design.")
-    parser.add_argument("--model", default="auto", help="linear, elastica, multifidelity (elastica + fem3d correction), fem2d, fem3d or auto (default)")
-    parser.add_argument("--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees")
-    parser.add_argument("--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)")
-    parser.add_argument("--field-angle-deg", type=float, default=0.0,
-                        help="field direction, degrees counter-clockwise from -y (0: one-axis; 90: along +x)")
-    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
-                        help="a scene of config/scenes/ (tentacle, single, paper_strip, ...) or a scene file")
-    parser.add_argument("--tolerance", type=float, default=0.02,
-                        help="for --model auto: allowed error as a fraction of the largest deflection")
+    parser.add_argument(
+        "--model",
+        default="auto",
+        help="linear, elastica, multifidelity (elastica + fem3d correction), fem2d, fem3d or auto (default)",
+    )
+    parser.add_argument(
+        "--phi-deg", nargs="+", type=float, required=True, help="magnetisation angle per segment, degrees"
+    )
+    parser.add_argument(
+        "--field-mt", type=float, default=None, help="signed field along -y in mT (default: the scene's)"
+    )
+    parser.add_argument(
+        "--field-angle-deg",
+        type=float,
+        default=0.0,
+        help="field direction, degrees counter-clockwise from -y (0: one-axis; 90: along +x)",
+    )
+    parser.add_argument(
+        "--scene",
+        default="tentacle",
+        metavar="NAME|FILE",
+        help="a scene of config/scenes/ (tentacle, single, paper_strip, ...) or a scene file",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.02,
+        help="for --model auto: allowed error as a fraction of the largest deflection",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 
@@ -61,10 +81,14 @@ def _predict(argv: list[str]) -> int:
     else:
         print(f"model: {result.model} ({reason})")
         angle = f" at {args.field_angle_deg:g} deg" if args.field_angle_deg else ""
-        print(f"field: {field_tesla * 1e3:+.2f} mT{angle}   status: {result.status}   "
-              f"converged: {result.converged}   stable: {result.stable}   time: {result.solve_time_s * 1e3:.1f} ms")
+        print(
+            f"field: {field_tesla * 1e3:+.2f} mT{angle}   status: {result.status}   "
+            f"converged: {result.converged}   stable: {result.stable}   time: {result.solve_time_s * 1e3:.1f} ms"
+        )
         for k, (dx, dy) in enumerate(zip(result.dx_m, result.dy_m)):
-            print(f"  segment {k + 1}: phi {args.phi_deg[k]:7.1f} deg   dx {dx * 1e3:+8.3f} mm   dy {dy * 1e3:+8.3f} mm")
+            print(
+                f"  segment {k + 1}: phi {args.phi_deg[k]:7.1f} deg   dx {dx * 1e3:+8.3f} mm   dy {dy * 1e3:+8.3f} mm"
+            )
         print(f"  tip dx {result.tip_dx_m * 1e3:+.3f} mm")
         if result.message:
             print(f"note: {result.message}")
@@ -89,7 +113,10 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
     "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
-    "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags; --out scene file"),
+    "calibrate": (
+        _lazy("tentacle_lab.calibrate"),
+        "fit moment, modulus and core length to trial bags; --out scene file",
+    ),
     "campaign": (_lazy("tentacle_lab.campaign"), "design, trial, calibrate, redesign: rounds on the running lab"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
     "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced in its own scene, its experiment predicted"),

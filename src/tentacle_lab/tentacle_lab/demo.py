@@ -69,13 +69,19 @@ def run_demo_campaign(rounds: int, out_dir: Path) -> str:
         raise TrialError(f"campaign: {exc}") from exc
     first, last = report["rounds"][0], report["rounds"][-1]
     c, truth = last["calibration"], report.get("truth_simulation_only") or {}
-    lines = [markdown(report),
-             f"[demo] campaign before/after: raw MAPE {100 * first['raw_mape']:.1f} % (nominal design) -> "
-             f"{100 * last['raw_mape']:.1f} % (round {last['round']}, calibrated); moment_scale "
-             f"{c['moment_scale']:.3f} +- {c['moment_scale_stderr']:.3f}, modulus_scale {c['modulus_scale']:.3f} +- "
-             f"{c['modulus_scale_stderr']:.3f}"
-             + (f" (plant truth, simulation only: {truth['moment_scale']:.3f}, {truth['modulus_scale']:.3f})" if truth else ""),
-             f"[demo] campaign report: {out_dir / 'campaign.md'}"]
+    lines = [
+        markdown(report),
+        f"[demo] campaign before/after: raw MAPE {100 * first['raw_mape']:.1f} % (nominal design) -> "
+        f"{100 * last['raw_mape']:.1f} % (round {last['round']}, calibrated); moment_scale "
+        f"{c['moment_scale']:.3f} +- {c['moment_scale_stderr']:.3f}, modulus_scale {c['modulus_scale']:.3f} +- "
+        f"{c['modulus_scale_stderr']:.3f}"
+        + (
+            f" (plant truth, simulation only: {truth['moment_scale']:.3f}, {truth['modulus_scale']:.3f})"
+            if truth
+            else ""
+        ),
+        f"[demo] campaign report: {out_dir / 'campaign.md'}",
+    ]
     return "\n".join(lines)
 
 
@@ -85,8 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=["A", "B", "C", "single-ramp"])
     parser.add_argument("--camera-every", type=int, default=5, help="record every N-th camera frame")
     parser.add_argument("--verbose", action="store_true", help="show every node's log")
-    parser.add_argument("--campaign-rounds", type=int, default=2,
-                        help="rounds of the design-calibrate-redesign campaign after the trials (0: none)")
+    parser.add_argument(
+        "--campaign-rounds",
+        type=int,
+        default=2,
+        help="rounds of the design-calibrate-redesign campaign after the trials (0: none)",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_lab_config(args.config)

@@ -14,10 +14,17 @@ from typing import Any
 SERVICE = "/tentacle_design/design"
 
 
-def request_design(session: Any, desired_dx_m: list[float], field_tesla: float = 0.0, method: str = "",
-                   publish: bool = False, timeout_s: float = 60.0, field_angle_rad: float = 0.0,
-                   field_tesla_per_shape: list[float] | None = None,
-                   field_angle_rad_per_shape: list[float] | None = None) -> Any:
+def request_design(
+    session: Any,
+    desired_dx_m: list[float],
+    field_tesla: float = 0.0,
+    method: str = "",
+    publish: bool = False,
+    timeout_s: float = 60.0,
+    field_angle_rad: float = 0.0,
+    field_tesla_per_shape: list[float] | None = None,
+    field_angle_rad_per_shape: list[float] | None = None,
+) -> Any:
     """Call the design service through a :class:`~tentacle_ros.client.RosSession`.
 
     With ``field_tesla_per_shape`` it is a multi-shape request: ``desired_dx_m`` then holds every
@@ -25,19 +32,46 @@ def request_design(session: Any, desired_dx_m: list[float], field_tesla: float =
     """
     from tentacle_msgs.srv import DesignTentacle
 
-    request = DesignTentacle.Request(desired_dx=[float(v) for v in desired_dx_m], field_tesla=float(field_tesla),
-                                     method=method, publish=publish, field_angle_rad=float(field_angle_rad),
-                                     field_tesla_per_shape=[float(b) for b in field_tesla_per_shape or []],
-                                     field_angle_rad_per_shape=[float(a) for a in field_angle_rad_per_shape or []])
+    request = DesignTentacle.Request(
+        desired_dx=[float(v) for v in desired_dx_m],
+        field_tesla=float(field_tesla),
+        method=method,
+        publish=publish,
+        field_angle_rad=float(field_angle_rad),
+        field_tesla_per_shape=[float(b) for b in field_tesla_per_shape or []],
+        field_angle_rad_per_shape=[float(a) for a in field_angle_rad_per_shape or []],
+    )
     return session.call(DesignTentacle, SERVICE, request, timeout_s)
 
 
 def response_to_dict(response: Any) -> dict[str, Any]:
     """The response as plain JSON data (SI units, as in the message)."""
-    keys = ("success", "message", "phi", "predicted_dx", "verified_dx", "verified_by", "feasible", "stable",
-            "solve_time_s", "grid_phi", "grid_predicted_dx", "error_mape", "scale", "min_field_tesla",
-            "method_used", "alternative_phi", "n_shapes", "error_max_per_shape", "error_mape_per_shape",
-            "error_max", "feasible_per_shape", "limiting_shape", "path_stable", "path_message")
+    keys = (
+        "success",
+        "message",
+        "phi",
+        "predicted_dx",
+        "verified_dx",
+        "verified_by",
+        "feasible",
+        "stable",
+        "solve_time_s",
+        "grid_phi",
+        "grid_predicted_dx",
+        "error_mape",
+        "scale",
+        "min_field_tesla",
+        "method_used",
+        "alternative_phi",
+        "n_shapes",
+        "error_max_per_shape",
+        "error_mape_per_shape",
+        "error_max",
+        "feasible_per_shape",
+        "limiting_shape",
+        "path_stable",
+        "path_message",
+    )
     out = {}
     for key in keys:
         value = getattr(response, key)
@@ -50,26 +84,36 @@ def response_to_dict(response: Any) -> dict[str, Any]:
     return out
 
 
-def format_multishape(desired_dx_m: list[float], fields_tesla: list[float], angles_rad: list[float],
-                      response: Any) -> str:
+def format_multishape(
+    desired_dx_m: list[float], fields_tesla: list[float], angles_rad: list[float], response: Any
+) -> str:
     """One block per shape (requested and verified, mm), then the set's answer."""
     if not response.success:
         return f"design failed: {response.message}"
     k = len(response.phi)
-    lines = ["phi (deg): " + ", ".join(f"{math.degrees(p):.1f}" for p in response.phi)
-             + "   nearest grid: " + ", ".join(f"{math.degrees(p):.1f}" for p in response.grid_phi)]
+    lines = [
+        "phi (deg): "
+        + ", ".join(f"{math.degrees(p):.1f}" for p in response.phi)
+        + "   nearest grid: "
+        + ", ".join(f"{math.degrees(p):.1f}" for p in response.grid_phi)
+    ]
     for j, b in enumerate(fields_tesla):
         angle = f" at {math.degrees(angles_rad[j]):g} deg" if angles_rad and angles_rad[j] else ""
         rows = slice(j * k, (j + 1) * k)
-        lines.append(f"shape {j + 1} at {b * 1e3:+.2f} mT{angle}: requested "
-                     + ", ".join(f"{v * 1e3:.3f}" for v in desired_dx_m[rows]) + " mm, verified "
-                     + ", ".join(f"{v * 1e3:.3f}" for v in response.verified_dx[rows])
-                     + f" mm, max error {response.error_max_per_shape[j] * 1e3:.3f} mm, "
-                     f"{response.error_mape_per_shape[j] * 100:.2f} % MAPE")
-    lines.append(f"feasible: {response.feasible}   stable at every field: {response.stable}   "
-                 f"field path: {'ok' if response.path_stable else 'NOT ok'}   worst error: "
-                 f"{response.error_max * 1e3:.3f} mm   method: {response.method_used}   "
-                 f"time: {response.solve_time_s * 1e3:.0f} ms")
+        lines.append(
+            f"shape {j + 1} at {b * 1e3:+.2f} mT{angle}: requested "
+            + ", ".join(f"{v * 1e3:.3f}" for v in desired_dx_m[rows])
+            + " mm, verified "
+            + ", ".join(f"{v * 1e3:.3f}" for v in response.verified_dx[rows])
+            + f" mm, max error {response.error_max_per_shape[j] * 1e3:.3f} mm, "
+            f"{response.error_mape_per_shape[j] * 100:.2f} % MAPE"
+        )
+    lines.append(
+        f"feasible: {response.feasible}   stable at every field: {response.stable}   "
+        f"field path: {'ok' if response.path_stable else 'NOT ok'}   worst error: "
+        f"{response.error_max * 1e3:.3f} mm   method: {response.method_used}   "
+        f"time: {response.solve_time_s * 1e3:.0f} ms"
+    )
     if not response.feasible and response.limiting_shape >= 0:
         lines.append(f"limiting pair: shape {response.limiting_shape + 1}")
     if response.message:
@@ -83,21 +127,30 @@ def format_table(desired_dx_m: list[float], response: Any) -> str:
     """A readable table: requested, predicted, verified (mm) and phi (deg) per segment."""
     if not response.success:
         return f"design failed: {response.message}"
-    lines = [f"{'segment':>7} {'requested':>10} {'predicted':>10} {'verified':>10} {'phi':>8} {'grid phi':>9}",
-             f"{'':>7} {'mm':>10} {'mm':>10} {'mm':>10} {'deg':>8} {'deg':>9}"]
+    lines = [
+        f"{'segment':>7} {'requested':>10} {'predicted':>10} {'verified':>10} {'phi':>8} {'grid phi':>9}",
+        f"{'':>7} {'mm':>10} {'mm':>10} {'mm':>10} {'deg':>8} {'deg':>9}",
+    ]
     for k, r in enumerate(desired_dx_m):
         lines.append(
             f"{k + 1:>7} {r * 1e3:>10.3f} {response.predicted_dx[k] * 1e3:>10.3f} {response.verified_dx[k] * 1e3:>10.3f}"
             f" {math.degrees(response.phi[k]):>8.1f} {math.degrees(response.grid_phi[k]):>9.1f}"
         )
     lines.append(f"grid design's predicted dx: {', '.join(f'{v * 1e3:.3f}' for v in response.grid_predicted_dx)} mm")
-    lines.append(f"feasible: {response.feasible}   stable: {response.stable}   verified by: {response.verified_by}"
-                 f"   error: {response.error_mape * 100:.2f} % MAPE   method: {response.method_used}"
-                 f"   time: {response.solve_time_s * 1e3:.0f} ms")
+    lines.append(
+        f"feasible: {response.feasible}   stable: {response.stable}   verified by: {response.verified_by}"
+        f"   error: {response.error_mape * 100:.2f} % MAPE   method: {response.method_used}"
+        f"   time: {response.solve_time_s * 1e3:.0f} ms"
+    )
     if not response.feasible:
-        lines.append(f"out of reach: best match up to scale x{response.scale:.3f}; "
-                     + (f"reachable from {response.min_field_tesla * 1e3:.2f} mT" if response.min_field_tesla > 0
-                        else "not reachable within the coil's limit"))
+        lines.append(
+            f"out of reach: best match up to scale x{response.scale:.3f}; "
+            + (
+                f"reachable from {response.min_field_tesla * 1e3:.2f} mT"
+                if response.min_field_tesla > 0
+                else "not reachable within the coil's limit"
+            )
+        )
     n_alt = len(response.alternative_phi) // max(1, len(desired_dx_m))
     if n_alt:
         lines.append(f"{n_alt} other design(s) reach the same shape")
@@ -108,19 +161,42 @@ def format_table(desired_dx_m: list[float], response: Any) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle design", description=__doc__)
-    parser.add_argument("--dx-mm", nargs="+", type=float, required=True, action="append",
-                        help="desired dx per segment, mm (repeat for a multi-shape design, one per --field-mt)")
-    parser.add_argument("--field-mt", type=float, action="append", default=[],
-                        help="field in mT (0 or none = the node's default; one per --dx-mm for several shapes)")
-    parser.add_argument("--field-angle-deg", type=float, action="append", default=[],
-                        help="field direction, degrees counter-clockwise from -y (one per pair, or none: 0)")
+    parser.add_argument(
+        "--dx-mm",
+        nargs="+",
+        type=float,
+        required=True,
+        action="append",
+        help="desired dx per segment, mm (repeat for a multi-shape design, one per --field-mt)",
+    )
+    parser.add_argument(
+        "--field-mt",
+        type=float,
+        action="append",
+        default=[],
+        help="field in mT (0 or none = the node's default; one per --dx-mm for several shapes)",
+    )
+    parser.add_argument(
+        "--field-angle-deg",
+        type=float,
+        action="append",
+        default=[],
+        help="field direction, degrees counter-clockwise from -y (one per pair, or none: 0)",
+    )
     parser.add_argument("--method", default="", help="design method ('' = the node's default)")
-    parser.add_argument("--fidelity", choices=("elastica", "fem3d"), default="elastica",
-                        help="model the design is refined on: elastica (default) or fem3d (the multi-fidelity "
-                             "model: fem3d accuracy at the elastica's speed)")
-    parser.add_argument("--verify", action="store_true",
-                        help="with --fidelity fem3d: verify the design in fem3d (seconds); without it the "
-                             "predicted fem3d error is reported")
+    parser.add_argument(
+        "--fidelity",
+        choices=("elastica", "fem3d"),
+        default="elastica",
+        help="model the design is refined on: elastica (default) or fem3d (the multi-fidelity "
+        "model: fem3d accuracy at the elastica's speed)",
+    )
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="with --fidelity fem3d: verify the design in fem3d (seconds); without it the "
+        "predicted fem3d error is reported",
+    )
     parser.add_argument("--publish", action="store_true", help="latch the design for the plant")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the service")
     parser.add_argument("--json", action="store_true", help="print the response as one JSON object")
@@ -146,11 +222,26 @@ def main(argv: list[str] | None = None) -> int:
     with RosSession("tentacle_design_cli") as session:
         try:
             if n > 1:
-                response = request_design(session, desired, 0.0, args.method, args.publish, args.timeout,
-                                          field_tesla_per_shape=fields, field_angle_rad_per_shape=angles)
+                response = request_design(
+                    session,
+                    desired,
+                    0.0,
+                    args.method,
+                    args.publish,
+                    args.timeout,
+                    field_tesla_per_shape=fields,
+                    field_angle_rad_per_shape=angles,
+                )
             else:
-                response = request_design(session, desired, fields[0] if fields else 0.0, args.method, args.publish,
-                                          args.timeout, field_angle_rad=angles[0] if angles else 0.0)
+                response = request_design(
+                    session,
+                    desired,
+                    fields[0] if fields else 0.0,
+                    args.method,
+                    args.publish,
+                    args.timeout,
+                    field_angle_rad=angles[0] if angles else 0.0,
+                )
         except RosTimeout as exc:
             print(f"tentacle design: {exc}", file=sys.stderr)
             return 3

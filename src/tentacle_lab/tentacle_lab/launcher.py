@@ -84,8 +84,9 @@ def _find_executable(name: str) -> str:
     return found
 
 
-def load_lab_config(path: str | Path | None = None, only: list[str] | None = None,
-                    view: bool | None = None) -> LabConfig:
+def load_lab_config(
+    path: str | Path | None = None, only: list[str] | None = None, view: bool | None = None
+) -> LabConfig:
     """Read and validate a lab file.
 
     Args:
@@ -319,8 +320,12 @@ class Launcher:
         self.say("all nodes stopped")
 
 
-def run(config: LabConfig, stop_event: threading.Event | None = None,
-        on_all_up: Callable[[], None] | None = None, out: TextIO = sys.stdout) -> int:
+def run(
+    config: LabConfig,
+    stop_event: threading.Event | None = None,
+    on_all_up: Callable[[], None] | None = None,
+    out: TextIO = sys.stdout,
+) -> int:
     """Run the lab until SIGINT/SIGTERM (or ``stop_event``); returns the exit code."""
     stop = stop_event or threading.Event()
     launcher = Launcher(config, out=out)
@@ -349,7 +354,9 @@ def run(config: LabConfig, stop_event: threading.Event | None = None,
                         on_all_up()
                 elif not announced and time.monotonic() - started > config.startup_timeout_s:
                     missing = [r.spec.name for r in launcher._running.values() if not r.reported_up]
-                    launcher.say(f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}")
+                    launcher.say(
+                        f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}"
+                    )
                     started = float("inf")
             stop.wait(0.1)
     finally:
@@ -384,7 +391,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="tentacle up", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(DEFAULT_LAB_FILE), help="lab file (default config/lab.yaml)")
-    parser.add_argument("--only", nargs="+", metavar="NODE", help="start only these nodes ('viewer': the viewer bridge)")
+    parser.add_argument(
+        "--only", nargs="+", metavar="NODE", help="start only these nodes ('viewer': the viewer bridge)"
+    )
     parser.add_argument("--no-view", action="store_true", help="do not start the viewer bridge (lab file: view: false)")
     args = parser.parse_args(argv)
     try:

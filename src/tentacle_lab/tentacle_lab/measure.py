@@ -39,25 +39,47 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tentacle measure", description="Measure deflections on image files.")
     parser.add_argument("--reference", required=True, help="frame of the unactuated rod (field off, hanging straight)")
     parser.add_argument("frames", nargs="+", metavar="FRAME", help="frames to measure against the reference")
-    parser.add_argument("--rod", choices=("cores", "uniform"), default="cores",
-                        help="cores: dark cores show in the rod; uniform: a rod of one grey (default cores)")
+    parser.add_argument(
+        "--rod",
+        choices=("cores", "uniform"),
+        default="cores",
+        help="cores: dark cores show in the rod; uniform: a rod of one grey (default cores)",
+    )
     scale = parser.add_mutually_exclusive_group()
     scale.add_argument("--px-per-mm", type=float, help="image scale, px/mm")
     scale.add_argument("--rod-length-mm", type=float, help="the rod's free length, mm: the scale from the reference")
     parser.add_argument("--square-mm", type=float, default=5.0, help="calibration square side, mm (default 5)")
-    parser.add_argument("--hangs-towards", choices=("down", "up", "left", "right"), default="down",
-                        help="image direction the rod hangs towards (default down: clamp at the top)")
-    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
-                        help="the nominal rod: a scene of config/scenes/ (tentacle, single, ...) or a scene file")
-    parser.add_argument("--roi", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"),
-                        help="where to look for the rod in the reference, px (default: the whole frame)")
+    parser.add_argument(
+        "--hangs-towards",
+        choices=("down", "up", "left", "right"),
+        default="down",
+        help="image direction the rod hangs towards (default down: clamp at the top)",
+    )
+    parser.add_argument(
+        "--scene",
+        default="tentacle",
+        metavar="NAME|FILE",
+        help="the nominal rod: a scene of config/scenes/ (tentacle, single, ...) or a scene file",
+    )
+    parser.add_argument(
+        "--roi",
+        type=int,
+        nargs=4,
+        metavar=("U0", "V0", "U1", "V1"),
+        help="where to look for the rod in the reference, px (default: the whole frame)",
+    )
     parser.add_argument("--stations-mm", type=float, nargs="+", help="arc lengths of the points of interest, mm")
     parser.add_argument("--lens", help="lens calibration JSON (from --calibrate-out)")
-    parser.add_argument("--calibrate", nargs="+", metavar="BOARD", help="checkerboard views; the last lies in the rod's plane")
+    parser.add_argument(
+        "--calibrate", nargs="+", metavar="BOARD", help="checkerboard views; the last lies in the rod's plane"
+    )
     parser.add_argument("--board", type=_board, default=(11, 8), help="inner corners COLSxROWS (default 11x8)")
     parser.add_argument("--board-square-mm", type=float, default=4.0, help="checkerboard square side, mm (default 4)")
-    parser.add_argument("--charuco", action="store_true",
-                        help="the board is a ChArUco board: --board gives its squares (COLSxROWS), not inner corners")
+    parser.add_argument(
+        "--charuco",
+        action="store_true",
+        help="the board is a ChArUco board: --board gives its squares (COLSxROWS), not inner corners",
+    )
     parser.add_argument("--marker-mm", type=float, default=3.0, help="ChArUco marker side, mm (default 3)")
     parser.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
     parser.add_argument("--calibrate-out", help="write the lens calibration to this JSON file")
@@ -92,8 +114,11 @@ def main(argv: list[str]) -> int:
             return fail(f"--{name.replace('_', '-')} must be a positive number, got {value}")
     try:
         scene = load_scene(args.scene)
-        overrides: dict[str, object] = {"rod_kind": args.rod, "hangs_towards": args.hangs_towards,
-                                        "rod_length_m": args.rod_length_mm * 1e-3 if args.rod_length_mm else 0.0}
+        overrides: dict[str, object] = {
+            "rod_kind": args.rod,
+            "hangs_towards": args.hangs_towards,
+            "rod_length_m": args.rod_length_mm * 1e-3 if args.rod_length_mm else 0.0,
+        }
         if args.stations_mm:
             overrides["stations_m"] = tuple(v * 1e-3 for v in args.stations_mm)
         config = SegmentationConfig.from_scene(scene, **overrides)
@@ -106,8 +131,14 @@ def main(argv: list[str]) -> int:
                     return fail(f"cannot read the board view {path}")
                 views.append(to_gray(image))
             if args.charuco:
-                lens = calibrate_charuco(views, args.board, args.board_square_mm * 1e-3, args.marker_mm * 1e-3,
-                                         args.dictionary, plane_view=-1)
+                lens = calibrate_charuco(
+                    views,
+                    args.board,
+                    args.board_square_mm * 1e-3,
+                    args.marker_mm * 1e-3,
+                    args.dictionary,
+                    plane_view=-1,
+                )
             else:
                 lens = calibrate_checkerboard(views, args.board, args.board_square_mm * 1e-3, plane_view=-1)
             print(f"lens calibrated from {lens.views} views: RMS {lens.rms_px:.3f} px", file=sys.stderr)
@@ -117,9 +148,14 @@ def main(argv: list[str]) -> int:
     except (SceneError, CalibrationError, ValueError) as exc:
         return fail(str(exc))
     try:
-        meter = DeflectionMeter(config, px_per_m=(args.px_per_mm or 0.0) * 1e3, reference_square_m=args.square_mm * 1e-3,
-                                lens=lens, scale_from_rod_length=bool(args.rod_length_mm) and lens is None,
-                                roi_px=tuple(args.roi) if args.roi else None)
+        meter = DeflectionMeter(
+            config,
+            px_per_m=(args.px_per_mm or 0.0) * 1e3,
+            reference_square_m=args.square_mm * 1e-3,
+            lens=lens,
+            scale_from_rod_length=bool(args.rod_length_mm) and lens is None,
+            roi_px=tuple(args.roi) if args.roi else None,
+        )
     except ValueError as exc:
         return fail(str(exc))
     reference = _read(args.reference)
@@ -131,8 +167,11 @@ def main(argv: list[str]) -> int:
     rows = []
     for path in args.frames:
         image = _read(path)
-        result = meter.measure(image) if image is not None else \
-            FrameMeasurement.invalid(config.n_cores, f"cannot read {path}", scale_source=ref.scale_source)
+        result = (
+            meter.measure(image)
+            if image is not None
+            else FrameMeasurement.invalid(config.n_cores, f"cannot read {path}", scale_source=ref.scale_source)
+        )
         rows.append((path, result))
     if args.json:
         print(json.dumps([_as_json(path, r) for path, r in rows]))
@@ -151,12 +190,24 @@ def _as_json(path: str, r: object) -> dict[str, object]:
     from tentacle_core.vision.segmentation import FrameMeasurement
 
     assert isinstance(r, FrameMeasurement)
-    data: dict[str, object] = json_safe({
-        "file": path, "valid": bool(r.valid), "status": r.status,
-        "dx_m": r.dx_m, "dy_m": r.dy_m, "x_m": r.x_m, "y_m": r.y_m,
-        "poi_px": r.poi_px, "tip_px": r.tip_px,
-        "tip_dx_m": r.tip_dx_m, "tip_dy_m": r.tip_dy_m, "tip_found": bool(r.tip_found),
-        "centreline_px": r.centreline_px, "scale_source": r.scale_source,
-        "px_per_m": r.px_per_m, "warnings": list(r.warnings),
-    })
+    data: dict[str, object] = json_safe(
+        {
+            "file": path,
+            "valid": bool(r.valid),
+            "status": r.status,
+            "dx_m": r.dx_m,
+            "dy_m": r.dy_m,
+            "x_m": r.x_m,
+            "y_m": r.y_m,
+            "poi_px": r.poi_px,
+            "tip_px": r.tip_px,
+            "tip_dx_m": r.tip_dx_m,
+            "tip_dy_m": r.tip_dy_m,
+            "tip_found": bool(r.tip_found),
+            "centreline_px": r.centreline_px,
+            "scale_source": r.scale_source,
+            "px_per_m": r.px_per_m,
+            "warnings": list(r.warnings),
+        }
+    )
     return data

@@ -53,17 +53,27 @@ class Recorder(Node):
         self.topics = list(declare(self, "topics", list(topics), "topics to record"))
         self.types = list(declare(self, "topic_types", list(types), "message type of each topic"))
         self.kinds = list(declare(self, "topic_qos", list(kinds), "QoS kind of each topic: reliable, latched, sensor"))
-        self.camera_topics = set(declare(self, "camera_topics", ["/camera/image_raw"], "topics decimated as camera frames"))
-        self.decimation = declare(self, "camera_decimation", 1, "record every n-th camera frame (0: none, 1: all)", (0, 1000))
-        chunk_bytes = declare(self, "chunk_bytes", 262144, "MCAP chunk size (a SIGKILL loses at most this)", (4096, 1 << 26))
+        self.camera_topics = set(
+            declare(self, "camera_topics", ["/camera/image_raw"], "topics decimated as camera frames")
+        )
+        self.decimation = declare(
+            self, "camera_decimation", 1, "record every n-th camera frame (0: none, 1: all)", (0, 1000)
+        )
+        chunk_bytes = declare(
+            self, "chunk_bytes", 262144, "MCAP chunk size (a SIGKILL loses at most this)", (4096, 1 << 26)
+        )
         flush_period_s = declare(self, "flush_period_s", 0.5, "flush the bag this often (s)", (0.05, 60.0))
         trial_id = declare(self, "trial_id", "", "trial id stored in the bag's metadata")
         if not (len(self.topics) == len(self.types) == len(self.kinds)):
             raise BagError("topics, topic_types and topic_qos must have the same length (one entry per topic)")
         if not bag_path:
             bag_path = time.strftime("bags/trial_%Y%m%d_%H%M%S")
-        self.bag = BagWriter(bag_path, storage=storage, chunk_bytes=chunk_bytes,
-                             custom_data={"trial_id": trial_id, "recorder": "tentacle_lab.recorder"})
+        self.bag = BagWriter(
+            bag_path,
+            storage=storage,
+            chunk_bytes=chunk_bytes,
+            custom_data={"trial_id": trial_id, "recorder": "tentacle_lab.recorder"},
+        )
         self.bag.open()
         self.received: dict[str, int] = {}
         self._bag_subscriptions = []
@@ -72,8 +82,15 @@ class Recorder(Node):
                 continue
             self.bag.add_topic(topic, msgtype, kind)
             self.received[topic] = 0
-            self._bag_subscriptions.append(self.create_subscription(
-                message_class(msgtype), topic, self._make_callback(topic), qos_of_kind(kind, recording=True), raw=True))
+            self._bag_subscriptions.append(
+                self.create_subscription(
+                    message_class(msgtype),
+                    topic,
+                    self._make_callback(topic),
+                    qos_of_kind(kind, recording=True),
+                    raw=True,
+                )
+            )
         self.create_timer(flush_period_s, self._on_flush_timer)
         self.get_logger().info(f"recording {len(self._bag_subscriptions)} topic(s) into {self.bag.path}")
 
@@ -145,16 +162,20 @@ def record_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle record", description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", default="", help="bag folder to create (default bags/trial_<time>)")
     parser.add_argument("--storage", choices=["mcap", "sqlite3"], default=None)
-    parser.add_argument("--camera-every", type=int, default=None, metavar="N",
-                        help="record every N-th camera frame (0: none, 1: all)")
+    parser.add_argument(
+        "--camera-every", type=int, default=None, metavar="N", help="record every N-th camera frame (0: none, 1: all)"
+    )
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     parser.add_argument("--params-file", default=str(DEFAULT_PARAMS_FILE))
     opts, ros_args = parser.parse_known_args(argv)
     if opts.camera_every is not None and opts.camera_every < 0:
         parser.error("--camera-every must be >= 0")
     args = ["tentacle_record", "--ros-args", "--params-file", opts.params_file]
-    for name, value in (("bag_path", opts.output or None), ("storage", opts.storage),
-                        ("camera_decimation", opts.camera_every)):
+    for name, value in (
+        ("bag_path", opts.output or None),
+        ("storage", opts.storage),
+        ("camera_decimation", opts.camera_every),
+    ):
         if value is not None:
             args += ["-p", f"{name}:={value}"]
     extra = [a for a in ros_args if a != "--ros-args"]

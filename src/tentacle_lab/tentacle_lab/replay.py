@@ -32,8 +32,9 @@ def due_s(log_time_ns: int, first_ns: int, rate: float) -> float:
     return (log_time_ns - first_ns) * 1e-9 / rate
 
 
-def on_schedule(messages: Iterable[BagMessage], rate: float,
-                should_stop: Callable[[], bool] = lambda: False) -> Iterator[BagMessage]:
+def on_schedule(
+    messages: Iterable[BagMessage], rate: float, should_stop: Callable[[], bool] = lambda: False
+) -> Iterator[BagMessage]:
     """The messages, each released at its recorded time after the first, divided by ``rate``.
 
     Raises:
@@ -72,8 +73,9 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
 class Replayer(Node):
     """Publishers for a bag's topics; :meth:`play` sends the messages on schedule."""
 
-    def __init__(self, bag: str | Path, topics: Iterable[str] | None = None,
-                 remaps: dict[str, str] | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, bag: str | Path, topics: Iterable[str] | None = None, remaps: dict[str, str] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__("replay", **kwargs)
         self.bag = Path(bag)
         infos = bag_topics(self.bag)
@@ -84,8 +86,9 @@ class Replayer(Node):
         remaps = remaps or {}
         self.topics = wanted
         self.publishers_by_topic = {
-            topic: self.create_publisher(message_class(infos[topic].msgtype), remaps.get(topic, topic),
-                                         qos_of_kind(infos[topic].qos))
+            topic: self.create_publisher(
+                message_class(infos[topic].msgtype), remaps.get(topic, topic), qos_of_kind(infos[topic].qos)
+            )
             for topic in wanted
         }
         self.published: dict[str, int] = {t: 0 for t in wanted}
@@ -125,8 +128,9 @@ def view_bag(bag: str | Path, host: str, port: int, topics: Iterable[str] | None
     if missing:
         raise BagError(f"{bag}: no topic {', '.join(missing)} in the bag (it has {', '.join(infos)})")
     latched = tuple(t for t in wanted if infos[t].qos == "latched")
-    return ViewerServer({t: infos[t].msgtype for t in wanted}, host, port, latched=latched,
-                        name=f"tentacle replay {Path(bag).name}")
+    return ViewerServer(
+        {t: infos[t].msgtype for t in wanted}, host, port, latched=latched, name=f"tentacle replay {Path(bag).name}"
+    )
 
 
 def replay_main(argv: list[str] | None = None) -> int:
@@ -141,11 +145,21 @@ def replay_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast)")
     parser.add_argument("--topics", nargs="+", default=None, help="only these topics")
     parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO")
-    parser.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
-                        help="wait up to S s for subscribers before starting")
-    parser.add_argument("--hold", type=float, default=None, metavar="S",
-                        help="keep publishers alive S s after the end (late joiners get latched topics; "
-                             "default 1, with --view until Ctrl-C)")
+    parser.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="wait up to S s for subscribers before starting",
+    )
+    parser.add_argument(
+        "--hold",
+        type=float,
+        default=None,
+        metavar="S",
+        help="keep publishers alive S s after the end (late joiners get latched topics; "
+        "default 1, with --view until Ctrl-C)",
+    )
     parser.add_argument("--view", action="store_true", help="stream to a Foxglove viewer instead of ROS")
     parser.add_argument("--ros", action="store_true", help="with --view: publish on ROS as well")
     parser.add_argument("--view-host", default="127.0.0.1", help="viewer address (0.0.0.0: every network)")
@@ -207,8 +221,12 @@ def _replay_to_viewer(opts: argparse.Namespace) -> int:
         print(" ".join(f"{t}={n}" for t, n in server.forwarded.items()), flush=True)
         hold_s = float("inf") if opts.hold is None else max(0.0, opts.hold)
         if hold_s > 0:
-            print("replay: at the end of the bag; Ctrl-C closes the viewer" if hold_s == float("inf")
-                  else f"replay: serving {hold_s:.0f} s more", flush=True)
+            print(
+                "replay: at the end of the bag; Ctrl-C closes the viewer"
+                if hold_s == float("inf")
+                else f"replay: serving {hold_s:.0f} s more",
+                flush=True,
+            )
             end = time.monotonic() + hold_s
             while time.monotonic() < end:
                 time.sleep(min(1.0, max(0.0, end - time.monotonic())))

@@ -80,8 +80,14 @@ class TrialPlan:
         """A trial of one design through several (shape, field) pairs; setpoint j is shape j's field."""
         if len(shapes) < 2:
             raise TrialError("a multi-shape trial needs at least two (shape, field) pairs")
-        return cls("multishape", tuple(shapes[0][0]), shapes[0][1], tuple(b for _, b, _ in shapes),
-                   shapes=tuple((tuple(d), float(b), float(a)) for d, b, a in shapes), **kwargs)
+        return cls(
+            "multishape",
+            tuple(shapes[0][0]),
+            shapes[0][1],
+            tuple(b for _, b, _ in shapes),
+            shapes=tuple((tuple(d), float(b), float(a)) for d, b, a in shapes),
+            **kwargs,
+        )
 
     def setpoint_angle_rad(self, index: int) -> float:
         """The field angle of setpoint ``index`` (0 outside a multi-shape trial's shapes)."""
@@ -92,8 +98,9 @@ class TrialPlan:
         return self.scenario == "single-ramp"
 
     @classmethod
-    def from_scenario(cls, scenario: str, field_tesla: float = 0.005, identify: bool = False,
-                      **kwargs: Any) -> TrialPlan:
+    def from_scenario(
+        cls, scenario: str, field_tesla: float = 0.005, identify: bool = False, **kwargs: Any
+    ) -> TrialPlan:
         if scenario == "single-ramp":
             return cls(scenario, (), SINGLE_RAMP_TESLA[-1], SINGLE_RAMP_TESLA, **kwargs)
         if scenario not in SCENARIOS_M:
@@ -108,8 +115,12 @@ def setpoints_for(field_tesla: float, identify: bool) -> tuple[float, ...]:
 
 def git_commit() -> str:
     try:
-        return subprocess.run(["git", "-C", str(DATA_DIR), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, timeout=5).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "-C", str(DATA_DIR), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+            ).stdout.strip()
+            or "unknown"
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -128,16 +139,20 @@ class TrialRunner:
         self.measurements: list[Any] = []
         self.shape: Any = None
         node.create_subscription(SegmentDeflections, "/vision/deflections", self.measurements.append, 50)
-        node.create_subscription(TentacleShape, "/sim_camera/shape", lambda m: setattr(self, "shape", m),
-                                 SENSOR)
+        node.create_subscription(TentacleShape, "/sim_camera/shape", lambda m: setattr(self, "shape", m), SENSOR)
 
     # -- helpers ----------------------------------------------------------------------------------
     def event(self, name: str, setpoint_index: int = 0, field_tesla: float = 0.0, **detail: Any) -> None:
         from tentacle_msgs.msg import TrialEvent
 
-        msg = TrialEvent(trial_id=self.trial_id, event=name, scenario=self.plan.scenario,
-                         setpoint_index=setpoint_index, field_tesla=float(field_tesla),
-                         detail_json=json.dumps(detail, default=float))
+        msg = TrialEvent(
+            trial_id=self.trial_id,
+            event=name,
+            scenario=self.plan.scenario,
+            setpoint_index=setpoint_index,
+            field_tesla=float(field_tesla),
+            detail_json=json.dumps(detail, default=float),
+        )
         msg.header.stamp = self.session.node.get_clock().now().to_msg()
         self.events.publish(msg)
         if name in PHASES:  # the operator sees where the trial is (the viewer shows /trial/events too)
@@ -163,7 +178,9 @@ class TrialRunner:
             return Parameter(name, value=value)
 
         params = [typed(k, v).to_parameter_msg() for k, v in values.items()]
-        response = self.session.call(SetParameters, f"/{node_name}/set_parameters", SetParameters.Request(parameters=params))
+        response = self.session.call(
+            SetParameters, f"/{node_name}/set_parameters", SetParameters.Request(parameters=params)
+        )
         for (name, _), result in zip(values.items(), response.results):
             if not result.successful:
                 raise TrialError(f"{node_name}: parameter {name} refused: {result.reason}")
@@ -185,12 +202,15 @@ class TrialRunner:
         goal = RampField.Goal(setpoints_tesla=[float(b) for b in setpoints], dwell_s=float(dwell_s))
         if any(angles_rad):  # a scalar goal keeps working on a one-axis coil; a vector needs the axes
             goal.setpoints_tesla = []
-            goal.setpoint_vectors_tesla = [float(c) for b, a in zip(setpoints, angles_rad)
-                                           for c in FieldVector(b, a).components_tesla]
+            goal.setpoint_vectors_tesla = [
+                float(c) for b, a in zip(setpoints, angles_rad) for c in FieldVector(b, a).components_tesla
+            ]
         handle = self.session.wait_for(client.send_goal_async(goal), 10.0, "ramp_field goal")
         if not handle.accepted:
             raise TrialError(f"coil driver rejected the ramp {list(setpoints)} T")
-        result = self.session.wait_for(handle.get_result_async(), 60.0 + 10 * len(setpoints), "ramp_field result").result
+        result = self.session.wait_for(
+            handle.get_result_async(), 60.0 + 10 * len(setpoints), "ramp_field result"
+        ).result
         if not result.success:
             raise TrialError(f"ramp failed: {result.message}")
         return result
@@ -206,7 +226,11 @@ class TrialRunner:
                 self.log(f"  {self.plan.scenario}: settling, latest {self.latest_measurement()}")
             recent = [np.asarray(m.dx) for m in self.measurements[-5:] if m.valid]
             stamps_ok = all(_stamp(m) >= since for m in self.measurements[-5:])
-            if len(recent) == 5 and stamps_ok and np.ptp(np.stack(recent), axis=0).max() <= self.plan.settle_tolerance_m:
+            if (
+                len(recent) == 5
+                and stamps_ok
+                and np.ptp(np.stack(recent), axis=0).max() <= self.plan.settle_tolerance_m
+            ):
                 return True, np.median(np.stack(recent), axis=0)
         return False, None
 
@@ -215,9 +239,17 @@ class TrialRunner:
         plan = self.plan
         scene = "single" if plan.is_single else plan.scene
         shapes = [{"requested_dx_m": list(d), "field_tesla": b, "field_angle_rad": a} for d, b, a in plan.shapes]
-        self.event("start", **plan.metadata, scene=scene, requested_dx_m=list(plan.desired_dx_m), field_tesla=plan.field_tesla,
-                   setpoints_tesla=list(plan.setpoints_tesla), git_commit=git_commit(), trial_id=self.trial_id,
-                   **({"shapes": shapes} if shapes else {}))
+        self.event(
+            "start",
+            **plan.metadata,
+            scene=scene,
+            requested_dx_m=list(plan.desired_dx_m),
+            field_tesla=plan.field_tesla,
+            setpoints_tesla=list(plan.setpoints_tesla),
+            git_commit=git_commit(),
+            trial_id=self.trial_id,
+            **({"shapes": shapes} if shapes else {}),
+        )
         self.ramp((0.0,), 0.2)
         summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario, "scene": scene}
         if plan.is_single:
@@ -240,13 +272,17 @@ class TrialRunner:
             t_sent = time.time()
             result = self.ramp((setpoint,), plan.dwell_s, (plan.setpoint_angle_rad(index),))
             settled, dx = self.wait_settled(t_sent)
-            self.event("settled", index, result.final_field_tesla, settled=settled,
-                       dx_m=None if dx is None else dx.tolist())
+            self.event(
+                "settled", index, result.final_field_tesla, settled=settled, dx_m=None if dx is None else dx.tolist()
+            )
             self.session.spin_for(0.5)  # the measurement window the analysis reads
             measured.append(None if dx is None else dx.tolist())
-            self.log(f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "
-                     f"{setpoint * 1e3:+.1f} mT: " + ("settled" if settled else "NOT settled") +
-                     ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+            self.log(
+                f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "
+                f"{setpoint * 1e3:+.1f} mT: "
+                + ("settled" if settled else "NOT settled")
+                + ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm")
+            )
         if plan.trim and not plan.is_single:
             summary["trim"] = self.trim(measured[0], len(plan.setpoints_tesla))
         self.event("end")  # the last measurement window closes here; the return to zero is housekeeping
@@ -270,19 +306,29 @@ class TrialRunner:
             t_sent = time.time()
             result = self.ramp((field_tesla,), 0.1)
             settled, dx = self.wait_settled(t_sent)
-            self.event("settled", index[0], result.final_field_tesla, settled=settled, trim=True,
-                       dx_m=None if dx is None else dx.tolist())
+            self.event(
+                "settled",
+                index[0],
+                result.final_field_tesla,
+                settled=settled,
+                trim=True,
+                dx_m=None if dx is None else dx.tolist(),
+            )
             self.session.spin_for(0.2)
-            self.log(f"  trim step {index[0] - first_index + 1}: {field_tesla * 1e3:+.3f} mT" +
-                     ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm"))
+            self.log(
+                f"  trim step {index[0] - first_index + 1}: {field_tesla * 1e3:+.3f} mT"
+                + ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm")
+            )
             index[0] += 1
             return dx
 
         result = trim_field(measure, self.plan.desired_dx_m, self.plan.field_tesla, start_dx, TRIM_LIMIT_TESLA)
         out = {**asdict(result), "duration_s": time.monotonic() - t0}
         self.event("trim", 0, result.best_field_tesla, **{k: v for k, v in out.items() if k != "steps"})
-        self.log(f"  trim: raw MAPE {100 * (result.start_raw_mape or 0):.1f} % -> {100 * (result.best_raw_mape or 0):.1f} % "
-                 f"at {result.best_field_tesla * 1e3:+.3f} mT ({result.reason}, {out['duration_s']:.1f} s)")
+        self.log(
+            f"  trim: raw MAPE {100 * (result.start_raw_mape or 0):.1f} % -> {100 * (result.best_raw_mape or 0):.1f} % "
+            f"at {result.best_field_tesla * 1e3:+.3f} mT ({result.reason}, {out['duration_s']:.1f} s)"
+        )
         return out
 
     def design(self, summary: dict[str, Any]) -> list[float]:
@@ -291,19 +337,31 @@ class TrialRunner:
 
         shapes = self.plan.shapes
         if shapes:  # one design for every (shape, field) pair
-            response = request_design(self.session, [v for d, _, _ in shapes for v in d], publish=True,
-                                      field_tesla_per_shape=[b for _, b, _ in shapes],
-                                      field_angle_rad_per_shape=[a for _, _, a in shapes])
+            response = request_design(
+                self.session,
+                [v for d, _, _ in shapes for v in d],
+                publish=True,
+                field_tesla_per_shape=[b for _, b, _ in shapes],
+                field_angle_rad_per_shape=[a for _, _, a in shapes],
+            )
         else:
             response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
         if not response.success:
             self.event("error", reason=response.message)
             raise TrialError(f"design failed: {response.message}")
         k = len(response.phi)
-        msg = TentacleDesign(phi=response.phi, grid_phi=response.grid_phi, field_tesla=self.plan.field_tesla,
-                             desired_dx=list(self.plan.desired_dx_m), predicted_dx=response.predicted_dx[:k],
-                             verified_dx=response.verified_dx[:k], verified_by=response.verified_by,
-                             feasible=response.feasible, stable=response.stable, method=response.method_used)
+        msg = TentacleDesign(
+            phi=response.phi,
+            grid_phi=response.grid_phi,
+            field_tesla=self.plan.field_tesla,
+            desired_dx=list(self.plan.desired_dx_m),
+            predicted_dx=response.predicted_dx[:k],
+            verified_dx=response.verified_dx[:k],
+            verified_by=response.verified_by,
+            feasible=response.feasible,
+            stable=response.stable,
+            method=response.method_used,
+        )
         if shapes:
             msg.field_angle_rad = shapes[0][2]
             msg.field_tesla_per_shape = [b for _, b, _ in shapes]
@@ -312,16 +370,29 @@ class TrialRunner:
             msg.verified_dx_per_shape = list(response.verified_dx)
         msg.header.stamp = self.session.node.get_clock().now().to_msg()
         self.design_pub.publish(msg)
-        self.event("design", phi_rad=list(response.phi), verified_dx_m=list(response.verified_dx),
-                   feasible=response.feasible, error_mape=response.error_mape, scale=response.scale,
-                   min_field_tesla=response.min_field_tesla, message=response.message,
-                   error_mape_per_shape=list(response.error_mape_per_shape),
-                   limiting_shape=response.limiting_shape, path_stable=response.path_stable,
-                   path_message=response.path_message)
-        summary.update(phi_deg=[math.degrees(p) for p in response.phi], feasible=response.feasible,
-                       verified_dx_m=list(response.verified_dx))
-        self.log(f"  {self.plan.scenario}: design phi = {', '.join(f'{math.degrees(p):.1f}' for p in response.phi)} deg, "
-                 f"feasible = {response.feasible}, verified error {response.error_mape * 100:.1f} % MAPE")
+        self.event(
+            "design",
+            phi_rad=list(response.phi),
+            verified_dx_m=list(response.verified_dx),
+            feasible=response.feasible,
+            error_mape=response.error_mape,
+            scale=response.scale,
+            min_field_tesla=response.min_field_tesla,
+            message=response.message,
+            error_mape_per_shape=list(response.error_mape_per_shape),
+            limiting_shape=response.limiting_shape,
+            path_stable=response.path_stable,
+            path_message=response.path_message,
+        )
+        summary.update(
+            phi_deg=[math.degrees(p) for p in response.phi],
+            feasible=response.feasible,
+            verified_dx_m=list(response.verified_dx),
+        )
+        self.log(
+            f"  {self.plan.scenario}: design phi = {', '.join(f'{math.degrees(p):.1f}' for p in response.phi)} deg, "
+            f"feasible = {response.feasible}, verified error {response.error_mape * 100:.1f} % MAPE"
+        )
         return list(response.phi)
 
     def wait_for_fabrication(self, phi: list[float]) -> None:
@@ -329,9 +400,12 @@ class TrialRunner:
         if not self.session.node.count_publishers("/sim_camera/shape"):
             return
         self.session.wait_until(
-            lambda: self.shape is not None and len(self.shape.phi) == len(phi)
+            lambda: self.shape is not None
+            and len(self.shape.phi) == len(phi)
             and np.allclose(self.shape.phi, phi, atol=1e-6),
-            20.0, "the simulated plant taking the design")
+            20.0,
+            "the simulated plant taking the design",
+        )
 
 
 def _stamp(msg: Any) -> float:
@@ -345,8 +419,10 @@ def _recorder_subscribed(node: Any, topic: str) -> bool:
 
 def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Popen:
     exe = str(Path(sys.executable).parent / "tentacle")
-    return subprocess.Popen([exe, "record", "-o", str(bag), "--camera-every", str(camera_every),
-                             "-p", f"trial_id:={trial_id}"], stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [exe, "record", "-o", str(bag), "--camera-every", str(camera_every), "-p", f"trial_id:={trial_id}"],
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def stop_recorder(process: subprocess.Popen) -> None:
@@ -370,8 +446,11 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
     try:
         with RosSession("tentacle_trial_" + "".join(c if c.isalnum() else "_" for c in trial_id)) as session:
             # the recorder itself, not any subscriber: the live view subscribes to every topic too
-            session.wait_until(lambda: _recorder_subscribed(session.node, "/trial/events") or recorder.poll() is not None,
-                               30.0, "the recorder subscribing")
+            session.wait_until(
+                lambda: _recorder_subscribed(session.node, "/trial/events") or recorder.poll() is not None,
+                30.0,
+                "the recorder subscribing",
+            )
             if recorder.poll() is not None:
                 raise TrialError(f"the recorder exited with code {recorder.returncode}")
             runner = TrialRunner(session, plan, trial_id, log)
@@ -379,10 +458,14 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
             # "start" (a discovered subscriber is not yet a matched one; on a loaded machine with the
             # viewer up the start and design events were lost)
             try:
-                session.wait_until(lambda: all(
-                    publisher.get_subscription_count() >= len(session.node.get_subscriptions_info_by_topic(topic))
-                    for publisher, topic in ((runner.events, "/trial/events"), (runner.design_pub, "/trial/design"))),
-                    10.0, "every subscriber matching the trial's publishers")
+                session.wait_until(
+                    lambda: all(
+                        publisher.get_subscription_count() >= len(session.node.get_subscriptions_info_by_topic(topic))
+                        for publisher, topic in ((runner.events, "/trial/events"), (runner.design_pub, "/trial/design"))
+                    ),
+                    10.0,
+                    "every subscriber matching the trial's publishers",
+                )
             except TimeoutError as exc:  # a subscriber with incompatible QoS never matches: go on
                 log(f"  warning: {exc}")
             session.spin_for(0.5)
@@ -401,27 +484,54 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tentacle trial", description=__doc__.splitlines()[0])
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--scenario", choices=["A", "B", "C", "single-ramp"])
-    what.add_argument("--dx-mm", nargs="+", type=float, action="append",
-                      help="a custom request: dx per segment, mm (repeat, each with its --field-mt: a multi-shape "
-                           "trial of one design through the fields in order)")
-    parser.add_argument("--field-mt", type=float, action="append", default=[],
-                        help="design field, mT (default 5; one per --dx-mm for a multi-shape trial)")
-    parser.add_argument("--field-angle-deg", type=float, action="append", default=[],
-                        help="multi-shape trial: each field's angle, degrees counter-clockwise from -y (needs a "
-                             "2- or 3-axis coil; default 0)")
+    what.add_argument(
+        "--dx-mm",
+        nargs="+",
+        type=float,
+        action="append",
+        help="a custom request: dx per segment, mm (repeat, each with its --field-mt: a multi-shape "
+        "trial of one design through the fields in order)",
+    )
+    parser.add_argument(
+        "--field-mt",
+        type=float,
+        action="append",
+        default=[],
+        help="design field, mT (default 5; one per --dx-mm for a multi-shape trial)",
+    )
+    parser.add_argument(
+        "--field-angle-deg",
+        type=float,
+        action="append",
+        default=[],
+        help="multi-shape trial: each field's angle, degrees counter-clockwise from -y (needs a "
+        "2- or 3-axis coil; default 0)",
+    )
     parser.add_argument("--camera-every", type=int, default=1, help="record every N-th frame (0: none)")
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
-    parser.add_argument("--scene", default="tentacle", metavar="NAME|FILE",
-                        help="the tentacle the plant fabricates and vision measures (config/scenes/ name or file)")
-    parser.add_argument("--identify", action="store_true",
-                        help="also record the identification ramp (+2, +8, -3, -6 mT) for `tentacle calibrate`")
-    parser.add_argument("--trim", action="store_true",
-                        help="then trim the field (within the coil's limit) to the request from the vision's deflections")
+    parser.add_argument(
+        "--scene",
+        default="tentacle",
+        metavar="NAME|FILE",
+        help="the tentacle the plant fabricates and vision measures (config/scenes/ name or file)",
+    )
+    parser.add_argument(
+        "--identify",
+        action="store_true",
+        help="also record the identification ramp (+2, +8, -3, -6 mT) for `tentacle calibrate`",
+    )
+    parser.add_argument(
+        "--trim",
+        action="store_true",
+        help="then trim the field (within the coil's limit) to the request from the vision's deflections",
+    )
     args = parser.parse_args(argv)
     n_shapes = len(args.dx_mm or [])
     if n_shapes > 1:
         if len(args.field_mt) != n_shapes or len(args.field_angle_deg) not in (0, n_shapes):
-            parser.error(f"{n_shapes} shapes need {n_shapes} --field-mt (and --field-angle-deg once per shape or never)")
+            parser.error(
+                f"{n_shapes} shapes need {n_shapes} --field-mt (and --field-angle-deg once per shape or never)"
+            )
         if args.identify or args.trim:
             parser.error("--identify and --trim are for single-shape trials")
     elif len(args.field_mt) > 1 or args.field_angle_deg:
@@ -429,16 +539,33 @@ def main(argv: list[str] | None = None) -> int:
     field_tesla = (args.field_mt[0] if args.field_mt else 5.0) * 1e-3
     if n_shapes > 1:
         angles = args.field_angle_deg or [0.0] * n_shapes
-        plan = TrialPlan.multishape([(tuple(v * 1e-3 for v in d), b * 1e-3, math.radians(a))
-                                     for d, b, a in zip(args.dx_mm, args.field_mt, angles)],
-                                    record_camera_every=args.camera_every, scene=args.scene)
+        plan = TrialPlan.multishape(
+            [
+                (tuple(v * 1e-3 for v in d), b * 1e-3, math.radians(a))
+                for d, b, a in zip(args.dx_mm, args.field_mt, angles)
+            ],
+            record_camera_every=args.camera_every,
+            scene=args.scene,
+        )
     elif args.scenario:
-        plan = TrialPlan.from_scenario(args.scenario, field_tesla, identify=args.identify,
-                                       record_camera_every=args.camera_every, scene=args.scene, trim=args.trim)
+        plan = TrialPlan.from_scenario(
+            args.scenario,
+            field_tesla,
+            identify=args.identify,
+            record_camera_every=args.camera_every,
+            scene=args.scene,
+            trim=args.trim,
+        )
     else:
-        plan = TrialPlan("custom", tuple(v * 1e-3 for v in args.dx_mm[0]), field_tesla,
-                         setpoints_for(field_tesla, args.identify), record_camera_every=args.camera_every,
-                         scene=args.scene, trim=args.trim)
+        plan = TrialPlan(
+            "custom",
+            tuple(v * 1e-3 for v in args.dx_mm[0]),
+            field_tesla,
+            setpoints_for(field_tesla, args.identify),
+            record_camera_every=args.camera_every,
+            scene=args.scene,
+            trim=args.trim,
+        )
     try:
         bag, summary = run_trial(plan, Path(args.runs_dir))
     except (TrialError, TimeoutError) as exc:

@@ -98,9 +98,16 @@ class ViewerServer:
         ViewerError: the port is taken or the address cannot be bound.
     """
 
-    def __init__(self, topics: Mapping[str, str], host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 message_backlog: int = DEFAULT_BACKLOG, latched: tuple[str, ...] = (),
-                 name: str = "tentacle lab", playback_time_range: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        topics: Mapping[str, str],
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        message_backlog: int = DEFAULT_BACKLOG,
+        latched: tuple[str, ...] = (),
+        name: str = "tentacle lab",
+        playback_time_range: tuple[int, int] | None = None,
+    ) -> None:
         self.context = foxglove.Context()
         self.channels = {
             topic: foxglove.Channel(topic, message_encoding="cdr", schema=ros2msg_schema(msgtype), context=self.context)
@@ -115,11 +122,18 @@ class ViewerServer:
         self.view_errors: Counter[str] = Counter()
         try:
             self.server = foxglove.start_server(
-                name=name, host=host, port=port, context=self.context, server_listener=self,
-                message_backlog_size=message_backlog, playback_time_range=playback_time_range)
+                name=name,
+                host=host,
+                port=port,
+                context=self.context,
+                server_listener=self,
+                message_backlog_size=message_backlog,
+                playback_time_range=playback_time_range,
+            )
         except (RuntimeError, OSError) as exc:
-            raise ViewerError(f"cannot serve on {host}:{port} ({exc}); is another viewer running there? "
-                              "choose another --port") from exc
+            raise ViewerError(
+                f"cannot serve on {host}:{port} ({exc}); is another viewer running there? choose another --port"
+            ) from exc
         self.host = host
 
     @property
@@ -217,18 +231,35 @@ def _bridge_node_class() -> Any:
             topics, types, kinds = (list(c) for c in zip(*[(t, m, k) for t, (m, k) in VIEW_TOPICS.items()]))
             host = declare(self, "host", DEFAULT_HOST, "address to serve on (0.0.0.0: every network, see README)")
             port = declare(self, "port", DEFAULT_PORT, "WebSocket port (0: any free port)", (0, 65535))
-            backlog = declare(self, "message_backlog", DEFAULT_BACKLOG,
-                              "messages queued per viewer before the oldest is dropped", (1, 10000))
+            backlog = declare(
+                self,
+                "message_backlog",
+                DEFAULT_BACKLOG,
+                "messages queued per viewer before the oldest is dropped",
+                (1, 10000),
+            )
             refresh_s = declare(self, "latched_refresh_s", 1.0, "resend latched topics this often, s", (0.1, 60.0))
-            max_frame_hz = declare(self, "max_frame_rate_hz", 20.0,
-                                   "frames per second per frame topic to viewers (0: every frame)", (0.0, 1000.0))
+            max_frame_hz = declare(
+                self,
+                "max_frame_rate_hz",
+                20.0,
+                "frames per second per frame topic to viewers (0: every frame)",
+                (0.0, 1000.0),
+            )
             self._min_frame_interval_ns = int(1e9 / max_frame_hz) if max_frame_hz > 0 else 0
-            table = topic_table(list(declare(self, "topics", topics, "topics served")),
-                                list(declare(self, "topic_types", types, "message type of each topic")),
-                                list(declare(self, "topic_kinds", kinds, "frames, stream or latched, per topic")))
+            table = topic_table(
+                list(declare(self, "topics", topics, "topics served")),
+                list(declare(self, "topic_types", types, "message type of each topic")),
+                list(declare(self, "topic_kinds", kinds, "frames, stream or latched, per topic")),
+            )
             self.table = table
-            self.server = ViewerServer({t: m for t, (m, _k) in table.items()}, host, port, backlog,
-                                       latched=tuple(t for t, (_m, k) in table.items() if k == "latched"))
+            self.server = ViewerServer(
+                {t: m for t, (m, _k) in table.items()},
+                host,
+                port,
+                backlog,
+                latched=tuple(t for t, (_m, k) in table.items() if k == "latched"),
+            )
             self._classes = {t: message_class(m) for t, (m, _k) in table.items()}
             self._viewer_subscriptions: dict[str, Any] = {}
             for topic, (_m, kind) in table.items():
@@ -237,8 +268,10 @@ def _bridge_node_class() -> Any:
             self.create_timer(0.1, self._follow_viewers)
             self.create_timer(refresh_s, self._refresh)
             self._reported_errors: set[str] = set()
-            self.get_logger().info(f"viewer: serving {len(table)} topics on {self.server.url} "
-                                   f"(Foxglove: open connection, {self.server.url})")
+            self.get_logger().info(
+                f"viewer: serving {len(table)} topics on {self.server.url} "
+                f"(Foxglove: open connection, {self.server.url})"
+            )
 
         def _subscribe(self, topic: str) -> None:
             kind = self.table[topic][1]
@@ -252,11 +285,14 @@ def _bridge_node_class() -> Any:
                 now = time.time_ns()
                 if now >= next_due_ns[0]:
                     # the schedule advances by the interval (30 fps capped at 20 gives 20, not 15)
-                    next_due_ns[0] = max(next_due_ns[0] + self._min_frame_interval_ns, now - self._min_frame_interval_ns)
+                    next_due_ns[0] = max(
+                        next_due_ns[0] + self._min_frame_interval_ns, now - self._min_frame_interval_ns
+                    )
                     self.server.forward(topic, data, now)
 
             self._viewer_subscriptions[topic] = self.create_subscription(
-                self._classes[topic], topic, forward_frame if kind == "frames" else forward, profiles[kind], raw=True)
+                self._classes[topic], topic, forward_frame if kind == "frames" else forward, profiles[kind], raw=True
+            )
 
         def _follow_viewers(self) -> None:
             """Subscribe to camera frames while a viewer watches them, and only then."""
@@ -314,10 +350,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", default=None, help=f"address to serve on (default {DEFAULT_HOST}: this machine only)")
     parser.add_argument("--port", type=int, default=None, help=f"WebSocket port (default {DEFAULT_PORT})")
     parser.add_argument("--params-file", default=str(DEFAULT_PARAMS_FILE))
-    parser.add_argument("--nice", type=int, default=DEFAULT_NICE,
-                        help=f"CPU priority below the lab's (default +{DEFAULT_NICE}; 0: the same)")
-    parser.add_argument("--probe", nargs="?", const=f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}", default=None, metavar="URL",
-                        help="do not serve: connect to a running viewer as a client and print its channels and rates")
+    parser.add_argument(
+        "--nice",
+        type=int,
+        default=DEFAULT_NICE,
+        help=f"CPU priority below the lab's (default +{DEFAULT_NICE}; 0: the same)",
+    )
+    parser.add_argument(
+        "--probe",
+        nargs="?",
+        const=f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}",
+        default=None,
+        metavar="URL",
+        help="do not serve: connect to a running viewer as a client and print its channels and rates",
+    )
     parser.add_argument("--probe-s", type=float, default=3.0, help="how long --probe listens, s")
     opts, ros_args = parser.parse_known_args(argv)
     if opts.port is not None and not 0 <= opts.port <= 65535:

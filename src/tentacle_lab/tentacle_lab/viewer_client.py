@@ -44,8 +44,9 @@ class FoxgloveClient:
     """
 
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
-        self.ws: ClientConnection = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s,
-                                            max_size=None, compression=None)
+        self.ws: ClientConnection = connect(
+            url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s, max_size=None, compression=None
+        )
         self.server_info: dict[str, Any] = {}
         self.channels: dict[str, dict[str, Any]] = {}  # topic -> advertised channel
         self._subscription_topic: dict[int, str] = {}
@@ -112,7 +113,7 @@ class FoxgloveClient:
         topic = self._subscription_topic.get(sub_id)
         if opcode != MESSAGE_DATA or topic is None:
             return None
-        return Received(topic, log_time, frame[_DATA_HEADER.size:], now)
+        return Received(topic, log_time, frame[_DATA_HEADER.size :], now)
 
     def receive(self, duration_s: float, until: Any = None) -> list[Received]:
         """Collect messages for ``duration_s`` (or until ``until(messages)`` holds)."""
@@ -156,6 +157,12 @@ def probe(url: str, duration_s: float = 3.0) -> dict[str, Any]:
         return {
             "url": url,
             "server": client.server_info.get("name", ""),
-            "channels": {t: {"schema": c.get("schemaName", ""), "encoding": c.get("encoding", ""),
-                             "rate_hz": counts[t] / duration_s} for t, c in client.channels.items()},
+            "channels": {
+                t: {
+                    "schema": c.get("schemaName", ""),
+                    "encoding": c.get("encoding", ""),
+                    "rate_hz": counts[t] / duration_s,
+                }
+                for t, c in client.channels.items()
+            },
         }

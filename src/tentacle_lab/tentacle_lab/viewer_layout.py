@@ -32,29 +32,67 @@ def _dx_plot() -> fl.PlotPanel:
     series = []
     for k in range(N_SEGMENTS):
         colour = SEGMENT_COLOURS[k % len(SEGMENT_COLOURS)]
-        for field, style, label in (("requested_dx_m", "dotted", "requested"),
-                                    ("verified_dx_m", "dashed", "predicted"),
-                                    ("measured_dx_m", "solid", "measured")):
-            series.append(fl.PlotSeries(enabled=True, value=f"{DEFLECTIONS_TOPIC}.{field}[{k}]", label=f"{label} dx{k + 1}",
-                                        color=colour, line_style=style, timestamp_method="receiveTime"))
-    return fl.PlotPanel(title="dx per segment (m): requested, predicted, measured",
-                        config=fl.PlotConfig(paths=series, show_legend=True, y_axis_label="m",
-                                             following_view_width=30.0))
+        for field, style, label in (
+            ("requested_dx_m", "dotted", "requested"),
+            ("verified_dx_m", "dashed", "predicted"),
+            ("measured_dx_m", "solid", "measured"),
+        ):
+            series.append(
+                fl.PlotSeries(
+                    enabled=True,
+                    value=f"{DEFLECTIONS_TOPIC}.{field}[{k}]",
+                    label=f"{label} dx{k + 1}",
+                    color=colour,
+                    line_style=style,
+                    timestamp_method="receiveTime",
+                )
+            )
+    return fl.PlotPanel(
+        title="dx per segment (m): requested, predicted, measured",
+        config=fl.PlotConfig(paths=series, show_legend=True, y_axis_label="m", following_view_width=30.0),
+    )
 
 
 def _field_plot() -> fl.PlotPanel:
-    return fl.PlotPanel(title="field (T)", config=fl.PlotConfig(paths=[
-        fl.PlotSeries(enabled=True, value="/coil_driver/state.field_tesla", label="field", timestamp_method="receiveTime"),
-        fl.PlotSeries(enabled=True, value="/coil_driver/state.setpoint_tesla", label="setpoint", line_style="dashed",
-                      timestamp_method="receiveTime"),
-    ], show_legend=True, y_axis_label="T", following_view_width=30.0))
+    return fl.PlotPanel(
+        title="field (T)",
+        config=fl.PlotConfig(
+            paths=[
+                fl.PlotSeries(
+                    enabled=True, value="/coil_driver/state.field_tesla", label="field", timestamp_method="receiveTime"
+                ),
+                fl.PlotSeries(
+                    enabled=True,
+                    value="/coil_driver/state.setpoint_tesla",
+                    label="setpoint",
+                    line_style="dashed",
+                    timestamp_method="receiveTime",
+                ),
+            ],
+            show_legend=True,
+            y_axis_label="T",
+            following_view_width=30.0,
+        ),
+    )
 
 
 def _temperature_plot() -> fl.PlotPanel:
-    return fl.PlotPanel(title="coil temperature (°C)", config=fl.PlotConfig(paths=[
-        fl.PlotSeries(enabled=True, value="/coil_driver/state.temperature_c", label="coil", color="#d62728",
-                      timestamp_method="receiveTime"),
-    ], y_axis_label="°C", following_view_width=120.0))
+    return fl.PlotPanel(
+        title="coil temperature (°C)",
+        config=fl.PlotConfig(
+            paths=[
+                fl.PlotSeries(
+                    enabled=True,
+                    value="/coil_driver/state.temperature_c",
+                    label="coil",
+                    color="#d62728",
+                    timestamp_method="receiveTime",
+                ),
+            ],
+            y_axis_label="°C",
+            following_view_width=120.0,
+        ),
+    )
 
 
 def _image(topic: str, title: str) -> fl.ImagePanel:
@@ -63,33 +101,54 @@ def _image(topic: str, title: str) -> fl.ImagePanel:
 
 def _shape_panel() -> fl.ThreeDeePanel:
     """The tentacle's plane seen from +z (the camera's side), 2D view, centred on the rod's reach."""
-    return fl.ThreeDeePanel(title="shape: designed (blue), requested (red), measured (green), plant (grey)",
-                            config=fl.ThreeDeeConfig(
-                                follow_tf=FRAME_ID,
-                                topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
-                                camera_state=fl.ThreeDeeCameraState(
-                                    perspective=False, distance=0.12, phi=0.0, theta_offset=0.0,
-                                    target=(0.0, -0.021, 0.0))))
+    return fl.ThreeDeePanel(
+        title="shape: designed (blue), requested (red), measured (green), plant (grey)",
+        config=fl.ThreeDeeConfig(
+            follow_tf=FRAME_ID,
+            topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
+            camera_state=fl.ThreeDeeCameraState(
+                perspective=False, distance=0.12, phi=0.0, theta_offset=0.0, target=(0.0, -0.021, 0.0)
+            ),
+        ),
+    )
 
 
 def build_layout() -> fl.Layout:
     """The lab's layout."""
-    left = fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(proportion=3, content=fl.TabContainer(tabs=[
-            fl.TabItem(title="vision", content=_image("/vision/debug_image", "segmentation on the frame")),
-            fl.TabItem(title="camera", content=_image("/camera/image_raw", "camera")),
-        ])),
-        fl.SplitItem(proportion=2, content=_shape_panel()),
-    ])
-    right = fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(proportion=3, content=_dx_plot()),
-        fl.SplitItem(proportion=1, content=_field_plot()),
-        fl.SplitItem(proportion=1, content=_temperature_plot()),
-        fl.SplitItem(proportion=1, content=fl.RawMessagesPanel(
-            title="trial events", config=fl.RawMessagesConfig(topic_path="/trial/events"))),
-    ])
-    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=1, content=left), fl.SplitItem(proportion=1, content=right)]))
+    left = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(
+                proportion=3,
+                content=fl.TabContainer(
+                    tabs=[
+                        fl.TabItem(title="vision", content=_image("/vision/debug_image", "segmentation on the frame")),
+                        fl.TabItem(title="camera", content=_image("/camera/image_raw", "camera")),
+                    ]
+                ),
+            ),
+            fl.SplitItem(proportion=2, content=_shape_panel()),
+        ],
+    )
+    right = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(proportion=3, content=_dx_plot()),
+            fl.SplitItem(proportion=1, content=_field_plot()),
+            fl.SplitItem(proportion=1, content=_temperature_plot()),
+            fl.SplitItem(
+                proportion=1,
+                content=fl.RawMessagesPanel(
+                    title="trial events", config=fl.RawMessagesConfig(topic_path="/trial/events")
+                ),
+            ),
+        ],
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row", items=[fl.SplitItem(proportion=1, content=left), fl.SplitItem(proportion=1, content=right)]
+        )
+    )
 
 
 #: the app's panel type names where they differ from the SDK's
@@ -118,8 +177,10 @@ def app_layout(tree: dict[str, Any]) -> dict[str, Any]:
             return split(item["direction"], item["items"])
         if kind == "tabs":
             tab_id = f"Tab!tentacle{next(counter)}"
-            config_by_id[tab_id] = {"activeTabIdx": item.get("selectedTabIndex", 0),
-                                    "tabs": [{"title": t["title"], "layout": node(t["content"])} for t in item["tabs"]]}
+            config_by_id[tab_id] = {
+                "activeTabIdx": item.get("selectedTabIndex", 0),
+                "tabs": [{"title": t["title"], "layout": node(t["content"])} for t in item["tabs"]],
+            }
             return tab_id
         raise ValueError(f"layout container '{kind}' has no form in the app's layout file")
 
@@ -128,12 +189,21 @@ def app_layout(tree: dict[str, Any]) -> dict[str, Any]:
             return node(items[0]["content"])
         first, rest = items[0], items[1:]
         share = 100.0 * first["proportion"] / sum(i["proportion"] for i in items)
-        return {"first": node(first["content"]), "second": split(direction, rest), "direction": direction,
-                "splitPercentage": round(share, 3)}
+        return {
+            "first": node(first["content"]),
+            "second": split(direction, rest),
+            "direction": direction,
+            "splitPercentage": round(share, 3),
+        }
 
     root = node(tree["content"])
-    return {"configById": config_by_id, "globalVariables": tree.get("variables") or {}, "userNodes": {},
-            "playbackConfig": {"speed": 1.0}, "layout": root}
+    return {
+        "configById": config_by_id,
+        "globalVariables": tree.get("variables") or {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": root,
+    }
 
 
 def layout_json() -> str:

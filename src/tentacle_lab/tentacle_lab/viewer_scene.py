@@ -85,16 +85,28 @@ def _entity(name: str, log_time_ns: int, line_xy: np.ndarray | None, markers_xy:
     colour = Color(r=r, g=g, b=b, a=a)
     lines = []
     if line_xy is not None and len(line_xy) >= 2:
-        lines.append(LinePrimitive(thickness=LINE_WIDTH_PX, scale_invariant=True, color=colour,
-                                   points=[Point3(x=float(x), y=float(y), z=0.0) for x, y in line_xy]))
+        lines.append(
+            LinePrimitive(
+                thickness=LINE_WIDTH_PX,
+                scale_invariant=True,
+                color=colour,
+                points=[Point3(x=float(x), y=float(y), z=0.0) for x, y in line_xy],
+            )
+        )
     spheres = [
-        SpherePrimitive(pose=Pose(position=Vector3(x=float(x), y=float(y), z=0.0),
-                                  orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-                        size=Vector3(x=CORE_MARKER_M, y=CORE_MARKER_M, z=CORE_MARKER_M), color=colour)
-        for x, y in markers_xy if math.isfinite(x) and math.isfinite(y)
+        SpherePrimitive(
+            pose=Pose(
+                position=Vector3(x=float(x), y=float(y), z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+            ),
+            size=Vector3(x=CORE_MARKER_M, y=CORE_MARKER_M, z=CORE_MARKER_M),
+            color=colour,
+        )
+        for x, y in markers_xy
+        if math.isfinite(x) and math.isfinite(y)
     ]
-    return SceneEntity(timestamp=_timestamp(log_time_ns), frame_id=FRAME_ID, id=name, frame_locked=True,
-                       lines=lines, spheres=spheres)
+    return SceneEntity(
+        timestamp=_timestamp(log_time_ns), frame_id=FRAME_ID, id=name, frame_locked=True, lines=lines, spheres=spheres
+    )
 
 
 class DerivedViews:
@@ -123,8 +135,9 @@ class DerivedViews:
         elif topic == SHAPE_TOPIC and self.scene_channel.has_sinks():
             shape = typestore().deserialize_cdr(data, "tentacle_msgs/msg/TentacleShape")
             line = np.column_stack([shape.x, shape.y]) if len(shape.x) else None
-            self._log_scene([_entity("plant", log_time_ns, line, np.column_stack([shape.poi_x, shape.poi_y]))],
-                            log_time_ns)
+            self._log_scene(
+                [_entity("plant", log_time_ns, line, np.column_stack([shape.poi_x, shape.poi_y]))], log_time_ns
+            )
         elif topic == MEASURED_TOPIC:
             self._on_measured(typestore().deserialize_cdr(data, "tentacle_msgs/msg/SegmentDeflections"), log_time_ns)
 
@@ -169,16 +182,18 @@ class DerivedViews:
             self._log_scene([_entity("measured", log_time_ns, np.asarray(line), points)], log_time_ns)
         if self.deflections_channel.has_sinks():
             design = self.design
-            self.deflections_channel.log({
-                "measured_dx_m": _finite(measured.dx),
-                "requested_dx_m": _finite(design.desired_dx) if design is not None else [],
-                "verified_dx_m": _finite(design.verified_dx) if design is not None else [],
-                "tip_dx_m": measured.tip_dx if math.isfinite(measured.tip_dx) else None,
-                "valid": bool(measured.valid),
-                "status": str(measured.status),
-                "design_topic": self.design_topic,
-            }, log_time=log_time_ns)
+            self.deflections_channel.log(
+                {
+                    "measured_dx_m": _finite(measured.dx),
+                    "requested_dx_m": _finite(design.desired_dx) if design is not None else [],
+                    "verified_dx_m": _finite(design.verified_dx) if design is not None else [],
+                    "tip_dx_m": measured.tip_dx if math.isfinite(measured.tip_dx) else None,
+                    "valid": bool(measured.valid),
+                    "status": str(measured.status),
+                    "design_topic": self.design_topic,
+                },
+                log_time=log_time_ns,
+            )
 
     def _log_scene(self, entities: list[SceneEntity], log_time_ns: int) -> None:
         self.scene_channel.log(SceneUpdate(entities=entities), log_time=log_time_ns)
-

@@ -29,8 +29,7 @@ class RosSession:
 
         configure_environment()
         self.context = Context()
-        rclpy.init(args=args, context=self.context,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(args=args, context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node: Node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)

@@ -103,9 +103,7 @@ def msg_to_image(msg: Any, desired_encoding: str | None = None) -> np.ndarray:
     """
     enc = str(msg.encoding).lower()
     if enc not in IMAGE_ENCODINGS:
-        raise ConversionError(
-            f"unsupported encoding '{msg.encoding}': publish one of {', '.join(IMAGE_ENCODINGS)}"
-        )
+        raise ConversionError(f"unsupported encoding '{msg.encoding}': publish one of {', '.join(IMAGE_ENCODINGS)}")
     channels, dtype = IMAGE_ENCODINGS[enc]
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height == 0 or width == 0:

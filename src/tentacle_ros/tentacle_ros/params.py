@@ -7,8 +7,14 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 
-def declare(node: Any, name: str, default: Any, description: str,
-            value_range: tuple[float, float] | None = None, read_only: bool = False) -> Any:
+def declare(
+    node: Any,
+    name: str,
+    default: Any,
+    description: str,
+    value_range: tuple[float, float] | None = None,
+    read_only: bool = False,
+) -> Any:
     """Declare ``name`` on ``node`` with a descriptor (and a range for numbers); return its value.
 
     The range is enforced by rclpy: a params file or ``-p`` outside it fails at start, and a later

@@ -21,9 +21,14 @@ from tentacle_ros.dds import configure_environment
 N = TypeVar("N", bound=Node)
 
 
-def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *, num_threads: int = 1,
-              on_start: Callable[[N], object] | None = None,
-              on_shutdown: Callable[[N], object] | None = None) -> None:
+def spin_node(
+    make_node: Callable[[], N],
+    args: list[str] | None = None,
+    *,
+    num_threads: int = 1,
+    on_start: Callable[[N], object] | None = None,
+    on_shutdown: Callable[[N], object] | None = None,
+) -> None:
     """Create the node, spin it until Ctrl-C or SIGTERM, then shut it down and destroy it.
 
     Args:
@@ -39,7 +44,9 @@ def spin_node(make_node: Callable[[], N], args: list[str] | None = None, *, num_
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     node = make_node()
-    executor: Executor = SingleThreadedExecutor() if num_threads <= 1 else MultiThreadedExecutor(num_threads=num_threads)
+    executor: Executor = (
+        SingleThreadedExecutor() if num_threads <= 1 else MultiThreadedExecutor(num_threads=num_threads)
+    )
     executor.add_node(node)
     try:
         if on_start is not None:

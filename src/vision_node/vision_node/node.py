@@ -38,23 +38,40 @@ class VisionNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("vision", **kwargs)
-        self._px_per_m = declare(self, "px_per_m", 0.0, "image scale, px/m; 0 = from the calibration square", (0.0, 1e8))
+        self._px_per_m = declare(
+            self, "px_per_m", 0.0, "image scale, px/m; 0 = from the calibration square", (0.0, 1e8)
+        )
         self._square_m = declare(self, "reference_square_m", 0.005, "side of the calibration square, m", (1e-4, 0.1))
-        self._min_contrast = declare(self, "min_contrast", 30.0, "grey levels a core is darker than the rod", (1.0, 255.0))
-        self._scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
+        self._min_contrast = declare(
+            self, "min_contrast", 30.0, "grey levels a core is darker than the rod", (1.0, 255.0)
+        )
+        self._scene_file = declare(
+            self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)"
+        )
         self._scene_name = declare(self, "scene", "tentacle", "which rod is in view: tentacle or single (the specimen)")
         self._debug = declare(self, "publish_debug", True, "publish /vision/debug_image")
         self._debug_every = declare(self, "debug_every_n", 1, "publish every n-th debug image", (1, 1000))
-        self._debug_scale = declare(self, "debug_scale", 0.5, "size of the debug image relative to the frame", (0.1, 1.0))
-        self._auto_reference = declare(self, "auto_reference", False, "take the first measurable frame as the reference")
+        self._debug_scale = declare(
+            self, "debug_scale", 0.5, "size of the debug image relative to the frame", (0.1, 1.0)
+        )
+        self._auto_reference = declare(
+            self, "auto_reference", False, "take the first measurable frame as the reference"
+        )
         self._rod_kind = declare(self, "rod_kind", "cores", "cores (dark cores show) or uniform (a rod of one grey)")
-        self._hangs_towards = declare(self, "hangs_towards", "down", "image direction the rod hangs: down, up, left, right")
-        self._rod_length_m = declare(self, "rod_length_m", 0.0, "the rod's free length, m (0: the scene's)", (0.0, 10.0))
-        self._scale_from_rod_length = declare(self, "scale_from_rod_length", False,
-                                              "scale from the rod's length in the reference (when px_per_m is 0)")
+        self._hangs_towards = declare(
+            self, "hangs_towards", "down", "image direction the rod hangs: down, up, left, right"
+        )
+        self._rod_length_m = declare(
+            self, "rod_length_m", 0.0, "the rod's free length, m (0: the scene's)", (0.0, 10.0)
+        )
+        self._scale_from_rod_length = declare(
+            self, "scale_from_rod_length", False, "scale from the rod's length in the reference (when px_per_m is 0)"
+        )
         self._lens_file = declare(self, "lens_calibration_file", "", "lens calibration JSON ('' = none)")
-        roi_desc = ParameterDescriptor(description="where the reference looks for the rod: [u0, v0, u1, v1] px; [] = all",
-                                       type=ParameterType.PARAMETER_INTEGER_ARRAY)
+        roi_desc = ParameterDescriptor(
+            description="where the reference looks for the rod: [u0, v0, u1, v1] px; [] = all",
+            type=ParameterType.PARAMETER_INTEGER_ARRAY,
+        )
         self._roi_px = list(self.declare_parameter("roi_px", Parameter.Type.INTEGER_ARRAY, roi_desc).value or [])
         try:
             self._scene = load_scene(self._scene_name, self._scene_file or None)
@@ -76,7 +93,8 @@ class VisionNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.get_logger().info(
             f"vision ready: {self._config.rod_kind} rod hanging {self._hangs_towards}, {self._config.n_cores} points, "
-            + ("lens calibrated, " if self._lens is not None else "") + "scale "
+            + ("lens calibrated, " if self._lens is not None else "")
+            + "scale "
             + (f"{self._px_per_m / 1e3:.2f} px/mm" if self._px_per_m > 0 else "from the calibration square")
         )
 
@@ -90,16 +108,24 @@ class VisionNode(Node):
             return None
 
     def _segmentation_config(self) -> SegmentationConfig:
-        overrides: dict[str, object] = {"min_contrast": self._min_contrast, "rod_kind": self._rod_kind,
-                                        "hangs_towards": self._hangs_towards}
+        overrides: dict[str, object] = {
+            "min_contrast": self._min_contrast,
+            "rod_kind": self._rod_kind,
+            "hangs_towards": self._hangs_towards,
+        }
         if self._rod_length_m > 0:
             overrides["rod_length_m"] = self._rod_length_m
         return SegmentationConfig.from_scene(self._scene, **overrides)
 
     def _new_meter(self) -> DeflectionMeter:
-        return DeflectionMeter(self._config, self._px_per_m, self._square_m, lens=self._lens,
-                               scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0,
-                               roi_px=tuple(self._roi_px) if len(self._roi_px) == 4 else None)
+        return DeflectionMeter(
+            self._config,
+            self._px_per_m,
+            self._square_m,
+            lens=self._lens,
+            scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0,
+            roi_px=tuple(self._roi_px) if len(self._roi_px) == 4 else None,
+        )
 
     def _check_parameters(self, parameters: list) -> SetParametersResult:
         """Refuse a scene that does not load, an unknown rod kind or orientation, with the reason."""
@@ -114,8 +140,13 @@ class VisionNode(Node):
                 reason = f"rod_kind must be one of {ROD_KINDS}, got {p.value!r}"
             elif p.name == "hangs_towards" and p.value not in HANGING_DIRECTIONS:
                 reason = f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {p.value!r}"
-            elif p.name == "roi_px" and p.value and not (len(p.value) == 4 and p.value[0] < p.value[2]
-                                                          and p.value[1] < p.value[3] and min(p.value) >= 0):
+            elif (
+                p.name == "roi_px"
+                and p.value
+                and not (
+                    len(p.value) == 4 and p.value[0] < p.value[2] and p.value[1] < p.value[3] and min(p.value) >= 0
+                )
+            ):
                 reason = f"roi_px must be [] or [u0, v0, u1, v1] with u0 < u1, v0 < v1, got {list(p.value)}"
             elif p.name == "lens_calibration_file" and p.value:
                 try:
@@ -126,8 +157,18 @@ class VisionNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
-    _MEASURING = ("scene", "px_per_m", "reference_square_m", "min_contrast", "rod_kind", "hangs_towards",
-                  "rod_length_m", "scale_from_rod_length", "lens_calibration_file", "roi_px")
+    _MEASURING = (
+        "scene",
+        "px_per_m",
+        "reference_square_m",
+        "min_contrast",
+        "rod_kind",
+        "hangs_towards",
+        "rod_length_m",
+        "scale_from_rod_length",
+        "lens_calibration_file",
+        "roi_px",
+    )
 
     def _on_parameters(self, parameters: list) -> None:
         """Apply a new scale, rod or thresholds (the reference is dropped: its scale may differ)."""
@@ -141,8 +182,16 @@ class VisionNode(Node):
             elif p.name in self._MEASURING:
                 setattr(self, "_square_m" if p.name == "reference_square_m" else f"_{p.name}", p.value)
             elif p.name in ("publish_debug", "debug_every_n", "debug_scale", "auto_reference"):
-                setattr(self, {"publish_debug": "_debug", "debug_every_n": "_debug_every",
-                               "debug_scale": "_debug_scale", "auto_reference": "_auto_reference"}[p.name], p.value)
+                setattr(
+                    self,
+                    {
+                        "publish_debug": "_debug",
+                        "debug_every_n": "_debug_every",
+                        "debug_scale": "_debug_scale",
+                        "auto_reference": "_auto_reference",
+                    }[p.name],
+                    p.value,
+                )
         if any(p.name in self._MEASURING for p in parameters):
             self._config = self._segmentation_config()
             self._meter = self._new_meter()
@@ -170,9 +219,16 @@ class VisionNode(Node):
 
     def _publish(self, result: FrameMeasurement, header) -> None:
         out = segment_deflections_msg(
-            result.dx_m, result.dy_m, result.valid, result.status, "vision",
-            x_m=result.x_m, y_m=result.y_m, confidence=result.confidence,
-            tip_dx_m=result.tip_dx_m, tip_dy_m=result.tip_dy_m,
+            result.dx_m,
+            result.dy_m,
+            result.valid,
+            result.status,
+            "vision",
+            x_m=result.x_m,
+            y_m=result.y_m,
+            confidence=result.confidence,
+            tip_dx_m=result.tip_dx_m,
+            tip_dy_m=result.tip_dy_m,
         )
         out.header.stamp = header.stamp
         out.header.frame_id = "tentacle_base"

@@ -21,8 +21,15 @@ from trial_bags import plant_trial_bag as plant_bag
 SCENE = load_scene()
 FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an identification ramp
 DESIGNS_DEG = ((90.0, 90.0, 90.0), (60.0, 120.0, 200.0))
-REAL = Fabrication(remanence_scale=0.78, modulus_scale=1.1, twist_rad=math.radians(15.0), field_gain=0.95,
-                   angle_sigma_rad=math.radians(1.0), segment_length_mean_m=0.0074, segment_length_sigma_m=0.00043)
+REAL = Fabrication(
+    remanence_scale=0.78,
+    modulus_scale=1.1,
+    twist_rad=math.radians(15.0),
+    field_gain=0.95,
+    angle_sigma_rad=math.radians(1.0),
+    segment_length_mean_m=0.0074,
+    segment_length_sigma_m=0.00043,
+)
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +63,13 @@ def test_recovers_the_plants_systematic_errors_from_bags(real_bags):
 def test_exact_data_give_exact_parameters():
     tentacle = fabricate(SCENE, np.radians(DESIGNS_DEG[0]), Fabrication(0.7, 1.2), np.random.default_rng(0))
     rows = [PlantSolver(tentacle, "elastica").solve(b) for b in FIELDS]
-    record = TentacleRecord("exact", np.radians(DESIGNS_DEG[0]), np.array(FIELDS),
-                            np.array([r.dx_m for r in rows]), np.array([r.dy_m for r in rows]))
+    record = TentacleRecord(
+        "exact",
+        np.radians(DESIGNS_DEG[0]),
+        np.array(FIELDS),
+        np.array([r.dx_m for r in rows]),
+        np.array([r.dy_m for r in rows]),
+    )
     result = calibrate(CalibrationData("tentacle", [record]), SCENE, fit_core_length=False, fit_core_moments=False)
     assert result.moment_scale == pytest.approx(0.7, rel=1e-4)
     assert result.modulus_scale == pytest.approx(1.2, rel=1e-4)
@@ -66,8 +78,9 @@ def test_exact_data_give_exact_parameters():
 
 def test_one_field_level_cannot_separate_modulus(real_bags, tmp_path):
     tentacle = fabricate(SCENE, np.radians(DESIGNS_DEG[0]), REAL, np.random.default_rng(1))
-    bag = plant_bag(tmp_path / "one", "one", np.radians(DESIGNS_DEG[0]), PlantSolver(tentacle, "elastica"),
-                    fields=(0.005,))
+    bag = plant_bag(
+        tmp_path / "one", "one", np.radians(DESIGNS_DEG[0]), PlantSolver(tentacle, "elastica"), fields=(0.005,)
+    )
     result = calibrate(data_from_bags([bag]))
     assert result.modulus_scale == 1.0 and not math.isfinite(result.modulus_scale_stderr)
     assert any("cannot be separated" in w for w in result.warnings)

@@ -53,8 +53,14 @@ def test_mape_across_scenarios_sums_before_dividing(bags):
     # B raw: (0.1 + 0.1 + 0.2) / 4; across: (0.5 + 0.4) / (13 + 4), not the mean of the two
     assert report.mape_raw == pytest.approx(0.9 / 17, rel=1e-9)
     sa, sb = 13 / 13.1, 4 / 4.2
-    norm = (abs(2.2 * sa - 2) + abs(5.8 * sa - 6) + abs(5.1 * sa - 5)
-            + abs(-1.1 * sb + 1) + abs(-1.9 * sb + 2) + abs(1.2 * sb - 1)) / 17
+    norm = (
+        abs(2.2 * sa - 2)
+        + abs(5.8 * sa - 6)
+        + abs(5.1 * sa - 5)
+        + abs(-1.1 * sb + 1)
+        + abs(-1.9 * sb + 2)
+        + abs(1.2 * sb - 1)
+    ) / 17
     assert report.mape_normalised == pytest.approx(norm, rel=1e-9)
     assert report.numerical_mape == pytest.approx((0.9 + 0.2) / 17, rel=1e-9)
 
@@ -138,7 +144,9 @@ def test_multishape_trial_reports_mape_per_shape(tmp_path):
     assert [s.index for s in trial.shapes] == [0, 1]
     first, second = trial.shapes
     assert first.mape_raw == pytest.approx(0.1 / 7.0) and second.mape_raw == pytest.approx(0.2 / 5.0)
-    assert second.numerical_mape == pytest.approx(0.1 / 5.0) and second.field_angle_rad == pytest.approx(math.radians(30))
+    assert second.numerical_mape == pytest.approx(0.1 / 5.0) and second.field_angle_rad == pytest.approx(
+        math.radians(30)
+    )
     assert trial.measured_dx_m == pytest.approx([1.1e-3, 2.0e-3, 4.0e-3])  # shape 1, matched by index not field
     report = analysis.analyze([bag])
     assert report.mape_raw == pytest.approx(0.3 / 12.0)  # each shape counts as a scenario

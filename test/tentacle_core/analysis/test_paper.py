@@ -60,8 +60,9 @@ def test_distinct_designs_reach_a_known_shape(coarse_paper_babble):
 def test_unreachable_request_gives_no_design_and_the_miss(coarse_paper_babble):
     scene, data = coarse_paper_babble
     far = np.array([0.03, -0.03, 0.03])
-    found = paper.distinct_designs(scene, data, far, paper.StudySettings(n_starts=2, physics_iterations=2),
-                                   paper.tolerance_m(far))
+    found = paper.distinct_designs(
+        scene, data, far, paper.StudySettings(n_starts=2, physics_iterations=2), paper.tolerance_m(far)
+    )
     assert found.phi_rad.shape[0] == 0 and found.nearest_miss_m > 0.01
 
 

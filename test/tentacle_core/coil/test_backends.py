@@ -58,8 +58,7 @@ def test_sim_current_follows_l_over_r():
     m = sim.poll(10 * tau)
     assert m.current_a == pytest.approx(2.0, rel=1e-4)
     assert sim.read_field() == pytest.approx(2.0 * axis.field_constant_tesla_per_a, rel=1e-4)
-    assert sim.read_voltages()[0] == pytest.approx(
-        2.0 * axis.coil.resistance_at(sim.read_temperatures()[0]), rel=1e-3)
+    assert sim.read_voltages()[0] == pytest.approx(2.0 * axis.coil.resistance_at(sim.read_temperatures()[0]), rel=1e-3)
 
 
 def test_sim_heats_and_reports_noise():

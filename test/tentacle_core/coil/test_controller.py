@@ -34,7 +34,9 @@ def run_for(controller, clock, seconds, trace=None):
         clock.t += DT
         snap = controller.step()
         if trace is not None:
-            trace.append((clock.t, snap.setpoint_tesla, snap.field_tesla, controller.run.index if controller.run else -1))
+            trace.append(
+                (clock.t, snap.setpoint_tesla, snap.field_tesla, controller.run.index if controller.run else -1)
+            )
     return controller.snapshot()
 
 
@@ -135,7 +137,9 @@ def test_thermal_fault_from_heating_alone():
 
     config = load_coil_config()
     axis = config.axes[0]
-    small = replace(config, axes=(replace(axis, thermal=replace(axis.thermal, heat_capacity_j_per_k=2.0)),))  # tau = 1 s
+    small = replace(
+        config, axes=(replace(axis, thermal=replace(axis.thermal, heat_capacity_j_per_k=2.0)),)
+    )  # tau = 1 s
     clock = Clock()
     backend = create_backend("sim", small)
     controller = CoilController(small, backend, clock=clock)

@@ -44,8 +44,11 @@ def test_the_winding_temperature_with_its_coefficient_matches_a_fine_integration
     current = 0.0105 / config.axes[0].field_constant_tesla_per_a
     t, h = 30.0, 0.05
     for _ in range(int(600 / h)):  # explicit Euler of C dT/dt = I^2 R(T) - (T - T_amb) / R_th
-        t += h * (current**2 * coil.resistance_at(t) - (t - thermal.ambient_c) / thermal.thermal_resistance_k_per_w) / (
-            thermal.heat_capacity_j_per_k)
+        t += (
+            h
+            * (current**2 * coil.resistance_at(t) - (t - thermal.ambient_c) / thermal.thermal_resistance_k_per_w)
+            / (thermal.heat_capacity_j_per_k)
+        )
     assert predict_winding_temperature_c(coil, thermal, 30.0, current, 600.0) == pytest.approx(t, abs=0.01)
     # steady state above the constant-power one, and none at all past runaway (I^2 R0 a R_th >= 1)
     hot = steady_winding_temperature_c(coil, thermal, current)

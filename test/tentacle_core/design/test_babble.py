@@ -47,13 +47,20 @@ def test_dataset_matches_the_forward_model(scene, tmp_path):
 
 def test_interrupted_run_resumes_and_skips_done_chunks(scene, tmp_path):
     out = tmp_path / "b.npz"
-    assert run_babble(scene, FIELD_T, out, step_deg=45.0, chunk_size=128, engine="serial", progress=None, max_chunks=2) is None
+    assert (
+        run_babble(scene, FIELD_T, out, step_deg=45.0, chunk_size=128, engine="serial", progress=None, max_chunks=2)
+        is None
+    )
     parts = sorted((tmp_path / "b.npz.parts").glob("chunk_*.npz"))
     assert len(parts) == 2 and not out.exists()
     seen = []
-    data = run_babble(scene, FIELD_T, out, step_deg=45.0, chunk_size=128, engine="serial", progress=lambda d, t: seen.append(d))
+    data = run_babble(
+        scene, FIELD_T, out, step_deg=45.0, chunk_size=128, engine="serial", progress=lambda d, t: seen.append(d)
+    )
     assert seen[0] == 256 and seen[-1] == 512  # the first report already counts the two done chunks
-    fresh = run_babble(scene, FIELD_T, tmp_path / "fresh.npz", step_deg=45.0, chunk_size=128, engine="serial", progress=None)
+    fresh = run_babble(
+        scene, FIELD_T, tmp_path / "fresh.npz", step_deg=45.0, chunk_size=128, engine="serial", progress=None
+    )
     assert np.array_equal(data.dx_m, fresh.dx_m) and np.array_equal(data.phi_rad, fresh.phi_rad)
 
 
@@ -61,7 +68,9 @@ def test_chunks_of_another_field_are_not_reused(scene, tmp_path):
     out = tmp_path / "b.npz"
     run_babble(scene, FIELD_T, out, step_deg=90.0, chunk_size=16, engine="serial", progress=None, max_chunks=1)
     seen = []
-    data = run_babble(scene, 2 * FIELD_T, out, step_deg=90.0, chunk_size=16, engine="serial", progress=lambda d, t: seen.append(d))
+    data = run_babble(
+        scene, 2 * FIELD_T, out, step_deg=90.0, chunk_size=16, engine="serial", progress=lambda d, t: seen.append(d)
+    )
     assert seen[0] == 0 and data.field_tesla == 2 * FIELD_T
 
 
@@ -87,15 +96,22 @@ def test_file_round_trip_and_checks(scene, tmp_path):
 
 def test_valid_excludes_failed_designs():
     data = BabbleDataset(
-        phi_rad=np.zeros((3, 3)), dx_m=np.array([[0.0] * 3, [np.nan] * 3, [0.0] * 3]), dy_m=np.zeros((3, 3)),
-        converged=np.array([True, True, False]), stable=np.array([True, True, True]),
+        phi_rad=np.zeros((3, 3)),
+        dx_m=np.array([[0.0] * 3, [np.nan] * 3, [0.0] * 3]),
+        dy_m=np.zeros((3, 3)),
+        converged=np.array([True, True, False]),
+        stable=np.array([True, True, True]),
     )
     assert data.valid.tolist() == [True, False, False]
 
 
 def test_process_pool_equals_serial(scene, tmp_path):
-    pool = run_babble(scene, FIELD_T, tmp_path / "p.npz", step_deg=60.0, chunk_size=54, engine="local", workers=2, progress=None)
-    serial = run_babble(scene, FIELD_T, tmp_path / "s.npz", step_deg=60.0, chunk_size=54, engine="serial", progress=None)
+    pool = run_babble(
+        scene, FIELD_T, tmp_path / "p.npz", step_deg=60.0, chunk_size=54, engine="local", workers=2, progress=None
+    )
+    serial = run_babble(
+        scene, FIELD_T, tmp_path / "s.npz", step_deg=60.0, chunk_size=54, engine="serial", progress=None
+    )
     assert np.array_equal(pool.dx_m, serial.dx_m) and pool.header["engine"] == "local"
 
 
@@ -120,14 +136,24 @@ def test_dask_scheduler_address_and_other_designs_never_reuse_chunks(scene, tmp_
 
     out = tmp_path / "a.npz"
     first = grid_designs(3, 90.0)[:8]
-    assert run_babble(scene, FIELD_T, out, phi_rad=first, chunk_size=4, engine="serial", progress=None,
-                      max_chunks=1) is None
+    assert (
+        run_babble(scene, FIELD_T, out, phi_rad=first, chunk_size=4, engine="serial", progress=None, max_chunks=1)
+        is None
+    )
     assert (tmp_path / "a.npz.parts" / "chunk_00000.npz").exists()
     other = first + 0.1
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
-        data = run_babble(scene, FIELD_T, out, phi_rad=other, chunk_size=4, engine="dask",
-                          dask_address=cluster.scheduler_address, progress=None,
-                          header_extra={"sampling": "test"})
+        data = run_babble(
+            scene,
+            FIELD_T,
+            out,
+            phi_rad=other,
+            chunk_size=4,
+            engine="dask",
+            dask_address=cluster.scheduler_address,
+            progress=None,
+            header_extra={"sampling": "test"},
+        )
     assert np.array_equal(data.phi_rad, other) and data.header["sampling"] == "test"
     assert np.allclose(data.dx_m, get_model("elastica").solve_batch(scene, other, FIELD_T).dx_m)
 

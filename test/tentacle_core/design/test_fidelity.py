@@ -17,8 +17,9 @@ def solver(tmp_path_factory):
     scene = load_scene()
     cfg = load_design_config()
     cfg["babble"].update(step_deg=30.0, engine="serial")
-    grid = run_babble(scene, FIELD_T, tmp_path_factory.mktemp("b") / "b.npz", step_deg=30.0, engine="serial",
-                      progress=None)
+    grid = run_babble(
+        scene, FIELD_T, tmp_path_factory.mktemp("b") / "b.npz", step_deg=30.0, engine="serial", progress=None
+    )
     return DesignSolver(scene, FIELD_T, grid, None, cfg)  # no surrogate: grid screen + LM on the physics
 
 

@@ -99,7 +99,9 @@ def test_recovers_a_known_designs_shape(built):
     assert result.grid_phi_rad.shape == (3,) and np.all(np.isfinite(result.grid_predicted_dx_m))
     steps = result.grid_phi_rad / np.deg2rad(30)  # on the grid, and the nearest grid design
     assert np.allclose(steps, np.round(steps), atol=1e-9)
-    assert np.max(np.abs(np.mod(result.grid_phi_rad - result.phi_rad + np.pi, 2 * np.pi) - np.pi)) <= np.deg2rad(15) + 1e-9
+    assert (
+        np.max(np.abs(np.mod(result.grid_phi_rad - result.phi_rad + np.pi, 2 * np.pi) - np.pi)) <= np.deg2rad(15) + 1e-9
+    )
     for alt, alt_dx in zip(result.alternatives, result.alternatives_dx_m):
         assert np.max(np.abs(alt_dx - desired)) <= 5e-5 and alt.shape == (3,)
 

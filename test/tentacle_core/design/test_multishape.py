@@ -74,8 +74,9 @@ def test_two_field_angles_off_the_grid(designer):
     assert result.feasible, result.message
     assert np.all(result.error_mape < 0.02)
     for j, f in enumerate(fields):
-        np.testing.assert_allclose(ELASTICA.solve(scene, result.phi_rad, f).dx_m, desired[j],
-                                   atol=result.tolerance_m[j])
+        np.testing.assert_allclose(
+            ELASTICA.solve(scene, result.phi_rad, f).dx_m, desired[j], atol=result.tolerance_m[j]
+        )
 
 
 def test_an_impossible_set_names_the_limiting_pair(designer):
@@ -108,14 +109,17 @@ def test_a_snap_through_on_the_field_path_is_found(designer):
     assert smooth.stable, smooth.message  # below buckling the same path is fine
 
 
-@pytest.mark.parametrize(("dx", "fields", "needle"), [
-    ([[1e-3, 2e-3, 3e-3]], [], "at least one"),
-    ([1e-3, 2e-3, 3e-3, 1e-3], [FIELD_T, -FIELD_T], "need 2 x 3"),
-    ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, 0.0], "0 T"),
-    ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, math.nan]], [FIELD_T, -FIELD_T], "finite"),
-    ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, 0.5], "outside the configured range"),
-    ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, FieldVector(FIELD_T, math.inf)], "finite"),
-])
+@pytest.mark.parametrize(
+    ("dx", "fields", "needle"),
+    [
+        ([[1e-3, 2e-3, 3e-3]], [], "at least one"),
+        ([1e-3, 2e-3, 3e-3, 1e-3], [FIELD_T, -FIELD_T], "need 2 x 3"),
+        ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, 0.0], "0 T"),
+        ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, math.nan]], [FIELD_T, -FIELD_T], "finite"),
+        ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, 0.5], "outside the configured range"),
+        ([[1e-3, 2e-3, 3e-3], [1e-3, 2e-3, 3e-3]], [FIELD_T, FieldVector(FIELD_T, math.inf)], "finite"),
+    ],
+)
 def test_bad_requests_are_refused_with_the_reason(designer, dx, fields, needle):
     _, ms = designer
     with pytest.raises(DesignRequestError, match=needle):

@@ -26,16 +26,21 @@ def test_mape_is_a_ratio_of_sums_not_a_mean_of_ratios():
 
 
 def test_redundancy_removal_keeps_the_known_count():
-    dx = np.array([
-        [1.0, 0.0, 0.0],    # kept
-        [1.0, 0.01, 0.0],   # 0.57 deg from the first: redundant
-        [0.0, 1.0, 0.0],    # kept
-        [2.0, 0.0, 0.0],    # same direction as the first, longer: redundant (angle rule)
-        [0.0, 0.0, 0.0],    # no direction: the first such is kept
-        [0.0, 0.0, 1e-9],   # also no direction: redundant
-        [0.0, 0.0, 1.0],    # kept
-        [0.0, 0.06, 1.0],   # 3.4 deg from the last kept: kept at theta_max = 2.5 deg
-    ]) * 1e-3
+    dx = (
+        np.array(
+            [
+                [1.0, 0.0, 0.0],  # kept
+                [1.0, 0.01, 0.0],  # 0.57 deg from the first: redundant
+                [0.0, 1.0, 0.0],  # kept
+                [2.0, 0.0, 0.0],  # same direction as the first, longer: redundant (angle rule)
+                [0.0, 0.0, 0.0],  # no direction: the first such is kept
+                [0.0, 0.0, 1e-9],  # also no direction: redundant
+                [0.0, 0.0, 1.0],  # kept
+                [0.0, 0.06, 1.0],  # 3.4 deg from the last kept: kept at theta_max = 2.5 deg
+            ]
+        )
+        * 1e-3
+    )
     assert remove_redundant(dx, np.deg2rad(2.5)).tolist() == [0, 2, 4, 6, 7]
     assert remove_redundant(dx, np.deg2rad(5.0)).tolist() == [0, 2, 4, 6]
 
@@ -49,7 +54,9 @@ def test_split_is_70_15_15_and_disjoint():
 def test_magnetisation_vectors_round_trip():
     phi = np.random.default_rng(0).uniform(0, 2 * np.pi, (20, 3))
     vec = magnetisation_vectors(phi)
-    assert vec.shape == (20, 6) and np.allclose(vec[:, 0], np.cos(phi[:, 0])) and np.allclose(vec[:, 1], np.sin(phi[:, 0]))
+    assert (
+        vec.shape == (20, 6) and np.allclose(vec[:, 0], np.cos(phi[:, 0])) and np.allclose(vec[:, 1], np.sin(phi[:, 0]))
+    )
     assert np.allclose(angles_from_vectors(3.0 * vec), phi)
 
 
@@ -83,15 +90,18 @@ def test_train_lm_fits_and_stops_early_on_validation():
 @pytest.fixture(scope="module")
 def small_babble(tmp_path_factory):
     scene = load_scene()
-    data = run_babble(scene, 0.005, tmp_path_factory.mktemp("b") / "b.npz", step_deg=30.0, engine="serial", progress=None)
+    data = run_babble(
+        scene, 0.005, tmp_path_factory.mktemp("b") / "b.npz", step_deg=30.0, engine="serial", progress=None
+    )
     return scene, data
 
 
 def test_baseline_trains_inverts_and_round_trips(small_babble, tmp_path):
     scene, data = small_babble
     ok = data.valid
-    baseline, report, split = PaperBaseline.train(data.phi_rad[ok], data.dx_m[ok], theta_max_deg=2.5,
-                                                  hidden_layers=2, hidden_width=8, lm=LMConfig(max_epochs=15))
+    baseline, report, split = PaperBaseline.train(
+        data.phi_rad[ok], data.dx_m[ok], theta_max_deg=2.5, hidden_layers=2, hidden_width=8, lm=LMConfig(max_epochs=15)
+    )
     assert report.n_unique < report.n_designs and report.n_train + report.n_val + report.n_test == report.n_unique
     assert 0.0 < report.val_mape_vectors < 1.0  # better than predicting zeros (which gives exactly 1)
     phi = baseline.predict_phi(data.dx_m[ok][split["val"][:5]])

@@ -14,9 +14,12 @@ FIELD_T = 0.005
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     scene = load_scene()
-    data = run_babble(scene, FIELD_T, tmp_path_factory.mktemp("s") / "b.npz", step_deg=30.0, engine="serial", progress=None)
-    surrogate, report = Surrogate.train(data, hidden=(64, 64), epochs=300, batch_size=512, learning_rate=1e-2, seed=0,
-                                        threads=1)  # two threads contend badly on a loaded 2-core machine
+    data = run_babble(
+        scene, FIELD_T, tmp_path_factory.mktemp("s") / "b.npz", step_deg=30.0, engine="serial", progress=None
+    )
+    surrogate, report = Surrogate.train(
+        data, hidden=(64, 64), epochs=300, batch_size=512, learning_rate=1e-2, seed=0, threads=1
+    )  # two threads contend badly on a loaded 2-core machine
     return scene, data, surrogate, report
 
 

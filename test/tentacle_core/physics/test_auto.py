@@ -23,9 +23,13 @@ def scene():
 
 def _table(tmp_path, linear_error, elastica_error=1e-3):
     regimes = ["lambda_0-0.5", "lambda_8-30", "lambda_8-30_antiparallel"]
-    data = {"reference": "test", "models": {
-        "linear": {"time_per_design_s": 1e-4, "errors": {r: linear_error for r in regimes}},
-        "elastica": {"time_per_design_s": 2e-3, "errors": {r: elastica_error for r in regimes}}}}
+    data = {
+        "reference": "test",
+        "models": {
+            "linear": {"time_per_design_s": 1e-4, "errors": {r: linear_error for r in regimes}},
+            "elastica": {"time_per_design_s": 2e-3, "errors": {r: elastica_error for r in regimes}},
+        },
+    }
     path = tmp_path / "acc.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

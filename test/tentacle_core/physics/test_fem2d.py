@@ -38,8 +38,9 @@ def test_uniform_couple_matches_cantilever_formula():
     """
     base = load_scene("single")
     length = 0.030
-    single = base.with_changes(gravity_m_per_s2=0.0, length_m=length,
-                               cores=replace(base.cores, length_m=length, centres_m=(length / 2,)))
+    single = base.with_changes(
+        gravity_m_per_s2=0.0, length_m=length, cores=replace(base.cores, length_m=length, centres_m=(length / 2,))
+    )
     field = 2e-5
     res = fem2d.MODEL.solve(single, [math.pi / 2], field, mesh_level=1)
     assert res.valid
@@ -58,8 +59,12 @@ def test_gravity_stretch_matches_bar_formula():
     res = fem2d.MODEL.solve(single, [0.0], 0.0, mesh_level=1)
     assert res.valid and np.allclose(res.dx_m, 0.0)
     stretch = -res.centreline_m[-1, 1] - single.length_m
-    expected = (single.host.density_kg_per_m3 * single.gravity_m_per_s2 * single.length_m**2
-                / (2.0 * single.host.youngs_modulus_pa * E_FACTOR))
+    expected = (
+        single.host.density_kg_per_m3
+        * single.gravity_m_per_s2
+        * single.length_m**2
+        / (2.0 * single.host.youngs_modulus_pa * E_FACTOR)
+    )
     assert stretch == pytest.approx(expected, rel=0.02)
     assert np.all(np.abs(res.centreline_m[:, 0]) < 1e-12)
 
@@ -96,8 +101,9 @@ def test_strip_equivalent_scene_has_the_strip_section(scene):
     assert eq.moment_per_length_a_m == pytest.approx(scene.cores.remanence_tesla / MU0 * w * W)
 
 
-@pytest.mark.parametrize(("phi_deg", "angle_deg"), [((90.0, 90.0, 90.0), 0.0), ((0.0, 90.0, -45.0), 0.0),
-                                                   ((0.0, 90.0, -45.0), 60.0)])
+@pytest.mark.parametrize(
+    ("phi_deg", "angle_deg"), [((90.0, 90.0, 90.0), 0.0), ((0.0, 90.0, -45.0), 0.0), ((0.0, 90.0, -45.0), 60.0)]
+)
 def test_agrees_with_elastica_of_the_same_strip(scene, phi_deg, angle_deg):
     """Moderate deflection (3 mT): within 0.35 % of the largest deflection, as the README says
     (measured 0.28-0.33 %: the FEM also stretches, shears and carries the couple as tractions on the

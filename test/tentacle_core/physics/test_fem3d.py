@@ -50,8 +50,9 @@ def test_uniform_couple_matches_cantilever_formula():
     says 1.7 % (measured 1.59 %)."""
     base = load_scene("single")
     length = 0.030
-    rod = base.with_changes(gravity_m_per_s2=0.0, length_m=length,
-                            cores=replace(base.cores, length_m=length, centres_m=(length / 2,)))
+    rod = base.with_changes(
+        gravity_m_per_s2=0.0, length_m=length, cores=replace(base.cores, length_m=length, centres_m=(length / 2,))
+    )
     field = 2e-5
     res = fem3d.MODEL.solve(rod, [math.pi / 2], field, mesh_level=0)
     assert res.valid
@@ -85,8 +86,9 @@ def test_ramp_without_predictor_reaches_the_same_equilibrium():
 
 
 def test_iteration_cap_gives_not_converged(scene):
-    res = fem3d.MODEL.solve(load_scene("single"), [math.pi / 2], 5e-3, mesh_level=0,
-                            max_newton_total=2, predictor="none")
+    res = fem3d.MODEL.solve(
+        load_scene("single"), [math.pi / 2], 5e-3, mesh_level=0, max_newton_total=2, predictor="none"
+    )
     assert not res.converged and res.status == "not_converged" and np.all(np.isnan(res.dx_m))
 
 

@@ -31,8 +31,9 @@ def test_components_follow_the_spec_convention():
     assert as_field(0.004) == FieldVector(0.004) and as_field(0.004).is_one_axis
 
 
-@pytest.mark.parametrize("bad", [math.nan, math.inf, "5", True, FieldVector(0.005, math.nan),
-                                 FieldVector(0.005, 0.0, 0.001)])
+@pytest.mark.parametrize(
+    "bad", [math.nan, math.inf, "5", True, FieldVector(0.005, math.nan), FieldVector(0.005, 0.0, 0.001)]
+)
 def test_bad_fields_are_refused(scene, bad):
     with pytest.raises(InputError):
         ELASTICA.solve(scene, np.radians([90, 90, 90]), bad)

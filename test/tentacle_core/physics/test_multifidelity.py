@@ -112,8 +112,9 @@ def test_a_negative_field_is_the_flipped_design(scene):
     from tentacle_core.physics.field import FieldVector
 
     turned = MODEL.solve(scene, phi, FieldVector(FIELD_T, 0.3))  # a field at an angle: phi - alpha
-    assert turned.diagnostics["corrected"] and np.allclose(turned.dx_m, MODEL.solve(scene, phi - 0.3, FIELD_T).dx_m,
-                                                           atol=1e-9)
+    assert turned.diagnostics["corrected"] and np.allclose(
+        turned.dx_m, MODEL.solve(scene, phi - 0.3, FIELD_T).dx_m, atol=1e-9
+    )
 
 
 def test_elsewhere_it_says_it_has_no_correction(scene):

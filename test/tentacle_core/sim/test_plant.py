@@ -11,8 +11,15 @@ from tentacle_core.sim.plant import Fabrication, PlantSolver, ShapeCache, fabric
 
 SCENE = load_scene()
 PHI = np.radians([90.0, 90.0, 90.0])
-REAL = Fabrication(remanence_scale=0.78, modulus_scale=1.1, twist_rad=math.radians(15.0), field_gain=0.95,
-                   angle_sigma_rad=math.radians(1.0), segment_length_mean_m=0.0074, segment_length_sigma_m=0.00043)
+REAL = Fabrication(
+    remanence_scale=0.78,
+    modulus_scale=1.1,
+    twist_rad=math.radians(15.0),
+    field_gain=0.95,
+    angle_sigma_rad=math.radians(1.0),
+    segment_length_mean_m=0.0074,
+    segment_length_sigma_m=0.00043,
+)
 
 
 def test_no_deviation_makes_the_design():
@@ -45,8 +52,9 @@ def test_single_specimen_keeps_its_length():
     np.testing.assert_allclose(made.core_bounds_m, [[0.0, single.length_m]])
 
 
-@pytest.mark.parametrize("bad", [dict(remanence_scale=0.0), dict(field_gain=math.nan), dict(twist_rad=2.0),
-                                 dict(angle_sigma_rad=-1.0)])
+@pytest.mark.parametrize(
+    "bad", [dict(remanence_scale=0.0), dict(field_gain=math.nan), dict(twist_rad=2.0), dict(angle_sigma_rad=-1.0)]
+)
 def test_absurd_deviation_is_refused(bad):
     with pytest.raises(ValueError):
         Fabrication(**bad)

@@ -86,7 +86,10 @@ def test_the_renderer_shares_nothing_with_the_measurement():
     import sys
 
     code = "import sys, tentacle_core.sim.render; print(any(m.startswith('tentacle_core.vision') for m in sys.modules))"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+        == "False"
+    )
 
 
 def test_roll_turns_the_image_about_the_clamp():
@@ -115,12 +118,18 @@ def test_twisted_ribbon_width_swings_between_thickness_and_width():
     s = np.linspace(0.0, SCENE.length_m, 4001)
     width = 2.0 * ribbon_half_width_m(s, look)
     assert width.min() == pytest.approx(look.ribbon_thickness_m, rel=1e-3)
-    assert width.max() == pytest.approx(np.hypot(look.ribbon_width_m, look.ribbon_thickness_m), rel=1e-3)  # a rectangle seen askew
+    assert width.max() == pytest.approx(
+        np.hypot(look.ribbon_width_m, look.ribbon_thickness_m), rel=1e-3
+    )  # a rectangle seen askew
     narrow = width[1:-1] < 0.5 * (look.ribbon_width_m + look.ribbon_thickness_m)  # edge-on, not face-on
     necks = np.nonzero((width[1:-1] < width[:-2]) & (width[1:-1] < width[2:]) & narrow)[0]
     assert np.allclose(np.diff(s[necks + 1]), look.ribbon_half_turn_m, atol=2e-5)  # a neck every half turn
-    image, truth = render_frame(SCENE, *arc_centreline(SCENE.length_m, 0.0), look=Appearance(
-        rod_style="ribbon", rod_level=95.0, background_level=261.0, noise_sigma=0.0, colour=False), rng=np.random.default_rng(0))
+    image, truth = render_frame(
+        SCENE,
+        *arc_centreline(SCENE.length_m, 0.0),
+        look=Appearance(rod_style="ribbon", rod_level=95.0, background_level=261.0, noise_sigma=0.0, colour=False),
+        rng=np.random.default_rng(0),
+    )
     assert np.all(np.isnan(truth.core_centroid_px))  # no cores drawn
     assert 0.3 < np.mean(image == 255) < 0.7  # an over-exposed background clips (about half of it, as in the issue)
 
@@ -132,7 +141,9 @@ def test_exposure_gain_scales_the_frame():
 
     clean, _ = render_clean(SCENE, s, xy, look=look, rng=np.random.default_rng(0))
     a = expose(clean, look, np.random.default_rng(0)).astype(float)
-    b = expose(clean, Appearance(noise_sigma=0.0, colour=False, exposure_gain=0.5), np.random.default_rng(0)).astype(float)
+    b = expose(clean, Appearance(noise_sigma=0.0, colour=False, exposure_gain=0.5), np.random.default_rng(0)).astype(
+        float
+    )
     assert abs(np.median(b) - 0.5 * np.median(a)) <= 1.0
 
 

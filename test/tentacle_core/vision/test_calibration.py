@@ -36,8 +36,9 @@ def test_origin_from_straight_pose():
 def test_scale_from_square(background, px_per_m):
     s, xy = arc_centreline(SCENE.length_m, 10.0)
     cam = CameraConfig(width_px=1600, height_px=1600, px_per_m=px_per_m)
-    image, _ = render_frame(SCENE, s, xy, cam, Appearance(background_level=background, distractors=True),
-                            np.random.default_rng(2))
+    image, _ = render_frame(
+        SCENE, s, xy, cam, Appearance(background_level=background, distractors=True), np.random.default_rng(2)
+    )
     est = find_reference_square(to_gray(image), 0.005)
     assert est.px_per_m == pytest.approx(px_per_m, rel=1.5e-3)
 
@@ -62,8 +63,10 @@ def test_charuco_calibration_recovers_the_lens_and_the_plane():
     camera = CameraConfig(distortion=(-0.4, 0.0))
     look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
     rotations = [(0.35, 0, 0), (-0.35, 0, 0), (0, 0.35, 0), (0, -0.35, 0), (0.25, 0.25, 0.2), (0, 0, 0)]
-    views = [render_bitmap_board(bitmap, (0.044, 0.032), camera, look, (0.004, -0.02), r, np.random.default_rng(i))
-             for i, r in enumerate(rotations)]
+    views = [
+        render_bitmap_board(bitmap, (0.044, 0.032), camera, look, (0.004, -0.02), r, np.random.default_rng(i))
+        for i, r in enumerate(rotations)
+    ]
     lens = calibrate_charuco(views, (11, 8), 0.004, 0.003)
     assert lens.rms_px < 0.2 and lens.views == 6
     assert lens.dist_coeffs[0] == pytest.approx(-0.4, abs=0.05)

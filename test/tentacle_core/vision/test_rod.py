@@ -21,8 +21,15 @@ SCENE = load_scene()
 STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
 BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]  # (curvature 1/m, rate 1/m^2): both ways, strongly bent
 #: the issue's photographs: a dark twisted ribbon, over-exposed white background, a white clamp block, no card
-RIBBON = Appearance(rod_style="ribbon", rod_level=95.0, background_level=261.0, specular_flecks=15,
-                    clamp_level=250.0, clamp_edge_level=205.0, calibration_card=False)
+RIBBON = Appearance(
+    rod_style="ribbon",
+    rod_level=95.0,
+    background_level=261.0,
+    specular_flecks=15,
+    clamp_level=250.0,
+    clamp_edge_level=205.0,
+    calibration_card=False,
+)
 
 
 def _errors_mm(meter, camera, look, seed=1, shapes=BENT, reference_look=None):
@@ -81,13 +88,16 @@ def test_lens_distortion_undone_by_a_checkerboard_calibration():
     camera = CameraConfig(distortion=(-0.5, 0.0))
     board_look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
     rotations = [(0.35, 0, 0), (-0.35, 0, 0), (0, 0.35, 0), (0, -0.35, 0), (0.25, 0.25, 0.2), (0, 0, 0)]
-    views = [render_board(camera, board_look, rotation_rad=r, rng=np.random.default_rng(i))[0]
-             for i, r in enumerate(rotations)]
+    views = [
+        render_board(camera, board_look, rotation_rad=r, rng=np.random.default_rng(i))[0]
+        for i, r in enumerate(rotations)
+    ]
     lens = calibrate_checkerboard(views, (11, 8), 0.004, plane_view=-1)
     assert lens.rms_px < 0.1 and lens.dist_coeffs[0] == pytest.approx(-0.5, abs=0.05)
     meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE, rod_kind="uniform"), lens=lens)
-    poi, tip, results = _errors_mm(meter, camera, Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0),
-                                   shapes=BENT[:2])
+    poi, tip, results = _errors_mm(
+        meter, camera, Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0), shapes=BENT[:2]
+    )
     assert poi <= 0.05 and tip <= 0.05, (poi, tip)
     assert "checkerboard" in results[0].status
 
@@ -112,9 +122,13 @@ def test_refusals_name_the_cause():
     meter = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(400, 0, 900, 1024))
     assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0]).valid
     bent = clothoid_centreline(SCENE.length_m, 20.0, 0.0)
-    darker = meter.measure(render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 0.85}), rng=rng)[0])
+    darker = meter.measure(
+        render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 0.85}), rng=rng)[0]
+    )
     assert darker.valid and "warning: exposure differs from the reference" in darker.status
-    saturated = meter.measure(render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 3.0}), rng=rng)[0])
+    saturated = meter.measure(
+        render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 3.0}), rng=rng)[0]
+    )
     assert not saturated.valid and "saturated" in saturated.status and np.all(np.isnan(saturated.dx_m))
 
 

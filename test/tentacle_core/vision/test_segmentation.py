@@ -203,7 +203,9 @@ def test_a_moved_camera_is_refused():
     meter = DeflectionMeter(CONFIG, px_per_m=20000.0)
     assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, rng=np.random.default_rng(2))[0]).valid
     moved = CameraConfig(origin_px=(639.5, 200.0))
-    result = meter.measure(render_frame(SCENE, *arc_centreline(SCENE.length_m, 5.0), moved, rng=np.random.default_rng(3))[0])
+    result = meter.measure(
+        render_frame(SCENE, *arc_centreline(SCENE.length_m, 5.0), moved, rng=np.random.default_rng(3))[0]
+    )
     assert not result.valid and "camera or the clamp moved" in result.status
 
 
@@ -215,4 +217,10 @@ def test_invisible_rod_end_gives_nan_tip_with_the_reason():
     ref = meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=look, rng=rng)[0])
     assert ref.valid and not ref.tip_found and "differs from the background" in ref.tip_status
     result = meter.measure(render_frame(SCENE, *arc_centreline(SCENE.length_m, 10.0), look=look, rng=rng)[0])
-    assert result.valid and not result.tip_found and np.isnan(result.tip_dx_m) and result.status.startswith("ok [scale:") and "; tip" in result.status
+    assert (
+        result.valid
+        and not result.tip_found
+        and np.isnan(result.tip_dx_m)
+        and result.status.startswith("ok [scale:")
+        and "; tip" in result.status
+    )

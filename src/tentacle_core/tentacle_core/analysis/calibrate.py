@@ -140,18 +140,32 @@ def data_from_bags(paths: Iterable[str | Path], scene: str | None = None) -> Cal
         if trial.phi_rad is None:
             skipped.append(f"{label}: no design in the bag, left out")
             continue
-        rows = [w for w in trial.setpoints if w.dx_m is not None and w.dy_m is not None
-                and abs(w.field_tesla) > IDENTIFICATION_LEVEL_TESLA and len(w.dx_m) == len(trial.phi_rad)]
-        skipped += [f"{label}: setpoint {w.index} ({w.field_tesla * 1e3:+.2f} mT) has no valid measurement"
-                    for w in trial.setpoints if w.dx_m is None]
+        rows = [
+            w
+            for w in trial.setpoints
+            if w.dx_m is not None
+            and w.dy_m is not None
+            and abs(w.field_tesla) > IDENTIFICATION_LEVEL_TESLA
+            and len(w.dx_m) == len(trial.phi_rad)
+        ]
+        skipped += [
+            f"{label}: setpoint {w.index} ({w.field_tesla * 1e3:+.2f} mT) has no valid measurement"
+            for w in trial.setpoints
+            if w.dx_m is None
+        ]
         if not rows:
             skipped.append(f"{label}: no settled measurement at a nonzero field, left out")
             continue
         scenes.add(str(trial.metadata.get("scene", "tentacle")))
-        tentacles.append(TentacleRecord(
-            label=label, phi_rad=np.asarray(trial.phi_rad, dtype=float),
-            fields_tesla=np.array([w.field_tesla for w in rows]),
-            dx_m=np.array([w.dx_m for w in rows], dtype=float), dy_m=np.array([w.dy_m for w in rows], dtype=float)))
+        tentacles.append(
+            TentacleRecord(
+                label=label,
+                phi_rad=np.asarray(trial.phi_rad, dtype=float),
+                fields_tesla=np.array([w.field_tesla for w in rows]),
+                dx_m=np.array([w.dx_m for w in rows], dtype=float),
+                dy_m=np.array([w.dy_m for w in rows], dtype=float),
+            )
+        )
     if not tentacles:
         raise CalibrationError("no usable measurement in the bags: " + "; ".join(skipped))
     if scene is None and len(scenes) > 1:
@@ -189,31 +203,47 @@ class CalibrationResult:
 
     def to_json(self) -> dict[str, Any]:
         """Plain data (``tentacle calibrate --json``); angles also in degrees."""
+
         def clean(v: float) -> float | None:
             return float(v) if math.isfinite(v) else None
 
         return {
-            "moment_scale": clean(self.moment_scale), "moment_scale_stderr": clean(self.moment_scale_stderr),
-            "modulus_scale": clean(self.modulus_scale), "modulus_scale_stderr": clean(self.modulus_scale_stderr),
-            "core_length_m": clean(self.core_length_m), "core_length_m_stderr": clean(self.core_length_m_stderr),
+            "moment_scale": clean(self.moment_scale),
+            "moment_scale_stderr": clean(self.moment_scale_stderr),
+            "modulus_scale": clean(self.modulus_scale),
+            "modulus_scale_stderr": clean(self.modulus_scale_stderr),
+            "core_length_m": clean(self.core_length_m),
+            "core_length_m_stderr": clean(self.core_length_m_stderr),
             "angle_offsets_deg": {k: [math.degrees(x) for x in v] for k, v in self.angle_offsets_rad.items()},
-            "angle_offsets_deg_stderr": {k: [clean(math.degrees(x)) for x in v]
-                                         for k, v in self.angle_offsets_stderr_rad.items()},
+            "angle_offsets_deg_stderr": {
+                k: [clean(math.degrees(x)) for x in v] for k, v in self.angle_offsets_stderr_rad.items()
+            },
             "core_moment_factors": self.core_moment_factors,
-            "residual_rms_m": self.residual_rms_m, "residual_max_m": self.residual_max_m,
-            "n_residuals": self.n_residuals, "n_parameters": self.n_parameters,
-            "n_tentacles": self.n_tentacles, "n_field_levels": self.n_field_levels,
+            "residual_rms_m": self.residual_rms_m,
+            "residual_max_m": self.residual_max_m,
+            "n_residuals": self.n_residuals,
+            "n_parameters": self.n_parameters,
+            "n_tentacles": self.n_tentacles,
+            "n_field_levels": self.n_field_levels,
             "correlation": {k: clean(v) for k, v in self.correlation.items()},
-            "fitted": self.fitted, "identifiability": IDENTIFIABILITY, "warnings": self.warnings,
-            "scene": self.scene_name, "success": self.success, "message": self.message,
-            "fit_time_s": self.fit_time_s, "n_solves": self.n_solves,
+            "fitted": self.fitted,
+            "identifiability": IDENTIFIABILITY,
+            "warnings": self.warnings,
+            "scene": self.scene_name,
+            "success": self.success,
+            "message": self.message,
+            "fit_time_s": self.fit_time_s,
+            "n_solves": self.n_solves,
         }
 
 
 def scaled_scene(scene: Scene, moment_scale: float, modulus_scale: float) -> Scene:
     """``scene`` with Br x ``moment_scale`` and E (host and cores) x ``modulus_scale``."""
-    cores = replace(scene.cores, remanence_tesla=scene.cores.remanence_tesla * moment_scale,
-                    youngs_modulus_pa=scene.cores.youngs_modulus_pa * modulus_scale)
+    cores = replace(
+        scene.cores,
+        remanence_tesla=scene.cores.remanence_tesla * moment_scale,
+        youngs_modulus_pa=scene.cores.youngs_modulus_pa * modulus_scale,
+    )
     host = replace(scene.host, youngs_modulus_pa=scene.host.youngs_modulus_pa * modulus_scale)
     return scene.with_changes(cores=cores, host=host)
 
@@ -244,8 +274,9 @@ def _bending_gradient(mesh: RodMesh, theta: np.ndarray) -> np.ndarray:
     return grad
 
 
-def _newton(mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, fields_tesla: np.ndarray,
-            iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
+def _newton(
+    mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, fields_tesla: np.ndarray, iterations: int = 30
+) -> tuple[np.ndarray, np.ndarray]:
     """Newton on designs (N, n) from nearby equilibria; returns (theta, converged to a stable minimum)."""
     th = theta.copy()
     done = np.zeros(th.shape[0], dtype=bool)
@@ -272,27 +303,40 @@ class _Model:
     last one is eliminated). The core length changes the mesh: its column is a forward difference.
     """
 
-    def __init__(self, scene: Scene, data: CalibrationData, fit_modulus: bool, fit_length: bool,
-                 fit_offsets: bool, fit_core_moments: bool) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        data: CalibrationData,
+        fit_modulus: bool,
+        fit_length: bool,
+        fit_offsets: bool,
+        fit_core_moments: bool,
+    ) -> None:
         self.scene, self.data = scene, data
         self.fit_modulus, self.fit_length = fit_modulus, fit_length
         self.fit_offsets, self.fit_core_moments = fit_offsets, fit_core_moments
         self.k = scene.n_segments
         self.n_tentacles = len(data.tentacles)
-        self.global_names = ["moment_scale"] + (["modulus_scale"] if fit_modulus else []) + (
-            ["core_length_scale"] if fit_length else [])
+        self.global_names = (
+            ["moment_scale"]
+            + (["modulus_scale"] if fit_modulus else [])
+            + (["core_length_scale"] if fit_length else [])
+        )
         self.n_global = len(self.global_names)
         self.n_offsets = self.k * self.n_tentacles if fit_offsets else 0
         self.n_factors = self.k * self.n_tentacles - 1 if fit_core_moments else 0
         self.n_params = self.n_global + self.n_offsets + self.n_factors
         n_u = self.k * self.n_tentacles
-        self.factor_map = np.vstack([np.eye(n_u - 1), -np.ones((1, n_u - 1))]) if fit_core_moments else np.zeros((n_u, 0))
+        self.factor_map = (
+            np.vstack([np.eye(n_u - 1), -np.ones((1, n_u - 1))]) if fit_core_moments else np.zeros((n_u, 0))
+        )
         rows = []  # (tentacle index, row in its record)
         for t, rec in enumerate(data.tentacles):
             rows += [(t, i) for i in range(rec.fields_tesla.size)]
         self.rows = rows
-        self.measured = np.concatenate([np.concatenate([data.tentacles[t].dx_m[i], data.tentacles[t].dy_m[i]])
-                                        for t, i in rows])
+        self.measured = np.concatenate(
+            [np.concatenate([data.tentacles[t].dx_m[i], data.tentacles[t].dy_m[i]]) for t, i in rows]
+        )
         fields = np.array([data.tentacles[t].fields_tesla[i] for t, i in rows])
         keys = np.round(fields / FIELD_LEVEL_RESOLUTION_TESLA).astype(np.int64)
         self.levels = [(float(fields[keys == key][0]), np.flatnonzero(keys == key)) for key in np.unique(keys)]
@@ -307,14 +351,18 @@ class _Model:
         values = {"moment_scale": 1.0, "modulus_scale": 1.0, "core_length_scale": 1.0}
         values.update({name: float(v) for name, v in zip(self.global_names, x)})
         shape = (self.n_tentacles, self.k)
-        offsets = x[self.n_global : self.n_global + self.n_offsets].reshape(shape) if self.fit_offsets else np.zeros(shape)
+        offsets = (
+            x[self.n_global : self.n_global + self.n_offsets].reshape(shape) if self.fit_offsets else np.zeros(shape)
+        )
         log_factors = (self.factor_map @ x[self.n_global + self.n_offsets :]).reshape(shape)
         return values, offsets, log_factors
 
     def scene_at(self, values: dict[str, float]) -> Scene:
         """The scene of the global parameters."""
         scene = scaled_scene(self.scene, values["moment_scale"], values["modulus_scale"])
-        return scene.with_changes(cores=replace(scene.cores, length_m=self.scene.cores.length_m * values["core_length_scale"]))
+        return scene.with_changes(
+            cores=replace(scene.cores, length_m=self.scene.cores.length_m * values["core_length_scale"])
+        )
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(residuals (m), Jacobian, valid per observation row) at ``x``; cached for the Jacobian call."""
@@ -331,8 +379,12 @@ class _Model:
             jac_u[:, self.global_names.index("core_length_scale")] = (model2 - model) / step
         jac = jac_u
         if self.fit_core_moments:
-            jac = np.hstack([jac_u[:, : self.n_global + self.n_offsets],
-                             jac_u[:, self.n_global + self.n_offsets :] @ self.factor_map])
+            jac = np.hstack(
+                [
+                    jac_u[:, : self.n_global + self.n_offsets],
+                    jac_u[:, self.n_global + self.n_offsets :] @ self.factor_map,
+                ]
+            )
         residual = model - self.measured
         bad = np.repeat(~valid, 2 * self.k)
         residual[bad] = 0.0  # an observation the model cannot reproduce at x carries no gradient
@@ -340,16 +392,23 @@ class _Model:
         self._cache = (key, residual, jac, valid)
         return residual, jac, valid
 
-    def _predict(self, values: dict[str, float], offsets: np.ndarray, log_factors: np.ndarray,
-                 need_jacobian: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _predict(
+        self, values: dict[str, float], offsets: np.ndarray, log_factors: np.ndarray, need_jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Model deflections (dx, dy per observation), their analytic Jacobian columns, validity."""
         s_m, s_e = values["moment_scale"], values["modulus_scale"]
         scene = self.scene_at(values)
         mesh = build_mesh(scene)
         a_map = _centroid_map(mesh, self.k)
         masks = np.stack([mesh.segment == s for s in range(self.k)])  # (K, n)
-        meshes = [replace(mesh, moment_a_m=mesh.moment_a_m * np.exp(log_factors[t] @ masks.astype(float)))
-                  for t in range(self.n_tentacles)] if self.fit_core_moments else [mesh] * self.n_tentacles
+        meshes = (
+            [
+                replace(mesh, moment_a_m=mesh.moment_a_m * np.exp(log_factors[t] @ masks.astype(float)))
+                for t in range(self.n_tentacles)
+            ]
+            if self.fit_core_moments
+            else [mesh] * self.n_tentacles
+        )
         straight = np.stack([np.zeros(self.k), -np.asarray(scene.cores.centres_m)], axis=1)
         n_rows, k = len(self.rows), self.k
         n_u = k * self.n_tentacles
@@ -383,7 +442,9 @@ class _Model:
             start = np.nan_to_num(np.asarray(batch.diagnostics["theta_rad"], dtype=float))
             for j, row in enumerate(idx):
                 if ok[j]:
-                    th, good = _newton(meshes[tentacle[j]], start[j : j + 1], phi_el[row : row + 1], fields[row : row + 1])
+                    th, good = _newton(
+                        meshes[tentacle[j]], start[j : j + 1], phi_el[row : row + 1], fields[row : row + 1]
+                    )
                     theta[row], valid[row] = th[0], good[0]
         self._warm[mesh.n] = np.where(valid[:, None], theta, np.nan)
         for row in np.flatnonzero(valid):
@@ -399,8 +460,18 @@ class _Model:
                 jac_u[span] = self._jacobian_block(m_t, theta[row], phi_el[row], fields[row], s_m, s_e, a_map, masks, t)
         return model, jac_u, valid
 
-    def _jacobian_block(self, mesh: RodMesh, theta: np.ndarray, phi_el: np.ndarray, b: float, s_m: float,
-                        s_e: float, a_map: np.ndarray, masks: np.ndarray, t: int) -> np.ndarray:
+    def _jacobian_block(
+        self,
+        mesh: RodMesh,
+        theta: np.ndarray,
+        phi_el: np.ndarray,
+        b: float,
+        s_m: float,
+        s_e: float,
+        a_map: np.ndarray,
+        masks: np.ndarray,
+        t: int,
+    ) -> np.ndarray:
         """d(dx, dy)/dp of one observation by the implicit function theorem (see the module docstring)."""
         k = self.k
         _, diag, off = gradient_hessian(mesh, theta[None, :], phi_el[None, :], np.array([b]))
@@ -418,8 +489,9 @@ class _Model:
             columns += [np.where(masks[s], magnetic, 0.0) for s in range(k)]
         banded = np.vstack([np.concatenate([[0.0], off]), diag[0]])
         dtheta = solveh_banded(banded, -np.stack(columns, axis=1))
-        block = np.vstack([(a_map * (mesh.length_m * np.cos(theta))) @ dtheta,
-                           (a_map * (mesh.length_m * np.sin(theta))) @ dtheta])
+        block = np.vstack(
+            [(a_map * (mesh.length_m * np.cos(theta))) @ dtheta, (a_map * (mesh.length_m * np.sin(theta))) @ dtheta]
+        )
         out = np.zeros((2 * k, self.n_global + self.n_offsets + (k * self.n_tentacles if self.fit_core_moments else 0)))
         out[:, : self.n_global] = block[:, : self.n_global]
         col = self.n_global
@@ -442,8 +514,13 @@ def _core_centroids(mesh: RodMesh, midpoints: np.ndarray, n_segments: int) -> np
     return out
 
 
-def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length: bool = True,
-              fit_offsets: bool = True, fit_core_moments: bool = True) -> CalibrationResult:
+def calibrate(
+    data: CalibrationData,
+    scene: Scene | None = None,
+    fit_core_length: bool = True,
+    fit_offsets: bool = True,
+    fit_core_moments: bool = True,
+) -> CalibrationResult:
     """Fit moment_scale, modulus_scale and each tentacle's own deviations to ``data``.
 
     Args:
@@ -467,21 +544,27 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     warnings: list[str] = list(data.skipped)
     fit_modulus = data.n_field_levels >= 2
     if not fit_modulus:
-        warnings.append("one field level only: moment_scale and modulus_scale cannot be separated; modulus_scale "
-                        "held at 1 (record an identification ramp: `tentacle trial --identify`)")
+        warnings.append(
+            "one field level only: moment_scale and modulus_scale cannot be separated; modulus_scale "
+            "held at 1 (record an identification ramp: `tentacle trial --identify`)"
+        )
     several = len(data.tentacles) >= 2
     if not several and (fit_core_length or fit_core_moments):
-        warnings.append("one tentacle: the cores' length and their moments relative to each other are not fitted "
-                        "(only several tentacles separate them from the modulus), so the standard errors leave out "
-                        "a core length other than the scene's (bench/campaign.py: one bag misses moment_scale by up "
-                        "to 5 % and modulus_scale by up to 20 %; calibrate from three bags or more)")
+        warnings.append(
+            "one tentacle: the cores' length and their moments relative to each other are not fitted "
+            "(only several tentacles separate them from the modulus), so the standard errors leave out "
+            "a core length other than the scene's (bench/campaign.py: one bag misses moment_scale by up "
+            "to 5 % and modulus_scale by up to 20 %; calibrate from three bags or more)"
+        )
     fit_length = fit_core_length and several and fit_modulus and scene.cores.length_m < scene.length_m
     fit_core_moments = fit_core_moments and several
     model = _Model(scene, data, fit_modulus, fit_length, fit_offsets, fit_core_moments)
     n_values = model.measured.size
     if n_values < 2 * model.n_params and (fit_offsets or fit_core_moments):
-        warnings.append(f"{n_values} measured values are too few for each tentacle's own deviations: "
-                        "fitted without them (record an identification ramp)")
+        warnings.append(
+            f"{n_values} measured values are too few for each tentacle's own deviations: "
+            "fitted without them (record an identification ramp)"
+        )
         model = _Model(scene, data, fit_modulus, fit_length, False, False)
     if n_values <= model.n_params:
         raise CalibrationError(f"{n_values} measured values cannot determine {model.n_params} parameters")
@@ -491,17 +574,28 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     global_bounds = [CORE_LENGTH_BOUNDS if name == "core_length_scale" else SCALE_BOUNDS for name in model.global_names]
     lower = np.concatenate([[lo for lo, _ in global_bounds], -bound])
     upper = np.concatenate([[hi for _, hi in global_bounds], bound])
-    fit = least_squares(lambda x: model.evaluate(x)[0], x0, jac=lambda x: model.evaluate(x)[1],
-                        bounds=(lower, upper), method="trf", x_scale="jac", xtol=1e-10, ftol=1e-12,
-                        gtol=1e-12, max_nfev=100)
+    fit = least_squares(
+        lambda x: model.evaluate(x)[0],
+        x0,
+        jac=lambda x: model.evaluate(x)[1],
+        bounds=(lower, upper),
+        method="trf",
+        x_scale="jac",
+        xtol=1e-10,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=100,
+    )
     if fit.status == 0:
         warnings.append(f"the fit stopped after {fit.nfev} evaluations before its tolerances: treat it with care")
     residual, jac, valid = model.evaluate(fit.x)
     k = model.k
     n_used = int(valid.sum()) * 2 * k
     if not valid.all():
-        warnings.append(f"{int((~valid).sum())} of {valid.size} setpoints the calibrated model cannot solve "
-                        "(not converged or unstable): left out of the fit")
+        warnings.append(
+            f"{int((~valid).sum())} of {valid.size} setpoints the calibrated model cannot solve "
+            "(not converged or unstable): left out of the fit"
+        )
     dof = max(1, n_used - model.n_params)
     s2 = float(residual @ residual) / dof
     _, sing, vt = np.linalg.svd(jac, full_matrices=False)
@@ -514,15 +608,19 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     labels = [t.label for t in data.tentacles]
     names = list(model.global_names)
     names += [f"angle offset {s + 1} of {label}" for label in labels for s in range(k)] if model.fit_offsets else []
-    names += [f"core moment {s + 1} of {label}" for label in labels for s in range(k)][:-1] if model.fit_core_moments else []
+    names += (
+        [f"core moment {s + 1} of {label}" for label in labels for s in range(k)][:-1] if model.fit_core_moments else []
+    )
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(stderr, stderr)
     correlation: dict[str, float] = {}
     if fit_modulus:
         correlation["moment_scale:modulus_scale"] = float(corr[0, 1])
         if abs(corr[0, 1]) > SEPARATION_LIMIT:
-            warnings.append(f"the data cannot separate moment_scale from modulus_scale (correlation {corr[0, 1]:+.3f}): "
-                            "record field levels further apart and of both signs")
+            warnings.append(
+                f"the data cannot separate moment_scale from modulus_scale (correlation {corr[0, 1]:+.3f}): "
+                "record field levels further apart and of both signs"
+            )
     for i in range(model.n_global):
         for j in range(model.n_global, model.n_params):
             if abs(corr[i, j]) > SEPARATION_LIMIT:
@@ -536,15 +634,20 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
     if model.fit_core_moments:  # moment_scale is the mean over the cores made: add their sampling error
         n_cores = log_factors.size
         moment_se = math.hypot(moment_se, s_m * float(np.std(log_factors, ddof=1)) / math.sqrt(n_cores))
-    offset_se = (stderr[model.n_global : model.n_global + model.n_offsets].reshape(-1, k) if model.fit_offsets
-                 else np.full((len(labels), k), math.nan))
+    offset_se = (
+        stderr[model.n_global : model.n_global + model.n_offsets].reshape(-1, k)
+        if model.fit_offsets
+        else np.full((len(labels), k), math.nan)
+    )
     used = residual[np.repeat(valid, 2 * k)]
     length_se = float(stderr[names.index("core_length_scale")]) if fit_length else math.nan
     fitted = names[: model.n_global] + (["angle_offsets"] if model.fit_offsets else [])
     fitted += ["core_moments"] if model.fit_core_moments else []
     return CalibrationResult(
-        moment_scale=s_m, moment_scale_stderr=moment_se,
-        modulus_scale=s_e, modulus_scale_stderr=float(stderr[1]) if fit_modulus else math.nan,
+        moment_scale=s_m,
+        moment_scale_stderr=moment_se,
+        modulus_scale=s_e,
+        modulus_scale_stderr=float(stderr[1]) if fit_modulus else math.nan,
         core_length_m=scene.cores.length_m * values["core_length_scale"],
         core_length_m_stderr=scene.cores.length_m * length_se,
         angle_offsets_rad={lab: [float(v) for v in offsets[i]] for i, lab in enumerate(labels)},
@@ -552,18 +655,26 @@ def calibrate(data: CalibrationData, scene: Scene | None = None, fit_core_length
         core_moment_factors={lab: [float(v) for v in np.exp(log_factors[i])] for i, lab in enumerate(labels)},
         residual_rms_m=float(np.sqrt(np.mean(used**2))) if used.size else math.nan,
         residual_max_m=float(np.max(np.abs(used))) if used.size else math.nan,
-        n_residuals=n_used, n_parameters=model.n_params, n_tentacles=len(labels),
-        n_field_levels=data.n_field_levels, correlation=correlation, warnings=warnings, fitted=fitted,
-        scene_name=scene.name, success=bool(fit.success), message=str(fit.message),
-        fit_time_s=time.perf_counter() - t0, n_solves=model.n_solves)
+        n_residuals=n_used,
+        n_parameters=model.n_params,
+        n_tentacles=len(labels),
+        n_field_levels=data.n_field_levels,
+        correlation=correlation,
+        warnings=warnings,
+        fitted=fitted,
+        scene_name=scene.name,
+        success=bool(fit.success),
+        message=str(fit.message),
+        fit_time_s=time.perf_counter() - t0,
+        n_solves=model.n_solves,
+    )
 
 
 # -- the calibrated scene ------------------------------------------------------------------------
 def calibrated_scene(scene: Scene, result: CalibrationResult) -> Scene:
     """The nominal scene with the calibrated moment, modulus and core length (``<scene>_calibrated``)."""
     out = scaled_scene(scene, result.moment_scale, result.modulus_scale)
-    return out.with_changes(name=f"{scene.name}_calibrated",
-                            cores=replace(out.cores, length_m=result.core_length_m))
+    return out.with_changes(name=f"{scene.name}_calibrated", cores=replace(out.cores, length_m=result.core_length_m))
 
 
 def write_scene_file(path: str | Path, scene: Scene, result: CalibrationResult, sources: Sequence[str] = ()) -> Path:

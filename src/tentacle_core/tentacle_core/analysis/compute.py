@@ -132,7 +132,7 @@ def shape_results(metadata: dict[str, Any], design: Any, windows: Sequence[Setpo
     for j, spec in enumerate(specs):
         requested = float_list(spec.get("requested_dx_m", []))
         k = len(requested)
-        numerical = float_list(flat[j * k:(j + 1) * k]) if k and len(flat) >= (j + 1) * k else None
+        numerical = float_list(flat[j * k : (j + 1) * k]) if k and len(flat) >= (j + 1) * k else None
         measured = next((w.dx_m for w in reversed(windows) if w.index == j and w.dx_m is not None), None)
 
         def error(d: list[float] | None, normalised: bool = False, r: list[float] = requested) -> float | None:
@@ -140,10 +140,19 @@ def shape_results(metadata: dict[str, Any], design: Any, windows: Sequence[Setpo
                 return None
             return (mape_normalised if normalised else mape_raw)([d], [r])
 
-        out.append(ShapeResult(index=j, field_tesla=float(spec.get("field_tesla", 0.0)),
-                               field_angle_rad=float(spec.get("field_angle_rad", 0.0)), requested_dx_m=requested,
-                               numerical_dx_m=numerical, measured_dx_m=measured, mape_raw=error(measured),
-                               mape_normalised=error(measured, True), numerical_mape=error(numerical)))
+        out.append(
+            ShapeResult(
+                index=j,
+                field_tesla=float(spec.get("field_tesla", 0.0)),
+                field_angle_rad=float(spec.get("field_angle_rad", 0.0)),
+                requested_dx_m=requested,
+                numerical_dx_m=numerical,
+                measured_dx_m=measured,
+                mape_raw=error(measured),
+                mape_normalised=error(measured, True),
+                numerical_mape=error(numerical),
+            )
+        )
     return out
 
 
@@ -190,7 +199,7 @@ def _windows(events: list[Any], deflections: list[Any], truths: list[Any]) -> li
         if ev.event != "settled":
             continue
         start = stamp_ns(ev)
-        end = next((stamp_ns(e) for e in events[i + 1:] if e.event in WINDOW_END_EVENTS), None)
+        end = next((stamp_ns(e) for e in events[i + 1 :] if e.event in WINDOW_END_EVENTS), None)
 
         def inside(m: Any, start: int = start, end: int | None = end) -> bool:
             return start <= stamp_ns(m) and (end is None or stamp_ns(m) < end)
@@ -199,12 +208,21 @@ def _windows(events: list[Any], deflections: list[Any], truths: list[Any]) -> li
         good = [m for m in frames if m.valid]
         tips = [float(m.tip_dx) for m in good if math.isfinite(float(m.tip_dx))]
         gt = [list(m.dx) for m in truths if inside(m) and m.valid]
-        windows.append(SetpointWindow(
-            index=int(ev.setpoint_index), field_tesla=float(ev.field_tesla), start_ns=start, end_ns=end,
-            n_valid=len(good), n_invalid=len(frames) - len(good),
-            dx_m=_median([list(m.dx) for m in good]), dy_m=_median([list(m.dy) for m in good]),
-            y_m=_median([list(m.y) for m in good]), tip_dx_m=float(np.median(tips)) if tips else None,
-            ground_truth_dx_m=_median(gt)))
+        windows.append(
+            SetpointWindow(
+                index=int(ev.setpoint_index),
+                field_tesla=float(ev.field_tesla),
+                start_ns=start,
+                end_ns=end,
+                n_valid=len(good),
+                n_invalid=len(frames) - len(good),
+                dx_m=_median([list(m.dx) for m in good]),
+                dy_m=_median([list(m.dy) for m in good]),
+                y_m=_median([list(m.y) for m in good]),
+                tip_dx_m=float(np.median(tips)) if tips else None,
+                ground_truth_dx_m=_median(gt),
+            )
+        )
     return windows
 
 
@@ -277,8 +295,11 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
 
     shape_xy = None
     if field_tesla is not None:
-        shapes = [s for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
-                  if s.valid and _same_field(float(s.field_tesla), field_tesla)]
+        shapes = [
+            s
+            for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
+            if s.valid and _same_field(float(s.field_tesla), field_tesla)
+        ]
         if shapes:
             shape_xy = [float_list(shapes[-1].x), float_list(shapes[-1].y)]
 
@@ -292,14 +313,27 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
         if pair.measured_dx_m is None:
             warnings.append(f"shape {pair.index + 1}: no valid vision measurement at its field")
     return TrialAnalysis(
-        path=str(path), trial_id=trial_id, scenario=scenario, complete=contents.complete,
-        field_tesla=field_tesla, phi_rad=float_list(phi) if phi is not None else None,
-        requested_dx_m=requested, numerical_dx_m=numerical,
+        path=str(path),
+        trial_id=trial_id,
+        scenario=scenario,
+        complete=contents.complete,
+        field_tesla=field_tesla,
+        phi_rad=float_list(phi) if phi is not None else None,
+        requested_dx_m=requested,
+        numerical_dx_m=numerical,
         predicted_dx_m=float_list(design.predicted_dx) if design is not None else None,
         verified_by=design.verified_by if design is not None else "",
-        measured_dx_m=measured, measured_y_m=measured_y, setpoints=setpoints,
-        mape_raw=_mape(measured), mape_normalised=_mape(measured, True), numerical_mape=_mape(numerical),
-        shape_xy_m=shape_xy, metadata=metadata, warnings=warnings, shapes=pairs)
+        measured_dx_m=measured,
+        measured_y_m=measured_y,
+        setpoints=setpoints,
+        mape_raw=_mape(measured),
+        mape_normalised=_mape(measured, True),
+        numerical_mape=_mape(numerical),
+        shape_xy_m=shape_xy,
+        metadata=metadata,
+        warnings=warnings,
+        shapes=pairs,
+    )
 
 
 # -- model curves for Fig. 8 ---------------------------------------------------------------------
@@ -308,9 +342,12 @@ def single_segment_curves(trial: TrialAnalysis, models: Iterable[str] = FIG8_MOD
     return model_tip_curves(trial.phi_rad, [w.field_tesla for w in trial.setpoints], models, trial.warnings)
 
 
-def model_tip_curves(phi_rad: Sequence[float] | None, fields_tesla: Sequence[float],
-                     models: Iterable[str] = FIG8_MODELS,
-                     warnings: list[str] | None = None) -> dict[str, list[float | None]]:
+def model_tip_curves(
+    phi_rad: Sequence[float] | None,
+    fields_tesla: Sequence[float],
+    models: Iterable[str] = FIG8_MODELS,
+    warnings: list[str] | None = None,
+) -> dict[str, list[float | None]]:
     """Each model's tip deflection (m) on the single specimen at ``fields_tesla``.
 
     A model that is not available is left out (with a line in ``warnings``); an invalid solve gives
@@ -339,7 +376,9 @@ def model_tip_curves(phi_rad: Sequence[float] | None, fields_tesla: Sequence[flo
     return curves
 
 
-def dense_tip_curves(trial: TrialAnalysis, models: Iterable[str] = FIG8_MODELS, n: int = 41) -> dict[str, list[float | None]]:
+def dense_tip_curves(
+    trial: TrialAnalysis, models: Iterable[str] = FIG8_MODELS, n: int = 41
+) -> dict[str, list[float | None]]:
     """Each model's tip deflection at ``n`` fields spanning the trial's setpoints (Fig. 8's smooth curves)."""
     fields = [w.field_tesla for w in trial.setpoints]
     if not fields:
@@ -398,14 +437,19 @@ class AnalysisReport:
 
     def to_json(self) -> dict[str, Any]:
         """Plain data (NaN/inf become None); ``json.dumps`` of it is the report.json."""
-        return json_safe({
-            "mape_raw": self.mape_raw, "mape_normalised": self.mape_normalised,
-            "numerical_mape": self.numerical_mape,
-            "trials": [asdict(t) for t in self.trials],
-            "fig8_curves": self.fig8_curves, "fig8_dense": self.fig8_dense,
-            "fig9_centrelines": self.fig9_centrelines, "core_centres_m": self.core_centres_m,
-            "warnings": self.warnings,
-        })
+        return json_safe(
+            {
+                "mape_raw": self.mape_raw,
+                "mape_normalised": self.mape_normalised,
+                "numerical_mape": self.numerical_mape,
+                "trials": [asdict(t) for t in self.trials],
+                "fig8_curves": self.fig8_curves,
+                "fig8_dense": self.fig8_dense,
+                "fig9_centrelines": self.fig9_centrelines,
+                "core_centres_m": self.core_centres_m,
+                "warnings": self.warnings,
+            }
+        )
 
 
 def analyze(paths: Iterable[str | Path], models: Iterable[str] = FIG8_MODELS) -> AnalysisReport:
@@ -419,13 +463,20 @@ def analyze(paths: Iterable[str | Path], models: Iterable[str] = FIG8_MODELS) ->
     if not trials:
         raise AnalysisError("no bag given: pass one or more trial bag folders")
     trials.sort(key=lambda t: (t.scenario, t.trial_id, t.path))
-    pairs = [(t.measured_dx_m, t.requested_dx_m) for t in trials
-             if not t.is_single and not t.shapes and t.mape_raw is not None]
+    pairs = [
+        (t.measured_dx_m, t.requested_dx_m)
+        for t in trials
+        if not t.is_single and not t.shapes and t.mape_raw is not None
+    ]
     pairs += [(s.measured_dx_m, s.requested_dx_m) for t in trials for s in t.shapes if s.mape_raw is not None]
-    numerical = [(t.numerical_dx_m, t.requested_dx_m) for t in trials
-                 if not t.is_single and not t.shapes and t.numerical_mape is not None]
-    numerical += [(s.numerical_dx_m, s.requested_dx_m) for t in trials for s in t.shapes
-                  if s.numerical_mape is not None]
+    numerical = [
+        (t.numerical_dx_m, t.requested_dx_m)
+        for t in trials
+        if not t.is_single and not t.shapes and t.numerical_mape is not None
+    ]
+    numerical += [
+        (s.numerical_dx_m, s.requested_dx_m) for t in trials for s in t.shapes if s.numerical_mape is not None
+    ]
     report = AnalysisReport(
         trials=trials,
         mape_raw=mape_raw(*zip(*pairs)) if pairs else None,

@@ -51,11 +51,21 @@ from tentacle_core.sim.plant import PLANT_MODEL, Fabrication, PlantSolver, fabri
 from tentacle_core.values import json_safe
 
 # -- what the paper reports (Table I, Sec. IV, Fig. 8) ---------------------------------------------
-SCENARIOS_MM: dict[str, tuple[float, float, float]] = {"A": (2.0, 6.0, 5.0), "B": (-1.0, -2.0, 1.0), "C": (1.0, 0.0, -5.0)}
+SCENARIOS_MM: dict[str, tuple[float, float, float]] = {
+    "A": (2.0, 6.0, 5.0),
+    "B": (-1.0, -2.0, 1.0),
+    "C": (1.0, 0.0, -5.0),
+}
 PAPER_NUMERICAL_MM: dict[str, tuple[float, float, float]] = {
-    "A": (2.1, 6.4, 5.4), "B": (-1.0, -1.9, 1.1), "C": (1.0, 0.1, -4.8)}
+    "A": (2.1, 6.4, 5.4),
+    "B": (-1.0, -1.9, 1.1),
+    "C": (1.0, 0.1, -4.8),
+}
 PAPER_EXPERIMENTAL_MM: dict[str, tuple[float, float, float]] = {
-    "A": (0.9, 2.6, 2.2), "B": (-0.4, -0.9, 0.4), "C": (0.4, -0.5, -3.3)}
+    "A": (0.9, 2.6, 2.2),
+    "B": (-0.4, -0.9, 0.4),
+    "C": (0.4, -0.5, -3.3),
+}
 PAPER_UNIQUE_DESIGNS = 2298  # kept by the theta_max rule
 PAPER_VALIDATION_MAPE = 0.063  # its network, magnetisation vectors
 PAPER_DESIGN_MAPE = 0.044  # its network's designs for A, B, C in its FEM
@@ -142,8 +152,9 @@ def dataset_for(scene: Scene, cache_dir: Path, settings: StudySettings, progress
     share one babble per scene.
     """
     config = study_config(settings)
-    return DesignSolver._dataset(scene, DESIGN_FIELD_TESLA, study_cache_dir(cache_dir, settings), config,
-                                 config["babble"]["model"], progress)
+    return DesignSolver._dataset(
+        scene, DESIGN_FIELD_TESLA, study_cache_dir(cache_dir, settings), config, config["babble"]["model"], progress
+    )
 
 
 def elastica_physics(scene: Scene) -> Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -168,8 +179,14 @@ class DistinctDesigns:
     nearest_dx_m: np.ndarray
 
 
-def distinct_designs(scene: Scene, dataset: BabbleDataset, desired_m: np.ndarray, settings: StudySettings,
-                     tolerance_m: float, separation_deg: float = 10.0) -> DistinctDesigns:
+def distinct_designs(
+    scene: Scene,
+    dataset: BabbleDataset,
+    desired_m: np.ndarray,
+    settings: StudySettings,
+    tolerance_m: float,
+    separation_deg: float = 10.0,
+) -> DistinctDesigns:
     """Every distinct design (more than ``separation_deg`` apart) that reaches ``desired_m`` within tolerance.
 
     The starts are the nearest grid designs of the babble in distinct basins (30 degrees apart); each
@@ -180,8 +197,15 @@ def distinct_designs(scene: Scene, dataset: BabbleDataset, desired_m: np.ndarray
     dist = np.sum((dx_grid - desired_m) ** 2, axis=1)
     order = np.argsort(dist)[: 60 * settings.n_starts]
     starts = distinct_rows(phi_grid[order], math.radians(30.0), settings.n_starts)
-    phi, dx, _, valid = physics_lm(elastica_physics(scene), starts, desired_m, DESIGN_FIELD_TESLA,
-                                   settings.physics_iterations, 1e-3, 0.05 * tolerance_m)
+    phi, dx, _, valid = physics_lm(
+        elastica_physics(scene),
+        starts,
+        desired_m,
+        DESIGN_FIELD_TESLA,
+        settings.physics_iterations,
+        1e-3,
+        0.05 * tolerance_m,
+    )
     err = np.where(valid, np.max(np.abs(dx - desired_m), axis=1), np.inf)
     rank = np.argsort(err)
     picked: list[int] = []
@@ -272,40 +296,60 @@ def reachable_choices(cache_dir: Path, settings: StudySettings, progress: Progre
         rows: dict[str, Any] = {}
         for k in SCENARIOS_MM:
             d = requested_m(k)
-            found = distinct_designs(scene, data, d, replace(settings, n_starts=min(settings.n_starts, 8)), tolerance_m(d))
-            rows[k] = {"reachable": bool(found.phi_rad.shape[0] > 0), "max_miss_mm": found.nearest_miss_m * 1e3,
-                       "nearest_mm": _mm(found.nearest_dx_m), "n_distinct_designs": int(found.phi_rad.shape[0])}
+            found = distinct_designs(
+                scene, data, d, replace(settings, n_starts=min(settings.n_starts, 8)), tolerance_m(d)
+            )
+            rows[k] = {
+                "reachable": bool(found.phi_rad.shape[0] > 0),
+                "max_miss_mm": found.nearest_miss_m * 1e3,
+                "nearest_mm": _mm(found.nearest_dx_m),
+                "n_distinct_designs": int(found.phi_rad.shape[0]),
+            }
         largest = np.max(np.abs(data.dx_m[data.valid]), axis=0)
-        out[name] = {"gravity_m_per_s2": scene.gravity_m_per_s2, "core_centres_mm": _mm(scene.cores.centres_m),
-                     "largest_dx_mm": _mm(largest), "scenarios": rows,
-                     "all_reachable": all(r["reachable"] for r in rows.values())}
+        out[name] = {
+            "gravity_m_per_s2": scene.gravity_m_per_s2,
+            "core_centres_mm": _mm(scene.cores.centres_m),
+            "largest_dx_mm": _mm(largest),
+            "scenarios": rows,
+            "all_reachable": all(r["reachable"] for r in rows.values()),
+        }
     return out
 
 
 # -- 2. Table I, numerical column -------------------------------------------------------------------
-def table_numerical(scene: Scene, dataset: BabbleDataset, settings: StudySettings,
-                    progress: Progress = _quiet) -> dict[str, Any]:
+def table_numerical(
+    scene: Scene, dataset: BabbleDataset, settings: StudySettings, progress: Progress = _quiet
+) -> dict[str, Any]:
     """Our designs for A, B, C in ``scene``: the distinct ones (elastica) and the best refined in fem2d."""
     out: dict[str, Any] = {}
     for k in SCENARIOS_MM:
         d = requested_m(k)
         found = distinct_designs(scene, dataset, d, settings, tolerance_m(d))
         start = found.phi_rad[0] if found.phi_rad.shape[0] else None
-        row: dict[str, Any] = {"n_distinct_designs": int(found.phi_rad.shape[0]),
-                               "distinct_phi_deg": [_deg(p) for p in found.phi_rad],
-                               "distinct_elastica_mm": [_mm(x) for x in found.dx_m]}
+        row: dict[str, Any] = {
+            "n_distinct_designs": int(found.phi_rad.shape[0]),
+            "distinct_phi_deg": [_deg(p) for p in found.phi_rad],
+            "distinct_elastica_mm": [_mm(x) for x in found.dx_m],
+        }
         if start is None:
             row.update(reachable=False, nearest_elastica_mm=_mm(found.nearest_dx_m))
             out[k] = row
             continue
         progress(f"scenario {k}: refining in fem2d")
         fem = refine_in_fem2d(scene, start, d, settings)
-        row.update(reachable=True, phi_deg=_deg(fem.phi_rad), phi_rad=[float(x) for x in fem.phi_rad],
-                   numerical_mm=_mm(fem.fem2d_dx_m), numerical_elastica_mm=_mm(fem.elastica_dx_m),
-                   fem2d_valid=fem.fem2d_valid, numerical_mape=scenario_mape(fem.fem2d_dx_m, k),
-                   numerical_elastica_mape=scenario_mape(fem.elastica_dx_m, k),
-                   fem2d_refinement_mape=fem.history_mape, fem2d_time_s=fem.solve_time_s,
-                   paper_numerical_mape=scenario_mape(np.asarray(PAPER_NUMERICAL_MM[k]) * 1e-3, k))
+        row.update(
+            reachable=True,
+            phi_deg=_deg(fem.phi_rad),
+            phi_rad=[float(x) for x in fem.phi_rad],
+            numerical_mm=_mm(fem.fem2d_dx_m),
+            numerical_elastica_mm=_mm(fem.elastica_dx_m),
+            fem2d_valid=fem.fem2d_valid,
+            numerical_mape=scenario_mape(fem.fem2d_dx_m, k),
+            numerical_elastica_mape=scenario_mape(fem.elastica_dx_m, k),
+            fem2d_refinement_mape=fem.history_mape,
+            fem2d_time_s=fem.solve_time_s,
+            paper_numerical_mape=scenario_mape(np.asarray(PAPER_NUMERICAL_MM[k]) * 1e-3, k),
+        )
         row["_distinct_phi_rad"] = found.phi_rad
         out[k] = row
     return out
@@ -317,8 +361,9 @@ def baseline_path(cache_dir: Path, scene: Scene) -> Path:
     return Path(cache_dir) / f"paper_baseline_{scene.fingerprint()}_{abs(DESIGN_FIELD_TESLA) * 1e6:.0f}uT.pt"
 
 
-def train_or_load_baseline(scene: Scene, dataset: BabbleDataset, cache_dir: Path, settings: StudySettings,
-                           progress: Progress = _quiet) -> tuple[PaperBaseline, dict[str, Any], dict[str, np.ndarray]]:
+def train_or_load_baseline(
+    scene: Scene, dataset: BabbleDataset, cache_dir: Path, settings: StudySettings, progress: Progress = _quiet
+) -> tuple[PaperBaseline, dict[str, Any], dict[str, np.ndarray]]:
     """The paper's 6 x 20 inverse network of ``scene`` (config/design.yaml ``paper_baseline``), cached.
 
     Returns (baseline, its training report, the unique-set split: train/val/test indices into the valid designs).
@@ -336,17 +381,30 @@ def train_or_load_baseline(scene: Scene, dataset: BabbleDataset, cache_dir: Path
         except (ValueError, OSError, RuntimeError, KeyError):
             pass
     progress("training the paper's network (Levenberg-Marquardt)")
-    lm = LMConfig(max_epochs=int(c["max_epochs"]), max_fail=int(c["max_fail"]), mu_initial=float(c["mu_initial"]),
-                  mu_decrease=float(c["mu_decrease"]), mu_increase=float(c["mu_increase"]), mu_max=float(c["mu_max"]))
-    baseline, report, split = PaperBaseline.train(phi, dx, float(c["theta_max_deg"]), int(c["hidden_layers"]),
-                                                  int(c["hidden_width"]), lm, int(c["seed"]))
+    lm = LMConfig(
+        max_epochs=int(c["max_epochs"]),
+        max_fail=int(c["max_fail"]),
+        mu_initial=float(c["mu_initial"]),
+        mu_decrease=float(c["mu_decrease"]),
+        mu_increase=float(c["mu_increase"]),
+        mu_max=float(c["mu_max"]),
+    )
+    baseline, report, split = PaperBaseline.train(
+        phi, dx, float(c["theta_max_deg"]), int(c["hidden_layers"]), int(c["hidden_width"]), lm, int(c["seed"])
+    )
     baseline.meta["split"] = {k: [int(i) for i in v] for k, v in split.items()}
     baseline.save(path)
     return baseline, dict(baseline.meta["report"]), split
 
 
-def paper_pipeline(scene: Scene, dataset: BabbleDataset, numerical: dict[str, Any], cache_dir: Path,
-                   settings: StudySettings, progress: Progress = _quiet) -> dict[str, Any]:
+def paper_pipeline(
+    scene: Scene,
+    dataset: BabbleDataset,
+    numerical: dict[str, Any],
+    cache_dir: Path,
+    settings: StudySettings,
+    progress: Progress = _quiet,
+) -> dict[str, Any]:
     """Babble, theta_max rule, the inverse network, its validation MAPE and its designs verified."""
     theta_max = float(load_design_config()["paper_baseline"]["theta_max_deg"])
     ok = dataset.valid
@@ -367,26 +425,44 @@ def paper_pipeline(scene: Scene, dataset: BabbleDataset, numerical: dict[str, An
         progress(f"scenario {k}: the network's design in fem2d")
         fem = get_model("fem2d").solve(scene, p[0], DESIGN_FIELD_TESLA)
         verified.append(np.asarray(fem.dx_m) if fem.valid else el_dx[0])
-        designs[k] = {"phi_deg": _deg(p[0]), "phi_rad": [float(x) for x in p[0]], "elastica_mm": _mm(el_dx[0]),
-                      "elastica_valid": bool(el_ok[0]), "fem2d_mm": _mm(fem.dx_m), "fem2d_valid": bool(fem.valid),
-                      "fem2d_mape": scenario_mape(np.asarray(fem.dx_m), k) if fem.valid else None}
+        designs[k] = {
+            "phi_deg": _deg(p[0]),
+            "phi_rad": [float(x) for x in p[0]],
+            "elastica_mm": _mm(el_dx[0]),
+            "elastica_valid": bool(el_ok[0]),
+            "fem2d_mm": _mm(fem.dx_m),
+            "fem2d_valid": bool(fem.valid),
+            "fem2d_mape": scenario_mape(np.asarray(fem.dx_m), k) if fem.valid else None,
+        }
     requests = [requested_m(k) for k in SCENARIOS_MM]
     return {
-        "n_designs": int(dataset.phi_rad.shape[0]), "n_valid": int(ok.sum()),
-        "theta_max_deg": theta_max, "n_unique": int(report["n_unique"]), "paper_n_unique": PAPER_UNIQUE_DESIGNS,
-        "network": {"hidden_layers": 6, "hidden_width": 20, "epochs": report["epochs"],
-                    "stop_reason": report["stop_reason"], "n_train": report["n_train"], "n_val": report["n_val"]},
-        "validation_mape_vectors": report["val_mape_vectors"], "test_mape_vectors": report["test_mape_vectors"],
+        "n_designs": int(dataset.phi_rad.shape[0]),
+        "n_valid": int(ok.sum()),
+        "theta_max_deg": theta_max,
+        "n_unique": int(report["n_unique"]),
+        "paper_n_unique": PAPER_UNIQUE_DESIGNS,
+        "network": {
+            "hidden_layers": 6,
+            "hidden_width": 20,
+            "epochs": report["epochs"],
+            "stop_reason": report["stop_reason"],
+            "n_train": report["n_train"],
+            "n_val": report["n_val"],
+        },
+        "validation_mape_vectors": report["val_mape_vectors"],
+        "test_mape_vectors": report["test_mape_vectors"],
         "paper_validation_mape": PAPER_VALIDATION_MAPE,
         "validation_shape_mape": val_shape_mape,
         "designs": designs,
-        "designs_mape": mape_raw(verified, requests), "paper_designs_mape": PAPER_DESIGN_MAPE,
+        "designs_mape": mape_raw(verified, requests),
+        "paper_designs_mape": PAPER_DESIGN_MAPE,
         "why": redundancy_evidence(phi, dx, split, numerical, remove_redundant(dx, math.radians(theta_max))),
     }
 
 
-def redundancy_evidence(phi: np.ndarray, dx: np.ndarray, split: dict[str, np.ndarray], numerical: dict[str, Any],
-                        unique: np.ndarray) -> dict[str, Any]:
+def redundancy_evidence(
+    phi: np.ndarray, dx: np.ndarray, split: dict[str, np.ndarray], numerical: dict[str, Any], unique: np.ndarray
+) -> dict[str, Any]:
     """Why an inverse network cannot learn dx -> design here: different designs reach the same shape.
 
     - For each validation design, its nearest neighbour in deflection among all other babble designs
@@ -412,8 +488,11 @@ def redundancy_evidence(phi: np.ndarray, dx: np.ndarray, split: dict[str, np.nda
             continue
         v = magnetisation_vectors(np.asarray(designs))
         pair = [mape(v[i], v[j]) for i in range(len(v)) for j in range(i + 1, len(v))]
-        spread[k] = {"n_distinct_designs": int(len(v)), "vector_mape_max": float(max(pair)),
-                     "vector_mape_median": float(np.median(pair))}
+        spread[k] = {
+            "n_distinct_designs": int(len(v)),
+            "vector_mape_max": float(max(pair)),
+            "vector_mape_median": float(np.median(pair)),
+        }
     n_unique = int(unique.size)
     return {
         "twin_shape_tolerance": TWIN_SHAPE_TOLERANCE,
@@ -445,8 +524,9 @@ def fabricated_deflections(physical: Scene, designs_rad: np.ndarray, settings: S
     return out
 
 
-def predict_experiment(physical: Scene, numerical: dict[str, Any], pipeline: dict[str, Any],
-                       settings: StudySettings) -> dict[str, Any]:
+def predict_experiment(
+    physical: Scene, numerical: dict[str, Any], pipeline: dict[str, Any], settings: StudySettings
+) -> dict[str, Any]:
     """Every distinct design of each scenario, and the network's, made in ``physical`` with fabrication error."""
     per: dict[str, Any] = {}
     medians, paper_exp, requests = [], [], []
@@ -467,28 +547,38 @@ def predict_experiment(physical: Scene, numerical: dict[str, Any], pipeline: dic
         requests.append(requested_m(k))
         per[k] = {
             "predicted_experimental_mm": _mm(median),
-            "spread_min_mm": _mm(np.min(distinct_mean, axis=0)), "spread_max_mm": _mm(np.max(distinct_mean, axis=0)),
+            "spread_min_mm": _mm(np.min(distinct_mean, axis=0)),
+            "spread_max_mm": _mm(np.max(distinct_mean, axis=0)),
             "per_design_mm": [_mm(x) for x in distinct_mean],
-            "table_design_mm": _mm(mean[0]), "network_design_mm": _mm(mean[-1]),
+            "table_design_mm": _mm(mean[0]),
+            "network_design_mm": _mm(mean[-1]),
             "nominal_no_fabrication_error_mm": _mm(np.median(nominal[:-1], axis=0)),
             "fabrication_sd_mm": _mm(np.median(np.nanstd(made[:, :-1], axis=0), axis=0)),
             "paper_experimental_mm": list(PAPER_EXPERIMENTAL_MM[k]),
         }
-    summary: dict[str, Any] = {"scenarios": per, "physical_scene": physical.name,
-                               "core_centres_mm": _mm(physical.cores.centres_m),
-                               "fabrication": {"core_length_mean_mm": PAPER_CORE_LENGTH_M[0] * 1e3,
-                                               "core_length_sd_mm": PAPER_CORE_LENGTH_M[1] * 1e3,
-                                               "draws_per_design": settings.fabrication_draws}}
+    summary: dict[str, Any] = {
+        "scenarios": per,
+        "physical_scene": physical.name,
+        "core_centres_mm": _mm(physical.cores.centres_m),
+        "fabrication": {
+            "core_length_mean_mm": PAPER_CORE_LENGTH_M[0] * 1e3,
+            "core_length_sd_mm": PAPER_CORE_LENGTH_M[1] * 1e3,
+            "draws_per_design": settings.fabrication_draws,
+        },
+    }
     networks = [np.asarray(per[k]["network_design_mm"]) * 1e-3 for k in per]
     if networks:
-        summary.update(network_normalised_mape_vs_request=mape_normalised(networks, requests),
-                       network_normalised_mape_vs_paper_experiment=mape_normalised(networks, paper_exp),
-                       network_summed_abs_dx_mm=float(sum(np.sum(np.abs(n)) for n in networks)) * 1e3)
+        summary.update(
+            network_normalised_mape_vs_request=mape_normalised(networks, requests),
+            network_normalised_mape_vs_paper_experiment=mape_normalised(networks, paper_exp),
+            network_summed_abs_dx_mm=float(sum(np.sum(np.abs(n)) for n in networks)) * 1e3,
+        )
     if medians:
         predicted_sum = float(sum(np.sum(np.abs(m)) for m in medians))
         paper_sum = float(sum(np.sum(np.abs(p)) for p in paper_exp))
         summary.update(
-            summed_abs_dx_mm=predicted_sum * 1e3, paper_summed_abs_dx_mm=paper_sum * 1e3,
+            summed_abs_dx_mm=predicted_sum * 1e3,
+            paper_summed_abs_dx_mm=paper_sum * 1e3,
             ratio_to_paper_experiment=predicted_sum / paper_sum,
             raw_mape_vs_request=mape_raw(medians, requests),
             normalised_mape_vs_request=mape_normalised(medians, requests),
@@ -510,8 +600,10 @@ def gap_steps() -> list[tuple[str, Scene]]:
         ("round section (SPEC §1), no gravity", round_ends.with_changes(gravity_m_per_s2=0.0)),
         ("+ gravity", round_ends),
         ("+ cores centred in each third (SPEC §1 as written)", physical),
-        ("+ cores 7.4 mm long (the paper's fabricated mean)",
-         physical.with_changes(cores=replace(physical.cores, length_m=PAPER_CORE_LENGTH_M[0]))),
+        (
+            "+ cores 7.4 mm long (the paper's fabricated mean)",
+            physical.with_changes(cores=replace(physical.cores, length_m=PAPER_CORE_LENGTH_M[0])),
+        ),
     ]
 
 
@@ -523,8 +615,10 @@ def gap_decomposition(numerical: dict[str, Any]) -> list[dict[str, Any]]:
     """
     paper_exp = [np.asarray(PAPER_EXPERIMENTAL_MM[k]) * 1e-3 for k in SCENARIOS_MM]
     requests = [requested_m(k) for k in SCENARIOS_MM]
-    if any(numerical[k].get("_distinct_phi_rad") is None or len(numerical[k]["_distinct_phi_rad"]) == 0
-           for k in SCENARIOS_MM):
+    if any(
+        numerical[k].get("_distinct_phi_rad") is None or len(numerical[k]["_distinct_phi_rad"]) == 0
+        for k in SCENARIOS_MM
+    ):
         return []
     rows = []
     paper_exp_sum = float(sum(np.sum(np.abs(p)) for p in paper_exp))
@@ -552,10 +646,17 @@ def gap_decomposition(numerical: dict[str, Any]) -> list[dict[str, Any]]:
     for label, scene in steps:
         medians = medians_in(scene)
         total = summed(medians)
-        rows.append({"step": label, "scene": scene.name, "dx_mm": {k: _mm(m) for k, m in zip(SCENARIOS_MM, medians)},
-                     "summed_abs_dx_mm": total * 1e3, "ratio_to_paper_experiment": total / paper_exp_sum,
-                     "normalised_mape_vs_request": mape_normalised(medians, requests),
-                     "normalised_mape_vs_paper_experiment": mape_normalised(medians, paper_exp)})
+        rows.append(
+            {
+                "step": label,
+                "scene": scene.name,
+                "dx_mm": {k: _mm(m) for k, m in zip(SCENARIOS_MM, medians)},
+                "summed_abs_dx_mm": total * 1e3,
+                "ratio_to_paper_experiment": total / paper_exp_sum,
+                "normalised_mape_vs_request": mape_normalised(medians, requests),
+                "normalised_mape_vs_paper_experiment": mape_normalised(medians, paper_exp),
+            }
+        )
     return rows
 
 
@@ -564,9 +665,11 @@ def fig8_curves(settings: StudySettings, progress: Progress = _quiet) -> dict[st
     """Tip deflection of the single segment (phi = 90 deg) from -10 to +10 mT in each model and scene."""
     paper, physical = load_scene(PAPER_SINGLE_SCENE), load_scene(PHYSICAL_SINGLE_SCENE)
     fields = np.asarray(FIG8_FIELDS_TESLA)
-    runs = [("paper model, elastica (strip, no gravity)", "elastica", paper),
-            ("physical, elastica (round rod, gravity)", "elastica", physical),
-            ("physical, linear (round rod, gravity)", "linear", physical)]
+    runs = [
+        ("paper model, elastica (strip, no gravity)", "elastica", paper),
+        ("physical, elastica (round rod, gravity)", "elastica", physical),
+        ("physical, linear (round rod, gravity)", "linear", physical),
+    ]
     if settings.fig8_fem:
         runs.insert(0, ("paper model, fem2d (strip, no gravity)", "fem2d", paper))
     curves: dict[str, list[float]] = {}
@@ -580,8 +683,12 @@ def fig8_curves(settings: StudySettings, progress: Progress = _quiet) -> dict[st
         curves[label] = tips
     reference = np.asarray(curves["physical, elastica (round rod, gravity)"])
     gaps = {label: mape(np.asarray(c), reference) for label, c in curves.items() if "paper model" in label}
-    return {"fields_mt": [float(b) * 1e3 for b in fields], "tip_dx_mm": {k: _mm(v) for k, v in curves.items()},
-            "gap_paper_model_to_physical": gaps, "paper_fem_vs_experiment_gap": PAPER_FIG8_GAP}
+    return {
+        "fields_mt": [float(b) * 1e3 for b in fields],
+        "tip_dx_mm": {k: _mm(v) for k, v in curves.items()},
+        "gap_paper_model_to_physical": gaps,
+        "paper_fem_vs_experiment_gap": PAPER_FIG8_GAP,
+    }
 
 
 # -- the whole study ------------------------------------------------------------------------------------
@@ -606,8 +713,10 @@ def run_study(cache_dir: Path, settings: StudySettings | None = None, progress: 
     pipeline = paper_pipeline(paper, dataset, numerical, cache_dir, settings, progress)
     t = lap("pipeline_s", t)
     experiment = predict_experiment(physical, numerical, pipeline, settings)
-    ends = physical.with_changes(name=f"{physical.name}_cores_ending_14_28_42",
-                                 cores=replace(physical.cores, centres_m=CORE_PLACEMENTS_M["ends_14_28_42"]))
+    ends = physical.with_changes(
+        name=f"{physical.name}_cores_ending_14_28_42",
+        cores=replace(physical.cores, centres_m=CORE_PLACEMENTS_M["ends_14_28_42"]),
+    )
     experiment_ends = predict_experiment(ends, numerical, pipeline, settings)
     gap = gap_decomposition(numerical)
     t = lap("experiment_s", t)
@@ -636,10 +745,19 @@ def run_study(cache_dir: Path, settings: StudySettings | None = None, progress: 
     for row in numerical.values():
         row.pop("_distinct_phi_rad", None)
     timing["total_s"] = time.perf_counter() - t0
-    return json_safe({
-        "scene": paper.name, "physical_scene": physical.name, "field_tesla": DESIGN_FIELD_TESLA,
-        "scenarios": scenarios, "choices": choices, "numerical": numerical, "pipeline": pipeline,
-        "experiment": experiment, "experiment_cores_ending_14_28_42": experiment_ends,
-        "gap_decomposition": gap, "fig8": fig8,
-        "timing_s": timing,
-    })
+    return json_safe(
+        {
+            "scene": paper.name,
+            "physical_scene": physical.name,
+            "field_tesla": DESIGN_FIELD_TESLA,
+            "scenarios": scenarios,
+            "choices": choices,
+            "numerical": numerical,
+            "pipeline": pipeline,
+            "experiment": experiment,
+            "experiment_cores_ending_14_28_42": experiment_ends,
+            "gap_decomposition": gap,
+            "fig8": fig8,
+            "timing_s": timing,
+        }
+    )

@@ -64,38 +64,63 @@ def markdown(report: AnalysisReport) -> str:
             if t.shapes:  # a multi-shape trial: one group of rows per (shape, field) pair
                 for s in t.shapes:
                     at = f"{s.field_tesla * 1e3:+.1f} mT" + (
-                        f" at {math.degrees(s.field_angle_rad):.0f} deg" if s.field_angle_rad else "")
-                    lines.append(f"| {label} shape {s.index + 1} ({at}) | requested | "
-                                 + " | ".join(_row(s.requested_dx_m, n)) + " | | |")
-                    lines.append(f"| | numerical ({t.verified_by or 'n/a'}) | " + " | ".join(_row(s.numerical_dx_m, n))
-                                 + f" | {_pct(s.numerical_mape)} | |")
-                    lines.append("| | measured | " + " | ".join(_row(s.measured_dx_m, n))
-                                 + f" | {_pct(s.mape_raw)} | {_pct(s.mape_normalised)} |")
+                        f" at {math.degrees(s.field_angle_rad):.0f} deg" if s.field_angle_rad else ""
+                    )
+                    lines.append(
+                        f"| {label} shape {s.index + 1} ({at}) | requested | "
+                        + " | ".join(_row(s.requested_dx_m, n))
+                        + " | | |"
+                    )
+                    lines.append(
+                        f"| | numerical ({t.verified_by or 'n/a'}) | "
+                        + " | ".join(_row(s.numerical_dx_m, n))
+                        + f" | {_pct(s.numerical_mape)} | |"
+                    )
+                    lines.append(
+                        "| | measured | "
+                        + " | ".join(_row(s.measured_dx_m, n))
+                        + f" | {_pct(s.mape_raw)} | {_pct(s.mape_normalised)} |"
+                    )
                 continue
             lines.append(f"| {label} | requested | " + " | ".join(_row(t.requested_dx_m, n)) + " | | |")
-            lines.append(f"| | numerical ({t.verified_by or 'n/a'}) | " + " | ".join(_row(t.numerical_dx_m, n))
-                         + f" | {_pct(t.numerical_mape)} | |")
-            lines.append("| | measured | " + " | ".join(_row(t.measured_dx_m, n))
-                         + f" | {_pct(t.mape_raw)} | {_pct(t.mape_normalised)} |")
+            lines.append(
+                f"| | numerical ({t.verified_by or 'n/a'}) | "
+                + " | ".join(_row(t.numerical_dx_m, n))
+                + f" | {_pct(t.numerical_mape)} | |"
+            )
+            lines.append(
+                "| | measured | "
+                + " | ".join(_row(t.measured_dx_m, n))
+                + f" | {_pct(t.mape_raw)} | {_pct(t.mape_normalised)} |"
+            )
         lines.append("")
     for t in report.trials:
         if not t.is_single:
             continue
         curves = report.fig8_curves.get(t.trial_id, {})
-        lines += [f"## Single segment ({t.trial_id}): tip deflection against field (Fig. 8)", "",
-                  "| field (mT) | frames | measured (mm) | " + " | ".join(f"{m} (mm)" for m in curves) + " |",
-                  "|---|---|---|" + "---|" * len(curves)]
+        lines += [
+            f"## Single segment ({t.trial_id}): tip deflection against field (Fig. 8)",
+            "",
+            "| field (mT) | frames | measured (mm) | " + " | ".join(f"{m} (mm)" for m in curves) + " |",
+            "|---|---|---|" + "---|" * len(curves),
+        ]
         for i, w in enumerate(t.setpoints):
             measured = "n/a" if w.tip_dx_m is None else f"{w.tip_dx_m * 1e3:+.3f}"
             models = ["n/a" if (v := c[i]) is None else f"{v * 1e3:+.3f}" for c in curves.values()]
             lines.append(f"| {w.field_tesla * 1e3:+.1f} | {w.n_valid} | {measured} | " + " | ".join(models) + " |")
         lines.append("")
-    lines += ["## Setpoints", "", "| trial | setpoint | field (mT) | valid / invalid frames | measured dx (mm) |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "## Setpoints",
+        "",
+        "| trial | setpoint | field (mT) | valid / invalid frames | measured dx (mm) |",
+        "|---|---|---|---|---|",
+    ]
     for t in report.trials:
         for w in t.setpoints:
             dx = "n/a" if w.dx_m is None else ", ".join(f"{v * 1e3:+.2f}" for v in w.dx_m)
-            lines.append(f"| {t.trial_id} | {w.index} | {w.field_tesla * 1e3:+.2f} | {w.n_valid} / {w.n_invalid} | {dx} |")
+            lines.append(
+                f"| {t.trial_id} | {w.index} | {w.field_tesla * 1e3:+.2f} | {w.n_valid} / {w.n_invalid} | {dx} |"
+            )
     lines.append("")
     if report.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in report.warnings] + [""]
@@ -158,14 +183,22 @@ def plot_fig9(report: AnalysisReport, path: Path) -> None:
         if line is not None:
             ax.plot(line[:, 0] * 1e3, line[:, 1] * 1e3, "b-", lw=1.5, label="numerical (model)")
         if t.shape_xy_m is not None:
-            ax.plot(np.array(t.shape_xy_m[0]) * 1e3, np.array(t.shape_xy_m[1]) * 1e3, "g--", lw=1,
-                    label="plant (ground truth)")
+            ax.plot(
+                np.array(t.shape_xy_m[0]) * 1e3,
+                np.array(t.shape_xy_m[1]) * 1e3,
+                "g--",
+                lw=1,
+                label="plant (ground truth)",
+            )
         if t.measured_y_m is not None:
             poi_y = np.array(t.measured_y_m)
         elif t.requested_dx_m is not None and report.core_centres_m:
             poi_y = -np.array(report.core_centres_m)[: len(t.requested_dx_m)]
-        for values, style, label in ((t.requested_dx_m, "rs", "requested"), (t.numerical_dx_m, "b^", "numerical"),
-                                     (t.measured_dx_m, "ko", "measured")):
+        for values, style, label in (
+            (t.requested_dx_m, "rs", "requested"),
+            (t.numerical_dx_m, "b^", "numerical"),
+            (t.measured_dx_m, "ko", "measured"),
+        ):
             if values is not None and poi_y is not None and len(values) == len(poi_y):
                 ax.plot(np.array(values) * 1e3, poi_y * 1e3, style, mfc="none", ms=8, label=label)
         ax.axvline(0.0, color="0.7", lw=0.8)

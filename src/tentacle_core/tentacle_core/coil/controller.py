@@ -196,8 +196,10 @@ class CoilController:
         """
         fields = self._constants * np.asarray(currents_a, dtype=float)
         var = self._noise_var + (self._calibration_rel * fields) ** 2
-        return np.asarray(np.einsum("k,kij->ij", var, self._along)
-                          + np.einsum("k,kij->ij", var + (self._transverse_rel * fields) ** 2, self._across))
+        return np.asarray(
+            np.einsum("k,kij->ij", var, self._along)
+            + np.einsum("k,kij->ij", var + (self._transverse_rel * fields) ** 2, self._across)
+        )
 
     def _latch(self, reason: str) -> None:
         if not self.fault_reason:
@@ -261,8 +263,13 @@ class CoilController:
     def _busy(self) -> bool:
         return self._reserved or (self.run is not None and not self.run.done)
 
-    def validate(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float,
-                 setpoint_vectors: Sequence[float] = ()) -> RampGoal:
+    def validate(
+        self,
+        setpoints: Sequence[float],
+        dwell_s: float,
+        max_rate_tesla_per_s: float,
+        setpoint_vectors: Sequence[float] = (),
+    ) -> RampGoal:
         """Check a goal for admission and against every limit (raises :class:`GoalRejected`).
 
         The thermal prediction starts from the present commanded field and each axis's measured
@@ -274,13 +281,23 @@ class CoilController:
                 raise GoalRejected(why)
             temperatures = self._last.temperatures_c if self._last else None
             return validate_goal(
-                setpoints, dwell_s, max_rate_tesla_per_s, self.limits, self.config,
-                setpoint_vectors_tesla=setpoint_vectors, start_field_vector_tesla=self.commanded,
+                setpoints,
+                dwell_s,
+                max_rate_tesla_per_s,
+                self.limits,
+                self.config,
+                setpoint_vectors_tesla=setpoint_vectors,
+                start_field_vector_tesla=self.commanded,
                 temperatures_c=temperatures,
             )
 
-    def reserve(self, setpoints: Sequence[float], dwell_s: float, max_rate_tesla_per_s: float,
-                setpoint_vectors: Sequence[float] = ()) -> RampGoal:
+    def reserve(
+        self,
+        setpoints: Sequence[float],
+        dwell_s: float,
+        max_rate_tesla_per_s: float,
+        setpoint_vectors: Sequence[float] = (),
+    ) -> RampGoal:
         """:meth:`validate`, then hold the driver for this goal until :meth:`start` (the goal callback)."""
         with self._lock:
             goal = self.validate(setpoints, dwell_s, max_rate_tesla_per_s, setpoint_vectors)
@@ -306,8 +323,10 @@ class CoilController:
             self.run.phase = CANCELLED
             if behaviour == "hold":
                 self._hold(self.commanded, self.clock())
-                self.run.message = (f"cancelled; holding {self._describe(self.commanded)} for at most "
-                                    f"{self.limits.max_hold_s:.0f} s, then ramping to zero")
+                self.run.message = (
+                    f"cancelled; holding {self._describe(self.commanded)} for at most "
+                    f"{self.limits.max_hold_s:.0f} s, then ramping to zero"
+                )
             else:
                 self._hold(np.zeros(3), self.clock())
                 self.run.message = "cancelled; ramping to zero"
@@ -370,8 +389,11 @@ class CoilController:
             self._advance(now, dt, m)
             try:
                 self.backend.set_currents(self.commanded_currents_a)
-                if self.fault_reason and self._output_on and not np.any(self.commanded) and (
-                    np.linalg.norm(m.field_vector_tesla) <= self.tolerance_tesla(0.0)
+                if (
+                    self.fault_reason
+                    and self._output_on
+                    and not np.any(self.commanded)
+                    and (np.linalg.norm(m.field_vector_tesla) <= self.tolerance_tesla(0.0))
                 ):
                     self.backend.disable()  # faulted and at zero: output off until reset
                     self._output_on = False
@@ -387,8 +409,10 @@ class CoilController:
         if held_s >= self.limits.max_hold_s:
             why = f"for max_hold_s = {self.limits.max_hold_s:.0f} s"
         elif m.temperature_c >= self.limits.accept_below_c:
-            why = (f"for {held_s:.0f} s, until the coil reached {m.temperature_c:.1f} degC "
-                   "(max_temperature_c - thermal_margin_k)")
+            why = (
+                f"for {held_s:.0f} s, until the coil reached {m.temperature_c:.1f} degC "
+                "(max_temperature_c - thermal_margin_k)"
+            )
         else:
             return
         self.hold_message = f"held {self._describe(self.hold_target)} {why}: ramped to zero"
@@ -416,8 +440,10 @@ class CoilController:
             run.settled, run.settled_at_s = True, now
         if not run.settled and now - run.reached_at_s > self.settle_timeout_s:
             run.phase = ABORTED
-            run.message = (f"setpoint {self._describe(target)} not reached within {self.settle_timeout_s} s; "
-                           f"holding {self._describe(self.commanded)} for at most {self.limits.max_hold_s:.0f} s")
+            run.message = (
+                f"setpoint {self._describe(target)} not reached within {self.settle_timeout_s} s; "
+                f"holding {self._describe(self.commanded)} for at most {self.limits.max_hold_s:.0f} s"
+            )
             self._hold(self.commanded, now)
             return
         if run.settled and run.settled_at_s is not None and now - run.settled_at_s >= run.goal.dwell_s:
@@ -428,8 +454,10 @@ class CoilController:
                 run.phase = SUCCEEDED
                 run.message = "all setpoints reached"
                 if np.any(target):
-                    run.message += (f"; holding {self._describe(target)} for at most "
-                                    f"{self.limits.max_hold_s:.0f} s, then ramping to zero")
+                    run.message += (
+                        f"; holding {self._describe(target)} for at most "
+                        f"{self.limits.max_hold_s:.0f} s, then ramping to zero"
+                    )
                 self._hold(target, now)
 
     def snapshot(self) -> CoilSnapshot:

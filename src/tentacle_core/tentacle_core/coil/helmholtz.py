@@ -135,9 +135,7 @@ def field_constant_tesla_per_a(coil: CoilParameters) -> float:
     return (4.0 / 5.0) ** 1.5 * MU0 * coil.turns_per_coil / coil.radius_m
 
 
-def loop_field(
-    radius_m: float, current_a: float, rho_m: np.ndarray, z_m: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def loop_field(radius_m: float, current_a: float, rho_m: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Field of one circular loop in the plane z = 0, centred on the axis (Biot–Savart, closed form).
 
     Args:
@@ -181,8 +179,7 @@ def pair_field(
     """
     ampere_turns = current_a * coil.turns_per_coil
     half = 0.5 * coil.separation_m
-    fields = [loop_field(coil.radius_m, ampere_turns, rho_m, np.asarray(axial_m) - centre)
-              for centre in (-half, +half)]
+    fields = [loop_field(coil.radius_m, ampere_turns, rho_m, np.asarray(axial_m) - centre) for centre in (-half, +half)]
     return fields[0][0] + fields[1][0], fields[0][1] + fields[1][1]
 
 
@@ -191,8 +188,9 @@ def axial_field_closed_form(coil: CoilParameters, current_a: float, axial_m: np.
     a, half = coil.radius_m, 0.5 * coil.separation_m
     z = np.asarray(axial_m, dtype=float)
     ni = MU0 * coil.turns_per_coil * current_a
-    return np.asarray(ni * a**2 / (2.0 * (a**2 + (z + half) ** 2) ** 1.5)
-                      + ni * a**2 / (2.0 * (a**2 + (z - half) ** 2) ** 1.5))
+    return np.asarray(
+        ni * a**2 / (2.0 * (a**2 + (z + half) ** 2) ** 1.5) + ni * a**2 / (2.0 * (a**2 + (z - half) ** 2) ** 1.5)
+    )
 
 
 @dataclass(frozen=True)
@@ -265,14 +263,16 @@ def field_uniformity(config: CoilConfig, n_axial: int = 43, n_radial: int = 22) 
         b = pair_field_vector(axis, 1.0, region)
         along = b @ d
         across = np.linalg.norm(b - along[..., None] * d, axis=-1)
-        out.append(Uniformity(
-            axis=axis.name,
-            axial_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b_line, axis=-1) / centre - 1.0))),
-            region_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b, axis=-1) / centre - 1.0))),
-            region_max_transverse_rel=float(np.max(across) / centre),
-            centre_field_per_a=float(pair_field(axis.coil, 1.0, np.array(0.0), np.array(0.0))[1]),
-            n_points=int(xx.size),
-        ))
+        out.append(
+            Uniformity(
+                axis=axis.name,
+                axial_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b_line, axis=-1) / centre - 1.0))),
+                region_max_rel_deviation=float(np.max(np.abs(np.linalg.norm(b, axis=-1) / centre - 1.0))),
+                region_max_transverse_rel=float(np.max(across) / centre),
+                centre_field_per_a=float(pair_field(axis.coil, 1.0, np.array(0.0), np.array(0.0))[1]),
+                n_points=int(xx.size),
+            )
+        )
     return out
 
 
@@ -318,9 +318,7 @@ def _axis(data: Any, index: int, where: str) -> CoilAxis:
         reference_temperature_c=_number(c, "reference_temperature_c", f"{where}.coil", positive=False),
         resistance_tempco_per_k=_number(c, "resistance_tempco_per_k", f"{where}.coil", positive=False),
         inductance_h=_number(c, "inductance_h", f"{where}.coil"),
-        field_constant_uncertainty_rel=_number(
-            c, "field_constant_uncertainty_rel", f"{where}.coil", positive=False
-        ),
+        field_constant_uncertainty_rel=_number(c, "field_constant_uncertainty_rel", f"{where}.coil", positive=False),
     )
     supply = SupplyParameters(
         max_voltage_v=_number(s, "max_voltage_v", f"{where}.supply"),
@@ -331,8 +329,11 @@ def _axis(data: Any, index: int, where: str) -> CoilAxis:
         heat_capacity_j_per_k=_number(t, "heat_capacity_j_per_k", f"{where}.thermal"),
         thermal_resistance_k_per_w=_number(t, "thermal_resistance_k_per_w", f"{where}.thermal"),
     )
-    k = (_number(c, "field_constant_tesla_per_a", f"{where}.coil") if "field_constant_tesla_per_a" in c
-         else field_constant_tesla_per_a(coil))
+    k = (
+        _number(c, "field_constant_tesla_per_a", f"{where}.coil")
+        if "field_constant_tesla_per_a" in c
+        else field_constant_tesla_per_a(coil)
+    )
     return CoilAxis(
         name=str(data.get("name", f"axis{index}")),
         direction=_direction(data.get("direction"), where),

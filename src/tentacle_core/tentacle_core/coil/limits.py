@@ -120,7 +120,8 @@ class CoilLimits:
                 raise CoilConfigError(
                     f"{config.source}:axes[{axis.name}]: {lim.max_current_a} A through the hot winding "
                     f"({limits.max_temperature_c} degC) needs {hot_v:.1f} V, beyond the supply's "
-                    f"{axis.supply.max_voltage_v} V: lower max_current_a")
+                    f"{axis.supply.max_voltage_v} V: lower max_current_a"
+                )
         return limits
 
 
@@ -134,7 +135,8 @@ def _axis_limits(axis: CoilAxis, index: int, source: str) -> AxisLimits:
     if lim.max_current_a > axis.supply.max_current_a:
         raise CoilConfigError(
             f"{where}.max_current_a ({lim.max_current_a} A) exceeds the supply's "
-            f"{axis.supply.max_current_a} A: lower it")
+            f"{axis.supply.max_current_a} A: lower it"
+        )
     return lim
 
 
@@ -207,13 +209,12 @@ def _setpoint_vectors(setpoints_tesla: Sequence[float], setpoint_vectors_tesla: 
         raise GoalRejected("give setpoints_tesla OR setpoint_vectors_tesla, not both")
     if flat:
         if len(flat) % 3:
-            raise GoalRejected(
-                f"setpoint_vectors_tesla has {len(flat)} numbers: it needs 3 per setpoint (Bx, By, Bz)")
+            raise GoalRejected(f"setpoint_vectors_tesla has {len(flat)} numbers: it needs 3 per setpoint (Bx, By, Bz)")
         values = [float(x) for x in flat]
         for i, value in enumerate(values):
             if not math.isfinite(value):
                 raise GoalRejected(f"setpoint_vectors_tesla[{i}] = {value} is not finite")
-        return [np.array(values[i:i + 3]) for i in range(0, len(values), 3)]
+        return [np.array(values[i : i + 3]) for i in range(0, len(values), 3)]
     values = [float(x) for x in scalars]
     for i, value in enumerate(values):
         if not math.isfinite(value):
@@ -231,29 +232,33 @@ def _check_setpoint(i: int, b: np.ndarray, limits: CoilLimits, config: CoilConfi
     magnitude = float(np.linalg.norm(b))
     if magnitude > limits.max_field_tesla:
         raise GoalRejected(
-            f"{name}: |B| = {magnitude * 1e3:.4g} mT exceeds the field limit of "
-            f"±{limits.max_field_tesla * 1e3:.4g} mT")
+            f"{name}: |B| = {magnitude * 1e3:.4g} mT exceeds the field limit of ±{limits.max_field_tesla * 1e3:.4g} mT"
+        )
     currents, miss = currents_for(config, b)
     if miss > SPAN_TOLERANCE_TESLA + 1e-6 * magnitude:
         raise GoalRejected(
             f"{name}: the coil's axes ({', '.join(config.axis_names)}) cannot make this field "
-            f"({miss * 1e3:.3g} mT of it lies outside their directions)")
+            f"({miss * 1e3:.3g} mT of it lies outside their directions)"
+        )
     power = 0.0
     for axis, lim, current in zip(config.axes, limits.axes, currents):
         field = abs(current) * axis.field_constant_tesla_per_a
         if field > lim.max_field_tesla * (1 + 1e-12):
             raise GoalRejected(
                 f"{name}: axis {axis.name} would make {field * 1e3:.4g} mT, beyond its field limit of "
-                f"±{lim.max_field_tesla * 1e3:.4g} mT")
+                f"±{lim.max_field_tesla * 1e3:.4g} mT"
+            )
         if abs(current) > lim.max_current_a:
             raise GoalRejected(
                 f"{name} needs {abs(current):.3f} A on axis {axis.name}, beyond its current limit of "
-                f"{lim.max_current_a} A")
+                f"{lim.max_current_a} A"
+            )
         power += current * current * axis.coil.resistance_at(limits.max_temperature_c)
     if power > limits.max_total_power_w:
         raise GoalRejected(
             f"{name} needs {power:.0f} W in the hot windings, beyond the total power limit of "
-            f"{limits.max_total_power_w:.0f} W")
+            f"{limits.max_total_power_w:.0f} W"
+        )
     return currents
 
 
@@ -267,9 +272,12 @@ class _PlanWalker:
         self.peak_phase = ["the start"] * len(config.axes)
 
     def _advance(self, temps: np.ndarray, currents: np.ndarray, duration_s: float) -> np.ndarray:
-        return np.array([
-            predict_winding_temperature_c(axis.coil, axis.thermal, float(t), float(i), duration_s)
-            for axis, t, i in zip(self.config.axes, temps, currents)])
+        return np.array(
+            [
+                predict_winding_temperature_c(axis.coil, axis.thermal, float(t), float(i), duration_s)
+                for axis, t, i in zip(self.config.axes, temps, currents)
+            ]
+        )
 
     def piece(self, currents: np.ndarray, duration_s: float, phase: str) -> None:
         """Hold ``|currents|`` for ``duration_s`` (at constant current the temperature is monotone)."""
@@ -303,7 +311,9 @@ def thermal_plan(
         final = target is None
         goal_end = np.zeros(3) if final else np.asarray(target, dtype=float)
         if final:  # the hold after success, then the ramp to zero
-            walker.piece(np.abs(pinv @ previous), limits.max_hold_s, "the hold after the last setpoint and the ramp to zero")
+            walker.piece(
+                np.abs(pinv @ previous), limits.max_hold_s, "the hold after the last setpoint and the ramp to zero"
+            )
         length = float(np.linalg.norm(goal_end - previous))
         ramp_s = length / (limits.max_rate_tesla_per_s if final else rate)
         pieces = max(1, math.ceil(ramp_s / PLAN_PIECE_S))
@@ -354,7 +364,8 @@ def validate_goal(
     vectors = _setpoint_vectors(setpoints_tesla, setpoint_vectors_tesla)
     if not vectors:
         raise GoalRejected(
-            "empty setpoint list: give at least one setpoint in setpoints_tesla or setpoint_vectors_tesla")
+            "empty setpoint list: give at least one setpoint in setpoints_tesla or setpoint_vectors_tesla"
+        )
     if len(vectors) > limits.max_setpoints:
         raise GoalRejected(f"{len(vectors)} setpoints exceed the limit of {limits.max_setpoints}: split the goal")
     for name, value in (("dwell_s", dwell_s), ("max_rate_tesla_per_s", max_rate_tesla_per_s)):
@@ -369,11 +380,13 @@ def validate_goal(
     if max_rate_tesla_per_s > limits.max_rate_tesla_per_s:
         raise GoalRejected(
             f"max_rate_tesla_per_s = {max_rate_tesla_per_s} T/s exceeds the limit of "
-            f"{limits.max_rate_tesla_per_s} T/s: ask for a slower ramp or 0 for the limit")
+            f"{limits.max_rate_tesla_per_s} T/s: ask for a slower ramp or 0 for the limit"
+        )
     if 0.0 < max_rate_tesla_per_s < limits.min_rate_tesla_per_s:
         raise GoalRejected(
             f"max_rate_tesla_per_s = {max_rate_tesla_per_s:.3g} T/s is below the minimum of "
-            f"{limits.min_rate_tesla_per_s:.3g} T/s (such a ramp would hardly move): ask for a faster one")
+            f"{limits.min_rate_tesla_per_s:.3g} T/s (such a ramp would hardly move): ask for a faster one"
+        )
     rate = max_rate_tesla_per_s if max_rate_tesla_per_s > 0.0 else limits.max_rate_tesla_per_s
     for i, b in enumerate(vectors):
         _check_setpoint(i, b, limits, config)
@@ -386,7 +399,8 @@ def validate_goal(
     if duration > limits.max_goal_duration_s:
         raise GoalRejected(
             f"the goal would take {duration:.0f} s, beyond the limit of {limits.max_goal_duration_s:.0f} s: "
-            "fewer setpoints, a shorter dwell or a faster ramp")
+            "fewer setpoints, a shorter dwell or a faster ramp"
+        )
     plan = thermal_plan(start, vectors, rate, dwell_s, limits, config, start_c)
     ceiling = limits.accept_below_c
     hottest = int(np.argmax(plan.peak_c))
@@ -395,15 +409,25 @@ def validate_goal(
             f"the goal would heat axis {config.axes[hottest].name} to {plan.peak_c[hottest]:.1f} degC during "
             f"{plan.peak_phase} (the driver holds the final field for {limits.max_hold_s:.0f} s; accepted "
             f"below {ceiling:.1f} degC = max_temperature_c - thermal_margin_k): shorten the dwell, "
-            "lower the field or let the coil cool")
-    return RampGoal(tuple((float(b[0]), float(b[1]), float(b[2])) for b in vectors), float(dwell_s), float(rate),
-                    hold_limit_s=limits.max_hold_s, plan=plan)
+            "lower the field or let the coil cool"
+        )
+    return RampGoal(
+        tuple((float(b[0]), float(b[1]), float(b[2])) for b in vectors),
+        float(dwell_s),
+        float(rate),
+        hold_limit_s=limits.max_hold_s,
+        plan=plan,
+    )
 
 
 def total_power_w(config: CoilConfig, reading: CoilReading) -> float:
     """``sum I^2 R(T)`` over the axes of a reading (W)."""
-    return float(sum(i * i * axis.coil.resistance_at(t)
-                     for axis, i, t in zip(config.axes, reading.currents_a, reading.temperatures_c)))
+    return float(
+        sum(
+            i * i * axis.coil.resistance_at(t)
+            for axis, i, t in zip(config.axes, reading.currents_a, reading.temperatures_c)
+        )
+    )
 
 
 class SafetyMonitor:
@@ -425,8 +449,7 @@ class SafetyMonitor:
         names = self.config.axis_names
         for name, temperature in zip(names, m.temperatures_c):
             if temperature > lim.max_temperature_c:
-                return (f"{FAULT_OVER_TEMPERATURE}: axis {name} at {temperature:.1f} degC > "
-                        f"{lim.max_temperature_c} degC")
+                return f"{FAULT_OVER_TEMPERATURE}: axis {name} at {temperature:.1f} degC > {lim.max_temperature_c} degC"
         for axis, current in zip(lim.axes, m.currents_a):
             if abs(current) > axis.max_current_a + lim.overcurrent_margin_a:
                 return f"{FAULT_OVER_CURRENT}: axis {axis.name} |I| = {abs(current):.3f} A > {axis.max_current_a} A"
@@ -434,7 +457,8 @@ class SafetyMonitor:
         if power > lim.max_total_power_w + lim.overpower_margin_w:
             return f"{FAULT_OVER_POWER}: {power:.0f} W > {lim.max_total_power_w:.0f} W in the windings"
         limited = [
-            name for name, at_limit, current, commanded in zip(names, m.voltage_limited, m.currents_a, commanded_currents_a)
+            name
+            for name, at_limit, current, commanded in zip(names, m.voltage_limited, m.currents_a, commanded_currents_a)
             if at_limit and abs(current - commanded) > lim.current_tracking_error_a
         ]
         if limited:
@@ -445,7 +469,8 @@ class SafetyMonitor:
                 return (
                     f"{FAULT_SUPPLY_LIMIT}: the supply of axis {limited[0]} is at its voltage limit "
                     f"({m.voltages_v[i]:.1f} V) and cannot drive {commanded_currents_a[i]:.3f} A "
-                    f"(at {m.currents_a[i]:.3f} A)")
+                    f"(at {m.currents_a[i]:.3f} A)"
+                )
         else:
             self._limited_since_s = None
         return None
@@ -456,8 +481,5 @@ class SafetyMonitor:
         if m.faults:
             return f"the supply still reports {', '.join(m.faults)}"
         if m.temperature_c >= self.limits.reset_temperature_c:
-            return (
-                f"coil still at {m.temperature_c:.1f} degC: let it cool below "
-                f"{self.limits.reset_temperature_c} degC"
-            )
+            return f"coil still at {m.temperature_c:.1f} degC: let it cool below {self.limits.reset_temperature_c} degC"
         return None

@@ -23,9 +23,7 @@ def steady_temperature_c(thermal: ThermalParameters, power_w: float) -> float:
     return thermal.ambient_c + power_w * thermal.thermal_resistance_k_per_w
 
 
-def predict_temperature_c(
-    thermal: ThermalParameters, start_c: float, power_w: float, duration_s: float
-) -> float:
+def predict_temperature_c(thermal: ThermalParameters, start_c: float, power_w: float, duration_s: float) -> float:
     """Exact temperature after ``duration_s`` at constant ``power_w``, starting from ``start_c``."""
     target = steady_temperature_c(thermal, power_w)
     decay = math.exp(-max(duration_s, 0.0) / thermal.time_constant_s)

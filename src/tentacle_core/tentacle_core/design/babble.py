@@ -181,8 +181,9 @@ def _parts_dir(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
 
-def _chunk_header(scene: Scene, field_tesla: float, model: str, step_deg: float, chunk_size: int,
-                  options: dict[str, Any]) -> dict[str, Any]:
+def _chunk_header(
+    scene: Scene, field_tesla: float, model: str, step_deg: float, chunk_size: int, options: dict[str, Any]
+) -> dict[str, Any]:
     """What every chunk of a run carries: the physics and options it was solved with."""
     return {
         "format_version": FORMAT_VERSION,
@@ -289,7 +290,9 @@ def run_babble(
     todo = [i for i in range(len(starts)) if i not in done]
     if max_chunks is not None:
         todo = todo[:max_chunks]
-    report = Progress(n, f"babble {name} {field_tesla * 1e3:+.1f} mT", "designs") if progress is True else progress or None
+    report = (
+        Progress(n, f"babble {name} {field_tesla * 1e3:+.1f} mT", "designs") if progress is True else progress or None
+    )
     count = sum(a["phi_rad"].shape[0] for a in done.values())
 
     def finished(i: int, arrays: dict[str, np.ndarray]) -> None:
@@ -319,13 +322,24 @@ def run_babble(
         n_workers = min(workers or os.cpu_count() or 1, len(jobs))
         import multiprocessing as mp
 
-        with cf.ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_limit_worker_threads) as pool:
+        with cf.ProcessPoolExecutor(
+            n_workers, mp_context=mp.get_context("spawn"), initializer=_limit_worker_threads
+        ) as pool:
             futures = {pool.submit(solve_chunk, model, scene, c, field_tesla, options): i for i, c in jobs}
             for fut in cf.as_completed(futures):
                 finished(futures[fut], fut.result())
     elif engine == "dask":
-        _run_dask(jobs, model, scene, field_tesla, options, dask_address, finished,
-                  n_workers=workers or os.cpu_count() or 1, processes=dask_processes)
+        _run_dask(
+            jobs,
+            model,
+            scene,
+            field_tesla,
+            options,
+            dask_address,
+            finished,
+            n_workers=workers or os.cpu_count() or 1,
+            processes=dask_processes,
+        )
     else:
         raise ValueError(f"unknown engine '{engine}': expected local, serial, auto or dask")
 
@@ -376,12 +390,17 @@ def _run_dask(
         extra: dict[str, Any] = {"env": threads} if processes else {}
         # dashboard on a free port: a second cluster on this machine must not fight for 8787
         cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed ships no annotations here
-            n_workers=min(n_workers, len(jobs)), threads_per_worker=1, processes=processes,
-            dashboard_address=":0", **extra)
+            n_workers=min(n_workers, len(jobs)),
+            threads_per_worker=1,
+            processes=processes,
+            dashboard_address=":0",
+            **extra,
+        )
     try:
         with Client(address or cluster) as client:  # type: ignore[no-untyped-call]
-            futures = {client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i
-                       for i, c in jobs}
+            futures = {
+                client.submit(solve_chunk, model, scene, c, field_tesla, options, pure=False): i for i, c in jobs
+            }
             for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]
                 finished(futures[fut], fut.result())
     finally:
@@ -417,14 +436,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=0, help="local processes (0: all cores)")
     parser.add_argument("--engine", choices=("local", "serial", "auto", "dask"), default="local")
     parser.add_argument("--dask-address", default=None, help="Dask scheduler (default: a local cluster)")
-    parser.add_argument("--scene", default=None, metavar="NAME|FILE",
-                        help="a scene of config/scenes/ or a scene file (default: tentacle)")
+    parser.add_argument(
+        "--scene",
+        default=None,
+        metavar="NAME|FILE",
+        help="a scene of config/scenes/ or a scene file (default: tentacle)",
+    )
     args = parser.parse_args(argv)
     scene = load_scene(path=args.scene)
     field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
     data = run_babble(
-        scene, field_tesla, args.out, model=args.model, step_deg=args.step_deg, chunk_size=args.chunk_size,
-        workers=args.workers or None, engine=args.engine, dask_address=args.dask_address,
+        scene,
+        field_tesla,
+        args.out,
+        model=args.model,
+        step_deg=args.step_deg,
+        chunk_size=args.chunk_size,
+        workers=args.workers or None,
+        engine=args.engine,
+        dask_address=args.dask_address,
     )
     assert data is not None
     ok = int(np.count_nonzero(data.valid))

@@ -33,8 +33,9 @@ from tentacle_core.physics.multifidelity import TARGET_MODEL, TARGET_OPTIONS, Mu
 FIDELITY_METHODS = ("fem3d", "fem3d+verify")
 
 
-def design_at_fem3d(solver: DesignSolver, desired_dx_m: Sequence[float], field_tesla: float | None = None,
-                    verify: bool = False) -> DesignResult:
+def design_at_fem3d(
+    solver: DesignSolver, desired_dx_m: Sequence[float], field_tesla: float | None = None, verify: bool = False
+) -> DesignResult:
     """Design on the multi-fidelity model; verify in fem3d when ``verify``.
 
     Raises:
@@ -46,11 +47,16 @@ def design_at_fem3d(solver: DesignSolver, desired_dx_m: Sequence[float], field_t
     b = solver.field_tesla if not field_tesla else float(field_tesla)
     corrector = model.corrector(solver.scene, b) if math.isfinite(b) and b != 0.0 else None
     if corrector is None or not math.isclose(abs(b), corrector.field_tesla, rel_tol=1e-6):
-        have = f"the dataset is at {corrector.field_tesla * 1e3:.3g} mT" if corrector else \
-            f"no {dataset_path(solver.scene, b).name}"
-        raise DesignRequestError(f"no fem3d data for this scene at {abs(b) * 1e3:.3g} mT ({have}): design at the "
-                                 "default fidelity, or build the dataset (python -m tentacle_core.physics."
-                                 "multifidelity build --field-mt ...)")
+        have = (
+            f"the dataset is at {corrector.field_tesla * 1e3:.3g} mT"
+            if corrector
+            else f"no {dataset_path(solver.scene, b).name}"
+        )
+        raise DesignRequestError(
+            f"no fem3d data for this scene at {abs(b) * 1e3:.3g} mT ({have}): design at the "
+            "default fidelity, or build the dataset (python -m tentacle_core.physics."
+            "multifidelity build --field-mt ...)"
+        )
     twin = copy.copy(solver)  # same datasets and surrogate; refines and checks on the multi-fidelity model
     twin.model = model
     result = twin.design(desired_dx_m, b, method="auto", search_min_field=False)
@@ -71,16 +77,20 @@ def design_at_fem3d(solver: DesignSolver, desired_dx_m: Sequence[float], field_t
         result.error_mape, result.error_max_m = mape(check.dx_m, d), err
         result.feasible = bool(check.valid and err <= tol)
         gap = float(np.max(np.abs(check.dx_m - result.predicted_dx_m))) if check.valid else math.nan
-        result.message = (f"verified in fem3d mesh_level {TARGET_OPTIONS['mesh_level']} ({check.solve_time_s:.1f} s, "
-                          f"{check.status}): error {result.error_mape:.2%} MAPE, max {err * 1e3:.3f} mm against the "
-                          f"request; the multi-fidelity prediction was {gap * 1e3:.3f} mm from fem3d "
-                          f"(predicted ±{np.max(spread_m) * 1e3:.3f} mm at 2 sd)")
+        result.message = (
+            f"verified in fem3d mesh_level {TARGET_OPTIONS['mesh_level']} ({check.solve_time_s:.1f} s, "
+            f"{check.status}): error {result.error_mape:.2%} MAPE, max {err * 1e3:.3f} mm against the "
+            f"request; the multi-fidelity prediction was {gap * 1e3:.3f} mm from fem3d "
+            f"(predicted ±{np.max(spread_m) * 1e3:.3f} mm at 2 sd)"
+        )
         if not result.feasible:
             result.message += f"; not within the tolerance {tol * 1e3:.3f} mm in fem3d"
     else:
-        result.message += (f"; not verified in fem3d: predicted fem3d error {result.error_mape:.2%} MAPE against the "
-                           f"request, ±{np.max(spread_m) * 1e3:.3f} mm at 2 sd per point (held-out max error of "
-                           f"the multi-fidelity model {held_text})")
+        result.message += (
+            f"; not verified in fem3d: predicted fem3d error {result.error_mape:.2%} MAPE against the "
+            f"request, ±{np.max(spread_m) * 1e3:.3f} mm at 2 sd per point (held-out max error of "
+            f"the multi-fidelity model {held_text})"
+        )
     result.method_used = f"{'fem3d+verify' if verify else 'fem3d'} ({result.method_used} on multifidelity)"
     result.solve_time_s = time.perf_counter() - t0
     return result

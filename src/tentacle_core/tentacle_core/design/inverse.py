@@ -196,9 +196,15 @@ class DesignSolver:
             s = config["surrogate"]
             say(f"training surrogate on {int(dataset.valid.sum())} designs ({s['epochs']} epochs)")
             surrogate, report = Surrogate.train(
-                dataset, hidden=s["hidden"], epochs=s["epochs"], batch_size=s["batch_size"],
-                learning_rate=s["learning_rate"], val_fraction=s["val_fraction"],
-                test_fraction=s["test_fraction"], seed=s["seed"], threads=s["threads"],
+                dataset,
+                hidden=s["hidden"],
+                epochs=s["epochs"],
+                batch_size=s["batch_size"],
+                learning_rate=s["learning_rate"],
+                val_fraction=s["val_fraction"],
+                test_fraction=s["test_fraction"],
+                seed=s["seed"],
+                threads=s["threads"],
             )
             surrogate.meta["training"] = settings
             surrogate.save(surrogate_path)
@@ -210,8 +216,15 @@ class DesignSolver:
         return solver
 
     @classmethod
-    def _dataset(cls, scene: Scene, b: float, cache_dir: Path, config: dict[str, Any],
-                 model: str | ForwardModel, say: Callable[[str], None]) -> BabbleDataset:
+    def _dataset(
+        cls,
+        scene: Scene,
+        b: float,
+        cache_dir: Path,
+        config: dict[str, Any],
+        model: str | ForwardModel,
+        say: Callable[[str], None],
+    ) -> BabbleDataset:
         path = cache_dir / f"babble_{cls._stem(scene, b)}.npz"
         name = model if isinstance(model, str) else str(model.name)
         if path.exists():
@@ -225,8 +238,15 @@ class DesignSolver:
         c = config["babble"]
         say(f"virtual motor babble at {b * 1e3:.1f} mT with {name}")
         return load_or_run_babble(
-            scene, b, path, model=model, step_deg=c["step_deg"], chunk_size=c["chunk_size"],
-            workers=c["workers"] or None, engine=c["engine"], dask_address=c["dask_address"] or None,
+            scene,
+            b,
+            path,
+            model=model,
+            step_deg=c["step_deg"],
+            chunk_size=c["chunk_size"],
+            workers=c["workers"] or None,
+            engine=c["engine"],
+            dask_address=c["dask_address"] or None,
             progress=(lambda done, total: say(f"babble {done}/{total}")) if c["engine"] == "local" else None,
         )
 
@@ -235,13 +255,21 @@ class DesignSolver:
         if key not in self.levels:
             if self.cache_dir is None:
                 raise DesignRequestError(f"no dataset at {abs(field_tesla) * 1e3:.2f} mT and no cache_dir to build one")
-            data = self._dataset(self.scene, abs(field_tesla), self.cache_dir, self.config, self.model,
-                                 self.progress or (lambda _m: None))
+            data = self._dataset(
+                self.scene,
+                abs(field_tesla),
+                self.cache_dir,
+                self.config,
+                self.model,
+                self.progress or (lambda _m: None),
+            )
             self.levels[key] = _Level(abs(field_tesla), data)
         return self.levels[key]
 
     # -- the fast model -----------------------------------------------------------------------------
-    def predict(self, phi_rad: Sequence[float] | np.ndarray, field_tesla: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def predict(
+        self, phi_rad: Sequence[float] | np.ndarray, field_tesla: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Deflections (dx_m, dy_m) of designs (K,) or (N, K) by the surrogate.
 
         Raises:
@@ -249,7 +277,9 @@ class DesignSolver:
         """
         phi = real_array(phi_rad, "magnetisation angles", DesignRequestError)
         if phi.ndim not in (1, 2) or phi.shape[-1] != self.scene.n_segments:
-            raise DesignRequestError(f"expected {self.scene.n_segments} finite angles per design, got shape {phi.shape}")
+            raise DesignRequestError(
+                f"expected {self.scene.n_segments} finite angles per design, got shape {phi.shape}"
+            )
         b = self.field_tesla if field_tesla is None else real_number(field_tesla, "field", DesignRequestError)
         b = b or self.field_tesla
         level = self.levels.get(self._key(b))
@@ -270,13 +300,16 @@ class DesignSolver:
         d = real_array(desired_dx_m, "desired deflections", DesignRequestError)
         k = self.scene.n_segments
         if d.shape != (k,):
-            raise DesignRequestError(f"expected {k} desired deflections (one per segment, shape ({k},)), "
-                                     f"got shape {d.shape}")
+            raise DesignRequestError(
+                f"expected {k} desired deflections (one per segment, shape ({k},)), got shape {d.shape}"
+            )
         b = self.field_tesla if field_tesla is None else real_number(field_tesla, "field", DesignRequestError)
         b = b or self.field_tesla  # 0 means the solver's field (as in the service)
         lo, hi = self.cfg["field_range_tesla"]
         if not lo <= b <= hi:
-            raise DesignRequestError(f"field {b * 1e3:.3f} mT outside the configured range [{lo * 1e3:g}, {hi * 1e3:g}] mT")
+            raise DesignRequestError(
+                f"field {b * 1e3:.3f} mT outside the configured range [{lo * 1e3:g}, {hi * 1e3:g}] mT"
+            )
         limit = self.cfg["absurd_factor"] * self.max_dx_m * max(1.0, abs(b) / self.field_tesla)
         if np.max(np.abs(d)) > limit:
             raise DesignRequestError(
@@ -328,7 +361,13 @@ class DesignSolver:
         result.field_tesla = b
         result.message = self._message(result, self._tolerance(d))
         if flip:
-            for arr in [result.phi_rad, result.grid_phi_rad, result.shape_phi_rad, result.min_field_phi_rad, *result.alternatives]:
+            for arr in [
+                result.phi_rad,
+                result.grid_phi_rad,
+                result.shape_phi_rad,
+                result.min_field_phi_rad,
+                *result.alternatives,
+            ]:
                 if arr.size:
                     arr[:] = np.mod(arr + flip, 2 * math.pi)
             result.min_field_tesla = -result.min_field_tesla
@@ -345,12 +384,15 @@ class DesignSolver:
             candidates = starts
             if method.startswith("surrogate"):
                 candidates, err = surrogate_lm(sur, starts, d, cfg["surrogate_iterations"], tol * 1e-2)
-                candidates = candidates[np.argsort(err)][: cfg["physics_candidates"] if method == "surrogate+physics" else 1]
+                candidates = candidates[np.argsort(err)][
+                    : cfg["physics_candidates"] if method == "surrogate+physics" else 1
+                ]
             elif method == "grid+physics":
                 candidates = starts[: cfg["physics_candidates"]]
         if method.endswith("physics"):
-            phi, dx, dy, valid = physics_lm(self.physics, candidates, d, b, cfg["physics_iterations"],
-                                            cfg["fd_step_rad"], tol * 0.2)
+            phi, dx, dy, valid = physics_lm(
+                self.physics, candidates, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
+            )
         else:
             phi = candidates
             dx, dy, valid = self.physics(phi, b)
@@ -363,15 +405,31 @@ class DesignSolver:
             predicted = dx[best]
         feasible = bool(valid[best] and err[best] <= tol)
         same = valid & (err <= tol)
-        alternatives = [phi[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))]
+        alternatives = [
+            phi[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))
+        ]
         result = DesignResult(
-            phi_rad=np.mod(phi[best].copy(), 2 * math.pi), predicted_dx_m=np.asarray(predicted, float),
-            verified_dx_m=dx[best].copy(), verified_by=self.model.name, feasible=feasible,
-            stable=bool(valid[best]), solve_time_s=0.0, grid_phi_rad=grid_phi, grid_predicted_dx_m=grid_dx,
-            error_mape=mape(dx[best], d), scale=shape_scale(dx[best], d), min_field_tesla=b if feasible else 0.0,
-            method_used=method, alternatives=[np.mod(a, 2 * math.pi) for a in alternatives],
-            desired_dx_m=d.copy(), verified_dy_m=dy[best].copy(), error_max_m=float(err[best]), field_tesla=b,
-            alternatives_dx_m=[dx[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))],
+            phi_rad=np.mod(phi[best].copy(), 2 * math.pi),
+            predicted_dx_m=np.asarray(predicted, float),
+            verified_dx_m=dx[best].copy(),
+            verified_by=self.model.name,
+            feasible=feasible,
+            stable=bool(valid[best]),
+            solve_time_s=0.0,
+            grid_phi_rad=grid_phi,
+            grid_predicted_dx_m=grid_dx,
+            error_mape=mape(dx[best], d),
+            scale=shape_scale(dx[best], d),
+            min_field_tesla=b if feasible else 0.0,
+            method_used=method,
+            alternatives=[np.mod(a, 2 * math.pi) for a in alternatives],
+            desired_dx_m=d.copy(),
+            verified_dy_m=dy[best].copy(),
+            error_max_m=float(err[best]),
+            field_tesla=b,
+            alternatives_dx_m=[
+                dx[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))
+            ],
         )
         if valid[best]:
             result.near_bifurcation = self._near_bifurcation(phi[best], dx[best], b)
@@ -405,7 +463,9 @@ class DesignSolver:
         start = level.phi[int(np.argmax(cos))][None, :]
         if level.surrogate is not None:
             start, _ = surrogate_lm(level.surrogate, start, d, self.cfg["surrogate_iterations"], 0.0, shape=True)
-        phi, dx, _, valid = physics_lm(self.physics, start, d, level.field_tesla, 2, self.cfg["fd_step_rad"], 0.0, shape=True)
+        phi, dx, _, valid = physics_lm(
+            self.physics, start, d, level.field_tesla, 2, self.cfg["fd_step_rad"], 0.0, shape=True
+        )
         if valid[0]:
             result.shape_phi_rad = np.mod(phi[0], 2 * math.pi)
             result.shape_dx_m = dx[0]
@@ -420,8 +480,9 @@ class DesignSolver:
                 continue
             level = self._level(level_b)
             starts = self._starts(level, d, self.cfg["physics_candidates"])
-            phi, dx, _, valid = physics_lm(self.physics, starts, d, level_b, self.cfg["physics_iterations"],
-                                           self.cfg["fd_step_rad"], tol * 0.2)
+            phi, dx, _, valid = physics_lm(
+                self.physics, starts, d, level_b, self.cfg["physics_iterations"], self.cfg["fd_step_rad"], tol * 0.2
+            )
             err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
             if np.min(err) <= tol:
                 result.min_field_tesla = level_b
@@ -437,9 +498,11 @@ class DesignSolver:
         elif not r.stable:
             text = "no stable verified design found near the request"
         else:
-            text = (f"not reachable at {r.field_tesla * 1e3:.1f} mT: nearest reachable "
-                    f"{mm(r.verified_dx_m)} (max error {r.error_max_m * 1e3:.2f} mm > {tol * 1e3:.2f} mm); "
-                    f"best shape match needs scale {r.scale:.2f}")
+            text = (
+                f"not reachable at {r.field_tesla * 1e3:.1f} mT: nearest reachable "
+                f"{mm(r.verified_dx_m)} (max error {r.error_max_m * 1e3:.2f} mm > {tol * 1e3:.2f} mm); "
+                f"best shape match needs scale {r.scale:.2f}"
+            )
             if r.min_field_tesla:
                 text += f"; reachable at {abs(r.min_field_tesla) * 1e3:.1f} mT"
             else:
@@ -452,7 +515,11 @@ class DesignSolver:
     def _baseline(self) -> PaperBaseline:
         if self.baseline is None:
             level = self.levels[self._key(self.field_tesla)]
-            path = self.cache_dir / f"paper_baseline_{self._stem(self.scene, self.field_tesla)}.pt" if self.cache_dir else None
+            path = (
+                self.cache_dir / f"paper_baseline_{self._stem(self.scene, self.field_tesla)}.pt"
+                if self.cache_dir
+                else None
+            )
             if path is not None and path.exists():
                 try:
                     self.baseline = PaperBaseline.load(path)
@@ -460,12 +527,19 @@ class DesignSolver:
                 except (ValueError, OSError, RuntimeError, KeyError):
                     pass
             c = self.config["paper_baseline"]
-            lm = LMConfig(max_epochs=int(c["max_epochs"]), max_fail=int(c["max_fail"]), mu_initial=float(c["mu_initial"]),
-                          mu_decrease=float(c["mu_decrease"]), mu_increase=float(c["mu_increase"]), mu_max=float(c["mu_max"]))
+            lm = LMConfig(
+                max_epochs=int(c["max_epochs"]),
+                max_fail=int(c["max_fail"]),
+                mu_initial=float(c["mu_initial"]),
+                mu_decrease=float(c["mu_decrease"]),
+                mu_increase=float(c["mu_increase"]),
+                mu_max=float(c["mu_max"]),
+            )
             if self.progress:
                 self.progress("training the paper baseline (Levenberg-Marquardt)")
-            self.baseline, _, _ = PaperBaseline.train(level.phi, level.dx, c["theta_max_deg"], c["hidden_layers"],
-                                                      c["hidden_width"], lm, c["seed"])
+            self.baseline, _, _ = PaperBaseline.train(
+                level.phi, level.dx, c["theta_max_deg"], c["hidden_layers"], c["hidden_width"], lm, c["seed"]
+            )
             if path is not None:
                 self.baseline.save(path)
         return self.baseline
@@ -561,7 +635,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from tentacle_core.config import CACHE_DIR
 
     parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--ship", action="store_true", help="train (or take from the cache) and copy to config/trained/")
+    parser.add_argument(
+        "--ship", action="store_true", help="train (or take from the cache) and copy to config/trained/"
+    )
     parser.add_argument("--cache-dir", type=Path, default=CACHE_DIR)
     args = parser.parse_args(argv)
     if not args.ship:

@@ -143,8 +143,9 @@ class MultiShapeDesigner:
         self._shifted_rows: dict[tuple[float, int], np.ndarray] = {}
 
     # -- requests --------------------------------------------------------------------------------
-    def requests(self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
-                 fields: Sequence[float | FieldVector]) -> list[ShapeRequest]:
+    def requests(
+        self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray, fields: Sequence[float | FieldVector]
+    ) -> list[ShapeRequest]:
         """Validated pairs.
 
         Raises:
@@ -175,8 +176,9 @@ class MultiShapeDesigner:
             out.append(ShapeRequest(checked, f))
         return out
 
-    def design(self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
-               fields: Sequence[float | FieldVector]) -> MultiShapeResult:
+    def design(
+        self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray, fields: Sequence[float | FieldVector]
+    ) -> MultiShapeResult:
         """One magnetisation for every pair (``desired_dx_m`` (S, K) or flat, ``fields`` S scalars
         or FieldVectors); see the module docstring.
 
@@ -186,8 +188,9 @@ class MultiShapeDesigner:
         with _BLAS.limit(limits=1, user_api="blas"):
             return self._design(desired_dx_m, fields)
 
-    def _design(self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
-                fields: Sequence[float | FieldVector]) -> MultiShapeResult:
+    def _design(
+        self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray, fields: Sequence[float | FieldVector]
+    ) -> MultiShapeResult:
         t0 = time.perf_counter()
         pairs = self.requests(desired_dx_m, fields)
         tol = np.array([self.solver._tolerance(p.desired_dx_m) for p in pairs])
@@ -200,8 +203,15 @@ class MultiShapeDesigner:
             candidates = starts[: int(self.cfg["physics_candidates_without_surrogate"])]
             iterations, method = int(self.cfg["physics_iterations_without_surrogate"]), "grid+physics"
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
-        phi, scaled, _, valid = physics_lm(self._stacked_physics(pairs, tol, warm=True), candidates, target, 0.0,
-                                           iterations, self.solver.cfg["fd_step_rad"], 0.2)
+        phi, scaled, _, valid = physics_lm(
+            self._stacked_physics(pairs, tol, warm=True),
+            candidates,
+            target,
+            0.0,
+            iterations,
+            self.solver.cfg["fd_step_rad"],
+            0.2,
+        )
         worst = np.where(valid, np.max(np.abs(scaled - target), axis=1), np.inf)
         best = np.mod(phi[int(np.argmin(worst))], 2 * math.pi)
         result = self.verify(pairs, tol, best, method, use_surrogate)
@@ -223,8 +233,10 @@ class MultiShapeDesigner:
         for p, t in zip(pairs, tol):
             data = self.solver._level(abs(p.field.tesla)).dataset
             if len(data) != n_axis**k:
-                raise DesignRequestError(f"the dataset at {abs(p.field.tesla) * 1e3:.2f} mT holds {len(data)} "
-                                         f"designs, not the whole {n_axis}^{k} grid: rebuild the cache")
+                raise DesignRequestError(
+                    f"the dataset at {abs(p.field.tesla) * 1e3:.2f} mT holds {len(data)} "
+                    f"designs, not the whole {n_axis}^{k} grid: rebuild the cache"
+                )
             grid_phi = data.phi_rad
             shift = int(round(p.shift_rad / step)) % n_axis
             key = (self.solver._key(abs(p.field.tesla)), shift)
@@ -289,15 +301,16 @@ class MultiShapeDesigner:
                 bdx, bdy, bvalid = solve(batch, strength)
                 for i, j in enumerate(members):
                     rows = slice(i * n, (i + 1) * n)
-                    dx[:, j * k:(j + 1) * k] = bdx[rows] / tol[j]
-                    dy[:, j * k:(j + 1) * k] = bdy[rows]
+                    dx[:, j * k : (j + 1) * k] = bdx[rows] / tol[j]
+                    dy[:, j * k : (j + 1) * k] = bdy[rows]
                     valid &= bvalid[rows]
             return dx, dy, valid
 
         return physics
 
-    def verify(self, pairs: list[ShapeRequest], tol: np.ndarray, phi: np.ndarray, method: str,
-               used_surrogate: bool) -> MultiShapeResult:
+    def verify(
+        self, pairs: list[ShapeRequest], tol: np.ndarray, phi: np.ndarray, method: str, used_surrogate: bool
+    ) -> MultiShapeResult:
         """Steps 3 to 5 for the chosen design."""
         k = self.solver.scene.n_segments
         scaled, dy, valid = self._stacked_physics(pairs, tol)(phi[None, :], 0.0)
@@ -318,20 +331,36 @@ class MultiShapeDesigner:
         alone = np.ones(len(pairs), dtype=bool)
         limiting = -1
         if not feasible:
-            alone = np.array([self.solver.design(p.desired_dx_m.tolist(), p.field.tesla, search_min_field=False).feasible
-                              for p in pairs])
+            alone = np.array(
+                [
+                    self.solver.design(p.desired_dx_m.tolist(), p.field.tesla, search_min_field=False).feasible
+                    for p in pairs
+                ]
+            )
             # a pair out of reach on its own limits the set whatever the compromise sacrificed; among
             # those (or among all, when each is reachable alone) the largest error / tolerance
             score = np.nan_to_num(ratio, posinf=np.finfo(float).max)
             limiting = int(np.argmax(np.where(~alone, score, -1.0))) if not alone.all() else int(np.argmax(score))
         grid_phi, _ = self.solver._grid_design(self.solver.levels[self.solver._key(self.solver.field_tesla)], phi)
         result = MultiShapeResult(
-            phi_rad=phi, fields=[p.field for p in pairs], desired_dx_m=desired, verified_dx_m=dx,
-            verified_dy_m=dy, predicted_dx_m=predicted, error_max_m=err,
+            phi_rad=phi,
+            fields=[p.field for p in pairs],
+            desired_dx_m=desired,
+            verified_dx_m=dx,
+            verified_dy_m=dy,
+            predicted_dx_m=predicted,
+            error_max_m=err,
             error_mape=np.array([mape(dx[j], desired[j]) if stable else math.inf for j in range(len(pairs))]),
-            tolerance_m=tol, feasible=feasible, stable=stable, path=path, limiting_shape=limiting,
-            feasible_per_shape=alone, grid_phi_rad=grid_phi, method_used=method,
-            verified_by=str(self.solver.model.name))
+            tolerance_m=tol,
+            feasible=feasible,
+            stable=stable,
+            path=path,
+            limiting_shape=limiting,
+            feasible_per_shape=alone,
+            grid_phi_rad=grid_phi,
+            method_used=method,
+            verified_by=str(self.solver.model.name),
+        )
         result.message = self._message(result)
         return result
 
@@ -361,20 +390,28 @@ class MultiShapeDesigner:
             leg["end_mismatch_rad"] = miss
             if not np.isfinite(miss) or miss > self.cfg["path_match_rad"]:
                 check.stable = False
-                notes.append(f"shapes {j + 1} -> {j + 2}: the path arrives at another equilibrium than the one "
-                             f"verified at shape {j + 2} (tangents differ by up to {miss:.3g} rad): the shape "
-                             "depends on the field's history")
+                notes.append(
+                    f"shapes {j + 1} -> {j + 2}: the path arrives at another equilibrium than the one "
+                    f"verified at shape {j + 2} (tangents differ by up to {miss:.3g} rad): the shape "
+                    "depends on the field's history"
+                )
                 break
             theta = leg["theta_end"]
         for leg in check.legs:
             leg.pop("theta_end", None)
-        check.message = "; ".join(notes) if notes else (
-            f"stable and continuous along {len(pairs) - 1} field path(s) ({check.n_solves} solves, "
-            f"largest tangent change between samples {check.max_step_change_rad:.3f} rad)")
+        check.message = (
+            "; ".join(notes)
+            if notes
+            else (
+                f"stable and continuous along {len(pairs) - 1} field path(s) ({check.n_solves} solves, "
+                f"largest tangent change between samples {check.max_step_change_rad:.3f} rad)"
+            )
+        )
         return check
 
-    def _leg(self, phi: np.ndarray, theta: np.ndarray, a: np.ndarray, b: np.ndarray,
-             check: PathCheck) -> dict[str, Any]:
+    def _leg(
+        self, phi: np.ndarray, theta: np.ndarray, a: np.ndarray, b: np.ndarray, check: PathCheck
+    ) -> dict[str, Any]:
         """One straight leg a -> b (field components), adaptive where the tangent jumps."""
         scene = self.solver.scene
         jump, depth_max = float(self.cfg["path_jump_rad"]), int(self.cfg["path_refinements"])
@@ -401,8 +438,10 @@ class MultiShapeDesigner:
             change = float(np.max(np.abs(th - warm)))
             if change > jump:
                 if depth >= depth_max:
-                    return None, (f"snap-through at {t1:.3f} of the way: the tangent jumps {change:.3f} rad "
-                                  f"within a step of {t1 - t0:.2g} of the path")
+                    return None, (
+                        f"snap-through at {t1:.3f} of the way: the tangent jumps {change:.3f} rad "
+                        f"within a step of {t1 - t0:.2g} of the path"
+                    )
                 mid, p2 = advance(t0, 0.5 * (t0 + t1), warm, depth + 1)
                 return (None, p2) if mid is None else advance(0.5 * (t0 + t1), t1, mid, depth + 1)
             check.max_step_change_rad = max(check.max_step_change_rad, change)
@@ -428,16 +467,20 @@ class MultiShapeDesigner:
         if not r.stable:
             text = "no design stable at every field found near the request"
         elif r.feasible:
-            text = (f"reachable: {r.n_shapes} shapes with one magnetisation, worst error "
-                    f"{r.worst_error_m * 1e3:.3f} mm")
+            text = f"reachable: {r.n_shapes} shapes with one magnetisation, worst error {r.worst_error_m * 1e3:.3f} mm"
         else:
             j = r.limiting_shape
-            text = (f"not reachable as a set: shape {j + 1} ({at(r.fields[j])}) limits it, max error "
-                    f"{r.error_max_m[j] * 1e3:.2f} mm > {r.tolerance_m[j] * 1e3:.2f} mm; nearest reachable set "
-                    + "; ".join(f"{mm(r.verified_dx_m[i])} at {at(r.fields[i])}" for i in range(r.n_shapes)))
+            text = (
+                f"not reachable as a set: shape {j + 1} ({at(r.fields[j])}) limits it, max error "
+                f"{r.error_max_m[j] * 1e3:.2f} mm > {r.tolerance_m[j] * 1e3:.2f} mm; nearest reachable set "
+                + "; ".join(f"{mm(r.verified_dx_m[i])} at {at(r.fields[i])}" for i in range(r.n_shapes))
+            )
             lone = [str(i + 1) for i in range(r.n_shapes) if not r.feasible_per_shape[i]]
-            text += (f"; shape(s) {', '.join(lone)} unreachable even alone" if lone
-                     else "; each shape is reachable alone, not together")
+            text += (
+                f"; shape(s) {', '.join(lone)} unreachable even alone"
+                if lone
+                else "; each shape is reachable alone, not together"
+            )
         if r.stable and not r.path.stable:
             text += f"; WARNING field path: {r.path.message}"
         return text
@@ -463,8 +506,9 @@ class _StackedSurrogate:
         return np.concatenate(dxs, axis=1), np.concatenate(jacs, axis=1)
 
 
-def design_one_shape(solver: DesignSolver, desired_dx_m: Sequence[float], field: FieldVector,
-                     method: str = "auto") -> DesignResult:
+def design_one_shape(
+    solver: DesignSolver, desired_dx_m: Sequence[float], field: FieldVector, method: str = "auto"
+) -> DesignResult:
     """A single-shape design at a field with an angle: the one-axis design at the signed strength,
     every angle then turned by the field's angle (the identity of physics/field.py; the deflections,
     errors and reachability answer are the one-axis ones, exactly). The "nearest grid design" is
@@ -475,8 +519,13 @@ def design_one_shape(solver: DesignSolver, desired_dx_m: Sequence[float], field:
     """
     result = solver.design(desired_dx_m, field_tesla=field.tesla, method=method)
     if field.angle_rad:
-        for arr in [result.phi_rad, result.grid_phi_rad, result.shape_phi_rad, result.min_field_phi_rad,
-                    *result.alternatives]:
+        for arr in [
+            result.phi_rad,
+            result.grid_phi_rad,
+            result.shape_phi_rad,
+            result.min_field_phi_rad,
+            *result.alternatives,
+        ]:
             if arr.size:
                 arr[:] = np.mod(arr + field.angle_rad, 2 * math.pi)
         result.message += f" (field at {math.degrees(field.angle_rad):.1f} deg: angles turned by it)"

@@ -81,7 +81,9 @@ def remove_redundant(dx_m: np.ndarray, theta_max_rad: float, zero_tol_m: float =
     return np.array(kept, dtype=int)
 
 
-def split_indices(n: int, fractions: tuple[float, float, float] = (0.7, 0.15, 0.15), seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def split_indices(
+    n: int, fractions: tuple[float, float, float] = (0.7, 0.15, 0.15), seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A random (train, validation, test) split of range(n)."""
     order = np.random.default_rng(seed).permutation(n)
     n_train = int(round(fractions[0] * n))
@@ -176,17 +178,36 @@ class PaperBaseline:
             )
 
         history: LMHistory = train_lm(net, *tensors(train), *tensors(val), config=lm or LMConfig())
-        baseline = cls(net, x_map, y_map, {**(meta or {}), "theta_max_deg": theta_max_deg,
-                                            "hidden_layers": hidden_layers, "hidden_width": hidden_width})
+        baseline = cls(
+            net,
+            x_map,
+            y_map,
+            {
+                **(meta or {}),
+                "theta_max_deg": theta_max_deg,
+                "hidden_layers": hidden_layers,
+                "hidden_width": hidden_width,
+            },
+        )
 
         def vec_mape(idx: np.ndarray) -> float:
-            return mape(baseline.predict_vectors(dx_m[idx]), magnetisation_vectors(phi_rad[idx])) if idx.size else float("nan")
+            return (
+                mape(baseline.predict_vectors(dx_m[idx]), magnetisation_vectors(phi_rad[idx]))
+                if idx.size
+                else float("nan")
+            )
 
         report = BaselineReport(
-            n_designs=int(dx_m.shape[0]), n_unique=int(unique.size), theta_max_deg=theta_max_deg,
-            n_train=int(train.size), n_val=int(val.size), n_test=int(test.size),
-            val_mape_vectors=vec_mape(val), test_mape_vectors=vec_mape(test),
-            epochs=len(history.train_loss), stop_reason=history.stop_reason,
+            n_designs=int(dx_m.shape[0]),
+            n_unique=int(unique.size),
+            theta_max_deg=theta_max_deg,
+            n_train=int(train.size),
+            n_val=int(val.size),
+            n_test=int(test.size),
+            val_mape_vectors=vec_mape(val),
+            test_mape_vectors=vec_mape(test),
+            epochs=len(history.train_loss),
+            stop_reason=history.stop_reason,
             train_time_s=time.perf_counter() - t0,
         )
         baseline.meta["report"] = asdict(report)
@@ -212,9 +233,12 @@ class PaperBaseline:
             {
                 "version": BASELINE_VERSION,
                 "state_dict": self.network.state_dict(),
-                "x_lo": self.x_map.lo, "x_span": self.x_map.span,
-                "y_lo": self.y_map.lo, "y_span": self.y_map.span,
-                "n_in": int(self.x_map.lo.size), "n_out": int(self.y_map.lo.size),
+                "x_lo": self.x_map.lo,
+                "x_span": self.x_map.span,
+                "y_lo": self.y_map.lo,
+                "y_span": self.y_map.span,
+                "n_in": int(self.x_map.lo.size),
+                "n_out": int(self.y_map.lo.size),
                 "meta": self.meta,
             },
             path,

@@ -182,7 +182,9 @@ class Surrogate:
         phi = dataset.phi_rad[valid]
         target = np.concatenate([dataset.dx_m[valid], dataset.dy_m[valid]], axis=1)
         scale = np.maximum(target.std(axis=0), 1e-9)
-        train, val, test = split_indices(valid.size, (1 - val_fraction - test_fraction, val_fraction, test_fraction), seed)
+        train, val, test = split_indices(
+            valid.size, (1 - val_fraction - test_fraction, val_fraction, test_fraction), seed
+        )
         x = torch.from_numpy(phi).float()
         y = torch.from_numpy(target / scale).float()
         net = ForwardNet(dataset.phi_rad.shape[1], hidden)
@@ -196,7 +198,9 @@ class Surrogate:
         gen = torch.Generator().manual_seed(seed)
         check_every = max(1, epochs // 50)
         # one line per check, with the rate and the time left (the caller's logger prints it)
-        meter = Progress(epochs, "surrogate training", "epochs", emit=progress, min_interval_s=0.0) if progress else None
+        meter = (
+            Progress(epochs, "surrogate training", "epochs", emit=progress, min_interval_s=0.0) if progress else None
+        )
         for epoch in range(epochs):
             net.train()
             order = torch.randperm(train.size, generator=gen)
@@ -236,10 +240,16 @@ class Surrogate:
             return mape(np.concatenate([dx, dy], axis=1)[:, cols], target[idx][:, cols])
 
         report = SurrogateReport(
-            n_valid=int(valid.size), n_excluded=int(len(dataset) - valid.size),
-            n_train=int(train.size), n_val=int(val.size), n_test=int(test.size),
-            test_mape_dx=err(test, slice(0, k)), test_mape_dy=err(test, slice(k, 2 * k)),
-            val_mape_dx=err(val, slice(0, k)), epochs=epochs, train_time_s=time.perf_counter() - t0,
+            n_valid=int(valid.size),
+            n_excluded=int(len(dataset) - valid.size),
+            n_train=int(train.size),
+            n_val=int(val.size),
+            n_test=int(test.size),
+            test_mape_dx=err(test, slice(0, k)),
+            test_mape_dy=err(test, slice(k, 2 * k)),
+            val_mape_dx=err(val, slice(0, k)),
+            epochs=epochs,
+            train_time_s=time.perf_counter() - t0,
         )
         surrogate.meta["report"] = asdict(report)
         return surrogate, report
@@ -255,7 +265,9 @@ class Surrogate:
         return path
 
     @classmethod
-    def load(cls, path: str | Path, scene_fingerprint: str | None = None, field_tesla: float | None = None) -> Surrogate:
+    def load(
+        cls, path: str | Path, scene_fingerprint: str | None = None, field_tesla: float | None = None
+    ) -> Surrogate:
         """Read a saved surrogate, checking version, scene and field when given.
 
         Raises:
@@ -265,9 +277,13 @@ class Surrogate:
         blob = torch.load(Path(path), weights_only=False)
         meta = blob.get("meta", {})
         if meta.get("version") != SURROGATE_VERSION:
-            raise SurrogateMismatchError(f"{path}: surrogate version {meta.get('version')}, expected {SURROGATE_VERSION}")
+            raise SurrogateMismatchError(
+                f"{path}: surrogate version {meta.get('version')}, expected {SURROGATE_VERSION}"
+            )
         if scene_fingerprint is not None and meta.get("scene_fingerprint") != scene_fingerprint:
-            raise SurrogateMismatchError(f"{path}: made for scene {meta.get('scene_fingerprint')}, not {scene_fingerprint}")
+            raise SurrogateMismatchError(
+                f"{path}: made for scene {meta.get('scene_fingerprint')}, not {scene_fingerprint}"
+            )
         if field_tesla is not None and not math.isclose(meta.get("field_tesla", math.nan), field_tesla, abs_tol=1e-12):
             raise SurrogateMismatchError(f"{path}: made at {meta.get('field_tesla')} T, not {field_tesla} T")
         net = ForwardNet(meta["n_segments"], meta["hidden"]).double()

@@ -82,21 +82,40 @@ def choose_model(
     regime = regime_of(scene, phi_rad, field_tesla)
     models = accuracy.get("models", {})
     reference = accuracy.get("references", {}).get(regime) or accuracy.get("reference", "unknown")
-    measured = {m: models[m]["errors"][regime] for m in COST_ORDER
-                if m in models and regime in models[m].get("errors", {})}
-    good = [(m, f"{m}: measured error {e:.2%} of the largest deflection in regime {regime} "
-                f"<= tolerance {tolerance_fraction:.2%} (reference {reference})")
-            for m, e in measured.items() if e <= tolerance_fraction]
+    measured = {
+        m: models[m]["errors"][regime] for m in COST_ORDER if m in models and regime in models[m].get("errors", {})
+    }
+    good = [
+        (
+            m,
+            f"{m}: measured error {e:.2%} of the largest deflection in regime {regime} "
+            f"<= tolerance {tolerance_fraction:.2%} (reference {reference})",
+        )
+        for m, e in measured.items()
+        if e <= tolerance_fraction
+    ]
     if not good and measured:
         best = min(measured, key=lambda m: measured[m])
-        good = [(best, f"{best}: no model within tolerance {tolerance_fraction:.2%} in regime {regime}; "
-                       f"{best} has the smallest measured error ({measured[best]:.2%})")]
+        good = [
+            (
+                best,
+                f"{best}: no model within tolerance {tolerance_fraction:.2%} in regime {regime}; "
+                f"{best} has the smallest measured error ({measured[best]:.2%})",
+            )
+        ]
     if not good:
-        good = [("elastica", f"elastica: no accuracy measured for regime {regime} "
-                             "(run python -m bench.forward); elastica is the default physics model")]
+        good = [
+            (
+                "elastica",
+                f"elastica: no accuracy measured for regime {regime} "
+                "(run python -m bench.forward); elastica is the default physics model",
+            )
+        ]
     # fall-backs: the remaining measured models, more accurate first, then elastica
-    rest = sorted((m for m in measured if m not in dict(good)
-                   and models[m].get("time_per_design_s", 0.0) <= MAX_FALLBACK_TIME_S), key=lambda m: measured[m])
+    rest = sorted(
+        (m for m in measured if m not in dict(good) and models[m].get("time_per_design_s", 0.0) <= MAX_FALLBACK_TIME_S),
+        key=lambda m: measured[m],
+    )
     chain = good + [(m, f"{m}: fall-back (measured error {measured[m]:.2%} in {regime})") for m in rest]
     if "elastica" not in dict(chain):
         chain.append(("elastica", "elastica: last fall-back"))

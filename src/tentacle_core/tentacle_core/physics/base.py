@@ -122,9 +122,7 @@ class ForwardModel(Protocol):
         """Equilibrium of one design (field: a scalar along -y or a ``physics.field.FieldVector``)."""
         ...
 
-    def solve_batch(
-        self, scene: Scene, phi_rad: np.ndarray, field_tesla: Any, **options: Any
-    ) -> BatchResult:
+    def solve_batch(self, scene: Scene, phi_rad: np.ndarray, field_tesla: Any, **options: Any) -> BatchResult:
         """Equilibria of many designs at once, (N, K) angles."""
         ...
 
@@ -168,8 +166,7 @@ def check_inputs(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarr
     phi = real_array(phi_rad, "magnetisation angles", InputError)
     if phi.ndim == 0 or phi.shape[-1] != scene.n_segments:
         raise InputError(
-            f"expected {scene.n_segments} magnetisation angle(s) for scene '{scene.name}', "
-            f"got shape {phi.shape}"
+            f"expected {scene.n_segments} magnetisation angle(s) for scene '{scene.name}', got shape {phi.shape}"
         )
     return phi, check_field(scene, field_tesla)
 
@@ -182,8 +179,10 @@ def check_design(scene: Scene, phi_rad: Any, field_tesla: Any) -> tuple[np.ndarr
     """
     phi, field = check_inputs(scene, phi_rad, field_tesla)
     if phi.ndim != 1:
-        raise InputError(f"solve takes one design ({scene.n_segments} angles, shape ({scene.n_segments},)), "
-                         f"got shape {phi.shape}: use solve_batch for many")
+        raise InputError(
+            f"solve takes one design ({scene.n_segments} angles, shape ({scene.n_segments},)), "
+            f"got shape {phi.shape}: use solve_batch for many"
+        )
     return phi, field
 
 

@@ -346,10 +346,10 @@ def _parse_options(options: dict[str, Any]) -> _Options:
     if unknown:
         raise InputError(f"unknown elastica option(s) {sorted(unknown)}: expected some of {sorted(known)}")
     opts = _Options(**options)
-    if (opts.max_iterations < 1 or opts.lambda_per_step <= 0 or opts.max_halvings < 0
-            or opts.max_continuation_steps < 1):
-        raise InputError("elastica options: max_iterations >= 1, lambda_per_step > 0, max_halvings >= 0, "
-                         "max_continuation_steps >= 1")
+    if opts.max_iterations < 1 or opts.lambda_per_step <= 0 or opts.max_halvings < 0 or opts.max_continuation_steps < 1:
+        raise InputError(
+            "elastica options: max_iterations >= 1, lambda_per_step > 0, max_halvings >= 0, max_continuation_steps >= 1"
+        )
     return opts
 
 
@@ -499,7 +499,10 @@ def _solve_field(
 
 
 def follow_field_path(
-    scene: Scene, phi_rad: Any, fields: list[FieldLike], initial_theta: np.ndarray,
+    scene: Scene,
+    phi_rad: Any,
+    fields: list[FieldLike],
+    initial_theta: np.ndarray,
     n_elements: int = DEFAULT_N_ELEMENTS,
 ) -> dict[str, np.ndarray]:
     """Quasi-static loading: the equilibrium of one design at each field in turn, Newton started from
@@ -519,8 +522,12 @@ def follow_field_path(
     if theta.shape[1] != mesh.n or not np.all(np.isfinite(theta)):
         raise InputError(f"initial_theta must be {mesh.n} finite angles, got shape {np.shape(initial_theta)}")
     m = len(fields)
-    out = {"theta_rad": np.full((m, mesh.n), np.nan), "converged": np.zeros(m, dtype=bool),
-           "stable": np.zeros(m, dtype=bool), "negative_eigenvalues": np.zeros(m, dtype=int)}
+    out = {
+        "theta_rad": np.full((m, mesh.n), np.nan),
+        "converged": np.zeros(m, dtype=bool),
+        "stable": np.zeros(m, dtype=bool),
+        "negative_eigenvalues": np.zeros(m, dtype=int),
+    }
     opts = _Options(n_elements=int(n_elements))
     for j, raw in enumerate(fields):
         field = as_field(raw)

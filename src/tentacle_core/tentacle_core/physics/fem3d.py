@@ -58,8 +58,9 @@ def build_mesh(scene: Scene, mesh_level: int) -> FemRodMesh:
         InputError: the scene is a plane-strain strip (``section: strip``), which a cylinder is not.
     """
     if scene.section != "round":
-        raise InputError(f"fem3d models a round rod; scene '{scene.name}' has a {scene.section} section "
-                         "(use fem2d or the elastica)")
+        raise InputError(
+            f"fem3d models a round rod; scene '{scene.name}' has a {scene.section} section (use fem2d or the elastica)"
+        )
     n_host, n_core, h_m = _LEVELS[mesh_level]
     radius = 0.5 * scene.host.diameter_m
     core_level = min(1.0, scene.cores.diameter_m / scene.host.diameter_m)
@@ -88,8 +89,7 @@ def build_mesh(scene: Scene, mesh_level: int) -> FemRodMesh:
     return FemRodMesh(basis, youngs, rho, core, axis, volumetric_basis=volumetric)
 
 
-MODEL = FemModel("fem3d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL,
-                 predictor="elastica")
+MODEL = FemModel("fem3d", build_mesh, n_levels=len(_LEVELS), default_level=DEFAULT_LEVEL, predictor="elastica")
 
 #: options of ``MODEL.solve`` and their defaults
 DEFAULT_OPTIONS: dict[str, Any] = dict(MODEL.default_options)

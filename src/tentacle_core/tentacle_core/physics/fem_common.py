@@ -163,8 +163,7 @@ class HyperelasticRod:
             self.parts = [(self.grad_n, self.dx, self.mu, self.lam)]
         else:
             grad_red = np.stack([vb.basis[a][0].grad for a in range(nb)])
-            self.parts = [(self.grad_n, self.dx, self.mu, 0.0 * self.lam),
-                          (grad_red, vb.dx, 0.0 * self.mu, self.lam)]
+            self.parts = [(self.grad_n, self.dx, self.mu, 0.0 * self.lam), (grad_red, vb.dx, 0.0 * self.mu, self.lam)]
         self.poisson_ratio = poisson_ratio
         # vector dof of (element e, local a, component i): i * N + dofs[a, e]
         comp = np.arange(self.dim)[None, :, None] * self.n_scalar
@@ -335,8 +334,15 @@ class PathState:
     last_negative: int = 0  # negative pivots of the last Newton factorisation
 
 
-def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
-            s: SolverSettings, state: PathState, damped: bool = False) -> tuple[np.ndarray, bool]:
+def _newton(
+    rod: HyperelasticRod,
+    u: np.ndarray,
+    load: np.ndarray,
+    scale: float,
+    s: SolverSettings,
+    state: PathState,
+    damped: bool = False,
+) -> tuple[np.ndarray, bool]:
     """Newton from u at a fixed load; returns (u, converged). Never returns NaN as converged.
 
     ``damped`` halves an update while it does not lower the residual (used from a predictor's guess,
@@ -376,8 +382,15 @@ def _newton(rod: HyperelasticRod, u: np.ndarray, load: np.ndarray, scale: float,
     return u, bool(jmin > 0.0 and np.linalg.norm(r[free]) <= s.rtol * scale)
 
 
-def continuation(rod: HyperelasticRod, state: PathState, load_at: Callable[[float], np.ndarray], scale: float,
-                 s: SolverSettings, first_step: float = 1.0, keep_stable: bool = False) -> PathState:
+def continuation(
+    rod: HyperelasticRod,
+    state: PathState,
+    load_at: Callable[[float], np.ndarray],
+    scale: float,
+    s: SolverSettings,
+    first_step: float = 1.0,
+    keep_stable: bool = False,
+) -> PathState:
     """Follow load_at(t) for t from 0 to 1 with adaptive steps (halve on failure, grow on ease).
 
     Each step starts from the last converged point (a secant predictor in displacements overshoots
@@ -423,8 +436,12 @@ def stability(rod: HyperelasticRod, u: np.ndarray) -> dict[str, Any]:
     try:
         _, negative, ratio = factorise_with_inertia(k)
     except RuntimeError:
-        return {"stability_checked": True, "negative_eigenvalues": -1, "stable": False,
-                "stability_time_s": time.perf_counter() - t0}
+        return {
+            "stability_checked": True,
+            "negative_eigenvalues": -1,
+            "stable": False,
+            "stability_time_s": time.perf_counter() - t0,
+        }
     return {
         "stability_checked": True,
         "negative_eigenvalues": negative,
@@ -446,8 +463,9 @@ def remanence_per_element(scene: Scene, rod: HyperelasticRod, phi_rad: np.ndarra
     return br
 
 
-def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
-                       field_tesla: FieldLike) -> np.ndarray | None:
+def elastica_predictor(
+    rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike
+) -> np.ndarray | None:
     """Displacement guess from the elastica: each cross-section moved rigidly onto its centreline.
 
     Returns None when the elastica is not available or did not converge (the FEM then ramps).
@@ -490,11 +508,17 @@ def elastica_predictor(rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
     return u
 
 
-def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: np.ndarray,
-                 field_tesla: FieldLike, settings: SolverSettings, imperfection: float = 0.0,
-                 check_stability: bool = True,
-                 predictor: Callable[[HyperelasticRod, Scene, np.ndarray, FieldLike], np.ndarray | None] | None = None,
-                 ) -> ForwardResult:
+def solve_design(
+    model_name: str,
+    rod: HyperelasticRod,
+    scene: Scene,
+    phi_rad: np.ndarray,
+    field_tesla: FieldLike,
+    settings: SolverSettings,
+    imperfection: float = 0.0,
+    check_stability: bool = True,
+    predictor: Callable[[HyperelasticRod, Scene, np.ndarray, FieldLike], np.ndarray | None] | None = None,
+) -> ForwardResult:
     """Gravity first (the reference pose), then the field ramped 0 -> B, then the imperfection removed.
 
     Args:
@@ -518,11 +542,14 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     field = as_field(field_tesla)
     field_vec = field.components_tesla[:d]
     has_field = bool(np.any(field_vec != 0.0))
-    f_grav = rod.external_and_magnetic(rod.body_force(g, 0.0), magnetic_piola(np.zeros((d, rod.dofs.shape[1])), no_field))
+    f_grav = rod.external_and_magnetic(
+        rod.body_force(g, 0.0), magnetic_piola(np.zeros((d, rod.dofs.shape[1])), no_field)
+    )
     br = remanence_per_element(scene, rod, phi_rad)
     f_mag = rod.external_and_magnetic(np.zeros((d, rod.dofs.shape[1])), magnetic_piola(br, field_vec))
-    f_imp = rod.external_and_magnetic(rod.body_force(0.0, imperfection * g),
-                                      magnetic_piola(np.zeros_like(br), no_field))
+    f_imp = rod.external_and_magnetic(
+        rod.body_force(0.0, imperfection * g), magnetic_piola(np.zeros_like(br), no_field)
+    )
     free = rod.free
     scale = float(max(np.linalg.norm(v[free]) for v in (f_grav, f_mag, f_imp)))
     scale = scale if scale > 0.0 else 1.0
@@ -539,18 +566,32 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
         guess = predictor(rod, scene, phi_rad, field)
         if guess is not None:
             trial = PathState(u=guess, newton_iterations=state.newton_iterations)
-            u_new, ok = _newton(rod, guess, f_grav + f_mag + f_imp, scale,
-                                replace(settings, max_newton_per_step=settings.max_newton_predicted), trial,
-                                damped=True)
+            u_new, ok = _newton(
+                rod,
+                guess,
+                f_grav + f_mag + f_imp,
+                scale,
+                replace(settings, max_newton_per_step=settings.max_newton_predicted),
+                trial,
+                damped=True,
+            )
             state.newton_iterations = trial.newton_iterations
             if ok:
                 state.u, state.steps, predicted = u_new, state.steps + 1, True
     if state.converged and has_field and not predicted:
-        continuation(rod, state, lambda t: f_grav + f_imp + t * f_mag, scale, settings,
-                     first_step=1.0 / settings.initial_steps, keep_stable=imperfection != 0.0)
+        continuation(
+            rod,
+            state,
+            lambda t: f_grav + f_imp + t * f_mag,
+            scale,
+            settings,
+            first_step=1.0 / settings.initial_steps,
+            keep_stable=imperfection != 0.0,
+        )
     if state.converged and imperfection != 0.0:
-        continuation(rod, state, lambda t: f_grav + f_mag + (1.0 - t) * f_imp, scale, settings,
-                     first_step=1.0, keep_stable=True)
+        continuation(
+            rod, state, lambda t: f_grav + f_mag + (1.0 - t) * f_imp, scale, settings, first_step=1.0, keep_stable=True
+        )
 
     diagnostics: dict[str, Any] = {
         "newton_iterations": state.newton_iterations,
@@ -569,10 +610,20 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
     n_k = scene.n_segments
     if not state.converged:
         nan = np.full(n_k, np.nan)
-        return ForwardResult(model_name, s_m, np.full_like(centre, np.nan), np.full((n_k, 2), np.nan),
-                             nan, nan.copy(), converged=False, stable=False, status=STATUS_NOT_CONVERGED,
-                             message=state.message, diagnostics=diagnostics,
-                             solve_time_s=time.perf_counter() - t0)
+        return ForwardResult(
+            model_name,
+            s_m,
+            np.full_like(centre, np.nan),
+            np.full((n_k, 2), np.nan),
+            nan,
+            nan.copy(),
+            converged=False,
+            stable=False,
+            status=STATUS_NOT_CONVERGED,
+            message=state.message,
+            diagnostics=diagnostics,
+            solve_time_s=time.perf_counter() - t0,
+        )
     poi = rod.core_centroids(state.u, n_k)
     stable = True
     status, message = STATUS_OK, ""
@@ -581,8 +632,10 @@ def solve_design(model_name: str, rod: HyperelasticRod, scene: Scene, phi_rad: n
         stable = bool(diagnostics["stable"])
         if not stable:
             status = STATUS_UNSTABLE
-            message = (f"the tangent stiffness has {diagnostics['negative_eigenvalues']} negative "
-                       "eigenvalue(s): this equilibrium is not a local energy minimum")
+            message = (
+                f"the tangent stiffness has {diagnostics['negative_eigenvalues']} negative "
+                "eigenvalue(s): this equilibrium is not a local energy minimum"
+            )
     else:
         diagnostics["stability_checked"] = False
         stable = False
@@ -621,8 +674,14 @@ class FemModel:
     """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
 
-    def __init__(self, name: str, build_mesh: Callable[[Scene, int], FemRodMesh], n_levels: int, default_level: int,
-                 predictor: str = "none") -> None:
+    def __init__(
+        self,
+        name: str,
+        build_mesh: Callable[[Scene, int], FemRodMesh],
+        n_levels: int,
+        default_level: int,
+        predictor: str = "none",
+    ) -> None:
         self.name = name
         self._build_mesh = build_mesh
         self.n_levels = n_levels
@@ -648,14 +707,17 @@ class FemModel:
 
         unknown = set(options) - set(self.default_options)
         if unknown:
-            raise InputError(f"{self.name}: unknown option(s) {sorted(unknown)}; "
-                             f"expected some of {sorted(self.default_options)}")
+            raise InputError(
+                f"{self.name}: unknown option(s) {sorted(unknown)}; expected some of {sorted(self.default_options)}"
+            )
         opts = {**self.default_options, **options}
         if not 0 <= int(opts["mesh_level"]) < self.n_levels:
             raise InputError(f"{self.name}: mesh_level must be in 0..{self.n_levels - 1}, got {opts['mesh_level']}")
         if not 0.0 < float(opts["poisson_ratio"]) < 0.5:
-            raise InputError(f"{self.name}: poisson_ratio must lie in (0, 0.5) (0.5 itself would need a "
-                             f"mixed formulation), got {opts['poisson_ratio']}")
+            raise InputError(
+                f"{self.name}: poisson_ratio must lie in (0, 0.5) (0.5 itself would need a "
+                f"mixed formulation), got {opts['poisson_ratio']}"
+            )
         if opts["predictor"] not in ("none", "elastica"):
             raise InputError(f"{self.name}: predictor must be 'none' or 'elastica', got {opts['predictor']!r}")
         return opts
@@ -673,12 +735,22 @@ class FemModel:
         phi, _ = check_design(scene, phi_rad, b.tesla)
         opts = self.options(options)
         rod = self.rod_for(scene, int(opts["mesh_level"]), float(opts["poisson_ratio"]))
-        settings = SolverSettings(rtol=float(opts["rtol"]), max_newton_total=int(opts["max_newton_total"]),
-                                  initial_steps=int(opts["initial_steps"]))
-        result = solve_design(self.name, rod, scene, phi, b, settings,
-                              imperfection=float(opts["imperfection"]),
-                              check_stability=bool(opts["check_stability"]),
-                              predictor=elastica_predictor if opts["predictor"] == "elastica" else None)
+        settings = SolverSettings(
+            rtol=float(opts["rtol"]),
+            max_newton_total=int(opts["max_newton_total"]),
+            initial_steps=int(opts["initial_steps"]),
+        )
+        result = solve_design(
+            self.name,
+            rod,
+            scene,
+            phi,
+            b,
+            settings,
+            imperfection=float(opts["imperfection"]),
+            check_stability=bool(opts["check_stability"]),
+            predictor=elastica_predictor if opts["predictor"] == "elastica" else None,
+        )
         result.diagnostics["mesh_level"] = int(opts["mesh_level"])
         result.solve_time_s = time.perf_counter() - t0
         return result

@@ -58,8 +58,9 @@ class FieldVector:
     @property
     def components_tesla(self) -> np.ndarray:
         """(Bx, By, Bz) in ``tentacle_base``."""
-        return np.array([self.tesla * math.sin(self.angle_rad), -self.tesla * math.cos(self.angle_rad),
-                         self.out_of_plane_tesla])
+        return np.array(
+            [self.tesla * math.sin(self.angle_rad), -self.tesla * math.cos(self.angle_rad), self.out_of_plane_tesla]
+        )
 
     @property
     def in_plane_tesla(self) -> float:
@@ -81,8 +82,11 @@ class FieldVector:
 
     def describe(self) -> dict[str, float]:
         """The numbers a result reports (the ignored out-of-plane part included)."""
-        return {"field_tesla": self.tesla, "field_angle_rad": self.angle_rad,
-                "out_of_plane_field_tesla": self.out_of_plane_tesla}
+        return {
+            "field_tesla": self.tesla,
+            "field_angle_rad": self.angle_rad,
+            "out_of_plane_field_tesla": self.out_of_plane_tesla,
+        }
 
 
 #: what every model accepts as its field argument
@@ -116,5 +120,6 @@ def as_field(field: FieldLike, max_out_of_plane_fraction: float = MAX_OUT_OF_PLA
     if bz != 0.0 and abs(bz) > max_out_of_plane_fraction * total:
         raise InputError(
             f"out-of-plane field {bz * 1e3:.3g} mT is {abs(bz) / total:.1%} of the field (limit "
-            f"{max_out_of_plane_fraction:.0%}): the planar models cannot represent it")
+            f"{max_out_of_plane_fraction:.0%}): the planar models cannot represent it"
+        )
     return FieldVector(tesla, angle, bz)

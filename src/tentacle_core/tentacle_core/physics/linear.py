@@ -65,8 +65,9 @@ def unit_responses(scene: Scene, n_elements: int = DEFAULT_N_ELEMENTS) -> np.nda
     _, diag, off = gradient_hessian(mesh, np.zeros((1, mesh.n)), np.zeros((1, mesh.n)), np.zeros(1))
     banded = np.zeros((3, mesh.n))
     banded[0, 1:], banded[1], banded[2, :-1] = off, diag[0], off
-    loads = np.stack([-(mesh.length_m * mesh.moment_a_m) * (mesh.segment == k)
-                      for k in range(scene.n_segments)], axis=1)
+    loads = np.stack(
+        [-(mesh.length_m * mesh.moment_a_m) * (mesh.segment == k) for k in range(scene.n_segments)], axis=1
+    )
     out = solve_banded((1, 1), banded, loads).T
     out.setflags(write=False)
     return out
@@ -82,9 +83,12 @@ class LinearModel:
         unknown = set(options) - known
         if unknown:
             raise InputError(f"unknown linear option(s) {sorted(unknown)}: expected some of {sorted(known)}")
-        return (int(options.get("n_elements", DEFAULT_N_ELEMENTS)),
-                float(options.get("lambda_max", LAMBDA_MAX)), float(options.get("theta_max_rad", THETA_MAX_RAD)),
-                bool(options.get("magnetic_stiffness", True)))
+        return (
+            int(options.get("n_elements", DEFAULT_N_ELEMENTS)),
+            float(options.get("lambda_max", LAMBDA_MAX)),
+            float(options.get("theta_max_rad", THETA_MAX_RAD)),
+            bool(options.get("magnetic_stiffness", True)),
+        )
 
     def _batch(self, scene: Scene, phi: np.ndarray, field: float, n_el: int, stiff: bool) -> dict[str, np.ndarray]:
         mesh = build_mesh(scene, n_el)
@@ -121,12 +125,24 @@ class LinearModel:
         status = np.where((lam > lam_max) | (max_theta > th_max), STATUS_OUTSIDE_VALIDITY, STATUS_OK)
         status = np.where(stable, status, STATUS_UNSTABLE)
         return BatchResult(
-            model=self.name, phi_rad=phi, field_tesla=field, dx_m=out["dx"], dy_m=np.zeros_like(out["dx"]),
-            tip_xy_m=out["xy"][:, -1, :], converged=np.ones(phi.shape[0], dtype=bool), stable=stable,
+            model=self.name,
+            phi_rad=phi,
+            field_tesla=field,
+            dx_m=out["dx"],
+            dy_m=np.zeros_like(out["dx"]),
+            tip_xy_m=out["xy"][:, -1, :],
+            converged=np.ones(phi.shape[0], dtype=bool),
+            stable=stable,
             status=status.astype(str),
-            diagnostics={"magneto_elastic_number": lam, "max_abs_theta_rad": max_theta,
-                         "negative_eigenvalues": out["n_negative"], "lambda_max": lam_max,
-                         "theta_max_rad": th_max, "magnetic_stiffness": stiff, **field_vector.describe()},
+            diagnostics={
+                "magneto_elastic_number": lam,
+                "max_abs_theta_rad": max_theta,
+                "negative_eigenvalues": out["n_negative"],
+                "lambda_max": lam_max,
+                "theta_max_rad": th_max,
+                "magnetic_stiffness": stiff,
+                **field_vector.describe(),
+            },
             solve_time_s=time.perf_counter() - t0,
         )
 
@@ -161,13 +177,27 @@ class LinearModel:
         mesh = build_mesh(scene, n_el)
         centroids = np.stack([dx, -np.asarray(scene.cores.centres_m)], axis=1)
         return ForwardResult(
-            model=self.name, s_m=mesh.edges_m, centreline_m=out["xy"][0], poi_xy_m=centroids, dx_m=dx,
-            dy_m=np.zeros_like(dx), converged=True, stable=stable, status=status, message=message,
-            diagnostics={"magneto_elastic_number": lam, "max_abs_theta_rad": max_theta,
-                         "lambda_max": lam_max, "theta_max_rad": th_max, "n_elements": mesh.n,
-                         "magnetic_stiffness": stiff, **field_vector.describe(),
-                         "dy": "zero at first order in the field",
-                         "stability": "straight pose checked at second order (Hessian inertia)"},
+            model=self.name,
+            s_m=mesh.edges_m,
+            centreline_m=out["xy"][0],
+            poi_xy_m=centroids,
+            dx_m=dx,
+            dy_m=np.zeros_like(dx),
+            converged=True,
+            stable=stable,
+            status=status,
+            message=message,
+            diagnostics={
+                "magneto_elastic_number": lam,
+                "max_abs_theta_rad": max_theta,
+                "lambda_max": lam_max,
+                "theta_max_rad": th_max,
+                "n_elements": mesh.n,
+                "magnetic_stiffness": stiff,
+                **field_vector.describe(),
+                "dy": "zero at first order in the field",
+                "stability": "straight pose checked at second order (Hessian inertia)",
+            },
             solve_time_s=time.perf_counter() - t0,
         )
 

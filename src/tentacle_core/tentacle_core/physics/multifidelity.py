@@ -70,8 +70,9 @@ def dataset_path(scene: Scene, field_tesla: float, directory: Path = DATASET_DIR
     return Path(directory) / f"{TARGET_MODEL}_{scene.fingerprint()}_{abs(field_tesla) * 1e6:.0f}uT.npz"
 
 
-def dataset_designs(n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N_HELD_OUT,
-                    held_out_every: int = HELD_OUT_EVERY) -> tuple[np.ndarray, np.ndarray]:
+def dataset_designs(
+    n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N_HELD_OUT, held_out_every: int = HELD_OUT_EVERY
+) -> tuple[np.ndarray, np.ndarray]:
     """The designs of the dataset, in the order they are solved, and which of them are held out.
 
     Training designs are a scrambled Sobol sequence over [0, 2 pi)^K (space-filling in every
@@ -104,10 +105,18 @@ def dataset_designs(n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N
     return np.array(designs), np.array(mask, dtype=bool)
 
 
-def build_dataset(scene: Scene, field_tesla: float, out_path: Path | None = None, n_train: int = N_TRAIN,
-                  n_held_out: int = N_HELD_OUT, engine: str = "dask", workers: int | None = 1,
-                  dask_address: str | None = None, chunk_size: int = CHUNK_SIZE,
-                  progress: bool = True) -> BabbleDataset | None:
+def build_dataset(
+    scene: Scene,
+    field_tesla: float,
+    out_path: Path | None = None,
+    n_train: int = N_TRAIN,
+    n_held_out: int = N_HELD_OUT,
+    engine: str = "dask",
+    workers: int | None = 1,
+    dask_address: str | None = None,
+    chunk_size: int = CHUNK_SIZE,
+    progress: bool = True,
+) -> BabbleDataset | None:
     """Solve the dataset's designs in fem3d with the babble (resumable) and write the file.
 
     Raises:
@@ -118,15 +127,28 @@ def build_dataset(scene: Scene, field_tesla: float, out_path: Path | None = None
     designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out)
     out = out_path or dataset_path(scene, field_tesla)
     extra = {
-        "sampling": (f"scrambled Sobol (seed {SOBOL_SEED}) over [0, 2 pi)^{scene.n_segments}, "
-                     f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"),
+        "sampling": (
+            f"scrambled Sobol (seed {SOBOL_SEED}) over [0, 2 pi)^{scene.n_segments}, "
+            f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"
+        ),
         "held_out_every": HELD_OUT_EVERY,
         "held_out_index": np.flatnonzero(held_out).tolist(),
         "rebuild": f"python -m tentacle_core.physics.multifidelity build --n-train {n_train} --n-held-out {n_held_out}",
     }
-    return run_babble(scene, field_tesla, out, model=TARGET_MODEL, chunk_size=chunk_size, workers=workers,
-                      engine=engine, dask_address=dask_address, progress=progress, phi_rad=designs,
-                      model_options=dict(TARGET_OPTIONS), header_extra=extra)
+    return run_babble(
+        scene,
+        field_tesla,
+        out,
+        model=TARGET_MODEL,
+        chunk_size=chunk_size,
+        workers=workers,
+        engine=engine,
+        dask_address=dask_address,
+        progress=progress,
+        phi_rad=designs,
+        model_options=dict(TARGET_OPTIONS),
+        header_extra=extra,
+    )
 
 
 # -- the residual model ---------------------------------------------------------------------------
@@ -148,8 +170,7 @@ def _features(phi_rad: np.ndarray, elastica_m: np.ndarray) -> np.ndarray:
     """The features of the linear part of the correction: 1, sin phi_k, cos phi_k and the elastica's
     own outputs (in mm, for conditioning): much of the gap is a rescaling of the elastica's shape
     (the first core comes out ~4 % further in the elastica on every design)."""
-    return np.concatenate([np.ones((phi_rad.shape[0], 1)), np.sin(phi_rad), np.cos(phi_rad),
-                           elastica_m * 1e3], axis=1)
+    return np.concatenate([np.ones((phi_rad.shape[0], 1)), np.sin(phi_rad), np.cos(phi_rad), elastica_m * 1e3], axis=1)
 
 
 def _fit_one(terms: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -239,8 +260,7 @@ class ResidualGP:
         # hundreds of small factorisations: BLAS threads only wait on each other (100x on a busy machine)
         with threadpool_limits(limits=1, user_api="blas"):
             fitted = [_fit_one(terms, y[:, j]) for j in range(m)]
-        return cls(phi_rad, elastica_m, residual_m, np.array([f[0] for f in fitted]),
-                   np.array([f[1] for f in fitted]))
+        return cls(phi_rad, elastica_m, residual_m, np.array([f[0] for f in fitted]), np.array([f[1] for f in fitted]))
 
     def predict(self, phi_rad: np.ndarray, elastica_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the residual at (N, K) designs whose elastica outputs are
@@ -278,8 +298,9 @@ def relative_errors(dx_m: np.ndarray, reference_dx_m: np.ndarray) -> np.ndarray:
 
 def fit_path(dataset_file: Path) -> Path:
     """The fit file next to a dataset: fitted hyperparameters and the held-out error."""
-    return dataset_file.with_name(dataset_file.name.replace(f"{TARGET_MODEL}_", "multifidelity_", 1)
-                                  ).with_suffix(".json")
+    return dataset_file.with_name(dataset_file.name.replace(f"{TARGET_MODEL}_", "multifidelity_", 1)).with_suffix(
+        ".json"
+    )
 
 
 def _data_digest(data: BabbleDataset) -> str:
@@ -347,8 +368,9 @@ def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dic
     return gp, report
 
 
-def cross_validation(scene: Scene, field_tesla: float, phi_rad: np.ndarray, elastica_m: np.ndarray,
-                     fem3d_m: np.ndarray, folds: int = 8) -> dict[str, Any]:
+def cross_validation(
+    scene: Scene, field_tesla: float, phi_rad: np.ndarray, elastica_m: np.ndarray, fem3d_m: np.ndarray, folds: int = 8
+) -> dict[str, Any]:
     """``folds``-fold cross-validation over every valid design (held-out ones included): a second,
     larger estimate of the worst case than the held-out set alone."""
     from tentacle_core.physics.auto import regime_of
@@ -366,9 +388,13 @@ def cross_validation(scene: Scene, field_tesla: float, phi_rad: np.ndarray, elas
     for p, e in zip(phi_rad, err):
         name = regime_of(scene, p, field_tesla)
         by_regime[name] = max(by_regime.get(name, 0.0), float(e))
-    return {f"cv{folds}_errors_by_regime": by_regime,f"cv{folds}_max_rel_error": float(err[worst]), f"cv{folds}_median_rel_error": float(np.median(err)),
-            f"cv{folds}_worst_design_deg": np.degrees(phi_rad[worst]).round(1).tolist(),
-            f"cv{folds}_worst_design_largest_dx_m": float(np.max(np.abs(fem3d_m[worst, :n_segments])))}
+    return {
+        f"cv{folds}_errors_by_regime": by_regime,
+        f"cv{folds}_max_rel_error": float(err[worst]),
+        f"cv{folds}_median_rel_error": float(np.median(err)),
+        f"cv{folds}_worst_design_deg": np.degrees(phi_rad[worst]).round(1).tolist(),
+        f"cv{folds}_worst_design_largest_dx_m": float(np.max(np.abs(fem3d_m[worst, :n_segments]))),
+    }
 
 
 def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:
@@ -433,8 +459,10 @@ class MultiFidelityModel:
             except BabbleError as exc:
                 raise ModelDataError(str(exc)) from exc
             if not data.matches(scene, abs(field_tesla), TARGET_MODEL):
-                raise ModelDataError(f"{path}: made for scene {data.header.get('scene_fingerprint')} at "
-                                     f"{data.header.get('field_tesla')} T; rebuild it ({data.header.get('rebuild')})")
+                raise ModelDataError(
+                    f"{path}: made for scene {data.header.get('scene_fingerprint')} at "
+                    f"{data.header.get('field_tesla')} T; rebuild it ({data.header.get('rebuild')})"
+                )
             fit = self._read_fit(path, data)
             train, _ = training_split(data)
             y_el, el_ok = _elastica_outputs(scene, data.phi_rad, data.field_tesla)
@@ -444,8 +472,13 @@ class MultiFidelityModel:
                 gp, report = fit_and_evaluate(scene, data)
                 source = f"{path.name} (fitted at load: no matching {fit_path(path).name})"
             else:
-                gp = ResidualGP(data.phi_rad[train], y_el[train], residual[train], np.array(fit["length_scales_rad"]),
-                                np.array(fit["nugget"]))
+                gp = ResidualGP(
+                    data.phi_rad[train],
+                    y_el[train],
+                    residual[train],
+                    np.array(fit["length_scales_rad"]),
+                    np.array(fit["nugget"]),
+                )
                 report, source = fit["held_out"], f"{path.name} + {fit_path(path).name}"
             self._loaded[key] = _Corrector(gp, data.field_tesla, report.get("held_out_max_rel_error"), source)
         return self._loaded[key]
@@ -463,8 +496,9 @@ class MultiFidelityModel:
             return None
         return dict(fit)
 
-    def correction(self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, elastica_m: np.ndarray
-                   ) -> tuple[np.ndarray | None, np.ndarray, dict[str, Any]]:
+    def correction(
+        self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, elastica_m: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray, dict[str, Any]]:
         """The predicted residual fem3d - elastica of (N, K) designs whose elastica outputs (dx | dy)
         are ``elastica_m`` (N, 2K): mean (None where no dataset covers this field) and standard
         deviation, both (N, 2K) in m, and what to report."""
@@ -491,8 +525,10 @@ class MultiFidelityModel:
         from tentacle_core.physics.base import InputError
 
         if options:
-            raise InputError(f"multifidelity takes no options (its correction is learned against the "
-                             f"default elastica), got {sorted(options)}")
+            raise InputError(
+                f"multifidelity takes no options (its correction is learned against the "
+                f"default elastica), got {sorted(options)}"
+            )
 
     def solve_batch(self, scene: Scene, phi_rad: Any, field_tesla: FieldLike, **options: Any) -> BatchResult:
         """Equilibria of N designs: the elastica's, corrected towards fem3d where a dataset covers the
@@ -511,8 +547,9 @@ class MultiFidelityModel:
         self._no_options(options)
         batch = get_model("elastica").solve_batch(scene, phi_rad, field_tesla)
         k = scene.n_segments
-        mean, std, info = self.correction(scene, batch.phi_rad, field_tesla,
-                                          np.concatenate([batch.dx_m, batch.dy_m], axis=1))
+        mean, std, info = self.correction(
+            scene, batch.phi_rad, field_tesla, np.concatenate([batch.dx_m, batch.dy_m], axis=1)
+        )
         if mean is not None:
             batch.dx_m = batch.dx_m + mean[:, :k]
             batch.dy_m = batch.dy_m + mean[:, k:]
@@ -540,8 +577,11 @@ class MultiFidelityModel:
         phi = np.asarray(phi_rad, dtype=float)[None, :]
         mean, std, info = self.correction(scene, phi, field_tesla, np.concatenate([base.dx_m, base.dy_m])[None, :])
         diagnostics = {key: value for key, value in base.diagnostics.items() if key != "theta_rad"}
-        diagnostics.update(info, residual_std_m={"dx": std[0, :k].tolist(), "dy": std[0, k:].tolist()},
-                           centreline="elastica's (uncorrected); the points of interest are corrected")
+        diagnostics.update(
+            info,
+            residual_std_m={"dx": std[0, :k].tolist(), "dy": std[0, k:].tolist()},
+            centreline="elastica's (uncorrected); the points of interest are corrected",
+        )
         if mean is not None:
             dx, dy = base.dx_m + mean[0, :k], base.dy_m + mean[0, k:]
             status, message = base.status, base.message
@@ -549,12 +589,26 @@ class MultiFidelityModel:
             dx, dy = base.dx_m, base.dy_m
             status = STATUS_OUTSIDE_VALIDITY if base.converged else base.status
             at = info["dataset_field_tesla"]
-            message = (f"no fem3d correction at this field ({info['source']}"
-                       + (f"; the dataset is at {at * 1e3:.3g} mT" if at else "") + "): the elastica's answer")
+            message = (
+                f"no fem3d correction at this field ({info['source']}"
+                + (f"; the dataset is at {at * 1e3:.3g} mT" if at else "")
+                + "): the elastica's answer"
+            )
         poi = base.poi_xy_m + np.stack([dx - base.dx_m, dy - base.dy_m], axis=1)
-        return ForwardResult(model=self.name, s_m=base.s_m, centreline_m=base.centreline_m, poi_xy_m=poi,
-                             dx_m=dx, dy_m=dy, converged=base.converged, stable=base.stable, status=status,
-                             message=message, diagnostics=diagnostics, solve_time_s=time.perf_counter() - t0)
+        return ForwardResult(
+            model=self.name,
+            s_m=base.s_m,
+            centreline_m=base.centreline_m,
+            poi_xy_m=poi,
+            dx_m=dx,
+            dy_m=dy,
+            converged=base.converged,
+            stable=base.stable,
+            status=status,
+            message=message,
+            diagnostics=diagnostics,
+            solve_time_s=time.perf_counter() - t0,
+        )
 
 
 MODEL = MultiFidelityModel()
@@ -588,14 +642,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps({k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"}, indent=1))
             return 0
         t0 = time.perf_counter()
-        data = build_dataset(scene, field_tesla, args.out, args.n_train, args.n_held_out, args.engine,
-                             args.workers or None, args.dask_address)
+        data = build_dataset(
+            scene,
+            field_tesla,
+            args.out,
+            args.n_train,
+            args.n_held_out,
+            args.engine,
+            args.workers or None,
+            args.dask_address,
+        )
     except (BabbleError, ModelDataError, ValueError) as exc:
         print(f"multifidelity {args.command}: {exc}", file=sys.stderr)
         return 2
     assert data is not None
-    print(f"{len(data)} designs, {int(np.count_nonzero(data.valid))} converged and stable, "
-          f"{time.perf_counter() - t0:.0f} s")
+    print(
+        f"{len(data)} designs, {int(np.count_nonzero(data.valid))} converged and stable, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
     return 0
 
 

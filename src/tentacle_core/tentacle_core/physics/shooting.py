@@ -46,8 +46,16 @@ class ShootingModel:
                 continue
             p = scene.section_properties(np.array([0.5 * (a + b)]))
             seg = int(p.segment_index[0])
-            pieces.append((float(a), float(b), float(p.bending_stiffness_n_m2[0]),
-                           float(p.weight_n_per_m[0]), float(p.magnetic_moment_a_m[0]), seg))
+            pieces.append(
+                (
+                    float(a),
+                    float(b),
+                    float(p.bending_stiffness_n_m2[0]),
+                    float(p.weight_n_per_m[0]),
+                    float(p.magnetic_moment_a_m[0]),
+                    seg,
+                )
+            )
         return pieces
 
     def integrate(
@@ -64,33 +72,54 @@ class ShootingModel:
         for (a, b, ei, w, m, seg), w_end in zip(pieces, beyond_end):
             phi_k = float(phi[seg]) if seg >= 0 else 0.0
 
-            def rhs(s: float, u: np.ndarray, ei: float = ei, w: float = w, m: float = m, phi_k: float = phi_k,
-                    b: float = b, w_end: float = w_end) -> np.ndarray:
+            def rhs(
+                s: float,
+                u: np.ndarray,
+                ei: float = ei,
+                w: float = w,
+                m: float = m,
+                phi_k: float = phi_k,
+                b: float = b,
+                w_end: float = w_end,
+            ) -> np.ndarray:
                 th = u[0]
                 beyond = w_end + w * (b - s)
-                return np.array([
-                    u[1] / ei,
-                    -m * (bx * np.cos(th + phi_k) + by * np.sin(th + phi_k)) + beyond * np.sin(th),
-                    np.sin(th), -np.cos(th), u[2], u[3],
-                ])
+                return np.array(
+                    [
+                        u[1] / ei,
+                        -m * (bx * np.cos(th + phi_k) + by * np.sin(th + phi_k)) + beyond * np.sin(th),
+                        np.sin(th),
+                        -np.cos(th),
+                        u[2],
+                        u[3],
+                    ]
+                )
 
             def wound_up(s: float, u: np.ndarray) -> float:
                 return self.max_abs_theta_rad - abs(u[0])
 
             wound_up.terminal = True  # type: ignore[attr-defined]
-            sol = solve_ivp(rhs, (a, b), state, method="DOP853", rtol=self.rtol, atol=self.atol,
-                            dense_output=dense, events=wound_up)
+            sol = solve_ivp(
+                rhs, (a, b), state, method="DOP853", rtol=self.rtol, atol=self.atol, dense_output=dense, events=wound_up
+            )
             if sol.status != 0:
-                raise RuntimeError(f"solve_ivp stopped on [{a}, {b}] m: {sol.message} (|theta| > "
-                                   f"{self.max_abs_theta_rad} rad means a wrong clamp moment)")
+                raise RuntimeError(
+                    f"solve_ivp stopped on [{a}, {b}] m: {sol.message} (|theta| > "
+                    f"{self.max_abs_theta_rad} rad means a wrong clamp moment)"
+                )
             state = sol.y[:, -1].copy()
             marks.append(state.copy())
             if dense:
                 ss = np.linspace(a, b, 33)[1:]
                 s_out.append(ss)
                 xy_out.append(sol.sol(ss)[2:4].T)
-        return {"end": state, "marks": marks, "pieces": pieces,
-                "s": np.concatenate(s_out), "xy": np.concatenate(xy_out)}
+        return {
+            "end": state,
+            "marks": marks,
+            "pieces": pieces,
+            "s": np.concatenate(s_out),
+            "xy": np.concatenate(xy_out),
+        }
 
     def solve(
         self,
@@ -126,8 +155,9 @@ class ShootingModel:
             else:
                 fields, m0 = [field_vector.scaled(t) for t in np.linspace(0.0, 1.0, n_steps + 1)[1:]], 0.0
             for b in fields:
-                m0 = float(newton(residual, m0, x1=m0 + 1e-3 * scale, args=(b,), tol=1e-14 * scale,
-                                  rtol=1e-13, maxiter=100))
+                m0 = float(
+                    newton(residual, m0, x1=m0 + 1e-3 * scale, args=(b,), tol=1e-14 * scale, rtol=1e-13, maxiter=100)
+                )
             converged = abs(residual(m0, field_vector)) < 1e-9
         except (RuntimeError, OverflowError, FloatingPointError):
             converged = False
@@ -145,13 +175,21 @@ class ShootingModel:
             poi = d = np.full((k, 2), np.nan)
             s, xy = np.zeros(1), np.full((1, 2), np.nan)
         return ForwardResult(
-            model=self.name, s_m=s, centreline_m=xy, poi_xy_m=poi, dx_m=d[:, 0], dy_m=d[:, 1],
-            converged=converged, stable=False,
+            model=self.name,
+            s_m=s,
+            centreline_m=xy,
+            poi_xy_m=poi,
+            dx_m=d[:, 0],
+            dy_m=d[:, 1],
+            converged=converged,
+            stable=False,
             status=STATUS_OK if converged else STATUS_NOT_CONVERGED,
             message="" if converged else "shooting did not converge (secant on M(L) = 0 failed)",
-            diagnostics={"clamp_moment_n_m": m0 if converged else float("nan"),
-                         "stability": "not checked by shooting (use elastica's Hessian)",
-                         **field_vector.describe()},
+            diagnostics={
+                "clamp_moment_n_m": m0 if converged else float("nan"),
+                "stability": "not checked by shooting (use elastica's Hessian)",
+                **field_vector.describe(),
+            },
             solve_time_s=time.perf_counter() - t0,
         )
 

@@ -113,10 +113,12 @@ class FabricatedTentacle:
         f = self.fabrication
         lengths = self.core_bounds_m[:, 1] - self.core_bounds_m[:, 0]
         mean = float(np.mean(lengths))
-        cores = replace(self.scene.cores,
-                        length_m=self.scene.cores.length_m if abs(mean - self.scene.cores.length_m) < 1e-12 else mean,
-                        youngs_modulus_pa=self.scene.cores.youngs_modulus_pa * f.modulus_scale,
-                        remanence_tesla=self.scene.cores.remanence_tesla * f.remanence_scale * math.cos(f.twist_rad))
+        cores = replace(
+            self.scene.cores,
+            length_m=self.scene.cores.length_m if abs(mean - self.scene.cores.length_m) < 1e-12 else mean,
+            youngs_modulus_pa=self.scene.cores.youngs_modulus_pa * f.modulus_scale,
+            remanence_tesla=self.scene.cores.remanence_tesla * f.remanence_scale * math.cos(f.twist_rad),
+        )
         host = replace(self.scene.host, youngs_modulus_pa=self.scene.host.youngs_modulus_pa * f.modulus_scale)
         return self.scene.with_changes(cores=cores, host=host)
 
@@ -184,8 +186,16 @@ class _FabricatedRod(ShootingModel):
             mid = 0.5 * (a + b)
             inside = np.flatnonzero((t.core_bounds_m[:, 0] <= mid) & (mid <= t.core_bounds_m[:, 1]))
             seg = int(inside[0]) if inside.size else -1
-            pieces.append((float(a), float(b), core_ei if seg >= 0 else host_ei,
-                           scene.weight_per_length(seg >= 0), moment if seg >= 0 else 0.0, seg))
+            pieces.append(
+                (
+                    float(a),
+                    float(b),
+                    core_ei if seg >= 0 else host_ei,
+                    scene.weight_per_length(seg >= 0),
+                    moment if seg >= 0 else 0.0,
+                    seg,
+                )
+            )
         return pieces
 
     def _pieces(self, scene: Scene, phi: np.ndarray) -> list[tuple[float, float, float, float, float, int]]:
@@ -218,7 +228,9 @@ class PlantSolver:
         self.model_name = model
         self._guide = get_model("elastica" if model == PLANT_MODEL else model)
         self._mean_scene = tentacle.mean_scene()
-        self._options = {"n_elements": _stable_element_count(self._mean_scene)} if self._guide.name == "elastica" else {}
+        self._options = (
+            {"n_elements": _stable_element_count(self._mean_scene)} if self._guide.name == "elastica" else {}
+        )
         self._rod = _FabricatedRod(tentacle) if model == PLANT_MODEL else None
 
     def solve(self, reported_field_tesla: FieldLike) -> ForwardResult:
@@ -249,7 +261,9 @@ class PlantSolver:
         except (RuntimeError, OverflowError, FloatingPointError, ValueError):
             ok = False
         if not ok:
-            guide.message = (guide.message + "; " if guide.message else "") + "plant: shooting failed, mean-core elastica"
+            guide.message = (
+                guide.message + "; " if guide.message else ""
+            ) + "plant: shooting failed, mean-core elastica"
             return guide
         out = rod.integrate(t.scene, phi, field, m0, dense=True)
         k = t.scene.n_segments
@@ -261,14 +275,25 @@ class PlantSolver:
         straight = np.stack([np.zeros(k), -t.core_bounds_m.mean(axis=1)], axis=1)
         d = poi - straight
         actual = field if isinstance(field, FieldVector) else FieldVector(float(field))
-        diagnostics: dict[str, Any] = {"clamp_moment_n_m": m0, "actual_field_tesla": actual.tesla,
-                                       "actual_field_angle_rad": actual.angle_rad, "guide_status": guide.status}
+        diagnostics: dict[str, Any] = {
+            "clamp_moment_n_m": m0,
+            "actual_field_tesla": actual.tesla,
+            "actual_field_angle_rad": actual.angle_rad,
+            "guide_status": guide.status,
+        }
         return ForwardResult(
-            model=f"plant:{PLANT_MODEL}", s_m=out["s"], centreline_m=out["xy"], poi_xy_m=poi,
-            dx_m=d[:, 0], dy_m=d[:, 1], converged=True,
+            model=f"plant:{PLANT_MODEL}",
+            s_m=out["s"],
+            centreline_m=out["xy"],
+            poi_xy_m=poi,
+            dx_m=d[:, 0],
+            dy_m=d[:, 1],
+            converged=True,
             stable=guide.stable,  # shooting does not check stability; the guide's Hessian does
             status=guide.status if guide.status != STATUS_NOT_CONVERGED else STATUS_OK,
-            message=guide.message, diagnostics=diagnostics)
+            message=guide.message,
+            diagnostics=diagnostics,
+        )
 
 
 def smooth_centreline(s_m: np.ndarray, centreline_m: np.ndarray, step_m: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
@@ -297,8 +322,9 @@ class ShapeCache:
         size: how many solutions to keep.
     """
 
-    def __init__(self, tentacle: FabricatedTentacle, model: str = PLANT_MODEL, resolution_tesla: float = 1e-6,
-                 size: int = 4096) -> None:
+    def __init__(
+        self, tentacle: FabricatedTentacle, model: str = PLANT_MODEL, resolution_tesla: float = 1e-6, size: int = 4096
+    ) -> None:
         self.solver = PlantSolver(tentacle, model)
         self.tentacle = tentacle
         self.resolution_tesla = float(resolution_tesla)
@@ -345,7 +371,14 @@ class ShapeCache:
         def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             return (1.0 - weight) * x + weight * y
 
-        return replace(nearest, centreline_m=mix(a.centreline_m, b.centreline_m), poi_xy_m=mix(a.poi_xy_m, b.poi_xy_m),
-                       dx_m=mix(a.dx_m, b.dx_m), dy_m=mix(a.dy_m, b.dy_m),
-                       diagnostics={**nearest.diagnostics, "interpolated_between_tesla": [
-                           below * self.resolution_tesla, (below + 1) * self.resolution_tesla]})
+        return replace(
+            nearest,
+            centreline_m=mix(a.centreline_m, b.centreline_m),
+            poi_xy_m=mix(a.poi_xy_m, b.poi_xy_m),
+            dx_m=mix(a.dx_m, b.dx_m),
+            dy_m=mix(a.dy_m, b.dy_m),
+            diagnostics={
+                **nearest.diagnostics,
+                "interpolated_between_tesla": [below * self.resolution_tesla, (below + 1) * self.resolution_tesla],
+            },
+        )

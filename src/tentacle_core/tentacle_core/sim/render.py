@@ -70,8 +70,9 @@ class Projection:
         xn, yn = cam[..., 0] / cam[..., 2], cam[..., 1] / cam[..., 2]
         r2 = xn * xn + yn * yn
         radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
-        return np.stack([self.centre_px[0] + self.focal_px * xn * radial,
-                         self.centre_px[1] + self.focal_px * yn * radial], axis=-1)
+        return np.stack(
+            [self.centre_px[0] + self.focal_px * xn * radial, self.centre_px[1] + self.focal_px * yn * radial], axis=-1
+        )
 
     def to_pixels(self, xy_m: np.ndarray) -> np.ndarray:
         """(..., 2) metres in tentacle_base -> (..., 2) pixel coordinates (u, v)."""
@@ -115,8 +116,17 @@ class CameraConfig:
         rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(tilt), -math.sin(tilt)], [0.0, math.sin(tilt), math.cos(tilt)]])
         # the clamp on the ray through origin_px at the working distance
         ray = np.array([(origin[0] - centre[0]) / focal, (origin[1] - centre[1]) / focal, 1.0])
-        return Projection(self.px_per_m, (float(origin[0]), float(origin[1])), centre, focal, rx @ rz,
-                          self.working_distance_m * ray, float(self.distortion[0]), float(self.distortion[1]), roll)
+        return Projection(
+            self.px_per_m,
+            (float(origin[0]), float(origin[1])),
+            centre,
+            focal,
+            rx @ rz,
+            self.working_distance_m * ray,
+            float(self.distortion[0]),
+            float(self.distortion[1]),
+            roll,
+        )
 
 
 @dataclass(frozen=True)
@@ -176,8 +186,15 @@ def _interp_centreline(s_m: np.ndarray, xy_m: np.ndarray, s_query: np.ndarray) -
     return np.stack([np.interp(s_query, s_m, xy_m[:, 0]), np.interp(s_query, s_m, xy_m[:, 1])], axis=1)
 
 
-def _band_polygon(s_m: np.ndarray, xy_m: np.ndarray, s0: float, s1: float, width_m: float,
-                  step_m: float, half_width_of_s: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+def _band_polygon(
+    s_m: np.ndarray,
+    xy_m: np.ndarray,
+    s0: float,
+    s1: float,
+    width_m: float,
+    step_m: float,
+    half_width_of_s: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
     """Outline (metres) of a band around the centreline between arc lengths s0 and s1.
 
     ``half_width_of_s`` (a function of arc length) gives a varying width; else ``width_m`` is constant.
@@ -214,8 +231,9 @@ def _densify(polygon_m: np.ndarray, step_m: float) -> np.ndarray:
 
 
 def _rectangle(cx: float, cy: float, half_x: float, half_y: float) -> np.ndarray:
-    return np.array([[cx - half_x, cy - half_y], [cx + half_x, cy - half_y], [cx + half_x, cy + half_y],
-                     [cx - half_x, cy + half_y]])
+    return np.array(
+        [[cx - half_x, cy - half_y], [cx + half_x, cy - half_y], [cx + half_x, cy + half_y], [cx - half_x, cy + half_y]]
+    )
 
 
 def polygon_coverage(polygon_px: np.ndarray, window: tuple[int, int, int, int], rows_per_px: int = 16) -> np.ndarray:
@@ -299,8 +317,6 @@ def _paint(image: np.ndarray, polygons_px: list[np.ndarray], level: float, ss: i
     return np.array([cu, cv])
 
 
-
-
 def render_frame(
     scene: Scene,
     s_m: np.ndarray,
@@ -374,16 +390,24 @@ def render_clean(
     block = _rectangle(0.0, 0.5 * reach_m, half_c, 0.5 * reach_m)
     if look.clamp_edge_level is not None:
         rim = 1.5 / cam.px_per_m
-        _paint(image, [cam.to_pixels(_densify(_rectangle(0.0, 0.5 * reach_m, half_c + rim, 0.5 * reach_m + rim),
-                                              prop_step_m))], look.clamp_edge_level, ss)
+        _paint(
+            image,
+            [cam.to_pixels(_densify(_rectangle(0.0, 0.5 * reach_m, half_c + rim, 0.5 * reach_m + rim), prop_step_m))],
+            look.clamp_edge_level,
+            ss,
+        )
     _paint(image, [cam.to_pixels(_densify(block, prop_step_m))], look.clamp_level, ss)
 
     # calibration card and its square
     cx, cy = square_c_m
     if look.calibration_card:
         sq_half = 0.5 * look.square_side_m
-        _paint(image, [cam.to_pixels(_densify(_rectangle(cx, cy, card_half, card_half), prop_step_m))], look.card_level, ss)
-        _paint(image, [cam.to_pixels(_densify(_rectangle(cx, cy, sq_half, sq_half), prop_step_m))], look.square_level, ss)
+        _paint(
+            image, [cam.to_pixels(_densify(_rectangle(cx, cy, card_half, card_half), prop_step_m))], look.card_level, ss
+        )
+        _paint(
+            image, [cam.to_pixels(_densify(_rectangle(cx, cy, sq_half, sq_half), prop_step_m))], look.square_level, ss
+        )
 
     # the rod, then what lies on it
     if look.rod_style == "ribbon":
@@ -425,15 +449,27 @@ def render_clean(
     return image, truth
 
 
-def _draw_flecks(image: np.ndarray, cam: Projection, s: np.ndarray, xy: np.ndarray, scene: Scene,
-                 look: Appearance, rng: np.random.Generator, ss: int) -> None:
+def _draw_flecks(
+    image: np.ndarray,
+    cam: Projection,
+    s: np.ndarray,
+    xy: np.ndarray,
+    scene: Scene,
+    look: Appearance,
+    rng: np.random.Generator,
+    ss: int,
+) -> None:
     """Small bright highlights on the rod (well inside its outline)."""
     for _ in range(look.specular_flecks):
         s0 = float(rng.uniform(0.05, 0.95) * s[-1])
         p = _interp_centreline(s, xy, np.array([s0 - 1e-5, s0 + 1e-5]))
         t = (p[1] - p[0]) / max(float(np.linalg.norm(p[1] - p[0])), 1e-15)
         n = np.array([-t[1], t[0]])
-        half = float(ribbon_half_width_m(np.array([s0]), look)[0]) if look.rod_style == "ribbon" else 0.5 * scene.host.diameter_m
+        half = (
+            float(ribbon_half_width_m(np.array([s0]), look)[0])
+            if look.rod_style == "ribbon"
+            else 0.5 * scene.host.diameter_m
+        )
         r_along, r_across = rng.uniform(0.04e-3, 0.1e-3), rng.uniform(0.02e-3, 0.05e-3)
         r_across = min(r_across, 0.3 * half)
         centre = 0.5 * (p[0] + p[1]) + rng.uniform(-0.5, 0.5) * (half - r_across) * n
@@ -573,8 +609,14 @@ def render_board(
 
     step = 2.0 / cam.px_per_m
     margin = square_m
-    white = np.array([[-margin, -margin], [cols * square_m + margin, -margin],
-                      [cols * square_m + margin, rows * square_m + margin], [-margin, rows * square_m + margin]])
+    white = np.array(
+        [
+            [-margin, -margin],
+            [cols * square_m + margin, -margin],
+            [cols * square_m + margin, rows * square_m + margin],
+            [-margin, rows * square_m + margin],
+        ]
+    )
     ss = int(look.supersample)
     _paint(image, [to_px(_densify(white, step))], look.card_level, ss)
     for r in range(rows):
@@ -620,8 +662,9 @@ def render_bitmap_board(
     to_board = np.linalg.inv(k @ np.stack(cols, axis=1))
     offsets = (np.arange(samples) + 0.5) / samples - 0.5
     # only the pixels the board can cover (its corners' projection, with a margin for the lens)
-    corners = cam.to_pixels_3d(np.array([origin, origin + size_m[0] * ex, origin + size_m[1] * ey,
-                                         origin + size_m[0] * ex + size_m[1] * ey]))
+    corners = cam.to_pixels_3d(
+        np.array([origin, origin + size_m[0] * ex, origin + size_m[1] * ey, origin + size_m[0] * ex + size_m[1] * ey])
+    )
     u0, v0 = np.clip(np.floor(corners.min(axis=0)) - 8, 0, [w, h]).astype(int)
     u1, v1 = np.clip(np.ceil(corners.max(axis=0)) + 9, 0, [w, h]).astype(int)
     vv, uu = np.mgrid[v0:v1, u0:u1].astype(np.float64)
@@ -635,8 +678,9 @@ def render_bitmap_board(
                 r2 = xn * xn + yn * yn
                 radial = 1.0 + cam.k1 * r2 + cam.k2 * r2 * r2
                 xn, yn = xd / radial, yd / radial
-            ideal = np.stack([cam.centre_px[0] + cam.focal_px * xn, cam.centre_px[1] + cam.focal_px * yn,
-                              np.ones_like(xn)], axis=-1)
+            ideal = np.stack(
+                [cam.centre_px[0] + cam.focal_px * xn, cam.centre_px[1] + cam.focal_px * yn, np.ones_like(xn)], axis=-1
+            )
             board = ideal @ to_board.T
             bx, by = board[..., 0] / board[..., 2], board[..., 1] / board[..., 2]
             col = np.floor(bx / size_m[0] * bw).astype(np.int64)

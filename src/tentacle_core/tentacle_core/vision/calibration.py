@@ -50,9 +50,7 @@ class PlanarCamera:
         return np.stack([x, y], axis=-1)
 
 
-def origin_from_straight_pose(
-    cores_px: np.ndarray, core_centres_m: np.ndarray, px_per_m: float
-) -> tuple[float, float]:
+def origin_from_straight_pose(cores_px: np.ndarray, core_centres_m: np.ndarray, px_per_m: float) -> tuple[float, float]:
     """The clamp's pixel position from the cores seen in the reference (straight, hanging) pose.
 
     In the unactuated pose the rod hangs straight down (SPEC §1), so core k lies at
@@ -96,7 +94,12 @@ def _square_candidates(gray: np.ndarray, min_side_px: float) -> list[np.ndarray]
         # just inside its edges the blob must be dark (else it is a light card's hole in a dark view)
         inset_u, inset_v = max(1, bw // 7), max(1, bh // 7)
         cu, cv = x + bw // 2, y + bh // 2
-        inside = [gray[cv, x + inset_u], gray[cv, x + bw - 1 - inset_u], gray[y + inset_v, cu], gray[y + bh - 1 - inset_v, cu]]
+        inside = [
+            gray[cv, x + inset_u],
+            gray[cv, x + bw - 1 - inset_u],
+            gray[y + inset_v, cu],
+            gray[y + bh - 1 - inset_v, cu],
+        ]
         if len(approx) == 4 and max(int(g) for g in inside) < level:
             found.append(contour)
     return found
@@ -135,9 +138,7 @@ def _weighted_side_px(gray: np.ndarray, contour: np.ndarray) -> tuple[float, tup
     return float(np.sqrt(max(area, 0.0))), (cu, cv)
 
 
-def find_reference_square(
-    gray: np.ndarray, side_m: float, min_side_px: float = 12.0
-) -> ScaleEstimate:
+def find_reference_square(gray: np.ndarray, side_m: float, min_side_px: float = 12.0) -> ScaleEstimate:
     """Measure the image scale from the calibration square (see the module docstring).
 
     Args:
@@ -153,8 +154,7 @@ def find_reference_square(
     candidates = _square_candidates(gray, min_side_px)
     if not candidates:
         raise CalibrationError(
-            "no calibration square in view: put the black-square card in the tentacle's plane, "
-            "or set px_per_m"
+            "no calibration square in view: put the black-square card in the tentacle's plane, or set px_per_m"
         )
     best = max(candidates, key=cv2.contourArea)
     side_px, centre = _weighted_side_px(gray, best)
@@ -188,10 +188,12 @@ class LensCalibration:
         h, w = gray.shape[:2]
         if (w, h) != tuple(self.image_size):
             raise CalibrationError(
-                f"frame is {w}x{h} px but the lens was calibrated at {self.image_size[0]}x{self.image_size[1]}")
+                f"frame is {w}x{h} px but the lens was calibrated at {self.image_size[0]}x{self.image_size[1]}"
+            )
         if self._maps is None:
-            self._maps = cv2.initUndistortRectifyMap(self.camera_matrix, self.dist_coeffs, None, self.camera_matrix,
-                                                     (w, h), cv2.CV_16SC2)
+            self._maps = cv2.initUndistortRectifyMap(
+                self.camera_matrix, self.dist_coeffs, None, self.camera_matrix, (w, h), cv2.CV_16SC2
+            )
         return cv2.remap(gray, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
     def distort_points(self, uv_px: np.ndarray) -> np.ndarray:
@@ -210,9 +212,14 @@ class LensCalibration:
 
     def to_json(self) -> dict[str, object]:
         """A plain-data form (the file :func:`load_lens_calibration` reads)."""
-        return {"camera_matrix": self.camera_matrix.tolist(), "dist_coeffs": self.dist_coeffs.ravel().tolist(),
-                "image_size": list(self.image_size), "rms_px": self.rms_px, "views": self.views,
-                "plane_homography": None if self.plane_homography is None else self.plane_homography.tolist()}
+        return {
+            "camera_matrix": self.camera_matrix.tolist(),
+            "dist_coeffs": self.dist_coeffs.ravel().tolist(),
+            "image_size": list(self.image_size),
+            "rms_px": self.rms_px,
+            "views": self.views,
+            "plane_homography": None if self.plane_homography is None else self.plane_homography.tolist(),
+        }
 
 
 def load_lens_calibration(path: str) -> LensCalibration:
@@ -227,9 +234,14 @@ def load_lens_calibration(path: str) -> LensCalibration:
         with open(path, encoding="utf-8") as handle:
             data = json.load(handle)
         plane = data.get("plane_homography")
-        return LensCalibration(np.array(data["camera_matrix"], float), np.array(data["dist_coeffs"], float),
-                               (int(data["image_size"][0]), int(data["image_size"][1])), float(data.get("rms_px", 0.0)),
-                               int(data.get("views", 0)), None if plane is None else np.array(plane, float))
+        return LensCalibration(
+            np.array(data["camera_matrix"], float),
+            np.array(data["dist_coeffs"], float),
+            (int(data["image_size"][0]), int(data["image_size"][1])),
+            float(data.get("rms_px", 0.0)),
+            int(data.get("views", 0)),
+            None if plane is None else np.array(plane, float),
+        )
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
         raise CalibrationError(f"{path}: not a lens calibration ({exc})") from exc
 
@@ -265,8 +277,10 @@ def calibrate_checkerboard(
             object_points.append(board)
             found_index.append(i)
     if len(image_points) < 3:
-        raise CalibrationError(f"the {cols}x{rows} board was found in {len(image_points)} of {len(views)} views; "
-                               "calibration needs at least 3 (tilt the board between views, keep it whole in view)")
+        raise CalibrationError(
+            f"the {cols}x{rows} board was found in {len(image_points)} of {len(views)} views; "
+            "calibration needs at least 3 (tilt the board between views, keep it whole in view)"
+        )
     plane = None
     if plane_view is not None:
         index = plane_view % len(views)
@@ -277,8 +291,12 @@ def calibrate_checkerboard(
     return _lens_from_points(object_points, image_points, (w, h), plane)
 
 
-def _lens_from_points(object_points: list[np.ndarray], image_points: list[np.ndarray], image_size: tuple[int, int],
-                      plane: tuple[np.ndarray, np.ndarray] | None) -> LensCalibration:
+def _lens_from_points(
+    object_points: list[np.ndarray],
+    image_points: list[np.ndarray],
+    image_size: tuple[int, int],
+    plane: tuple[np.ndarray, np.ndarray] | None,
+) -> LensCalibration:
     """cv2.calibrateCamera on matched board points; ``plane`` (board xy, image points) sets the plane."""
     flags = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
     rms, matrix, dist, _, _ = cv2.calibrateCamera(object_points, image_points, image_size, None, None, flags=flags)
@@ -293,8 +311,12 @@ def _lens_from_points(object_points: list[np.ndarray], image_points: list[np.nda
 
 
 def calibrate_charuco(
-    views: list[np.ndarray], squares: tuple[int, int], square_m: float, marker_m: float,
-    dictionary: str = "DICT_4X4_50", plane_view: int | None = -1,
+    views: list[np.ndarray],
+    squares: tuple[int, int],
+    square_m: float,
+    marker_m: float,
+    dictionary: str = "DICT_4X4_50",
+    plane_view: int | None = -1,
 ) -> LensCalibration:
     """Intrinsics and distortion from ChArUco board views (cv2.aruco.CharucoDetector + calibrateCamera).
 
@@ -307,8 +329,9 @@ def calibrate_charuco(
     """
     if not hasattr(cv2.aruco, dictionary):
         raise CalibrationError(f"unknown ArUco dictionary {dictionary!r} (e.g. DICT_4X4_50, DICT_5X5_100)")
-    board = cv2.aruco.CharucoBoard(tuple(squares), square_m, marker_m,
-                                   cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)))
+    board = cv2.aruco.CharucoBoard(
+        tuple(squares), square_m, marker_m, cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    )
     detector = cv2.aruco.CharucoDetector(board)
     object_points, image_points, plane = [], [], None
     for i, gray in enumerate(views):
@@ -321,8 +344,10 @@ def calibrate_charuco(
         if plane_view is not None and i == plane_view % len(views):
             plane = (np.c_[obj.reshape(-1, 3)[:, 0], -obj.reshape(-1, 3)[:, 1]], img.reshape(-1, 2))
     if len(image_points) < 3:
-        raise CalibrationError(f"the ChArUco board was found in {len(image_points)} of {len(views)} views; "
-                               "calibration needs at least 3 (tilt the board between views)")
+        raise CalibrationError(
+            f"the ChArUco board was found in {len(image_points)} of {len(views)} views; "
+            "calibration needs at least 3 (tilt the board between views)"
+        )
     if plane_view is not None and plane is None:
         raise CalibrationError("the ChArUco board was not found in the plane view")
     h, w = views[0].shape[:2]

@@ -29,8 +29,12 @@ import cv2
 import numpy as np
 
 #: image directions the rod may hang towards (unit (du, dv)), for the configured camera orientation
-HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {"down": (0.0, 1.0), "up": (0.0, -1.0),
-                                                      "right": (1.0, 0.0), "left": (-1.0, 0.0)}
+HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {
+    "down": (0.0, 1.0),
+    "up": (0.0, -1.0),
+    "right": (1.0, 0.0),
+    "left": (-1.0, 0.0),
+}
 
 
 POINT_SPACING_PX = 2.0  # of the refined centreline
@@ -73,7 +77,9 @@ def _background(gray: np.ndarray) -> np.ndarray:
     return cv2.medianBlur(gray, k)
 
 
-def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int, int, int] | None = None) -> RodSighting:
+def find_rod(
+    gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int, int, int] | None = None
+) -> RodSighting:
     """The rod in a reference frame (tentacle hanging straight): its two ends and width.
 
     Args:
@@ -90,13 +96,19 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
     u0, v0, u1, v1 = roi or (0, 0, w, h)
     factor = 4 if min(v1 - v0, u1 - u0) >= 400 else 2 if min(v1 - v0, u1 - u0) >= 128 else 1
     crop = gray[v0:v1, u0:u1]
-    small = cv2.resize(crop, ((u1 - u0) // factor, (v1 - v0) // factor), interpolation=cv2.INTER_AREA) if factor > 1 else crop
+    small = (
+        cv2.resize(crop, ((u1 - u0) // factor, (v1 - v0) // factor), interpolation=cv2.INTER_AREA)
+        if factor > 1
+        else crop
+    )
     bg = _background(small)
     diff = cv2.absdiff(small, bg)
     noise = 1.4826 * float(np.median(cv2.absdiff(small, cv2.GaussianBlur(small, (3, 3), 0))))
     # low enough for a white host around dark cores, high enough for the noise and the light's unevenness
     level = max(6.0 * noise, 10.0)
-    fg = cv2.morphologyEx((diff > level).astype(np.uint8), cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    fg = cv2.morphologyEx(
+        (diff > level).astype(np.uint8), cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    )
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
     shapes: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}
     min_len = 0.15 * min(small.shape)
@@ -116,8 +128,10 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
             continue
         shapes[i] = (mean, evecs[:, 1], length, width)
     if not shapes:
-        raise RodError("no rod in view: nothing long and thin differs from the background "
-                       "(is the tentacle in view, lit and in focus? set the region of interest)")
+        raise RodError(
+            "no rod in view: nothing long and thin differs from the background "
+            "(is the tentacle in view, lit and in focus? set the region of interest)"
+        )
     expected = np.asarray(HANGING_DIRECTIONS[hangs_towards])
 
     def ends(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,13 +169,17 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
         else:
             (where, name), (other, other_name) = _direction_words(hang), _direction_words(-hang)
             where, name = f"{where} or {other}", f"{name} or {other_name}"
-        raise OrientationError(f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
-                               f"is the camera rotated? set hangs_towards: {name} (or does something long touch "
-                               "the rod or its clamp?)")
+        raise OrientationError(
+            f"the rod hangs towards the image's {where}, not its {_direction_words(expected)[0]}: "
+            f"is the camera rotated? set hangs_towards: {name} (or does something long touch "
+            "the rod or its clamp?)"
+        )
     if attached_b and attached_a is not True:
         where, name = _direction_words(-hang)
-        raise OrientationError(f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
-                               f"upside down? set hangs_towards: {name}")
+        raise OrientationError(
+            f"the rod hangs from a clamp at the image's {_direction_words(hang)[0]}: is the camera "
+            f"upside down? set hangs_towards: {name}"
+        )
     # widths of slices across the rod, well away from the clamp (its block's edge may join the rod)
     along = (pts - a) @ hang
     bins = np.floor(along / 2.0).astype(int)
@@ -173,8 +191,9 @@ def find_rod(gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int,
     return RodSighting(to_full(a), to_full(b), float(width * factor), max_width, how)
 
 
-def _attached(small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.ndarray, width: float,
-              level: float) -> bool | None:
+def _attached(
+    small: np.ndarray, bg: np.ndarray, end: np.ndarray, outward: np.ndarray, width: float, level: float
+) -> bool | None:
     """Does something other than background lie just beyond a rod end? (None: the frame ends there)."""
     h, w = small.shape
     normal = np.array([-outward[1], outward[0]])
@@ -279,8 +298,10 @@ def trace_rod(
     bg0 = float(np.median(first[~inner]))
     seen = float(np.percentile(np.abs(first[np.abs(b) < 0.5 * half] - bg0), 75))
     if seen < max(8.0, 0.3 * (contrast or 0.0)):
-        raise RodError(f"no rod where it leaves the clamp: only {seen:.0f} grey levels from the background there "
-                       "(the camera or the clamp moved? capture a new reference)")
+        raise RodError(
+            f"no rod where it leaves the clamp: only {seen:.0f} grey levels from the background there "
+            "(the camera or the clamp moved? capture a new reference)"
+        )
     contrast = seen if contrast is None else contrast
     h, w = gray.shape
     b_inner, outer = b[inner], ~inner
@@ -289,10 +310,18 @@ def trace_rod(
 
     def sample(centre: np.ndarray, normal: np.ndarray) -> np.ndarray | None:
         """One cross-profile (None if it leaves the frame)."""
-        ends = (centre[0] - reach * normal[0], centre[1] - reach * normal[1],
-                centre[0] + reach * normal[0], centre[1] + reach * normal[1])
-        if min(ends[0], ends[2]) < 0 or min(ends[1], ends[3]) < 0 or max(ends[0], ends[2]) > w - 1 \
-                or max(ends[1], ends[3]) > h - 1:
+        ends = (
+            centre[0] - reach * normal[0],
+            centre[1] - reach * normal[1],
+            centre[0] + reach * normal[0],
+            centre[1] + reach * normal[1],
+        )
+        if (
+            min(ends[0], ends[2]) < 0
+            or min(ends[1], ends[3]) < 0
+            or max(ends[0], ends[2]) > w - 1
+            or max(ends[1], ends[3]) > h - 1
+        ):
             return None
         mx = (centre[0] + b * normal[0]).astype(np.float32).reshape(1, -1)
         my = (centre[1] + b * normal[1]).astype(np.float32).reshape(1, -1)
@@ -345,8 +374,13 @@ def trace_rod(
         # curvature ahead like the last two chords' (damped: a noisy centroid must not steer the trace off)
         turn = 0.0
         if prev_chord is not None:
-            turn = 0.75 * max(-0.3, min(0.3, math.atan2(prev_chord[0] * chord[1] - prev_chord[1] * chord[0],
-                                                        float(np.dot(prev_chord, chord)))))
+            turn = 0.75 * max(
+                -0.3,
+                min(
+                    0.3,
+                    math.atan2(prev_chord[0] * chord[1] - prev_chord[1] * chord[0], float(np.dot(prev_chord, chord))),
+                ),
+            )
         c, s = math.cos(turn), math.sin(turn)
         tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
         prev_chord = chord
@@ -387,8 +421,9 @@ def _smooth(points: np.ndarray, k: int) -> np.ndarray:
     return (c[i + r + 1] - c[i - r]) / (2 * r + 1)[:, None]
 
 
-def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: float, contrast: float,
-                  ended: str) -> RodTrace:
+def _refine_trace(
+    sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: float, contrast: float, ended: str
+) -> RodTrace:
     """Centroids of dense cross-profiles along the coarse trace, twice; widths, levels, saturation."""
     inner = np.abs(b) <= half + 2.5
     pts = _resample(coarse, POINT_SPACING_PX)
@@ -404,7 +439,7 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
         if ended == "end" and len(pts) > 8:
             # the last points may lie past the end, on its blurred edge: keep those on the full rod, so
             # that the next pass's tangents there come from the rod alone
-            typical = float(np.median(width[max(0, len(width) - 40):]))
+            typical = float(np.median(width[max(0, len(width) - 40) :]))
             good = np.nonzero(width >= 0.5 * typical)[0]
             keep = int(good[-1]) + 1 if good.size else len(pts)
             pts, tang, prof, bg, wts, width = pts[:keep], tang[:keep], prof[:keep], bg[:keep], wts[:keep], width[:keep]
@@ -421,10 +456,19 @@ def _refine_trace(sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: fl
     diff = prof - bg[:, None]
     polarity = 1.0 if float(np.nanmedian(diff[core])) > 0 else -1.0 if rod_levels.size else 1.0
     middle = np.abs(b) <= max(1.0, 0.2 * half)
-    centre_level = np.nanmedian(prof[:, middle], axis=1) if np.isnan(prof[:, middle]).any() else \
-        np.median(prof[:, middle], axis=1)
-    return RodTrace(pts, width, float(np.nanmedian(bg)), float(np.nanmedian(np.abs(diff[core]))) if rod_levels.size
-                    else 0.0, saturated, ended, polarity, centre_level)
+    centre_level = (
+        np.nanmedian(prof[:, middle], axis=1) if np.isnan(prof[:, middle]).any() else np.median(prof[:, middle], axis=1)
+    )
+    return RodTrace(
+        pts,
+        width,
+        float(np.nanmedian(bg)),
+        float(np.nanmedian(np.abs(diff[core]))) if rod_levels.size else 0.0,
+        saturated,
+        ended,
+        polarity,
+        centre_level,
+    )
 
 
 @dataclass(frozen=True)
@@ -482,8 +526,10 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
     plateau_rows = (a > -2.0 * half) & (a < -0.3 * half)
     level = float(np.median(f[plateau_rows][:, centre])) if plateau_rows.any() else 0.0
     if level < 8.0:
-        return EndEstimate.missing(f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
-                                   "background (a dark rod needs a light background, a white one any other)")
+        return EndEstimate.missing(
+            f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
+            "background (a dark rod needs a light background, a white one any other)"
+        )
     frac = np.clip(f / level, -0.5, 1.5) * inner[None, :]
     width = frac.sum(axis=1)
     w0 = float(np.median(width[plateau_rows]))
@@ -520,7 +566,9 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
     return EndEstimate(True, "ok", end, new_tangent, w0, base_index)
 
 
-def find_clamp_edge(gray: np.ndarray, near_px: np.ndarray, hanging: np.ndarray, half_width_px: float) -> np.ndarray | None:
+def find_clamp_edge(
+    gray: np.ndarray, near_px: np.ndarray, hanging: np.ndarray, half_width_px: float
+) -> np.ndarray | None:
     """Where the rod leaves its clamp: the clamp block's edge beside the rod, along the rod's axis.
 
     Rows across the rod around ``near_px`` (a point just below the clamp); in each, the level beside
@@ -538,14 +586,17 @@ def find_clamp_edge(gray: np.ndarray, near_px: np.ndarray, hanging: np.ndarray, 
     if np.isnan(prof).all(axis=1).any():  # rows wholly outside the frame: no edge to measure
         return None
     level = np.nanmedian(prof, axis=1)
-    bg, clamp = float(np.median(level[: len(a) // 6])), float(np.median(level[-len(a) // 6:]))
+    bg, clamp = float(np.median(level[: len(a) // 6])), float(np.median(level[-len(a) // 6 :]))
     if abs(clamp - bg) < 15.0:
         return None
     crossing = np.nonzero((level - bg) / (clamp - bg) > 0.5)[0]
     if not crossing.size or crossing[0] == 0:
         return None
     j = int(crossing[0])
-    t = (0.5 * (clamp - bg) + bg - level[j - 1]) / max(level[j] - level[j - 1], 1e-9) if clamp > bg else \
-        (level[j - 1] - (0.5 * (clamp - bg) + bg)) / max(level[j - 1] - level[j], 1e-9)
+    t = (
+        (0.5 * (clamp - bg) + bg - level[j - 1]) / max(level[j] - level[j - 1], 1e-9)
+        if clamp > bg
+        else (level[j - 1] - (0.5 * (clamp - bg) + bg)) / max(level[j - 1] - level[j], 1e-9)
+    )
     edge_a = a[j - 1] + float(np.clip(t, 0.0, 1.0)) * (a[j] - a[j - 1])
     return np.asarray(near_px, float) - edge_a * g

@@ -129,7 +129,9 @@ class SegmentationConfig:
 class CoreBlob:
     """One core found in a frame (pixel coordinates, pixel centres at integers)."""
 
-    point_px: np.ndarray  # (2,) the core's fitted centreline across from its centroid (ordering only; the PoI is centroid_px)
+    point_px: (
+        np.ndarray
+    )  # (2,) the core's fitted centreline across from its centroid (ordering only; the PoI is centroid_px)
     centroid_px: np.ndarray  # (2,) darkness-weighted area centroid
     area_px: float
     length_px: float  # extent along the principal axis (sqrt(12) x its standard deviation)
@@ -139,9 +141,9 @@ class CoreBlob:
     touches_border: bool
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0]))  # (2,) principal axis (unit)
     normal: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0]))  # (2,) across it (unit)
-    centreline_coef: np.ndarray = field(default_factory=lambda: np.zeros(3))  # b = c0 + c1 a + c2 a^2 about the centroid
-
-
+    centreline_coef: np.ndarray = field(
+        default_factory=lambda: np.zeros(3)
+    )  # b = c0 + c1 a + c2 a^2 about the centroid
 
 
 def to_gray(frame: np.ndarray) -> np.ndarray:
@@ -170,8 +172,6 @@ def to_gray(frame: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
-
-
 def check_exposure(gray: np.ndarray) -> None:
     """Refuse frames that are black, wholly over-exposed or without contrast (the rod is judged later).
 
@@ -195,8 +195,9 @@ def _odd(n: float) -> int:
     return k if k % 2 else k + 1
 
 
-def find_cores(gray: np.ndarray, config: SegmentationConfig, px_per_m: float,
-               oversized: list[float] | None = None) -> list[CoreBlob]:
+def find_cores(
+    gray: np.ndarray, config: SegmentationConfig, px_per_m: float, oversized: list[float] | None = None
+) -> list[CoreBlob]:
     """Every core-like dark band inside a rod (lighter or darker than its background), in no order.
 
     The threshold is relative to the darkest bands in view, so a rod a little darker than its
@@ -265,8 +266,12 @@ def _refine(
         return None
     cu, cv = (weight * uu).sum() / total, (weight * vv).sum() / total
     du, dv = uu - cu, vv - cv
-    cov = np.array([[(weight * du * du).sum(), (weight * du * dv).sum()],
-                    [(weight * du * dv).sum(), (weight * dv * dv).sum()]]) / total
+    cov = (
+        np.array(
+            [[(weight * du * du).sum(), (weight * du * dv).sum()], [(weight * du * dv).sum(), (weight * dv * dv).sum()]]
+        )
+        / total
+    )
     evals, evecs = np.linalg.eigh(cov)
     e_long, e_short = evecs[:, 1], evecs[:, 0]
     a = du * e_long[0] + dv * e_long[1]
@@ -285,8 +290,16 @@ def _refine(
         return None
     shape_score = math.exp(-3.0 * (abs(math.log(length_ratio)) + abs(math.log(width_ratio))))
     confidence = min(1.0, contrast / (2.0 * config.min_contrast)) * shape_score
-    touches = bool(core[0, :].any() and y0 == 0 or core[-1, :].any() and y1 == h
-                   or core[:, 0].any() and x0 == 0 or core[:, -1].any() and x1 == w)
+    touches = bool(
+        core[0, :].any()
+        and y0 == 0
+        or core[-1, :].any()
+        and y1 == h
+        or core[:, 0].any()
+        and x0 == 0
+        or core[:, -1].any()
+        and x1 == w
+    )
     return CoreBlob(
         point_px=point,
         centroid_px=np.array([cu + x0, cv + y0]),
@@ -312,8 +325,6 @@ def order_along_rod(blobs: list[CoreBlob], start_px: np.ndarray) -> list[CoreBlo
         ordered.append(rest.pop(i))
         here = ordered[-1].point_px
     return ordered
-
-
 
 
 @dataclass
@@ -354,8 +365,18 @@ class FrameMeasurement:
     def invalid(cls, n: int, status: str, px_per_m: float = math.nan, **kw: object) -> FrameMeasurement:
         """A measurement that says why it failed and carries no numbers."""
         nan = np.full(n, np.nan)
-        return cls(False, status, nan.copy(), nan.copy(), nan.copy(), nan.copy(), np.zeros(n),
-                   np.full((n, 2), np.nan), px_per_m=px_per_m, **kw)  # type: ignore[arg-type]
+        return cls(
+            False,
+            status,
+            nan.copy(),
+            nan.copy(),
+            nan.copy(),
+            nan.copy(),
+            np.zeros(n),
+            np.full((n, 2), np.nan),
+            px_per_m=px_per_m,
+            **kw,
+        )  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -427,9 +448,15 @@ class DeflectionMeter:
         roi_px: (u0, v0, u1, v1) where the reference looks for the rod (None: the whole frame).
     """
 
-    def __init__(self, config: SegmentationConfig, px_per_m: float = 0.0, reference_square_m: float = 0.005,
-                 lens: LensCalibration | None = None, scale_from_rod_length: bool = False,
-                 roi_px: tuple[int, int, int, int] | None = None) -> None:
+    def __init__(
+        self,
+        config: SegmentationConfig,
+        px_per_m: float = 0.0,
+        reference_square_m: float = 0.005,
+        lens: LensCalibration | None = None,
+        scale_from_rod_length: bool = False,
+        roi_px: tuple[int, int, int, int] | None = None,
+    ) -> None:
         if px_per_m < 0 or not math.isfinite(px_per_m):
             raise ValueError(f"px_per_m must be >= 0 (0: from the calibration square), got {px_per_m}")
         if scale_from_rod_length and not config.rod_length_m > 0:
@@ -487,9 +514,15 @@ class DeflectionMeter:
         length = math.nan
         if points.tip.found:
             length = points.length_m
-        self.reference = replace(reference, poi_base_m=points.poi_base, poi_px=points.poi_px, tip=points.tip,
-                                 tip_base_m=points.tip_base, rod_length_m=length,
-                                 background=points.trace.background if points.trace else math.nan)
+        self.reference = replace(
+            reference,
+            poi_base_m=points.poi_base,
+            poi_px=points.poi_px,
+            tip=points.tip,
+            tip_base_m=points.tip_base,
+            rod_length_m=length,
+            background=points.trace.background if points.trace else math.nan,
+        )
         return self._result(points, time.perf_counter() - t0)
 
     def _locate(self, gray: np.ndarray) -> Reference:
@@ -520,11 +553,22 @@ class DeflectionMeter:
         near = find_clamp_edge(gray, clamp_px + 4.0 * hanging_px, hanging_px, half)
         far = find_clamp_edge(gray, clamp_px + (length_px - 4.0) * hanging_px, -hanging_px, half)
         if far is not None and near is None:
-            raise OrientationError(f"the cores hang from a clamp at the far end: is the camera upside down or "
-                                   f"rotated? set hangs_towards (now {config.hangs_towards})")
-        return Reference(PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))), gray.shape,
-                         mapping, TentacleFrame(clamp_m, hanging_m), clamp_px, hanging_px, half, stations, False,
-                         note=note)
+            raise OrientationError(
+                f"the cores hang from a clamp at the far end: is the camera upside down or "
+                f"rotated? set hangs_towards (now {config.hangs_towards})"
+            )
+        return Reference(
+            PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))),
+            gray.shape,
+            mapping,
+            TentacleFrame(clamp_m, hanging_m),
+            clamp_px,
+            hanging_px,
+            half,
+            stations,
+            False,
+            note=note,
+        )
 
     def _locate_by_rod(self, gray: np.ndarray) -> Reference:
         config = self.config
@@ -559,15 +603,26 @@ class DeflectionMeter:
             raise RodError(f"the rod's length is not known and its tip is not seen in the reference ({tip.status})")
         stations = config.stations_for(rod_length)
         if config.rod_kind == "cores":
-            blobs = self._cores_on_trace(gray, forward, mapping.px_per_m) or \
-                self._find_cores(gray, mapping.px_per_m, forward, half)
+            blobs = self._cores_on_trace(gray, forward, mapping.px_per_m) or self._find_cores(
+                gray, mapping.px_per_m, forward, half
+            )
             blobs.sort(key=lambda blob: float(np.dot(blob.centroid_px - clamp_px, hanging_px)))
             poi_m = mapping.to_plane(np.array([b.centroid_px for b in blobs]))
             clamp_m = (poi_m - stations[:, None] * hanging_m).mean(axis=0)
         clamp_px = mapping.to_image(clamp_m)
-        return Reference(PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))), gray.shape,
-                         mapping, TentacleFrame(clamp_m, hanging_m), clamp_px, hanging_px, half, stations, True,
-                         1.5 * span_px + 10.0 * half, contrast=forward.contrast)
+        return Reference(
+            PlanarCamera(mapping.px_per_m, (float(clamp_px[0]), float(clamp_px[1]))),
+            gray.shape,
+            mapping,
+            TentacleFrame(clamp_m, hanging_m),
+            clamp_px,
+            hanging_px,
+            half,
+            stations,
+            True,
+            1.5 * span_px + 10.0 * half,
+            contrast=forward.contrast,
+        )
 
     def _clamp_point(self, gray: np.ndarray, back: RodTrace, hanging_px: np.ndarray, half: float) -> np.ndarray:
         """Where the rod leaves the clamp: the block's edge, or the rod's own end there, on the rod's axis."""
@@ -585,8 +640,11 @@ class DeflectionMeter:
         if lens is not None and lens.plane_homography is not None:
             at = clamp_px if clamp_px is not None else np.array([gray.shape[1] / 2.0, gray.shape[0] / 2.0])
             scale = local_scale_px_per_m(lens.plane_homography, at)
-            return PlaneMapping(scale, f"checkerboard plane, lens RMS {lens.rms_px:.2f} px over {lens.views} views, "
-                                       f"{scale / 1e3:.2f} px/mm", lens.plane_homography)
+            return PlaneMapping(
+                scale,
+                f"checkerboard plane, lens RMS {lens.rms_px:.2f} px over {lens.views} views, {scale / 1e3:.2f} px/mm",
+                lens.plane_homography,
+            )
         if self.px_per_m > 0:
             return PlaneMapping(self.px_per_m, f"px_per_m {self.px_per_m / 1e3:.2f} px/mm")
         if self.scale_from_rod_length:
@@ -595,29 +653,40 @@ class DeflectionMeter:
                 raise RodError(f"the scale from the rod's length needs its tip in the reference ({why})")
             length_px = float(np.linalg.norm(tip.end_px - clamp_px))
             scale = length_px / self.config.rod_length_m
-            return PlaneMapping(scale, f"rod length {self.config.rod_length_m * 1e3:.1f} mm in the reference, "
-                                       f"{scale / 1e3:.2f} px/mm")
+            return PlaneMapping(
+                scale, f"rod length {self.config.rod_length_m * 1e3:.1f} mm in the reference, {scale / 1e3:.2f} px/mm"
+            )
         square = find_reference_square(gray, self.reference_square_m)
-        return PlaneMapping(square.px_per_m, f"calibration square {self.reference_square_m * 1e3:.1f} mm, "
-                                             f"{square.px_per_m / 1e3:.2f} px/mm")
+        return PlaneMapping(
+            square.px_per_m,
+            f"calibration square {self.reference_square_m * 1e3:.1f} mm, {square.px_per_m / 1e3:.2f} px/mm",
+        )
 
     # --- the points of a frame ------------------------------------------------------------------
 
-    def _find_cores(self, gray: np.ndarray, px_per_m: float, trace: RodTrace | None = None,
-                    half_width_px: float = 0.0) -> list[CoreBlob]:
+    def _find_cores(
+        self, gray: np.ndarray, px_per_m: float, trace: RodTrace | None = None, half_width_px: float = 0.0
+    ) -> list[CoreBlob]:
         """Exactly the configured number of confident cores (on the traced rod, if given), or a
         FrameError naming the cause."""
         n = self.config.n_cores
         oversized: list[float] = []
-        blobs = [b for b in find_cores(gray, self.config, px_per_m, oversized) if b.confidence >= self.config.min_confidence]
+        blobs = [
+            b for b in find_cores(gray, self.config, px_per_m, oversized) if b.confidence >= self.config.min_confidence
+        ]
         if trace is not None and len(trace.points_px) > 2:
-            blobs = [b for b in blobs
-                     if float(np.min(np.linalg.norm(trace.points_px - b.centroid_px, axis=1))) < half_width_px + 3.0]
+            blobs = [
+                b
+                for b in blobs
+                if float(np.min(np.linalg.norm(trace.points_px - b.centroid_px, axis=1))) < half_width_px + 3.0
+            ]
         if len(blobs) != n:
             hint = ": is the whole tentacle in view and lit?"
             if oversized and len(blobs) < n:
-                hint = (f"; a dark band {max(oversized):.0f}x a core's area is in view: a uniform rod? "
-                        "set rod_kind: uniform")
+                hint = (
+                    f"; a dark band {max(oversized):.0f}x a core's area is in view: a uniform rod? "
+                    "set rod_kind: uniform"
+                )
             raise FrameError(f"found {len(blobs)} core(s), expected {n}{hint}")
         for i, b in enumerate(blobs):
             if b.touches_border:
@@ -641,14 +710,22 @@ class DeflectionMeter:
             except RodError as exc:
                 raise FrameError(f"{exc}") from exc
             if trace.saturated_fraction > 0.05:
-                raise FrameError(f"the rod is saturated ({trace.saturated_fraction:.0%} of its pixels clipped): "
-                                 "reduce the exposure or the light")
+                raise FrameError(
+                    f"the rod is saturated ({trace.saturated_fraction:.0%} of its pixels clipped): "
+                    "reduce the exposure or the light"
+                )
             if trace.contrast < 0.4 * ref.contrast:
-                raise FrameError(f"the rod is only {trace.contrast:.0f} grey levels from its background "
-                                 f"({ref.contrast:.0f} in the reference): the light or the exposure changed")
-            if math.isfinite(ref.background) and abs(trace.background - ref.background) > max(8.0, 0.06 * ref.background):
-                warnings.append(f"exposure differs from the reference (background {trace.background:.0f}, "
-                                f"reference {ref.background:.0f})")
+                raise FrameError(
+                    f"the rod is only {trace.contrast:.0f} grey levels from its background "
+                    f"({ref.contrast:.0f} in the reference): the light or the exposure changed"
+                )
+            if math.isfinite(ref.background) and abs(trace.background - ref.background) > max(
+                8.0, 0.06 * ref.background
+            ):
+                warnings.append(
+                    f"exposure differs from the reference (background {trace.background:.0f}, "
+                    f"reference {ref.background:.0f})"
+                )
             points_m = mapping.to_plane(trace.points_px)
             points_base = frame.to_base(points_m)
             steps = np.linalg.norm(np.diff(points_m, axis=0), axis=1)
@@ -666,16 +743,31 @@ class DeflectionMeter:
             half_arc = 0.5 * config.core_length_m
             needed = float(ref.stations_m[-1]) + half_arc
             if arc_m[-1] < needed - 0.5 / mapping.px_per_m:
-                raise FrameError(f"the rod was followed only {arc_m[-1] * 1e3:.1f} mm from the clamp (it "
-                                 f"{_ENDINGS[trace.ended]}); the last point of interest needs {needed * 1e3:.1f} mm")
-            poi_base = np.array([
-                np.stack([np.interp(q, arc_m, points_base[:, 0]), np.interp(q, arc_m, points_base[:, 1])], axis=1).mean(axis=0)
-                for q in (np.linspace(s - half_arc, s + half_arc, 201) for s in ref.stations_m)])
-            poi_px = np.stack([np.interp(ref.stations_m, arc_m, trace.points_px[:, 0]),
-                               np.interp(ref.stations_m, arc_m, trace.points_px[:, 1])], axis=1)
+                raise FrameError(
+                    f"the rod was followed only {arc_m[-1] * 1e3:.1f} mm from the clamp (it "
+                    f"{_ENDINGS[trace.ended]}); the last point of interest needs {needed * 1e3:.1f} mm"
+                )
+            poi_base = np.array(
+                [
+                    np.stack(
+                        [np.interp(q, arc_m, points_base[:, 0]), np.interp(q, arc_m, points_base[:, 1])], axis=1
+                    ).mean(axis=0)
+                    for q in (np.linspace(s - half_arc, s + half_arc, 201) for s in ref.stations_m)
+                ]
+            )
+            poi_px = np.stack(
+                [
+                    np.interp(ref.stations_m, arc_m, trace.points_px[:, 0]),
+                    np.interp(ref.stations_m, arc_m, trace.points_px[:, 1]),
+                ],
+                axis=1,
+            )
             confidence = np.ones(len(ref.stations_m))
-        tip, tip_base, length = EndEstimate.missing(f"tip not measured: {ref.note}" if ref.note else "tip not measured"), \
-            np.full(2, np.nan), math.nan
+        tip, tip_base, length = (
+            EndEstimate.missing(f"tip not measured: {ref.note}" if ref.note else "tip not measured"),
+            np.full(2, np.nan),
+            math.nan,
+        )
         tip_status = tip.status
         if trace is not None:
             tip = find_free_end(gray, trace, ref.half_width_px)
@@ -686,8 +778,10 @@ class DeflectionMeter:
                 length = float(arc_m[base] + np.linalg.norm(tip_m - mapping.to_plane(trace.points_px[base])))
                 tolerance = max(3.0 / mapping.px_per_m, 0.01 * ref.rod_length_m)
                 if math.isfinite(ref.rod_length_m) and abs(length - ref.rod_length_m) > tolerance:
-                    tip_status = (f"tip not found: the rod traced to its end is {length * 1e3:.2f} mm long, "
-                                  f"{ref.rod_length_m * 1e3:.2f} mm in the reference (its end hidden or touched?)")
+                    tip_status = (
+                        f"tip not found: the rod traced to its end is {length * 1e3:.2f} mm long, "
+                        f"{ref.rod_length_m * 1e3:.2f} mm in the reference (its end hidden or touched?)"
+                    )
                     tip = EndEstimate.missing(tip_status)
                 else:
                     tip_base = frame.to_base(tip_m)
@@ -715,7 +809,7 @@ class DeflectionMeter:
         h, w = gray.shape
         blobs = []
         for i0, i1 in zip(starts, stops):
-            run = trace.points_px[max(0, i0 - reach): i1 + reach]
+            run = trace.points_px[max(0, i0 - reach) : i1 + reach]
             u0, v0 = np.floor(run.min(axis=0) - pad).astype(int)
             u1, v1 = np.ceil(run.max(axis=0) + pad).astype(int)
             box = (max(0, int(u0)), max(0, int(v0)), min(w, int(u1)), min(h, int(v1)))
@@ -727,8 +821,9 @@ class DeflectionMeter:
             blobs.append(blob)
         return blobs
 
-    def _order_cores(self, blobs: list[CoreBlob], ref: Reference, trace: RodTrace | None,
-                     arc_m: np.ndarray) -> list[CoreBlob]:
+    def _order_cores(
+        self, blobs: list[CoreBlob], ref: Reference, trace: RodTrace | None, arc_m: np.ndarray
+    ) -> list[CoreBlob]:
         """Cores from the clamp to the tip: by arc length along the traced rod (else from the clamp)."""
         if trace is None or len(trace.points_px) < 3:
             return order_along_rod(blobs, ref.clamp_px)
@@ -737,15 +832,19 @@ class DeflectionMeter:
             gaps = np.linalg.norm(trace.points_px - b.centroid_px, axis=1)
             i = int(np.argmin(gaps))
             if gaps[i] > ref.half_width_px + 3.0:
-                raise FrameError("a core-like dark band lies off the traced rod: a foreign dark blob in view, "
-                                 f"or the rod was lost (it {_ENDINGS[trace.ended]})")
+                raise FrameError(
+                    "a core-like dark band lies off the traced rod: a foreign dark blob in view, "
+                    f"or the rod was lost (it {_ENDINGS[trace.ended]})"
+                )
             placed.append((float(arc_m[i]), b))
         placed.sort(key=lambda item: item[0])
         spacing = float(np.min(np.diff(ref.stations_m))) if len(ref.stations_m) > 1 else self.config.core_length_m
         for k, (s, _) in enumerate(placed):
             if abs(s - float(ref.stations_m[k])) > 0.4 * spacing:
-                raise FrameError(f"core {k + 1} lies {s * 1e3:.1f} mm along the rod, expected "
-                                 f"{ref.stations_m[k] * 1e3:.1f} mm: a foreign dark blob, or the rod is not the reference's")
+                raise FrameError(
+                    f"core {k + 1} lies {s * 1e3:.1f} mm along the rod, expected "
+                    f"{ref.stations_m[k] * 1e3:.1f} mm: a foreign dark blob, or the rod is not the reference's"
+                )
         return [b for _, b in placed]
 
     # --- deflections ----------------------------------------------------------------------------
@@ -766,8 +865,9 @@ class DeflectionMeter:
                 )
             points = self._points(self._prepare(gray), ref)
         except FrameError as exc:
-            return FrameMeasurement.invalid(n, str(exc), ref.camera.px_per_m, elapsed_s=time.perf_counter() - t0,
-                                            scale_source=ref.mapping.source)
+            return FrameMeasurement.invalid(
+                n, str(exc), ref.camera.px_per_m, elapsed_s=time.perf_counter() - t0, scale_source=ref.mapping.source
+            )
         return self._result(points, time.perf_counter() - t0)
 
     def _result(self, points: _Points, elapsed_s: float) -> FrameMeasurement:
@@ -813,11 +913,17 @@ class DeflectionMeter:
         )
 
 
-_ENDINGS = {"end": "ends there", "border": "leaves the frame", "blob": "runs into something",
-            "too long": "goes on beyond its length"}
+_ENDINGS = {
+    "end": "ends there",
+    "border": "leaves the frame",
+    "blob": "runs into something",
+    "too long": "goes on beyond its length",
+}
 
 
-def annotate(frame: np.ndarray, result: FrameMeasurement, reference: Reference | None, scale: float = 1.0) -> np.ndarray:
+def annotate(
+    frame: np.ndarray, result: FrameMeasurement, reference: Reference | None, scale: float = 1.0
+) -> np.ndarray:
     """A BGR debug image: the centreline (yellow), reference points (blue), measured points (green), status."""
     gray = to_gray(frame)
     image = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
@@ -829,7 +935,9 @@ def annotate(frame: np.ndarray, result: FrameMeasurement, reference: Reference |
         return int(round(p[0] * scale)), int(round(p[1] * scale))
 
     if result.valid and len(result.centreline_px) > 1 and np.all(np.isfinite(result.centreline_px)):
-        cv2.polylines(image, [np.round(result.centreline_px * scale).astype(np.int32)], False, (0, 200, 230), 1, cv2.LINE_AA)
+        cv2.polylines(
+            image, [np.round(result.centreline_px * scale).astype(np.int32)], False, (0, 200, 230), 1, cv2.LINE_AA
+        )
     if reference is not None:
         for p in reference.poi_px:
             cv2.drawMarker(image, pt(p), (255, 128, 0), cv2.MARKER_CROSS, size, 1, cv2.LINE_AA)
@@ -839,13 +947,25 @@ def annotate(frame: np.ndarray, result: FrameMeasurement, reference: Reference |
         cv2.drawMarker(image, pt(result.tip_px), (0, 200, 0), cv2.MARKER_DIAMOND, size, 2, cv2.LINE_AA)
         if result.tip_found:
             text = f"tip: dx {result.tip_dx_m * 1e3:+.2f} mm"
-            cv2.putText(image, text, (pt(result.tip_px)[0] + size, pt(result.tip_px)[1] + size),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 160, 0), 1, cv2.LINE_AA)
+            cv2.putText(
+                image,
+                text,
+                (pt(result.tip_px)[0] + size, pt(result.tip_px)[1] + size),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (0, 160, 0),
+                1,
+                cv2.LINE_AA,
+            )
     if result.valid:
         for k, p in enumerate(result.poi_px):
             cv2.drawMarker(image, pt(p), (0, 200, 0), cv2.MARKER_TILTED_CROSS, size, 2, cv2.LINE_AA)
             text = f"{k + 1}: dx {result.dx_m[k] * 1e3:+.2f} mm"
-            cv2.putText(image, text, (pt(p)[0] + size, pt(p)[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 160, 0), 1, cv2.LINE_AA)
+            cv2.putText(
+                image, text, (pt(p)[0] + size, pt(p)[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 160, 0), 1, cv2.LINE_AA
+            )
     colour = (0, 160, 0) if result.valid else (0, 0, 230)
-    cv2.putText(image, result.status[:90], (8, image.shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+    cv2.putText(
+        image, result.status[:90], (8, image.shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA
+    )
     return image

@@ -196,8 +196,9 @@ class SimCoilBackend(CoilBackend):
                 currents_a=tuple(float(c) for c in currents),
                 field_vector_tesla=(float(field[0]), float(field[1]), float(field[2])),
                 voltages_v=tuple(float(v) for v in self.voltages_v + self.voltage_noise_v * noise[1]),
-                temperatures_c=tuple(m.temperature_c + self.temperature_noise_c * float(e)
-                                     for m, e in zip(self.thermals, noise[2])),
+                temperatures_c=tuple(
+                    m.temperature_c + self.temperature_noise_c * float(e) for m, e in zip(self.thermals, noise[2])
+                ),
                 enabled=self.enabled,
                 voltage_limited=self._voltage_limited,
                 faults=(),

@@ -63,7 +63,7 @@ def _shapes(scene, n: int, rng: np.random.Generator):
         from tentacle_core.physics import get_model
 
         model = get_model("elastica")
-    except Exception:  # noqa: BLE001 - the benchmark says which shapes it used
+    except Exception:
         model = None
     out = []
     while len(out) < n:

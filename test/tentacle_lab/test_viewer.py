@@ -63,7 +63,7 @@ class Viewer(threading.Thread):
                     self.timeout_s,
                     until=lambda got: all(sum(m.topic == t for m in got) >= n for t, n in self.until.items()),
                 )
-        except BaseException as exc:  # noqa: BLE001 - reported by the test
+        except BaseException as exc:
             self.error = exc
 
     def on(self, topic: str) -> list:

@@ -35,7 +35,7 @@ from tentacle_ros.spin import spin_node
 class TentacleDesignNode(Node):
     """Serves designs and predictions; holds the design solver."""
 
-    def __init__(self, **kwargs) -> None:  # noqa: ANN003
+    def __init__(self, **kwargs) -> None:
         super().__init__("tentacle_design", **kwargs)
         self.scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self.default_field = declare(
@@ -78,7 +78,7 @@ class TentacleDesignNode(Node):
         self.add_post_set_parameters_callback(self._on_parameters)
         threading.Thread(target=self._load_solver, args=(0,), daemon=True).start()
 
-    def _check_parameters(self, parameters: list) -> SetParametersResult:  # noqa: ANN001
+    def _check_parameters(self, parameters: list) -> SetParametersResult:
         """Refuse a scene_file that does not load."""
         for p in parameters:
             if p.name == "scene_file":
@@ -88,7 +88,7 @@ class TentacleDesignNode(Node):
                     return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
-    def _on_parameters(self, parameters: list) -> None:  # noqa: ANN001
+    def _on_parameters(self, parameters: list) -> None:
         """A new scene_file (or train_surrogate): load the solver for it; until then designs say "not ready"."""
         names = {p.name: p.value for p in parameters}
         if "train_surrogate" in names:

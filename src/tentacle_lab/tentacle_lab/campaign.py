@@ -333,7 +333,7 @@ def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[
         return
     config = load_lab_config(lab_file)
     stop, all_up = threading.Event(), threading.Event()
-    sink = sys.stdout if verbose else open(os.devnull, "w")  # noqa: SIM115 (closed below)
+    sink = sys.stdout if verbose else open(os.devnull, "w")
     lab = threading.Thread(target=run_lab, args=(config, stop, all_up.set, sink), daemon=True)
     lab.start()
     try:

@@ -330,7 +330,7 @@ def run(
     stop = stop_event or threading.Event()
     launcher = Launcher(config, out=out)
 
-    def handle(signum, _frame):  # noqa: ANN001
+    def handle(signum, _frame):
         stop.set()
 
     if threading.current_thread() is threading.main_thread():

@@ -175,7 +175,7 @@ class ViewerServer:
             self._last_latched[topic] = data
         try:
             self.views.handle(topic, data, log_time_ns)
-        except Exception as exc:  # noqa: BLE001 - a malformed message must not stop the viewer
+        except Exception as exc:
             self.view_errors[f"{topic}: {type(exc).__name__}: {exc}"] += 1
         for reason in self.views.errors:
             self.view_errors[reason] += 1

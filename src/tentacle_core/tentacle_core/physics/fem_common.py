@@ -474,7 +474,7 @@ def elastica_predictor(
         from tentacle_core.physics import get_model
 
         res = get_model("elastica").solve(scene, phi_rad, field_tesla)
-    except Exception:  # noqa: BLE001 - a guess is optional; the ramp is always there
+    except Exception:
         return None
     if not res.converged or not np.all(np.isfinite(res.centreline_m)):
         return None

@@ -22,8 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from tentacle_core.design.babble import BabbleDataset, run_babble
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.physics.multifidelity import TARGET_MODEL, TARGET_OPTIONS, dataset_designs, dataset_path
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"

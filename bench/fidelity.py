@@ -23,11 +23,12 @@ from typing import Any
 import numpy as np
 
 from tentacle_core.config import CACHE_DIR
-from tentacle_core.design.babble import BabbleDataset, load_or_run_babble
 from tentacle_core.design.fidelity import design_at_fem3d
 from tentacle_core.design.inverse import DesignSolver, load_design_config
 from tentacle_core.physics import get_model
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.physics.multifidelity import dataset_path, fit_path, relative_errors, training_split
+from tentacle_core.physics.sweep import load_or_run_babble
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -34,7 +34,8 @@ import numpy as np
 import yaml
 
 from tentacle_core.physics import get_model
-from tentacle_core.physics.auto import ACCURACY_FILE, COST_ORDER, regime_of
+from tentacle_core.physics.auto import ACCURACY_FILE, COST_ORDER
+from tentacle_core.physics.regime import regime_of
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"

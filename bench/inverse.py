@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from tentacle_core.design.babble import run_babble
 from tentacle_core.design.inverse import DesignSolver, load_design_config
 from tentacle_core.design.levenberg_marquardt import LMConfig
 from tentacle_core.design.paper_baseline import PaperBaseline, magnetisation_vectors, mape
 from tentacle_core.physics import get_model
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -263,7 +263,7 @@ def test_design_at_fem3d_fidelity_through_the_service(lab):
     """method "fem3d": designed on the multi-fidelity model, which the response names; a field without
     fem3d data is refused with the reason, and the node keeps serving."""
     _, client = lab
-    from tentacle_core.design.babble import BabbleDataset
+    from tentacle_core.physics.dataset import BabbleDataset
     from tentacle_core.physics.multifidelity import dataset_path, training_split
 
     data = BabbleDataset.load(dataset_path(load_scene(), 0.005))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tentacle_core.analysis import paper
-from tentacle_core.design.babble import run_babble
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 

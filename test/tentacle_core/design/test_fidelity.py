@@ -3,10 +3,11 @@ model, optionally verified in fem3d."""
 
 import pytest
 
-from tentacle_core.design.babble import BabbleDataset, run_babble
 from tentacle_core.design.fidelity import design_at_fem3d
 from tentacle_core.design.inverse import DesignRequestError, DesignSolver, load_design_config
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.physics.multifidelity import dataset_path, relative_errors, training_split
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 FIELD_T = 0.005

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-from tentacle_core.design.babble import run_babble
 from tentacle_core.design.levenberg_marquardt import LMConfig, lm_step, residual_function, train_lm
 from tentacle_core.design.paper_baseline import (
     PaperBaseline,
@@ -16,6 +15,7 @@ from tentacle_core.design.paper_baseline import (
     split_indices,
 )
 from tentacle_core.physics import get_model
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 

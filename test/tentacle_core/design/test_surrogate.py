@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from tentacle_core.design.babble import BabbleDataset, run_babble
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
+from tentacle_core.physics.dataset import BabbleDataset
+from tentacle_core.physics.sweep import run_babble
 from tentacle_core.scene import load_scene
 
 FIELD_T = 0.005

@@ -7,10 +7,10 @@ import shutil
 import numpy as np
 import pytest
 
-from tentacle_core.design.babble import BabbleDataset
 from tentacle_core.physics import InputError, get_model
 from tentacle_core.physics.auto import predict
 from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.physics.multifidelity import (
     HELD_OUT_EVERY,
     ModelDataError,
@@ -36,7 +36,9 @@ def scene():
 @pytest.fixture(scope="module")
 def shipped(scene):
     path = dataset_path(scene, FIELD_T)
-    assert path.is_file(), f"the fem3d dataset {path} is shipped (python -m tentacle_core.physics.multifidelity build)"
+    assert path.is_file(), (
+        f"the fem3d dataset {path} is shipped (python -m tentacle_core.physics.multifidelity_build build)"
+    )
     return BabbleDataset.load(path), json.loads(fit_path(path).read_text())
 
 
@@ -143,7 +145,7 @@ def test_auto_answers_with_it_at_two_percent(scene):
 
 
 def test_the_command_line_refuses_bad_requests_with_a_reason(tmp_path, capsys):
-    from tentacle_core.physics.multifidelity import main
+    from tentacle_core.physics.multifidelity_build import main
 
     assert main(["build", "--n-train", "0"]) == 2 and "n_train >= 1" in capsys.readouterr().err
     assert main(["fit", "--dataset", str(tmp_path / "none.npz")]) == 2

@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from tentacle_core.analysis.compute import mape_normalised, mape_raw
-from tentacle_core.design.babble import BabbleDataset
 from tentacle_core.design.inverse import DesignSolver, circular_distance, distinct_rows, load_design_config
 from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm
 from tentacle_core.design.paper_baseline import (
@@ -46,6 +45,7 @@ from tentacle_core.design.paper_baseline import (
     remove_redundant,
 )
 from tentacle_core.physics import get_model
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.scene import Scene, load_scene
 from tentacle_core.sim.plant import PLANT_MODEL, Fabrication, PlantSolver, fabricate
 from tentacle_core.values import json_safe

@@ -1,1 +1,1 @@
-"""Inverse statics: the babble dataset, the surrogate, the paper's network and the design solver."""
+"""Inverse statics: the surrogate, the paper's network and the design solver (the babble dataset they learn from is physics.dataset)."""

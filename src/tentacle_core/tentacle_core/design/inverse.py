@@ -38,12 +38,13 @@ import numpy as np
 import yaml
 
 from tentacle_core.config import CONFIG_DIR
-from tentacle_core.design.babble import BabbleDataset, BabbleError, grid_angles_rad, load_or_run_babble
 from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import PaperBaseline, mape
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import ForwardModel
+from tentacle_core.physics.dataset import BabbleDataset, BabbleError, grid_angles_rad
+from tentacle_core.physics.sweep import load_or_run_babble
 from tentacle_core.scene import Scene
 from tentacle_core.values import real_array, real_number
 

@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from tentacle_core.design.babble import grid_angles_rad
 from tentacle_core.design.inverse import DesignRequestError, DesignResult, DesignSolver, distinct_rows
 from tentacle_core.design.levenberg_marquardt import physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import mape
 from tentacle_core.physics import get_model
+from tentacle_core.physics.dataset import grid_angles_rad
 from tentacle_core.physics.elastica import follow_field_path
 from tentacle_core.physics.field import FieldVector, as_field
 

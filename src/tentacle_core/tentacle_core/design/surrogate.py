@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from tentacle_core.design.babble import BabbleDataset
 from tentacle_core.design.paper_baseline import mape, split_indices
+from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.progress import Progress
 
 #: bump when the saved layout changes

@@ -14,11 +14,9 @@ an answer (the stable shape reached by ramping the field) and is returned with i
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from tentacle_core.config import CONFIG_DIR
@@ -32,36 +30,16 @@ from tentacle_core.physics.base import (
     check_inputs,
 )
 from tentacle_core.physics.field import FieldLike, as_field
+from tentacle_core.physics.regime import regime_of
 from tentacle_core.scene import Scene
 
 ACCURACY_FILE = CONFIG_DIR / "model_accuracy.yaml"
-#: lambda bin edges of the regimes (the last bin is open)
-LAMBDA_EDGES = (0.0, 0.5, 2.0, 8.0, 30.0)
-ANTIPARALLEL_WINDOW_DEG = 30.0
 #: cheapest first: the order in which auto tries the models
 COST_ORDER = tuple(MODEL_MODULES)
 #: a model slower than this per design is a fall-back only when it is the accurate choice
 MAX_FALLBACK_TIME_S = 10.0
 #: statuses that make auto move on to the next model (a branch switch is an answer, said as such)
 _ESCALATE = (STATUS_OUTSIDE_VALIDITY, STATUS_NOT_CONVERGED, STATUS_UNSTABLE)
-
-
-def regime_of(scene: Scene, phi_rad: Any, field_tesla: FieldLike, window_deg: float = ANTIPARALLEL_WINDOW_DEG) -> str:
-    """The regime name of one design, e.g. ``"lambda_8-30"`` or ``"lambda_8-30_antiparallel"``.
-
-    Antiparallel means against the field as it points (its angle, and pi more when the signed
-    strength is negative): the regime of a design at any field is that of its one-axis equivalent.
-    """
-    field = as_field(field_tesla)
-    lam = scene.magneto_elastic_number(field.tesla)
-    edges = list(LAMBDA_EDGES)
-    i = max(j for j in range(len(edges)) if lam >= edges[j])
-    name = f"lambda_{edges[i]:g}-{edges[i + 1]:g}" if i + 1 < len(edges) else f"lambda_{edges[i]:g}-inf"
-    against = field.equivalent_phi(np.asarray(phi_rad, dtype=float)) + (math.pi if field.tesla < 0 else 0.0)
-    off = np.abs(np.angle(np.exp(1j * (against - math.pi))))
-    if np.any(off <= math.radians(window_deg)) and lam > 0:
-        name += "_antiparallel"
-    return name
 
 
 def load_accuracy(path: str | Path = ACCURACY_FILE) -> dict[str, Any]:

@@ -471,9 +471,9 @@ def elastica_predictor(
     Returns None when the elastica is not available or did not converge (the FEM then ramps).
     """
     try:
-        from tentacle_core.physics import get_model
+        from tentacle_core.physics import elastica
 
-        res = get_model("elastica").solve(scene, phi_rad, field_tesla)
+        res = elastica.MODEL.solve(scene, phi_rad, field_tesla)
     except Exception:
         return None
     if not res.converged or not np.all(np.isfinite(res.centreline_m)):

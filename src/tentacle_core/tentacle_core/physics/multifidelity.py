@@ -16,7 +16,7 @@ the uncertainty of each prediction (``diagnostics["residual_std_m"]``).
 
 Data: fem3d (mesh level 1, the reference of ``auto``) solved on a scrambled Sobol sample of the
 three angles (space-filling over the periodic cube [0, 2 pi)^K) plus an independent uniform sample
-held out for the error, all at the design field, by the babble on Dask (``build`` below). The
+held out for the error, all at the design field, by the sweep on Dask (``multifidelity_build``). The
 dataset file ``config/datasets/fem3d_<scene fingerprint>_<field uT>uT.npz`` is bound to the scene
 and field; the model answers only there (at another strength the answer is the elastica's, with
 status ``outside_validity``, and ``auto`` moves on). The centreline is the elastica's: only the points
@@ -25,18 +25,15 @@ of interest are corrected.
 Rebuild the dataset (resumes chunk by chunk; ``--engine dask`` on a LocalCluster, or
 ``--dask-address`` for a lab's cluster)::
 
-    python -m tentacle_core.physics.multifidelity build --workers 1
-    python -m tentacle_core.physics.multifidelity fit      # hyperparameters and held-out error
+    python -m tentacle_core.physics.multifidelity_build build --workers 1
+    python -m tentacle_core.physics.multifidelity_build fit      # hyperparameters and held-out error
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,10 +41,10 @@ from typing import Any
 import numpy as np
 
 from tentacle_core.config import CONFIG_DIR
-from tentacle_core.design.babble import BabbleDataset, run_babble
 from tentacle_core.physics.base import BatchResult, ForwardResult
+from tentacle_core.physics.dataset import BabbleDataset, BabbleError
 from tentacle_core.physics.field import FieldLike
-from tentacle_core.scene import Scene, load_scene
+from tentacle_core.scene import Scene
 
 DATASET_DIR = CONFIG_DIR / "datasets"
 #: the fidelity the correction is learned towards, and its options (auto's reference level)
@@ -103,52 +100,6 @@ def dataset_designs(
             ti += 1
         mask.append(take_held)
     return np.array(designs), np.array(mask, dtype=bool)
-
-
-def build_dataset(
-    scene: Scene,
-    field_tesla: float,
-    out_path: Path | None = None,
-    n_train: int = N_TRAIN,
-    n_held_out: int = N_HELD_OUT,
-    engine: str = "dask",
-    workers: int | None = 1,
-    dask_address: str | None = None,
-    chunk_size: int = CHUNK_SIZE,
-    progress: bool = True,
-) -> BabbleDataset | None:
-    """Solve the dataset's designs in fem3d with the babble (resumable) and write the file.
-
-    Raises:
-        ValueError: fewer than one training design or a negative number held out.
-    """
-    if n_train < 1 or n_held_out < 0:
-        raise ValueError(f"need n_train >= 1 and n_held_out >= 0, got {n_train} and {n_held_out}")
-    designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out)
-    out = out_path or dataset_path(scene, field_tesla)
-    extra = {
-        "sampling": (
-            f"scrambled Sobol (seed {SOBOL_SEED}) over [0, 2 pi)^{scene.n_segments}, "
-            f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"
-        ),
-        "held_out_every": HELD_OUT_EVERY,
-        "held_out_index": np.flatnonzero(held_out).tolist(),
-        "rebuild": f"python -m tentacle_core.physics.multifidelity build --n-train {n_train} --n-held-out {n_held_out}",
-    }
-    return run_babble(
-        scene,
-        field_tesla,
-        out,
-        model=TARGET_MODEL,
-        chunk_size=chunk_size,
-        workers=workers,
-        engine=engine,
-        dask_address=dask_address,
-        progress=progress,
-        phi_rad=designs,
-        model_options=dict(TARGET_OPTIONS),
-        header_extra=extra,
-    )
 
 
 # -- the residual model ---------------------------------------------------------------------------
@@ -312,9 +263,9 @@ def _data_digest(data: BabbleDataset) -> str:
 
 def _elastica_outputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray]:
     """Elastica (dx | dy) of designs, (N, 2K), and whether each is valid."""
-    from tentacle_core.physics import get_model
+    from tentacle_core.physics import elastica
 
-    batch = get_model("elastica").solve_batch(scene, phi_rad, field_tesla)
+    batch = elastica.MODEL.solve_batch(scene, phi_rad, field_tesla)
     return np.concatenate([batch.dx_m, batch.dy_m], axis=1), np.asarray(batch.valid, dtype=bool)
 
 
@@ -327,7 +278,7 @@ def training_split(data: BabbleDataset) -> tuple[np.ndarray, np.ndarray]:
 
 def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dict[str, Any]]:
     """Fit the correction on the training designs; its error on the held-out ones (and the elastica's)."""
-    from tentacle_core.physics.auto import regime_of
+    from tentacle_core.physics.regime import regime_of
 
     field_tesla = data.field_tesla
     train, held = training_split(data)
@@ -373,7 +324,7 @@ def cross_validation(
 ) -> dict[str, Any]:
     """``folds``-fold cross-validation over every valid design (held-out ones included): a second,
     larger estimate of the worst case than the held-out set alone."""
-    from tentacle_core.physics.auto import regime_of
+    from tentacle_core.physics.regime import regime_of
 
     n_segments = scene.n_segments
     fold = np.arange(phi_rad.shape[0]) % folds
@@ -412,7 +363,7 @@ def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:
         "nugget": gp.nugget.tolist(),
         "held_out": report,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "refit": "python -m tentacle_core.physics.multifidelity fit",
+        "refit": "python -m tentacle_core.physics.multifidelity_build fit",
     }
     path = fit_path(dataset_file)
     path.write_text(json.dumps(fit, indent=1) + "\n")
@@ -446,7 +397,6 @@ class MultiFidelityModel:
             ModelDataError: a dataset exists but is unreadable, of another scene or field, or its fit
                 file belongs to other data.
         """
-        from tentacle_core.design.babble import BabbleError
 
         key = (scene.fingerprint(), round(abs(field_tesla), 9))
         if key not in self._loaded:
@@ -540,12 +490,12 @@ class MultiFidelityModel:
         Raises:
             InputError: malformed angles or field, or options (this model takes none).
         """
-        from tentacle_core.physics import get_model
+        from tentacle_core.physics import elastica
         from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
 
         t0 = time.perf_counter()
         self._no_options(options)
-        batch = get_model("elastica").solve_batch(scene, phi_rad, field_tesla)
+        batch = elastica.MODEL.solve_batch(scene, phi_rad, field_tesla)
         k = scene.n_segments
         mean, std, info = self.correction(
             scene, batch.phi_rad, field_tesla, np.concatenate([batch.dx_m, batch.dy_m], axis=1)
@@ -567,12 +517,12 @@ class MultiFidelityModel:
         Raises:
             InputError: malformed angles, field or options.
         """
-        from tentacle_core.physics import get_model
+        from tentacle_core.physics import elastica
         from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
 
         t0 = time.perf_counter()
         self._no_options(options)
-        base = get_model("elastica").solve(scene, phi_rad, field_tesla)
+        base = elastica.MODEL.solve(scene, phi_rad, field_tesla)
         k = scene.n_segments
         phi = np.asarray(phi_rad, dtype=float)[None, :]
         mean, std, info = self.correction(scene, phi, field_tesla, np.concatenate([base.dx_m, base.dy_m])[None, :])
@@ -612,56 +562,3 @@ class MultiFidelityModel:
 
 
 MODEL = MultiFidelityModel()
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m tentacle_core.physics.multifidelity build [--workers N] [--dask-address ADDR]``."""
-    parser = argparse.ArgumentParser(description="Build the fem3d dataset of the multi-fidelity model.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    build = sub.add_parser("build", help="solve the dataset's designs in fem3d (resumes where it stopped)")
-    build.add_argument("--field-mt", type=float, default=None, help="field in mT (default: the scene's)")
-    build.add_argument("--out", type=Path, default=None, help="dataset file (default config/datasets/...)")
-    build.add_argument("--n-train", type=int, default=N_TRAIN)
-    build.add_argument("--n-held-out", type=int, default=N_HELD_OUT)
-    build.add_argument("--engine", choices=("dask", "local", "serial"), default="dask")
-    build.add_argument("--workers", type=int, default=1, help="workers of the local cluster (0: all cores)")
-    build.add_argument("--dask-address", default=None, help="Dask scheduler of a cluster (default: local)")
-    build.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
-    refit = sub.add_parser("fit", help="fit the correction on a dataset; write the fit file and held-out error")
-    refit.add_argument("--field-mt", type=float, default=None, help="field in mT (default: the scene's)")
-    refit.add_argument("--dataset", type=Path, default=None, help="dataset file (default config/datasets/...)")
-    refit.add_argument("--scene", type=Path, default=None, help="scene YAML (default config/scene.yaml)")
-    args = parser.parse_args(argv)
-    scene = load_scene(path=args.scene)
-    field_tesla = scene.default_field_tesla if args.field_mt is None else args.field_mt * 1e-3
-    from tentacle_core.design.babble import BabbleError
-
-    try:
-        if args.command == "fit":
-            fit = write_fit(scene, args.dataset or dataset_path(scene, field_tesla))
-            print(json.dumps({k: v for k, v in fit["held_out"].items() if k != "held_out_rel_errors"}, indent=1))
-            return 0
-        t0 = time.perf_counter()
-        data = build_dataset(
-            scene,
-            field_tesla,
-            args.out,
-            args.n_train,
-            args.n_held_out,
-            args.engine,
-            args.workers or None,
-            args.dask_address,
-        )
-    except (BabbleError, ModelDataError, ValueError) as exc:
-        print(f"multifidelity {args.command}: {exc}", file=sys.stderr)
-        return 2
-    assert data is not None
-    print(
-        f"{len(data)} designs, {int(np.count_nonzero(data.valid))} converged and stable, "
-        f"{time.perf_counter() - t0:.0f} s"
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -5,16 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from tentacle_core.design.babble import (
-    FORMAT_VERSION,
-    BabbleDataset,
-    BabbleError,
-    grid_designs,
-    load_or_run_babble,
-    main,
-    run_babble,
-)
 from tentacle_core.physics import get_model
+from tentacle_core.physics.dataset import FORMAT_VERSION, BabbleDataset, BabbleError, grid_designs
+from tentacle_core.physics.sweep import load_or_run_babble, main, run_babble
 from tentacle_core.scene import load_scene
 
 FIELD_T = 0.005

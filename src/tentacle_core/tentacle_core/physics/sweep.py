@@ -34,6 +34,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -143,7 +144,7 @@ def run_babble(
 
     Args:
         scene: the tentacle.
-        field_tesla: signed field (SPEC §1).
+        field_tesla: signed field (along -y: positive points from clamp to tip).
         out_path: the ``.npz`` to write; chunks go to ``<out_path>.parts/`` until the end.
         model: a model name (``get_model``) or a model object (must pickle for process pools).
         step_deg: grid step of each angle.
@@ -171,95 +172,182 @@ def run_babble(
         ImportError: ``engine="dask"`` without dask.distributed installed (the message says how).
     """
     t0 = time.perf_counter()
-    out_path = Path(out_path)
-    name = _model_name(model)
     designs = grid_designs(scene.n_segments, step_deg) if phi_rad is None else np.atleast_2d(phi_rad)
-    n = designs.shape[0]
-    starts = list(range(0, n, chunk_size))
-    options = dict(model_options or {})
-    header = _chunk_header(scene, field_tesla, name, step_deg, chunk_size, options)
-    parts = _parts_dir(out_path)
-    parts.mkdir(parents=True, exist_ok=True)
-    paths = [parts / f"chunk_{i:05d}.npz" for i in range(len(starts))]
-    chunk_headers = [{**header, "designs_sha256": _designs_digest(designs[s : s + chunk_size])} for s in starts]
-    done: dict[int, dict[str, np.ndarray]] = {}
-    for i, p in enumerate(paths):
-        arrays = _load_chunk(p, chunk_headers[i]) if p.exists() else None
-        if arrays is not None:
-            done[i] = arrays
-    todo = [i for i in range(len(starts)) if i not in done]
-    if max_chunks is not None:
-        todo = todo[:max_chunks]
-    report = (
-        Progress(n, f"babble {name} {field_tesla * 1e3:+.1f} mT", "designs") if progress is True else progress or None
-    )
-    count = sum(a["phi_rad"].shape[0] for a in done.values())
-
-    def finished(i: int, arrays: dict[str, np.ndarray]) -> None:
-        nonlocal count
-        _save_chunk(paths[i], chunk_headers[i], arrays)
-        done[i] = arrays
-        count += arrays["phi_rad"].shape[0]
-        if report:
-            report(count, n)
-
-    if report:
-        report(count, n)
-    jobs = [(i, designs[starts[i] : starts[i] + chunk_size]) for i in todo]
-    if engine == "auto":
-        # time one chunk here; a process pool only pays off when the rest takes longer than its start-up
-        engine = "serial"
-        if jobs:
-            t_chunk = time.perf_counter()
-            i, chunk = jobs.pop(0)
-            finished(i, solve_chunk(model, scene, chunk, field_tesla, options))
-            if (time.perf_counter() - t_chunk) * len(jobs) > AUTO_POOL_THRESHOLD_S:
-                engine = "local"
-    if engine == "serial" or (engine == "local" and len(jobs) <= 1):
-        for i, chunk in jobs:
-            finished(i, solve_chunk(model, scene, chunk, field_tesla, options))
-    elif engine == "local":
-        n_workers = min(workers or os.cpu_count() or 1, len(jobs))
-        import multiprocessing as mp
-
-        with cf.ProcessPoolExecutor(
-            n_workers, mp_context=mp.get_context("spawn"), initializer=_limit_worker_threads
-        ) as pool:
-            futures = {pool.submit(solve_chunk, model, scene, c, field_tesla, options): i for i, c in jobs}
-            for fut in cf.as_completed(futures):
-                finished(futures[fut], fut.result())
-    elif engine == "dask":
-        _run_dask(
-            jobs,
-            model,
-            scene,
-            field_tesla,
-            options,
-            dask_address,
-            finished,
-            n_workers=workers or os.cpu_count() or 1,
-            processes=dask_processes,
-        )
-    else:
-        raise ValueError(f"unknown engine '{engine}': expected local, serial, auto or dask")
-
-    if len(done) < len(starts):
+    run = _SweepRun.resume(scene, field_tesla, Path(out_path), model, designs, step_deg, chunk_size, model_options)
+    report = run.reporter(progress)
+    jobs = run.todo(max_chunks)
+    engine = run.choose_engine(engine, jobs, report)
+    run.execute(engine, jobs, report, workers, dask_address, dask_processes)
+    if not run.complete:
         return None
-    order = sorted(done)
-    dataset = BabbleDataset(
-        **{k: np.concatenate([done[i][k] for i in order]) for k in ("phi_rad", "dx_m", "dy_m", "converged", "stable")},
-        header={
-            **header,
-            **(header_extra or {}),
-            "n_designs": n,
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "wall_time_s": time.perf_counter() - t0,
-            "engine": engine,
-        },
-    )
-    dataset.save(out_path)
-    shutil.rmtree(parts, ignore_errors=True)
-    return dataset
+    return run.assemble(engine, header_extra, time.perf_counter() - t0)
+
+
+@dataclass
+class _SweepRun:
+    """One sweep's state: its chunks, which of them are already on disk, and where each goes."""
+
+    scene: Scene
+    field_tesla: float
+    out_path: Path
+    model: str | ForwardModel
+    designs: np.ndarray
+    chunk_size: int
+    options: dict[str, Any]
+    header: dict[str, Any]
+    chunk_headers: list[dict[str, Any]]
+    paths: list[Path]
+    done: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    @classmethod
+    def resume(
+        cls,
+        scene: Scene,
+        field_tesla: float,
+        out_path: Path,
+        model: str | ForwardModel,
+        designs: np.ndarray,
+        step_deg: float,
+        chunk_size: int,
+        model_options: dict[str, Any] | None,
+    ) -> _SweepRun:
+        """The run's chunks, with every chunk a cut-short run of the same designs left on disk."""
+        options = dict(model_options or {})
+        header = _chunk_header(scene, field_tesla, _model_name(model), step_deg, chunk_size, options)
+        parts = _parts_dir(out_path)
+        parts.mkdir(parents=True, exist_ok=True)
+        starts = range(0, designs.shape[0], chunk_size)
+        run = cls(
+            scene=scene,
+            field_tesla=field_tesla,
+            out_path=out_path,
+            model=model,
+            designs=designs,
+            chunk_size=chunk_size,
+            options=options,
+            header=header,
+            chunk_headers=[{**header, "designs_sha256": _designs_digest(designs[s : s + chunk_size])} for s in starts],
+            paths=[parts / f"chunk_{i:05d}.npz" for i in range(len(starts))],
+        )
+        for i, path in enumerate(run.paths):
+            arrays = _load_chunk(path, run.chunk_headers[i]) if path.exists() else None
+            if arrays is not None:
+                run.done[i] = arrays
+        return run
+
+    @property
+    def n_designs(self) -> int:
+        return int(self.designs.shape[0])
+
+    @property
+    def complete(self) -> bool:
+        return len(self.done) == len(self.paths)
+
+    def solved_count(self) -> int:
+        return sum(a["phi_rad"].shape[0] for a in self.done.values())
+
+    def reporter(self, progress: ProgressArg) -> Callable[[int, int], None] | None:
+        """Where progress goes: a bar on stderr, the caller's callable, or nowhere."""
+        if progress is True:
+            label = f"babble {_model_name(self.model)} {self.field_tesla * 1e3:+.1f} mT"
+            report: Callable[[int, int], None] | None = Progress(self.n_designs, label, "designs")
+        else:
+            report = progress or None
+        if report:
+            report(self.solved_count(), self.n_designs)
+        return report
+
+    def todo(self, max_chunks: int | None) -> list[tuple[int, np.ndarray]]:
+        """The chunks still to solve (the first ``max_chunks`` of them), as (index, designs)."""
+        missing = [i for i in range(len(self.paths)) if i not in self.done]
+        if max_chunks is not None:
+            missing = missing[:max_chunks]
+        return [(i, self.designs[i * self.chunk_size : (i + 1) * self.chunk_size]) for i in missing]
+
+    def finished(self, i: int, arrays: dict[str, np.ndarray], report: Callable[[int, int], None] | None) -> None:
+        """A solved chunk: on disk at once (a cut run resumes from it), then counted."""
+        _save_chunk(self.paths[i], self.chunk_headers[i], arrays)
+        self.done[i] = arrays
+        if report:
+            report(self.solved_count(), self.n_designs)
+
+    def solve(self, chunk: np.ndarray) -> dict[str, np.ndarray]:
+        return solve_chunk(self.model, self.scene, chunk, self.field_tesla, self.options)
+
+    def choose_engine(
+        self, engine: str, jobs: list[tuple[int, np.ndarray]], report: Callable[[int, int], None] | None
+    ) -> str:
+        """``auto`` times one chunk here: a process pool only pays off when the rest takes longer than
+        its start-up. That chunk is solved (and taken off ``jobs``)."""
+        if engine not in ("local", "serial", "auto", "dask"):
+            raise ValueError(f"unknown engine '{engine}': expected local, serial, auto or dask")
+        if engine != "auto":
+            return "serial" if engine == "local" and len(jobs) <= 1 else engine
+        if not jobs:
+            return "serial"
+        t_chunk = time.perf_counter()
+        i, chunk = jobs.pop(0)
+        self.finished(i, self.solve(chunk), report)
+        return "local" if (time.perf_counter() - t_chunk) * len(jobs) > AUTO_POOL_THRESHOLD_S else "serial"
+
+    def execute(
+        self,
+        engine: str,
+        jobs: list[tuple[int, np.ndarray]],
+        report: Callable[[int, int], None] | None,
+        workers: int | None,
+        dask_address: str | None,
+        dask_processes: bool,
+    ) -> None:
+        """Solve ``jobs`` on the chosen engine, saving each chunk as it arrives."""
+
+        def finished(i: int, arrays: dict[str, np.ndarray]) -> None:
+            self.finished(i, arrays, report)
+
+        if engine == "serial":
+            for i, chunk in jobs:
+                finished(i, self.solve(chunk))
+        elif engine == "local":
+            import multiprocessing as mp
+
+            n_workers = min(workers or os.cpu_count() or 1, len(jobs))
+            context = mp.get_context("spawn")
+            with cf.ProcessPoolExecutor(n_workers, mp_context=context, initializer=_limit_worker_threads) as pool:
+                args = (self.model, self.scene)
+                futures = {pool.submit(solve_chunk, *args, c, self.field_tesla, self.options): i for i, c in jobs}
+                for fut in cf.as_completed(futures):
+                    finished(futures[fut], fut.result())
+        else:
+            _run_dask(
+                jobs,
+                self.model,
+                self.scene,
+                self.field_tesla,
+                self.options,
+                dask_address,
+                finished,
+                n_workers=workers or os.cpu_count() or 1,
+                processes=dask_processes,
+            )
+
+    def assemble(self, engine: str, header_extra: dict[str, Any] | None, wall_time_s: float) -> BabbleDataset:
+        """Every chunk in order, as one dataset file (the chunk folder is removed once it is written)."""
+        order = sorted(self.done)
+        keys = ("phi_rad", "dx_m", "dy_m", "converged", "stable")
+        dataset = BabbleDataset(
+            **{k: np.concatenate([self.done[i][k] for i in order]) for k in keys},
+            header={
+                **self.header,
+                **(header_extra or {}),
+                "n_designs": self.n_designs,
+                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "wall_time_s": wall_time_s,
+                "engine": engine,
+            },
+        )
+        dataset.save(self.out_path)
+        shutil.rmtree(_parts_dir(self.out_path), ignore_errors=True)
+        return dataset
 
 
 def _run_dask(

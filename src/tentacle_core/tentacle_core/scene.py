@@ -66,6 +66,23 @@ class Cores:
 
 
 @dataclass(frozen=True)
+class FabricationTolerances:
+    """How much the tentacles a lab makes scatter around this scene, one draw per tentacle made.
+
+    Random spreads only (standard deviations): a systematic offset (cores longer on average) is the
+    calibration's business. The design solver propagates them (``design/robust.py``).
+    """
+
+    angle_sigma_rad: float = 0.0  # each segment's magnetisation angle
+    core_length_sigma_m: float = 0.0  # each core's length, about its nominal centre
+
+    @property
+    def any(self) -> bool:
+        """Whether there is any spread at all (else every tentacle is its design)."""
+        return self.angle_sigma_rad > 0.0 or self.core_length_sigma_m > 0.0
+
+
+@dataclass(frozen=True)
 class SectionProperties:
     """Per-length properties of the rod at arc lengths s (arrays of the shape of s)."""
 
@@ -86,6 +103,14 @@ class Scene:
     host: HostMaterial
     cores: Cores
     section: str = "round"  # "round" or "strip" (plane strain, per unit depth)
+    #: rotation of the clamped end per unit clamp moment (rad/(N m)); 0 = a rigid clamp. A rod held in
+    #: silicone or soft jaws turns a little with the moment it carries: theta(0) = c M(0)
+    clamp_compliance_rad_per_nm: float = 0.0
+    #: a point mass at the free end (glue, a marker bead), kg; 0 = none
+    tip_mass_kg: float = 0.0
+    #: the scatter of the tentacles made to a design (scene file: ``fabrication: {angle_sigma_deg,
+    #: core_length_sigma_m}``); not physics of the rod, so not in the fingerprint
+    fabrication: FabricationTolerances = FabricationTolerances()
 
     @property
     def n_segments(self) -> int:
@@ -159,6 +184,16 @@ class Scene:
         """lambda = m |B| L^2 / EI with the core's moment per length and stiffness."""
         return self.moment_per_length_a_m * abs(field_tesla) * self.length_m**2 / self.bending_stiffness(True)
 
+    @property
+    def tip_weight_n(self) -> float:
+        """The weight of the tip mass, N."""
+        return self.tip_mass_kg * self.gravity_m_per_s2
+
+    @property
+    def has_boundary_extras(self) -> bool:
+        """Whether the clamp is compliant or the tip carries a mass (what the FEMs do not model)."""
+        return self.clamp_compliance_rad_per_nm != 0.0 or self.tip_mass_kg != 0.0
+
     def gravity_number(self) -> float:
         """w L^3 / EI with the host's weight and stiffness (how much gravity stiffens the rod)."""
         return self.weight_per_length(False) * self.length_m**3 / self.bending_stiffness(False)
@@ -177,6 +212,13 @@ class Scene:
             "host": dict(vars(self.host)),
             "cores": {**vars(self.cores), "centres_m": list(self.cores.centres_m)},
             "section": self.section,
+            **(
+                {"clamp_compliance_rad_per_nm": self.clamp_compliance_rad_per_nm}
+                if self.clamp_compliance_rad_per_nm
+                else {}
+            ),
+            **({"tip_mass_kg": self.tip_mass_kg} if self.tip_mass_kg else {}),
+            **({"fabrication": _fabrication_dict(self.fabrication)} if self.fabrication.any else {}),
         }
 
     def fingerprint(self) -> str:
@@ -187,6 +229,7 @@ class Scene:
         data = self.to_dict()
         data.pop("name")
         data.pop("default_field_tesla")
+        data.pop("fabrication", None)  # tolerances change no equilibrium: datasets stay valid
         if data["section"] == "round":  # caches built before section kinds existed stay valid
             data.pop("section")
         blob = json.dumps(data, sort_keys=True).encode()
@@ -227,12 +270,73 @@ def scene_from_dict(data: dict[str, Any], where: str = "scene") -> Scene:
         host=host,
         cores=cores,
         section=str(data.get("section", "round")),
+        clamp_compliance_rad_per_nm=_optional_number(data, "clamp_compliance_rad_per_nm", where),
+        tip_mass_kg=_optional_number(data, "tip_mass_kg", where),
+        fabrication=_read_fabrication(data.get("fabrication"), f"{where}.fabrication"),
     )
     _validate(scene, where)
     return scene
 
 
+def _optional_number(data: dict[str, Any], key: str, where: str) -> float:
+    """An optional key that defaults to 0 (a rigid clamp, no tip mass)."""
+    if data.get(key) is None:
+        return 0.0
+    return read_number(data, key, where, SceneError, positive=False)
+
+
+def _fabrication_dict(f: FabricationTolerances) -> dict[str, float]:
+    """The scene file's form of the tolerances (degrees for the angle, as a lab states it)."""
+    return {"angle_sigma_deg": math.degrees(f.angle_sigma_rad), "core_length_sigma_m": f.core_length_sigma_m}
+
+
+def _read_fabrication(section: Any, where: str) -> FabricationTolerances:
+    """The optional ``fabrication`` mapping (absent: no spread)."""
+    if section is None:
+        return FabricationTolerances()
+    if not isinstance(section, dict):
+        raise SceneError(f"{where}: expected a mapping with angle_sigma_deg and core_length_sigma_m")
+    unknown = set(section) - {"angle_sigma_deg", "core_length_sigma_m"}
+    if unknown:
+        raise SceneError(f"{where}: unknown key(s) {sorted(unknown)}: expected angle_sigma_deg, core_length_sigma_m")
+    angle = read_number(section, "angle_sigma_deg", where, SceneError, positive=False)
+    length = read_number(section, "core_length_sigma_m", where, SceneError, positive=False)
+    return FabricationTolerances(math.radians(angle), length)
+
+
+#: beyond these a fabrication spread is no tolerance but a typo (or a unit mistake: mm for m)
+MAX_ANGLE_SIGMA_DEG = 20.0
+MAX_CORE_LENGTH_SIGMA_FRACTION = 0.25
+
+#: beyond these the clamp or the tip mass is not a small imperfection of the rig but a typo
+MAX_CLAMP_COMPLIANCE_RAD_PER_NM = 1e6
+MAX_TIP_MASS_KG = 1e-2
+
+
+def _validate_fabrication(scene: Scene, where: str) -> None:
+    f = scene.fabrication
+    if not (math.isfinite(f.angle_sigma_rad) and 0.0 <= math.degrees(f.angle_sigma_rad) <= MAX_ANGLE_SIGMA_DEG):
+        raise SceneError(
+            f"{where}.fabrication.angle_sigma_deg: must lie in [0, {MAX_ANGLE_SIGMA_DEG:g}] deg, "
+            f"got {math.degrees(f.angle_sigma_rad):g}"
+        )
+    limit = MAX_CORE_LENGTH_SIGMA_FRACTION * scene.cores.length_m
+    if not (math.isfinite(f.core_length_sigma_m) and 0.0 <= f.core_length_sigma_m <= limit):
+        raise SceneError(
+            f"{where}.fabrication.core_length_sigma_m: must lie in [0, {limit:g}] m (a quarter of the core "
+            f"length; metres, not mm), got {f.core_length_sigma_m:g}"
+        )
+
+
 def _validate(scene: Scene, where: str) -> None:
+    _validate_fabrication(scene, where)
+    for key, limit in (
+        ("clamp_compliance_rad_per_nm", MAX_CLAMP_COMPLIANCE_RAD_PER_NM),
+        ("tip_mass_kg", MAX_TIP_MASS_KG),
+    ):
+        value = getattr(scene, key)
+        if not (math.isfinite(value) and 0.0 <= value <= limit):
+            raise SceneError(f"{where}.{key}: must be a finite number in [0, {limit:g}] (0 = none), got {value}")
     if scene.section not in SECTION_KINDS:
         raise SceneError(f"{where}.section: expected one of {', '.join(SECTION_KINDS)}, got {scene.section!r}")
     if scene.section == "strip" and scene.host.poisson_ratio >= 1.0:

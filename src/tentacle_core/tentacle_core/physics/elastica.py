@@ -5,8 +5,9 @@ The tangent angle theta(s) is measured counter-clockwise from -y, so the tangent
 
     E = int EI/2 theta'^2 ds - B int m(s) cos(theta + phi(s)) ds - int W(s) cos(theta) ds,
 
-where W(s) is the weight of the rod beyond s (the gravity term int w y ds rewritten with
-y(s) = -int_0^s cos theta). Discretisation: a chain of straight elements, theta_i constant on element
+where W(s) is the weight of the rod beyond s, tip mass included (the gravity term int w y ds + m_tip g
+y(L) rewritten with y(s) = -int_0^s cos theta). A compliant clamp (scene.clamp_compliance_rad_per_nm
+= c, theta(0) = c M(0)) is a torsional spring 1/c in series with the clamp joint. Discretisation: a chain of straight elements, theta_i constant on element
 i, with elastic joints at the element ends (clamp joint at s = 0, harmonic mean of the two half
 elements inside). Element ends fall on every core end, so m, phi, EI and w are constant per element.
 Every energy term but bending is local, so the Hessian is tridiagonal: Newton steps and the inertia
@@ -116,10 +117,12 @@ def build_mesh(scene: Scene, n_elements: int = DEFAULT_N_ELEMENTS) -> RodMesh:
     props = scene.section_properties(0.5 * (edges_m[:-1] + edges_m[1:]))
     ei, w = props.bending_stiffness_n_m2, props.weight_n_per_m
     compliance = np.empty_like(h)
-    compliance[0] = 0.5 * h[0] / ei[0]
+    # a compliant clamp (theta(0) = c M(0)) is a torsional spring in series with the clamp joint
+    compliance[0] = 0.5 * h[0] / ei[0] + scene.clamp_compliance_rad_per_nm
     compliance[1:] = 0.5 * h[:-1] / ei[:-1] + 0.5 * h[1:] / ei[1:]
     element_weight = w * h
-    beyond = np.cumsum(element_weight[::-1])[::-1] - 0.5 * element_weight
+    # a tip mass hangs below every element: its weight adds to what each one carries
+    beyond = np.cumsum(element_weight[::-1])[::-1] - 0.5 * element_weight + scene.tip_weight_n
     return RodMesh(
         edges_m=edges_m,
         length_m=h,

@@ -670,6 +670,22 @@ COMMON_OPTIONS: dict[str, Any] = {
 }
 
 
+def refuse_boundary_extras(model_name: str, scene: Scene) -> None:
+    """The FEMs clamp the rod's whole end face rigidly and carry no point mass: refuse a scene that has them.
+
+    Raises:
+        InputError: the scene has a compliant clamp or a tip mass.
+    """
+    from tentacle_core.physics.base import InputError
+
+    if scene.has_boundary_extras:
+        raise InputError(
+            f"{model_name}: scene '{scene.name}' has a compliant clamp ({scene.clamp_compliance_rad_per_nm:g} rad/(N m)) "
+            f"or a tip mass ({scene.tip_mass_kg * 1e6:g} mg); the FEM clamps its end face rigidly and has no point "
+            "mass: use the elastica (or set both to 0)"
+        )
+
+
 class FemModel:
     """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
@@ -733,6 +749,7 @@ class FemModel:
         t0 = time.perf_counter()
         b = as_field(field_tesla)
         phi, _ = check_design(scene, phi_rad, b.tesla)
+        refuse_boundary_extras(self.name, scene)
         opts = self.options(options)
         rod = self.rod_for(scene, int(opts["mesh_level"]), float(opts["poisson_ratio"]))
         settings = SolverSettings(

@@ -5,7 +5,10 @@ Linear in the rotation about the straight hanging pose: each core k applies the 
 bending and by the stiffening of its own weight:
 
     -(EI theta')' + (W(s) + c m(s) B cos(phi(s))) theta = -m(s) B sin(phi(s)),
-    theta(0) = 0, theta'(L) = 0,   x(s) = int_0^s theta,   y(s) = -s   (dy = 0 at first order).
+    theta(0) = c_clamp EI theta'(0), theta'(L) = 0,   x(s) = int_0^s theta,   y(s) = -s   (dy = 0 at first order),
+
+with W(s) the weight beyond s, the scene's tip mass included, and c_clamp the scene's clamp compliance
+(0: rigid); both come in through the elastica's mesh (its clamp joint and its weights).
 
 With ``magnetic_stiffness=False`` (c = 0) this is first order in the field, the paper's pure
 superposition: the response is the sum of K cached unit responses (one matrix product per batch); its

@@ -8,7 +8,8 @@ The same physics as :mod:`.elastica`, written as the Euler-Lagrange ODE of its e
 (the field's components (Bx, By) in ``tentacle_base`` as they are, not through the phi - alpha
 identity the elastica uses, so that the two check each other at any field angle; for the scalar B
 along -y, (Bx, By) = (0, -B) and the couple is m B sin(theta + phi)),
-with W(s) the weight of the rod beyond s, clamped (theta(0) = 0) and free (M(L) = 0). The unknown
+with W(s) the weight of the rod beyond s plus the tip mass's weight m_tip g, a clamp of compliance c
+(theta(0) = c M(0); c = 0: rigid) and free (M(L) = 0: a point weight at the tip carries no couple). The unknown
 clamp moment M(0) is found by the secant method on M(L) = 0; the ODE is integrated piece by piece
 between the core ends (where m, phi, EI and w jump) with DOP853 at tight tolerances. Core centroids
 come from the integrals of x and y over each core. Used by the tests; not registered in get_model.
@@ -58,15 +59,22 @@ class ShootingModel:
             )
         return pieces
 
+    def _clamp_and_tip(self, scene: Scene) -> tuple[float, float]:
+        """(clamp compliance rad/(N m), tip weight N) of the rod solved: the scene's."""
+        return scene.clamp_compliance_rad_per_nm, scene.tip_weight_n
+
     def integrate(
         self, scene: Scene, phi: np.ndarray, field_tesla: FieldLike, clamp_moment_n_m: float, dense: bool = False
     ) -> dict[str, Any]:
         """Integrate from the clamp with M(0) = ``clamp_moment_n_m``; return the end state and integrals."""
         bx, by, _bz = as_field(field_tesla).components_tesla
         pieces = self._pieces(scene, phi)
+        compliance, tip_weight = self._clamp_and_tip(scene)
         weights = [w * (b - a) for a, b, _, w, _, _ in pieces]
-        beyond_end = np.cumsum(weights[::-1])[::-1] - np.array(weights)  # weight beyond each piece's end
-        state = np.array([0.0, clamp_moment_n_m, 0.0, 0.0, 0.0, 0.0])  # theta, M, x, y, int x, int y
+        # weight beyond each piece's end (the tip mass hangs beyond all of them)
+        beyond_end = np.cumsum(weights[::-1])[::-1] - np.array(weights) + tip_weight
+        theta0 = compliance * clamp_moment_n_m  # the clamp turns with the moment it carries
+        state = np.array([theta0, clamp_moment_n_m, 0.0, 0.0, 0.0, 0.0])  # theta, M, x, y, int x, int y
         marks = [state.copy()]
         s_out, xy_out = [np.zeros(1)], [np.zeros((1, 2))]
         for (a, b, ei, w, m, seg), w_end in zip(pieces, beyond_end):

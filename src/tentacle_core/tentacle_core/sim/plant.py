@@ -8,7 +8,11 @@ A real tentacle is not its design. :class:`Fabrication` holds how it differs, in
   and the coil constant (``field_gain`` = actual field / the field the coil driver reports);
 * **random** (drawn anew for each tentacle made): each segment's magnetisation angle error
   (normal, ``angle_sigma_rad``) and each core's length (normal around ``segment_length_mean_m``; the
-  paper measured 7.4 +- 0.43 mm for 7 mm cores), each core keeping its nominal centre.
+  paper measured 7.4 +- 0.43 mm for 7 mm cores), each core keeping its nominal centre;
+* **of the rig** (errors of another form than the design model's parameters): a compliant clamp
+  (``clamp_compliance_rad_per_nm`` c: the clamped end turns by c M(0) with the moment M(0) it carries;
+  0 = rigid) and a point mass at the tip (``tip_mass_kg``: glue, a marker bead). A calibration that
+  fits only moment and modulus cannot represent them.
 
 The plant does not use the design's model. :class:`PlantSolver` ("shooting", the default) solves the
 fabricated rod, each core with its own length, angle, moment and stiffness, by shooting on the rod's
@@ -54,13 +58,22 @@ class Fabrication:
     angle_sigma_rad: float = 0.0
     segment_length_mean_m: float = 0.0  # 0: the scene's nominal core length
     segment_length_sigma_m: float = 0.0
+    clamp_compliance_rad_per_nm: float = 0.0
+    tip_mass_kg: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("remanence_scale", "modulus_scale", "field_gain"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value < 100.0):
                 raise ValueError(f"{name} must be a finite number in (0, 100), got {value}")
-        for name in ("twist_rad", "angle_sigma_rad", "segment_length_mean_m", "segment_length_sigma_m"):
+        for name in (
+            "twist_rad",
+            "angle_sigma_rad",
+            "segment_length_mean_m",
+            "segment_length_sigma_m",
+            "clamp_compliance_rad_per_nm",
+            "tip_mass_kg",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
@@ -83,6 +96,8 @@ class Fabrication:
             "twist_deg": math.degrees(self.twist_rad),
             "angle_error_deg": math.degrees(self.angle_sigma_rad),
             "segment_length_sigma_m": self.segment_length_sigma_m,
+            "clamp_compliance_rad_per_nm": self.clamp_compliance_rad_per_nm,
+            "tip_mass_kg": self.tip_mass_kg,
         }
 
 
@@ -120,7 +135,12 @@ class FabricatedTentacle:
             remanence_tesla=self.scene.cores.remanence_tesla * f.remanence_scale * math.cos(f.twist_rad),
         )
         host = replace(self.scene.host, youngs_modulus_pa=self.scene.host.youngs_modulus_pa * f.modulus_scale)
-        return self.scene.with_changes(cores=cores, host=host)
+        return self.scene.with_changes(
+            cores=cores,
+            host=host,
+            clamp_compliance_rad_per_nm=f.clamp_compliance_rad_per_nm,
+            tip_mass_kg=f.tip_mass_kg,
+        )
 
     def actual_field(self, reported_field_tesla: FieldLike) -> FieldLike:
         """The field the tentacle feels when the coil driver reports ``reported_field_tesla`` (a scalar
@@ -200,6 +220,11 @@ class _FabricatedRod(ShootingModel):
 
     def _pieces(self, scene: Scene, phi: np.ndarray) -> list[tuple[float, float, float, float, float, int]]:
         return self._piece_list
+
+    def _clamp_and_tip(self, scene: Scene) -> tuple[float, float]:
+        """The rig's clamp and tip mass (the fabrication's; the nominal scene has neither)."""
+        f = self.tentacle.fabrication
+        return f.clamp_compliance_rad_per_nm, f.tip_mass_kg * scene.gravity_m_per_s2
 
 
 def _stable_element_count(scene: Scene, target: int = DEFAULT_N_ELEMENTS) -> int:

@@ -111,5 +111,5 @@ def test_unknown_topic_and_bad_rate_are_refused(ctx, tmp_path: Path, capsys):
     with pytest.raises(bagio.BagError, match="rate must be > 0"):
         replayer.play(rate=0.0)
     replayer.destroy_node()
-    assert replay_main([str(tmp_path / "missing")]) == 1
+    assert replay_main([str(tmp_path / "missing")]) == 2  # bad input
     assert "no such bag" in capsys.readouterr().err

@@ -1,14 +1,7 @@
 """The `tentacle` command: one entry point for the lab's operator tasks.
 
-    tentacle up [--config config/lab.yaml]       start the node graph
-    tentacle predict --model M --phi-deg A B C --field-mt F [--field-angle-deg A] [--json]
-    tentacle design --dx-mm A B C [--field-mt F] [--json]      (repeat --dx-mm/--field-mt: multi-shape)
-    tentacle trial --scenario A|B|C|single-ramp | --dx-mm A B C
-    tentacle analyze BAG... ; tentacle replay BAG ; tentacle record
-    tentacle demo                                the whole simulated lab, end to end
-
-Each sub-command lives in its own module; this file only dispatches, so `tentacle predict` does not
-pay for rclpy and `tentacle up` does not pay for torch.
+Each command lives in its own module and is imported only when it runs (``COMMANDS``); the module
+named there holds its options (``tentacle COMMAND --help``).
 """
 
 from __future__ import annotations
@@ -109,32 +102,47 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "predict": (_predict, "forward statics of one design"),
     "design": (_lazy("tentacle_lab.design_client"), "ask the running design service for a design"),
     "trial": (_lazy("tentacle_lab.trial"), "run a recorded trial on the lab"),
-    "analyze": (_lazy("tentacle_lab.analyze"), "MAPE and Table-I report from trial bags"),
+    "analyze": (_lazy("tentacle_lab.analyze"), "report (Table I, MAPE, Fig. 8/9) from trial bags"),
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
     "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
-    "calibrate": (
-        _lazy("tentacle_lab.calibrate"),
-        "fit moment, modulus and core length to trial bags; --out scene file",
-    ),
-    "campaign": (_lazy("tentacle_lab.campaign"), "design, trial, calibrate, redesign: rounds on the running lab"),
-    "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts"),
-    "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced in its own scene, its experiment predicted"),
-    "measure": (_lazy("tentacle_lab.measure"), "measure deflections on image files against a reference frame"),
+    "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags"),
+    "campaign": (_lazy("tentacle_lab.campaign"), "rounds of design, trial, calibration and redesign on the lab"),
+    "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts (make demo)"),
+    "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced offline, its experiment predicted"),
+    "measure": (_lazy("tentacle_lab.measure"), "measure deflections on image files"),
 }
+
+
+#: every command's exit status (docs/contract.md): done, the request could not be met, bad input
+EXIT_DONE, EXIT_NOT_MET, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def usage() -> str:
+    """The command list: one aligned line per command."""
+    width = max(len(name) for name in COMMANDS)
+    lines = [
+        "usage: tentacle COMMAND [options]   (tentacle COMMAND --help for a command's options)",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {help_text}" for name, (_fn, help_text) in COMMANDS.items()]
+    lines += [
+        "",
+        "exit status: 0 done, 1 the request could not be met, 2 bad input (130: interrupted)",
+    ]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
-        for name, (_fn, help_text) in COMMANDS.items():
-            print(f"  {name:<8} {help_text}")
-        return 0 if argv else 2
+        print(usage(), file=sys.stdout if argv else sys.stderr)
+        return EXIT_DONE if argv else EXIT_BAD_INPUT
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"tentacle: unknown command '{name}' (expected one of {', '.join(COMMANDS)})", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         return COMMANDS[name][0](rest)
     except KeyboardInterrupt:

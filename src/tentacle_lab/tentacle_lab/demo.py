@@ -20,6 +20,13 @@ from tentacle_lab.launcher import DEFAULT_LAB_FILE, LabConfigError, load_lab_con
 from tentacle_lab.launcher import run as run_lab
 from tentacle_lab.trial import RUNS_DIR, TrialError, TrialPlan, run_trial
 
+PAPER_SCENARIOS = ("A", "B", "C")
+PAPER_SCENARIOS_NOTE = (
+    "[demo] A, B and C are the paper's shapes, designed for a plane-strain strip without gravity; the round\n"
+    "       rod hanging in gravity cannot bend that far at +5 mT, so each trial makes the nearest reachable\n"
+    "       shape, and its line says by how much it misses (docs/analysis.md: the paper's scenarios)"
+)
+
 
 class _Prefixed:
     """Indents the launcher's output so the demo's own lines stand out."""
@@ -119,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         wait_for_design_solver(timeout_s=1800.0)
         t_trials = time.monotonic()
         print(f"[demo] design solver ready after {t_trials - t0:.1f} s")
+        if any(s in PAPER_SCENARIOS for s in args.scenarios):
+            print(PAPER_SCENARIOS_NOTE)
         for scenario in args.scenarios:
             print(f"[demo] trial {scenario}")
             plan = TrialPlan.from_scenario(scenario, record_camera_every=args.camera_every)
@@ -141,9 +150,12 @@ def main(argv: list[str] | None = None) -> int:
 
     report = analyze(bags)
     report_dir = out_dir / "report"
-    write_report(report, report_dir)
+    paths = write_report(report, report_dir)
     print(markdown(report))
     if campaign:
         print(campaign)
-    print(f"[demo] bags: {out_dir}\n[demo] report and charts: {report_dir}\n[demo] total {time.monotonic() - t0:.1f} s")
+    print(
+        f"[demo] bags: {out_dir}\n[demo] report and charts: {report_dir} ({', '.join(p.name for p in paths.values())})"
+        f"\n[demo] total {time.monotonic() - t0:.1f} s"
+    )
     return 0

@@ -45,7 +45,12 @@ def request_design(
 
 
 def response_to_dict(response: Any) -> dict[str, Any]:
-    """The response as plain JSON data (SI units, as in the message)."""
+    """The response as plain JSON data (SI units, as in the message).
+
+    ``success`` is true only for a design that makes the request (``feasible``); ``designed`` says
+    whether the solver returned a design at all (for an out-of-reach request: the nearest reachable
+    shape's, which a trial may still make).
+    """
     keys = (
         "success",
         "message",
@@ -81,7 +86,41 @@ def response_to_dict(response: Any) -> dict[str, Any]:
             out[key] = [bool(v) for v in value]
         else:
             out[key] = [float(v) for v in value]
+    out["designed"] = bool(response.success)
+    out["success"] = bool(response.success and response.feasible)
     return out
+
+
+def _mm(values: Any) -> str:
+    return "(" + ", ".join(f"{v * 1e3:.2f}" for v in values) + ") mm"
+
+
+def out_of_reach_line(desired_dx_m: list[float], field_tesla: float, response: Any) -> str:
+    """One line for an out-of-reach request: how far the nearest reachable shape misses, and what would
+    reach it (a smaller copy of the shape, a stronger field); '' for a feasible design.
+
+    Args:
+        desired_dx_m: the request, m per segment.
+        field_tesla: the field it was asked at (0: the design node's default).
+        response: the design service's response.
+    """
+    if response.feasible or not response.success:
+        return ""
+    k = len(response.phi)
+    verified = list(response.verified_dx)[:k]
+    miss_m = max((abs(v - r) for v, r in zip(verified, desired_dx_m)), default=math.nan)
+    field = f"{field_tesla * 1e3:+.1f} mT" if field_tesla else "the default field"
+    text = (
+        f"{_mm(desired_dx_m[:k])} is out of reach at {field}: the tentacle cannot bend that far there; "
+        f"nearest reachable {_mm(verified)} (misses by up to {miss_m * 1e3:.2f} mm)"
+    )
+    if math.isfinite(response.scale) and response.scale > 1.0:
+        text += f"; the shape at 1/{response.scale:.2f} of its size is reachable"
+    if response.min_field_tesla:
+        text += f"; the full shape at {abs(response.min_field_tesla) * 1e3:.0f} mT"
+    else:
+        text += "; no field up to the coil's limit makes the full shape"
+    return text
 
 
 def format_multishape(
@@ -123,7 +162,7 @@ def format_multishape(
     return "\n".join(lines)
 
 
-def format_table(desired_dx_m: list[float], response: Any) -> str:
+def format_table(desired_dx_m: list[float], response: Any, field_tesla: float = 0.0) -> str:
     """A readable table: requested, predicted, verified (mm) and phi (deg) per segment."""
     if not response.success:
         return f"design failed: {response.message}"
@@ -143,14 +182,7 @@ def format_table(desired_dx_m: list[float], response: Any) -> str:
         f"   time: {response.solve_time_s * 1e3:.0f} ms"
     )
     if not response.feasible:
-        lines.append(
-            f"out of reach: best match up to scale x{response.scale:.3f}; "
-            + (
-                f"reachable from {response.min_field_tesla * 1e3:.2f} mT"
-                if response.min_field_tesla > 0
-                else "not reachable within the coil's limit"
-            )
-        )
+        lines.append(out_of_reach_line(desired_dx_m, field_tesla, response))
     n_alt = len(response.alternative_phi) // max(1, len(desired_dx_m))
     if n_alt:
         lines.append(f"{n_alt} other design(s) reach the same shape")
@@ -214,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("one --field-mt per --dx-mm")
     if args.field_angle_deg and len(args.field_angle_deg) != n:
         parser.error(f"give --field-angle-deg once per shape ({n}) or not at all")
+    if not all(math.isfinite(v) for v in [*(v for shape in args.dx_mm for v in shape), *args.field_mt]):
+        parser.error("--dx-mm and --field-mt take finite numbers (no nan or inf)")
     desired = [v * 1e-3 for shape in args.dx_mm for v in shape]
     fields = [b * 1e-3 for b in args.field_mt]
     angles = [math.radians(a) for a in args.field_angle_deg]
@@ -244,11 +278,12 @@ def main(argv: list[str] | None = None) -> int:
                 )
         except RosTimeout as exc:
             print(f"tentacle design: {exc}", file=sys.stderr)
-            return 3
+            return 1
     if args.json:
         print(json.dumps(response_to_dict(response)))
     elif n > 1:
         print(format_multishape(desired, fields, angles, response))
     else:
-        print(format_table(desired, response))
-    return 0 if response.success else 1
+        print(format_table(desired, response, fields[0] if fields else 0.0))
+    # 0 only for a design that makes the request; an out-of-reach one (the nearest shape) is 1
+    return 0 if response.success and response.feasible else 1

@@ -179,9 +179,9 @@ def replay_main(argv: list[str] | None = None) -> int:
         time.sleep(max(0.0, 1.0 if opts.hold is None else opts.hold))
         print(" ".join(f"{t}={n}" for t, n in counts.items()))
         return 0
-    except BagError as exc:
+    except BagError as exc:  # a missing or unreadable bag: bad input
         print(f"replay: {exc}", file=sys.stderr)
-        return 1
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130
     finally:
@@ -232,7 +232,10 @@ def _replay_to_viewer(opts: argparse.Namespace) -> int:
                 time.sleep(min(1.0, max(0.0, end - time.monotonic())))
                 server.refresh(last_ns)  # on the bag's clock: the design again for late viewers
         return 0
-    except (BagError, ViewerError) as exc:
+    except BagError as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 2
+    except ViewerError as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -118,8 +118,8 @@ def test_bags_without_trial_events_give_a_clear_error(tmp_path: Path, capsys):
         analysis.analyze([tmp_path / "empty"])
     with pytest.raises(analysis.AnalysisError, match="no bag given"):
         analysis.analyze([])
-    assert analyze_main([str(tmp_path / "empty")]) == 1
-    assert analyze_main([str(tmp_path / "nothing")]) == 1
+    assert analyze_main([str(tmp_path / "empty")]) == 2
+    assert analyze_main([str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
     assert "is this a trial bag?" in err and "no such bag" in err
 

@@ -4,7 +4,7 @@ No rclpy. Everything is computed from message contents only (header stamps, even
 never from receive times, so a replayed and re-recorded bag gives the same report to the last digit.
 
 A trial's measurement at a setpoint is the per-segment median of the valid ``/vision/deflections``
-whose header stamp lies in ``[settled, next setpoint/end/error)``. The paper's errors (SPEC §1):
+whose header stamp lies in ``[settled, next setpoint/end/error)``. The paper's errors (docs/analysis.md):
 
 * raw MAPE = sum|d - r| / sum|r| over segments and scenarios;
 * normalised MAPE: the same after scaling each measured scenario by sum|r| / sum|d|.
@@ -232,24 +232,45 @@ def _same_field(read_back_tesla: float, setpoint_tesla: float) -> bool:
     return abs(read_back_tesla - setpoint_tesla) <= 2e-5 + 1e-2 * abs(setpoint_tesla)
 
 
-def analyze_bag(path: str | Path) -> TrialAnalysis:
-    """Analyse one trial bag (a truncated bag gives a partial analysis with warnings).
+@dataclass
+class _TrialTopics:
+    """A trial bag's analysis topics, decoded, each in header-stamp order (ties: publication order)."""
+
+    events: list[Any]
+    deflections: list[Any]
+    truths: list[Any]
+    designs: list[Any]
+    shapes: list[Any]
+    complete: bool
+    warnings: list[str]
+
+
+def _read_trial_topics(path: str | Path) -> _TrialTopics:
+    """Read and decode the analysis topics (a truncated bag reads up to its damage, with a warning).
 
     Raises:
-        AnalysisError: the bag holds no trial events.
-        BagError: the bag is unreadable.
+        AnalysisError: no trial events in the bag.
     """
     contents = read_messages(path, topics=ANALYSIS_TOPICS, tolerant=True)
-    warnings = [contents.warning] if contents.warning else []
     decoded: dict[str, list[Any]] = {t: [] for t in ANALYSIS_TOPICS}
     for m in contents.messages:
         decoded[m.topic].append(m.decode())
-    # order by header stamp; ties keep the order of publication (stable sort)
-    events = sorted(decoded[TOPIC_EVENTS], key=stamp_ns)
-    if not events:
+    by_stamp = {t: sorted(msgs, key=stamp_ns) for t, msgs in decoded.items()}  # a stable sort
+    if not by_stamp[TOPIC_EVENTS]:
         raise AnalysisError(f"{path}: no {TOPIC_EVENTS} messages: is this a trial bag?")
-    deflections = sorted(decoded[TOPIC_DEFLECTIONS], key=stamp_ns)
-    truths = sorted(decoded[TOPIC_GROUND_TRUTH], key=stamp_ns)
+    return _TrialTopics(
+        events=by_stamp[TOPIC_EVENTS],
+        deflections=by_stamp[TOPIC_DEFLECTIONS],
+        truths=by_stamp[TOPIC_GROUND_TRUTH],
+        designs=by_stamp[TOPIC_DESIGN],
+        shapes=by_stamp[TOPIC_SHAPE],
+        complete=contents.complete,
+        warnings=[contents.warning] if contents.warning else [],
+    )
+
+
+def _trial_metadata(events: list[Any], warnings: list[str]) -> tuple[Any, dict[str, Any]]:
+    """The 'start' event (None if missing) and its JSON metadata; notes a missing end and error events."""
     start = next((e for e in events if e.event == "start"), None)
     metadata: dict[str, Any] = {}
     if start is None:
@@ -261,75 +282,117 @@ def analyze_bag(path: str | Path) -> TrialAnalysis:
             warnings.append(f"the 'start' event's detail_json is not JSON ({exc.msg})")
     if not any(e.event == "end" for e in events):
         warnings.append("no 'end' event: the trial was interrupted; the analysis is partial")
-    for e in events:
-        if e.event == "error":
-            warnings.append(f"trial error event: {e.detail_json}")
-    scenario = (start.scenario if start is not None else "") or str(metadata.get("scenario", ""))
-    trial_id = (start.trial_id if start is not None else "") or events[0].trial_id
-    designs = sorted(decoded[TOPIC_DESIGN], key=stamp_ns)
-    design = designs[-1] if designs else None
+    warnings.extend(f"trial error event: {e.detail_json}" for e in events if e.event == "error")
+    return start, metadata
 
+
+def _design_request(
+    metadata: dict[str, Any], design: Any
+) -> tuple[list[float] | None, float | None, list[float] | None]:
+    """The requested dx (m), design field (T) and design angles (rad): the start event's metadata
+    first, the recorded design message where the metadata lacks them."""
     requested = metadata.get("requested_dx_m")
     if requested is None and design is not None and len(design.desired_dx):
         requested = list(design.desired_dx)
-    requested = float_list(requested) if requested is not None else None
     field_tesla = metadata.get("field_tesla", design.field_tesla if design is not None else None)
-    field_tesla = float(field_tesla) if field_tesla is not None else None
     phi = metadata.get("phi_rad", list(design.phi) if design is not None else None)
+    return (
+        float_list(requested) if requested is not None else None,
+        float(field_tesla) if field_tesla is not None else None,
+        float_list(phi) if phi is not None else None,
+    )
 
-    setpoints = _windows(events, deflections, truths)
-    pairs = shape_results(metadata, design, setpoints)
-    measured = measured_y = None
+
+def _design_field_window(
+    setpoints: list[SetpointWindow], multishape: bool, field_tesla: float | None
+) -> SetpointWindow | None:
+    """The last settled window measured at the design field (a multi-shape trial: shape 1's, by index,
+    since its field may have an angle)."""
     chosen = [w for w in setpoints if w.dx_m is not None]
-    if pairs:  # the trial-level numbers are shape 1's (its field may have an angle: match by index)
+    if multishape:
         chosen = [w for w in chosen if w.index == 0]
     elif field_tesla is not None:
         chosen = [w for w in chosen if _same_field(w.field_tesla, field_tesla)]
-    if chosen:
-        measured, measured_y = chosen[-1].dx_m, chosen[-1].y_m
-    elif scenario not in SINGLE_SCENARIOS:
-        warnings.append("no valid vision measurement at the design field")
-    for w in setpoints:
-        if w.n_valid == 0:
-            warnings.append(f"setpoint {w.index} ({w.field_tesla * 1e3:.3g} mT): no valid frame in its window")
+    return chosen[-1] if chosen else None
 
-    shape_xy = None
-    if field_tesla is not None:
-        shapes = [
-            s
-            for s in sorted(decoded[TOPIC_SHAPE], key=stamp_ns)
-            if s.valid and _same_field(float(s.field_tesla), field_tesla)
-        ]
-        if shapes:
-            shape_xy = [float_list(shapes[-1].x), float_list(shapes[-1].y)]
 
-    def _mape(d: list[float] | None, normalised: bool = False) -> float | None:
-        if d is None or requested is None or len(d) != len(requested) or not any(requested):
-            return None
-        return (mape_normalised if normalised else mape_raw)([d], [requested])
+def _plant_centreline_at(shapes: list[Any], field_tesla: float | None) -> list[list[float]] | None:
+    """The plant's last valid centreline [x, y] (m) at the design field (simulation only)."""
+    if field_tesla is None:
+        return None
+    at_field = [s for s in shapes if s.valid and _same_field(float(s.field_tesla), field_tesla)]
+    return [float_list(at_field[-1].x), float_list(at_field[-1].y)] if at_field else None
+
+
+def _scenario_mape(d: list[float] | None, requested: list[float] | None, normalised: bool = False) -> float | None:
+    """One scenario's MAPE against the request (None where either is missing or the request is zero)."""
+    if d is None or requested is None or len(d) != len(requested) or not any(requested):
+        return None
+    return (mape_normalised if normalised else mape_raw)([d], [requested])
+
+
+def _window_warnings(
+    scenario: str,
+    design_window: SetpointWindow | None,
+    setpoints: list[SetpointWindow],
+    pairs: list[ShapeResult],
+) -> list[str]:
+    """What the measurement lacks: the design field, a setpoint's frames, a shape's window."""
+    out = []
+    if design_window is None and scenario not in SINGLE_SCENARIOS:
+        out.append("no valid vision measurement at the design field")
+    out += [
+        f"setpoint {w.index} ({w.field_tesla * 1e3:.3g} mT): no valid frame in its window"
+        for w in setpoints
+        if w.n_valid == 0
+    ]
+    out += [f"shape {p.index + 1}: no valid vision measurement at its field" for p in pairs if p.measured_dx_m is None]
+    return out
+
+
+def analyze_bag(path: str | Path) -> TrialAnalysis:
+    """Analyse one trial bag (a truncated bag gives a partial analysis with warnings).
+
+    The steps: read the topics, take the trial's metadata and request, cut the deflections into
+    settled windows, pick the design field's window, and compare it with the request.
+
+    Raises:
+        AnalysisError: the bag holds no trial events.
+        BagError: the bag is unreadable.
+    """
+    topics = _read_trial_topics(path)
+    warnings = topics.warnings
+    start, metadata = _trial_metadata(topics.events, warnings)
+    scenario = (start.scenario if start is not None else "") or str(metadata.get("scenario", ""))
+    trial_id = (start.trial_id if start is not None else "") or topics.events[0].trial_id
+    design = topics.designs[-1] if topics.designs else None
+    requested, field_tesla, phi = _design_request(metadata, design)
+
+    setpoints = _windows(topics.events, topics.deflections, topics.truths)
+    pairs = shape_results(metadata, design, setpoints)
+    window = _design_field_window(setpoints, bool(pairs), field_tesla)
+    measured = window.dx_m if window is not None else None
+    warnings += _window_warnings(scenario, window, setpoints, pairs)
 
     numerical = float_list(design.verified_dx) if design is not None and len(design.verified_dx) else None
-    for pair in pairs:
-        if pair.measured_dx_m is None:
-            warnings.append(f"shape {pair.index + 1}: no valid vision measurement at its field")
     return TrialAnalysis(
         path=str(path),
         trial_id=trial_id,
         scenario=scenario,
-        complete=contents.complete,
+        complete=topics.complete,
         field_tesla=field_tesla,
-        phi_rad=float_list(phi) if phi is not None else None,
+        phi_rad=phi,
         requested_dx_m=requested,
         numerical_dx_m=numerical,
         predicted_dx_m=float_list(design.predicted_dx) if design is not None else None,
         verified_by=design.verified_by if design is not None else "",
         measured_dx_m=measured,
-        measured_y_m=measured_y,
+        measured_y_m=window.y_m if window is not None else None,
         setpoints=setpoints,
-        mape_raw=_mape(measured),
-        mape_normalised=_mape(measured, True),
-        numerical_mape=_mape(numerical),
-        shape_xy_m=shape_xy,
+        mape_raw=_scenario_mape(measured, requested),
+        mape_normalised=_scenario_mape(measured, requested, normalised=True),
+        numerical_mape=_scenario_mape(numerical, requested),
+        shape_xy_m=_plant_centreline_at(topics.shapes, field_tesla),
         metadata=metadata,
         warnings=warnings,
         shapes=pairs,

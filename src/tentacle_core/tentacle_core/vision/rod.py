@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from tentacle_core.vision.tip import fit_end, side_blur
+
 #: image directions the rod may hang towards (unit (du, dv)), for the configured camera orientation
 HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {
     "down": (0.0, 1.0),
@@ -481,14 +483,67 @@ class EndEstimate:
     tangent: np.ndarray
     width_px: float
     base_index: int = -1  # the trace point the end was measured from (the trace beyond it is not used)
+    uncertainty_px: float = math.nan  # of the end along the rod (the fit's error and the shape's doubt)
+    shape: str = ""  # the fitted end (:mod:`tentacle_core.vision.tip`): taper (a square cut at length 0) or round
+    narrowing_px: float = math.nan  # how long the end narrows
 
     @classmethod
     def missing(cls, status: str) -> EndEstimate:
         return cls(False, status, np.full(2, np.nan), np.full(2, np.nan), math.nan)
 
 
-def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_margin_px: float = 3.0) -> EndEstimate:
-    """The end of the rod's centreline beyond a trace that ended on background (module docstring, 3)."""
+def _side_blur(frac: np.ndarray, b: np.ndarray, a: np.ndarray, width: np.ndarray, rows: np.ndarray) -> float:
+    """The blur of the rod's sides (:func:`tentacle_core.vision.tip.side_blur`) over rows of its typical width."""
+    if not rows.any():
+        return math.nan
+    typical = float(np.median(width[rows]))
+    steady = rows & (np.abs(width - typical) < 0.1 * typical)
+    if steady.sum() < 5:
+        return math.nan
+    return side_blur(b, frac[steady].mean(axis=0))
+
+
+@dataclass(frozen=True)
+class _EndPath:
+    """Rows across the rod's last stretch: along the trace, then straight on beyond its end."""
+
+    a: np.ndarray  # (n,) arc position of each row, px (0 at the trace's last used point)
+    centres: np.ndarray  # (n, 2)
+    tangents: np.ndarray  # (n, 2)
+
+
+def _end_path(points: np.ndarray, base_index: int, tangent: np.ndarray, back_px: float, ahead_px: float) -> _EndPath:
+    """The trace's last ``back_px`` up to ``base_index`` (0.5 px rows), then straight on for ``ahead_px``."""
+    pts = points[: base_index + 1]
+    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(d)]) - (float(np.sum(d)) if len(d) else 0.0)
+    q = np.arange(max(-back_px, float(s[0])), 0.0, 0.5)
+    along = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+    tang_along = _tangents(along, 6) if len(along) > 2 else np.repeat(tangent[None], len(along), axis=0)
+    ahead = np.arange(0.0, ahead_px + 0.25, 0.5)
+    straight = pts[-1][None, :] + ahead[:, None] * tangent[None, :]
+    return _EndPath(
+        np.concatenate([q, ahead]),
+        np.vstack([along, straight]),
+        np.vstack([tang_along, np.repeat(tangent[None], len(ahead), axis=0)]),
+    )
+
+
+def find_free_end(
+    gray: np.ndarray,
+    trace: RodTrace,
+    half_width_px: float,
+    blur_margin_px: float = 3.0,
+    max_narrowing_px: float | None = None,
+) -> EndEstimate:
+    """The end of the rod's centreline beyond a trace that ended on background (module docstring, 3).
+
+    The rod's width along its last stretch (rows across the trace, then straight on beyond it) is
+    fitted by a blurred end of free shape (:func:`tentacle_core.vision.tip.fit_end`: square, tapering
+    or rounded); the end is where the fitted true width reaches zero, the lateral position the
+    rows' centroids extrapolated to it. ``max_narrowing_px`` (default 4 rod widths) bounds how long
+    an end may narrow.
+    """
     if trace.ended == "border":
         return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
     if trace.ended == "blob":
@@ -504,51 +559,55 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
     base_index = len(pts) - 1 - skip
     back = min(base_index, max(3, int(round(1.2 * half / POINT_SPACING_PX))))
     tangent = _unit(pts[base_index] - pts[base_index - back])
-    base = pts[base_index]
-    a = np.arange(-2.0 * half - 4.0, 3.0 * half + 8.0, 0.5)
+    # back far enough to see the full rod before an end that narrows over up to ~4 widths
+    path = _end_path(pts, base_index, tangent, 12.0 * half + 8.0, 3.0 * half + 12.0)
     reach = half + 4.0 + max(6.0, 0.6 * half)
     b = np.arange(-reach, reach + 0.5, 1.0)
     inner = np.abs(b) <= half + 2.5
-    sampler = _Sampler(gray)
-    rows = base[None, :] + a[:, None] * tangent[None, :]
-    prof = sampler.profiles(rows, np.repeat(tangent[None], len(a), axis=0), b)
+    prof = _Sampler(gray).profiles(path.centres, path.tangents, b)
+    a = path.a
     cut = np.isnan(prof[:, inner]).any(axis=1)  # rows leaving the frame: measure with those before them
     if cut.any():
         first_cut = int(np.argmax(cut))
-        if first_cut < len(a) // 3:
+        if a[first_cut] < 0.5 * half:
             return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
-        a, prof = a[:first_cut], prof[:first_cut]
+        a, prof, path = (
+            a[:first_cut],
+            prof[:first_cut],
+            _EndPath(a[:first_cut], path.centres[:first_cut], path.tangents[:first_cut]),
+        )
     outer = ~inner
-    # one background for the whole end (a plane along a would be better under steep light gradients)
-    bg = float(np.nanmedian(prof[:, outer]))
-    f = trace.polarity * (prof - bg)
+    # each row's own background (walls and uneven light along the end), smoothed along the rod
+    with np.errstate(all="ignore"):
+        row_bg = np.nanmedian(prof[:, outer], axis=1)
+    row_bg = np.convolve(np.pad(row_bg, 4, mode="edge"), np.ones(9) / 9.0, mode="valid")
+    f = trace.polarity * (prof - row_bg[:, None])
     centre = np.abs(b) < 0.3 * half
-    plateau_rows = (a > -2.0 * half) & (a < -0.3 * half)
-    level = float(np.median(f[plateau_rows][:, centre])) if plateau_rows.any() else 0.0
+    # the rod's level just before the end (a core further back may differ from its host)
+    plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
+    if not plateau_rows.any():
+        plateau_rows = a < 0
+    level = float(np.percentile(f[plateau_rows][:, centre], 70)) if plateau_rows.any() else 0.0
     if level < 8.0:
         return EndEstimate.missing(
             f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
             "background (a dark rod needs a light background, a white one any other)"
         )
     frac = np.clip(f / level, -0.5, 1.5) * inner[None, :]
-    width = frac.sum(axis=1)
-    w0 = float(np.median(width[plateau_rows]))
-    if w0 <= 1.0:
-        return EndEstimate.missing("tip not found: the rod vanishes before its end")
-    below = np.nonzero((width < 0.5 * w0) & (a > -0.5 * half))[0]
-    if not below.size:
+    width = np.nan_to_num(frac.sum(axis=1))
+    blur = _side_blur(frac, b, a, width, plateau_rows)
+    longest = 8.0 * half if max_narrowing_px is None else float(max_narrowing_px)
+    fit = fit_end(a, width, 0.0, blur if math.isfinite(blur) else 1.0, math.isfinite(blur), longest)
+    if fit is None:
         return EndEstimate.missing("tip not found: the rod goes on beyond the traced end")
-    j = int(below[0])
-    if j == 0:
-        return EndEstimate.missing("tip not found: no clean end")
-    a_end = a[j - 1] + (width[j - 1] - 0.5 * w0) / max(width[j - 1] - width[j], 1e-9) * (a[j] - a[j - 1])
-    beyond = a > a_end + blur_margin_px
-    if a[-1] < a_end + blur_margin_px + 0.75 * half:  # too little of the frame left beyond the end to be sure
+    a_end = fit.a_end
+    if a[-1] < a_end + blur_margin_px + 2.0 * fit.blur_px + 0.5 * half:
         return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
-    if float(np.max(width[beyond])) > 0.25 * w0:
-        return EndEstimate.missing("tip not found: something lies just beyond the rod's end")
+    beyond = a > a_end + blur_margin_px + 2.0 * fit.blur_px
+    if float(np.max(width[beyond])) > 0.25 * fit.width_px:
+        return EndEstimate.missing("tip not found: something lies just beyond the rod's end (it touches the tip?)")
     # lateral: the centroid of the rows before the end, fitted by a line in a and extrapolated
-    fit_rows = (a > a_end - 1.6 * half - 3.0) & (a < a_end - blur_margin_px)
+    fit_rows = (a > a_end - fit.length_px - 1.6 * half - 3.0) & (a < a_end - max(blur_margin_px, 0.3 * fit.length_px))
     weights = np.clip(frac[fit_rows], 0.0, None)
     tot = weights.sum(axis=1)
     good = tot > 0.5
@@ -556,14 +615,19 @@ def find_free_end(gray: np.ndarray, trace: RodTrace, half_width_px: float, blur_
         return EndEstimate.missing("tip not found: the rod's end is too short to measure")
     cents = (weights[good] * b[None, :]).sum(axis=1) / tot[good]
     coef = np.polyfit(a[fit_rows][good], cents, 1)
-    normal = np.array([-tangent[1], tangent[0]])
-    end = base + a_end * tangent + float(np.polyval(coef, a_end)) * normal
-    new_tangent = _unit(tangent + float(coef[0]) * normal)
+    where = int(np.clip(np.searchsorted(a, a_end), 0, len(a) - 1))
+    t_end = path.tangents[where]
+    normal = np.array([-t_end[1], t_end[0]])
+    on_path = np.array([np.interp(a_end, a, path.centres[:, 0]), np.interp(a_end, a, path.centres[:, 1])])
+    end = on_path + float(np.polyval(coef, a_end)) * normal
+    new_tangent = _unit(t_end + float(coef[0]) * normal)
     # the trace's last points may curl over the end: the arc to the tip is measured from a trace point
     # a rod's width back from it (the end of a rod is straight there)
     anchor = end - (2.0 * half + 2.0) * new_tangent
     base_index = int(np.argmin(np.linalg.norm(pts[: base_index + 1] - anchor, axis=1)))
-    return EndEstimate(True, "ok", end, new_tangent, w0, base_index)
+    return EndEstimate(
+        True, "ok", end, new_tangent, fit.width_px, base_index, fit.uncertainty_px, fit.shape, fit.length_px
+    )
 
 
 def find_clamp_edge(

@@ -629,7 +629,7 @@ class DeflectionMeter:
         near = back.points_px[-1]
         edge = find_clamp_edge(gray, near, hanging_px, half)
         if edge is None:
-            end = find_free_end(gray, back, half)
+            end = find_free_end(gray, back, half, max_narrowing_px=half)
             edge = end.end_px if end.found else near
         axis_point = back.points_px.mean(axis=0)
         return axis_point + float(np.dot(edge - axis_point, hanging_px)) * hanging_px

@@ -1,0 +1,210 @@
+"""Where a rod ends, from its width along its axis (no rclpy, no image: a 1-D model fit).
+
+A rod's apparent width along its axis, measured across the rod (so blur across it cancels), is
+its true width blurred along the axis by the optics. A real end is not always a square cut: a cast
+or cut silicone tip narrows over its last millimetres, a rounded one closes like an ellipse. Two
+families of true ends are fitted, each blurred by a Gaussian of free width:
+
+* ``taper``: the width falls linearly to zero over a length ``L`` (``L`` = 0 is a square cut);
+* ``round``: the width closes as an elliptical cap of length ``L`` (a semicircle when ``L`` is half
+  the width).
+
+The end is where the true width reaches zero: the point where the rod's centreline meets the
+background. Its uncertainty (px) is the fit's standard error, widened by half the disagreement
+of the two families where both fit about as well (the end's shape is then not known).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import erf
+
+END_SHAPES = ("taper", "round")
+_GRID_PX = 0.1  # fine grid of the blurred models
+
+
+@dataclass(frozen=True)
+class EndFit:
+    """A fitted end: ``a_end`` on the profile's axis (px), the shape and its fit."""
+
+    a_end: float
+    shape: str
+    length_px: float  # the narrowing's length (0: a square cut)
+    blur_px: float  # the Gaussian along the axis
+    width_px: float  # the full width before the end
+    rms: float  # residual of the fit, in widths (px)
+    uncertainty_px: float
+
+
+def true_width(x_px: np.ndarray, shape: str, length_px: float) -> np.ndarray:
+    """The unblurred width (fraction of the full width) at ``x_px`` before the end (x > 0 on the rod)."""
+    x = np.asarray(x_px, float)
+    if length_px <= 1e-6:
+        return (x > 0).astype(float)
+    t = np.clip(x / length_px, 0.0, 1.0)
+    if shape == "taper":
+        return t
+    return np.sqrt(np.clip(1.0 - (1.0 - t) ** 2, 0.0, 1.0))
+
+
+def blurred_width(a_px: np.ndarray, a_end: float, shape: str, length_px: float, blur_px: float) -> np.ndarray:
+    """The model: the true end at ``a_end`` (the rod at a < a_end), blurred along a (fractions of the width)."""
+    a = np.asarray(a_px, float)
+    sigma = max(float(blur_px), 0.05)
+    pad = 4.0 * sigma + 1.0
+    grid = np.arange(float(a.min()) - pad, float(a.max()) + pad + _GRID_PX, _GRID_PX)
+    sharp = true_width(a_end - grid, shape, length_px)
+    half = int(math.ceil(4.0 * sigma / _GRID_PX))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) * _GRID_PX / sigma) ** 2)
+    k /= k.sum()
+    # beyond the grid's near side the rod goes on: pad with ones so the convolution sees it
+    smooth = np.convolve(np.concatenate([np.ones(half), sharp, np.zeros(half)]), k, mode="same")[half:-half]
+    return np.interp(a, grid, smooth)
+
+
+def end_window(a_px: np.ndarray, width_px: np.ndarray, near_px: float) -> tuple[int, float] | None:
+    """The rows to fit (from index) and the width before the end.
+
+    The last row at half the rod's width near ``near_px`` is the end's middle; from there back while
+    the width still grows (a narrowing end, a ribbon turning flat), the width before the end; the
+    fit starts a little before it.
+    """
+    a, w = np.asarray(a_px, float), np.asarray(width_px, float)
+    ws = np.convolve(np.pad(w, 4, mode="edge"), np.ones(9) / 9.0, mode="valid")
+    near = (a >= near_px - 3.0 * max(near_px - a[0], 0.0) / 12.0) & (a <= near_px)
+    if not near.any():
+        near = a <= near_px
+    if not near.any():
+        return None
+    reference = float(np.percentile(ws[near], 75))
+    if reference <= 1.0:
+        return None
+    above = np.nonzero(ws >= 0.5 * reference)[0]
+    if not above.size:
+        return None
+    i = int(above[-1])
+    top = float(ws[i])
+    while i > 0 and ws[i - 1] >= ws[i] - 0.03 * max(top, 1.0):
+        i -= 1
+        top = max(top, float(ws[i]))
+    return i, top
+
+
+def side_blur(b_px: np.ndarray, profile: np.ndarray) -> float:
+    """The optics' blur (Gaussian sigma, px) from a rod's mean cross-profile (fractions, rod = 1).
+
+    A band of free centre and width blurred by a Gaussian is fitted; the same blur acts along the
+    rod's axis at its end (it tells a square cut from a short narrowing). NaN if it cannot be fitted.
+    """
+    b, f = np.asarray(b_px, float), np.asarray(profile, float)
+    total = float(np.clip(f, 0.0, None).sum())
+    if total < 1.0:
+        return math.nan
+    centre = float((np.clip(f, 0.0, None) * b).sum() / total)
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        s = max(p[2], 0.05) * math.sqrt(2.0)
+        model = 0.5 * (erf_vec((b - p[0] + 0.5 * p[1]) / s) - erf_vec((b - p[0] - 0.5 * p[1]) / s))
+        return p[3] * model - f
+
+    try:
+        sol = least_squares(
+            residual, [centre, total, 1.0, 1.0], bounds=([b[0], 0.5, 0.1, 0.3], [b[-1], 4.0 * total, 8.0, 1.5])
+        )
+    except ValueError:
+        return math.nan
+    return float(sol.x[2]) if sol.success else math.nan
+
+
+def erf_vec(x: np.ndarray) -> np.ndarray:
+    """The error function, elementwise."""
+    return np.asarray(erf(x), float)
+
+
+def fit_end(
+    a_px: np.ndarray,
+    width_px: np.ndarray,
+    near_px: float,
+    blur_hint_px: float = 1.0,
+    blur_known: bool = False,
+    max_narrowing_px: float = math.inf,
+) -> EndFit | None:
+    """The end of a rod whose width along its axis ``a_px`` is ``width_px`` (the rod at small a).
+
+    Args:
+        a_px: (n,) increasing positions along the rod's axis, px.
+        width_px: (n,) apparent widths there (summed across the rod), px.
+        near_px: where the end is expected (the traced rod's last point), px along a.
+        blur_hint_px: a first guess of the blur along the axis.
+        blur_known: the blur is known (from the rod's sides): fitted only within 15 % of the hint.
+        max_narrowing_px: the longest narrowing end considered.
+
+    Returns:
+        The better of the two families' fits, or None when the width never falls (no end in view).
+    """
+    a, w = np.asarray(a_px, float), np.asarray(width_px, float)
+    if len(a) < 6:
+        return None
+    window = end_window(a, w, near_px)
+    if window is None:
+        return None
+    i_top, w0 = window
+    above_near = np.nonzero(w >= 0.5 * w0)[0]
+    a_from = float(a[i_top]) - 4.0
+    if above_near.size and math.isfinite(max_narrowing_px):
+        a_from = max(a_from, float(a[above_near[-1]]) - max_narrowing_px - 4.0)
+    rows = a >= a_from
+    a, w = a[rows], w[rows]
+    above = np.nonzero(w >= 0.5 * w0)[0]
+    if not above.size or above[-1] >= len(a) - 1 or len(a) < 6:
+        return None
+    a_half = float(a[above[-1] + 1])  # the last fall below half the width
+    span = max(a_half - float(a[0]), 1.0)
+    fits: list[tuple[float, str, np.ndarray, np.ndarray | None]] = []
+    for shape in END_SHAPES:
+        starts = (0.05, 0.5, 1.0) if shape == "taper" else (0.3, 0.8)
+        for frac in starts:
+            length0 = min(frac * span, max_narrowing_px)
+            a_end0 = a_half + (0.5 * length0 if shape == "taper" else 0.2 * length0)
+            x0 = np.array([a_end0, length0, max(blur_hint_px, 0.3), w0, 0.0])
+
+            def residual(p: np.ndarray, shape: str = shape) -> np.ndarray:
+                plateau = p[3] + p[4] * (p[0] - a)
+                return (plateau * blurred_width(a, p[0], shape, p[1], p[2]) - w) / max(w0, 1e-9)
+
+            blur_lo, blur_hi = (
+                (0.85 * blur_hint_px, 1.15 * blur_hint_px + 0.05) if blur_known else (0.1, max(6.0, 3.0 * blur_hint_px))
+            )
+            lower = [a[0], 0.0, blur_lo, 0.5 * w0, -0.05]
+            upper = [a[-1], min(1.5 * span + 4.0, max_narrowing_px + 1e-3), blur_hi, 1.6 * w0, 0.05]
+            x0 = np.clip(x0, np.array(lower) + 1e-6, np.array(upper) - 1e-6)
+            try:
+                sol = least_squares(
+                    residual, x0, bounds=(lower, upper), x_scale=[1.0, max(span, 1.0), 1.0, w0, 0.01], max_nfev=300
+                )
+            except ValueError:
+                continue
+            cost = float(np.sqrt(np.mean(sol.fun**2)))
+            fits.append((cost, shape, sol.x, sol.jac))
+    if not fits:
+        return None
+    fits.sort(key=lambda item: item[0])
+    cost, shape, p, jac = fits[0]
+    stderr = math.nan
+    if jac is not None:
+        dof = max(len(a) - 5, 1)
+        try:
+            cov = np.linalg.pinv(jac.T @ jac) * (cost**2 * len(a) / dof)
+            stderr = math.sqrt(max(float(cov[0, 0]), 0.0))
+        except np.linalg.LinAlgError:
+            stderr = math.nan
+    spread = 0.0
+    for other_cost, other_shape, q, _ in fits[1:]:
+        if other_shape != shape and other_cost < 1.2 * cost + 0.005:
+            spread = max(spread, 0.5 * abs(float(q[0]) - float(p[0])))
+    uncertainty = math.hypot(stderr if math.isfinite(stderr) else 0.5, spread) + 0.1
+    return EndFit(float(p[0]), shape, float(p[1]), float(p[2]), float(p[3]), cost, uncertainty)

@@ -84,3 +84,26 @@ backends:
     temperature_noise_c: 0.05
     max_substep_s: 0.001        # integration step of the L/R and thermal models
     seed: 0
+  scpi:                         # programmable supplies over VISA (-p backend:=scpi; docs/rig.md)
+    model: kepco_bop            # command table: kepco_bop, keysight_n6700, tdk_genesys, or one under models:
+    # one VISA resource per axis, in the order of `axes`: TCPIP0::HOST::PORT::SOCKET (LAN, raw socket),
+    # ASRL/dev/ttyUSB0::INSTR (serial), USB0::0x0957::0x...::INSTR (USBTMC). The default is the
+    # supply simulator's (`tentacle-sim-supply --port 5025`).
+    resources: ["TCPIP0::127.0.0.1::5025::SOCKET"]
+    timeout_s: 0.5              # a reply later than this is a fault (the goal ends, reset_fault reconnects)
+    visa_library: "@py"         # pyvisa-py; "@ivi" for a vendor VISA
+    read_termination: "\n"
+    write_termination: "\n"
+    baud_rate: 9600             # serial links only
+    error_poll_period_s: 0.2    # SYST:ERR? this often; any error there is a fault
+    voltage_limited_fraction: 0.98  # |V| >= this x max_voltage_v counts as at compliance
+    # a supply of your own: a table under models: starts from the built-in it names as base and
+    # overrides the commands it gives, e.g.
+    # models:
+    #   my_genesys_with_relay:
+    #     base: tdk_genesys
+    #     polarity_command: "DIG:DATA {state}"   # the relay on the supply's digital output
+    #     polarity_positive: "0"
+    #     polarity_negative: "1"
+    #     relay_switch_below_a: 0.02           # flip only below this measured current
+    #     relay_settle_s: 0.02                 # no current until the contacts settled

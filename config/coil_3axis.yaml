@@ -99,3 +99,12 @@ backends:
     seed: 0
     # the pairs as built point a little off the directions above (the driver does not know):
     direction_errors: {x: [0.0, 0.004, 0.0], z: [0.003, 0.0, 0.0]}
+  scpi:                         # one supply per axis, in the order x, y, z (docs/rig.md)
+    model: kepco_bop
+    resources:                  # the supply simulator's: `tentacle-sim-supply --port 5025 --coil-config config/coil_3axis.yaml`
+      - "TCPIP0::127.0.0.1::5025::SOCKET"
+      - "TCPIP0::127.0.0.1::5026::SOCKET"
+      - "TCPIP0::127.0.0.1::5027::SOCKET"
+    timeout_s: 0.5
+    visa_library: "@py"
+    error_poll_period_s: 0.2

@@ -69,8 +69,12 @@ def diagnostic_statuses(
     uniformity: Sequence[Mapping[str, float]],
     axis_names: Sequence[str],
     max_hold_s: float,
+    axis_faults: Sequence[str] = (),
 ) -> list[DiagnosticStatus]:
-    """The coil's health (ERROR when faulted, WARN when not active), its hold, and each axis's uniformity."""
+    """The coil's health (ERROR when faulted, WARN when not active), its hold, and each axis's uniformity.
+
+    ``axis_faults``: per axis, the backend's own reason ("" when healthy), as ``axis_<name>_fault``.
+    """
     level = ERROR if snap.fault_reason else (OK if lifecycle == "active" else WARN)
     values: dict[str, Any] = {
         "field_tesla": snap.field_tesla,
@@ -89,6 +93,8 @@ def diagnostic_statuses(
     for i, name in enumerate(axis_names):
         values[f"axis_{name}_current_a"] = snap.currents_a[i]
         values[f"axis_{name}_temperature_c"] = snap.temperatures_c[i]
+        if i < len(axis_faults):
+            values[f"axis_{name}_fault"] = axis_faults[i]
     for name, b in zip("xyz", snap.field_vector_tesla):
         values[f"field_{name}_tesla"] = float(b)
     coil = build_status("coil_driver: coil", level, snap.fault_reason or lifecycle, values)

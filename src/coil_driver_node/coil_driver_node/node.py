@@ -42,7 +42,7 @@ from tentacle_ros.spin import spin_node
 CANCEL_BEHAVIOURS = ("ramp_to_zero", "hold")
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     "autostart": (True, "configure and activate at start (main only)", None),
-    "backend": ("sim", "backend registry name or 'module:Class' (backends/__init__.py)", None),
+    "backend": ("sim", "sim, scpi (supplies over VISA: backends.scpi in the coil file) or 'module:Class'", None),
     "coil_config_file": ("", "coil, supply and limits YAML; empty: config/coil.yaml", None),
     "frame_id": ("tentacle_base", "frame of /coil_driver/field", None),
     "cancel_behaviour": ("ramp_to_zero", "on cancel: 'ramp_to_zero' or 'hold'", None),
@@ -267,7 +267,7 @@ class CoilDriverNode(LifecycleNode):
 
     # -- service and publishers -------------------------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """Clear a latched fault if its cause is gone."""
+        """Clear a latched fault if its cause is gone (a lost supply link is re-opened and re-initialised)."""
         if self.controller is None:
             response.success, response.message = False, "coil_driver is not configured"
         else:
@@ -317,6 +317,7 @@ class CoilDriverNode(LifecycleNode):
                     self.uniformity,
                     controller.config.axis_names,
                     controller.limits.max_hold_s,
+                    controller.backend.axis_fault_reasons,
                 )
             )
 

@@ -351,6 +351,7 @@ class CoilController:
             if not self.fault_reason:
                 return True, "no fault latched"
             try:
+                self.backend.reconnect()  # a lost link is re-opened and the supply re-initialised
                 m = self.backend.poll(self.clock())
             except BackendError as exc:
                 return False, f"cannot reset: backend still failing ({exc})"

@@ -28,6 +28,7 @@ BackendFactory = Callable[[CoilConfig, dict[str, Any]], CoilBackend]
 #: name -> "module:Class" (imported on first use) or a factory
 BACKENDS: dict[str, str | BackendFactory] = {
     "sim": "tentacle_core.coil.backends.sim:SimCoilBackend",
+    "scpi": "tentacle_core.coil.backends.scpi:ScpiCoilBackend",
 }
 
 

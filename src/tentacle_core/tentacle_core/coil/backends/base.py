@@ -113,6 +113,18 @@ class CoilBackend(abc.ABC):
     def close(self) -> None:  # noqa: B027 - optional hook: most backends have nothing to release
         """Release the link (serial port, socket). The sim has nothing to release."""
 
+    def reconnect(self) -> None:  # noqa: B027 - optional hook: the sim has no link to re-open
+        """Re-open a lost link and re-initialise the supply (called by the controller's reset_fault).
+
+        Raises:
+            BackendError: the supply still cannot be reached or initialised.
+        """
+
+    @property
+    def axis_fault_reasons(self) -> tuple[str, ...]:
+        """Per axis, why it is faulted in the backend's own words ("" when healthy)."""
+        return ("",) * self.n_axes
+
     # -- read-back of the last poll -------------------------------------------------------------
     @property
     def n_axes(self) -> int:

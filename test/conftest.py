@@ -2,6 +2,7 @@
 
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -38,6 +39,8 @@ def _unused_ros_domain() -> int:
 
 os.environ.setdefault("ROS_DOMAIN_ID", str(_unused_ros_domain()))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# the labs tests start write their runs/lab.json here, not over the record of a lab the user runs
+os.environ.setdefault("TENTACLE_LAB_RECORD", str(Path(tempfile.gettempdir()) / f"tentacle-test-lab-{os.getpid()}.json"))
 
 from tentacle_ros.dds import configure_environment  # noqa: E402
 

@@ -154,3 +154,81 @@ def test_sigterm_stops_every_node_and_crash_is_reported(tmp_path):
     finally:
         if up.proc.poll() is None:
             up.proc.kill()
+
+
+# -- one lab, one domain ------------------------------------------------------------------------
+
+
+def test_the_environment_domain_wins_then_the_option_then_the_lab_file(tmp_path):
+    from tentacle_lab.launcher import lab_domain
+
+    lab = write_lab(tmp_path, "lab:\n  domain: 7\n  nodes:\n    coil_driver: {executable: coil_driver_node}\n")
+    config = load_lab_config(lab)
+    assert config.domain == 7
+    assert lab_domain(config, None, {})[0] == 7
+    assert lab_domain(config, 9, {})[0] == 9
+    domain, source = lab_domain(config, 9, {"ROS_DOMAIN_ID": "12"})
+    assert domain == 12 and "wins over domain 9" in source
+    with pytest.raises(LabConfigError, match="ROS_DOMAIN_ID"):
+        lab_domain(config, None, {"ROS_DOMAIN_ID": "lab"})
+    bad = write_lab(tmp_path, "lab:\n  domain: 999\n  nodes:\n    coil_driver: {executable: coil_driver_node}\n")
+    with pytest.raises(LabConfigError, match=r"lab.domain.*0\.\.232"):
+        load_lab_config(bad)
+
+
+def test_the_lab_record_names_the_running_lab_only_while_it_holds_the_domain(tmp_path):
+    from tentacle_ros.dds import DomainInUse, claim_domain, running_lab
+
+    record = tmp_path / "lab.json"
+    domain = 200 + os.getpid() % 30
+    with claim_domain(domain, tmp_path / "lab.yaml", record):
+        found = running_lab(record)
+        assert found is not None and found.domain == domain and found.pid == os.getpid()
+        with pytest.raises(DomainInUse, match=rf"ROS domain {domain} is already used.*tentacle up --domain \d+"):
+            claim_domain(domain, tmp_path / "lab.yaml", tmp_path / "other.json")
+    assert running_lab(record) is None and not record.exists()
+
+
+def test_a_second_lab_on_a_domain_in_use_is_refused_with_the_way_out(tmp_path):
+    from tentacle_ros.dds import claim_domain
+
+    lab = write_lab(
+        tmp_path,
+        f"""
+        lab:
+          nodes:
+            coil_driver:
+              executable: coil_driver_node
+              params_file: {REPO / "config" / "coil_driver.yaml"}
+    """,
+    )
+    domain = os.environ["ROS_DOMAIN_ID"]
+    with claim_domain(int(domain), lab, tmp_path / "first.json"):
+        proc = subprocess.run(
+            [TENTACLE, "up", "--config", str(lab)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "TENTACLE_LAB_RECORD": str(tmp_path / "second.json")},
+        )
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert f"ROS domain {domain} is already used by another lab on this machine" in proc.stderr
+    assert "tentacle up --domain" in proc.stderr and "started" not in proc.stdout  # no node was started
+
+
+def test_a_taken_viewer_port_leaves_the_viewer_out_and_says_how_to_move_it():
+    import socket
+
+    from tentacle_lab.launcher import VIEWER, _without_untakeable_viewer, viewer_address
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        config = load_lab_config(view=True, view_port=port)
+        assert viewer_address(next(n for n in config.nodes if n.name == VIEWER)) == ("127.0.0.1", port)
+        without, note = _without_untakeable_viewer(config)
+    assert VIEWER not in [n.name for n in without.nodes] and len(without.nodes) == len(config.nodes) - 1
+    assert f"127.0.0.1:{port} is taken" in note and f"--view-port {port + 1}" in note
+    kept, no_note = _without_untakeable_viewer(load_lab_config(view=True, view_port=0))
+    assert VIEWER in [n.name for n in kept.nodes] and no_note == ""

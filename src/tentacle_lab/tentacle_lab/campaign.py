@@ -48,6 +48,8 @@ PLANT_PARAMETERS = (
     "angle_error_deg",
     "segment_length_mean_m",
     "segment_length_sigma_m",
+    "clamp_compliance_rad_per_nm",
+    "tip_mass_kg",
 )
 
 
@@ -98,6 +100,8 @@ def plant_truth(session: Any, scene_spec: str = "tentacle") -> dict[str, float] 
         angle_sigma_rad=math.radians(p["angle_error_deg"]),
         segment_length_mean_m=p["segment_length_mean_m"],
         segment_length_sigma_m=p["segment_length_sigma_m"],
+        clamp_compliance_rad_per_nm=p["clamp_compliance_rad_per_nm"],
+        tip_mass_kg=p["tip_mass_kg"],
     )
     return fabrication.truth(load_scene(scene_spec))
 
@@ -327,8 +331,11 @@ def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[
     """The lab of ``lab_file`` running for the duration (the demo's way); nothing when one already runs."""
     from tentacle_lab.launcher import load_lab_config
     from tentacle_lab.launcher import run as run_lab
+    from tentacle_ros.dds import running_lab as running_lab_record
 
-    if design_service_up():
+    # this checkout's `tentacle up` says so in runs/lab.json: a probe of a few seconds misses a lab on a
+    # loaded machine, and a second lab on the same domain answers goals meant for the first
+    if running_lab_record() is not None or design_service_up():
         yield
         return
     config = load_lab_config(lab_file)
@@ -372,11 +379,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("the request and the field must be finite numbers")
     out_dir = Path(args.runs_dir) / time.strftime("campaign_%Y%m%d_%H%M%S")
     say = (lambda text: print(text, file=sys.stderr)) if args.json else print
+    from tentacle_ros.dds import configure_environment, lab_description
+
+    configure_environment()
+    print(f"tentacle campaign: talking to {lab_description()}", file=sys.stderr)
     try:
         with running_lab(args.config, args.verbose):
             report = run_campaign(desired, args.field_mt * 1e-3, args.rounds, out_dir, args.scenario or "custom", say)
     except (CampaignError, TrialError, TimeoutError, ValueError) as exc:
-        print(f"tentacle campaign: {exc}", file=sys.stderr)
+        from tentacle_ros.client import reason_of
+
+        print(f"tentacle campaign: {reason_of(exc)}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(report, default=float))

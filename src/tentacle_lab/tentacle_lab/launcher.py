@@ -3,7 +3,12 @@
 The configuration (``config/lab.yaml``) names each node's console script and parameter file. The
 launcher forwards every node's output prefixed by its name, reports a node that dies at once, restarts
 it when the config says so, and on Ctrl-C or SIGTERM stops all of them (SIGINT, then SIGTERM, then
-SIGKILL), so that no process outlives it.
+SIGKILL), so that no process outlives it; a node also gets SIGTERM when the launcher dies by SIGKILL.
+
+One lab, one domain: the lab runs on ``--domain`` or ``lab.domain`` (an environment ``ROS_DOMAIN_ID``
+wins), refuses to start when another lab of this machine holds that domain, and writes
+``runs/lab.json`` for the commands of this checkout (:mod:`tentacle_ros.dds`). When only the viewer's
+port is taken, the lab starts without its viewer and says so once.
 """
 
 from __future__ import annotations
@@ -12,13 +17,14 @@ import ctypes
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -31,9 +37,11 @@ DEFAULT_LAB_FILE = CONFIG_DIR / "lab.yaml"
 #: console scripts a lab may start (ours; a lab can add its own hardware nodes here)
 KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node")
 _NODE_KEYS = {"executable", "params_file", "restart", "node_name", "args", "max_restarts"}
-_LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s", "view", "view_params_file"}
+_LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s", "view", "view_params_file", "domain", "watch"}
 #: the viewer bridge (`tentacle view`): started as one more process of the lab when ``view: true``
 VIEWER = "viewer"
+#: `tentacle view`'s exit code when it cannot serve (port taken): restarting it cannot help
+VIEWER_CANNOT_SERVE = 2
 DEFAULT_VIEW_PARAMS_FILE = CONFIG_DIR / "viewer.yaml"
 
 
@@ -71,6 +79,7 @@ class LabConfig:
     nodes: tuple[NodeSpec, ...]
     startup_timeout_s: float = 60.0
     shutdown_timeout_s: float = 10.0
+    domain: int | None = None  # lab.domain (None: the environment's or ROS's default, 0)
 
 
 def _find_executable(name: str) -> str:
@@ -85,7 +94,10 @@ def _find_executable(name: str) -> str:
 
 
 def load_lab_config(
-    path: str | Path | None = None, only: list[str] | None = None, view: bool | None = None
+    path: str | Path | None = None,
+    only: list[str] | None = None,
+    view: bool | None = None,
+    view_port: int | None = None,
 ) -> LabConfig:
     """Read and validate a lab file.
 
@@ -93,6 +105,7 @@ def load_lab_config(
         path: the lab file (default ``config/lab.yaml``).
         only: start only these nodes (by key; ``viewer`` names the viewer bridge).
         view: start the viewer bridge or not (None: as the lab file says; with ``only``, when named).
+        view_port: the viewer's port instead of its parameter file's.
 
     Raises:
         LabConfigError: unreadable or malformed YAML, an unknown key or node, a missing parameter file.
@@ -159,41 +172,91 @@ def load_lab_config(
         raise LabConfigError(f"{file}: lab.nodes.{VIEWER}: the name is the viewer bridge's (set lab.view instead)")
     want_viewer = (VIEWER in only) if only is not None else bool(lab.get("view", False))
     if want_viewer if view is None else view:
-        specs.append(_viewer_spec(file, root, lab.get("view_params_file", DEFAULT_VIEW_PARAMS_FILE)))
+        specs.append(_viewer_spec(file, root, lab.get("view_params_file", DEFAULT_VIEW_PARAMS_FILE), view_port))
     if only is not None:
         missing = set(only) - {s.name for s in specs} - {VIEWER}
         if missing:
             raise LabConfigError(f"{file}: lab.nodes.{sorted(missing)[0]}: no such node in the lab file")
+    domain = None
+    if lab.get("domain") is not None:
+        from tentacle_ros.dds import check_domain
+
+        try:
+            domain = check_domain(lab["domain"], f"{file}: lab.domain")
+        except ValueError as exc:
+            raise LabConfigError(str(exc)) from exc
     return LabConfig(
         path=file,
         nodes=tuple(specs),
         startup_timeout_s=float(lab.get("startup_timeout_s", 60.0)),
         shutdown_timeout_s=float(lab.get("shutdown_timeout_s", 10.0)),
+        domain=domain,
     )
 
 
-def _viewer_spec(file: Path, root: Path, params: Any) -> NodeSpec:
-    """The viewer bridge as a node of the lab (``tentacle view --ros-args --params-file ...``)."""
+def _viewer_spec(file: Path, root: Path, params: Any, port: int | None = None) -> NodeSpec:
+    """The viewer bridge as a node of the lab (``tentacle view [--port N] --ros-args --params-file ...``)."""
     path = Path(params) if Path(params).is_absolute() else root / str(params)
     if not path.is_file():
         raise LabConfigError(f"{file}: lab.view_params_file: no such file {path}")
-    return NodeSpec(name=VIEWER, executable="tentacle", params_file=path, restart=True, max_restarts=3, args=("view",))
+    args = ("view",) if port is None else ("view", "--port", str(port))
+    return NodeSpec(name=VIEWER, executable="tentacle", params_file=path, restart=True, max_restarts=3, args=args)
 
 
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM if the launcher dies, even by SIGKILL (Linux prctl)."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-    os.setpgrp()  # own process group: a terminal's Ctrl-C reaches the launcher only
+def viewer_address(spec: NodeSpec) -> tuple[str, int]:
+    """Where the viewer of ``spec`` will serve: ``--port`` of its arguments, else its parameter file's."""
+    from tentacle_lab.viewer import DEFAULT_HOST, DEFAULT_PORT
+
+    params: dict[str, Any] = {}
+    if spec.params_file is not None:
+        data = yaml.safe_load(spec.params_file.read_text()) or {}
+        params = (data.get("viewer") or {}).get("ros__parameters") or {}
+    port = (
+        int(spec.args[spec.args.index("--port") + 1])
+        if "--port" in spec.args
+        else int(params.get("port", DEFAULT_PORT))
+    )
+    return str(params.get("host", DEFAULT_HOST)), port
+
+
+def port_taken(host: str, port: int) -> bool:
+    """Whether ``host:port`` cannot be bound now (another viewer, another program); port 0 never is."""
+    if port == 0:
+        return False
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def die_with_parent(sig: int = signal.SIGTERM, own_group: bool = True) -> Callable[[], None]:
+    """A ``preexec_fn``: the child gets ``sig`` when its parent dies, even by SIGKILL (Linux prctl).
+
+    ``own_group``: the child gets its own process group, so a terminal's Ctrl-C reaches the parent
+    only, and the parent stops its children in order (the field to zero first, the recorder last).
+    """
+    parent = os.getpid()
+
+    def preexec() -> None:
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(1, sig)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os.kill(os.getpid(), sig)
+        if own_group:
+            os.setpgrp()
+
+    return preexec
 
 
 @dataclass
 class _Running:
     spec: NodeSpec
-    process: subprocess.Popen
+    process: subprocess.Popen[str]
     started_at: float
     restarts: int = 0
     reported_up: bool = False
@@ -243,7 +306,7 @@ class Launcher:
             text=True,
             bufsize=1,
             env={**self._env, "PYTHONUNBUFFERED": "1"},
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent(signal.SIGTERM),
         )
         run = _Running(spec, process, time.monotonic(), restarts, names_at_start=names_in_graph)
         thread = threading.Thread(target=self._forward, args=(spec.name, process.stdout), daemon=True)
@@ -256,7 +319,11 @@ class Launcher:
         for spec in self.config.nodes:
             self._spawn(spec)
 
-    def poll(self, visible_nodes: Counter | None = None) -> None:
+    def expected(self) -> int:
+        """How many nodes this lab runs."""
+        return len(self.config.nodes)
+
+    def poll(self, visible_nodes: Counter[str] | None = None) -> None:
         """Report (and restart where configured) every node that has exited since the last poll."""
         for name, run in list(self._running.items()):
             code = run.process.poll()
@@ -266,14 +333,19 @@ class Launcher:
             how = f"signal {-code}" if code < 0 else f"exit code {code}"
             self.say(f"node {name} DIED ({how}) after {time.monotonic() - run.started_at:.1f} s")
             del self._running[name]
-            if run.spec.restart and run.restarts < run.spec.max_restarts:
+            if name == VIEWER and code == VIEWER_CANNOT_SERVE:  # its bind fails again on every retry
+                self.say(
+                    f"not restarting {name}: it cannot serve (its line above says why); the lab goes on without "
+                    "it (`tentacle up --view-port N` moves it)"
+                )
+            elif run.spec.restart and run.restarts < run.spec.max_restarts:
                 self.say(f"restarting {name} ({run.restarts + 1}/{run.spec.max_restarts})")
                 names = 0 if visible_nodes is None else visible_nodes[run.spec.ros_name]
                 self._spawn(run.spec, run.restarts + 1, names)
             elif run.spec.restart:
                 self.say(f"not restarting {name}: it died {run.restarts + 1} times")
 
-    def report_up(self, visible_nodes: Counter) -> bool:
+    def report_up(self, visible_nodes: Counter[str]) -> bool:
         """Print each node that has newly appeared in the ROS graph; True when all are up."""
         for run in self._running.values():
             if run.reported_up:
@@ -283,7 +355,7 @@ class Launcher:
             if count > run.names_at_start or (count > 0 and run.seen_absent):
                 run.reported_up = True
                 self.say(f"up: {run.spec.name} (pid {run.process.pid}, {time.monotonic() - run.started_at:.1f} s)")
-        return all(r.reported_up for r in self._running.values()) and len(self._running) == len(self.config.nodes)
+        return all(r.reported_up for r in self._running.values()) and len(self._running) == self.expected()
 
     def all_reported_up(self) -> bool:
         return all(r.reported_up for r in self._running.values())
@@ -320,63 +392,137 @@ class Launcher:
         self.say("all nodes stopped")
 
 
+def lab_domain(config: LabConfig, requested: int | None = None, environ: Any = None) -> tuple[int, str]:
+    """The lab's ROS domain and where it came from: the environment's ``ROS_DOMAIN_ID`` wins (as in
+    ROS), then ``requested`` (``--domain``), then ``lab.domain``, then 0.
+
+    Raises:
+        LabConfigError: an environment value that is not a domain.
+    """
+    from tentacle_ros.dds import check_domain
+
+    env = os.environ if environ is None else environ
+    if env.get("ROS_DOMAIN_ID", "").strip():
+        try:
+            domain = check_domain(env["ROS_DOMAIN_ID"], "ROS_DOMAIN_ID")
+        except ValueError as exc:
+            raise LabConfigError(str(exc)) from exc
+        overridden = requested if requested is not None else config.domain
+        note = f" (it wins over domain {overridden} of --domain/lab.domain)" if overridden not in (None, domain) else ""
+        return domain, f"ROS_DOMAIN_ID of the environment{note}"
+    if requested is not None:
+        return requested, "--domain"
+    if config.domain is not None:
+        return config.domain, f"lab.domain of {config.path}"
+    return 0, "the ROS default (no lab.domain, no --domain)"
+
+
+def _without_untakeable_viewer(config: LabConfig) -> tuple[LabConfig, str]:
+    """The config without its viewer when the viewer's port is taken, and the one line that says so."""
+    for spec in config.nodes:
+        if spec.name == VIEWER:
+            host, port = viewer_address(spec)
+            if port_taken(host, port):
+                rest = tuple(n for n in config.nodes if n.name != VIEWER)
+                return replace(config, nodes=rest), (
+                    f"viewer not started: {host}:{port} is taken (another lab's viewer?); the lab runs without "
+                    f"it. `tentacle up --view-port {port + 1}` moves it, `--no-view` leaves it out"
+                )
+    return config, ""
+
+
 def run(
     config: LabConfig,
     stop_event: threading.Event | None = None,
     on_all_up: Callable[[], None] | None = None,
     out: TextIO = sys.stdout,
+    domain: int | None = None,
 ) -> int:
-    """Run the lab until SIGINT/SIGTERM (or ``stop_event``); returns the exit code."""
-    stop = stop_event or threading.Event()
-    launcher = Launcher(config, out=out)
+    """Run the lab until SIGINT/SIGTERM (or ``stop_event``); returns the exit code.
 
-    def handle(signum, _frame):
+    ``domain`` is ``--domain`` (see :func:`lab_domain`). Exit code 1 without starting anything when
+    another lab of this machine holds the domain (the reason goes to stderr and ``out``).
+    """
+    from tentacle_ros.dds import DomainInUse, claim_domain
+
+    stop = stop_event or threading.Event()
+    try:
+        lab_domain_id, source = lab_domain(config, domain)
+        claim = claim_domain(lab_domain_id, config.path)
+    except (DomainInUse, LabConfigError) as exc:
+        print(f"tentacle up: {exc}", file=sys.stderr)
+        if out is not sys.stdout and out is not sys.stderr:
+            out.write(f"[tentacle up] {exc}\n")
+        return 1
+    # this process's own clients (the demo's and campaign's trials) talk to this lab too
+    os.environ["ROS_DOMAIN_ID"] = str(lab_domain_id)
+    config, viewer_note = _without_untakeable_viewer(config)
+    launcher = Launcher(config, out=out)
+    launcher.say(f"lab on ROS domain {lab_domain_id} ({source}); recorded in {claim.record_file}")
+    if viewer_note:
+        launcher.say(viewer_note)
+
+    def handle(signum: int, _frame: Any) -> None:
         stop.set()
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, handle)
         signal.signal(signal.SIGTERM, handle)
 
-    graph = _GraphWatcher()
-    launcher.start()
-    announced = False
-    started = time.monotonic()
+    graph = None
     try:
-        while not stop.is_set():
-            visible = graph.node_names()
-            launcher.poll(visible)
-            if not launcher.all_reported_up():  # at start, and again after a restart
-                all_up = launcher.report_up(visible)
-                if all_up and not announced:
-                    announced = True
-                    launcher.say(f"all {len(config.nodes)} nodes up; Ctrl-C stops the lab")
-                    if on_all_up is not None:
-                        on_all_up()
-                elif not announced and time.monotonic() - started > config.startup_timeout_s:
-                    missing = [r.spec.name for r in launcher._running.values() if not r.reported_up]
-                    launcher.say(
-                        f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}"
-                    )
-                    started = float("inf")
-            stop.wait(0.1)
+        graph = _GraphWatcher(lab_domain_id)
+        launcher.start()
+        _watch(launcher, graph, config, stop, on_all_up)
     finally:
         launcher.stop()
-        graph.close()
+        if graph is not None:
+            graph.close()
+        claim.release()
     return 0
+
+
+def _watch(
+    launcher: Launcher,
+    graph: _GraphWatcher,
+    config: LabConfig,
+    stop: threading.Event,
+    on_all_up: Callable[[], None] | None,
+) -> None:
+    """Report nodes up, report and restart nodes that die, until ``stop``."""
+    announced = False
+    started = time.monotonic()
+    while not stop.is_set():
+        visible = graph.node_names()
+        launcher.poll(visible)
+        if not launcher.all_reported_up():  # at start, and again after a restart
+            all_up = launcher.report_up(visible)
+            if all_up and not announced:
+                announced = True
+                launcher.say(f"all {launcher.expected()} nodes up; Ctrl-C stops the lab")
+                if on_all_up is not None:
+                    on_all_up()
+            elif not announced and time.monotonic() - started > config.startup_timeout_s:
+                missing = [r.spec.name for r in launcher._running.values() if not r.reported_up]
+                launcher.say(f"still not in the ROS graph after {config.startup_timeout_s:.0f} s: {', '.join(missing)}")
+                started = float("inf")
+        stop.wait(0.1)
 
 
 class _GraphWatcher:
     """Reads the ROS graph (node names) with a private context, without spinning."""
 
-    def __init__(self) -> None:
+    def __init__(self, domain_id: int) -> None:
         import rclpy
         from rclpy.context import Context
 
         self._context = Context()
-        rclpy.init(context=self._context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(
+            context=self._context, domain_id=domain_id, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
+        )
         self._node = rclpy.create_node("tentacle_launcher", context=self._context)
 
-    def node_names(self) -> Counter:
+    def node_names(self) -> Counter[str]:
         """How many nodes of each name the graph shows (a dead one lingers until its lease ends)."""
         return Counter(name for name, _ns in self._node.get_node_names_and_namespaces())
 
@@ -395,12 +541,27 @@ def main(argv: list[str] | None = None) -> int:
         "--only", nargs="+", metavar="NODE", help="start only these nodes ('viewer': the viewer bridge)"
     )
     parser.add_argument("--no-view", action="store_true", help="do not start the viewer bridge (lab file: view: false)")
+    parser.add_argument(
+        "--domain",
+        type=int,
+        default=None,
+        help="ROS domain of this lab (default lab.domain of the lab file; an environment ROS_DOMAIN_ID wins)",
+    )
+    parser.add_argument("--view-port", type=int, default=None, help="the viewer's WebSocket port (default 8765)")
     args = parser.parse_args(argv)
+    if args.view_port is not None and not 0 <= args.view_port <= 65535:
+        parser.error("--view-port must lie in 0..65535")
     try:
-        config = load_lab_config(args.config, only=args.only, view=False if args.no_view else None)
+        if args.domain is not None:
+            from tentacle_ros.dds import check_domain
+
+            check_domain(args.domain, "--domain")
+        config = load_lab_config(
+            args.config, only=args.only, view=False if args.no_view else None, view_port=args.view_port
+        )
         for spec in config.nodes:
             spec.command()  # fail now, with the file and key, if an executable is missing
-    except LabConfigError as exc:
+    except (LabConfigError, ValueError) as exc:
         print(f"tentacle up: {exc}", file=sys.stderr)
         return 2
-    return run(config)
+    return run(config, domain=args.domain)

@@ -22,11 +22,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tentacle_core.config import DATA_DIR, RUNS_DIR
+
+if TYPE_CHECKING:
+    from tentacle_lab.watch import LabWatch
 
 #: the paper's scenarios: requested dx (m) at +5 mT (SPEC §1)
 SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
@@ -51,6 +54,9 @@ PHASES = {
 
 class TrialError(RuntimeError):
     """The trial could not go on; the message says at which step and why."""
+
+
+RAMP_ACTION = "/coil_driver/ramp_field"
 
 
 @dataclass
@@ -128,11 +134,17 @@ def git_commit() -> str:
 class TrialRunner:
     """Drives one trial through the lab's services and actions; see the module docstring."""
 
-    def __init__(self, session: Any, plan: TrialPlan, trial_id: str, log: Any = print) -> None:
+    def __init__(
+        self, session: Any, plan: TrialPlan, trial_id: str, log: Any = print, watch: LabWatch | None = None
+    ) -> None:
         from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape, TrialEvent
         from tentacle_ros.qos import LATCHED, RELIABLE, SENSOR
 
-        self.session, self.plan, self.trial_id, self.log = session, plan, trial_id, log
+        self.session, self.plan, self.trial_id, self.log, self.watch = session, plan, trial_id, log, watch
+        #: where the trial is, for a reason ("at setpoint 4/11"); the goal running on the coil, if any
+        self.where = "at the start"
+        self.active_goal: Any = None
+        self._ramp_client: Any = None
         node = session.node
         self.events = node.create_publisher(TrialEvent, "/trial/events", RELIABLE)
         self.design_pub = node.create_publisher(TentacleDesign, "/trial/design", LATCHED)
@@ -172,7 +184,7 @@ class TrialRunner:
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        def typed(name: str, value: Any) -> Parameter:
+        def typed(name: str, value: Any) -> Parameter[Any]:
             if isinstance(value, (list, tuple)):  # an empty list must still be a double array
                 return Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
             return Parameter(name, value=value)
@@ -190,30 +202,169 @@ class TrialRunner:
 
         response = self.session.call(Trigger, service, Trigger.Request())
         if not response.success:
-            raise TrialError(f"{service}: {response.message}")
-        return response.message
+            raise TrialError(f"{service}: {response.message or 'refused without a reason'}")
+        return str(response.message)
 
-    def ramp(self, setpoints: tuple[float, ...], dwell_s: float, angles_rad: tuple[float, ...] = ()) -> Any:
-        """Send a RampField goal and wait for its result (vector setpoints where a field has an angle)."""
+    def ramp(
+        self,
+        setpoints: tuple[float, ...],
+        dwell_s: float,
+        angles_rad: tuple[float, ...] = (),
+        server_timeout_s: float = 30.0,
+        result_timeout_s: float | None = None,
+        explain_rejection: bool = True,
+    ) -> Any:
+        """Send a RampField goal and wait for its result (vector setpoints where a field has an angle).
+
+        Raises:
+            TrialError: the goal was rejected, aborted, canceled or lost; the message gives the driver's
+                reason, or the goal's status and how many coil drivers answer when there is none.
+        """
+        from action_msgs.msg import GoalStatus
+
         from tentacle_core.physics.field import FieldVector
         from tentacle_msgs.action import RampField
+        from tentacle_ros.client import goal_status_name
 
-        client = self.session.action_client(RampField, "/coil_driver/ramp_field")
+        if self._ramp_client is None:  # one client for the trial: each new one must be discovered again
+            self._ramp_client = self.session.action_client(RampField, RAMP_ACTION, timeout_s=server_timeout_s)
+        elif not self._ramp_client.server_is_ready():
+            self.session.wait_until(
+                self._ramp_client.server_is_ready, server_timeout_s, f"action {RAMP_ACTION} (is the coil driver up?)"
+            )
+        client = self._ramp_client
         goal = RampField.Goal(setpoints_tesla=[float(b) for b in setpoints], dwell_s=float(dwell_s))
         if any(angles_rad):  # a scalar goal keeps working on a one-axis coil; a vector needs the axes
             goal.setpoints_tesla = []
             goal.setpoint_vectors_tesla = [
                 float(c) for b, a in zip(setpoints, angles_rad) for c in FieldVector(b, a).components_tesla
             ]
-        handle = self.session.wait_for(client.send_goal_async(goal), 10.0, "ramp_field goal")
+        what = f"the ramp to {', '.join(f'{b * 1e3:+.2f}' for b in setpoints)} mT"
+        handle = self.session.wait_for(client.send_goal_async(goal), 10.0, f"{what}: the coil driver's answer")
         if not handle.accepted:
-            raise TrialError(f"coil driver rejected the ramp {list(setpoints)} T")
-        result = self.session.wait_for(
-            handle.get_result_async(), 60.0 + 10 * len(setpoints), "ramp_field result"
-        ).result
-        if not result.success:
-            raise TrialError(f"ramp failed: {result.message}")
-        return result
+            why = self.rejection_reason() if explain_rejection else "see /diagnostics last_rejection"
+            raise TrialError(f"coil driver rejected {what}: {why}{self.servers_note()}")
+        self.active_goal = handle
+        patience_s = 60.0 + 10 * len(setpoints) if result_timeout_s is None else result_timeout_s
+        try:
+            response = self.session.wait_for(handle.get_result_async(), patience_s, f"{what}: result")
+        finally:
+            self.active_goal = None
+        result = response.result
+        if response.status == GoalStatus.STATUS_SUCCEEDED and result.success:
+            return result
+        status = goal_status_name(response.status)
+        if response.status == GoalStatus.STATUS_UNKNOWN:
+            reason = "the coil driver that answered does not know the goal (status unknown)"
+        else:
+            reason = f"{result.message or 'no reason given'} (goal {status})"
+        raise TrialError(f"ramp failed: {what}: {reason}{self.servers_note()}")
+
+    def rejection_reason(self) -> str:
+        """Why the coil driver refused the last goal (its /diagnostics ``last_rejection``), or what is known."""
+        if self.watch is None:
+            return "no reason received (watch /diagnostics: last_rejection)"
+        before = dict(self.watch.coil_diagnostics)
+        end = time.monotonic() + 2.5  # the driver's diagnostics come at 1 Hz
+        while time.monotonic() < end and self.watch.coil_diagnostics == before:
+            self.session.executor.spin_once(timeout_sec=0.05)
+        reason = self.watch.coil_diagnostics.get("last_rejection", "")
+        return reason or "no reason on the coil driver's /diagnostics (last_rejection is empty)"
+
+    def servers_note(self) -> str:
+        """A note when more than one coil driver serves the ramp action (another lab on this ROS domain)."""
+        nodes = sorted(
+            {
+                f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                for info in self.session.node.get_publishers_info_by_topic(RAMP_ACTION + "/_action/status")
+            }
+        )
+        count = len(self.session.node.get_publishers_info_by_topic(RAMP_ACTION + "/_action/status"))
+        if count <= 1:
+            return ""
+        return (
+            f"; {count} action servers of {RAMP_ACTION} are visible ({', '.join(nodes)}) on ROS domain "
+            f"{os.environ.get('ROS_DOMAIN_ID', '0')}: a second lab on this domain, or a restarted driver "
+            "whose old process has not left the graph yet"
+        )
+
+    # -- failing safely ---------------------------------------------------------------------------
+    def fail(self, exc: BaseException) -> TrialError:
+        """After ``exc``: the field to zero, the cause recorded as an "error" event; the error to raise.
+
+        The reason is one line naming the node and where the trial was ("vision lost at setpoint 4/11
+        (...)"), or the exception's own reason (never empty), plus whether the field reached zero.
+        """
+        from tentacle_lab.watch import LabLost
+        from tentacle_ros.client import reason_of
+
+        self.session.guard = None  # the trial is over: waits from here on must not raise the loss again
+        if isinstance(exc, LabLost):
+            reason, loss = str(exc), exc.loss
+            detail: dict[str, Any] = {"node": loss.node, "cause": loss.cause, "what": loss.detail}
+        elif isinstance(exc, KeyboardInterrupt):
+            reason, detail = f"interrupted by the operator {self.where}", {"cause": "interrupted"}
+        elif isinstance(exc, SystemExit):
+            reason, detail = f"stopped by a signal {self.where}", {"cause": "signal"}
+        else:
+            reason, detail = reason_of(exc), {"cause": type(exc).__name__}
+        noticed = time.monotonic()
+        zero_s, how = self.stop_field()
+        field_note = (
+            f"field at zero {zero_s:.1f} s after the trial noticed"
+            if zero_s is not None
+            else f"FIELD NOT CONFIRMED AT ZERO: {how}"
+        )
+        self.event("error", reason=reason, where=self.where, field_zero_after_s=zero_s, field_note=field_note, **detail)
+        self.log(f"  {self.plan.scenario}: stopped: {reason}; {field_note} ({time.monotonic() - noticed:.1f} s)")
+        return TrialError(f"{reason}; {field_note}")
+
+    def stop_field(self, within_s: float = 2.0) -> tuple[float | None, str]:
+        """Cancel a running goal and ramp the coil to zero; (seconds until the coil read zero, or None; why not).
+
+        The coil's own state confirms the zero, not a goal's result; the trial does not wait long for a
+        driver that is gone.
+        """
+        from tentacle_ros.client import reason_of
+
+        t0 = time.monotonic()
+        problems = []
+        if self.active_goal is not None:  # the driver ramps to zero on cancel (cancel_behaviour)
+            try:
+                self.session.wait_for(self.active_goal.cancel_goal_async(), 1.0, "the cancel of the running ramp")
+            except (TimeoutError, RuntimeError) as exc:
+                problems.append(reason_of(exc))
+            self.active_goal = None
+            zero_s = self.wait_field_zero(t0, t0 + within_s)
+            if zero_s is not None:
+                return zero_s, ""
+        try:
+            self.ramp((0.0,), 0.05, server_timeout_s=1.5, result_timeout_s=within_s, explain_rejection=False)
+        except (TrialError, TimeoutError) as exc:
+            problems.append(reason_of(exc))
+        zero_s = self.wait_field_zero(t0, time.monotonic() + 1.0)
+        if zero_s is not None:
+            return zero_s, ""
+        if self.watch is None:
+            return (None, "; ".join(problems)) if problems else (time.monotonic() - t0, "")
+        seen = self.watch.coil_state_at is not None and self.watch.coil_state_at > t0
+        state = f"|B| = {self.watch.field_magnitude_tesla() * 1e3:.3f} mT" if seen else "no coil state since"
+        return None, f"{state} ({'; '.join(problems) or 'the driver did not report zero'})"
+
+    def wait_field_zero(self, since: float, until: float) -> float | None:
+        """Seconds from ``since`` to the first coil state after it that reads zero (None by ``until``)."""
+        from tentacle_lab.watch import ZERO_FIELD_TESLA
+
+        watch = self.watch
+        if watch is None:
+            return None
+        while True:
+            at = watch.coil_state_at
+            if at is not None and at > since and watch.field_magnitude_tesla() <= ZERO_FIELD_TESLA:
+                return at - since
+            if time.monotonic() >= until:
+                return None
+            self.session.executor.spin_once(timeout_sec=0.05)
 
     def wait_settled(self, since: float) -> tuple[bool, np.ndarray | None]:
         """Wait until the last five valid measurements agree within the tolerance."""
@@ -239,6 +390,7 @@ class TrialRunner:
         plan = self.plan
         scene = "single" if plan.is_single else plan.scene
         shapes = [{"requested_dx_m": list(d), "field_tesla": b, "field_angle_rad": a} for d, b, a in plan.shapes]
+        extra: dict[str, Any] = {"shapes": shapes} if shapes else {}
         self.event(
             "start",
             **plan.metadata,
@@ -248,10 +400,11 @@ class TrialRunner:
             setpoints_tesla=list(plan.setpoints_tesla),
             git_commit=git_commit(),
             trial_id=self.trial_id,
-            **({"shapes": shapes} if shapes else {}),
+            **extra,
         )
         self.ramp((0.0,), 0.2)
         summary: dict[str, Any] = {"trial_id": self.trial_id, "scenario": plan.scenario, "scene": scene}
+        self.where = "while setting up the plant and vision"
         if plan.is_single:
             self.set_parameters("sim_camera", scene="single", phi_deg=[SINGLE_PHI_DEG])
             self.set_parameters("vision", scene="single")
@@ -261,13 +414,17 @@ class TrialRunner:
             # one angle would not fit the tentacle's scene
             self.set_parameters("sim_camera", phi_deg=[], scene=scene)
             self.set_parameters("vision", scene=scene)
+            self.where = "while designing"
             expected_phi = self.design(summary)
+        self.where = "waiting for the plant to take the design"
         self.wait_for_fabrication(expected_phi)
         self.session.spin_for(0.5)
+        self.where = "taking the reference frame"
         self.trigger("/vision/capture_reference")
         self.event("reference")
         measured = []
         for index, setpoint in enumerate(plan.setpoints_tesla):
+            self.where = f"at setpoint {index + 1}/{len(plan.setpoints_tesla)}"
             self.event("setpoint", index, setpoint)
             t_sent = time.time()
             result = self.ramp((setpoint,), plan.dwell_s, (plan.setpoint_angle_rad(index),))
@@ -284,7 +441,9 @@ class TrialRunner:
                 + ("" if dx is None else f", dx = {', '.join(f'{v * 1e3:+.3f}' for v in dx)} mm")
             )
         if plan.trim and not plan.is_single:
+            self.where = "while trimming the field"
             summary["trim"] = self.trim(measured[0], len(plan.setpoints_tesla))
+        self.where = "at the end"
         self.event("end")  # the last measurement window closes here; the return to zero is housekeeping
         self.ramp((0.0,), 0.2)
         summary["measured_dx_m"] = measured
@@ -332,7 +491,7 @@ class TrialRunner:
         return out
 
     def design(self, summary: dict[str, Any]) -> list[float]:
-        from tentacle_lab.design_client import request_design
+        from tentacle_lab.design_client import out_of_reach_line, request_design
         from tentacle_msgs.msg import TentacleDesign
 
         shapes = self.plan.shapes
@@ -346,9 +505,8 @@ class TrialRunner:
             )
         else:
             response = request_design(self.session, list(self.plan.desired_dx_m), self.plan.field_tesla, publish=True)
-        if not response.success:
-            self.event("error", reason=response.message)
-            raise TrialError(f"design failed: {response.message}")
+        if not response.success:  # the "error" event is recorded where the trial fails (fail())
+            raise TrialError(f"design failed: {response.message or 'the design service gave no reason'}")
         k = len(response.phi)
         msg = TentacleDesign(
             phi=response.phi,
@@ -393,6 +551,9 @@ class TrialRunner:
             f"  {self.plan.scenario}: design phi = {', '.join(f'{math.degrees(p):.1f}' for p in response.phi)} deg, "
             f"feasible = {response.feasible}, verified error {response.error_mape * 100:.1f} % MAPE"
         )
+        if not shapes and not response.feasible:  # why, and what the trial makes instead
+            reach = out_of_reach_line(list(self.plan.desired_dx_m), self.plan.field_tesla, response)
+            self.log(f"  {self.plan.scenario}: {reach}")
         return list(response.phi)
 
     def wait_for_fabrication(self, phi: list[float]) -> None:
@@ -409,7 +570,7 @@ class TrialRunner:
 
 
 def _stamp(msg: Any) -> float:
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    return float(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
 
 def _recorder_subscribed(node: Any, topic: str) -> bool:
@@ -417,28 +578,70 @@ def _recorder_subscribed(node: Any, topic: str) -> bool:
     return any(info.node_name == "recorder" for info in node.get_subscriptions_info_by_topic(topic))
 
 
-def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Popen:
+def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Popen[bytes]:
+    """The recorder as a child process that ends with this one, however this one ends.
+
+    It runs in its own process group (a Ctrl-C in the terminal reaches the trial, which ramps the
+    field down and then stops the recorder) and gets SIGINT when the trial's process dies, even by
+    SIGKILL, so it closes its bag.
+    """
+    from tentacle_lab.launcher import die_with_parent
+
     exe = str(Path(sys.executable).parent / "tentacle")
     return subprocess.Popen(
         [exe, "record", "-o", str(bag), "--camera-every", str(camera_every), "-p", f"trial_id:={trial_id}"],
         stdin=subprocess.DEVNULL,
+        preexec_fn=die_with_parent(signal.SIGINT),
     )
 
 
-def stop_recorder(process: subprocess.Popen) -> None:
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
+def stop_recorder(process: subprocess.Popen[bytes]) -> None:
+    """SIGINT (the recorder closes its bag), then SIGTERM, then SIGKILL."""
+    for sig, wait_s in ((signal.SIGINT, 20.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        if process.poll() is not None:
+            return
+        process.send_signal(sig)
         try:
-            process.wait(timeout=20)
+            process.wait(timeout=wait_s)
         except subprocess.TimeoutExpired:
-            process.terminate()
-            process.wait(timeout=5)
+            continue
 
 
-def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> tuple[Path, dict[str, Any]]:
-    """Record one trial into ``runs_dir/<trial_id>``; returns the bag path and a summary."""
+def wait_for_the_lab(session: Any, watch: LabWatch, timeout_s: float) -> None:
+    """Wait until every watched stream has delivered once; a missing one is named.
+
+    Raises:
+        TrialError: a stream sent nothing within ``timeout_s``.
+    """
+    from tentacle_ros.dds import lab_description
+
+    try:
+        session.wait_until(lambda: not watch.missing_streams(), timeout_s, "the lab's streams")
+    except TimeoutError:
+        raise TrialError(
+            f"no message on {', '.join(watch.missing_streams())} within {timeout_s:.0f} s: is the lab up "
+            f"(`tentacle up`)? this trial talks to {lab_description()}"
+        ) from None
+
+
+def run_trial(
+    plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print, lab_file: Path | None = None
+) -> tuple[Path, dict[str, Any]]:
+    """Record one trial into ``runs_dir/<trial_id>``; returns the bag path and a summary.
+
+    While it runs the trial watches its lab (:mod:`tentacle_lab.watch`); a loss, an error, Ctrl-C or
+    SIGTERM ramps the field to zero, records an "error" event with the reason and closes the bag.
+
+    Raises:
+        TrialError: the trial did not complete; the message says why (one line, never empty).
+    """
+    from tentacle_lab.watch import LabWatch, load_watch_settings
     from tentacle_ros.client import RosSession
 
+    try:
+        settings = load_watch_settings(lab_file)
+    except ValueError as exc:
+        raise TrialError(str(exc)) from exc
     trial_id = f"{plan.scenario}_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid() % 10000}"
     bag = runs_dir / trial_id
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -453,7 +656,9 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
             )
             if recorder.poll() is not None:
                 raise TrialError(f"the recorder exited with code {recorder.returncode}")
-            runner = TrialRunner(session, plan, trial_id, log)
+            watch = LabWatch(session.node, settings, recorder=recorder)
+            runner = TrialRunner(session, plan, trial_id, log, watch)
+            watch.where = lambda: runner.where
             # the events are not latched: every subscriber must have matched our publishers before
             # "start" (a discovered subscriber is not yet a matched one; on a loaded machine with the
             # viewer up the start and design events were lost)
@@ -468,16 +673,28 @@ def run_trial(plan: TrialPlan, runs_dir: Path = RUNS_DIR, log: Any = print) -> t
                 )
             except TimeoutError as exc:  # a subscriber with incompatible QoS never matches: go on
                 log(f"  warning: {exc}")
+            wait_for_the_lab(session, watch, settings.first_message_timeout_s)
+            watch.arm()
+            session.guard = watch.raise_if_lost
             session.spin_for(0.5)
             try:
                 summary = runner.run()
-            except Exception as exc:
-                runner.event("error", reason=str(exc))
+            except (KeyboardInterrupt, SystemExit) as exc:
+                runner.fail(exc)
                 raise
+            except Exception as exc:
+                raise runner.fail(exc) from exc
+            finally:
+                session.guard = None
             session.spin_for(0.3)
     finally:
         stop_recorder(recorder)
     return bag, summary
+
+
+def _sigterm_to_exit(signum: int, _frame: Any) -> None:
+    """SIGTERM ends the trial like Ctrl-C: field to zero, bag closed (Python's default would skip both)."""
+    raise SystemExit(128 + signum)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -526,6 +743,9 @@ def main(argv: list[str] | None = None) -> int:
         help="then trim the field (within the coil's limit) to the request from the vision's deflections",
     )
     args = parser.parse_args(argv)
+    numbers = [v for shape in args.dx_mm or [] for v in shape] + args.field_mt + args.field_angle_deg
+    if not all(math.isfinite(v) for v in numbers):
+        parser.error("--dx-mm, --field-mt and --field-angle-deg take finite numbers (no nan or inf)")
     n_shapes = len(args.dx_mm or [])
     if n_shapes > 1:
         if len(args.field_mt) != n_shapes or len(args.field_angle_deg) not in (0, n_shapes):
@@ -566,10 +786,15 @@ def main(argv: list[str] | None = None) -> int:
             scene=args.scene,
             trim=args.trim,
         )
+    from tentacle_ros.client import reason_of
+    from tentacle_ros.dds import lab_description
+
+    print(f"tentacle trial: talking to {lab_description()}", file=sys.stderr)
+    signal.signal(signal.SIGTERM, _sigterm_to_exit)
     try:
         bag, summary = run_trial(plan, Path(args.runs_dir))
     except (TrialError, TimeoutError) as exc:
-        print(f"tentacle trial: {exc}", file=sys.stderr)
+        print(f"tentacle trial: {reason_of(exc)}", file=sys.stderr)
         return 1
     print(f"trial {summary['trial_id']} recorded in {bag}")
     return 0

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from rclpy.action import ActionClient
+from rclpy.action.client import ActionClient
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -19,6 +19,29 @@ from rclpy.node import Node
 
 class RosTimeout(TimeoutError):
     """A service, action or topic did not answer in time; the message names it."""
+
+
+#: action_msgs/GoalStatus codes in words (a result's ``status``)
+GOAL_STATUS_NAMES = {
+    0: "unknown",
+    1: "accepted",
+    2: "executing",
+    3: "canceling",
+    4: "succeeded",
+    5: "canceled",
+    6: "aborted",
+}
+
+
+def goal_status_name(status: int) -> str:
+    """The word for an action goal's status code (``status 9`` for a code ROS does not define)."""
+    return GOAL_STATUS_NAMES.get(int(status), f"status {status}")
+
+
+def reason_of(exc: BaseException) -> str:
+    """What went wrong, in words: ``str(exc)``, or the exception's type when that is empty."""
+    text = str(exc).strip()
+    return text or f"{type(exc).__name__} (no message)"
 
 
 class RosSession:
@@ -33,6 +56,8 @@ class RosSession:
         self.node: Node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        #: called in every wait of this session; raises to end the wait (a trial's liveness watch)
+        self.guard: Callable[[], None] | None = None
 
     def __enter__(self) -> RosSession:
         return self
@@ -45,13 +70,20 @@ class RosSession:
         self.node.destroy_node()
         self.context.try_shutdown()
 
+    def _spin_once(self, timeout_s: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+        if self.guard is not None:
+            self.guard()
+
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+            self._spin_once(min(0.05, max(0.0, end - time.monotonic())))
 
     def wait_for(self, future: Any, timeout_s: float, what: str) -> Any:
-        self.executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+        end = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < end:
+            self._spin_once(0.05)
         if not future.done():
             raise RosTimeout(f"{what}: no answer within {timeout_s:.0f} s")
         return future.result()
@@ -61,7 +93,7 @@ class RosSession:
         while not condition():
             if time.monotonic() > end:
                 raise RosTimeout(f"{what}: not within {timeout_s:.0f} s")
-            self.executor.spin_once(timeout_sec=0.05)
+            self._spin_once(0.05)
 
     def _wait_ready(self, is_ready: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Wait for a server, then a moment more on first contact.
@@ -77,14 +109,14 @@ class RosSession:
 
     def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0) -> Any:
         """Call service ``name`` and return its response."""
-        client = self.node.create_client(srv_type, name)
+        client: Any = self.node.create_client(srv_type, name)
         try:
             self._wait_ready(client.service_is_ready, timeout_s, f"service {name} (is its node running? `tentacle up`)")
             return self.wait_for(client.call_async(request), timeout_s, f"service {name}")
         finally:
             self.node.destroy_client(client)
 
-    def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient:
-        client = ActionClient(self.node, action_type, name)
+    def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient[Any, Any, Any]:
+        client: ActionClient[Any, Any, Any] = ActionClient(self.node, action_type, name)
         self._wait_ready(client.server_is_ready, timeout_s, f"action {name} (is its node running? `tentacle up`)")
         return client

@@ -16,6 +16,7 @@ BENCHMARKS = (
     "forward",
     "inverse",
     "vision",
+    "vision_real",
     "coil",
     "bags",
     "design_service",

@@ -22,3 +22,6 @@ cores:                      # NdFeB-doped Ecoflex strips inside the host strip
   density_kg_per_m3: 1860.0
   remanence_tesla: 0.107
   centres_m: [0.0105, 0.0245, 0.0385]
+fabrication:                # scatter of the tentacles made to one design: ASSUMED the same as tentacle.yaml's
+  angle_sigma_deg: 1.0
+  core_length_sigma_m: 0.00043

@@ -16,3 +16,6 @@ cores:
   density_kg_per_m3: 1860.0
   remanence_tesla: 0.107
   centres_m: [0.005]
+fabrication:                # scatter of the specimens made: ASSUMED 1 deg in angle; the core is the whole rod (no length spread)
+  angle_sigma_deg: 1.0
+  core_length_sigma_m: 0.0

@@ -17,3 +17,6 @@ cores:                      # NdFeB-doped Ecoflex, embedded concentrically
   density_kg_per_m3: 1860.0
   remanence_tesla: 0.107    # Br; magnetisation magnitude Br / mu0
   centres_m: [0.007, 0.021, 0.035]
+fabrication:                # scatter of the tentacles made to one design (standard deviations, per tentacle)
+  angle_sigma_deg: 1.0      # each segment's magnetisation angle: ASSUMPTION (the paper's "about a degree"; `tentacle calibrate` measures it from >= 3 tentacles)
+  core_length_sigma_m: 0.00043  # each core's length about its centre: MEASURED by the paper (7.4 +- 0.43 mm cores; the 0.4 mm mean offset is calibrated, not a tolerance)

@@ -10,10 +10,18 @@ Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogat
 3. **Refine on the physics model**: a few LM steps on the best ``physics_candidates``, the Jacobians
    by forward differences, all candidates and perturbations in one ``solve_batch`` call per step.
    The last call is the verification (converged, stable) of every candidate.
-4. **Decide**: feasible when the verified error is at most max(feasible_abs_m, feasible_rel * |d|).
-   Other verified designs that reach the same shape and lie elsewhere in angle space are returned as
-   alternatives. The chosen design is probed at a slightly stronger field: a jump in deflection or
-   a loss of stability flags it as near a bifurcation.
+4. **Expected error**: the scene's fabrication tolerances (angle and core-length spread) propagated
+   through the elastica to the raw MAPE tentacles made to a design will show (:mod:`.robust`): for
+   every design that reaches the request when robust (the default), for the nearest one otherwise.
+5. **Decide**: a design reaches the request when its verified error is at most
+   max(feasible_abs_m, feasible_rel * |d|). Robust, the reaching design of lowest expected p50 is
+   chosen (within ``robust.tie_relative`` of it: the one nearer its grid design); not robust
+   (``robust=False``, the service's ``no_robust``), the nearest solution. Robust, more grid basins are
+   screened (``robust.n_starts``) and every surrogate optimum (up to ``robust.candidates``) goes to the
+   physics, since requests have several exact designs (up to 2^K: each segment's angle on one of two
+   branches) that fabrication spoils very differently. The other reaching designs are returned as
+   alternatives. The chosen design is probed at a slightly stronger field: a jump in deflection or a
+   loss of stability flags it as near a bifurcation.
 
 Reachability (which the paper left manual): when infeasible, the result is (a) the nearest reachable
 shape and its design (the minimiser above), (b) the best match up to scale (min over phi and s of
@@ -36,10 +44,20 @@ from typing import Any
 
 import numpy as np
 import yaml
+from threadpoolctl import ThreadpoolController
 
 from tentacle_core.config import CONFIG_DIR
 from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import PaperBaseline, mape
+from tentacle_core.design.robust import DEFAULTS as ROBUST_DEFAULTS
+from tentacle_core.design.robust import (
+    ExpectedError,
+    ShapePair,
+    Shapes,
+    expected_errors,
+    least_sensitive,
+    solve_designs,
+)
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import ForwardModel
@@ -52,6 +70,11 @@ DEFAULT_DESIGN_FILE = CONFIG_DIR / "design.yaml"
 #: trained surrogates shipped with the configuration (``make demo`` on a fresh clone trains nothing): one is
 #: used only when its scene fingerprint, field and training settings match; otherwise it is trained anew
 SHIPPED_DIR = CONFIG_DIR / "trained"
+#: BLAS threads are limited to one inside a design: its matrices are small (16 starts x 128 units), and
+#: multi-threaded OpenBLAS on a loaded 2-core machine made one surrogate evaluation of 16 starts 80 ms
+_BLAS = ThreadpoolController()
+#: the robust search's elastica calls start Newton from an earlier shape when no angle moved more than this (rad)
+WARM_START_RAD = 0.5
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
 
 
@@ -97,6 +120,78 @@ class DesignResult:
     shape_dx_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     min_field_phi_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
     alternatives_dx_m: list[np.ndarray] = field(default_factory=list)
+    #: what tentacles made to this design with the scene's fabrication tolerances will show
+    expected: ExpectedError | None = None
+    #: the same for each alternative (None where not evaluated)
+    alternatives_expected: list[ExpectedError | None] = field(default_factory=list)
+    #: whether the least sensitive design was asked for (False: the nearest solution)
+    robust: bool = True
+
+
+@dataclass
+class _Found:
+    """The designs the refinement found at one field: angles, verified deflections, errors."""
+
+    phi: np.ndarray  # (C, K)
+    dx: np.ndarray  # (C, K) verified
+    dy: np.ndarray
+    valid: np.ndarray  # (C,) converged and stable
+    err: np.ndarray  # (C,) max |dx - d|, inf where not valid
+    reaches: np.ndarray  # (C,) valid and within the tolerance
+    shapes: Shapes | None = None  # the elastica's verification (with its shapes), when it verified
+
+
+class _WarmPhysics:
+    """``(phi (N, K), field) -> (dx, dy, valid)`` by the elastica, Newton started from the shape of the
+    nearest design solved before (within ``WARM_START_RAD`` in every angle) instead of the ramp from
+    zero: the LM's finite-difference perturbations and trial steps stay on their branch and cost a
+    few Newton steps. Designs with no such neighbour are solved from zero first. The LM's answer is
+    verified from zero field afterwards, so a warm start that found another equilibrium shows there.
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.model = get_model("elastica")
+        self.known_phi = np.zeros((0, scene.n_segments))
+        self.known_theta: np.ndarray | None = None
+
+    def _nearest(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Index of the nearest known design of each row and its largest angle difference."""
+        if self.known_phi.shape[0] == 0:
+            return np.zeros(phi.shape[0], dtype=int), np.full(phi.shape[0], np.inf)
+        gap = np.max(np.abs(phi[:, None, :] - self.known_phi[None, :, :]), axis=2)
+        return np.argmin(gap, axis=1), np.min(gap, axis=1)
+
+    def _solve(self, phi: np.ndarray, b: float, warm: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        start = None
+        if warm:
+            nearest, _ = self._nearest(phi)
+            assert self.known_theta is not None
+            start = self.known_theta[nearest]
+        res = self.model.solve_batch(self.scene, phi, b, initial_theta=start)
+        theta = np.nan_to_num(np.asarray(res.diagnostics["theta_rad"]))
+        self.known_phi = np.concatenate([self.known_phi, phi])
+        self.known_theta = theta if self.known_theta is None else np.concatenate([self.known_theta, theta])
+        valid = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+        return np.asarray(res.dx_m), np.asarray(res.dy_m), valid
+
+    def __call__(self, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
+        dx, dy = np.full(phi.shape, np.nan), np.full(phi.shape, np.nan)
+        valid = np.zeros(phi.shape[0], dtype=bool)
+        _, gap = self._nearest(phi)
+        cold = np.flatnonzero(gap > WARM_START_RAD)
+        if cold.size:  # leaders: one per cluster of new designs, from zero field
+            leaders = [
+                int(i) for i in cold if all(np.max(np.abs(phi[i] - phi[j])) > WARM_START_RAD for j in cold if j < i)
+            ]
+            dx[leaders], dy[leaders], valid[leaders] = self._solve(phi[leaders], field_tesla, warm=False)
+            rest = np.setdiff1d(np.arange(phi.shape[0]), leaders)
+        else:
+            rest = np.arange(phi.shape[0])
+        if rest.size:
+            dx[rest], dy[rest], valid[rest] = self._solve(phi[rest], field_tesla, warm=True)
+        return dx, dy, valid
 
 
 @dataclass
@@ -137,6 +232,11 @@ class DesignSolver:
         self.levels: dict[float, _Level] = {self._key(self.field_tesla): _Level(self.field_tesla, dataset, surrogate)}
         self.max_dx_m = float(np.max(np.abs(self.levels[self._key(self.field_tesla)].dx)))
         self.baseline: PaperBaseline | None = None
+        section = self.config.get("robust") or {}
+        unknown = set(section) - set(ROBUST_DEFAULTS)
+        if unknown:
+            raise ValueError(f"config/design.yaml robust: unknown key(s) {sorted(unknown)}")
+        self.robust_cfg: dict[str, Any] = {**ROBUST_DEFAULTS, **section}
 
     # -- construction --------------------------------------------------------------------------------
     @staticmethod
@@ -334,6 +434,7 @@ class DesignSolver:
         field_tesla: float | None = None,
         method: str = "auto",
         search_min_field: bool = True,
+        robust: bool = True,
     ) -> DesignResult:
         """Design the magnetisation angles that produce ``desired_dx_m`` (m, one per segment).
 
@@ -343,11 +444,25 @@ class DesignSolver:
             method: "auto", "surrogate", "surrogate+physics", "grid", "grid+physics" or "paper_baseline".
             search_min_field: for an infeasible request, search the field levels for the smallest
                 field that makes it reachable (costs a babble per level the first time).
+            robust: among the designs that reach the request return the one with the lowest expected
+                raw MAPE for the scene's fabrication tolerances (``design/robust.py``); False: the
+                nearest solution. Both report the chosen design's expected error.
 
         Raises:
             DesignRequestError: wrong number of segments, NaN/inf, absurd deflection, unknown method,
                 field outside the configured range, or a surrogate method at a field without one.
         """
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return self._design(desired_dx_m, field_tesla, method, search_min_field, robust)
+
+    def _design(
+        self,
+        desired_dx_m: Sequence[float],
+        field_tesla: float | None,
+        method: str,
+        search_min_field: bool,
+        robust: bool,
+    ) -> DesignResult:
         t0 = time.perf_counter()
         d, b = self._check(desired_dx_m, field_tesla, method)
         flip = math.pi if b < 0 else 0.0
@@ -356,7 +471,8 @@ class DesignSolver:
             method = "surrogate+physics" if level.surrogate is not None else "grid+physics"
         if method.startswith("surrogate") and level.surrogate is None:
             raise DesignRequestError(f"no surrogate at {abs(b) * 1e3:.2f} mT: use method 'auto' or 'grid+physics'")
-        result = self._solve(level, d, method)
+        result = self._solve(level, d, method, robust)
+        result.robust = robust
         if not result.feasible and search_min_field:
             self._min_field(d, abs(b), result)
         result.field_tesla = b
@@ -375,47 +491,124 @@ class DesignSolver:
         result.solve_time_s = time.perf_counter() - t0
         return result
 
-    def _solve(self, level: _Level, d: np.ndarray, method: str) -> DesignResult:
-        cfg, tol, b = self.cfg, self._tolerance(d), level.field_tesla
-        sur = level.surrogate
+    def _solve(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> DesignResult:
+        """The named steps of the module docstring, for one positive field."""
+        robust = robust and method.endswith("physics")  # only a refining method finds alternatives
+        candidates = self._candidates(level, d, method, robust)
+        found = self._refine_on_physics(level, d, method, candidates, robust)
+        expected = self._expected_errors(found, d, level.field_tesla, robust)
+        best = self._choose(level, found, expected, robust)
+        result = self._result(level, d, method, found, best, expected)
+        if found.valid[best]:
+            result.near_bifurcation = self._near_bifurcation(found.phi[best], found.dx[best], level.field_tesla)
+        if not result.feasible:
+            self._shape_match(level, d, result)
+        return result
+
+    def _candidates(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> np.ndarray:
+        """Steps 1 and 2: grid starts in distinct basins, refined on the surrogate where the method says.
+
+        Robust, more starts are screened and every surrogate optimum that reaches the request (up to
+        ``robust.candidates``, distinct in angle) goes on to the physics, not only the nearest ones.
+        """
+        cfg, tol, sur = self.cfg, self._tolerance(d), level.surrogate
         if method == "paper_baseline":
-            candidates = self._baseline().predict_phi(d[None, :])
-        else:
-            starts = self._starts(level, d, 1 if method == "grid" else cfg["n_starts"])
-            candidates = starts
-            if method.startswith("surrogate"):
-                candidates, err = surrogate_lm(sur, starts, d, cfg["surrogate_iterations"], tol * 1e-2)
-                candidates = candidates[np.argsort(err)][
-                    : cfg["physics_candidates"] if method == "surrogate+physics" else 1
-                ]
-            elif method == "grid+physics":
-                candidates = starts[: cfg["physics_candidates"]]
+            return self._baseline().predict_phi(d[None, :])
+        n_starts = 1 if method == "grid" else cfg["n_starts"]
+        keep = cfg["physics_candidates"]
+        if robust:
+            n_starts, keep = max(n_starts, self.robust_cfg["n_starts"]), max(keep, self.robust_cfg["candidates"])
+        starts = self._starts(level, d, n_starts)
+        if method.startswith("surrogate"):
+            refined, err = surrogate_lm(sur, starts, d, cfg["surrogate_iterations"], tol * 1e-2)
+            order = np.argsort(err)
+            if not robust:
+                return refined[order][: keep if method == "surrogate+physics" else 1]
+            reaching = distinct_rows(refined[order], np.deg2rad(cfg["alternative_separation_deg"]), keep)
+            return reaching
+        if method == "grid+physics":
+            return starts[:keep]
+        return starts
+
+    def _refine_on_physics(
+        self, level: _Level, d: np.ndarray, method: str, candidates: np.ndarray, robust: bool
+    ) -> _Found:
+        """Step 3: LM on the physics model (methods ``*+physics``), else one verification call.
+
+        Robust (many candidates) the LM's elastica calls start Newton from the shapes of earlier calls
+        (:class:`_WarmPhysics`), and every result is then verified from zero field.
+        """
+        tol, b = self._tolerance(d), level.field_tesla
+        warm = robust and self.model.name == "elastica"
         if method.endswith("physics"):
+            physics = _WarmPhysics(self.scene) if warm else self.physics
             phi, dx, dy, valid = physics_lm(
-                self.physics, candidates, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
+                physics, candidates, d, b, self.cfg["physics_iterations"], self.cfg["fd_step_rad"], tol * 0.2
             )
         else:
             phi = candidates
             dx, dy, valid = self.physics(phi, b)
-        err = np.max(np.abs(dx - d), axis=1)
-        err = np.where(valid, err, np.inf)
-        best = int(np.argmin(err)) if np.any(np.isfinite(err)) else 0
+        shapes = None
+        if warm:
+            shapes = solve_designs(self.scene, phi, [ShapePair(d, b)])
+            dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
+        err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+        return _Found(phi, dx, dy, valid, err, valid & (err <= tol), shapes)
+
+    def _expected_errors(self, found: _Found, d: np.ndarray, b: float, robust: bool) -> list[ExpectedError | None]:
+        """Step 4: the fabrication tolerances propagated to every design that reaches the request (robust)
+        or only to the nearest one (not robust); None for a design not evaluated."""
+        out: list[ExpectedError | None] = [None] * found.phi.shape[0]
+        which = np.flatnonzero(found.reaches) if robust else np.array([], dtype=int)
+        if which.size == 0:  # nothing reaches (or not robust): the nearest design alone
+            which = np.array([int(np.argmin(found.err))]) if np.any(np.isfinite(found.err)) else which
+        if which.size == 0:
+            return out
+        pairs = [ShapePair(d, b)]
+        cfg = {k: v for k, v in self.robust_cfg.items() if k in ROBUST_DEFAULTS}
+        nominal = found.shapes.subset(which) if found.shapes is not None else None
+        for i, e in zip(which, expected_errors(self.scene, found.phi[which], pairs, cfg, nominal=nominal)):
+            out[int(i)] = e
+        return out
+
+    def _choose(self, level: _Level, found: _Found, expected: list[ExpectedError | None], robust: bool) -> int:
+        """Step 5: robust, the reaching design of lowest expected raw MAPE (ties: the one nearer its grid
+        design); otherwise, or when none reaches, the nearest solution."""
+        nearest = int(np.argmin(found.err)) if np.any(np.isfinite(found.err)) else 0
+        if not robust:
+            return nearest
+        reaching = [i for i in np.flatnonzero(found.reaches) if expected[i] is not None]
+        if not reaching:
+            return nearest
+        errors = [expected[i] for i in reaching]
+        gaps = [circular_distance(found.phi[i], self._grid_design(level, found.phi[i])[0]) for i in reaching]
+        pick = least_sensitive([e for e in errors if e is not None], gaps, float(self.robust_cfg["tie_relative"]))
+        return int(reaching[pick]) if pick >= 0 else nearest
+
+    def _result(
+        self,
+        level: _Level,
+        d: np.ndarray,
+        method: str,
+        found: _Found,
+        best: int,
+        expected: list[ExpectedError | None],
+    ) -> DesignResult:
+        """The answer around design ``best``: its grid design, prediction, alternatives, expected error."""
+        phi, dx, b, sur = found.phi, found.dx, level.field_tesla, level.surrogate
         grid_phi, grid_dx = self._grid_design(level, phi[best])
         predicted = sur.predict(phi[best])[0] if sur is not None and method != "grid" else grid_dx
         if method == "grid":
             predicted = dx[best]
-        feasible = bool(valid[best] and err[best] <= tol)
-        same = valid & (err <= tol)
-        alternatives = [
-            phi[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))
-        ]
-        result = DesignResult(
+        feasible = bool(found.reaches[best])
+        others = distinct_rows_idx(phi, found.reaches, best, np.deg2rad(self.cfg["alternative_separation_deg"]))
+        return DesignResult(
             phi_rad=np.mod(phi[best].copy(), 2 * math.pi),
             predicted_dx_m=np.asarray(predicted, float),
             verified_dx_m=dx[best].copy(),
             verified_by=self.model.name,
             feasible=feasible,
-            stable=bool(valid[best]),
+            stable=bool(found.valid[best]),
             solve_time_s=0.0,
             grid_phi_rad=grid_phi,
             grid_predicted_dx_m=grid_dx,
@@ -423,20 +616,15 @@ class DesignSolver:
             scale=shape_scale(dx[best], d),
             min_field_tesla=b if feasible else 0.0,
             method_used=method,
-            alternatives=[np.mod(a, 2 * math.pi) for a in alternatives],
+            alternatives=[np.mod(phi[i].copy(), 2 * math.pi) for i in others],
             desired_dx_m=d.copy(),
-            verified_dy_m=dy[best].copy(),
-            error_max_m=float(err[best]),
+            verified_dy_m=found.dy[best].copy(),
+            error_max_m=float(found.err[best]),
             field_tesla=b,
-            alternatives_dx_m=[
-                dx[i].copy() for i in distinct_rows_idx(phi, same, best, np.deg2rad(cfg["alternative_separation_deg"]))
-            ],
+            alternatives_dx_m=[dx[i].copy() for i in others],
+            expected=expected[best],
+            alternatives_expected=[expected[i] for i in others],
         )
-        if valid[best]:
-            result.near_bifurcation = self._near_bifurcation(phi[best], dx[best], b)
-        if not feasible:
-            self._shape_match(level, d, result)
-        return result
 
     def _grid_design(self, level: _Level, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest grid design and its deflection from the dataset (exact physics)."""
@@ -510,6 +698,17 @@ class DesignSolver:
                 text += "; no field level up to the coil limit reaches it"
         if r.near_bifurcation:
             text += "; WARNING: near a bifurcation (small field changes jump the shape)"
+        if r.expected is not None and r.expected.valid:
+            e = r.expected
+            choice = (
+                f"least sensitive of {1 + len(r.alternatives)} reaching design(s)"
+                if r.robust and r.feasible
+                else "nearest solution"
+            )
+            text += (
+                f"; expected on made tentacles ({choice}, {e.method}): raw MAPE p50 "
+                f"{100 * e.raw_mape_p50:.1f} %, p90 {100 * e.raw_mape_p90:.1f} %"
+            )
         return text
 
     # -- the paper's method --------------------------------------------------------------------------

@@ -333,7 +333,9 @@ class MultiShapeDesigner:
         if not feasible:
             alone = np.array(
                 [
-                    self.solver.design(p.desired_dx_m.tolist(), p.field.tesla, search_min_field=False).feasible
+                    self.solver.design(
+                        p.desired_dx_m.tolist(), p.field.tesla, search_min_field=False, robust=False
+                    ).feasible
                     for p in pairs
                 ]
             )
@@ -507,7 +509,11 @@ class _StackedSurrogate:
 
 
 def design_one_shape(
-    solver: DesignSolver, desired_dx_m: Sequence[float], field: FieldVector, method: str = "auto"
+    solver: DesignSolver,
+    desired_dx_m: Sequence[float],
+    field: FieldVector,
+    method: str = "auto",
+    robust: bool = True,
 ) -> DesignResult:
     """A single-shape design at a field with an angle: the one-axis design at the signed strength,
     every angle then turned by the field's angle (the identity of physics/field.py; the deflections,
@@ -517,7 +523,7 @@ def design_one_shape(
     Raises:
         DesignRequestError: as :meth:`DesignSolver.design`.
     """
-    result = solver.design(desired_dx_m, field_tesla=field.tesla, method=method)
+    result = solver.design(desired_dx_m, field_tesla=field.tesla, method=method, robust=robust)
     if field.angle_rad:
         for arr in [
             result.phi_rad,

@@ -1,0 +1,426 @@
+"""Designs that survive fabrication: the error a design will show on the tentacles a lab makes.
+
+A tentacle is never its design: each segment's magnetisation angle is off by a random error of
+standard deviation ``angle_sigma_rad`` and each core's length (about its nominal centre) by one of
+``core_length_sigma_m`` (the scene's :class:`~tentacle_core.scene.FabricationTolerances`, independent
+normal draws per tentacle). This module propagates those tolerances through the batched elastica to
+the *raw MAPE* sum|dx_made - d| / sum|d| a made tentacle shows against the request d, and reports its
+median (p50), 90th percentile (p90) and the spread of each segment's deflection. Two propagations:
+
+* **linear** (the default; ~10 ms for 8 designs): the response to each of the 2K tolerances (K angles,
+  K core lengths) by central differences of ONE standard deviation (a secant over the tolerance, not
+  a tangent at a point), with the quadratic term of each tolerance kept (no cross terms):
+  dx_made = dx + sum_i a_i z_i + c_i z_i^2, z ~ N(0, 1). The angle perturbations of every candidate
+  are one batched elastica call; a core longer or shorter by sigma is another mesh, so one call per
+  (core, sign), batched over the candidates. Newton starts from the design's own shape (warm). The raw
+  MAPE of that model is evaluated on ``n_draws`` fixed normal draws, the same for every candidate, so
+  two designs are compared without sampling noise.
+* **monte_carlo** (~0.5 s): ``n_tentacles`` tentacles drawn, each solved as made (its own mesh, its
+  own angles) by the elastica from zero field (the ramp a real tentacle sees), batched over the
+  candidates (the same tentacle errors for each).
+
+Which is used: linear, unless a candidate fails the linearity check, then Monte Carlo for the whole
+set. The check fails when a perturbed shape is not a converged stable equilibrium (the design is
+within a tolerance of a fold or a stability boundary), or when the quadratic terms exceed
+``nonlinearity_limit`` of the linear ones (the response bends over one sigma, so cross terms matter).
+``test/tentacle_core/design/test_robust.py`` checks one against the other; ``bench/robust.py`` checks
+both against tentacles made in the plant (:mod:`tentacle_core.sim.plant`), which is an independent
+implementation (shooting on each core as made) and is not used here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from tentacle_core.physics.elastica import MODEL as ELASTICA
+from tentacle_core.physics.elastica import build_mesh
+from tentacle_core.scene import FabricationTolerances, Scene
+
+#: defaults of the robust design (keys of the solver's ``robust`` config section, if any)
+DEFAULTS: dict[str, Any] = {
+    "candidates": 8,  # at most this many designs that reach the request are compared
+    "n_starts": 16,  # distinct grid basins refined on the surrogate to find them
+    "n_draws": 1000,  # normal draws of the linear model (fixed seed: the same for every candidate)
+    "n_tentacles": 48,  # tentacles drawn when the Monte Carlo is needed
+    "nonlinearity_limit": 0.3,  # quadratic / linear response above this: Monte Carlo
+    "tie_relative": 0.02,  # expected p50 within this (relative) of the lowest counts as a tie
+    "seed": 0,
+}
+
+LINEAR, MONTE_CARLO, NO_TOLERANCE = "linear", "monte_carlo", "none"
+
+
+@dataclass(frozen=True)
+class ShapePair:
+    """One (request, field) pair a design is evaluated at, in the one-axis form of physics/field.py:
+    the elastica sees ``phi - shift_rad`` at the positive strength ``strength_tesla``."""
+
+    desired_dx_m: np.ndarray
+    strength_tesla: float
+    shift_rad: float = 0.0
+
+
+@dataclass
+class ExpectedError:
+    """What the tentacles made to one design will show (fractions; metres).
+
+    Attributes:
+        raw_mape_p50: median of sum|dx_made - d| / sum|d| over every pair (NaN when not valid).
+        raw_mape_p90: its 90th percentile.
+        dx_sigma_m: (S, K) standard deviation of each segment's deflection at each pair.
+        raw_mape_p50_per_shape: (S,) median raw MAPE of each pair alone.
+        raw_mape_p90_per_shape: (S,) its 90th percentile.
+        method: ``linear``, ``monte_carlo`` or ``none`` (no tolerances: every tentacle is its design).
+        valid: false when the design itself has no stable equilibrium (then everything is NaN).
+        reason: why this method, or why not valid, in words.
+        nonlinearity: largest quadratic / linear response ratio of the check (0 for Monte Carlo).
+        stable_share: share of the Monte Carlo's tentacles that reached a stable equilibrium (1 for linear).
+    """
+
+    raw_mape_p50: float
+    raw_mape_p90: float
+    dx_sigma_m: np.ndarray
+    raw_mape_p50_per_shape: np.ndarray
+    raw_mape_p90_per_shape: np.ndarray
+    method: str
+    valid: bool
+    reason: str = ""
+    nonlinearity: float = 0.0
+    stable_share: float = 1.0
+    nominal_dx_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @classmethod
+    def invalid(cls, n_shapes: int, n_segments: int, method: str, reason: str) -> ExpectedError:
+        nan = np.full(n_shapes, math.nan)
+        return cls(
+            math.nan,
+            math.nan,
+            np.full((n_shapes, n_segments), math.nan),
+            nan,
+            nan.copy(),
+            method,
+            False,
+            reason,
+            nominal_dx_m=np.full((n_shapes, n_segments), math.nan),
+        )
+
+
+@dataclass(frozen=True)
+class _MadeScene(Scene):
+    """A scene whose cores have individual lengths (about their nominal centres): one tentacle as made,
+    as the elastica meshes it."""
+
+    core_lengths_m: tuple[float, ...] = ()
+
+    def segment_bounds_m(self) -> np.ndarray:
+        centres = np.asarray(self.cores.centres_m, dtype=float)
+        half = 0.5 * np.asarray(self.core_lengths_m, dtype=float)
+        bounds = np.clip(np.stack([centres - half, centres + half], axis=1), 0.0, self.length_m)
+        for k in range(1, len(centres)):  # neighbours drawn long must not overlap: split at the middle
+            if bounds[k, 0] < bounds[k - 1, 1]:
+                bounds[k, 0] = bounds[k - 1, 1] = 0.5 * (bounds[k, 0] + bounds[k - 1, 1])
+        return bounds
+
+
+def made_scene(scene: Scene, core_lengths_m: Sequence[float] | np.ndarray) -> Scene:
+    """``scene`` with core k of length ``core_lengths_m[k]`` about its nominal centre.
+
+    Raises:
+        ValueError: not one finite positive length per core.
+    """
+    lengths = np.asarray(core_lengths_m, dtype=float)
+    if lengths.shape != (scene.n_segments,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
+        raise ValueError(f"expected {scene.n_segments} finite positive core lengths, got {core_lengths_m!r}")
+    base = {f.name: getattr(scene, f.name) for f in fields(Scene)}
+    return _MadeScene(**base, core_lengths_m=tuple(float(x) for x in lengths))
+
+
+def has_length_spread(scene: Scene) -> bool:
+    """Core lengths can scatter only where the cores are shorter than the rod (not the specimen)."""
+    return scene.fabrication.core_length_sigma_m > 0.0 and scene.cores.length_m < scene.length_m - 1e-12
+
+
+def raw_mape(dx_m: np.ndarray, desired_dx_m: np.ndarray) -> np.ndarray:
+    """sum|dx - d| / sum|d| over the last axis (the paper's raw MAPE, a fraction)."""
+    d = np.asarray(desired_dx_m, dtype=float)
+    return np.asarray(np.sum(np.abs(np.asarray(dx_m) - d), axis=-1) / max(float(np.sum(np.abs(d))), 1e-300))
+
+
+# -- solving many designs at every pair ---------------------------------------------------------
+@dataclass
+class Shapes:
+    """dx and dy (N, S, K), validity (N,) and each pair's tangent angles (N, n) of a batch of designs."""
+
+    dx: np.ndarray
+    dy: np.ndarray
+    valid: np.ndarray
+    theta: list[np.ndarray]
+    edges_m: np.ndarray
+
+    def subset(self, rows: np.ndarray) -> Shapes:
+        """These shapes for some of the designs only."""
+        return Shapes(self.dx[rows], self.dy[rows], self.valid[rows], [t[rows] for t in self.theta], self.edges_m)
+
+    def warm(self, repeat: int = 1) -> _Warm:
+        """These shapes as a warm start for ``repeat`` copies of the batch."""
+        return _Warm([np.tile(t, (repeat, 1)) for t in self.theta], self.edges_m)
+
+
+def solve_designs(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], warm: _Warm | None = None) -> Shapes:
+    """Every design of ``phi`` (N, K) at every pair by the elastica, from zero field (the ramp a
+    tentacle sees) unless ``warm`` gives shapes to start Newton from (carried onto this scene's mesh
+    when it differs)."""
+    n, k = phi.shape
+    dx = np.full((n, len(pairs), k), math.nan)
+    dy = np.full_like(dx, math.nan)
+    valid = np.ones(n, dtype=bool)
+    thetas = []
+    mesh = build_mesh(scene)
+    for j, pair in enumerate(pairs):
+        start = None
+        if warm is not None:
+            start = _on_mesh(warm.theta[j], warm.edges_m, mesh.edges_m)
+        res = ELASTICA.solve_batch(scene, phi - pair.shift_rad, pair.strength_tesla, initial_theta=start)
+        dx[:, j, :], dy[:, j, :] = res.dx_m, res.dy_m
+        valid &= np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+        thetas.append(np.nan_to_num(np.asarray(res.diagnostics["theta_rad"])))
+    return Shapes(dx, dy, valid, thetas, mesh.edges_m)
+
+
+@dataclass
+class _Warm:
+    """Shapes to start Newton from: per pair (N, n) tangent angles on the mesh of ``edges_m``."""
+
+    theta: list[np.ndarray]
+    edges_m: np.ndarray
+
+
+def _on_mesh(theta: np.ndarray, edges_from: np.ndarray, edges_to: np.ndarray) -> np.ndarray:
+    """Element tangent angles of one mesh carried to another (linear in arc length between midpoints)."""
+    if edges_from.shape == edges_to.shape and np.allclose(edges_from, edges_to):
+        return theta
+    mid_from, mid_to = 0.5 * (edges_from[1:] + edges_from[:-1]), 0.5 * (edges_to[1:] + edges_to[:-1])
+    return np.stack([np.interp(mid_to, mid_from, row) for row in theta])
+
+
+# -- the two propagations ------------------------------------------------------------------------
+def _summaries(
+    made_dx: np.ndarray, pairs: Sequence[ShapePair], method: str, reason: str, nominal: np.ndarray
+) -> list[ExpectedError]:
+    """Quantiles of the raw MAPE of made shapes ``made_dx`` (C, draws, S, K), one entry per design."""
+    desired = np.stack([p.desired_dx_m for p in pairs])
+    per_shape = np.stack([raw_mape(made_dx[:, :, j, :], desired[j]) for j in range(len(pairs))], axis=-1)
+    whole = raw_mape(made_dx.reshape(*made_dx.shape[:2], -1), desired.ravel())
+    q_whole = np.quantile(whole, [0.5, 0.9], axis=1)  # (2, C)
+    q_shape = np.quantile(per_shape, [0.5, 0.9], axis=1)  # (2, C, S)
+    sigma = np.std(made_dx, axis=1)
+    return [
+        ExpectedError(
+            raw_mape_p50=float(q_whole[0, i]),
+            raw_mape_p90=float(q_whole[1, i]),
+            dx_sigma_m=sigma[i],
+            raw_mape_p50_per_shape=q_shape[0, i],
+            raw_mape_p90_per_shape=q_shape[1, i],
+            method=method,
+            valid=True,
+            reason=reason,
+            nominal_dx_m=nominal[i],
+        )
+        for i in range(made_dx.shape[0])
+    ]
+
+
+@dataclass
+class _Response:
+    """The response of every candidate to one standard deviation of each tolerance."""
+
+    nominal: Shapes
+    linear: np.ndarray  # (C, 2K, S, K): a_i
+    quadratic: np.ndarray  # (C, 2K, S, K): c_i
+    perturbed_valid: np.ndarray  # (C,)
+
+
+def _tolerance_response(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], nominal: Shapes) -> _Response:
+    """Central differences of one sigma in each angle (one call) and each core length (2 calls per core)."""
+    tol = scene.fabrication
+    c, k = phi.shape
+    n_tol = 2 * k
+    linear = np.zeros((c, n_tol, len(pairs), k))
+    quadratic = np.zeros_like(linear)
+    ok = nominal.valid.copy()
+    if tol.angle_sigma_rad > 0:
+        steps = [sign * tol.angle_sigma_rad * np.eye(k)[i] for i in range(k) for sign in (1.0, -1.0)]
+        batch = np.concatenate([phi + step for step in steps])
+        out = solve_designs(scene, batch, pairs, nominal.warm(len(steps)))
+        for i in range(k):
+            plus, minus = out.dx[(2 * i) * c : (2 * i + 1) * c], out.dx[(2 * i + 1) * c : (2 * i + 2) * c]
+            linear[:, i] = 0.5 * (plus - minus)
+            quadratic[:, i] = 0.5 * (plus + minus) - nominal.dx
+            ok &= out.valid[(2 * i) * c : (2 * i + 1) * c] & out.valid[(2 * i + 1) * c : (2 * i + 2) * c]
+    if has_length_spread(scene):
+        base = np.full(k, scene.cores.length_m)
+        for i in range(k):
+            results = []
+            for sign in (1.0, -1.0):
+                lengths = base.copy()
+                lengths[i] += sign * tol.core_length_sigma_m
+                results.append(solve_designs(made_scene(scene, lengths), phi, pairs, nominal.warm()))
+            plus, minus = results[0].dx, results[1].dx
+            linear[:, k + i] = 0.5 * (plus - minus)
+            quadratic[:, k + i] = 0.5 * (plus + minus) - nominal.dx
+            ok &= results[0].valid & results[1].valid
+    return _Response(nominal, linear, quadratic, ok)
+
+
+def _draws(n: int, dims: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).standard_normal((n, dims))
+
+
+def _linear_errors(response: _Response, pairs: Sequence[ShapePair], cfg: dict[str, Any]) -> list[ExpectedError]:
+    z = _draws(int(cfg["n_draws"]), response.linear.shape[1], int(cfg["seed"]))
+    nominal = response.nominal.dx
+    made = (
+        nominal[:, None]
+        + np.einsum("nt,ctsk->cnsk", z, response.linear)
+        + np.einsum("nt,ctsk->cnsk", z**2, response.quadratic)
+    )
+    return _summaries(made, pairs, LINEAR, "linear in each tolerance (with its quadratic term)", nominal)
+
+
+def _nonlinearity(response: _Response) -> np.ndarray:
+    """(C,) the quadratic terms' size relative to the linear ones (root sum of squares)."""
+    lin = np.sqrt(np.sum(response.linear**2, axis=(1, 2, 3)))
+    quad = np.sqrt(np.sum(response.quadratic**2, axis=(1, 2, 3)))
+    return np.asarray(quad / np.maximum(lin, 1e-12))
+
+
+def monte_carlo_errors(
+    scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], n_tentacles: int, seed: int = 0, reason: str = ""
+) -> list[ExpectedError]:
+    """Make ``n_tentacles`` tentacles of each design (the same errors for every design) and solve each
+    from zero field in the elastica; the quantiles of their raw MAPE.
+
+    A tentacle without a stable equilibrium counts with an infinite error (it fails)."""
+    tol = scene.fabrication
+    c, k = phi.shape
+    rng = np.random.default_rng(seed)
+    made = np.full((n_tentacles, c, len(pairs), k), math.nan)
+    stable = np.zeros((n_tentacles, c), dtype=bool)
+    nominal = solve_designs(scene, phi, pairs)
+    for t in range(n_tentacles):
+        angle_error = rng.normal(0.0, tol.angle_sigma_rad, k) if tol.angle_sigma_rad > 0 else np.zeros(k)
+        lengths = np.full(k, scene.cores.length_m)
+        if has_length_spread(scene):
+            lengths = np.clip(rng.normal(lengths, tol.core_length_sigma_m), 0.2 * lengths, None)
+        out = solve_designs(made_scene(scene, lengths), phi + angle_error, pairs)
+        made[t], stable[t] = out.dx, out.valid
+    sample = np.where(stable[:, :, None, None], made, np.inf).swapaxes(0, 1)  # (C, tentacles, S, K)
+    result = _summaries(sample, pairs, MONTE_CARLO, reason or "Monte Carlo", nominal.dx)
+    for i, err in enumerate(result):
+        finite = sample[i][stable[:, i]]
+        err.dx_sigma_m = np.std(finite, axis=0) if finite.shape[0] > 1 else np.full((len(pairs), k), math.inf)
+        err.stable_share = float(np.mean(stable[:, i]))
+        if not nominal.valid[i]:
+            result[i] = ExpectedError.invalid(len(pairs), k, MONTE_CARLO, "the design has no stable equilibrium")
+    return result
+
+
+def expected_errors(
+    scene: Scene,
+    phi_rad: np.ndarray,
+    pairs: Sequence[ShapePair],
+    config: dict[str, Any] | None = None,
+    method: str = "auto",
+    nominal: Shapes | None = None,
+) -> list[ExpectedError]:
+    """The expected error of each design in ``phi_rad`` (C, K) at every pair, for ``scene.fabrication``.
+
+    Args:
+        scene: the tentacle and its tolerances.
+        phi_rad: designs, one per row (the angles the design solver returns).
+        pairs: the request(s) and field(s) each design is evaluated at (one for a single shape).
+        config: keys of :data:`DEFAULTS` to override.
+        method: ``auto`` (linear unless the linearity check fails; see the module docstring),
+            ``linear`` or ``monte_carlo``.
+        nominal: the designs' shapes from zero field (:func:`solve_designs`), if the caller has them.
+
+    Raises:
+        ValueError: an unknown method or config key, or angles of the wrong shape.
+    """
+    cfg = _config(config)
+    phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
+    if phi.ndim != 2 or phi.shape[1] != scene.n_segments or not np.all(np.isfinite(phi)):
+        raise ValueError(f"expected designs of {scene.n_segments} finite angles, got shape {phi.shape}")
+    if method not in ("auto", LINEAR, MONTE_CARLO):
+        raise ValueError(f"unknown propagation {method!r}: expected auto, linear or monte_carlo")
+    if not pairs:
+        raise ValueError("expected at least one (request, field) pair")
+    if not scene.fabrication.any:
+        return _exact(scene, phi, pairs)
+    if method == MONTE_CARLO:
+        return monte_carlo_errors(scene, phi, pairs, int(cfg["n_tentacles"]), int(cfg["seed"]), "Monte Carlo (asked)")
+    if nominal is None or nominal.dx.shape != (phi.shape[0], len(pairs), scene.n_segments):
+        nominal = solve_designs(scene, phi, pairs)
+    response = _tolerance_response(scene, phi, pairs, nominal)
+    ratio = _nonlinearity(response)
+    suspect = nominal.valid & (~response.perturbed_valid | (ratio > float(cfg["nonlinearity_limit"])))
+    if method == "auto" and np.any(suspect):
+        i = int(np.flatnonzero(suspect)[0])
+        why = (
+            "a shape one tolerance away is not a stable equilibrium"
+            if not response.perturbed_valid[i]
+            else f"the response bends over one tolerance (quadratic/linear {ratio[i]:.2f} > {cfg['nonlinearity_limit']})"
+        )
+        return monte_carlo_errors(
+            scene, phi, pairs, int(cfg["n_tentacles"]), int(cfg["seed"]), f"Monte Carlo: {why} (design {i + 1})"
+        )
+    linear = _linear_errors(response, pairs, cfg)
+    k = scene.n_segments
+    for i, err in enumerate(linear):
+        err.nonlinearity = float(ratio[i])
+        if not nominal.valid[i]:
+            linear[i] = ExpectedError.invalid(len(pairs), k, LINEAR, "the design has no stable equilibrium")
+    return linear
+
+
+def _exact(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair]) -> list[ExpectedError]:
+    """No tolerances: every tentacle is its design, the expected error is the design's own."""
+    nominal = solve_designs(scene, phi, pairs)
+    out = _summaries(nominal.dx[:, None], pairs, NO_TOLERANCE, "the scene has no fabrication tolerances", nominal.dx)
+    for i in np.flatnonzero(~nominal.valid):
+        out[i] = ExpectedError.invalid(
+            len(pairs), scene.n_segments, NO_TOLERANCE, "the design has no stable equilibrium"
+        )
+    return out
+
+
+def _config(config: dict[str, Any] | None) -> dict[str, Any]:
+    section = dict(config or {})
+    unknown = set(section) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"robust design: unknown key(s) {sorted(unknown)}: expected some of {sorted(DEFAULTS)}")
+    return {**DEFAULTS, **section}
+
+
+def least_sensitive(errors: Sequence[ExpectedError], nearness: Sequence[float], tie_relative: float) -> int:
+    """The index of the design with the lowest expected p50; within ``tie_relative`` of it, the one
+    with the smallest ``nearness`` (the caller's tie-break: the lower field, then the nearer grid design).
+
+    Returns -1 when no design has a valid expected error.
+    """
+    p50 = np.array([e.raw_mape_p50 if e.valid and math.isfinite(e.raw_mape_p50) else math.inf for e in errors])
+    if not np.any(np.isfinite(p50)):
+        return -1
+    best = float(np.min(p50))
+    tied = np.flatnonzero(p50 <= best * (1.0 + tie_relative) + 1e-15)
+    return int(tied[np.argmin(np.asarray(nearness, dtype=float)[tied])])
+
+
+def tolerances_text(tol: FabricationTolerances) -> str:
+    """The tolerances in a lab's words."""
+    return f"angle sigma {math.degrees(tol.angle_sigma_rad):.2g} deg, core length sigma {tol.core_length_sigma_m * 1e3:.2g} mm"

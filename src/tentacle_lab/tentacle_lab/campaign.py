@@ -379,10 +379,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("the request and the field must be finite numbers")
     out_dir = Path(args.runs_dir) / time.strftime("campaign_%Y%m%d_%H%M%S")
     say = (lambda text: print(text, file=sys.stderr)) if args.json else print
-    from tentacle_ros.dds import configure_environment, lab_description
-
-    configure_environment()
-    print(f"tentacle campaign: talking to {lab_description()}", file=sys.stderr)
     try:
         with running_lab(args.config, args.verbose):
             report = run_campaign(desired, args.field_mt * 1e-3, args.rounds, out_dir, args.scenario or "custom", say)

@@ -134,6 +134,41 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+#: commands that talk to a running lab: each says which one first (``--domain N`` picks another)
+LAB_CLIENTS = ("design", "trial", "campaign", "replay", "record", "view")
+
+
+def _choose_lab(name: str, argv: list[str]) -> list[str]:
+    """Take ``--domain N`` out of ``argv``, set the DDS environment, say which lab ``name`` talks to.
+
+    An environment ``ROS_DOMAIN_ID`` wins over ``--domain`` (as in ROS); without either the domain is
+    the running lab's of this checkout (``runs/lab.json``), else ``lab.domain`` of config/lab.yaml.
+
+    Raises:
+        ValueError: ``--domain`` without a valid domain.
+    """
+    import os
+
+    from tentacle_ros.dds import check_domain, configure_environment, lab_description
+
+    rest, domain = list(argv), None
+    if "--domain" in rest:
+        i = rest.index("--domain")
+        if i + 1 >= len(rest):
+            raise ValueError("--domain needs a ROS domain id (0..232)")
+        domain = check_domain(rest[i + 1], "--domain")
+        del rest[i : i + 2]
+    note = ""
+    if domain is not None:
+        if os.environ.get("ROS_DOMAIN_ID", "").strip() not in ("", str(domain)):
+            note = f" (ROS_DOMAIN_ID of the environment wins over --domain {domain})"
+        else:
+            os.environ["ROS_DOMAIN_ID"] = str(domain)
+    configure_environment()
+    print(f"tentacle {name}: talking to {lab_description()}{note}", file=sys.stderr)
+    return rest
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
@@ -143,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"tentacle: unknown command '{name}' (expected one of {', '.join(COMMANDS)})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if name in LAB_CLIENTS and not any(a in ("-h", "--help") for a in rest):
+        try:
+            rest = _choose_lab(name, rest)
+        except ValueError as exc:
+            print(f"tentacle {name}: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     try:
         return COMMANDS[name][0](rest)
     except KeyboardInterrupt:

@@ -5,10 +5,18 @@
 recorder:
   ros__parameters:
     bag_path: ""              # "" = bags/trial_<date>_<time>; `tentacle record -o BAG` sets it
-    storage: mcap             # mcap (default) or sqlite3
+    storage: mcap             # the only storage written (old .db3 bags are still read)
+    compression: zstd         # MCAP chunk compression: zstd (default), lz4 or none; lossless
     trial_id: ""
     camera_topics: ["/camera/image_raw"]
-    camera_decimation: 1      # record every n-th camera frame; 0: no frames, 1: all
+    # Camera frames are stored raw and lossless. Every frame the trial measures is kept: those stamped
+    # inside a measurement window [settled, next setpoint/end/error) and the vision's reference.
+    # Of the rest, every n-th (camera_decimation; `tentacle trial --camera-every N` sets it;
+    # 0: no frames at all, not even measured ones) and at most one per camera_outside_period_s.
+    camera_decimation: 1
+    camera_keep_measured: true
+    camera_outside_period_s: 10.0   # 0: no limit (every n-th frame of the whole trial)
+    camera_lookback_s: 0.5          # frames held this long for an event that claims them (memory: ~8 frames)
     chunk_bytes: 262144       # MCAP chunk size: a SIGKILL loses at most one chunk
     flush_period_s: 0.5       # and at most this much time
     topics:

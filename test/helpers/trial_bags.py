@@ -322,3 +322,29 @@ def plant_trial_bag(
     rows.append(("/trial/events", event(ts, t, "end", trial_id, "custom")))
     types = {tp: m for tp, (m, _) in bagio.TRIAL_TOPICS.items()}
     return bagio.write_bag(path, [(tp, types[tp], i + 1000, msg) for i, (tp, msg) in enumerate(rows)])
+
+
+def image(ts: Any, i: int, height: int = 120, width: int = 160) -> Any:
+    """A small mono8 frame stamped i s, every pixel i % 256."""
+    data = np.full(height * width, i % 256, dtype=np.uint8)
+    return ts.types["sensor_msgs/msg/Image"](
+        header=_header(ts, float(i), "camera"),
+        height=height,
+        width=width,
+        encoding="mono8",
+        is_bigendian=0,
+        step=width,
+        data=data,
+    )
+
+
+def fill_bag(writer: bagio.BagWriter, n: int) -> None:
+    """n rounds of (setpoint event, deflection, frame) at i s, i s + 1 ns, i s + 2 ns."""
+    ts = bagio.typestore()
+    writer.add_topic("/trial/events", "tentacle_msgs/msg/TrialEvent", "reliable")
+    writer.add_topic("/vision/deflections", "tentacle_msgs/msg/SegmentDeflections", "reliable")
+    writer.add_topic("/camera/image_raw", "sensor_msgs/msg/Image", "sensor")
+    for i in range(n):
+        writer.write_message("/trial/events", i * NS, event(ts, i, "setpoint", "t", "A", index=i))
+        writer.write_message("/vision/deflections", i * NS + 1, deflection(ts, i, [i * 1e-3, 0.0, -i * 1e-3]))
+        writer.write_message("/camera/image_raw", i * NS + 2, image(ts, i))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -113,3 +115,76 @@ def test_unknown_topic_and_bad_rate_are_refused(ctx, tmp_path: Path, capsys):
     replayer.destroy_node()
     assert replay_main([str(tmp_path / "missing")]) == 2  # bad input
     assert "no such bag" in capsys.readouterr().err
+
+
+# -- damaged bags and non-bags through the command line (the reader every command shares) -------------
+def _tentacle(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "tentacle_lab.cli", *args], capture_output=True, text=True, timeout=timeout_s
+    )
+
+
+def _cut_trial_bag(tmp_path: Path) -> tuple[Path, int]:
+    """A trial bag cut to 60 % of its MCAP file (as a full disk leaves it); and its message count."""
+    bag = shape_trial_bag(tmp_path / "trial", "A", [2, 6, 5], [2.1, 6.4, 5.4], FRAMES_A)
+    total = len(bagio.read_messages(bag))
+    mcap = bagio.storage_file(bag)
+    mcap.write_bytes(mcap.read_bytes()[: int(mcap.stat().st_size * 0.6)])
+    return bag, total
+
+
+@pytest.mark.slow
+def test_replay_analyze_and_repair_of_a_cut_bag_say_what_was_lost(tmp_path: Path):
+    bag, total = _cut_trial_bag(tmp_path)
+    recovered = len(bagio.read_messages(bag))
+    assert 0 < recovered < total
+    replay = _tentacle("replay", str(bag), "--rate", "50", "--wait-subscribers", "0", "--hold", "0")
+    assert replay.returncode == 0, replay.stderr
+    assert "replay: warning:" in replay.stderr and "lost the last" in replay.stderr
+    assert sum(int(kv.split("=")[1]) for kv in replay.stdout.split()) == recovered
+    analyze = _tentacle("analyze", str(bag), "-o", str(tmp_path / "report"))
+    assert analyze.returncode == 0, analyze.stderr
+    assert "lost the last" in analyze.stderr
+    repair = _tentacle("bag", "repair", str(bag))
+    assert repair.returncode == 0, repair.stderr
+    assert f"wrote {tmp_path / 'trial_repaired'} ({recovered} message(s)" in repair.stdout
+    from rosbags.rosbag2 import Reader
+
+    with Reader(tmp_path / "trial_repaired") as reader:
+        assert reader.message_count == recovered
+    assert len(bagio.read_messages_mcap(tmp_path / "trial_repaired")) == recovered
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("content", ["zeros", "empty", "mcap-start"], ids=["1000-byte", "0-byte", "no-chunk"])
+def test_non_bags_exit_2_with_the_reason_in_every_command(tmp_path: Path, content: str):
+    file = tmp_path / "x.mcap"
+    if content == "zeros":
+        file.write_bytes(b"\x00" * 1000)
+    elif content == "empty":
+        file.write_bytes(b"")
+    else:
+        bag = shape_trial_bag(tmp_path / "trial", "A", [2, 6, 5], [2.1, 6.4, 5.4], FRAMES_A)
+        file.write_bytes(bagio.storage_file(bag).read_bytes()[:120])  # the header, part of a schema
+    reason = {"zeros": "not a bag", "empty": "empty", "mcap-start": "nothing recoverable"}[content]
+    for args in (
+        ["replay", str(file)],
+        ["analyze", str(file)],
+        ["bag", "repair", str(file)],
+        ["bag", "info", str(file)],
+    ):
+        result = _tentacle(*args)
+        assert result.returncode == 2, (args, result.stdout, result.stderr)
+        assert reason in result.stderr, (args, result.stderr)
+
+
+def test_a_1000_byte_file_is_refused_with_exit_2_in_process(tmp_path: Path, capsys):
+    from tentacle_lab import analyze, bag_tool
+
+    file = tmp_path / "x.mcap"
+    file.write_bytes(b"\x00" * 1000)
+    assert replay_main([str(file)]) == 2
+    assert analyze.main([str(file)]) == 2
+    assert bag_tool.main(["repair", str(file)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("not a bag (1000 bytes that are neither MCAP nor sqlite3)") == 3

@@ -105,6 +105,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "analyze": (_lazy("tentacle_lab.analyze"), "report (Table I, MAPE, Fig. 8/9) from trial bags"),
     "replay": (_lazy("tentacle_lab.replay", "replay_main"), "republish a bag's topics"),
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
+    "bag": (_lazy("tentacle_lab.bag_tool"), "repair a damaged bag, or show what a bag holds"),
     "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
     "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags"),
     "campaign": (_lazy("tentacle_lab.campaign"), "rounds of design, trial, calibration and redesign on the lab"),

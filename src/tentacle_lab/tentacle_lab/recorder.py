@@ -1,8 +1,11 @@
 """The recorder node: serialized messages of the configured topics straight into a rosbag2 bag.
 
 Subscriptions are ``raw=True``: the CDR bytes go into the bag without being deserialised. Each topic
-is subscribed with the QoS kind of its publishers (``sensor`` for cameras). Camera frames are
-recorded all, every n-th, or not at all (``camera_decimation``). The bag is flushed every
+is subscribed with the QoS kind of its publishers (``sensor`` for cameras). Chunks are zstd-compressed
+(``compression``). Camera frames are kept as they arrive (raw, lossless): every frame the trial
+measures (its measurement windows and the vision's reference, see
+:class:`tentacle_core.bags.FrameKeeper`), and of the rest every n-th (``camera_decimation``; 0: no
+frames at all) and at most one every ``camera_outside_period_s``. The bag is flushed every
 ``flush_period_s`` and closed in ``finally``, so Ctrl-C, SIGTERM or a crash of a callback leave a
 closed bag, and a SIGKILL leaves one that :func:`tentacle_core.bags.read_messages` reads up to the
 last flush.
@@ -21,12 +24,23 @@ from typing import Any
 
 from rclpy.node import Node
 
-from tentacle_core.bags import TRIAL_TOPICS, BagError, BagWriter
+from tentacle_core.bags import (
+    COMPRESSIONS,
+    TRIAL_TOPICS,
+    BagError,
+    BagWriter,
+    FrameKeeper,
+    header_stamp_ns,
+    typestore,
+)
 from tentacle_core.config import CONFIG_DIR
 from tentacle_ros.params import declare
 from tentacle_ros.qos import qos_of_kind
 
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "recorder.yaml"
+#: the topic whose events open and close the measurement windows, and the measured frames' topic
+EVENTS_TOPIC = "/trial/events"
+MEASUREMENTS_TOPIC = "/vision/deflections"
 
 
 def message_class(msgtype: str) -> Any:
@@ -49,7 +63,8 @@ class Recorder(Node):
         super().__init__("recorder", **kwargs)
         topics, types, kinds = zip(*[(t, m, k) for t, (m, k) in TRIAL_TOPICS.items()])
         bag_path = declare(self, "bag_path", "", "bag folder to create ('' = bags/trial_<time>)")
-        storage = declare(self, "storage", "mcap", "rosbag2 storage: mcap or sqlite3")
+        storage = declare(self, "storage", "mcap", "rosbag2 storage: mcap (old .db3 bags are still read)")
+        compression = declare(self, "compression", "zstd", f"MCAP chunk compression: {', '.join(COMPRESSIONS)}")
         self.topics = list(declare(self, "topics", list(topics), "topics to record"))
         self.types = list(declare(self, "topic_types", list(types), "message type of each topic"))
         self.kinds = list(declare(self, "topic_qos", list(kinds), "QoS kind of each topic: reliable, latched, sensor"))
@@ -57,7 +72,18 @@ class Recorder(Node):
             declare(self, "camera_topics", ["/camera/image_raw"], "topics decimated as camera frames")
         )
         self.decimation = declare(
-            self, "camera_decimation", 1, "record every n-th camera frame (0: none, 1: all)", (0, 1000)
+            self, "camera_decimation", 1, "outside the measurement windows every n-th frame (0: no frames)", (0, 1000)
+        )
+        keep_measured = declare(self, "camera_keep_measured", True, "keep every frame the trial measures")
+        outside_period_s = declare(
+            self,
+            "camera_outside_period_s",
+            0.0,
+            "outside the windows at most one frame per this (s; 0: no limit)",
+            (0.0, 3600.0),
+        )
+        lookback_s = declare(
+            self, "camera_lookback_s", 0.5, "hold frames this long for an event that claims them (s)", (0.0, 10.0)
         )
         chunk_bytes = declare(
             self, "chunk_bytes", 262144, "MCAP chunk size (a SIGKILL loses at most this)", (4096, 1 << 26)
@@ -73,7 +99,12 @@ class Recorder(Node):
             storage=storage,
             chunk_bytes=chunk_bytes,
             custom_data={"trial_id": trial_id, "recorder": "tentacle_lab.recorder"},
+            compression=compression,
         )
+        self.frame_keepers = {
+            topic: FrameKeeper(self.decimation, keep_measured, lookback_s, outside_period_s)
+            for topic in self.camera_topics
+        }
         self.bag.open()
         self.received: dict[str, int] = {}
         self._bag_subscriptions = []
@@ -95,16 +126,41 @@ class Recorder(Node):
         self.get_logger().info(f"recording {len(self._bag_subscriptions)} topic(s) into {self.bag.path}")
 
     def _make_callback(self, topic: str) -> Any:
-        every = self.decimation if topic in self.camera_topics else 1
+        keeper = self.frame_keepers.get(topic)
 
         def callback(data: bytes) -> None:
-            """Append one serialized message (every n-th for cameras), stamped on receipt."""
-            n = self.received[topic]
-            self.received[topic] = n + 1
-            if n % every == 0 and not self.bag.closed:
-                self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+            """Append one serialized message (the frames the keeper keeps, for cameras), stamped on receipt."""
+            self.received[topic] += 1
+            if self.bag.closed:
+                return
+            now_ns = self.get_clock().now().nanoseconds
+            if keeper is not None:
+                for log_time_ns, frame in keeper.on_frame(now_ns, data):
+                    self.bag.write(topic, log_time_ns, frame)
+                return
+            self.bag.write(topic, now_ns, data)
+            if topic == MEASUREMENTS_TOPIC:
+                stamp = header_stamp_ns(data)
+                for frames in self.frame_keepers.values():
+                    if stamp is not None:
+                        frames.on_measurement(stamp)
+            elif topic == EVENTS_TOPIC:
+                self._on_event(data)
 
         return callback
+
+    def _on_event(self, data: bytes) -> None:
+        """A trial event: write the held frames it claims (a window's first frames, the reference)."""
+        try:
+            msg = typestore().deserialize_cdr(data, "tentacle_msgs/msg/TrialEvent")
+        except (ValueError, KeyError, IndexError) as exc:  # a malformed event claims nothing
+            self.get_logger().warning(f"unreadable trial event ({exc}); no frames claimed")
+            return
+        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        for topic, frames in self.frame_keepers.items():
+            if topic in self.received:
+                for log_time_ns, frame in frames.on_event(str(msg.event), stamp_ns):
+                    self.bag.write(topic, log_time_ns, frame)
 
     def _on_flush_timer(self) -> None:
         """Push the pending chunk to disk."""
@@ -161,9 +217,13 @@ def record_main(argv: list[str] | None = None) -> int:
     """``tentacle record``: record the trial topics into a new bag; returns an exit code."""
     parser = argparse.ArgumentParser(prog="tentacle record", description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", default="", help="bag folder to create (default bags/trial_<time>)")
-    parser.add_argument("--storage", choices=["mcap", "sqlite3"], default=None)
+    parser.add_argument("--storage", choices=["mcap"], default=None)
     parser.add_argument(
-        "--camera-every", type=int, default=None, metavar="N", help="record every N-th camera frame (0: none, 1: all)"
+        "--camera-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="outside the measurement windows every N-th camera frame (0: no frames, 1: all, as config allows)",
     )
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     parser.add_argument("--params-file", default=str(DEFAULT_PARAMS_FILE))

@@ -9,6 +9,11 @@ cameras). The schedule follows the recorded receive times, divided by ``rate``.
 ``tentacle replay BAG --view`` streams the bag to a Foxglove viewer instead (the server of
 ``tentacle view``, on ws://127.0.0.1:8765 unless ``--view-port`` says otherwise; ``--ros`` publishes
 on ROS as well), at the recorded rate, and keeps serving after the end until Ctrl-C.
+
+A damaged bag (a killed recorder, a cut file) is replayed as far as it reads, after a line saying
+what was lost (the reader every command shares, :func:`tentacle_core.bags.read_messages`). What is no
+bag (missing, empty, another format, nothing recoverable, no messages) is refused with the reason and
+exit status 2.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Any
 
 from rclpy.node import Node
 
-from tentacle_core.bags import BagError, BagMessage, bag_topics, iter_messages
+from tentacle_core.bags import BagError, BagMessage, TopicInfo, iter_messages, read_messages
 from tentacle_lab.recorder import message_class
 from tentacle_ros.qos import qos_of_kind
 
@@ -55,6 +60,22 @@ def on_schedule(
         yield msg
 
 
+def open_bag(
+    bag: str | Path, warn: Callable[[str], Any] = lambda text: print(text, file=sys.stderr)
+) -> dict[str, TopicInfo]:
+    """The topics of a bag to replay; says what a damaged bag lost (through ``warn``).
+
+    Raises:
+        BagError: no bag there, or it holds no message.
+    """
+    contents = read_messages(bag, topics=(), tolerant=True)
+    if contents.warning:
+        warn(f"replay: warning: {contents.warning}")
+    if not any(info.count for info in contents.topics.values()):
+        raise BagError(f"{bag}: the bag holds no message: nothing to replay")
+    return contents.topics
+
+
 def parse_remaps(items: Iterable[str]) -> dict[str, str]:
     """``FROM:=TO`` strings to a mapping.
 
@@ -78,7 +99,7 @@ class Replayer(Node):
     ) -> None:
         super().__init__("replay", **kwargs)
         self.bag = Path(bag)
-        infos = bag_topics(self.bag)
+        infos = open_bag(self.bag)
         wanted = list(infos) if topics is None else list(topics)
         missing = [t for t in wanted if t not in infos]
         if missing:
@@ -122,7 +143,7 @@ def view_bag(bag: str | Path, host: str, port: int, topics: Iterable[str] | None
     """
     from tentacle_lab.viewer import ViewerServer
 
-    infos = bag_topics(bag)
+    infos = open_bag(bag)
     wanted = list(infos) if topics is None else list(topics)
     missing = [t for t in wanted if t not in infos]
     if missing:

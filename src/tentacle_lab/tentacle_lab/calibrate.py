@@ -1,11 +1,14 @@
-"""`tentacle calibrate BAG... [--json] [--out FILE]`: fit the model to what the lab's tentacles did.
+"""`tentacle calibrate BAG... [--json] [--out FILE] [--correction-out FILE]`: fit the model to what the lab's tentacles did.
 
 Reads the vision's settled deflections at every recorded field of every trial bag, fits
 ``moment_scale`` (Br x field gain x cos twist: one product), ``modulus_scale``, the cores' mean
-length and each tentacle's own angle offsets and core moments (:mod:`tentacle_core.analysis.calibrate`),
+length, the rig's clamp compliance and tip mass (where the identification ramps identify them) and
+each tentacle's own angle offsets and core moments (:mod:`tentacle_core.analysis.calibrate`),
 prints the estimates with their standard errors, and with ``--out`` writes a calibrated scene file
 that ``tentacle predict --scene FILE``, the design node (``scene_file``) and the analysis load.
-No running lab is needed.
+``--correction-out`` also learns what the calibrated model still misses on these bags
+(:mod:`tentacle_core.analysis.residual`, scored on trials held out) for the design node's
+``correction_file``. No running lab is needed.
 """
 
 from __future__ import annotations
@@ -31,6 +34,9 @@ def format_result(result: Any) -> str:
         f"  moment_scale  {pm(result.moment_scale, result.moment_scale_stderr)}   (Br x field gain x cos twist)",
         f"  modulus_scale {pm(result.modulus_scale, result.modulus_scale_stderr)}",
         f"  core length   {pm(result.core_length_m, result.core_length_m_stderr, 1e3, 3)} mm",
+        f"  clamp compliance {pm(result.clamp_compliance_rad_per_nm, result.clamp_compliance_rad_per_nm_stderr, 1, 1)} "
+        "rad/(N m)   (0: rigid or not identifiable, see the warnings)",
+        f"  tip mass      {pm(result.tip_mass_kg, result.tip_mass_kg_stderr, 1e6, 3)} mg",
         f"  residual RMS {result.residual_rms_m * 1e3:.4f} mm, max {result.residual_max_m * 1e3:.4f} mm; "
         f"{result.n_parameters} parameters, {result.n_solves} batched solves, {result.fit_time_s:.2f} s",
     ]
@@ -43,16 +49,41 @@ def format_result(result: Any) -> str:
     return "\n".join(lines)
 
 
-def run(bags: list[str], scene: str | None = None, out: str | None = None) -> tuple[Any, Path | None]:
-    """Calibrate from ``bags``; write the scene file to ``out`` when given. Returns (result, path)."""
-    from tentacle_core.analysis.calibrate import calibrate, data_from_bags, write_scene_file
+def run(
+    bags: list[str], scene: str | None = None, out: str | None = None, correction_out: str | None = None
+) -> tuple[Any, Path | None, dict[str, Any] | None]:
+    """Calibrate from ``bags``; write the scene file to ``out`` and the learned correction to
+    ``correction_out`` when given. Returns (result, scene path, correction summary)."""
+    from tentacle_core.analysis.calibrate import calibrate, calibrated_scene, data_from_bags, write_scene_file
+    from tentacle_core.analysis.residual import correction_summary, learn_correction
     from tentacle_core.scene import load_scene
 
     data = data_from_bags(bags, scene)
     nominal = load_scene(data.scene_spec)
     result = calibrate(data, nominal)
     path = write_scene_file(out, nominal, result, [str(b) for b in bags]) if out else None
-    return result, path
+    summary = None
+    if correction_out:
+        correction = learn_correction(data, calibrated_scene(nominal, result))
+        correction.write(correction_out)
+        summary = {**correction_summary(correction), "file": str(correction_out)}
+    return result, path, summary
+
+
+def format_correction(summary: dict[str, Any]) -> str:
+    """The learned correction's figures, held-out score first."""
+    held = summary["held_out"]
+    score = (
+        f"on held-out trials it removes {100 * held['closed_fraction']:.0f} % of the calibrated model's miss "
+        f"({1e6 * held['gap_rms_m']:.1f} -> {1e6 * held['remaining_rms_m']:.1f} um RMS), truth within 2 sigma "
+        f"{100 * held['coverage_2sigma']:.0f} % of the time"
+        if held.get("scored")
+        else f"not scored: {held.get('reason')}"
+    )
+    return (
+        f"learned correction from {summary['n_setpoints']} setpoints of {summary['n_trials']} trial(s) "
+        f"written to {summary['file']}: {score}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,22 +96,31 @@ def main(argv: list[str] | None = None) -> int:
         help="the nominal scene the designs were made in (default: the one the bags name)",
     )
     parser.add_argument("--out", default=None, metavar="FILE", help="write the calibrated scene file here")
+    parser.add_argument(
+        "--correction-out",
+        default=None,
+        metavar="FILE",
+        help="also learn what the calibrated model still misses on these bags and write it here (JSON)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     from tentacle_core.analysis.calibrate import CalibrationError
     from tentacle_core.analysis.compute import AnalysisError
+    from tentacle_core.analysis.residual import CorrectionError
     from tentacle_core.bags import BagError
     from tentacle_core.scene import SceneError
 
     try:
-        result, path = run(args.bags, args.scene, args.out)
-    except (CalibrationError, AnalysisError, BagError, SceneError) as exc:
+        result, path, correction = run(args.bags, args.scene, args.out, args.correction_out)
+    except (CalibrationError, AnalysisError, BagError, SceneError, CorrectionError) as exc:
         print(f"tentacle calibrate: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({**result.to_json(), "scene_file": str(path) if path else None}))
+        print(json.dumps({**result.to_json(), "scene_file": str(path) if path else None, "correction": correction}))
     else:
         print(format_result(result))
         if path:
             print(f"calibrated scene written to {path}")
+        if correction:
+            print(format_correction(correction))
     return 0 if result.success else 1

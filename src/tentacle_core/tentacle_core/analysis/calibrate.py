@@ -69,10 +69,36 @@ FIELD_LEVEL_RESOLUTION_TESLA = 1e-7
 #: fields closer than this count as one field level for identifiability (the read-back jitters by a few uT)
 IDENTIFICATION_LEVEL_TESLA = 1e-4
 
+#: the clamp compliance is fitted in mm of nominal host rod (c = value x 1e-3 m / EI_host): a number a lab
+#: can picture; the tip mass in mg
+CLAMP_PARAMETER = "clamp_compliance_mm_host"
+TIP_PARAMETER = "tip_mass_mg"
+TIP_MASS_UNIT_KG = 1e-6
+RIG_BOUNDS = {CLAMP_PARAMETER: (0.0, 10.0), TIP_PARAMETER: (0.0, 50.0)}
+#: where the fit of a rig parameter starts (inside its bounds)
+RIG_START = {CLAMP_PARAMETER: 0.5, TIP_PARAMETER: 2.0}
+#: a rig parameter known worse than this is no use to the model: it is held at the scene's value
+RIG_USEFUL_STDERR = {CLAMP_PARAMETER: 1.0, TIP_PARAMETER: 5.0}
+RIG_UNIT = {CLAMP_PARAMETER: "mm of host rod", TIP_PARAMETER: "mg"}
+RIG_WHAT = {CLAMP_PARAMETER: "clamp compliance", TIP_PARAMETER: "tip mass"}
+#: the rig is fitted only from an identification ramp (the design field and four levels)
+RIG_MIN_FIELD_LEVELS = 4
+#: ... of this many tentacles: the rig's parameters and each core's own moment must be told apart, which
+#: takes each core position's moments summing to zero over the tentacles (two are too few for that)
+RIG_MIN_TENTACLES = 3
+
+
+def clamp_unit_rad_per_nm(scene: Scene) -> float:
+    """The compliance of 1 mm of the scene's host rod, rad/(N m): the unit the clamp is fitted in."""
+    return 1e-3 / scene.bending_stiffness(False)
+
+
 IDENTIFIABILITY = (
     "moment_scale = Br x field gain x cos(twist) (x mean core length / the scene's): one product, the "
     "data cannot split it; modulus_scale separates from it through gravity (needs several field levels); "
-    "angle offsets belong to each tentacle made and do not carry over to the next"
+    "angle offsets belong to each tentacle made and do not carry over to the next; the clamp compliance "
+    "and the tip mass need the identification ramp (`tentacle trial --identify`: fields of both signs, weak "
+    "and strong) on several tentacles, and are held at 0 with a warning where the data do not separate them"
 )
 
 
@@ -200,6 +226,11 @@ class CalibrationResult:
     message: str
     fit_time_s: float
     n_solves: int
+    #: the rig: the clamp's rotation per unit clamp moment and the tip mass (0 where not fitted)
+    clamp_compliance_rad_per_nm: float = 0.0
+    clamp_compliance_rad_per_nm_stderr: float = math.nan
+    tip_mass_kg: float = 0.0
+    tip_mass_kg_stderr: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         """Plain data (``tentacle calibrate --json``); angles also in degrees."""
@@ -214,6 +245,10 @@ class CalibrationResult:
             "modulus_scale_stderr": clean(self.modulus_scale_stderr),
             "core_length_m": clean(self.core_length_m),
             "core_length_m_stderr": clean(self.core_length_m_stderr),
+            "clamp_compliance_rad_per_nm": clean(self.clamp_compliance_rad_per_nm),
+            "clamp_compliance_rad_per_nm_stderr": clean(self.clamp_compliance_rad_per_nm_stderr),
+            "tip_mass_kg": clean(self.tip_mass_kg),
+            "tip_mass_kg_stderr": clean(self.tip_mass_kg_stderr),
             "angle_offsets_deg": {k: [math.degrees(x) for x in v] for k, v in self.angle_offsets_rad.items()},
             "angle_offsets_deg_stderr": {
                 k: [clean(math.degrees(x)) for x in v] for k, v in self.angle_offsets_stderr_rad.items()
@@ -264,11 +299,11 @@ def _centroid_map(mesh: RodMesh, n_segments: int) -> np.ndarray:
     return weights @ before
 
 
-def _bending_gradient(mesh: RodMesh, theta: np.ndarray) -> np.ndarray:
-    """The elastic part of the energy gradient, (N, n)."""
+def _bending_gradient(mesh: RodMesh, theta: np.ndarray, joint_stiffness: np.ndarray | None = None) -> np.ndarray:
+    """The elastic part of the energy gradient, (N, n) (with other joint stiffnesses: its derivative)."""
     rotation = theta.copy()
     rotation[:, 1:] -= theta[:, :-1]
-    moment = mesh.joint_stiffness_n_m * rotation
+    moment = (mesh.joint_stiffness_n_m if joint_stiffness is None else joint_stiffness) * rotation
     grad = moment.copy()
     grad[:, :-1] -= moment[:, 1:]
     return grad
@@ -311,25 +346,39 @@ class _Model:
         fit_length: bool,
         fit_offsets: bool,
         fit_core_moments: bool,
+        fit_clamp: bool = False,
+        fit_tip: bool = False,
     ) -> None:
         self.scene, self.data = scene, data
         self.fit_modulus, self.fit_length = fit_modulus, fit_length
         self.fit_offsets, self.fit_core_moments = fit_offsets, fit_core_moments
+        self.fit_clamp, self.fit_tip = fit_clamp, fit_tip
         self.k = scene.n_segments
         self.n_tentacles = len(data.tentacles)
+        self.clamp_unit = clamp_unit_rad_per_nm(scene)
         self.global_names = (
             ["moment_scale"]
             + (["modulus_scale"] if fit_modulus else [])
             + (["core_length_scale"] if fit_length else [])
+            + ([CLAMP_PARAMETER] if fit_clamp else [])
+            + ([TIP_PARAMETER] if fit_tip else [])
         )
         self.n_global = len(self.global_names)
         self.n_offsets = self.k * self.n_tentacles if fit_offsets else 0
-        self.n_factors = self.k * self.n_tentacles - 1 if fit_core_moments else 0
-        self.n_params = self.n_global + self.n_offsets + self.n_factors
         n_u = self.k * self.n_tentacles
-        self.factor_map = (
-            np.vstack([np.eye(n_u - 1), -np.ones((1, n_u - 1))]) if fit_core_moments else np.zeros((n_u, 0))
-        )
+        # the cores' own moments scatter around the lab's mean: their logs sum to zero over every core
+        # made, and with the rig fitted over each core position too (else a tip mass, which weighs most
+        # on the last core, and "every tentacle's last core weaker" are one parameter)
+        self.per_position = fit_core_moments and (fit_clamp or fit_tip)
+        if not fit_core_moments:
+            self.factor_map = np.zeros((n_u, 0))
+        elif self.per_position:
+            free = self.k * (self.n_tentacles - 1)
+            self.factor_map = np.vstack([np.eye(free), -np.tile(np.eye(self.k), (1, self.n_tentacles - 1))])
+        else:
+            self.factor_map = np.vstack([np.eye(n_u - 1), -np.ones((1, n_u - 1))])
+        self.n_factors = self.factor_map.shape[1]
+        self.n_params = self.n_global + self.n_offsets + self.n_factors
         rows = []  # (tentacle index, row in its record)
         for t, rec in enumerate(data.tentacles):
             rows += [(t, i) for i in range(rec.fields_tesla.size)]
@@ -349,6 +398,8 @@ class _Model:
     def unpack(self, x: np.ndarray) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
         """(global parameters by name, offsets (T, K), log core moment factors (T, K))."""
         values = {"moment_scale": 1.0, "modulus_scale": 1.0, "core_length_scale": 1.0}
+        values[CLAMP_PARAMETER] = self.scene.clamp_compliance_rad_per_nm / self.clamp_unit  # unfitted: the scene's
+        values[TIP_PARAMETER] = self.scene.tip_mass_kg / TIP_MASS_UNIT_KG
         values.update({name: float(v) for name, v in zip(self.global_names, x)})
         shape = (self.n_tentacles, self.k)
         offsets = (
@@ -361,7 +412,9 @@ class _Model:
         """The scene of the global parameters."""
         scene = scaled_scene(self.scene, values["moment_scale"], values["modulus_scale"])
         return scene.with_changes(
-            cores=replace(scene.cores, length_m=self.scene.cores.length_m * values["core_length_scale"])
+            cores=replace(scene.cores, length_m=self.scene.cores.length_m * values["core_length_scale"]),
+            clamp_compliance_rad_per_nm=max(0.0, values[CLAMP_PARAMETER]) * self.clamp_unit,
+            tip_mass_kg=max(0.0, values[TIP_PARAMETER]) * TIP_MASS_UNIT_KG,
         )
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -478,10 +531,19 @@ class _Model:
         psi = theta + phi_el
         magnetic = b * mesh.magnetic_hm * np.sin(psi)
         columns = [magnetic / s_m]  # dg/ds_m
-        if self.fit_modulus:
-            columns.append(_bending_gradient(mesh, theta[None, :])[0] / s_e)  # dg/ds_E
+        k0 = mesh.joint_stiffness_n_m[0]
+        if self.fit_modulus:  # every joint scales with E but the clamp's spring in series (it does not)
+            dk = mesh.joint_stiffness_n_m / s_e
+            dk[0] = k0**2 * (0.5 * mesh.length_m[0] / mesh.stiffness_ei[0]) / s_e
+            columns.append(_bending_gradient(mesh, theta[None, :], dk)[0])  # dg/ds_E
         if self.fit_length:
             columns.append(np.zeros_like(theta))  # filled by the forward difference
+        if self.fit_clamp:  # k_0 = 1 / (h_0 / 2 EI_0 + c): dk_0/dc = -k_0^2
+            column = np.zeros_like(theta)
+            column[0] = -(k0**2) * self.clamp_unit * theta[0]
+            columns.append(column)
+        if self.fit_tip:  # the tip weight adds to the weight each element carries
+            columns.append(TIP_MASS_UNIT_KG * self.scene.gravity_m_per_s2 * mesh.length_m * np.sin(theta))
         if self.fit_offsets:
             turn = b * mesh.magnetic_hm * np.cos(psi)
             columns += [np.where(masks[s], turn, 0.0) for s in range(k)]
@@ -514,14 +576,49 @@ def _core_centroids(mesh: RodMesh, midpoints: np.ndarray, n_segments: int) -> np
     return out
 
 
+@dataclass
+class _FitPlan:
+    """Which parameters a calibration fits; ``warnings`` say why the others are not."""
+
+    fit_modulus: bool
+    fit_length: bool
+    fit_offsets: bool
+    fit_core_moments: bool
+    fit_clamp: bool
+    fit_tip: bool
+    warnings: list[str]
+
+
+@dataclass
+class _Fit:
+    """One least-squares fit and its statistics at the optimum."""
+
+    model: _Model
+    x: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    success: bool
+    status: int
+    nfev: int
+    message: str
+    residual: np.ndarray
+    valid: np.ndarray
+    n_used: int
+    cov: np.ndarray
+    stderr: np.ndarray
+    corr: np.ndarray
+    names: list[str]
+
+
 def calibrate(
     data: CalibrationData,
     scene: Scene | None = None,
     fit_core_length: bool = True,
     fit_offsets: bool = True,
     fit_core_moments: bool = True,
+    fit_rig: bool = True,
 ) -> CalibrationResult:
-    """Fit moment_scale, modulus_scale and each tentacle's own deviations to ``data``.
+    """Fit moment_scale, modulus_scale, the rig's clamp and tip mass and each tentacle's own deviations.
 
     Args:
         data: the measurements (:func:`data_from_bags`).
@@ -533,6 +630,9 @@ def calibrate(
             shorter than the rest carries more or less moment); their geometric mean over every
             core in the data is 1, so moment_scale is the lab's mean, and its standard error adds
             the scatter of the cores made (their sample's standard error of the mean).
+        fit_rig: also fit the clamp's compliance and a tip mass where the data identify them (an
+            identification ramp on several tentacles); each one they do not is held at the scene's
+            value with a warning.
 
     Raises:
         CalibrationError: no observation, or fewer measured values than parameters.
@@ -541,6 +641,33 @@ def calibrate(
     scene = scene if scene is not None else load_scene(data.scene_spec)
     if not data.tentacles:
         raise CalibrationError("nothing to calibrate: no tentacle with a settled measurement")
+    plan = _plan_fit(data, scene, fit_core_length, fit_offsets, fit_core_moments, fit_rig)
+    fit = _fit(_model_for(scene, data, plan), plan)
+    n_solves = fit.model.n_solves
+    unidentified = _unidentified_rig_parameters(fit)
+    if unidentified:
+        plan.warnings += [reason for _, reason in unidentified]
+        names = {name for name, _ in unidentified}
+        plan = replace(
+            plan,
+            fit_clamp=plan.fit_clamp and CLAMP_PARAMETER not in names,
+            fit_tip=plan.fit_tip and TIP_PARAMETER not in names,
+        )
+        fit = _fit(_model_for(scene, data, plan), plan)
+        n_solves += fit.model.n_solves
+    warnings = plan.warnings + _fit_warnings(fit)
+    return _result(scene, data, fit, warnings, n_solves, time.perf_counter() - t0)
+
+
+def _plan_fit(
+    data: CalibrationData,
+    scene: Scene,
+    fit_core_length: bool,
+    fit_offsets: bool,
+    fit_core_moments: bool,
+    fit_rig: bool,
+) -> _FitPlan:
+    """What the data can determine before any fit: field levels for the modulus, tentacles for the rest."""
     warnings: list[str] = list(data.skipped)
     fit_modulus = data.n_field_levels >= 2
     if not fit_modulus:
@@ -556,27 +683,91 @@ def calibrate(
             "a core length other than the scene's (bench/campaign.py: one bag misses moment_scale by up "
             "to 5 % and modulus_scale by up to 20 %; calibrate from three bags or more)"
         )
-    fit_length = fit_core_length and several and fit_modulus and scene.cores.length_m < scene.length_m
-    fit_core_moments = fit_core_moments and several
-    model = _Model(scene, data, fit_modulus, fit_length, fit_offsets, fit_core_moments)
-    n_values = model.measured.size
-    if n_values < 2 * model.n_params and (fit_offsets or fit_core_moments):
+    rig = fit_rig and len(data.tentacles) >= RIG_MIN_TENTACLES and data.n_field_levels >= RIG_MIN_FIELD_LEVELS
+    if fit_rig and not rig:
         warnings.append(
+            "clamp compliance and tip mass held at the scene's values "
+            f"({scene.clamp_compliance_rad_per_nm:g} rad/(N m), {scene.tip_mass_kg * 1e6:g} mg): they need "
+            f"the identification ramp ({RIG_MIN_FIELD_LEVELS} field levels or more, `tentacle trial --identify`) "
+            f"on {RIG_MIN_TENTACLES} tentacles or more"
+        )
+    return _FitPlan(
+        fit_modulus=fit_modulus,
+        fit_length=fit_core_length and several and fit_modulus and scene.cores.length_m < scene.length_m,
+        fit_offsets=fit_offsets,
+        fit_core_moments=fit_core_moments and several,
+        fit_clamp=rig,
+        fit_tip=rig,
+        warnings=warnings,
+    )
+
+
+def _model_for(scene: Scene, data: CalibrationData, plan: _FitPlan) -> _Model:
+    """The calibration problem of ``plan``; without each tentacle's own deviations when the data are too few.
+
+    Raises:
+        CalibrationError: fewer measured values than parameters even then.
+    """
+
+    def build(own: bool) -> _Model:
+        return _Model(
+            scene,
+            data,
+            plan.fit_modulus,
+            plan.fit_length,
+            plan.fit_offsets and own,
+            plan.fit_core_moments and own,
+            plan.fit_clamp,
+            plan.fit_tip,
+        )
+
+    model = build(True)
+    n_values = model.measured.size
+    if n_values < 2 * model.n_params and (plan.fit_offsets or plan.fit_core_moments):
+        plan.warnings.append(
             f"{n_values} measured values are too few for each tentacle's own deviations: "
             "fitted without them (record an identification ramp)"
         )
-        model = _Model(scene, data, fit_modulus, fit_length, False, False)
+        plan.fit_offsets = plan.fit_core_moments = False
+        model = build(False)
     if n_values <= model.n_params:
         raise CalibrationError(f"{n_values} measured values cannot determine {model.n_params} parameters")
-    n_own = model.n_params - model.n_global
-    bound = np.concatenate([[ANGLE_OFFSET_BOUND_RAD] * model.n_offsets, [LOG_CORE_MOMENT_BOUND] * model.n_factors])
-    x0 = np.concatenate([[1.0] * model.n_global, np.zeros(n_own)])
-    global_bounds = [CORE_LENGTH_BOUNDS if name == "core_length_scale" else SCALE_BOUNDS for name in model.global_names]
-    lower = np.concatenate([[lo for lo, _ in global_bounds], -bound])
-    upper = np.concatenate([[hi for _, hi in global_bounds], bound])
+    return model
+
+
+def _parameter_names(model: _Model, labels: list[str]) -> list[str]:
+    """The name of every fitted parameter, in the order of the parameter vector."""
+    k = model.k
+    names = list(model.global_names)
+    names += [f"angle offset {s + 1} of {label}" for label in labels for s in range(k)] if model.fit_offsets else []
+    if model.fit_core_moments:
+        names += [f"core moment {s + 1} of {label}" for label in labels for s in range(k)][: model.n_factors]
+    return names
+
+
+def _bounds_and_start(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, start) of the parameter vector."""
+    global_bounds = [
+        CORE_LENGTH_BOUNDS if name == "core_length_scale" else RIG_BOUNDS.get(name, SCALE_BOUNDS)
+        for name in model.global_names
+    ]
+    own = np.concatenate([[ANGLE_OFFSET_BOUND_RAD] * model.n_offsets, [LOG_CORE_MOMENT_BOUND] * model.n_factors])
+    lower = np.concatenate([[lo for lo, _ in global_bounds], -own])
+    upper = np.concatenate([[hi for _, hi in global_bounds], own])
+    start = np.concatenate([[RIG_START.get(name, 1.0) for name in model.global_names], np.zeros(own.size)])
+    return lower, upper, start
+
+
+def _fit(model: _Model, plan: _FitPlan) -> _Fit:
+    """Least squares (trust region with bounds, the exact Jacobian) and the covariance at the optimum.
+
+    cov = s^2 (J^T J)^-1 with s^2 = |r|^2 / (m - p) by SVD; a direction the data do not see at all
+    gets an infinite standard error on every parameter along it.
+    """
+    lower, upper, start = _bounds_and_start(model)
     fit = least_squares(
         lambda x: model.evaluate(x)[0],
-        x0,
+        start,
         jac=lambda x: model.evaluate(x)[1],
         bounds=(lower, upper),
         method="trf",
@@ -586,16 +777,8 @@ def calibrate(
         gtol=1e-12,
         max_nfev=100,
     )
-    if fit.status == 0:
-        warnings.append(f"the fit stopped after {fit.nfev} evaluations before its tolerances: treat it with care")
     residual, jac, valid = model.evaluate(fit.x)
-    k = model.k
-    n_used = int(valid.sum()) * 2 * k
-    if not valid.all():
-        warnings.append(
-            f"{int((~valid).sum())} of {valid.size} setpoints the calibrated model cannot solve "
-            "(not converged or unstable): left out of the fit"
-        )
+    n_used = int(valid.sum()) * 2 * model.k
     dof = max(1, n_used - model.n_params)
     s2 = float(residual @ residual) / dof
     _, sing, vt = np.linalg.svd(jac, full_matrices=False)
@@ -603,31 +786,106 @@ def calibrate(
     inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sing) ** 2)
     cov = (vt.T * inv) @ vt * s2
     stderr = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    if tiny.any():  # directions the data do not see at all: no finite error for what lies along them
+    if tiny.any():
         stderr[np.abs(vt[tiny]).max(axis=0) > 0.1] = math.inf
-    labels = [t.label for t in data.tentacles]
-    names = list(model.global_names)
-    names += [f"angle offset {s + 1} of {label}" for label in labels for s in range(k)] if model.fit_offsets else []
-    names += (
-        [f"core moment {s + 1} of {label}" for label in labels for s in range(k)][:-1] if model.fit_core_moments else []
-    )
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(stderr, stderr)
-    correlation: dict[str, float] = {}
-    if fit_modulus:
-        correlation["moment_scale:modulus_scale"] = float(corr[0, 1])
-        if abs(corr[0, 1]) > SEPARATION_LIMIT:
-            warnings.append(
-                f"the data cannot separate moment_scale from modulus_scale (correlation {corr[0, 1]:+.3f}): "
-                "record field levels further apart and of both signs"
+    return _Fit(
+        model=model,
+        x=fit.x,
+        lower=lower,
+        upper=upper,
+        success=bool(fit.success),
+        status=int(fit.status),
+        nfev=int(fit.nfev),
+        message=str(fit.message),
+        residual=residual,
+        valid=valid,
+        n_used=n_used,
+        cov=cov,
+        stderr=stderr,
+        corr=corr,
+        names=_parameter_names(model, [t.label for t in model.data.tentacles]),
+    )
+
+
+def _unidentified_rig_parameters(fit: _Fit) -> list[tuple[str, str]]:
+    """(name, reason) of each fitted rig parameter the data do not determine: correlated with another
+    parameter beyond ``SEPARATION_LIMIT``, or a standard error beyond its useful precision."""
+    out = []
+    for name in (CLAMP_PARAMETER, TIP_PARAMETER):
+        if name not in fit.names:
+            continue
+        i = fit.names.index(name)
+        others = [j for j in range(len(fit.names)) if j != i]
+        worst = max(others, key=lambda j: abs(np.nan_to_num(fit.corr[i, j], nan=1.0)))
+        r = float(np.nan_to_num(fit.corr[i, worst], nan=1.0))
+        what = RIG_WHAT[name]
+        if abs(r) > SEPARATION_LIMIT:
+            out.append(
+                (
+                    name,
+                    f"{what}: not identifiable from these trials (correlation {r:+.3f} with {fit.names[worst]}), "
+                    "held at the scene's value: record the identification ramp (`tentacle trial --identify`) on more designs",
+                )
             )
+        elif not fit.stderr[i] <= RIG_USEFUL_STDERR[name]:
+            out.append(
+                (
+                    name,
+                    f"{what}: not identifiable from these trials (standard error {fit.stderr[i]:.3g} "
+                    f"{RIG_UNIT[name]}, useful below {RIG_USEFUL_STDERR[name]:g}), held at the scene's value: "
+                    "record the identification ramp (`tentacle trial --identify`) on more designs",
+                )
+            )
+    return out
+
+
+def _fit_warnings(fit: _Fit) -> list[str]:
+    """What the fit itself says: it stopped early, left setpoints out, could not separate, hit a bound."""
+    model, names, corr = fit.model, fit.names, fit.corr
+    warnings = []
+    if fit.status == 0:
+        warnings.append(f"the fit stopped after {fit.nfev} evaluations before its tolerances: treat it with care")
+    if not fit.valid.all():
+        warnings.append(
+            f"{int((~fit.valid).sum())} of {fit.valid.size} setpoints the calibrated model cannot solve "
+            "(not converged or unstable): left out of the fit"
+        )
+    if model.fit_modulus and abs(corr[0, 1]) > SEPARATION_LIMIT:
+        warnings.append(
+            f"the data cannot separate moment_scale from modulus_scale (correlation {corr[0, 1]:+.3f}): "
+            "record field levels further apart and of both signs"
+        )
     for i in range(model.n_global):
         for j in range(model.n_global, model.n_params):
             if abs(corr[i, j]) > SEPARATION_LIMIT:
                 warnings.append(f"the data cannot separate {names[i]} from {names[j]} (correlation {corr[i, j]:+.3f})")
-    for name, value, lo, hi in zip(names, fit.x, lower, upper):
+    for name, value, lo, hi in zip(names, fit.x, fit.lower, fit.upper):
+        if name in RIG_BOUNDS and value - lo <= 1e-6 * (hi - lo):
+            continue  # a rig parameter at 0: the data show none (its standard error says how little is excluded)
         if min(value - lo, hi - value) <= 1e-6 * (hi - lo):
             warnings.append(f"{name} ended at its bound ({value:.4g}): the fit is not trustworthy")
+    return warnings
+
+
+def _global_correlations(fit: _Fit) -> dict[str, float]:
+    """Every pair of global parameters' correlation (``a:b``)."""
+    model = fit.model
+    out = {}
+    for i in range(model.n_global):
+        for j in range(i + 1, model.n_global):
+            out[f"{model.global_names[i]}:{model.global_names[j]}"] = float(fit.corr[i, j])
+    return out
+
+
+def _result(
+    scene: Scene, data: CalibrationData, fit: _Fit, warnings: list[str], n_solves: int, fit_time_s: float
+) -> CalibrationResult:
+    """The result of the final fit, in SI units."""
+    model, stderr, names = fit.model, fit.stderr, fit.names
+    k = model.k
+    labels = [t.label for t in data.tentacles]
     values, offsets, log_factors = model.unpack(fit.x)
     s_m, s_e = values["moment_scale"], values["modulus_scale"]
     moment_se = float(stderr[0])
@@ -639,34 +897,42 @@ def calibrate(
         if model.fit_offsets
         else np.full((len(labels), k), math.nan)
     )
-    used = residual[np.repeat(valid, 2 * k)]
-    length_se = float(stderr[names.index("core_length_scale")]) if fit_length else math.nan
+
+    def stderr_of(name: str) -> float:
+        return float(stderr[names.index(name)]) if name in names else math.nan
+
+    used = fit.residual[np.repeat(fit.valid, 2 * k)]
     fitted = names[: model.n_global] + (["angle_offsets"] if model.fit_offsets else [])
     fitted += ["core_moments"] if model.fit_core_moments else []
+    fitted_scene = model.scene_at(values)
     return CalibrationResult(
         moment_scale=s_m,
         moment_scale_stderr=moment_se,
         modulus_scale=s_e,
-        modulus_scale_stderr=float(stderr[1]) if fit_modulus else math.nan,
+        modulus_scale_stderr=stderr_of("modulus_scale"),
         core_length_m=scene.cores.length_m * values["core_length_scale"],
-        core_length_m_stderr=scene.cores.length_m * length_se,
+        core_length_m_stderr=scene.cores.length_m * stderr_of("core_length_scale"),
         angle_offsets_rad={lab: [float(v) for v in offsets[i]] for i, lab in enumerate(labels)},
         angle_offsets_stderr_rad={lab: [float(v) for v in offset_se[i]] for i, lab in enumerate(labels)},
         core_moment_factors={lab: [float(v) for v in np.exp(log_factors[i])] for i, lab in enumerate(labels)},
         residual_rms_m=float(np.sqrt(np.mean(used**2))) if used.size else math.nan,
         residual_max_m=float(np.max(np.abs(used))) if used.size else math.nan,
-        n_residuals=n_used,
+        n_residuals=fit.n_used,
         n_parameters=model.n_params,
         n_tentacles=len(labels),
         n_field_levels=data.n_field_levels,
-        correlation=correlation,
+        correlation=_global_correlations(fit),
         warnings=warnings,
         fitted=fitted,
         scene_name=scene.name,
-        success=bool(fit.success),
-        message=str(fit.message),
-        fit_time_s=time.perf_counter() - t0,
-        n_solves=model.n_solves,
+        success=fit.success,
+        message=fit.message,
+        fit_time_s=fit_time_s,
+        n_solves=n_solves,
+        clamp_compliance_rad_per_nm=fitted_scene.clamp_compliance_rad_per_nm,
+        clamp_compliance_rad_per_nm_stderr=stderr_of(CLAMP_PARAMETER) * model.clamp_unit,
+        tip_mass_kg=fitted_scene.tip_mass_kg,
+        tip_mass_kg_stderr=stderr_of(TIP_PARAMETER) * TIP_MASS_UNIT_KG,
     )
 
 
@@ -674,7 +940,12 @@ def calibrate(
 def calibrated_scene(scene: Scene, result: CalibrationResult) -> Scene:
     """The nominal scene with the calibrated moment, modulus and core length (``<scene>_calibrated``)."""
     out = scaled_scene(scene, result.moment_scale, result.modulus_scale)
-    return out.with_changes(name=f"{scene.name}_calibrated", cores=replace(out.cores, length_m=result.core_length_m))
+    return out.with_changes(
+        name=f"{scene.name}_calibrated",
+        cores=replace(out.cores, length_m=result.core_length_m),
+        clamp_compliance_rad_per_nm=result.clamp_compliance_rad_per_nm,
+        tip_mass_kg=result.tip_mass_kg,
+    )
 
 
 def write_scene_file(path: str | Path, scene: Scene, result: CalibrationResult, sources: Sequence[str] = ()) -> Path:
@@ -691,6 +962,8 @@ def write_scene_file(path: str | Path, scene: Scene, result: CalibrationResult, 
         "applied to remanence_tesla)",
         f"# modulus_scale {result.modulus_scale:.4f} +- {result.modulus_scale_stderr:.4f} (applied to both moduli)",
         f"# core length {result.core_length_m * 1e3:.3f} +- {result.core_length_m_stderr * 1e3:.3f} mm",
+        f"# clamp compliance {result.clamp_compliance_rad_per_nm:.4g} +- {result.clamp_compliance_rad_per_nm_stderr:.3g} "
+        f"rad/(N m), tip mass {result.tip_mass_kg * 1e6:.3f} +- {result.tip_mass_kg_stderr * 1e6:.3f} mg",
         f"# residual RMS {result.residual_rms_m * 1e3:.4f} mm over {result.n_residuals} values",
     ]
     header += [f"# bag: {s}" for s in sources]

@@ -4,8 +4,9 @@ PY := .venv/bin/python
 
 .PHONY: setup demo test test-all lint bench clean
 
+# EXTRAS=pylon also installs pypylon (Basler cameras for camera_node); any target passes it on
 setup:
-	@bash scripts/setup.sh
+	@EXTRAS="$(EXTRAS)" bash scripts/setup.sh
 
 demo: setup
 	$(PY) -m tentacle_lab.cli demo

@@ -16,7 +16,25 @@ inputs_hash() {
       src/*/pyproject.toml 2>/dev/null | sha256sum | cut -d' ' -f1
 }
 want=$(inputs_hash)
+# optional extras (EXTRAS="pylon": pypylon for Basler cameras), each with a stamp of its own, so that a
+# later plain `make test` neither redoes set-up nor loses the extra
+EXTRAS=${EXTRAS:-}
+extra_want() {  # what an extra's stamp must hold: the pyproject that pins it
+  case "$1" in
+    pylon) sha256sum src/camera_node/pyproject.toml | cut -d' ' -f1 ;;
+    *) echo "[setup] unknown extra '$1' in EXTRAS (known: pylon)" >&2; exit 2 ;;
+  esac
+}
+extras_missing=""
+for extra in $EXTRAS; do
+  wanted=$(extra_want "$extra")
+  [ "$(cat "$VENV/.tentacle-extra-$extra" 2>/dev/null)" = "$wanted" ] || extras_missing="$extras_missing $extra"
+done
+base_ok=0
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$PY" ]; then
+  base_ok=1
+fi
+if [ "$base_ok" = 1 ] && [ -z "$extras_missing" ]; then
   exit 0
 fi
 
@@ -28,6 +46,21 @@ pip_install() {  # pip's own chatter goes to a log; on failure its end is shown
   "$PY" -m pip install -q --disable-pip-version-check "$@" >>"$PIP_LOG" 2>&1 \
     || { tail -40 "$PIP_LOG"; echo "[setup] pip install failed: see $PIP_LOG" >&2; exit 1; }
 }
+install_extras() {
+  for extra in $extras_missing; do
+    case "$extra" in
+      pylon)
+        log "installing the pylon extra (pypylon, for Basler cameras)"
+        pip_install --no-build-isolation -e "src/camera_node[pylon]" ;;
+    esac
+    extra_want "$extra" > "$VENV/.tentacle-extra-$extra"
+  done
+}
+if [ "$base_ok" = 1 ]; then
+  install_extras
+  log "done"
+  exit 0
+fi
 if [ ! -x "$PY" ]; then
   log "creating $VENV"
   python3 -m venv "$VENV"
@@ -60,9 +93,10 @@ mkdir -p "$build_dir"
 log "installing our packages in editable mode"
 pip_install --no-deps --no-build-isolation \
   -e src/tentacle_core -e src/tentacle_ros -e src/tentacle_design_node -e src/coil_driver_node \
-  -e src/vision_node -e src/sim_camera_node -e src/tentacle_lab
+  -e src/vision_node -e src/sim_camera_node -e src/camera_node -e src/tentacle_lab
 
 "$PY" -c 'from tentacle_msgs.srv import DesignTentacle; from tentacle_msgs.action import RampField' \
   || { echo "[setup] tentacle_msgs does not import from $PY" >&2; exit 1; }
 echo "$want" > "$STAMP"
+install_extras
 log "done"

@@ -27,6 +27,7 @@ ALLOWED = {
     "coil_driver_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
     "vision_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
     "sim_camera_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
+    "camera_node": {"tentacle_core", "tentacle_ros", "tentacle_msgs"},
     "tentacle_lab": {
         "tentacle_core",
         "tentacle_ros",
@@ -35,11 +36,12 @@ ALLOWED = {
         "coil_driver_node",
         "vision_node",
         "sim_camera_node",
+        "camera_node",
     },
 }
 FIRST_PARTY = set(ALLOWED) | {"tentacle_msgs"}
 #: packages a package runs (as processes) without importing: the launcher starts the nodes
-RUNS = {"tentacle_lab": {"tentacle_design_node", "coil_driver_node", "vision_node", "sim_camera_node"}}
+RUNS = {"tentacle_lab": {"tentacle_design_node", "coil_driver_node", "vision_node", "sim_camera_node", "camera_node"}}
 ROS_MODULES = (
     "rclpy",
     "rcl_interfaces",

@@ -159,3 +159,44 @@ def test_checkerboard_truth_matches_opencv():
     if np.linalg.norm(corners[0] - truth.corners_px[0]) > np.linalg.norm(corners[-1] - truth.corners_px[0]):
         corners = corners[::-1]  # OpenCV may start from either end
     np.testing.assert_allclose(corners, truth.corners_px, atol=0.1)
+
+
+def test_tip_shapes_narrow_the_rod_to_its_centreline_end():
+    """Issue 21: a tapering or rounded tip ends where the centreline ends (the truth's tip stays)."""
+    from tentacle_core.scene import load_scene
+    from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, render_clean, tip_narrowing
+
+    scene = load_scene()
+    s, xy = arc_centreline(scene.length_m, 0.0)
+    look = Appearance(tip_shape="taper", tip_length_m=0.004, noise_sigma=0.0, lighting_gradient=0.0, vignetting=0.0)
+    assert tip_narrowing(
+        np.array([0.0, scene.length_m - 0.002, scene.length_m]), scene.length_m, look
+    ) == pytest.approx([1.0, 0.5, 0.0])
+    square, truth = render_clean(
+        scene, s, xy, CameraConfig(), Appearance(noise_sigma=0.0, lighting_gradient=0.0, vignetting=0.0)
+    )
+    tapered, truth_t = render_clean(scene, s, xy, CameraConfig(), look)
+    np.testing.assert_allclose(truth.tip_px, truth_t.tip_px)
+    u, v = (int(round(c)) for c in truth.tip_px)
+    # 1 mm before the end (20 px) the taper is a quarter as wide: less of the host's light above the background
+    row = v - 20
+    host_square = float(np.sum(square[row, u - 30 : u + 31] - 200.0))
+    host_taper = float(np.sum(tapered[row, u - 30 : u + 31] - 200.0))
+    assert host_taper == pytest.approx(0.25 * host_square, rel=0.1)
+    with pytest.raises(ValueError, match="tip_shape"):
+        tip_narrowing(np.zeros(1), 0.04, Appearance(tip_shape="pointy"))
+
+
+def test_background_cable_walls_and_tint_are_opt_in():
+    from tentacle_core.scene import load_scene
+    from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, render_frame
+
+    scene = load_scene()
+    s, xy = arc_centreline(scene.length_m, 0.0)
+    rng = np.random.default_rng(0)
+    plain, _ = render_frame(scene, s, xy, CameraConfig(), Appearance(noise_sigma=0.0), rng)
+    cable, _ = render_frame(scene, s, xy, CameraConfig(), Appearance(noise_sigma=0.0, background_cable_px=6.0), rng)
+    column = int(round(639.5 + 0.008 * 20000.0))
+    assert cable[600, column, 1] < 0.5 * plain[600, column, 1]  # the cable, 8 mm beside the rod
+    tinted, _ = render_frame(scene, s, xy, CameraConfig(), Appearance(noise_sigma=0.0, tint_bgr=(0.5, 1.0, 0.5)), rng)
+    assert tinted[600, 100, 0] < 0.6 * tinted[600, 100, 1]  # a green background

@@ -162,6 +162,18 @@ class Appearance:
     clutter: int = 0  # extra dark and light objects (boxes, wires) in view
     colour: bool = True  # bgr8 frames (a slightly warm tint) rather than mono8
     supersample: int = 16  # sub-rows per pixel row (coverage along a row is exact)
+    # what real photographs show (issue 21); every one is off by default
+    tip_shape: str = "square"  # square, taper (width falls linearly to 0) or round (an elliptical cap)
+    tip_length_m: float = 0.004  # how long a taper or round tip narrows
+    highlight_level: float | None = None  # a specular stripe along the rod (a grey level), None: none
+    highlight_width_frac: float = 0.2  # of the rod's width, off its axis by a quarter width
+    shadow_offset_m: tuple[float, float] = (0.0, 0.0)  # a soft shadow of the rod on the background (x, y)
+    shadow_depth: float = 0.35  # fraction of the background's light the shadow takes
+    shadow_blur_px: float = 4.0
+    background_cable_px: float = 0.0  # a dark straight cable this wide down one side of the view, px (0: none)
+    background_cable_clearance_m: float = 0.008  # its distance from the rod's hanging axis
+    phantom_walls: int = 0  # wide curved light and dark bands in the background (a vessel phantom's walls)
+    tint_bgr: tuple[float, float, float] | None = None  # the background's colour (gains per channel), None: warm
 
 
 @dataclass
@@ -383,6 +395,10 @@ def render_clean(
         square_c_m = (float(corner[0]) + card_half + 0.0015, float(corner[1]) - card_half - 0.0015)
     if look.distractors or look.clutter:
         _draw_distractors(image, cam, xy, square_c_m if look.calibration_card else (1e3, 1e3), look, rng, ss)
+    if look.phantom_walls:
+        _draw_walls(image, cam, look, rng, ss)
+    if look.background_cable_px > 0:
+        _draw_cable(image, cam, look, ss)
 
     # clamp: a block from y = 0 upwards, out of the view
     half_c = 0.5 * look.clamp_width_m
@@ -409,13 +425,22 @@ def render_clean(
             image, [cam.to_pixels(_densify(_rectangle(cx, cy, sq_half, sq_half), prop_step_m))], look.square_level, ss
         )
 
-    # the rod, then what lies on it
+    # the rod (its shadow first), then what lies on it
     if look.rod_style == "ribbon":
-        outline = _band_polygon(s, xy, s[0], s[-1], 0.0, step_m, lambda q: ribbon_half_width_m(q, look))
+        outline = _band_polygon(
+            s, xy, s[0], s[-1], 0.0, step_m, lambda q: ribbon_half_width_m(q, look) * tip_narrowing(q, s[-1], look)
+        )
     else:
-        outline = _band_polygon(s, xy, s[0], s[-1], scene.host.diameter_m, step_m)
+        host_half = 0.5 * scene.host.diameter_m
+        outline = _band_polygon(
+            s, xy, s[0], s[-1], scene.host.diameter_m, step_m, lambda q: host_half * tip_narrowing(q, s[-1], look)
+        )
     rod = cam.to_pixels(outline)
+    if look.shadow_offset_m != (0.0, 0.0):
+        _draw_shadow(image, cam.to_pixels(outline + np.asarray(look.shadow_offset_m)), look, ss)
     _paint(image, [rod], look.rod_level, ss)
+    if look.highlight_level is not None:
+        _draw_highlight(image, cam, s, xy, scene, look, ss, step_m)
     core_centroids = []
     for a, b in bounds:
         if look.rod_style == "cored":
@@ -478,6 +503,78 @@ def _draw_flecks(
         _paint(image, [cam.to_pixels(ellipse)], look.specular_level, ss)
 
 
+TIP_SHAPES = ("square", "taper", "round")
+
+
+def tip_narrowing(s_m: np.ndarray, length_m: float, look: Appearance) -> np.ndarray:
+    """The rod's width (fraction) near its end: 1, or falling to 0 at the end (taper: linearly, round: as an ellipse)."""
+    if look.tip_shape not in TIP_SHAPES:
+        raise ValueError(f"tip_shape must be one of {TIP_SHAPES}, got {look.tip_shape!r}")
+    s = np.asarray(s_m, float)
+    if look.tip_shape == "square" or look.tip_length_m <= 0:
+        return np.ones_like(s)
+    t = np.clip((length_m - s) / look.tip_length_m, 0.0, 1.0)
+    return t if look.tip_shape == "taper" else np.sqrt(np.clip(1.0 - (1.0 - t) ** 2, 0.0, 1.0))
+
+
+def _draw_shadow(image: np.ndarray, shadow_px: np.ndarray, look: Appearance, ss: int) -> None:
+    """A soft shadow: the rod's outline, offset and blurred, takes a fraction of the light."""
+    win = _window(shadow_px, image.shape, pad=int(4 * look.shadow_blur_px) + 3)
+    alpha = polygon_coverage(shadow_px, win, ss)
+    if look.shadow_blur_px > 0:
+        alpha = cv2.GaussianBlur(alpha, (0, 0), look.shadow_blur_px)
+    u0, v0, u1, v1 = win
+    image[v0:v1, u0:u1] *= 1.0 - look.shadow_depth * alpha
+
+
+def _draw_highlight(
+    image: np.ndarray,
+    cam: Projection,
+    s: np.ndarray,
+    xy: np.ndarray,
+    scene: Scene,
+    look: Appearance,
+    ss: int,
+    step_m: float,
+) -> None:
+    """A specular stripe along the rod, a quarter width off its axis, stopping short of the tip."""
+    assert look.highlight_level is not None
+    width = scene.host.diameter_m if look.rod_style != "ribbon" else look.ribbon_width_m
+    t = np.gradient(xy, s, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-15)
+    off_axis = xy + 0.25 * width * np.stack([-t[:, 1], t[:, 0]], axis=1)
+    end = s[-1] - (look.tip_length_m if look.tip_shape != "square" else 0.0) - 0.5 * width
+    stripe = _band_polygon(s, off_axis, 0.05 * s[-1], end, look.highlight_width_frac * width, step_m)
+    _paint(image, [cam.to_pixels(stripe)], look.highlight_level, ss)
+
+
+def _draw_cable(image: np.ndarray, cam: Projection, look: Appearance, ss: int) -> None:
+    """A dark straight cable across the whole view, parallel to the hanging rod, beside it."""
+    h, w = image.shape
+    reach_m = 2.0 * math.hypot(w, h) / cam.px_per_m
+    x = look.background_cable_clearance_m
+    half = 0.5 * look.background_cable_px / cam.px_per_m
+    band = _densify(_rectangle(x, 0.0, half, reach_m), 2.0 / cam.px_per_m)
+    bg = look.background_level
+    _paint(image, [cam.to_pixels(band)], 0.3 * bg if bg > 128 else 0.5 * bg + 90, ss)
+
+
+def _draw_walls(image: np.ndarray, cam: Projection, look: Appearance, rng: np.random.Generator, ss: int) -> None:
+    """Wide curved bands, lighter and darker than the background (a phantom's walls and ridges)."""
+    h, w = image.shape
+    corners = cam.to_metres_nominal(np.array([[0.0, 0.0], [w - 1.0, h - 1.0]]))
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    for k in range(look.phantom_walls):
+        y = np.linspace(lo[1] - 0.01, hi[1] + 0.01, 200)
+        x0 = rng.uniform(lo[0], hi[0])
+        bend = rng.uniform(-0.3, 0.3)
+        xy = np.stack([x0 + bend * (y - y[0]) ** 2 / max(hi[1] - lo[1], 1e-3), y], axis=1)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+        band = _band_polygon(s, xy, 0.0, s[-1], rng.uniform(0.002, 0.006), 2.0 / cam.px_per_m)
+        level = look.background_level * (1.12 if k % 2 == 0 else 0.88)
+        _paint(image, [cam.to_pixels(band)], level, ss)
+
+
 def _optics(image: np.ndarray, look: Appearance) -> np.ndarray:
     """Blur and uneven lighting (float32 in, float32 out)."""
     h, w = image.shape
@@ -499,8 +596,9 @@ def expose(clean: np.ndarray, look: Appearance, rng: np.random.Generator) -> np.
     image = np.clip(image, 0.0, 255.0, out=image)
     if not look.colour:
         return cv2.convertScaleAbs(image)
-    # b, g, r: a warm light
-    return cv2.merge([cv2.convertScaleAbs(image, alpha=gain) for gain in (0.96, 1.0, 1.03)])
+    # b, g, r: a warm light, or the configured colour
+    gains = look.tint_bgr if look.tint_bgr is not None else (0.96, 1.0, 1.03)
+    return cv2.merge([cv2.convertScaleAbs(image, alpha=float(gain)) for gain in gains])
 
 
 def lighting_field(width_px: int, height_px: int, gradient: float, vignetting: float) -> np.ndarray:

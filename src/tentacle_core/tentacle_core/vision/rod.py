@@ -587,7 +587,8 @@ def find_free_end(
     plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
     if not plateau_rows.any():
         plateau_rows = a < 0
-    level = float(np.percentile(f[plateau_rows][:, centre], 70)) if plateau_rows.any() else 0.0
+    # the host's level: its brightest part (dark cores inside a light host lie below it)
+    level = float(np.percentile(f[plateau_rows][:, np.abs(b) < 0.6 * half], 90)) if plateau_rows.any() else 0.0
     if level < 8.0:
         return EndEstimate.missing(
             f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "

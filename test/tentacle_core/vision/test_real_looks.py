@@ -1,0 +1,88 @@
+"""Issue 21: frames that look like real photographs (a background cable, tapering tips, highlights).
+
+The renderer draws these from its own geometry (sim/render.py); the measurement does not know them.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from tentacle_core.scene import load_scene
+from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from tentacle_core.vision.from_base import measure_from_base
+from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
+
+SCENE = load_scene()
+STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
+BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]
+TOLERANCE_MM = 0.05
+
+
+def _measure(look, kind="cores", seed=3):
+    """Per bent frame: (valid, tip found, worst PoI error mm, tip error mm or NaN)."""
+    rng = np.random.default_rng(seed)
+    meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE, rod_kind=kind), px_per_m=20000.0)
+    image, ref_truth = render_frame(SCENE, *STRAIGHT, CameraConfig(), look, rng)
+    ref = meter.capture_reference(image)
+    assert ref.valid, ref.status
+    rows = []
+    for k0, k1 in BENT:
+        image, truth = render_frame(SCENE, *clothoid_centreline(SCENE.length_m, k0, k1), CameraConfig(), look, rng)
+        r = meter.measure(image)
+        d, d_tip = truth.poi_m - ref_truth.poi_m, truth.tip_m - ref_truth.tip_m
+        poi = 1e3 * float(np.abs(np.r_[r.dx_m - d[:, 0], r.dy_m - d[:, 1]]).max()) if r.valid else math.nan
+        tip = 1e3 * max(abs(r.tip_dx_m - d_tip[0]), abs(r.tip_dy_m - d_tip[1])) if r.tip_found else math.nan
+        rows.append((r.valid, r.tip_found, poi, tip, r.status))
+    return rows
+
+
+def test_a_background_cable_is_not_taken_for_the_rod():
+    """A dark cable 6 px wide down one side: every frame valid, PoIs and the tips found within 0.05 mm."""
+    rows = _measure(Appearance(background_cable_px=6.0))
+    for valid, _, poi, tip, status in rows:
+        assert valid, status
+        assert poi <= TOLERANCE_MM, (poi, status)
+        assert math.isnan(tip) or tip <= TOLERANCE_MM, (tip, status)
+
+
+def test_a_rounded_tip_is_found_within_the_tolerance():
+    rows = _measure(Appearance(tip_shape="round", tip_length_m=0.001))
+    for valid, found, poi, tip, status in rows:
+        assert valid and found, status
+        assert poi <= TOLERANCE_MM and tip <= TOLERANCE_MM, (poi, tip)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 21 target missed: tips tapering over 4 mm measured 0.13-0.15 mm off (2 of 3 frames), "
+    "and one tip beside a cable refused",
+)
+@pytest.mark.parametrize(
+    "look", [Appearance(tip_shape="taper"), Appearance(background_cable_px=6.0)], ids=["taper", "cable"]
+)
+def test_every_tip_found_within_the_tolerance(look):
+    for valid, found, poi, tip, status in _measure(look):
+        assert valid and found, status
+        assert poi <= TOLERANCE_MM and tip <= TOLERANCE_MM, (poi, tip)
+
+
+def test_from_a_base_point_without_a_reference():
+    """The rod traced from the clamp's edge (given), its tip against the rendered truth, no reference."""
+    look = Appearance(rod_style="uniform", rod_level=60.0, phantom_walls=2, tint_bgr=(0.6, 1.0, 0.8), vignetting=0.3)
+    image, truth = render_frame(
+        SCENE, *clothoid_centreline(SCENE.length_m, 12.0, -250.0), CameraConfig(), look, np.random.default_rng(5)
+    )
+    r = measure_from_base(image, truth.origin_px, 270.0, px_per_m=20000.0)
+    assert r.valid and r.tip_found, r.status
+    assert np.linalg.norm(r.tip_px - truth.tip_px) / 20.0 <= TOLERANCE_MM, (r.tip_px, truth.tip_px)
+    assert r.arc_length_m == pytest.approx(SCENE.length_m, abs=5e-4)
+    assert r.centreline_m[-1, 1] < 0  # the rod lies at y < 0 of the base frame
+
+
+def test_from_a_base_point_refuses_a_point_on_nothing():
+    image, truth = render_frame(SCENE, *STRAIGHT, CameraConfig(), Appearance(), np.random.default_rng(6))
+    r = measure_from_base(image, (50.0, 900.0), 270.0)
+    assert not r.valid and "no rod at the base point" in r.status and math.isnan(r.tip_px[0])
+    with pytest.raises(ValueError, match="base_px"):
+        measure_from_base(image, (float("nan"), 1.0))

@@ -24,6 +24,23 @@ def _fill_common(response: Any, result: Any) -> None:
     response.grid_phi = floats(result.grid_phi_rad)
 
 
+def _fill_expected(response: Any, expected: Any, n_shapes: int, n_segments: int) -> None:
+    """The expected error on made tentacles (an ExpectedError of design/robust.py, or None: NaN)."""
+    if expected is None or not expected.valid:
+        response.expected_raw_mape_p50 = response.expected_raw_mape_p90 = math.nan
+        response.expected_dx_sigma_m = [math.nan] * (n_shapes * n_segments)
+        response.expected_raw_mape_p50_per_shape = [math.nan] * n_shapes
+        response.expected_raw_mape_p90_per_shape = [math.nan] * n_shapes
+        response.expected_method = "" if expected is None else expected.method
+        return
+    response.expected_raw_mape_p50 = float(expected.raw_mape_p50)
+    response.expected_raw_mape_p90 = float(expected.raw_mape_p90)
+    response.expected_dx_sigma_m = floats(expected.dx_sigma_m.ravel())
+    response.expected_raw_mape_p50_per_shape = floats(expected.raw_mape_p50_per_shape)
+    response.expected_raw_mape_p90_per_shape = floats(expected.raw_mape_p90_per_shape)
+    response.expected_method = expected.method
+
+
 def fill_single(response: Any, result: Any) -> None:
     """A single-shape DesignResult into the response (its multi-shape fields as one shape)."""
     _fill_common(response, result)
@@ -40,6 +57,11 @@ def fill_single(response: Any, result: Any) -> None:
     response.limiting_shape = -1 if result.feasible else 0
     response.path_stable = bool(result.stable and not result.near_bifurcation)
     response.path_message = "near a bifurcation on the ramp from zero" if result.near_bifurcation else ""
+    _fill_expected(response, result.expected, 1, len(result.phi_rad))
+    response.robust = bool(result.robust)
+    response.alternative_expected_raw_mape_p50 = [
+        float(e.raw_mape_p50) if e is not None and e.valid else math.nan for e in result.alternatives_expected
+    ]
 
 
 def fill_multishape(response: Any, result: MultiShapeResult) -> None:
@@ -57,6 +79,8 @@ def fill_multishape(response: Any, result: MultiShapeResult) -> None:
     response.limiting_shape = int(result.limiting_shape)
     response.path_stable = bool(result.path.stable)
     response.path_message = result.path.message
+    _fill_expected(response, result.expected, result.n_shapes, len(result.phi_rad))
+    response.robust = bool(result.robust)
 
 
 def design_message(

@@ -1,7 +1,10 @@
 """`tentacle design --dx-mm A B C [--field-mt F] [--field-angle-deg A] [--fidelity fem3d [--verify]] [--json]`:
 ask the running design service. Repeating ``--dx-mm A B C --field-mt F`` (and ``--field-angle-deg A``
 per pair) asks for ONE tentacle that makes each shape at its field (a multi-shape design). ``--fidelity fem3d`` designs on the multi-fidelity model (elastica + a correction learned
-from fem3d) and, with ``--verify``, checks the design in fem3d (service methods ``fem3d``, ``fem3d+verify``)."""
+from fem3d) and, with ``--verify``, checks the design in fem3d (service methods ``fem3d``, ``fem3d+verify``).
+Every design reports the raw MAPE tentacles made with the scene's fabrication tolerances are expected
+to show (p50, p90); the least sensitive of the designs that reach the request is returned unless
+``--no-robust`` asks for the nearest solution."""
 
 from __future__ import annotations
 
@@ -24,11 +27,13 @@ def request_design(
     field_angle_rad: float = 0.0,
     field_tesla_per_shape: list[float] | None = None,
     field_angle_rad_per_shape: list[float] | None = None,
+    robust: bool = True,
 ) -> Any:
     """Call the design service through a :class:`~tentacle_ros.client.RosSession`.
 
     With ``field_tesla_per_shape`` it is a multi-shape request: ``desired_dx_m`` then holds every
-    shape, flattened shape by shape.
+    shape, flattened shape by shape. ``robust=False`` asks for the nearest solution instead of the
+    design least sensitive to fabrication.
     """
     from tentacle_msgs.srv import DesignTentacle
 
@@ -40,6 +45,7 @@ def request_design(
         field_angle_rad=float(field_angle_rad),
         field_tesla_per_shape=[float(b) for b in field_tesla_per_shape or []],
         field_angle_rad_per_shape=[float(a) for a in field_angle_rad_per_shape or []],
+        no_robust=not robust,
     )
     return session.call(DesignTentacle, SERVICE, request, timeout_s)
 
@@ -76,8 +82,16 @@ def response_to_dict(response: Any) -> dict[str, Any]:
         "limiting_shape",
         "path_stable",
         "path_message",
+        "expected_raw_mape_p50",
+        "expected_raw_mape_p90",
+        "expected_dx_sigma_m",
+        "expected_raw_mape_p50_per_shape",
+        "expected_raw_mape_p90_per_shape",
+        "expected_method",
+        "robust",
+        "alternative_expected_raw_mape_p50",
     )
-    out = {}
+    out: dict[str, Any] = {}
     for key in keys:
         value = getattr(response, key)
         if isinstance(value, (str, bool, float, int)):
@@ -123,6 +137,23 @@ def out_of_reach_line(desired_dx_m: list[float], field_tesla: float, response: A
     return text
 
 
+def expected_line(response: Any) -> str:
+    """What tentacles made to this design will show (the scene's fabrication tolerances); '' if unknown."""
+    p50, p90 = float(response.expected_raw_mape_p50), float(response.expected_raw_mape_p90)
+    if not (math.isfinite(p50) and math.isfinite(p90)):
+        return ""
+    sigma = ", ".join(f"{v * 1e3:.3f}" for v in response.expected_dx_sigma_m)
+    choice = "least sensitive design" if response.robust else "nearest solution (--no-robust)"
+    text = (
+        f"expected on made tentacles: raw MAPE p50 {100 * p50:.1f} %, p90 {100 * p90:.1f} %; "
+        f"dx spread (1 sigma) {sigma} mm [{choice}, {response.expected_method}]"
+    )
+    others = [v for v in response.alternative_expected_raw_mape_p50 if math.isfinite(v)]
+    if others:
+        text += f"; the {len(others)} other design(s): p50 {100 * min(others):.1f} to {100 * max(others):.1f} %"
+    return text
+
+
 def format_multishape(
     desired_dx_m: list[float], fields_tesla: list[float], angles_rad: list[float], response: Any
 ) -> str:
@@ -155,6 +186,8 @@ def format_multishape(
     )
     if not response.feasible and response.limiting_shape >= 0:
         lines.append(f"limiting pair: shape {response.limiting_shape + 1}")
+    if expected_line(response):
+        lines.append(expected_line(response))
     if response.message:
         lines.append(f"note: {response.message}")
     if response.path_message and not response.path_stable:
@@ -186,6 +219,8 @@ def format_table(desired_dx_m: list[float], response: Any, field_tesla: float = 
     n_alt = len(response.alternative_phi) // max(1, len(desired_dx_m))
     if n_alt:
         lines.append(f"{n_alt} other design(s) reach the same shape")
+    if expected_line(response):
+        lines.append(expected_line(response))
     if response.message:
         lines.append(f"note: {response.message}")
     return "\n".join(lines)
@@ -229,6 +264,12 @@ def main(argv: list[str] | None = None) -> int:
         help="with --fidelity fem3d: verify the design in fem3d (seconds); without it the "
         "predicted fem3d error is reported",
     )
+    parser.add_argument(
+        "--no-robust",
+        action="store_true",
+        help="return the nearest solution, not the design least sensitive to fabrication (the scene's "
+        "fabrication tolerances); both report the expected error on made tentacles",
+    )
     parser.add_argument("--publish", action="store_true", help="latch the design for the plant")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the service")
     parser.add_argument("--json", action="store_true", help="print the response as one JSON object")
@@ -265,6 +306,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.timeout,
                     field_tesla_per_shape=fields,
                     field_angle_rad_per_shape=angles,
+                    robust=not args.no_robust,
                 )
             else:
                 response = request_design(
@@ -275,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.publish,
                     args.timeout,
                     field_angle_rad=angles[0] if angles else 0.0,
+                    robust=not args.no_robust,
                 )
         except RosTimeout as exc:
             print(f"tentacle design: {exc}", file=sys.stderr)

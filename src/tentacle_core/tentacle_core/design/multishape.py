@@ -40,9 +40,17 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from tentacle_core.design.inverse import DesignRequestError, DesignResult, DesignSolver, distinct_rows
+from tentacle_core.design.inverse import (
+    DesignRequestError,
+    DesignResult,
+    DesignSolver,
+    circular_distance,
+    distinct_rows,
+)
 from tentacle_core.design.levenberg_marquardt import physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import mape
+from tentacle_core.design.robust import DEFAULTS as ROBUST_DEFAULTS
+from tentacle_core.design.robust import ExpectedError, ShapePair, expected_errors, least_sensitive
 from tentacle_core.physics import get_model
 from tentacle_core.physics.dataset import grid_angles_rad
 from tentacle_core.physics.elastica import follow_field_path
@@ -118,6 +126,12 @@ class MultiShapeResult:
     verified_by: str
     message: str = ""
     solve_time_s: float = 0.0
+    #: what tentacles made to it with the scene's fabrication tolerances will show, per shape and in all
+    expected: ExpectedError | None = None
+    #: whether the least sensitive of the designs that reach every pair was asked for
+    robust: bool = True
+    #: the expected error of the other designs that reached every pair in the search
+    alternatives_expected: list[ExpectedError] = field(default_factory=list)
 
     @property
     def n_shapes(self) -> int:
@@ -177,30 +191,38 @@ class MultiShapeDesigner:
         return out
 
     def design(
-        self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray, fields: Sequence[float | FieldVector]
+        self,
+        desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
+        fields: Sequence[float | FieldVector],
+        robust: bool = True,
     ) -> MultiShapeResult:
         """One magnetisation for every pair (``desired_dx_m`` (S, K) or flat, ``fields`` S scalars
-        or FieldVectors); see the module docstring.
+        or FieldVectors); see the module docstring. ``robust``: of the designs that reach every pair,
+        the one with the lowest expected raw MAPE on made tentacles (False: the nearest).
 
         Raises:
             DesignRequestError: as :meth:`requests`.
         """
         with _BLAS.limit(limits=1, user_api="blas"):
-            return self._design(desired_dx_m, fields)
+            return self._design(desired_dx_m, fields, robust)
 
     def _design(
-        self, desired_dx_m: Sequence[Sequence[float]] | np.ndarray, fields: Sequence[float | FieldVector]
+        self,
+        desired_dx_m: Sequence[Sequence[float]] | np.ndarray,
+        fields: Sequence[float | FieldVector],
+        robust: bool,
     ) -> MultiShapeResult:
         t0 = time.perf_counter()
         pairs = self.requests(desired_dx_m, fields)
         tol = np.array([self.solver._tolerance(p.desired_dx_m) for p in pairs])
         starts = self.screen(pairs, tol)
         use_surrogate = all(self.solver._level(abs(p.field.tesla)).surrogate is not None for p in pairs)
+        robust_keep = int(self.solver.robust_cfg["candidates"]) if robust else 0
         if use_surrogate:
-            candidates = self.refine_on_surrogate(pairs, tol, starts)
+            candidates = self.refine_on_surrogate(pairs, tol, starts, robust_keep)
             iterations, method = int(self.solver.cfg["physics_iterations"]), "surrogate+physics"
         else:
-            candidates = starts[: int(self.cfg["physics_candidates_without_surrogate"])]
+            candidates = starts[: max(robust_keep, int(self.cfg["physics_candidates_without_surrogate"]))]
             iterations, method = int(self.cfg["physics_iterations_without_surrogate"]), "grid+physics"
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
         phi, scaled, _, valid = physics_lm(
@@ -213,10 +235,45 @@ class MultiShapeDesigner:
             0.2,
         )
         worst = np.where(valid, np.max(np.abs(scaled - target), axis=1), np.inf)
-        best = np.mod(phi[int(np.argmin(worst))], 2 * math.pi)
-        result = self.verify(pairs, tol, best, method, use_surrogate)
+        phi = np.mod(phi, 2 * math.pi)
+        best, expected, others = self.least_sensitive(pairs, phi, worst, robust)
+        result = self.verify(pairs, tol, phi[best], method, use_surrogate)
+        result.expected, result.robust, result.alternatives_expected = expected, robust, others
+        if expected is not None and expected.valid:
+            result.message += (
+                f"; expected on made tentacles ({'least sensitive' if robust else 'nearest'}, {expected.method}): "
+                f"raw MAPE p50 {100 * expected.raw_mape_p50:.1f} %, p90 {100 * expected.raw_mape_p90:.1f} %"
+            )
         result.solve_time_s = time.perf_counter() - t0
         return result
+
+    def least_sensitive(
+        self, pairs: list[ShapeRequest], phi: np.ndarray, worst: np.ndarray, robust: bool
+    ) -> tuple[int, ExpectedError | None, list[ExpectedError]]:
+        """The design to verify, its expected error and the other reaching designs' (robust design).
+
+        Robust, every candidate within tolerance at every pair (``worst`` <= 1) is evaluated for the
+        scene's fabrication tolerances (:mod:`.robust`) and the lowest expected p50 wins (ties: the one
+        nearer its grid design); otherwise, or when none reaches, the nearest candidate alone.
+        """
+        nearest = int(np.argmin(worst))
+        shape_pairs = [ShapePair(p.desired_dx_m, abs(p.field.tesla), p.shift_rad) for p in pairs]
+        cfg = {k: v for k, v in self.solver.robust_cfg.items() if k in ROBUST_DEFAULTS}
+        reaching = np.flatnonzero(worst <= 1.0)
+        if reaching.size:
+            keep = distinct_rows(
+                phi[reaching], math.radians(self.solver.cfg["alternative_separation_deg"]), phi.shape[0]
+            )
+            reaching = np.array([int(np.flatnonzero(np.all(phi == row, axis=1))[0]) for row in keep])
+        if not robust or reaching.size < 2:
+            return nearest, expected_errors(self.solver.scene, phi[nearest][None], shape_pairs, cfg)[0], []
+        errors = expected_errors(self.solver.scene, phi[reaching], shape_pairs, cfg)
+        level = self.solver.levels[self.solver._key(self.solver.field_tesla)]
+        gaps = [circular_distance(row, self.solver._grid_design(level, row)[0]) for row in phi[reaching]]
+        pick = least_sensitive(errors, gaps, float(self.solver.robust_cfg["tie_relative"]))
+        if pick < 0:
+            return nearest, None, []
+        return int(reaching[pick]), errors[pick], [e for i, e in enumerate(errors) if i != pick]
 
     # -- the steps -------------------------------------------------------------------------------
     def screen(self, pairs: list[ShapeRequest], tol: np.ndarray) -> np.ndarray:
@@ -253,13 +310,20 @@ class MultiShapeDesigner:
         order = top[np.argsort(cost[top])]
         return distinct_rows(grid_phi[order], math.radians(self.solver.cfg["basin_separation_deg"]), n)
 
-    def refine_on_surrogate(self, pairs: list[ShapeRequest], tol: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        """Stacked LM on the surrogate(s); the best ``physics_candidates`` (step 2, first half)."""
+    def refine_on_surrogate(
+        self, pairs: list[ShapeRequest], tol: np.ndarray, starts: np.ndarray, keep_at_least: int = 0
+    ) -> np.ndarray:
+        """Stacked LM on the surrogate(s); the best ``physics_candidates`` (at least ``keep_at_least``,
+        distinct in angle: the robust design compares them) (step 2, first half)."""
         target = np.concatenate([p.desired_dx_m / t for p, t in zip(pairs, tol)])
         stacked = _StackedSurrogate(self.solver, pairs, tol)
         # tolerance-scaled residuals: stop when every start is within a tenth of its tolerance
         phi, err = surrogate_lm(stacked, starts, target, int(self.cfg["surrogate_iterations"]), 0.1)
         keep = int(self.solver.cfg["physics_candidates"])
+        if keep_at_least > keep:
+            return distinct_rows(
+                phi[np.argsort(err)], math.radians(self.solver.cfg["alternative_separation_deg"]), keep_at_least
+            )
         return phi[np.argsort(err)][:keep]
 
     def _stacked_physics(self, pairs: list[ShapeRequest], tol: np.ndarray, warm: bool = False) -> Any:

@@ -87,3 +87,21 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     assert "cannot read the reference" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--reference", "a.png", "b.png", "--px-per-mm", "20", "--rod-length-mm", "42"])
+
+
+def test_base_point_without_a_reference(tmp_path, capsys):
+    """Issue 21: --base U V measures each frame on its own; the reference mode's keys where they mean the same."""
+    scene = load_scene()
+    look = Appearance(rod_style="uniform", rod_level=60.0)
+    image, truth = render_frame(
+        scene, *clothoid_centreline(scene.length_m, 20.0, 0.0), CameraConfig(), look, np.random.default_rng(4)
+    )
+    path = _write(tmp_path, "frame.png", image)
+    u, v = truth.origin_px
+    code = main(["--base", str(u), str(v), "--base-direction-deg", "270", "--px-per-mm", "20", path, "--json"])
+    rows = json.loads(capsys.readouterr().out)
+    assert code == 0 and rows[0]["valid"] and rows[0]["tip_found"], rows
+    assert np.linalg.norm(np.array(rows[0]["tip_px"]) - truth.tip_px) < 1.0
+    assert {"status", "centreline_px", "px_per_m", "scale_source", "lateral_offset_m", "centreline_m"} <= set(rows[0])
+    assert rows[0]["lateral_offset_m"][-1] == pytest.approx(truth.tip_m[0], abs=5e-5)
+    assert main(["--base", "5", "5", path, "--reference", path]) == 2

@@ -1,5 +1,6 @@
 """`tentacle measure`: the vision measurement on image files (a lab's own photographs).
 
+    tentacle measure --base U V [--base-direction-deg A] [--px-per-mm S] FRAME.png... [--json]
     tentacle measure --reference REF.png FRAME.png... [--rod cores|uniform]
                      [--px-per-mm S | --rod-length-mm L] [--hangs-towards down|up|left|right] [--roi U0 V0 U1 V1]
                      [--lens LENS.json | --calibrate BOARD.png... --board 11x8 --board-square-mm 4
@@ -13,6 +14,12 @@ in the reference. A rod of another length than the scene's is normal: with ``--r
 length traced in the reference) the points of interest sit at the scene's core centres scaled to it
 (``--stations-mm`` to set them). ``--json`` prints a list, one object per frame, SI units (NaN as
 null); without it, a table in mm.
+
+With ``--base U V`` there is no reference: each frame is measured on its own, the rod leaving that
+point in the direction ``--base-direction-deg`` (on screen, counter-clockwise from +u: 270 straight
+down) traced to its tip (:mod:`tentacle_core.vision.from_base`); the JSON keys are the reference
+mode's where they mean the same (``valid``, ``status``, ``tip_px``, ``tip_found``, ``centreline_px``,
+``px_per_m``, ``scale_source``) plus ``centreline_m`` and ``lateral_offset_m`` with ``--px-per-mm``.
 """
 
 from __future__ import annotations
@@ -37,7 +44,20 @@ def _board(text: str) -> tuple[int, int]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tentacle measure", description="Measure deflections on image files.")
-    parser.add_argument("--reference", required=True, help="frame of the unactuated rod (field off, hanging straight)")
+    parser.add_argument("--reference", help="frame of the unactuated rod (field off, hanging straight)")
+    parser.add_argument(
+        "--base",
+        type=float,
+        nargs=2,
+        metavar=("U", "V"),
+        help="no reference: measure each frame from where the rod leaves its base (clamp edge, catheter exit), px",
+    )
+    parser.add_argument(
+        "--base-direction-deg",
+        type=float,
+        default=270.0,
+        help="the direction the rod leaves the base in, on screen, counter-clockwise from +u (default 270: down)",
+    )
     parser.add_argument("frames", nargs="+", metavar="FRAME", help="frames to measure against the reference")
     parser.add_argument(
         "--rod",
@@ -95,6 +115,11 @@ def _read(path: str) -> np.ndarray | None:
 
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    if args.base is not None:
+        return _measure_from_base(args)
+    if not args.reference:
+        print("tentacle measure: give --reference REF (a straight reference frame) or --base U V", file=sys.stderr)
+        return 2
     from tentacle_core.scene import SceneError, load_scene
     from tentacle_core.vision.calibration import (
         CalibrationError,
@@ -182,6 +207,61 @@ def main(argv: list[str]) -> int:
             tip = f"  tip dx {r.tip_dx_m * 1e3:+7.3f} dy {r.tip_dy_m * 1e3:+7.3f}" if r.tip_found else ""
             print(f"{path}: {'valid' if r.valid else 'refused'} (mm) {numbers}{tip}   {r.status}")
     return 0 if all(r.valid for _, r in rows) else 1
+
+
+def _measure_from_base(args: argparse.Namespace) -> int:
+    """Each frame on its own, from the base point (:mod:`tentacle_core.vision.from_base`)."""
+    from tentacle_core.values import json_safe
+    from tentacle_core.vision.from_base import measure_from_base
+
+    if args.reference:
+        print("tentacle measure: --base measures without a reference: drop --reference", file=sys.stderr)
+        return 2
+    if args.px_per_mm is not None and not (math.isfinite(args.px_per_mm) and args.px_per_mm > 0):
+        print(f"tentacle measure: --px-per-mm must be a positive number, got {args.px_per_mm}", file=sys.stderr)
+        return 2
+    if not all(math.isfinite(v) for v in (*args.base, args.base_direction_deg)):
+        print("tentacle measure: --base and --base-direction-deg must be finite numbers", file=sys.stderr)
+        return 2
+    rows = []
+    for path in args.frames:
+        image = _read(path)
+        if image is None:
+            rows.append({"file": path, "valid": False, "status": f"cannot read {path}"})
+            continue
+        r = measure_from_base(image, tuple(args.base), args.base_direction_deg, (args.px_per_mm or 0.0) * 1e3)
+        rows.append(
+            json_safe(
+                {
+                    "file": path,
+                    "valid": bool(r.valid),
+                    "status": r.status,
+                    "tip_px": r.tip_px,
+                    "tip_found": bool(r.tip_found),
+                    "tip_uncertainty_px": r.tip_uncertainty_px,
+                    "tip_shape": r.tip_shape,
+                    "centreline_px": r.centreline_px,
+                    "centreline_m": r.centreline_m,
+                    "lateral_offset_m": r.lateral_offset_m,
+                    "arc_length_m": r.arc_length_m,
+                    "tip_x_m": r.tip_x_m,
+                    "tip_y_m": r.tip_y_m,
+                    "base_px": r.base_px,
+                    "base_direction_deg": r.base_direction_deg,
+                    "scale_source": r.scale_source,
+                    "px_per_m": r.px_per_m,
+                    "warnings": list(r.warnings),
+                }
+            )
+        )
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for row in rows:
+            tip = row.get("tip_px") or [None, None]
+            where = f"tip ({tip[0]:.1f}, {tip[1]:.1f}) px" if row.get("tip_found") else ""
+            print(f"{row['file']}: {'valid' if row['valid'] else 'refused'} {where}   {row['status']}")
+    return 0 if all(row["valid"] for row in rows) else 1
 
 
 def _as_json(path: str, r: object) -> dict[str, object]:

@@ -582,7 +582,6 @@ def find_free_end(
         row_bg = np.nanmedian(prof[:, outer], axis=1)
     row_bg = np.convolve(np.pad(row_bg, 4, mode="edge"), np.ones(9) / 9.0, mode="valid")
     f = trace.polarity * (prof - row_bg[:, None])
-    centre = np.abs(b) < 0.3 * half
     # the rod's level just before the end (a core further back may differ from its host)
     plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
     if not plateau_rows.any():

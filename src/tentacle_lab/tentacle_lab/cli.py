@@ -112,6 +112,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts (make demo)"),
     "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced offline, its experiment predicted"),
     "measure": (_lazy("tentacle_lab.measure"), "measure deflections on image files"),
+    "coil": (_lazy("tentacle_lab.coil_check"), "coil check: identify the supplies, read back, a 1 mT test ramp"),
 }
 
 

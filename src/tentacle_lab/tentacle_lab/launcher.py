@@ -35,7 +35,7 @@ from tentacle_core.config import CONFIG_DIR
 DEFAULT_LAB_FILE = CONFIG_DIR / "lab.yaml"
 
 #: console scripts a lab may start (ours; a lab can add its own hardware nodes here)
-KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node")
+KNOWN_EXECUTABLES = ("coil_driver_node", "tentacle_design_node", "vision_node", "sim_camera_node", "camera_node")
 _NODE_KEYS = {"executable", "params_file", "restart", "node_name", "args", "max_restarts"}
 _LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s", "view", "view_params_file", "domain", "watch"}
 #: the viewer bridge (`tentacle view`): started as one more process of the lab when ``view: true``

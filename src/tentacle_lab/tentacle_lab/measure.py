@@ -102,7 +102,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--marker-mm", type=float, default=3.0, help="ChArUco marker side, mm (default 3)")
     parser.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary (default DICT_4X4_50)")
-    parser.add_argument("--calibrate-out", help="write the lens calibration to this JSON file")
+    parser.add_argument(
+        "--calibrate-out",
+        help="write the lens calibration: FILE.json (--lens), FILE.yaml (camera_info for camera_node)",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON list, one object per frame (SI units)")
     return parser
 
@@ -167,7 +170,11 @@ def main(argv: list[str]) -> int:
             else:
                 lens = calibrate_checkerboard(views, args.board, args.board_square_mm * 1e-3, plane_view=-1)
             print(f"lens calibrated from {lens.views} views: RMS {lens.rms_px:.3f} px", file=sys.stderr)
-            if args.calibrate_out:
+            if args.calibrate_out and args.calibrate_out.endswith((".yaml", ".yml")):  # camera_node's camera_info
+                from tentacle_core.vision.camera_info import CameraInfo, write_camera_info
+
+                write_camera_info(args.calibrate_out, CameraInfo.from_lens(lens))
+            elif args.calibrate_out:
                 with open(args.calibrate_out, "w", encoding="utf-8") as handle:
                     json.dump(lens.to_json(), handle, indent=2)
     except (SceneError, CalibrationError, ValueError) as exc:

@@ -20,6 +20,11 @@ Writes ``bench/results/coil.json`` and ``coil.png`` (``--quick``: ``coil_quick.*
    own thermal integration (RK4 of ``C dT/dt = I^2 R0 (1 + a (T - T_ref)) - (T - T_amb)/R_th`` along the
    planned trajectory and the hold after it, against ``max_temperature_c``), and after it ran by what
    the simulated hardware did (true temperatures, currents, power, faults).
+5. **scpi through the supply simulator** (real time, the node on the ``scpi`` backend, the
+   simulator of ``tentacle_core.sim.supply`` over TCP): the paper ramp and 5 mT judged by the
+   read-back current and by the simulated supply's own current; then each simulator fault (hang,
+   drop, garbage, error-queue) during a dwell: the time until the goal ended with its reason, and
+   whether ``reset_fault`` after the simulator came back let the next ramp succeed.
 
 Targets: setpoints within 1 %, feedback >= 20 Hz, 0 accepted goals that break a limit (the oracle's
 verdict) and 0 accepted goals during which the simulated coil broke a limit or faulted.
@@ -280,7 +285,7 @@ def fuzz_goals(
 class NodeRig:
     """The coil_driver node in this process with its own ROS context, and a client node."""
 
-    def __init__(self, config_file: Path) -> None:
+    def __init__(self, config_file: Path, backend: str = "sim") -> None:
         import rclpy
         from rclpy.action import ActionClient
         from rclpy.executors import MultiThreadedExecutor
@@ -298,6 +303,7 @@ class NodeRig:
                 Parameter("autostart", value=False),
                 Parameter("cancel_behaviour", value="hold"),
                 Parameter("coil_config_file", value=str(config_file)),
+                Parameter("backend", value=backend),
             ],
         )
         self.client = rclpy.create_node("coil_bench", context=self.context)
@@ -611,6 +617,94 @@ def issue_probes() -> dict[str, Any]:
     return out
 
 
+def scpi_through_the_simulator(dwell: float) -> dict[str, Any]:
+    """The node on the ``scpi`` backend against ``tentacle_core.sim.supply`` over TCP (real sockets).
+
+    The paper ramp judged by the read-back current and by the simulated supply's true current; then
+    each fault of the simulator during a dwell: how long until the goal ended, with which reason,
+    and whether ``reset_fault`` (after the simulator came back) let the next ramp succeed.
+    """
+    import tempfile
+
+    from std_srvs.srv import Trigger
+
+    from tentacle_core.sim.supply import FAULTS, SupplySimulator, models_from_coil_file
+
+    sim = SupplySimulator(models_from_coil_file(ONE_AXIS)).start()
+    data = yaml.safe_load(ONE_AXIS.read_text())
+    data["backends"]["scpi"]["resources"] = sim.resources
+    folder = tempfile.TemporaryDirectory()
+    coil_file = Path(folder.name) / "coil_scpi.yaml"
+    coil_file.write_text(yaml.safe_dump(data))
+    rig = NodeRig(coil_file, backend="scpi")
+    k = rig.node.controller.k_tesla_per_a
+    out: dict[str, Any] = {"supply": "tentacle_core.sim.supply (kepco_bop) over TCP", "resources": sim.resources}
+    try:
+        samples: list[tuple[int, bool, float, float]] = []
+
+        def on_feedback(msg: Any) -> None:
+            fb = msg.feedback
+            samples.append((fb.setpoint_index, fb.settled, fb.current_a * k, sim.supplies[0].current_a * k))
+
+        goal = rig.goal(PAPER_RAMP_TESLA + [0.005], [], dwell, 0.0)
+        t0 = time.monotonic()
+        handle = rig.wait(rig.action.send_goal_async(goal, feedback_callback=on_feedback))
+        result = rig.wait(handle.get_result_async(), timeout=600.0).result
+        per = []
+        for i, sp in enumerate(PAPER_RAMP_TESLA + [0.005]):
+            rows = [r for r in samples if r[0] == i and r[1]]
+            scale = max(abs(sp), 0.002)
+            per.append(
+                {
+                    "setpoint_tesla": sp,
+                    "samples": len(rows),
+                    "max_rel_error_readback": max((abs(r[2] - sp) / scale for r in rows), default=math.inf),
+                    "max_rel_error_supply_truth": max((abs(r[3] - sp) / scale for r in rows), default=math.inf),
+                }
+            )
+        out["ramp"] = {"success": bool(result.success), "wall_s": time.monotonic() - t0, "per_setpoint": per}
+        out["ramp_5mT_rel_error_readback"] = per[-1]["max_rel_error_readback"]
+        out["ramp_max_rel_error_readback"] = max(p["max_rel_error_readback"] for p in per)
+        reset = rig.client.create_client(Trigger, "/coil_driver/reset_fault")
+        faults = {}
+        for kind in FAULTS:
+            before = rig.node.controller.run
+            handle = rig.wait(rig.action.send_goal_async(rig.goal([0.004], [], 30.0, 0.0)))
+
+            def dwelling(before: Any = before) -> bool:
+                run = rig.node.controller.run
+                return run is not None and run is not before and run.settled
+
+            deadline = time.monotonic() + 20.0
+            while not dwelling() and time.monotonic() < deadline:
+                rig.executor.spin_once(timeout_sec=0.01)
+            sim.inject(kind)
+            t_fault = time.monotonic()
+            ended = rig.wait(handle.get_result_async(), timeout=30.0).result
+            latency = time.monotonic() - t_fault
+            sim.clear()
+            reset_ok, reset_message, t_reset = False, "", time.monotonic()
+            while not reset_ok and time.monotonic() - t_reset < 10.0:
+                answer = rig.wait(reset.call_async(Trigger.Request()), timeout=10.0)
+                reset_ok, reset_message = bool(answer.success), answer.message
+            after = rig.wait(rig.wait(rig.action.send_goal_async(rig.goal([0.002], [], 0.2, 0.0))).get_result_async())
+            faults[kind] = {
+                "fault_to_goal_end_s": latency,
+                "goal_success": bool(ended.success),
+                "reason": ended.message,
+                "reset_ok": reset_ok,
+                "reset_message": reset_message,
+                "next_ramp_success": bool(after.result.success),
+            }
+        out["faults"] = faults
+        out["worst_fault_to_goal_end_s"] = max(f["fault_to_goal_end_s"] for f in faults.values())
+    finally:
+        rig.close()
+        sim.stop()
+        folder.cleanup()
+    return out
+
+
 def _reason_key(message: str) -> str:
     """A rejection's kind, for the histogram."""
     for key in (
@@ -667,6 +761,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     soaks = [soak(ONE_AXIS, n_soak, seed=7), soak(THREE_AXIS, n_soak, seed=8)]
     soak_wall = time.monotonic() - t0
     probes = issue_probes()
+    scpi = scpi_through_the_simulator(dwell)
 
     accepted_bad = (
         fuzz_one["accepted_violating"]
@@ -685,12 +780,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "soak_simulated_time": [{k: v for k, v in s.items() if k != "trace"} for s in soaks],
             "soak_wall_s": soak_wall,
             "issue_16_probes": probes,
+            "scpi_through_simulator": scpi,
             "targets": {
                 "setpoint_within_1_percent": paper["max_rel_error_readback"] <= 0.01,
                 "vector_setpoints_within_1_percent_of_true_field": vector["max_rel_error_true_field"] <= 0.01,
                 "feedback_at_least_20_hz": (paper["feedback_rate"]["worst_1s_window_hz"] or 0) >= 20.0,
                 "zero_accepted_violating": accepted_bad == 0,
                 "zero_accepted_faulted_or_observed_violation": observed_bad == 0,
+                "scpi_ramp_5mT_within_1_percent_readback": scpi["ramp_5mT_rel_error_readback"] <= 0.01,
+                "scpi_fault_ends_goal_within_2_s": scpi["worst_fault_to_goal_end_s"] <= 2.0,
+                "scpi_reset_then_ramp_succeeds": all(
+                    f["reset_ok"] and f["next_ramp_success"] for f in scpi["faults"].values()
+                ),
             },
         }
     )

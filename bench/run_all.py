@@ -16,6 +16,7 @@ BENCHMARKS = (
     "forward",
     "inverse",
     "vision",
+    "camera",
     "vision_real",
     "coil",
     "bags",

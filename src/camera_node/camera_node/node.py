@@ -21,6 +21,7 @@ is reported there and opened again every 2 s; the node stays up.
 
 from __future__ import annotations
 
+import array
 import threading
 import time
 from collections import deque
@@ -34,7 +35,6 @@ from sensor_msgs.msg import CameraInfo, Image
 from camera_node.sources import FolderSource, OpenCvSource, PylonSource, SourceError, open_source
 from tentacle_core.vision.camera_info import CameraInfo as CameraInfoData
 from tentacle_core.vision.camera_info import CameraInfoError, read_camera_info
-from tentacle_ros.conversions import image_to_msg
 from tentacle_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, build_status
 from tentacle_ros.params import declare
 from tentacle_ros.qos import SENSOR
@@ -53,6 +53,22 @@ def convert(image: np.ndarray, encoding: str) -> tuple[np.ndarray, str]:
     if image.ndim == 3:
         return image, "bgr8"
     return image, "mono16" if image.dtype == np.uint16 else "mono8"
+
+
+def image_message(image: np.ndarray, encoding: str, frame_id: str, stamp: Any) -> Image:
+    """sensor_msgs/Image of a contiguous frame with one copy (the frame is 1.3-3.9 MB at 1280x1024)."""
+    frame = np.ascontiguousarray(image)
+    if frame.dtype == np.uint16 and frame.dtype.byteorder == ">":
+        frame = frame.astype("<u2")
+    msg = Image()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.height, msg.width = int(frame.shape[0]), int(frame.shape[1])
+    msg.encoding, msg.is_bigendian = encoding, 0
+    msg.step = int(frame.strides[0])
+    data = array.array("B")
+    data.frombytes(frame.data.cast("B"))
+    msg.data = data
+    return msg
 
 
 def camera_info_message(info: CameraInfoData, frame_id: str, stamp: Any) -> CameraInfo:
@@ -181,7 +197,7 @@ class CameraNode(Node):
         if (info.width_px, info.height_px) != (width, height):
             self.size_note = f"camera_info is {info.width_px}x{info.height_px} but frames are {width}x{height}"
         stamp = self.get_clock().now().to_msg()
-        self._image_pub.publish(image_to_msg(frame, encoding, self.frame_id, stamp))
+        self._image_pub.publish(image_message(frame, encoding, self.frame_id, stamp))
         self._info_pub.publish(camera_info_message(info, self.frame_id, stamp))
         self.frames += 1
         self._times.append(time.monotonic())

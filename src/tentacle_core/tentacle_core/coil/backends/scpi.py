@@ -379,7 +379,10 @@ class ScpiCoilBackend(CoilBackend):
                 raise self.links[i]._fail(f"garbled reply to {self.model.error_query!r}: {reply[:40]!r}", exc) from exc
             if code == self.model.no_error_code:
                 break
-            found.append(f"error {code} {text!r}")
+            word = f"error {code} {text!r}"
+            if word in found:  # a standing error the supply repeats: once is enough
+                break
+            found.append(word)
         return found
 
     def poll(self, now_s: float) -> CoilReading:

@@ -53,6 +53,44 @@ def test_the_sample_is_space_filling_periodic_and_prefix_stable():
     assert set(octant) == set(range(8))
 
 
+def test_the_antiparallel_extension_appends_designs_near_antiparallel_and_keeps_the_prefix():
+    base, held = dataset_designs(3, 112, 16)
+    extended, held_ext = dataset_designs(3, 112, 16, n_antiparallel=40)
+    assert extended.shape == (168, 3)
+    assert np.array_equal(extended[:128], base) and np.array_equal(held_ext[:128], held)
+    extra = extended[128:]
+    off_deg = np.degrees(np.abs(np.angle(np.exp(1j * (extra - math.pi)))))
+    assert np.all(off_deg[:, -1] <= 30.0)  # the tip core within the regime's window, the others anywhere
+    assert np.ptp(extra[:, 0]) > 5.0 and np.ptp(extra[:, 1]) > 5.0
+    assert np.array_equal(np.flatnonzero(held_ext[128:]), np.arange(HELD_OUT_EVERY - 1, 40, HELD_OUT_EVERY))
+    longer, _ = dataset_designs(3, 112, 16, n_antiparallel=64)
+    assert np.array_equal(longer[:168], extended)  # a larger extension starts with the smaller one
+
+
+def test_a_build_extends_the_dataset_it_finds_and_solves_only_the_new_designs(scene, tmp_path, monkeypatch):
+    from tentacle_core.physics import multifidelity_build as build
+    from tentacle_core.physics.sweep import run_babble
+
+    # the elastica stands in for fem3d here (the build's bookkeeping is under test, not the physics)
+    monkeypatch.setattr(build, "TARGET_MODEL", "elastica")
+    monkeypatch.setattr(build, "TARGET_OPTIONS", {})
+    out = tmp_path / "data.npz"
+    first = build.build_dataset(scene, FIELD_T, out, 16, 8, engine="serial", progress=False)
+    assert first is not None and len(first) == 24
+    solved: list[int] = []
+    real = build.run_babble
+    monkeypatch.setattr(build, "run_babble", lambda *a, **k: solved.append(len(k["phi_rad"])) or real(*a, **k))
+    extended = build.build_dataset(scene, FIELD_T, out, 16, 8, engine="serial", progress=False, n_antiparallel=16)
+    assert solved == [16]  # the 24 already on disk were kept
+    designs, held = dataset_designs(3, 16, 8, n_antiparallel=16)
+    assert extended is not None and np.array_equal(extended.phi_rad, designs)
+    assert extended.header["held_out_index"] == np.flatnonzero(held).tolist()
+    alone = run_babble(scene, FIELD_T, tmp_path / "alone.npz", phi_rad=designs, engine="serial", progress=False)
+    assert alone is not None
+    np.testing.assert_allclose(extended.dx_m, alone.dx_m, rtol=1e-12, atol=1e-15)  # batches round apart
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alone.npz", "data.npz"]  # no parts left behind
+
+
 def test_residual_gp_learns_a_periodic_function_with_honest_uncertainty():
     rng = np.random.default_rng(3)
     train, _ = dataset_designs(3, 160, 0)

@@ -58,6 +58,16 @@ N_HELD_OUT = 16
 HELD_OUT_EVERY = 8
 SOBOL_SEED = 0
 HELD_OUT_SEED = 1
+#: the extension where the correction was weakest: on the first 128 designs the five worst
+#: cross-validated errors (0.65 %, 0.56 %, 0.50 %, 0.49 %, 0.48 %) all have the tip core within 30 deg
+#: of antiparallel to the field (small deflections near the tip's buckling). Designs with the tip core
+#: within ANTIPARALLEL_WINDOW_DEG of antiparallel, appended after the space-filling ones (every
+#: HELD_OUT_EVERY-th again an independent held-out design)
+N_ANTIPARALLEL = 0
+ANTIPARALLEL_SOBOL_SEED = 2
+ANTIPARALLEL_HELD_OUT_SEED = 3
+#: the regime table's window (physics.regime), repeated here so the sampling needs no scene
+ANTIPARALLEL_WINDOW_DEG = 30.0
 CHUNK_SIZE = 8
 FIT_FORMAT_VERSION = 1
 
@@ -68,30 +78,68 @@ def dataset_path(scene: Scene, field_tesla: float, directory: Path = DATASET_DIR
 
 
 def dataset_designs(
-    n_segments: int, n_train: int = N_TRAIN, n_held_out: int = N_HELD_OUT, held_out_every: int = HELD_OUT_EVERY
+    n_segments: int,
+    n_train: int = N_TRAIN,
+    n_held_out: int = N_HELD_OUT,
+    held_out_every: int = HELD_OUT_EVERY,
+    n_antiparallel: int = N_ANTIPARALLEL,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The designs of the dataset, in the order they are solved, and which of them are held out.
 
     Training designs are a scrambled Sobol sequence over [0, 2 pi)^K (space-filling in every
     projection, and the periodic cube has no boundary to under-sample); held-out designs are uniform
     random from another seed. Every ``held_out_every``-th design is a held-out one, so any prefix of
-    the list (a build cut short) still has both kinds.
+    the list (a build cut short) still has both kinds. Then ``n_antiparallel`` designs with the tip
+    core near antiparallel (:func:`antiparallel_designs`), laid out the same way: the list with an extension
+    starts with the list without, so a build extends the dataset it finds.
 
     Returns:
         (N, K) angles in radians, (N,) bool held-out mask.
     """
+    n_extra_held = n_antiparallel // held_out_every
+    base, base_mask = _interleave(
+        _sobol_angles(n_segments, n_train, SOBOL_SEED),
+        np.random.default_rng(HELD_OUT_SEED).uniform(0.0, 2.0 * math.pi, size=(n_held_out, n_segments)),
+        held_out_every,
+    )
+    extra, extra_mask = _interleave(
+        antiparallel_designs(n_segments, n_antiparallel - n_extra_held, ANTIPARALLEL_SOBOL_SEED),
+        antiparallel_designs(n_segments, n_extra_held, ANTIPARALLEL_HELD_OUT_SEED, sobol=False),
+        held_out_every,
+    )
+    return np.concatenate([base, extra.reshape(-1, n_segments)]), np.concatenate([base_mask, extra_mask])
+
+
+def _sobol_angles(n_segments: int, n: int, seed: int) -> np.ndarray:
+    """The first ``n`` points of a scrambled Sobol sequence over [0, 2 pi)^K."""
     from scipy.stats import qmc
 
-    # the first n_train points of the sequence (drawn as a power of 2, where Sobol's balance holds)
-    n_sobol = 1 << max(0, math.ceil(math.log2(max(n_train, 1))))
-    sobol = qmc.Sobol(d=n_segments, scramble=True, seed=SOBOL_SEED).random(n_sobol)[:n_train]
-    train = 2.0 * math.pi * sobol
-    held = np.random.default_rng(HELD_OUT_SEED).uniform(0.0, 2.0 * math.pi, size=(n_held_out, n_segments))
+    # drawn as a power of 2, where Sobol's balance holds; the first points do not depend on how many
+    n_sobol = 1 << max(0, math.ceil(math.log2(max(n, 1))))
+    return np.asarray(2.0 * math.pi * qmc.Sobol(d=n_segments, scramble=True, seed=seed).random(n_sobol)[:n])
+
+
+def antiparallel_designs(n_segments: int, n: int, seed: int, sobol: bool = True) -> np.ndarray:
+    """``n`` designs with the tip core within ``ANTIPARALLEL_WINDOW_DEG`` of antiparallel (pi, at the
+    dataset's field along the scene's axis) and the other cores anywhere: a scrambled Sobol sequence
+    (or uniform random, for held-out designs) over that box, so the region is filled evenly."""
+    window = math.radians(ANTIPARALLEL_WINDOW_DEG)
+    if sobol:
+        unit = _sobol_angles(n_segments, n, seed) / (2.0 * math.pi)
+    else:
+        unit = np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, n_segments))
+    points = 2.0 * math.pi * unit
+    points[:, -1] = math.pi + (2.0 * unit[:, -1] - 1.0) * window
+    return np.asarray(points)
+
+
+def _interleave(train: np.ndarray, held: np.ndarray, held_out_every: int) -> tuple[np.ndarray, np.ndarray]:
+    """Training and held-out designs in one list, every ``held_out_every``-th a held-out one."""
     designs: list[np.ndarray] = []
     mask: list[bool] = []
     ti = hi = 0
-    while ti < n_train or hi < n_held_out:
-        take_held = hi < n_held_out and (len(designs) % held_out_every == held_out_every - 1 or ti >= n_train)
+    while ti < len(train) or hi < len(held):
+        take_held = hi < len(held) and (len(designs) % held_out_every == held_out_every - 1 or ti >= len(train))
         if take_held:
             designs.append(held[hi])
             hi += 1

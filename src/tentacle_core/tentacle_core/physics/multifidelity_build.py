@@ -20,9 +20,13 @@ import numpy as np
 
 from tentacle_core.physics.dataset import BabbleDataset, BabbleError
 from tentacle_core.physics.multifidelity import (
+    ANTIPARALLEL_HELD_OUT_SEED,
+    ANTIPARALLEL_SOBOL_SEED,
+    ANTIPARALLEL_WINDOW_DEG,
     CHUNK_SIZE,
     HELD_OUT_EVERY,
     HELD_OUT_SEED,
+    N_ANTIPARALLEL,
     N_HELD_OUT,
     N_TRAIN,
     SOBOL_SEED,
@@ -48,39 +52,95 @@ def build_dataset(
     dask_address: str | None = None,
     chunk_size: int = CHUNK_SIZE,
     progress: bool = True,
+    n_antiparallel: int = N_ANTIPARALLEL,
 ) -> BabbleDataset | None:
-    """Solve the dataset's designs in fem3d with the babble (resumable) and write the file.
+    """Solve the dataset's designs in fem3d with the sweep (resumable) and write the file.
+
+    A dataset already at the path whose designs start the list is kept: only the designs after it are
+    solved (into ``<out>.extension.npz``, resumable chunk by chunk) and appended, so a larger
+    ``n_antiparallel`` extends the shipped dataset instead of solving it again.
 
     Raises:
         ValueError: fewer than one training design or a negative number held out.
     """
-    if n_train < 1 or n_held_out < 0:
-        raise ValueError(f"need n_train >= 1 and n_held_out >= 0, got {n_train} and {n_held_out}")
-    designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out)
+    if n_train < 1 or n_held_out < 0 or n_antiparallel < 0:
+        raise ValueError(
+            f"need n_train >= 1, n_held_out >= 0 and n_antiparallel >= 0, got {n_train}, {n_held_out} "
+            f"and {n_antiparallel}"
+        )
+    designs, held_out = dataset_designs(scene.n_segments, n_train, n_held_out, n_antiparallel=n_antiparallel)
     out = out_path or dataset_path(scene, field_tesla)
     extra = {
         "sampling": (
             f"scrambled Sobol (seed {SOBOL_SEED}) over [0, 2 pi)^{scene.n_segments}, "
-            f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out"
+            f"every {HELD_OUT_EVERY}th design uniform random (seed {HELD_OUT_SEED}) held out; then "
+            f"{n_antiparallel} designs with the tip core within {ANTIPARALLEL_WINDOW_DEG:g} deg of antiparallel "
+            f"(Sobol seed {ANTIPARALLEL_SOBOL_SEED}, held out: uniform random seed {ANTIPARALLEL_HELD_OUT_SEED})"
         ),
         "held_out_every": HELD_OUT_EVERY,
         "held_out_index": np.flatnonzero(held_out).tolist(),
-        "rebuild": f"python -m tentacle_core.physics.multifidelity_build build --n-train {n_train} --n-held-out {n_held_out}",
+        "n_antiparallel": n_antiparallel,
+        "rebuild": (
+            "python -m tentacle_core.physics.multifidelity_build build "
+            f"--n-train {n_train} --n-held-out {n_held_out} --n-antiparallel {n_antiparallel}"
+        ),
     }
-    return run_babble(
+    kept = _solved_prefix(scene, field_tesla, out, designs)
+    n_kept = 0 if kept is None else len(kept)
+    if kept is not None and n_kept == len(designs):
+        kept.header.update(extra)
+        kept.save(out)
+        return kept
+    new = run_babble(
         scene,
         field_tesla,
-        out,
+        out if kept is None else out.with_name(out.stem + ".extension.npz"),
         model=TARGET_MODEL,
         chunk_size=chunk_size,
         workers=workers,
         engine=engine,
         dask_address=dask_address,
         progress=progress,
-        phi_rad=designs,
+        phi_rad=designs[n_kept:],
         model_options=dict(TARGET_OPTIONS),
         header_extra=extra,
     )
+    if new is None or kept is None:
+        return new
+    merged = BabbleDataset(
+        phi_rad=np.concatenate([kept.phi_rad, new.phi_rad]),
+        dx_m=np.concatenate([kept.dx_m, new.dx_m]),
+        dy_m=np.concatenate([kept.dy_m, new.dy_m]),
+        converged=np.concatenate([kept.converged, new.converged]),
+        stable=np.concatenate([kept.stable, new.stable]),
+        header={
+            **new.header,
+            "n_designs": len(designs),
+            "wall_time_s": float(kept.header.get("wall_time_s", 0.0)) + float(new.header["wall_time_s"]),
+        },
+    )
+    merged.save(out)
+    new_path = out.with_name(out.stem + ".extension.npz")
+    new_path.unlink(missing_ok=True)
+    return merged
+
+
+def _solved_prefix(scene: Scene, field_tesla: float, path: Path, designs: np.ndarray) -> BabbleDataset | None:
+    """The dataset at ``path`` when it is of this scene, field and fidelity and its designs are the
+    first of ``designs`` (None otherwise: then everything is solved afresh)."""
+    if not path.is_file():
+        return None
+    try:
+        data = BabbleDataset.load(path)
+    except BabbleError:
+        return None
+    same_physics = data.matches(scene, field_tesla, TARGET_MODEL) and data.header.get("model_options") == dict(
+        TARGET_OPTIONS
+    )
+    n = len(data)
+    if not same_physics or n > len(designs) or not np.array_equal(data.phi_rad, designs[:n]):
+        return None
+    return data
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -92,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     build.add_argument("--out", type=Path, default=None, help="dataset file (default config/datasets/...)")
     build.add_argument("--n-train", type=int, default=N_TRAIN)
     build.add_argument("--n-held-out", type=int, default=N_HELD_OUT)
+    build.add_argument(
+        "--n-antiparallel", type=int, default=N_ANTIPARALLEL, help="designs near antiparallel appended (extension)"
+    )
     build.add_argument("--engine", choices=("dask", "local", "serial"), default="dask")
     build.add_argument("--workers", type=int, default=1, help="workers of the local cluster (0: all cores)")
     build.add_argument("--dask-address", default=None, help="Dask scheduler of a cluster (default: local)")
@@ -119,6 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.engine,
             args.workers or None,
             args.dask_address,
+            n_antiparallel=args.n_antiparallel,
         )
     except (BabbleError, ModelDataError, ValueError) as exc:
         print(f"multifidelity {args.command}: {exc}", file=sys.stderr)

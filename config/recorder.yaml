@@ -19,6 +19,7 @@ recorder:
     camera_lookback_s: 0.5          # frames held this long for an event that claims them (memory: ~8 frames)
     chunk_bytes: 262144       # MCAP chunk size: a SIGKILL loses at most one chunk
     flush_period_s: 0.5       # and at most this much time
+    write_queue: 64           # messages handed to a writer thread (zstd there, not in the receiving callback)
     topics:
       - /trial/events
       - /trial/design

@@ -160,7 +160,8 @@ def _record_process(tmp_path: Path, n: int) -> tuple[subprocess.Popen, dict]:
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
     recorder = subprocess.Popen(
-        [PYTHON, "-m", "tentacle_lab.recorder", "-o", str(tmp_path / "bag")],
+        # every frame (the shipped config thins the frames outside measurement windows)
+        [PYTHON, "-m", "tentacle_lab.recorder", "-o", str(tmp_path / "bag"), "-p", "camera_outside_period_s:=0.0"],
         cwd=REPO,
         env=os.environ.copy(),
         stdout=subprocess.PIPE,

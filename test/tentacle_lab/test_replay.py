@@ -179,12 +179,21 @@ def test_non_bags_exit_2_with_the_reason_in_every_command(tmp_path: Path, conten
 
 
 def test_a_1000_byte_file_is_refused_with_exit_2_in_process(tmp_path: Path, capsys):
-    from tentacle_lab import analyze, bag_tool
+    from tentacle_lab import analyze, bag_tool, calibrate
 
     file = tmp_path / "x.mcap"
     file.write_bytes(b"\x00" * 1000)
     assert replay_main([str(file)]) == 2
     assert analyze.main([str(file)]) == 2
+    assert calibrate.main([str(file)]) == 2
     assert bag_tool.main(["repair", str(file)]) == 2
     err = capsys.readouterr().err
-    assert err.count("not a bag (1000 bytes that are neither MCAP nor sqlite3)") == 3
+    assert err.count("not a bag (1000 bytes that are neither MCAP nor sqlite3)") == 4
+
+
+def test_analysis_of_a_cut_bag_carries_what_was_lost_for_calibrate_and_campaign(tmp_path: Path):
+    bag, _total = _cut_trial_bag(tmp_path)
+    damaged = analysis.analyze_bag(bag)
+    assert not damaged.complete and "lost the last" in damaged.bag_damage
+    whole = analysis.analyze_bag(shape_trial_bag(tmp_path / "whole", "A", [2, 6, 5], [2.1, 6.4, 5.4], FRAMES_A))
+    assert whole.complete and whole.bag_damage == ""

@@ -73,7 +73,8 @@ def set_parameters(session: Any, node: str, **values: Any) -> None:
     from rclpy.parameter import Parameter
 
     params = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-    response = session.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=params), 10.0)
+    # a loaded machine (or a scene change that loads a solver) can keep the node busy for a while
+    response = session.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=params), 30.0)
     for name, result in zip(values, response.results):
         if not result.successful:
             raise CampaignError(f"{node}: parameter {name} refused: {result.reason}")
@@ -127,10 +128,14 @@ def run_campaign(
     out_dir: Path,
     scenario: str = "custom",
     log: Callable[[str], None] = print,
+    lab_file: Path | None = None,
 ) -> dict[str, Any]:
-    """Run ``rounds`` rounds on the running lab; returns the report (also written under ``out_dir``)."""
-    from tentacle_core.analysis.calibrate import calibrate, data_from_bags, write_scene_file
+    """Run ``rounds`` rounds on the running lab; returns the report (also written under ``out_dir``).
+
+    ``lab_file``: the lab file whose ``watch`` settings the trials use (default ``config/lab.yaml``)."""
+    from tentacle_core.analysis.calibrate import calibrate, calibrated_scene, data_from_bags, write_scene_file
     from tentacle_core.analysis.compute import analyze_bag, mape_normalised, mape_raw
+    from tentacle_core.analysis.residual import CorrectionError, correction_summary, gap_report, learn_correction
     from tentacle_core.scene import load_scene
     from tentacle_lab.trial import TrialPlan, run_trial, setpoints_for
     from tentacle_ros.client import RosSession
@@ -156,7 +161,9 @@ def run_campaign(
         "truth_simulation_only": truth,
     }
     bags: list[Path] = []
-    scene_file = ""
+    scene_file = correction_file = ""
+    scene_before: Any = None  # the previous round's calibrated scene and learned correction
+    correction: Any = None
     try:
         for n in range(1, rounds + 1):
             t_round = time.monotonic()
@@ -164,7 +171,13 @@ def run_campaign(
                 with RosSession("tentacle_campaign") as session:
                     # SetParameters applies one parameter after another: train_surrogate must be off
                     # before the new scene starts its solver build, or it trains a surrogate (minutes)
-                    set_parameters(session, DESIGN_NODE, train_surrogate=False, scene_file=scene_file)
+                    set_parameters(
+                        session,
+                        DESIGN_NODE,
+                        train_surrogate=False,
+                        scene_file=scene_file,
+                        correction_file=correction_file,
+                    )
                     wait_for_designs(session, list(desired_dx_m), field_tesla, 180.0)
             log(
                 f"[campaign] round {n}/{rounds}: designing with "
@@ -178,16 +191,28 @@ def run_campaign(
                 record_camera_every=0,
                 metadata={"campaign": campaign_id, "round": n, "design_scene": scene_file or nominal_spec},
             )
-            bag, summary = run_trial(plan, out_dir, log=log)
+            bag, summary = run_trial(plan, out_dir, log=log, lab_file=lab_file)
             bags.append(bag)
             trial = analyze_bag(bag)
+            if trial.bag_damage:
+                log(f"[campaign] round {n}: warning: {trial.bag_damage}")
             measured = trial.measured_dx_m
             if measured is None:
                 raise CampaignError(f"round {n}: no valid measurement at the design field ({trial.warnings})")
-            result = calibrate(data_from_bags(bags, nominal_spec), nominal)
+            data = data_from_bags(bags, nominal_spec)
+            # this round's trial against the previous round's parameters and correction: held out
+            gap = gap_report(data.tentacles[-1], nominal, scene_before, correction) if data.tentacles else {}
+            result = calibrate(data, nominal)
             scene_file = str(
                 write_scene_file(out_dir / f"round_{n}_scene.yaml", nominal, result, [str(b) for b in bags])
             )
+            scene_before = calibrated_scene(nominal, result)
+            try:
+                correction = learn_correction(data, scene_before)
+                correction_file = str(correction.write(out_dir / f"round_{n}_correction.json"))
+            except CorrectionError as exc:
+                log(f"[campaign] round {n}: no learned correction ({exc})")
+                correction, correction_file = None, ""
             entry = {
                 "round": n,
                 "bag": str(bag),
@@ -201,6 +226,9 @@ def run_campaign(
                 "feasible": summary.get("feasible"),
                 "calibration": result.to_json(),
                 "calibrated_scene_file": scene_file,
+                "gap": gap,
+                "correction": correction_summary(correction) if correction is not None else None,
+                "correction_file": correction_file,
                 "duration_s": time.monotonic() - t_round,
             }
             report["rounds"].append(entry)
@@ -208,7 +236,9 @@ def run_campaign(
                 f"[campaign] round {n}: measured {_mm(measured)} for {_mm(desired_dx_m)}: raw MAPE "
                 f"{100 * entry['raw_mape']:.1f} %, normalised {100 * entry['normalised_mape']:.1f} %; calibrated "
                 f"moment_scale {result.moment_scale:.3f} +- {result.moment_scale_stderr:.3f}, modulus_scale "
-                f"{result.modulus_scale:.3f} +- {result.modulus_scale_stderr:.3f} ({result.fit_time_s:.1f} s)"
+                f"{result.modulus_scale:.3f} +- {result.modulus_scale_stderr:.3f}, clamp "
+                f"{result.clamp_compliance_rad_per_nm:.3g} rad/(N m), tip {result.tip_mass_kg * 1e6:.2f} mg "
+                f"({result.fit_time_s:.1f} s); {_gap_text(gap)}"
             )
     finally:
         with contextlib.suppress(Exception), RosSession("tentacle_campaign_restore") as session:
@@ -221,6 +251,17 @@ def run_campaign(
     report["duration_s"] = time.monotonic() - t0
     write_report(report, out_dir)
     return report
+
+
+def _gap_text(gap: dict[str, Any]) -> str:
+    """The round's held-out gap: what the parameters and the correction closed of the nominal model's miss."""
+    if not gap or gap.get("calibrated_rms_m") is None:
+        return f"gap to the nominal model {1e6 * gap.get('nominal_rms_m', math.nan):.0f} um RMS" if gap else "no gap"
+    text = f"gap {1e6 * gap['nominal_rms_m']:.0f} um RMS: parameters closed {100 * gap['closed_by_parameters']:.0f} %"
+    if gap.get("corrected_rms_m") is not None:
+        text += f", the learned correction {100 * gap['closed_by_correction']:.0f} %"
+        text += " (extrapolated)" if gap.get("correction_extrapolated") else ""
+    return text
 
 
 def _mm(values: Any) -> str:
@@ -251,6 +292,26 @@ def markdown(report: dict[str, Any]) -> str:
             f"{_pm(c['moment_scale'], c['moment_scale_stderr'])} | {_pm(c['modulus_scale'], c['modulus_scale_stderr'])} | "
             f"{_pm(c['core_length_m'], c['core_length_m_stderr'], 1e3)} | {c['fit_time_s']:.1f} s |"
         )
+    lines += [
+        "",
+        "Each round's trial against the previous round's calibration (held out): the RMS miss of the nominal "
+        "model over its setpoints, and how much of it the calibrated parameters (moment, modulus, core length, "
+        "clamp compliance, tip mass) and the correction learned from the earlier bags closed.",
+        "",
+        "| round | clamp compliance (rad/(N m)) | tip mass (mg) | nominal miss (um) | closed by parameters | "
+        "closed by the learned correction |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in report["rounds"]:
+        c, gap = r["calibration"], r.get("gap") or {}
+        tip = c.get("tip_mass_kg")
+        lines.append(
+            f"| {r['round']} | {_pm(c.get('clamp_compliance_rad_per_nm'), c.get('clamp_compliance_rad_per_nm_stderr'))} | "
+            f"{_pm(tip, c.get('tip_mass_kg_stderr'), 1e6)} | {_num(gap.get('nominal_rms_m'), 1e6, '.0f')} | "
+            f"{_num(gap.get('closed_by_parameters'), 100, '.0f', ' %')} | "
+            f"{_num(gap.get('closed_by_correction'), 100, '.0f', ' %')}"
+            f"{' (extrapolated)' if gap.get('correction_extrapolated') else ''} |"
+        )
     if truth:
         lines += [
             "",
@@ -258,11 +319,17 @@ def markdown(report: dict[str, Any]) -> str:
             f"moment_scale {truth['moment_scale']:.4f} (Br x {truth['remanence_scale']:.3f}, field gain "
             f"{truth['field_gain']:.3f}, twist {truth['twist_deg']:.1f} deg), modulus_scale "
             f"{truth['modulus_scale']:.4f}, core length {truth['core_length_m'] * 1e3:.2f} +- "
-            f"{truth['segment_length_sigma_m'] * 1e3:.2f} mm, angle error sigma {truth['angle_error_deg']:.2f} deg.",
+            f"{truth['segment_length_sigma_m'] * 1e3:.2f} mm, angle error sigma {truth['angle_error_deg']:.2f} deg, "
+            f"clamp compliance {truth.get('clamp_compliance_rad_per_nm', 0.0):.4g} rad/(N m), tip mass "
+            f"{truth.get('tip_mass_kg', 0.0) * 1e6:.2f} mg.",
         ]
     warnings = [w for r in report["rounds"] for w in r["calibration"].get("warnings", [])]
     lines += [""] + [f"- WARNING (round calibration): {w}" for w in dict.fromkeys(warnings)]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _num(value: float | None, scale: float, fmt: str, unit: str = "") -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value * scale:{fmt}}{unit}"
 
 
 def _pm(value: float | None, err: float | None, scale: float = 1.0) -> str:
@@ -381,7 +448,15 @@ def main(argv: list[str] | None = None) -> int:
     say = (lambda text: print(text, file=sys.stderr)) if args.json else print
     try:
         with running_lab(args.config, args.verbose):
-            report = run_campaign(desired, args.field_mt * 1e-3, args.rounds, out_dir, args.scenario or "custom", say)
+            report = run_campaign(
+                desired,
+                args.field_mt * 1e-3,
+                args.rounds,
+                out_dir,
+                args.scenario or "custom",
+                say,
+                Path(args.config) if args.config else None,
+            )
     except (CampaignError, TrialError, TimeoutError, ValueError) as exc:
         from tentacle_ros.client import reason_of
 

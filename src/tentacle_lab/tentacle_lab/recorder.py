@@ -89,6 +89,9 @@ class Recorder(Node):
             self, "chunk_bytes", 262144, "MCAP chunk size (a SIGKILL loses at most this)", (4096, 1 << 26)
         )
         flush_period_s = declare(self, "flush_period_s", 0.5, "flush the bag this often (s)", (0.05, 60.0))
+        write_queue = declare(
+            self, "write_queue", 64, "messages handed to the bag's writer thread (0: write in the callback)", (0, 10000)
+        )
         trial_id = declare(self, "trial_id", "", "trial id stored in the bag's metadata")
         if not (len(self.topics) == len(self.types) == len(self.kinds)):
             raise BagError("topics, topic_types and topic_qos must have the same length (one entry per topic)")
@@ -100,6 +103,7 @@ class Recorder(Node):
             chunk_bytes=chunk_bytes,
             custom_data={"trial_id": trial_id, "recorder": "tentacle_lab.recorder"},
             compression=compression,
+            write_queue=write_queue,
         )
         self.frame_keepers = {
             topic: FrameKeeper(self.decimation, keep_measured, lookback_s, outside_period_s)

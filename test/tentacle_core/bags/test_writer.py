@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -108,3 +109,21 @@ def test_writer_errors_say_what_to_do(tmp_path: Path):
     closed.close()  # twice is fine
     with pytest.raises(bagio.BagError, match="not open"):
         closed.write("/trial/events", NS, b"\x00\x01\x00\x00")
+
+
+def test_a_writer_thread_writes_the_same_bag_and_its_flush_reaches_the_file(tmp_path: Path):
+    with bagio.BagWriter(tmp_path / "direct") as writer:
+        fill_bag(writer, 8)
+    threaded = bagio.BagWriter(tmp_path / "threaded", write_queue=4).open()
+    fill_bag(threaded, 8)
+    threaded.flush()
+    deadline = time.monotonic() + 30.0
+    while len(bagio.read_messages(tmp_path / "threaded")) < 24:  # unclosed: read up to the last flush
+        assert time.monotonic() < deadline, "the writer thread's flush never reached the file"
+        time.sleep(0.01)
+    threaded.close()
+    direct = bagio.read_messages(tmp_path / "direct", tolerant=False)
+    again = bagio.read_messages(tmp_path / "threaded", tolerant=False)
+    assert [(m.topic, m.log_time_ns, m.data) for m in direct] == [(m.topic, m.log_time_ns, m.data) for m in again]
+    with pytest.raises(bagio.BagError, match="write_queue"):
+        bagio.BagWriter(tmp_path / "q", write_queue=-1)

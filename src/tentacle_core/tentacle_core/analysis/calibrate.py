@@ -160,6 +160,8 @@ def data_from_bags(paths: Iterable[str | Path], scene: str | None = None) -> Cal
     for path in paths:
         trial = analyze_bag(path)
         label = trial.trial_id or str(path)
+        if trial.bag_damage:
+            skipped.append(f"{label}: calibrated from what the damaged bag holds ({trial.bag_damage})")
         if trial.is_single:
             skipped.append(f"{label}: single-segment specimen (another object), left out")
             continue

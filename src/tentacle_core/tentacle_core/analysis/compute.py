@@ -186,6 +186,11 @@ class TrialAnalysis:
         """A single-segment calibration trial (Fig. 8), not a shape scenario."""
         return self.scenario in SINGLE_SCENARIOS
 
+    @property
+    def bag_damage(self) -> str:
+        """What the shared bag reader recovered and lost from a damaged bag ("" for a whole one)."""
+        return "" if self.complete else (self.warnings[0] if self.warnings else "the bag is damaged")
+
 
 def _median(rows: Sequence[Sequence[float]]) -> list[float] | None:
     if not rows or any(len(r) != len(rows[0]) for r in rows) or not len(rows[0]):

@@ -14,6 +14,8 @@ and ``repair`` writes a closed copy.
 from __future__ import annotations
 
 import io
+import queue
+import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -42,6 +44,9 @@ class BagWriter:
             the last :meth:`flush`).
         custom_data: string pairs stored in ``metadata.yaml`` (trial id, versions …).
         compression: chunk compression, one of :data:`COMPRESSIONS` (default zstd).
+        write_queue: 0 writes (and compresses) in the caller's thread; N > 0 hands up to N
+            messages to a writer thread, so that a recorder's receiving thread never waits on zstd
+            (a full queue makes :meth:`write` wait: nothing is dropped).
 
     Raises:
         BagError: the folder exists, or the storage or compression is unknown.
@@ -54,6 +59,7 @@ class BagWriter:
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
         custom_data: Mapping[str, str] | None = None,
         compression: str = "zstd",
+        write_queue: int = 0,
     ) -> None:
         if storage != "mcap":
             raise BagError(f"unknown storage '{storage}': bags are written as 'mcap' (old .db3 bags still read)")
@@ -61,6 +67,8 @@ class BagWriter:
             raise BagError(f"unknown compression '{compression}': expected one of {', '.join(COMPRESSIONS)}")
         if not 1024 <= int(chunk_bytes) <= 1 << 30:
             raise BagError(f"chunk_bytes {chunk_bytes} is out of range: use 1 KiB to 1 GiB (default 256 KiB)")
+        if not 0 <= int(write_queue) <= 100_000:
+            raise BagError(f"write_queue {write_queue} is out of range: 0 (no writer thread) to 100000 messages")
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f"{self.path} exists already: choose a new bag folder (bags are never overwritten)")
@@ -79,6 +87,11 @@ class BagWriter:
         self.counts: dict[str, int] = {}
         self.bytes_written = 0  # serialized message bytes handed to the writer
         self.closed = False
+        self._lock = threading.Lock()  # the mcap writer is used by one thread at a time
+        self._queue_size = int(write_queue)
+        self._queue: queue.Queue[tuple[int, int, bytes, int] | str] | None = None
+        self._worker: threading.Thread | None = None
+        self._worker_error: BaseException | None = None
 
     # -- life cycle ---------------------------------------------------------------------------------
     def open(self) -> BagWriter:
@@ -95,6 +108,10 @@ class BagWriter:
         self._mcap = Writer(self._stream, chunk_size=self._chunk_bytes, compression=COMPRESSIONS[self.compression])
         self._mcap.start(profile="ros2", library="tentacle_core bags")
         self._stream.flush()
+        if self._queue_size:
+            self._queue = queue.Queue(maxsize=self._queue_size)
+            self._worker = threading.Thread(target=self._drain, name=f"bag writer {self.path.name}", daemon=True)
+            self._worker.start()
         return self
 
     def __enter__(self) -> BagWriter:
@@ -119,13 +136,14 @@ class BagWriter:
             return
         writer = self._writer()
         profiles = qos_profiles(qos)
-        if msgtype not in self._schemas:
-            text, _hash = message_definition(msgtype)
-            self._schemas[msgtype] = writer.register_schema(msgtype, "ros2msg", text.encode())
+        text, _hash = message_definition(msgtype)
         qos_yaml = yaml.safe_dump(profiles, sort_keys=True).strip()
-        channel = writer.register_channel(
-            topic, "cdr", self._schemas[msgtype], metadata={"offered_qos_profiles": qos_yaml}
-        )
+        with self._lock:
+            if msgtype not in self._schemas:
+                self._schemas[msgtype] = writer.register_schema(msgtype, "ros2msg", text.encode())
+            channel = writer.register_channel(
+                topic, "cdr", self._schemas[msgtype], metadata={"offered_qos_profiles": qos_yaml}
+            )
         self._channels[topic] = (channel, msgtype, qos)
         self.counts[topic] = 0
 
@@ -138,20 +156,57 @@ class BagWriter:
         entry = self._channels.get(topic)
         if entry is None:
             raise BagError(f"{topic}: not registered, call add_topic first")
-        writer = self._writer()
+        self._writer()
+        self._raise_worker_error()
         stamp = int(log_time_ns)
         payload = bytes(data)
-        big = len(payload) >= self._chunk_bytes // 2
-        if big and self._pending:
-            self.flush()  # a camera frame gets a chunk of its own: readers of the rest skip it
-        writer.add_message(entry[0], stamp, payload, stamp, sequence=self.counts[topic])
+        item = (entry[0], stamp, payload, self.counts[topic])
         self.counts[topic] += 1
         self.bytes_written += len(payload)
-        self._pending += 1
         self._first_ns = stamp if self._first_ns is None else min(self._first_ns, stamp)
         self._last_ns = max(self._last_ns, stamp)
-        if big:
-            self.flush()
+        if self._queue is not None:
+            self._queue.put(item)
+        else:
+            self._append(*item)
+
+    def _append(self, channel: int, stamp: int, payload: bytes, sequence: int) -> None:
+        """Add one message to the MCAP file (in the writer thread when there is one)."""
+        assert self._mcap is not None
+        big = len(payload) >= self._chunk_bytes // 2
+        with self._lock:
+            if big and self._pending:
+                self._flush_now()  # a camera frame gets a chunk of its own: readers of the rest skip it
+            self._mcap.add_message(channel, stamp, payload, stamp, sequence=sequence)
+            self._pending += 1
+            if big:
+                self._flush_now()
+
+    def _flush_now(self) -> None:
+        """Close the chunk and push it to the file (the lock is held)."""
+        if self._mcap is not None and self._pending:
+            self._mcap.flush()  # type: ignore[no-untyped-call]  # mcap ships no annotation here
+            self._pending = 0
+
+    def _drain(self) -> None:
+        """The writer thread: messages and flushes in the order they were handed over."""
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item == "stop":
+                return
+            try:
+                if item == "flush":
+                    with self._lock:
+                        self._flush_now()
+                elif isinstance(item, tuple):
+                    self._append(*item)
+            except (OSError, ValueError) as exc:  # a full disk: the caller hears of it at its next write
+                self._worker_error = exc
+
+    def _raise_worker_error(self) -> None:
+        if self._worker_error is not None:
+            raise BagError(f"{self.path}: writing failed ({self._worker_error}); is the disk full?")
 
     def write_message(self, topic: str, log_time_ns: int, msg: Any) -> None:
         """Serialize a rosbags message object (from :func:`typestore`) and append it.
@@ -165,16 +220,24 @@ class BagWriter:
         self.write(topic, log_time_ns, typestore().serialize_cdr(msg, entry[1]))
 
     def flush(self) -> None:
-        """Make everything written so far survive a crash (closes the chunk, pushes it to the file)."""
-        if self._mcap is not None and not self.closed and self._pending:
-            self._mcap.flush()  # type: ignore[no-untyped-call]  # mcap ships no annotation here
-            self._pending = 0
+        """Make everything written so far survive a crash (closes the chunk, pushes it to the file;
+        with a writer thread: once the thread has written what came before)."""
+        if self._mcap is None or self.closed:
+            return
+        if self._queue is not None:
+            self._queue.put("flush")
+            return
+        with self._lock:
+            self._flush_now()
 
     def close(self) -> None:
         """Write the summary and ``metadata.yaml``; safe to call twice."""
         if self.closed or self._mcap is None or self._stream is None:
             self.closed = True
             return
+        if self._queue is not None and self._worker is not None:
+            self._queue.put("stop")  # after everything handed over before it
+            self._worker.join()
         metadata = self._metadata()
         # rosbag2 keeps a copy of metadata.yaml inside the MCAP file: a bag that lost its
         # metadata.yaml can be re-indexed from it

@@ -158,7 +158,7 @@ def test_ties_go_to_the_design_nearer_its_grid_design():
             self.raw_mape_p50, self.valid = p50, True
 
     assert least_sensitive([E(0.10), E(0.101), E(0.2)], [0.3, 0.1, 0.0], 0.02) == 1
-    assert least_sensitive([E(0.10), E(0.15)], [0.3, 0.1], 0.02) == 0
+    assert least_sensitive([E(0.10), E(0.15)], [0.3, 0.1], 0.10) == 0
     assert least_sensitive([E(math.nan)], [0.0], 0.02) == -1
 
 
@@ -171,7 +171,7 @@ def test_the_solver_returns_the_least_sensitive_of_the_example_designs(solver):
     expected = [robust.expected, *robust.alternatives_expected]
     assert all(e is not None and e.valid for e in expected)
     p50 = [e.raw_mape_p50 for e in expected if e is not None]
-    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.02
+    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.10  # a tie within 10 %
     assert max(p50) > 2.5 * min(p50)
     assert nearest.expected is not None and nearest.expected.raw_mape_p50 >= robust.expected.raw_mape_p50 * 0.98
     assert nearest.error_max_m <= robust.error_max_m + 1e-12 or nearest.error_max_m < 5e-5

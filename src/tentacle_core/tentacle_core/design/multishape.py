@@ -253,8 +253,9 @@ class MultiShapeDesigner:
         """The design to verify, its expected error and the other reaching designs' (robust design).
 
         Robust, every candidate within tolerance at every pair (``worst`` <= 1) is evaluated for the
-        scene's fabrication tolerances (:mod:`.robust`) and the lowest expected p50 wins (ties: the one
-        nearer its grid design); otherwise, or when none reaches, the nearest candidate alone.
+        scene's fabrication tolerances (:mod:`.robust`) and the lowest expected p50 wins (ties: the
+        nearest candidate, then the one nearer its grid design); otherwise, or when none reaches, the
+        nearest candidate alone.
         """
         nearest = int(np.argmin(worst))
         shape_pairs = [ShapePair(p.desired_dx_m, abs(p.field.tesla), p.shift_rad) for p in pairs]
@@ -269,7 +270,10 @@ class MultiShapeDesigner:
             return nearest, expected_errors(self.solver.scene, phi[nearest][None], shape_pairs, cfg)[0], []
         errors = expected_errors(self.solver.scene, phi[reaching], shape_pairs, cfg)
         level = self.solver.levels[self.solver._key(self.solver.field_tesla)]
-        gaps = [circular_distance(row, self.solver._grid_design(level, row)[0]) for row in phi[reaching]]
+        gaps = [  # ties: the nearest candidate, then the one nearer its grid design
+            0.0 if i == nearest else 1.0 + circular_distance(phi[i], self.solver._grid_design(level, phi[i])[0])
+            for i in reaching
+        ]
         pick = least_sensitive(errors, gaps, float(self.solver.robust_cfg["tie_relative"]))
         if pick < 0:
             return nearest, None, []

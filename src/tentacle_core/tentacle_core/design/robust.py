@@ -48,7 +48,7 @@ DEFAULTS: dict[str, Any] = {
     "n_draws": 1000,  # normal draws of the linear model (fixed seed: the same for every candidate)
     "n_tentacles": 48,  # tentacles drawn when the Monte Carlo is needed
     "nonlinearity_limit": 0.3,  # quadratic / linear response above this: Monte Carlo
-    "tie_relative": 0.02,  # expected p50 within this (relative) of the lowest counts as a tie
+    "tie_relative": 0.10,  # expected p50 within this of the lowest is a tie (40-60 made tentacles cannot tell)
     "seed": 0,
 }
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import MagneticField
@@ -33,7 +33,7 @@ from coil_driver_node.messages import diagnostic_statuses, field_message, state_
 from tentacle_core.coil.backends import BackendError, create_backend
 from tentacle_core.coil.controller import CANCELLED, SUCCEEDED, CoilController
 from tentacle_core.coil.helmholtz import field_uniformity, load_coil_config
-from tentacle_core.coil.limits import CoilLimits, GoalRejected
+from tentacle_core.coil.limits import CoilLimits, GoalRejected, RampGoal
 from tentacle_msgs.action import RampField
 from tentacle_msgs.msg import CoilState
 from tentacle_ros.diagnostics import DiagnosticsPublisher
@@ -71,7 +71,7 @@ class CoilDriverNode(LifecycleNode):
         self.controller: CoilController | None = None
         self._timers: list[Any] = []
         self._pubs: list[Any] = []
-        self._reserved_goal = None
+        self._reserved_goal: RampGoal | None = None
         self.last_rejection = ""
         self.last_hold_message = ""
         self.uniformity: list[dict[str, float]] = []
@@ -147,6 +147,9 @@ class CoilDriverNode(LifecycleNode):
 
     def on_activate(self, state: Any) -> TransitionCallbackReturn:
         """Switch the output on at 0 T and accept goals."""
+        if self.controller is None:
+            self.get_logger().error("activate failed: the driver is not configured")
+            return TransitionCallbackReturn.FAILURE
         try:
             self.controller.activate()
         except BackendError as exc:
@@ -223,6 +226,8 @@ class CoilDriverNode(LifecycleNode):
         controller, behaviour = self.controller, self.p("cancel_behaviour")
         result = RampField.Result()
         try:
+            if controller is None or self._reserved_goal is None:
+                raise GoalRejected("coil_driver is not configured, or no goal was reserved")
             run = controller.start(self._reserved_goal)
         except (GoalRejected, AttributeError) as exc:
             goal_handle.abort()

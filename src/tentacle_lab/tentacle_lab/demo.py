@@ -16,9 +16,10 @@ import threading
 import time
 from pathlib import Path
 
+from tentacle_core.config import RUNS_DIR
 from tentacle_lab.launcher import DEFAULT_LAB_FILE, LabConfigError, load_lab_config
 from tentacle_lab.launcher import run as run_lab
-from tentacle_lab.trial import RUNS_DIR, TrialError, TrialPlan, run_trial
+from tentacle_lab.trial import TrialError, TrialPlan, run_trial
 
 PAPER_SCENARIOS = ("A", "B", "C")
 PAPER_SCENARIOS_NOTE = (

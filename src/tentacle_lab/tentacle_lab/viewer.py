@@ -27,10 +27,10 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import foxglove
-from foxglove.websocket import ChannelView, Client
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from tentacle_core.bags import BagError, typestore
 from tentacle_core.config import CONFIG_DIR
@@ -126,7 +126,8 @@ class ViewerServer:
                 host=host,
                 port=port,
                 context=self.context,
-                server_listener=self,
+                # the SDK calls only the callbacks a listener defines (subscribe, unsubscribe here)
+                server_listener=cast(ServerListener, self),
                 message_backlog_size=message_backlog,
                 playback_time_range=playback_time_range,
             )

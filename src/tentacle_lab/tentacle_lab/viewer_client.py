@@ -16,6 +16,7 @@ from typing import Any
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Subprotocol
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
@@ -45,7 +46,7 @@ class FoxgloveClient:
 
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
         self.ws: ClientConnection = connect(
-            url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s, max_size=None, compression=None
+            url, subprotocols=[Subprotocol(SUBPROTOCOL)], open_timeout=timeout_s, max_size=None, compression=None
         )
         self.server_info: dict[str, Any] = {}
         self.channels: dict[str, dict[str, Any]] = {}  # topic -> advertised channel

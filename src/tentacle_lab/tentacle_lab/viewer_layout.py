@@ -16,7 +16,7 @@ from __future__ import annotations
 import itertools
 import json
 import sys
-from typing import Any
+from typing import Any, Literal
 
 import foxglove.layouts as fl
 
@@ -30,13 +30,14 @@ N_SEGMENTS = 3  # the shipped scene's; a lab with more segments adds series in F
 def _dx_plot() -> fl.PlotPanel:
     """Per segment: requested (dotted), predicted by the physics (dashed), measured (solid), in m."""
     series = []
+    rows: tuple[tuple[str, Literal["solid", "dashed", "dotted"], str], ...] = (
+        ("requested_dx_m", "dotted", "requested"),
+        ("verified_dx_m", "dashed", "predicted"),
+        ("measured_dx_m", "solid", "measured"),
+    )
     for k in range(N_SEGMENTS):
         colour = SEGMENT_COLOURS[k % len(SEGMENT_COLOURS)]
-        for field, style, label in (
-            ("requested_dx_m", "dotted", "requested"),
-            ("verified_dx_m", "dashed", "predicted"),
-            ("measured_dx_m", "solid", "measured"),
-        ):
+        for field, style, label in rows:
             series.append(
                 fl.PlotSeries(
                     enabled=True,

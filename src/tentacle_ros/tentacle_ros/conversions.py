@@ -13,7 +13,7 @@ from __future__ import annotations
 import array
 import math
 from collections.abc import Iterable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -119,7 +119,7 @@ def msg_to_image(msg: Any, desired_encoding: str | None = None) -> np.ndarray:
     if buf.size < step * height:  # last row unpadded: pad a copy so that the reshape below works
         buf = np.concatenate([buf, np.zeros(step * height - buf.size, np.uint8)])
     rows = buf[: step * height].reshape(height, step)[:, :row_bytes]
-    order = ">" if msg.is_bigendian else "<"
+    order: Literal[">", "<"] = ">" if msg.is_bigendian else "<"
     pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).astype(dtype, copy=False)
     image = pixels.reshape(height, width, channels) if channels == 3 else pixels.reshape(height, width)
     image = np.array(image, copy=True)
@@ -250,14 +250,14 @@ def seconds_to_stamp(seconds: float) -> Any:
 
 # -- our messages -----------------------------------------------------------------------------------
 def segment_deflections_msg(
-    dx_m: Sequence[float],
-    dy_m: Sequence[float],
+    dx_m: Sequence[float] | np.ndarray,
+    dy_m: Sequence[float] | np.ndarray,
     valid: bool,
     status: str,
     source: str,
-    x_m: Sequence[float] = (),
-    y_m: Sequence[float] = (),
-    confidence: Sequence[float] = (),
+    x_m: Sequence[float] | np.ndarray = (),
+    y_m: Sequence[float] | np.ndarray = (),
+    confidence: Sequence[float] | np.ndarray = (),
     tip_dx_m: float = math.nan,
     tip_dy_m: float = math.nan,
     header: Any = None,

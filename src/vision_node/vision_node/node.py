@@ -10,6 +10,9 @@ becomes the reference: take it with the field off) and ``/vision/reset``. Parame
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -36,7 +39,7 @@ from tentacle_ros.spin import spin_node
 class VisionNode(Node):
     """ROS wiring around :class:`DeflectionMeter`."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("vision", **kwargs)
         self._px_per_m = declare(
             self, "px_per_m", 0.0, "image scale, px/m; 0 = from the calibration square", (0.0, 1e8)
@@ -72,7 +75,9 @@ class VisionNode(Node):
             description="where the reference looks for the rod: [u0, v0, u1, v1] px; [] = all",
             type=ParameterType.PARAMETER_INTEGER_ARRAY,
         )
-        self._roi_px = list(self.declare_parameter("roi_px", Parameter.Type.INTEGER_ARRAY, roi_desc).value or [])
+        self._roi_px: list[int] = list(
+            self.declare_parameter("roi_px", Parameter.Type.INTEGER_ARRAY, roi_desc).value or []
+        )
         try:
             self._scene = load_scene(self._scene_name, self._scene_file or None)
         except SceneError as exc:
@@ -82,8 +87,8 @@ class VisionNode(Node):
         self._config = self._segmentation_config()
         self.add_on_set_parameters_callback(self._check_parameters)
         self._meter = self._new_meter()
-        self._last_frame = None
-        self._last_header = None
+        self._last_frame: np.ndarray | None = None
+        self._last_header: Any = None
         self._count = 0
         self.add_post_set_parameters_callback(self._on_parameters)
         self._pub = self.create_publisher(SegmentDeflections, "~/deflections", STATE)
@@ -124,10 +129,12 @@ class VisionNode(Node):
             self._square_m,
             lens=self._lens,
             scale_from_rod_length=self._scale_from_rod_length and self._px_per_m <= 0,
-            roi_px=tuple(self._roi_px) if len(self._roi_px) == 4 else None,
+            roi_px=(self._roi_px[0], self._roi_px[1], self._roi_px[2], self._roi_px[3])
+            if len(self._roi_px) == 4
+            else None,
         )
 
-    def _check_parameters(self, parameters: list) -> SetParametersResult:
+    def _check_parameters(self, parameters: list[Parameter[Any]]) -> SetParametersResult:
         """Refuse a scene that does not load, an unknown rod kind or orientation, with the reason."""
         for p in parameters:
             reason = ""
@@ -170,7 +177,7 @@ class VisionNode(Node):
         "roi_px",
     )
 
-    def _on_parameters(self, parameters: list) -> None:
+    def _on_parameters(self, parameters: list[Parameter[Any]]) -> None:
         """Apply a new scale, rod or thresholds (the reference is dropped: its scale may differ)."""
         for p in parameters:
             if p.name == "scene":
@@ -217,7 +224,7 @@ class VisionNode(Node):
             image = annotate(frame, result, self._meter.reference, self._debug_scale)
             self._debug_pub.publish(image_to_msg(image, "bgr8", msg.header.frame_id, msg.header.stamp))
 
-    def _publish(self, result: FrameMeasurement, header) -> None:
+    def _publish(self, result: FrameMeasurement, header: Any) -> None:
         out = segment_deflections_msg(
             result.dx_m,
             result.dy_m,

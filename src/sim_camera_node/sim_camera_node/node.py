@@ -13,6 +13,8 @@ Parameters: see ``config/sim_camera.yaml``.
 from __future__ import annotations
 
 import math
+from functools import partial
+from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
@@ -20,10 +22,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 
+from tentacle_core.physics.base import ForwardResult
 from tentacle_core.physics.field import FieldVector
 from tentacle_core.scene import SceneError, load_scene
 from tentacle_core.sim.plant import Fabrication, ShapeCache, fabricate, smooth_centreline
-from tentacle_core.sim.render import Appearance, CameraConfig, expose, render_clean
+from tentacle_core.sim.render import Appearance, CameraConfig, RenderTruth, expose, render_clean
 from tentacle_msgs.msg import SegmentDeflections, TentacleDesign, TentacleShape
 from tentacle_ros.conversions import camera_info_msg, image_to_msg, segment_deflections_msg, to_float_list
 from tentacle_ros.params import declare
@@ -34,9 +37,9 @@ from tentacle_ros.spin import spin_node
 class SimCameraNode(Node):
     """ROS wiring around the plant (plant.py) and the renderer (render.py)."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_camera", **kwargs)
-        d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
+        d = partial(declare, self)
         self._model_name = d(
             "model",
             "elastica",
@@ -47,7 +50,9 @@ class SimCameraNode(Node):
             description="magnetisation angles, deg (set: overrides the design topic)",
             type=ParameterType.PARAMETER_DOUBLE_ARRAY,
         )
-        self._phi_param = self.declare_parameter("phi_deg", Parameter.Type.DOUBLE_ARRAY, phi_desc).value
+        self._phi_param: list[float] = list(
+            self.declare_parameter("phi_deg", Parameter.Type.DOUBLE_ARRAY, phi_desc).value or []
+        )
         scene_file = d("scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self._scene_file = scene_file
         self._scene_name = scene_name = d(
@@ -111,8 +116,10 @@ class SimCameraNode(Node):
         origin = None if origin_u < 0 or origin_v < 0 else (origin_u, origin_v)
         self._camera = CameraConfig(width, height, px_per_m, origin)
         self._design_note = ""
-        self._rendered_field = None
-        self._clean = self._truth = self._result = None
+        self._rendered_field: float | FieldVector | None = None
+        self._clean: np.ndarray | None = None
+        self._truth: RenderTruth | None = None
+        self._result: ForwardResult | None = None
         phi = np.radians(self._phi_param) if self._phi_param else np.zeros(self._scene.n_segments)
         if not self._phi_param:
             self._design_note = "no design received yet (phi = 0)"
@@ -136,7 +143,7 @@ class SimCameraNode(Node):
         self._shapes = ShapeCache(tentacle, self._model_name, self._resolution)
         self._rendered_field = None
 
-    def _check_parameters(self, parameters: list) -> SetParametersResult:
+    def _check_parameters(self, parameters: list[Parameter[Any]]) -> SetParametersResult:
         """Refuse a scene that does not load, or angles that do not fit it."""
         names = {p.name: p.value for p in parameters}
         try:
@@ -150,7 +157,7 @@ class SimCameraNode(Node):
             )
         return SetParametersResult(successful=True)
 
-    def _on_parameters(self, parameters: list) -> None:
+    def _on_parameters(self, parameters: list[Parameter[Any]]) -> None:
         """A new scene or phi_deg: fabricate the tentacle again (phi_deg [] = follow the design topic)."""
         names = {p.name: p.value for p in parameters}
         if "scene" not in names and "phi_deg" not in names:
@@ -203,6 +210,8 @@ class SimCameraNode(Node):
                     self._scene, s, xy, self._camera, self._look, self._rng, self._shapes.tentacle.core_bounds_m
                 )
             self._result, self._rendered_field = result, self._field
+        if self._clean is None:  # no shape drawn yet: nothing to show
+            return
         stamp = self.get_clock().now().to_msg()
         frame = expose(self._clean, self._look, self._rng)
         self._image_pub.publish(image_to_msg(frame, self._encoding if frame.ndim == 3 else "mono8", "camera", stamp))
@@ -220,8 +229,10 @@ class SimCameraNode(Node):
         )
         self._publish_truth(stamp)
 
-    def _publish_truth(self, stamp) -> None:
-        r, tentacle = self._result, self._shapes.tentacle
+    def _publish_truth(self, stamp: Any) -> None:
+        r, tentacle, shown = self._result, self._shapes.tentacle, self._rendered_field
+        if r is None or shown is None:  # nothing solved yet
+            return
         status = r.status if not r.message else f"{r.status}: {r.message}"
         if self._design_note:
             status = f"{status}; {self._design_note}"
@@ -244,7 +255,6 @@ class SimCameraNode(Node):
         shape.s = to_float_list(r.s_m)
         shape.x, shape.y = to_float_list(r.centreline_m[:, 0]), to_float_list(r.centreline_m[:, 1])
         shape.poi_x, shape.poi_y = to_float_list(r.poi_xy_m[:, 0]), to_float_list(r.poi_xy_m[:, 1])
-        shown = self._rendered_field  # the field of the shape drawn and told
         shape.field_tesla = (
             -float(shown.components_tesla[1]) if isinstance(shown, FieldVector) else float(shown)
         )  # the component along -y, as the coil reports it

@@ -26,8 +26,8 @@ lab:
       params_file: config/vision.yaml
       restart: true
   watch:                      # what `tentacle trial` watches while it runs (docs/trials.md)
-    stall_periods: 20         # a stream is lost after this many of its periods without a message...
-    min_gap_s: 2.0            # ...and never sooner than this (s)
+    stall_periods: 12         # a stream is lost after this many of its periods (nominal, or as seen) without a message...
+    min_gap_s: 2.5            # ...and never sooner than this (s)
     camera_rate_hz: 15.0      # /camera/camera_info and /vision/deflections (config/sim_camera.yaml rate_hz)
     coil_state_rate_hz: 10.0  # /coil_driver/state (the coil driver's state_rate_hz)
     first_message_timeout_s: 15.0   # a trial refuses to start when a watched stream sent nothing in this time

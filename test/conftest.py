@@ -29,10 +29,12 @@ def _unused_ros_domain() -> int:
             digits = f.name[len("fastdds_port") :].split("_")[0]
             if digits.isdigit():
                 taken.add((int(digits) - 7400) // 250)
+    from tentacle_ros.dds import domain_claimed
+
     start = os.getpid() % 100
     for k in range(100):
         domain = 1 + (start + k) % 100
-        if domain not in taken:
+        if domain not in taken and not domain_claimed(domain):  # nor a lab's (tentacle up holds a lock)
             return domain
     return 1 + start
 

@@ -41,9 +41,17 @@ def test_a_new_publisher_is_a_restart_and_says_what_it_costs():
     w.arrived("/vision/deflections", 0.0, "old")
     w.arrived("/vision/deflections", 0.1, "old")
     assert w.check(0.2) is None
-    w.arrived("/vision/deflections", 0.3, "new")
-    loss = w.check(0.3)
+    w.arrived("/vision/deflections", 3.3, "new")
+    loss = w.check(3.3)
     assert loss is not None and loss.cause == "restarted" and "without the trial's reference" in loss.detail
+
+
+def test_a_second_publisher_beside_a_live_one_is_a_second_lab_not_a_restart():
+    w = watch()
+    w.arrived("/vision/deflections", 0.0, "ours")
+    w.arrived("/vision/deflections", 0.2, "theirs")
+    loss = w.check(0.2)
+    assert loss.cause == "doubled" and "another lab or tool on this ROS domain" in loss.detail
 
 
 def test_faults_processes_and_streams_not_yet_heard():
@@ -61,3 +69,27 @@ def test_faults_processes_and_streams_not_yet_heard():
 def test_bad_settings_are_refused(periods, gap):
     with pytest.raises(ValueError):
         LivenessWatch(periods, gap)
+
+
+def test_a_pause_for_a_call_suspends_the_gaps_and_restarts_them_at_the_answer():
+    w = watch()
+    w.arrived("/camera/camera_info", 0.0, "cam")
+    w.pause()
+    assert w.check(10.0) is None
+    w.resume(10.0)
+    assert w.check(10.9) is None
+    assert w.check(11.1).node == "sim_camera"
+
+
+def test_a_stream_slowed_by_load_gets_a_longer_gap_and_a_death_is_lost_at_once():
+    w = watch()
+    for k in range(200):  # vision keeps 2 Hz, not 15, on a loaded machine
+        w.arrived("/vision/deflections", 0.5 * k, "vis")
+    assert 4.5 < w.max_gap_s("/vision/deflections") <= 5.0  # 10 observed periods of ~0.5 s
+    assert w.check(99.5 + 4.0) is None
+    w.node_died("vision", "signal 9", 104.0)
+    loss = w.check(104.0)
+    assert loss.cause == "lost" and "the lab saw it die: signal 9" in loss.detail and "reference" in loss.detail
+    other = watch()
+    other.node_died("tentacle_design", "signal 9", 1.0)  # not watched: the trial does not need it now
+    assert other.check(1.0) is None

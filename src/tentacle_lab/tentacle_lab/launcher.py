@@ -40,6 +40,8 @@ _NODE_KEYS = {"executable", "params_file", "restart", "node_name", "args", "max_
 _LAB_KEYS = {"nodes", "startup_timeout_s", "shutdown_timeout_s", "view", "view_params_file", "domain", "watch"}
 #: the viewer bridge (`tentacle view`): started as one more process of the lab when ``view: true``
 VIEWER = "viewer"
+#: the launcher's announcements (std_msgs/String, JSON: {"event": "died", "node", "how", "pid"})
+LAB_EVENTS = "/lab/events"
 #: `tentacle view`'s exit code when it cannot serve (port taken): restarting it cannot help
 VIEWER_CANNOT_SERVE = 2
 DEFAULT_VIEW_PARAMS_FILE = CONFIG_DIR / "viewer.yaml"
@@ -281,6 +283,8 @@ class Launcher:
 
         configure_environment(self._env)
         self.exit_codes: dict[str, list[int]] = {}
+        #: where node deaths are announced to the lab's clients (``/lab/events``; a trial watches it)
+        self.announce: Callable[[dict[str, Any]], None] = lambda _event: None
 
     # -- output ---------------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -332,6 +336,7 @@ class Launcher:
             self.exit_codes.setdefault(name, []).append(code)
             how = f"signal {-code}" if code < 0 else f"exit code {code}"
             self.say(f"node {name} DIED ({how}) after {time.monotonic() - run.started_at:.1f} s")
+            self.announce({"event": "died", "node": name, "how": how, "pid": run.process.pid})
             del self._running[name]
             if name == VIEWER and code == VIEWER_CANNOT_SERVE:  # its bind fails again on every retry
                 self.say(
@@ -472,6 +477,7 @@ def run(
     graph = None
     try:
         graph = _GraphWatcher(lab_domain_id)
+        launcher.announce = graph.announce
         launcher.start()
         _watch(launcher, graph, config, stop, on_all_up)
     finally:
@@ -521,6 +527,19 @@ class _GraphWatcher:
             context=self._context, domain_id=domain_id, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
         )
         self._node = rclpy.create_node("tentacle_launcher", context=self._context)
+        from std_msgs.msg import String
+
+        from tentacle_ros.qos import RELIABLE
+
+        self._events = self._node.create_publisher(String, LAB_EVENTS, RELIABLE)
+
+    def announce(self, event: dict[str, Any]) -> None:
+        """Publish ``event`` (JSON) on ``/lab/events``: a trial learns at once that a node it needs died."""
+        import json
+
+        from std_msgs.msg import String
+
+        self._events.publish(String(data=json.dumps(event)))
 
     def node_names(self) -> Counter[str]:
         """How many nodes of each name the graph shows (a dead one lingers until its lease ends)."""

@@ -13,6 +13,7 @@ the trial's milestones go to ``/trial/events`` so the bag explains itself.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -37,7 +38,8 @@ SINGLE_RAMP_TESLA = tuple(round(-0.010 + 0.002 * i, 6) for i in range(11))
 SINGLE_PHI_DEG = 90.0
 #: the identification ramp recorded after the design field (`--identify`): levels of both signs within
 #: the coil's limit, one weak (near-linear) and one strong (nonlinear) each way, so that a single bag
-#: separates moment from modulus (bench/campaign.py measures the standard errors per number of levels)
+#: separates moment from modulus (bench/campaign.py measures the standard errors per number of levels);
+#: on three tentacles or more it also identifies the clamp's compliance and a tip mass (analysis/calibrate.py)
 IDENTIFICATION_TESLA = (0.002, 0.008, -0.003, -0.006)
 #: a trim never asks for more than this (the design solver's coil limit, config/design.yaml)
 TRIM_LIMIT_TESLA = 0.010
@@ -190,9 +192,10 @@ class TrialRunner:
             return Parameter(name, value=value)
 
         params = [typed(k, v).to_parameter_msg() for k, v in values.items()]
-        response = self.session.call(
-            SetParameters, f"/{node_name}/set_parameters", SetParameters.Request(parameters=params)
-        )
+        with self.busy():
+            response = self.session.call(
+                SetParameters, f"/{node_name}/set_parameters", SetParameters.Request(parameters=params)
+            )
         for (name, _), result in zip(values.items(), response.results):
             if not result.successful:
                 raise TrialError(f"{node_name}: parameter {name} refused: {result.reason}")
@@ -200,7 +203,8 @@ class TrialRunner:
     def trigger(self, service: str) -> str:
         from std_srvs.srv import Trigger
 
-        response = self.session.call(Trigger, service, Trigger.Request())
+        with self.busy():
+            response = self.session.call(Trigger, service, Trigger.Request())
         if not response.success:
             raise TrialError(f"{service}: {response.message or 'refused without a reason'}")
         return str(response.message)
@@ -287,6 +291,10 @@ class TrialRunner:
             f"{os.environ.get('ROS_DOMAIN_ID', '0')}: a second lab on this domain, or a restarted driver "
             "whose old process has not left the graph yet"
         )
+
+    def busy(self) -> contextlib.AbstractContextManager[None]:
+        """While the trial waits on a call, a silent stream is no loss (the called node is computing)."""
+        return self.watch.busy() if self.watch is not None else contextlib.nullcontext()
 
     # -- failing safely ---------------------------------------------------------------------------
     def fail(self, exc: BaseException) -> TrialError:
@@ -656,7 +664,9 @@ def run_trial(
             )
             if recorder.poll() is not None:
                 raise TrialError(f"the recorder exited with code {recorder.returncode}")
-            watch = LabWatch(session.node, settings, recorder=recorder)
+            watch = LabWatch(
+                session.node, settings, recorder=recorder, drain=lambda: session.executor.spin_once(timeout_sec=0.0)
+            )
             runner = TrialRunner(session, plan, trial_id, log, watch)
             watch.where = lambda: runner.where
             # the events are not latched: every subscriber must have matched our publishers before
@@ -735,7 +745,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--identify",
         action="store_true",
-        help="also record the identification ramp (+2, +8, -3, -6 mT) for `tentacle calibrate`",
+        help="also record the identification ramp (+2, +8, -3, -6 mT) for `tentacle calibrate` (one bag: moment "
+        "and modulus; three bags or more: also the clamp's compliance and a tip mass)",
     )
     parser.add_argument(
         "--trim",
@@ -787,9 +798,7 @@ def main(argv: list[str] | None = None) -> int:
             trim=args.trim,
         )
     from tentacle_ros.client import reason_of
-    from tentacle_ros.dds import lab_description
 
-    print(f"tentacle trial: talking to {lab_description()}", file=sys.stderr)
     signal.signal(signal.SIGTERM, _sigterm_to_exit)
     try:
         bag, summary = run_trial(plan, Path(args.runs_dir))

@@ -8,7 +8,8 @@ Watched while a trial runs (settings in ``config/lab.yaml``, ``lab.watch``):
   process publishes (its reference frame died with the old one);
 * the coil driver (``/coil_driver/state``): lost when silent, restarted when a new process publishes
   (a running goal died with it), a latched fault, or not active;
-* the recorder process the trial started: stopped when it exits.
+* the recorder process the trial started: stopped when it exits;
+* ``/lab/events`` of `tentacle up`: a watched node the launcher saw die is lost at once.
 
 :meth:`LabWatch.raise_if_lost` is called from every wait of the trial (``RosSession.guard``), so a
 loss ends the trial within one spin of being noticed.
@@ -16,10 +17,12 @@ loss ends the trial within one spin of being noticed.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +33,11 @@ from tentacle_core.config import CONFIG_DIR
 from tentacle_core.liveness import LivenessWatch, Loss
 
 DEFAULT_LAB_FILE = CONFIG_DIR / "lab.yaml"
+#: where `tentacle up` announces a node's death (tentacle_lab.launcher.LAB_EVENTS; not imported: the
+#: launcher pulls in the lab file machinery a trial does not need)
+LAB_EVENTS = "/lab/events"
+#: at most this many queued callbacks are taken before a silent stream is judged
+_DRAIN_MAX = 500
 #: the coil is at zero when |B| is below this (the coil driver's absolute settling tolerance)
 ZERO_FIELD_TESLA = 2e-5
 
@@ -47,8 +55,8 @@ class LabLost(RuntimeError):
 class WatchSettings:
     """``lab.watch`` of the lab file (docs/trials.md)."""
 
-    stall_periods: float = 20.0
-    min_gap_s: float = 2.0
+    stall_periods: float = 12.0
+    min_gap_s: float = 2.5
     camera_rate_hz: float = 15.0
     coil_state_rate_hz: float = 10.0
     first_message_timeout_s: float = 15.0
@@ -99,9 +107,11 @@ class LabWatch:
         where: Callable[[], str] = lambda: "",
         recorder: subprocess.Popen[bytes] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        drain: Callable[[], None] | None = None,
     ) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import CameraInfo
+        from std_msgs.msg import String
 
         from tentacle_msgs.msg import CoilState, SegmentDeflections
         from tentacle_ros.qos import RELIABLE, SENSOR, STATE
@@ -113,6 +123,9 @@ class LabWatch:
         #: the coil driver's /diagnostics values (``last_rejection`` says why a goal was refused)
         self.coil_diagnostics: dict[str, str] = {}
         self.armed = False
+        self.arrivals = 0  # messages taken so far (a drain stops when no more come)
+        #: takes one ready callback without waiting (the session's executor); see :meth:`raise_if_lost`
+        self.drain = drain
         streams = (
             ("sim_camera", "/camera/camera_info", CameraInfo, SENSOR, settings.camera_rate_hz, "stalled", ""),
             (
@@ -122,7 +135,7 @@ class LabWatch:
                 STATE,
                 settings.camera_rate_hz,
                 "lost",
-                "restarted without the trial's reference frame (it died with the old process)",
+                "a restarted vision has no reference frame of this trial (it died with the old process)",
             ),
             (
                 "coil_driver",
@@ -141,9 +154,20 @@ class LabWatch:
         self._subscriptions.append(
             node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, RELIABLE)
         )
+        self._subscriptions.append(node.create_subscription(String, LAB_EVENTS, self._on_lab_event, RELIABLE))
+
+    def _on_lab_event(self, msg: Any) -> None:
+        """The launcher saw a node die: a node the trial needs is lost at once (not after its gap)."""
+        try:
+            event = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(event, dict) and event.get("event") == "died":
+            self.liveness.node_died(str(event.get("node", "?")), str(event.get("how", "")), self.clock())
 
     def _on_message(self, topic: str) -> Callable[[Any, Any], None]:
         def callback(msg: Any, info: Any) -> None:
+            self.arrivals += 1
             self.liveness.arrived(topic, self.clock(), _gid(info))
             if topic == "/coil_driver/state":
                 self.coil_state, self.coil_state_at = msg, self.clock()
@@ -165,6 +189,15 @@ class LabWatch:
         """Watched topics with no first message yet."""
         return self.liveness.waiting_for()
 
+    @contextlib.contextmanager
+    def busy(self) -> Iterator[None]:
+        """While the trial waits on a call (a node computing its answer): silent streams are no loss."""
+        self.liveness.pause()
+        try:
+            yield
+        finally:
+            self.liveness.resume(self.clock())
+
     def arm(self) -> None:
         """From now on faults and an inactive driver count (before, the trial is still setting up)."""
         self.armed = True
@@ -176,7 +209,17 @@ class LabWatch:
         return self.liveness.check(self.clock())
 
     def raise_if_lost(self) -> None:
-        """Raise :class:`LabLost` once something the trial needs is lost (the guard of every wait)."""
+        """Raise :class:`LabLost` once something the trial needs is lost (the guard of every wait).
+
+        Before a silent stream counts, the messages queued while this process was not scheduled are
+        taken (``drain``): on a loaded machine the trial itself, not the node, is often the late one.
+        """
+        if self.drain is not None and self.liveness.loss is None and self.liveness.silent_stream(self.clock()):
+            for _ in range(_DRAIN_MAX):
+                before = self.arrivals
+                self.drain()
+                if self.arrivals == before:
+                    break
         loss = self.loss()
         if loss is not None:
             raise LabLost(loss, self.where())

@@ -103,10 +103,18 @@ def _lock_path(domain: int) -> Path:
     return Path(tempfile.gettempdir()) / f"tentacle-lab-domain-{domain}.lock"
 
 
+def domain_claimed(domain: int) -> bool:
+    """Whether a lab of this machine holds ``domain`` now (tools choosing a free domain skip it)."""
+    return _lock_held(domain)
+
+
 def _lock_held(domain: int) -> bool:
     """Whether some process holds ``domain``'s lock now (a SIGKILLed lab's lock is released by the kernel)."""
+    path = _lock_path(domain)
+    if not path.exists():  # never created: no lab ever held it (and probing creates no file)
+        return False
     try:
-        with open(_lock_path(domain), "a+") as f:
+        with open(path) as f:
             try:
                 fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
             except BlockingIOError:

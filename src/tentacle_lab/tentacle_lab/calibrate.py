@@ -21,6 +21,17 @@ from pathlib import Path
 from typing import Any
 
 
+def angle_spread_line(result: Any) -> str:
+    """The spread of the made angles (the designs' fabrication tolerance), or why there is none."""
+    sigma, err = getattr(result, "angle_sigma_rad", math.nan), getattr(result, "angle_sigma_rad_stderr", math.nan)
+    if not math.isfinite(sigma):
+        return "  angle spread  not measured (needs the angle offsets of 3 tentacles or more): the scene's is kept"
+    return (
+        f"  angle spread  {math.degrees(sigma):.2f} +- {math.degrees(err):.2f} deg (1 sigma over the tentacles; "
+        "written as fabrication.angle_sigma_deg: the robust design uses it)"
+    )
+
+
 def format_result(result: Any) -> str:
     """A readable summary of a :class:`~tentacle_core.analysis.calibrate.CalibrationResult`."""
 
@@ -44,6 +55,7 @@ def format_result(result: Any) -> str:
         errs = result.angle_offsets_stderr_rad.get(label, [])
         text = ", ".join(pm(math.degrees(v), math.degrees(e), digits=2) for v, e in zip(offsets, errs))
         lines.append(f"  {label}: angle offsets {text} deg (this tentacle only)")
+    lines.append(angle_spread_line(result))
     for warning in result.warnings:
         lines.append(f"  WARNING: {warning}")
     return "\n".join(lines)

@@ -197,3 +197,28 @@ def test_the_expected_error_is_what_plant_tentacles_show(scene):
         e = expected[i]
         assert e.raw_mape_p50 / 1.5 <= np.median(measured) <= e.raw_mape_p50 * 1.5
         assert e.raw_mape_p90 / 1.5 <= np.quantile(measured, 0.9) <= e.raw_mape_p90 * 1.5
+
+
+def test_calibration_estimates_the_angle_spread_from_three_tentacles_or_more(scene):
+    from tentacle_core.analysis.calibrate import _angle_spread, calibrated_scene
+
+    rng = np.random.default_rng(3)
+    true_sigma = math.radians(1.0)
+    offsets = rng.normal(0.0, true_sigma, (12, 3)) + math.radians(2.0)  # a systematic 2 deg is no spread
+    fit_se = np.full((12, 3), math.radians(0.1))
+    est = _angle_spread(offsets, fit_se, True)
+    assert abs(est["angle_sigma_rad"] - true_sigma) < 3 * est["angle_sigma_rad_stderr"]
+    assert 0.1 * true_sigma < est["angle_sigma_rad_stderr"] < 0.3 * true_sigma
+    assert math.isnan(_angle_spread(offsets[:2], fit_se[:2], True)["angle_sigma_rad"])  # two are too few
+    assert math.isnan(_angle_spread(offsets, fit_se, False)["angle_sigma_rad"])  # offsets not fitted
+
+    class Result:  # the fields calibrated_scene reads
+        moment_scale, modulus_scale, core_length_m = 1.0, 1.0, scene.cores.length_m
+        clamp_compliance_rad_per_nm, tip_mass_kg = 0.0, 0.0
+        angle_sigma_rad = est["angle_sigma_rad"]
+
+    out = calibrated_scene(scene, Result())  # type: ignore[arg-type]
+    assert out.fabrication.angle_sigma_rad == pytest.approx(est["angle_sigma_rad"])
+    assert out.fabrication.core_length_sigma_m == scene.fabrication.core_length_sigma_m
+    Result.angle_sigma_rad = math.nan
+    assert calibrated_scene(scene, Result()).fabrication == scene.fabrication  # type: ignore[arg-type]

@@ -53,7 +53,7 @@ from tentacle_core.physics.elastica import (
     negative_eigenvalue_count,
     newton_direction,
 )
-from tentacle_core.scene import Scene, load_scene
+from tentacle_core.scene import FabricationTolerances, Scene, load_scene
 
 #: |correlation| above which two estimates are reported as not separable by the data
 SEPARATION_LIMIT = 0.98
@@ -233,6 +233,10 @@ class CalibrationResult:
     clamp_compliance_rad_per_nm_stderr: float = math.nan
     tip_mass_kg: float = 0.0
     tip_mass_kg_stderr: float = math.nan
+    #: the spread of the magnetisation angles the lab makes, from the tentacles' angle offsets (NaN with
+    #: fewer than ANGLE_SPREAD_MIN_TENTACLES or without offsets); the design's fabrication tolerance
+    angle_sigma_rad: float = math.nan
+    angle_sigma_rad_stderr: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         """Plain data (``tentacle calibrate --json``); angles also in degrees."""
@@ -251,6 +255,8 @@ class CalibrationResult:
             "clamp_compliance_rad_per_nm_stderr": clean(self.clamp_compliance_rad_per_nm_stderr),
             "tip_mass_kg": clean(self.tip_mass_kg),
             "tip_mass_kg_stderr": clean(self.tip_mass_kg_stderr),
+            "angle_sigma_deg": clean(math.degrees(self.angle_sigma_rad)),
+            "angle_sigma_deg_stderr": clean(math.degrees(self.angle_sigma_rad_stderr)),
             "angle_offsets_deg": {k: [math.degrees(x) for x in v] for k, v in self.angle_offsets_rad.items()},
             "angle_offsets_deg_stderr": {
                 k: [clean(math.degrees(x)) for x in v] for k, v in self.angle_offsets_stderr_rad.items()
@@ -935,7 +941,29 @@ def _result(
         clamp_compliance_rad_per_nm_stderr=stderr_of(CLAMP_PARAMETER) * model.clamp_unit,
         tip_mass_kg=fitted_scene.tip_mass_kg,
         tip_mass_kg_stderr=stderr_of(TIP_PARAMETER) * TIP_MASS_UNIT_KG,
+        **_angle_spread(offsets, offset_se, model.fit_offsets),
     )
+
+
+#: the angle spread is estimated from this many tentacles or more (two give one difference per segment)
+ANGLE_SPREAD_MIN_TENTACLES = 3
+
+
+def _angle_spread(offsets: np.ndarray, offsets_stderr: np.ndarray, fitted: bool) -> dict[str, float]:
+    """The random spread of the made angles from each tentacle's fitted offsets (T, K), with its standard error.
+
+    Each segment's mean offset over the tentacles is a systematic error (the calibration's, not a
+    tolerance), so the spread is taken about it: s^2 = sum (o_tk - mean_k)^2 / (K (T - 1)), less the
+    offsets' own fitting variance; its standard error is s / sqrt(2 K (T - 1)) (chi-square).
+    """
+    t, k = offsets.shape
+    if not fitted or t < ANGLE_SPREAD_MIN_TENTACLES:
+        return {"angle_sigma_rad": math.nan, "angle_sigma_rad_stderr": math.nan}
+    dof = k * (t - 1)
+    spread = float(np.sum((offsets - offsets.mean(axis=0)) ** 2)) / dof
+    noise = float(np.nanmean(offsets_stderr**2)) if np.any(np.isfinite(offsets_stderr)) else 0.0
+    sigma = math.sqrt(max(spread - noise, 0.0))
+    return {"angle_sigma_rad": sigma, "angle_sigma_rad_stderr": math.sqrt(spread) / math.sqrt(2.0 * dof)}
 
 
 # -- the calibrated scene ------------------------------------------------------------------------
@@ -947,6 +975,23 @@ def calibrated_scene(scene: Scene, result: CalibrationResult) -> Scene:
         cores=replace(out.cores, length_m=result.core_length_m),
         clamp_compliance_rad_per_nm=result.clamp_compliance_rad_per_nm,
         tip_mass_kg=result.tip_mass_kg,
+        fabrication=_calibrated_tolerances(scene, result),
+    )
+
+
+def _calibrated_tolerances(scene: Scene, result: CalibrationResult) -> FabricationTolerances:
+    """The scene's fabrication tolerances with the measured angle spread where there is one."""
+    if not math.isfinite(result.angle_sigma_rad):
+        return scene.fabrication
+    return replace(scene.fabrication, angle_sigma_rad=result.angle_sigma_rad)
+
+
+def _angle_spread_text(result: CalibrationResult) -> str:
+    if not math.isfinite(result.angle_sigma_rad):
+        return f"not measured (needs the angle offsets of {ANGLE_SPREAD_MIN_TENTACLES} tentacles or more): the nominal scene's kept"
+    return (
+        f"{math.degrees(result.angle_sigma_rad):.2f} +- {math.degrees(result.angle_sigma_rad_stderr):.2f} deg "
+        f"from {result.n_tentacles} tentacles"
     )
 
 
@@ -967,6 +1012,7 @@ def write_scene_file(path: str | Path, scene: Scene, result: CalibrationResult, 
         f"# clamp compliance {result.clamp_compliance_rad_per_nm:.4g} +- {result.clamp_compliance_rad_per_nm_stderr:.3g} "
         f"rad/(N m), tip mass {result.tip_mass_kg * 1e6:.3f} +- {result.tip_mass_kg_stderr * 1e6:.3f} mg",
         f"# residual RMS {result.residual_rms_m * 1e3:.4f} mm over {result.n_residuals} values",
+        f"# angle spread (fabrication.angle_sigma_deg) {_angle_spread_text(result)}",
     ]
     header += [f"# bag: {s}" for s in sources]
     header += [f"# WARNING: {w}" for w in result.warnings]

@@ -35,7 +35,7 @@ def markdown(report: dict[str, Any]) -> str:
         "# The paper, reproduced",
         "",
         f"Paper scene `{report['scene']}` (2D plane-strain strip per unit depth, no gravity, cores ending at "
-        f"14/28/42 mm); physical scene `{report['physical_scene']}` (SPEC §1 round rod, gravity). "
+        f"14/28/42 mm); physical scene `{report['physical_scene']}` (the lab's round rod, gravity). "
         f"Field {report['field_tesla'] * 1e3:.0f} mT. Deflections dx in mm.",
         "",
         "## The open choices: reachable sets of the paper strip",
@@ -92,7 +92,7 @@ def markdown(report: dict[str, Any]) -> str:
             f"| {k} | {_deg(d['phi_deg'])} | {_mm(d['fem2d_mm'])} | {_pct(d['fem2d_mape'])} | "
             f"{s.get('n_distinct_designs', 0)} | {_pct(s.get('vector_mape_max'))} |"
         )
-    lines += _experiment_lines("The experiment, predicted (SPEC §1 round rod, cores centred)", exp)
+    lines += _experiment_lines("The experiment, predicted (the lab's round rod, cores centred)", exp)
     lines += _experiment_lines(
         "Sensitivity: the round rod with cores ending at 14/28/42 mm", report["experiment_cores_ending_14_28_42"]
     )

@@ -15,7 +15,7 @@ Every number of ``tentacle paper`` is computed here (the command only writes and
    its designs for A, B, C verified in the physics, and why an inverse network cannot reach 6.3 %
    here: how different the designs are that reach one shape.
 4. **The experiment, predicted** (:func:`predict_experiment`): each design made in the physical
-   scene (the round rod of SPEC §1 with gravity) with the paper's fabrication statistics (cores
+   scene (the round rod of docs/contract.md, with gravity) with the paper's fabrication statistics (cores
    7.4 +- 0.43 mm; Monte Carlo over tentacles), against the paper's experimental column.
 5. **Fig. 8** (:func:`fig8_curves`): the single segment from -10 to +10 mT in the paper's model and
    in the physical scene, their gap against the paper's FEM-vs-experiment 14.9 %.
@@ -597,9 +597,9 @@ def gap_steps() -> list[tuple[str, Scene]]:
     round_ends = physical.with_changes(cores=replace(physical.cores, centres_m=ends))
     return [
         ("paper model: strip per unit depth, no gravity, cores ending at 14/28/42 mm", paper),
-        ("round section (SPEC §1), no gravity", round_ends.with_changes(gravity_m_per_s2=0.0)),
+        ("round section (the lab's rod), no gravity", round_ends.with_changes(gravity_m_per_s2=0.0)),
         ("+ gravity", round_ends),
-        ("+ cores centred in each third (SPEC §1 as written)", physical),
+        ("+ cores centred in each third (the lab's design)", physical),
         (
             "+ cores 7.4 mm long (the paper's fabricated mean)",
             physical.with_changes(cores=replace(physical.cores, length_m=PAPER_CORE_LENGTH_M[0])),

@@ -3,7 +3,7 @@
 Two parts, written to ``bench/results/campaign.json`` and ``bench/results/campaign.png``:
 
 * **offline** (no ROS): tentacles fabricated by the plant (``config/sim_camera.yaml``'s reality gap,
-  each a new random draw) are solved by the plant's own model (shooting on each core as made),
+  its compliant clamp and tip mass included, each a new random draw) are solved by the plant's own model (shooting on each core as made),
   camera-like noise is added (3 um, the vision benchmark's PoI error after the window median), and
   the calibration fits them: the error of moment_scale and modulus_scale against the plant's truth
   in units of the reported standard error, over seeds and numbers of identification levels, and the
@@ -53,6 +53,8 @@ def shipped_fabrication():
         angle_sigma_rad=math.radians(p["angle_error_deg"]),
         segment_length_mean_m=p["segment_length_mean_m"],
         segment_length_sigma_m=p["segment_length_sigma_m"],
+        clamp_compliance_rad_per_nm=p.get("clamp_compliance_rad_per_nm", 0.0),
+        tip_mass_kg=p.get("tip_mass_kg", 0.0),
     )
 
 
@@ -103,6 +105,10 @@ def offline(seeds: int) -> dict:
                     row[f"{key}_stderr"] = se if math.isfinite(se) else None
                     row[f"{key}_error"] = est / truth[key] - 1.0
                     row[f"{key}_z"] = (est - truth[key]) / se if math.isfinite(se) and se > 0 else None
+                # the rig (a compliant clamp, a tip mass): fitted from three bags with the ramp, else held at 0
+                for key in ("clamp_compliance_rad_per_nm", "tip_mass_kg"):
+                    row[key] = getattr(res, key)
+                    row[f"{key}_relative_error"] = getattr(res, key) / truth[key] - 1 if truth.get(key) else None
                 rows.append(row)
                 print(
                     f"  offline seed {seed} levels {n_levels} bags {n_bags}: moment {row['moment_scale_error']:+.3f} "
@@ -125,6 +131,9 @@ def offline(seeds: int) -> dict:
                     "relative_stderr_median": float(np.median(ses)) if ses else None,
                     "covered_within_2se": (sum(z <= 2 for z in zs) / len(zs)) if zs else None,
                 }
+            for key in ("clamp_compliance_rad_per_nm", "tip_mass_kg"):
+                errs = [abs(r[f"{key}_relative_error"]) for r in sel if r[f"{key}_relative_error"] is not None]
+                entry[key] = {"abs_relative_error_max": max(errs) if errs else None}
             summary[f"levels_{n_levels}_bags_{n_bags}"] = entry
     return {"truth": truth, "noise_m": NOISE_M, "designs_deg": DESIGNS_DEG, "rows": rows, "summary": summary}
 

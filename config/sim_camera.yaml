@@ -35,4 +35,9 @@ sim_camera:
     angle_error_deg: 1.0        # sigma of each segment's magnetisation angle, new for each tentacle made
     segment_length_mean_m: 0.0074   # the paper's measured cores (0 = nominal)
     segment_length_sigma_m: 0.00043
+    # The rig (assumptions, not measurements): the rod is held in silicone, so the clamp turns with the
+    # moment it carries, as much as 1.5 mm more of free host rod would (c = 1.5e-3 m / EI_host,
+    # EI_host = 5.42e-8 N m^2: the 2 mm host at 69 kPa), and 5 mg of glue sits at the tip.
+    clamp_compliance_rad_per_nm: 2.768e+4   # rad/(N m); 0 = rigid
+    tip_mass_kg: 5.0e-6                     # kg; 0 = none
     seed: 0                     # fabrication and sensor noise

@@ -5,6 +5,8 @@ section: round              # round sections of the diameters below
 length_m: 0.042             # free length, clamp (s = 0) to tip (s = L)
 gravity_m_per_s2: 9.81      # along -y
 default_field_tesla: 0.005  # signed component along -y (positive points clamp -> tip)
+clamp_compliance_rad_per_nm: 0.0   # the clamp's rotation per unit clamp moment, theta(0) = c M(0); 0 = rigid
+tip_mass_kg: 0.0            # a point mass at the tip (glue, a marker bead); `tentacle calibrate` fits both (docs/calibration.md)
 host:                       # Ecoflex 00-30
   diameter_m: 0.002
   youngs_modulus_pa: 69000.0

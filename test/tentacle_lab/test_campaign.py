@@ -101,3 +101,54 @@ def test_calibrate_command_prints_the_contract_and_writes_a_scene(tmp_path, caps
     assert result["moment_scale"] == pytest.approx(0.75, rel=0.03)
     assert load_scene(out).cores.remanence_tesla == pytest.approx(SCENE.cores.remanence_tesla * result["moment_scale"])
     assert main([str(tmp_path / "no_such_bag")]) == 2
+
+
+def test_report_says_per_round_what_the_parameters_and_the_correction_closed(tmp_path):
+    from tentacle_lab.campaign import markdown, write_report
+
+    calibration = {
+        **_result(0.7, 1.1).to_json(),
+        "clamp_compliance_rad_per_nm": 2.5e4,
+        "clamp_compliance_rad_per_nm_stderr": 1e3,
+        "tip_mass_kg": 5.1e-6,
+        "tip_mass_kg_stderr": 0.4e-6,
+    }
+    rounds = [
+        {
+            "round": n,
+            "design_scene": "tentacle",
+            "predicted_m": [-7e-4, -4e-3, -9.5e-3],
+            "measured_m": [-6e-4, -3e-3, -7e-3],
+            "raw_mape": 0.2,
+            "normalised_mape": 0.01,
+            "calibration": calibration,
+            "gap": gap,
+        }
+        for n, gap in (
+            (1, {"nominal_rms_m": 9.6e-4, "calibrated_rms_m": None, "corrected_rms_m": None}),
+            (
+                2,
+                {
+                    "nominal_rms_m": 9.0e-4,
+                    "calibrated_rms_m": 1.2e-4,
+                    "corrected_rms_m": 4e-5,
+                    "closed_by_parameters": 0.87,
+                    "closed_by_correction": 0.09,
+                    "correction_extrapolated": False,
+                },
+            ),
+        )
+    ]
+    report = {
+        "campaign_id": "campaign_test",
+        "requested_m": [-7e-4, -4e-3, -9.5e-3],
+        "field_tesla": 0.005,
+        "nominal_scene": "tentacle",
+        "rounds": rounds,
+        "truth_simulation_only": None,
+    }
+    text = markdown(report)
+    assert "| 2 | 25000.000 ± 1000.000 | 5.100 ± 0.400 | 900 | 87 % | 9 % |" in text
+    assert "| 1 |" in text and "| 960 | - | - |" in text
+    write_report(report, tmp_path)
+    assert (tmp_path / "campaign.png").stat().st_size > 0

@@ -106,6 +106,14 @@ class SimCameraNode(Node):
             ),
             segment_length_mean_m=d("segment_length_mean_m", 0.0, "mean core length, m (0: nominal)", (0.0, 0.05)),
             segment_length_sigma_m=d("segment_length_sigma_m", 0.0, "1-sigma core length, m", (0.0, 0.01)),
+            # the rig's errors of another form (a compliant clamp, a tip mass); 0 = rigid, none
+            clamp_compliance_rad_per_nm=d(
+                "clamp_compliance_rad_per_nm",
+                0.0,
+                "rotation of the clamped end per unit clamp moment, rad/(N m) (0: rigid)",
+                (0.0, 1e6),
+            ),
+            tip_mass_kg=d("tip_mass_kg", 0.0, "point mass at the tip (glue, a marker bead), kg", (0.0, 1e-3)),
         )
         self._rng = np.random.default_rng(d("seed", 0, "seed of fabrication and noise", (0, 2**31 - 1)))
         try:

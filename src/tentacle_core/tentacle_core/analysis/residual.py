@@ -116,11 +116,19 @@ def _negative_log_likelihood(log_h: np.ndarray, phi: np.ndarray, b: np.ndarray, 
     return float(0.5 * (y * alpha).sum() + 0.5 * y.shape[1] * log_det)
 
 
-def _fit_gp(phi: np.ndarray, b: np.ndarray, residual_m: np.ndarray) -> _GP:
-    """Hyperparameters by the marginal likelihood (L-BFGS-B in log space, a few starts)."""
+def _fit_gp(
+    phi: np.ndarray, b: np.ndarray, residual_m: np.ndarray, hyperparameters: dict[str, float] | None = None
+) -> _GP:
+    """Hyperparameters by the marginal likelihood (L-BFGS-B in log space, a few starts), or as given."""
     scale = np.sqrt(np.mean(residual_m**2, axis=0))
     scale = np.where(scale > 0, scale, 1e-9)
     y = residual_m / scale
+    if hyperparameters is not None:
+        l_phi, l_b = hyperparameters["length_phi_rad"], hyperparameters["length_field_tesla"]
+        noise = hyperparameters["noise_fraction"]
+        k = _kernel(phi, b, phi, b, l_phi, l_b) + (noise**2 + 1e-8) * np.eye(b.size)
+        chol = cho_factor(k, lower=True)
+        return _GP(phi, b, scale, l_phi, l_b, noise, cho_solve(chol, y), chol)
     bounds = [np.log(LENGTH_PHI_BOUNDS_RAD), np.log(LENGTH_FIELD_BOUNDS_TESLA), np.log(NOISE_FRACTION_BOUNDS)]
     best: tuple[float, np.ndarray] | None = None
     for start in ((1.0, 0.005, 0.3), (3.0, 0.02, 0.1), (0.5, 0.003, 1.0)):
@@ -158,11 +166,13 @@ class ResidualCorrection:
     residual_m: np.ndarray
     labels: list[str]
     held_out: dict[str, Any] = field(default_factory=dict)
+    #: the GP's hyperparameters when known (a file read back); None: fitted by the marginal likelihood
+    given_hyperparameters: dict[str, float] | None = None
     _gp: _GP | None = None
 
     def __post_init__(self) -> None:
         if self._gp is None:
-            self._gp = _fit_gp(self.phi_rad, self.field_tesla, self.residual_m)
+            self._gp = _fit_gp(self.phi_rad, self.field_tesla, self.residual_m, self.given_hyperparameters)
 
     @property
     def n_segments(self) -> int:
@@ -226,7 +236,7 @@ class ResidualCorrection:
         }
 
     def write(self, path: str | Path) -> Path:
-        """Write the correction as JSON (its data; the GP is refitted on reading); returns the path."""
+        """Write the correction as JSON (its data and hyperparameters); returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json(), indent=1))
@@ -247,6 +257,9 @@ def read_correction(path: str | Path, scene: Scene | None = None) -> ResidualCor
         phi = np.asarray(data["phi_rad"], dtype=float)
         fields = np.asarray(data["field_tesla"], dtype=float)
         residual = np.asarray(data["residual_m"], dtype=float)
+        hyper = {
+            k: float(data["hyperparameters"][k]) for k in ("length_phi_rad", "length_field_tesla", "noise_fraction")
+        }
     except (OSError, ValueError, KeyError, TypeError) as exc:
         if isinstance(exc, CorrectionError):
             raise
@@ -267,6 +280,7 @@ def read_correction(path: str | Path, scene: Scene | None = None) -> ResidualCor
         residual,
         [str(v) for v in data["labels"]],
         dict(data.get("held_out", {})),
+        hyper,
     )
 
 
@@ -366,14 +380,18 @@ def design_with_correction(
     desired = np.asarray(desired_dx_m, dtype=float)
     k = desired.size
     result = design(list(desired))
+    pred = correction.predict(phi_of(result), field_tesla)
+    if pred.extrapolated[0]:
+        return result, f"learned correction: not applied, it would extrapolate ({pred.reasons[0]})"
     note = "learned correction: not applied"
     for _ in range(iterations):
-        pred = correction.predict(phi_of(result), field_tesla)
-        if pred.extrapolated[0]:
-            note = f"learned correction: not applied, it would extrapolate ({pred.reasons[0]})"
-            break
         shift = pred.mean_m[0, :k]
-        result = design(list(desired - shift))
+        candidate = design(list(desired - shift))
+        after = correction.predict(phi_of(candidate), field_tesla)
+        if after.extrapolated[0]:  # the corrected design left the data: keep the last one inside it
+            note += f"; a further step left the recorded designs ({after.reasons[0]}): kept the last design"
+            break
+        result, pred = candidate, after
         note = (
             "learned correction applied: dx "
             + ", ".join(f"{1e3 * m:+.3f} +- {1e3 * s:.3f}" for m, s in zip(shift, pred.std_m[0, :k]))

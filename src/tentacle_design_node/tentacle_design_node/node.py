@@ -62,6 +62,14 @@ class TentacleDesignNode(Node):
             "(minutes); false: such a scene designs by grid + physics (seconds)",
         )
         self.scene = load_scene("tentacle", self.scene_file or None)
+        # what the calibrated model still misses on the lab's trials (analysis/residual.py), for this scene
+        self.correction_file = declare(
+            self,
+            "correction_file",
+            "",
+            "learned correction of the scene (`tentacle calibrate --correction-out`; '' = none)",
+        )
+        self.correction = self._read_correction(self.correction_file)
         self.solver_generation = 0  # a scene change starts a new load; an older one that finishes late is dropped
         self.solver = None
         self.multishape = None
@@ -78,6 +86,18 @@ class TentacleDesignNode(Node):
         self.add_post_set_parameters_callback(self._on_parameters)
         threading.Thread(target=self._load_solver, args=(0,), daemon=True).start()
 
+    def _read_correction(self, path: str) -> object:
+        """The correction in ``path`` (None for ''); one of another scene is refused with a log line."""
+        if not path:
+            return None
+        from tentacle_core.analysis.residual import CorrectionError, read_correction
+
+        try:
+            return read_correction(path, self.scene)
+        except CorrectionError as exc:
+            self.get_logger().error(f"{exc}; designing without a learned correction")
+            return None
+
     def _check_parameters(self, parameters: list) -> SetParametersResult:
         """Refuse a scene_file that does not load."""
         for p in parameters:
@@ -93,10 +113,15 @@ class TentacleDesignNode(Node):
         names = {p.name: p.value for p in parameters}
         if "train_surrogate" in names:
             self.train_surrogate = bool(names["train_surrogate"])
+        if "correction_file" in names and "scene_file" not in names:
+            self.correction_file = str(names["correction_file"])
+            self.correction = self._read_correction(self.correction_file)
         if "scene_file" not in names:
             return
         self.scene_file = names["scene_file"]
         self.scene = load_scene("tentacle", self.scene_file or None)
+        self.correction_file = str(names.get("correction_file", ""))  # a new scene drops an old correction
+        self.correction = self._read_correction(self.correction_file)
         self.solver_generation += 1
         self.solver, self.multishape, self.solver_error = None, None, ""
         self.loading_status = f"loading scene {self.scene.name}"
@@ -179,6 +204,18 @@ class TentacleDesignNode(Node):
                         self.solver, float_list(request.desired_dx), field, verify=method == "fem3d+verify"
                     ),
                 )
+            elif self.correction is not None and not angle:  # model + learned correction meets the request
+                from tentacle_core.analysis.residual import design_with_correction
+
+                result, note = design_with_correction(
+                    lambda d: design_one_shape(self.solver, d, FieldVector(field, 0.0), method),
+                    lambda r: r.phi_rad,
+                    float_list(request.desired_dx),
+                    field,
+                    self.correction,
+                )
+                result.message = f"{result.message}; {note}" if result.message else note
+                fill_single(response, result)
             else:
                 fill_single(
                     response,

@@ -57,6 +57,24 @@ PAPER_TIMELINE = (
 PAPER_TRIAL_S = 45.0
 
 
+def _unused_domain() -> int:
+    """A ROS domain (101..230) with no Fast DDS shared-memory ports on this host and no lab on it:
+    another benchmark, test or lab on this machine must not add its messages to the counts."""
+    from tentacle_ros.dds import domain_claimed
+
+    taken = set()
+    for f in Path("/dev/shm").glob("fastdds_port*"):
+        digits = f.name[len("fastdds_port") :].split("_")[0]
+        if digits.isdigit():
+            taken.add((int(digits) - 7400) // 250)
+    start = os.getpid() % 130
+    for k in range(130):
+        domain = 101 + (start + k) % 130
+        if domain not in taken and not domain_claimed(domain):
+            return domain
+    return 101 + start
+
+
 def _frames(width: int, height: int, n: int) -> list[Any]:
     """n camera frames of the straight tentacle, each with its own sensor noise (bgr8, as the lab's)."""
     import numpy as np
@@ -233,7 +251,7 @@ def run(
     bag = work / f"bag_{profile}"
     counts_file = work / f"published_{profile}.json"
     env = os.environ.copy()
-    env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+    env["ROS_DOMAIN_ID"] = str(_unused_domain())
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     py = sys.executable
     qos = ["reliable", "latched", "reliable", "reliable", camera_qos, "sensor"] + ["reliable"] * 4

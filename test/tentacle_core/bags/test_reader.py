@@ -140,3 +140,21 @@ def test_non_bags_are_refused_with_the_reason(tmp_path: Path):
         bagio.read_messages(tmp_path / "start.mcap")
     with pytest.raises(bagio.BagError, match="bag repair"):
         bagio.read_messages_mcap(tmp_path / "start.mcap")
+
+
+def test_mcap_ros2_decoder_reads_our_frames_and_custom_types_from_the_schemas(tmp_path: Path):
+    """mcap-ros2-support parses the ros2msg schemas itself, as Foxglove does: no rosbags involved."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with bagio.BagWriter(tmp_path / "bag") as writer:
+        fill_bag(writer, 3)
+    with bagio.storage_file(tmp_path / "bag").open("rb") as stream:
+        decoded = list(make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    by_topic = {}
+    for _schema, channel, _message, msg in decoded:
+        by_topic.setdefault(channel.topic, []).append(msg)
+    assert [e.setpoint_index for e in by_topic["/trial/events"]] == [0, 1, 2]
+    frame = by_topic["/camera/image_raw"][2]
+    assert (frame.width, frame.height, frame.encoding) == (160, 120, "mono8") and set(bytes(frame.data)) == {2}
+    assert list(by_topic["/vision/deflections"][1].dx) == [1e-3, 0.0, -1e-3]

@@ -118,7 +118,14 @@ def test_a_writer_thread_writes_the_same_bag_and_its_flush_reaches_the_file(tmp_
     fill_bag(threaded, 8)
     threaded.flush()
     deadline = time.monotonic() + 30.0
-    while len(bagio.read_messages(tmp_path / "threaded")) < 24:  # unclosed: read up to the last flush
+
+    def on_disk() -> int:  # unclosed: read up to the last flush (nothing yet: not a bag yet)
+        try:
+            return len(bagio.read_messages(tmp_path / "threaded"))
+        except bagio.BagError:
+            return 0
+
+    while on_disk() < 24:
         assert time.monotonic() < deadline, "the writer thread's flush never reached the file"
         time.sleep(0.01)
     threaded.close()

@@ -83,7 +83,7 @@ def message_definition(msgtype: str) -> tuple[str, str]:
     """
     store = typestore()
     try:
-        text, _md5 = store.generate_msgdef(msgtype)
+        text, _md5 = store.generate_msgdef(msgtype, ros_version=2)
         return str(text), str(store.hash_rihs01(msgtype))
     except (KeyError, TypesysError) as exc:
         raise BagError(f"message type '{msgtype}' is not in the typestore") from exc

@@ -10,7 +10,9 @@ Per run: frames received per second (mean over the window and the worst 1 s wind
 messages with the same stamp, the node's own late/dropped counts from /diagnostics, and the
 interval between frames.
 
-Target: >= 15 frames per second at 1280x1024 with camera_info. Usage:
+Wall-clock rates depend on what else runs on the machine, so each run also gives the node's own
+CPU time per frame published (``/proc``: decode, message, serialisation, DDS) and the rate that
+implies on one free core. Target: >= 15 frames per second at 1280x1024 with camera_info. Usage:
 ``.venv/bin/python -m bench.camera [--quick] [--seconds S]``.
 """
 
@@ -55,6 +57,12 @@ def write_lens(path: Path) -> None:
     focal = 20000.0 * 0.2
     k = (focal, 0.0, (WIDTH - 1) / 2, 0.0, focal, (HEIGHT - 1) / 2, 0.0, 0.0, 1.0)
     write_camera_info(path, CameraInfo(WIDTH, HEIGHT, k, (0.0,) * 5))
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc), load-independent unlike wall time."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def one_run(folder: Path, lens: Path, fps: float, seconds: float) -> dict[str, Any]:
@@ -102,8 +110,14 @@ def one_run(folder: Path, lens: Path, fps: float, seconds: float) -> dict[str, A
             raise SystemExit(f"bench.camera: no frame from camera_node within 60 s at fps {fps}")
         window_start = time.monotonic() + 1.0  # the first second (discovery, prefetch) is left out
         end = window_start + seconds
+        cpu = {}
         while time.monotonic() < end + 1.5:  # diagnostics come once a second: wait for one after the window
             executor.spin_once(timeout_sec=0.01)
+            now = time.monotonic()
+            if "start" not in cpu and now >= window_start:
+                cpu["start"], published_start = process_cpu_s(proc.pid), len(arrivals)
+            if "end" not in cpu and now >= end:
+                cpu["end"], published_end = process_cpu_s(proc.pid), len(arrivals)
     finally:
         proc.send_signal(signal.SIGINT)
         log, _ = proc.communicate(timeout=15)
@@ -115,8 +129,11 @@ def one_run(folder: Path, lens: Path, fps: float, seconds: float) -> dict[str, A
     windows = [int(np.sum((times >= s) & (times < s + 1.0))) for s in np.arange(window_start, end - 1.0, 0.25)]
     matched = sum(1 for a in frames if a[3] in infos)
     gaps = np.diff(times) if times.size > 1 else np.array([np.nan])
+    cpu_per_frame_ms = (cpu["end"] - cpu["start"]) / max(published_end - published_start, 1) * 1e3
     return {
         "fps_asked": fps,
+        "node_cpu_per_frame_ms": cpu_per_frame_ms,
+        "node_fps_on_one_free_core": 1000.0 / cpu_per_frame_ms,
         "seconds": seconds,
         "frames_received": len(frames),
         "size_px": [frames[0][1], frames[0][2]] if frames else None,
@@ -171,6 +188,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "at_least_15_fps_at_1280x1024": paced["fps_received_worst_1s"] >= 15.0
             or fastest["fps_received_mean"] >= 15.0,
             "asked_15_fps_delivered": paced["fps_received_mean"] >= 14.5,
+            "node_cpu_allows_15_fps_on_one_core": fastest["node_fps_on_one_free_core"] >= 15.0,
             "every_frame_has_camera_info": all(r["frames_with_camera_info"] == r["frames_received"] for r in runs),
         },
     }

@@ -29,7 +29,7 @@ Writes ``bench/results/coil.json`` and ``coil.png`` (``--quick``: ``coil_quick.*
 Targets: setpoints within 1 %, feedback >= 20 Hz, 0 accepted goals that break a limit (the oracle's
 verdict) and 0 accepted goals during which the simulated coil broke a limit or faulted.
 
-Usage: ``.venv/bin/python -m bench.coil [--quick]``.
+Usage: ``.venv/bin/python -m bench.coil [--quick] [--scpi-only]``.
 """
 
 from __future__ import annotations
@@ -705,6 +705,59 @@ def scpi_through_the_simulator(dwell: float) -> dict[str, Any]:
     return out
 
 
+def scpi_targets(scpi: dict[str, Any]) -> dict[str, bool]:
+    return {
+        "scpi_ramp_5mT_within_1_percent_readback": scpi["ramp_5mT_rel_error_readback"] <= 0.01,
+        "scpi_fault_ends_goal_within_2_s": scpi["worst_fault_to_goal_end_s"] <= 2.0,
+        "scpi_reset_then_ramp_succeeds": all(f["reset_ok"] and f["next_ramp_success"] for f in scpi["faults"].values()),
+    }
+
+
+def scpi_only(dwell: float) -> dict[str, Any]:
+    """Part 5 alone: ``bench/results/coil_scpi.json`` and a chart (the full run puts it in coil.json)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    from tentacle_ros.dds import configure_environment
+
+    configure_environment()
+    scpi = scpi_through_the_simulator(dwell)
+    report = {
+        "benchmark": "coil (scpi through the supply simulator only)",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other work",
+        "load_average_1min": os.getloadavg()[0],
+        "dwell_s": dwell,
+        "size": f"one ramp of {len(PAPER_RAMP_TESLA) + 1} setpoints, each fault once (a smoke figure, not a distribution)",
+        "scpi_through_simulator": scpi,
+        "targets": scpi_targets(scpi),
+    }
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "coil_scpi.json").write_text(json.dumps(report, indent=2))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    per = scpi["ramp"]["per_setpoint"]
+    x = [p["setpoint_tesla"] * 1e3 for p in per]
+    left.plot(x, [p["max_rel_error_readback"] * 100 for p in per], "o", label="read-back current")
+    left.plot(x, [p["max_rel_error_supply_truth"] * 100 for p in per], "x", label="supply's true current")
+    left.axhline(1.0, color="k", ls="--", lw=1, label="1 %")
+    left.set_xlabel("setpoint, mT")
+    left.set_ylabel("worst error while settled, % of max(|B|, 2 mT)")
+    left.legend()
+    kinds = list(scpi["faults"])
+    right.bar(kinds, [scpi["faults"][k]["fault_to_goal_end_s"] for k in kinds])
+    right.axhline(2.0, color="k", ls="--", lw=1, label="target 2 s")
+    right.set_ylabel("fault to goal end, s")
+    right.legend()
+    fig.suptitle("coil_driver on the scpi backend, supply simulator over TCP")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "coil_scpi.png", dpi=100)
+    plt.close(fig)
+    print(json.dumps({"targets": report["targets"], "worst_fault_s": scpi["worst_fault_to_goal_end_s"]}, indent=2))
+    return report
+
+
 def _reason_key(message: str) -> str:
     """A rejection's kind, for the histogram."""
     for key in (
@@ -730,8 +783,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--dwell-s", type=float, default=None, help="dwell at each ramp setpoint (real time)")
     parser.add_argument("--fuzz", type=int, default=None, help="number of fuzzed goals through the node")
     parser.add_argument("--soak", type=int, default=None, help="goals per configuration in simulated time")
+    parser.add_argument(
+        "--scpi-only", action="store_true", help="only part 5 (scpi through the simulator): coil_scpi.json/.png"
+    )
     args = parser.parse_args(argv)
     dwell = args.dwell_s or (0.4 if args.quick else 1.0)
+    if args.scpi_only:
+        return scpi_only(dwell)
     n_fuzz = args.fuzz or (60 if args.quick else 400)
     n_soak = args.soak or (15 if args.quick else 150)
 
@@ -787,11 +845,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 "feedback_at_least_20_hz": (paper["feedback_rate"]["worst_1s_window_hz"] or 0) >= 20.0,
                 "zero_accepted_violating": accepted_bad == 0,
                 "zero_accepted_faulted_or_observed_violation": observed_bad == 0,
-                "scpi_ramp_5mT_within_1_percent_readback": scpi["ramp_5mT_rel_error_readback"] <= 0.01,
-                "scpi_fault_ends_goal_within_2_s": scpi["worst_fault_to_goal_end_s"] <= 2.0,
-                "scpi_reset_then_ramp_succeeds": all(
-                    f["reset_ok"] and f["next_ramp_success"] for f in scpi["faults"].values()
-                ),
+                **scpi_targets(scpi),
             },
         }
     )

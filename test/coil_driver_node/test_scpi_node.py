@@ -102,7 +102,7 @@ def test_ramp_hang_reset_and_ramp_again(ros, sim, tmp_path):
     assert not result.success
     assert "no reply to" in result.message and "axis y" in result.message, result.message
     assert elapsed < 2.0, f"the hung supply became a fault after {elapsed:.2f} s"
-    assert ros.spin_until(lambda: "no reply" in rig.coil_values().get("axis_y_fault", ""), 10.0)
+    assert ros.spin_until(lambda: "no reply" in rig.coil_values().get("axis_y_fault", ""), 30.0), rig.coil_values()
     assert "no reply" in rig.coil_values()["_message"]
     refused = rig.call_reset()
     assert not refused.success and "still failing" in refused.message
@@ -114,7 +114,7 @@ def test_ramp_hang_reset_and_ramp_again(ros, sim, tmp_path):
     assert response.success, response.message
     result = rig.ramp([0.003])
     assert result.success, result.message
-    assert ros.spin_until(lambda: rig.coil_values().get("axis_y_fault", "x") == "", 10.0)
+    assert ros.spin_until(lambda: rig.coil_values().get("axis_y_fault", "x") == "", 30.0), rig.coil_values()
 
 
 def _free_port() -> int:

@@ -346,9 +346,9 @@ class ScpiCoilBackend(CoilBackend):
                 target = 0.0  # ramp to zero first; poll() flips the relay once the coil is at zero
             else:
                 target = abs(target) if target * wanted_sign > 0 else 0.0
-        if self._written_a[i] is None or abs(target - float(self._written_a[i] or 0.0)) > 1e-6:
-            self.links[i].write(model.current_setpoint.format(value=target))
-            self._written_a[i] = target
+        # written every tick, changed or not: a supply that lost its setpoint (a brown-out) gets it again
+        self.links[i].write(model.current_setpoint.format(value=target))
+        self._written_a[i] = target
 
     def _flip_relay_if_due(self, i: int, measured_a: float) -> None:
         model, target = self.model, float(self._targets_a[i])
@@ -405,8 +405,9 @@ class ScpiCoilBackend(CoilBackend):
             voltages.append(voltage)
             temperatures.append(thermal.temperature_c)
             limited.append(abs(voltage) >= self.voltage_limited_fraction * axis.supply.max_voltage_v)
-            self._flip_relay_if_due(i, current)
-            self._drive(i)  # a relay that finished settling gets its current now
+            if self.model.has_relay:
+                self._flip_relay_if_due(i, current)
+                self._drive(i)  # a relay that finished settling gets its current now
         if read_errors:
             self._last_error_poll_s = now_s
         field = self.calibration_matrix @ np.asarray(currents)

@@ -36,9 +36,13 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Paper scene `{report['scene']}` (2D plane-strain strip per unit depth, no gravity, cores ending at "
         f"14/28/42 mm); physical scene `{report['physical_scene']}` (the lab's round rod, gravity). "
-        f"Field {report['field_tesla'] * 1e3:.0f} mT. Deflections dx in mm.",
+        f"Field {report['field_tesla'] * 1e3:.0f} mT. Deflections dx in mm, of each core's centroid (the point "
+        "of interest) unless a table says tip.",
         "",
         "## The open choices: reachable sets of the paper strip",
+        "",
+        "Largest |dx| each core's centroid reaches over the sweep; how far each scenario's nearest reachable "
+        "shape misses it (the largest per-segment miss, mm).",
         "",
         "| variant | gravity (m/s²) | core centres (mm) | largest \\|dx\\| per segment | A | B | C |",
         "|---|---|---|---|---|---|---|",
@@ -55,6 +59,8 @@ def markdown(report: dict[str, Any]) -> str:
     lines += [
         "",
         "## Table I, numerical column",
+        "",
+        "dx of each core's centroid (mm) at the design field: our design verified in fem2d and in the elastica.",
         "",
         "| scenario | requested | ours, fem2d | ours, elastica | MAPE (fem2d) | paper FEM | paper MAPE | "
         "design φ (deg) | distinct designs |",
@@ -102,7 +108,7 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             "## From the paper's model to the tentacle as made, one choice at a time",
             "",
-            "Median over the distinct designs of each scenario, elastica.",
+            "Median over the distinct designs of each scenario, elastica; dx of each core's centroid, mm.",
             "",
             "| step | A | B | C | summed \\|dx\\| | / paper experiment | norm. MAPE vs request | "
             "norm. MAPE vs paper experiment |",
@@ -124,6 +130,8 @@ def markdown(report: dict[str, Any]) -> str:
     lines += [
         "",
         "## Fig. 8: the single segment, φ = 90°",
+        "",
+        "Tip dx (mm, the specimen's free end) at each field (mT).",
         "",
         "| model | " + " | ".join(f"{b:+.0f}" for b in fig8["fields_mt"]) + " |",
         "|---|" + "---|" * len(fig8["fields_mt"]),
@@ -147,7 +155,7 @@ def _experiment_lines(title: str, exp: dict[str, Any]) -> list[str]:
         "",
         f"Each distinct design of the paper scene made {exp['fabrication']['draws_per_design']} times in "
         f"`{exp['physical_scene']}` (cores {exp['fabrication']['core_length_mean_mm']:.1f} ± "
-        f"{exp['fabrication']['core_length_sd_mm']:.2f} mm), solved by the simulated plant; the mean per design.",
+        f"{exp['fabrication']['core_length_sd_mm']:.2f} mm), solved by the simulated plant; the mean per design. dx of each core's centroid, mm.",
         "",
         "| scenario | paper experiment | predicted (median over designs) | spread min | spread max | "
         "network's design | no fabrication error |",

@@ -56,7 +56,7 @@ MU0 = 4e-7 * math.pi
 
 
 def in_plane(magnitude: float, angle_deg: float) -> list[float]:
-    """SPEC §1: the in-plane field at an angle counter-clockwise from -y (90 deg points along +x)."""
+    """docs/contract.md: the in-plane field at an angle counter-clockwise from -y (90 deg points along +x)."""
     a = math.radians(angle_deg)
     return [magnitude * math.sin(a), -magnitude * math.cos(a), 0.0]
 

@@ -3,7 +3,7 @@
 1. Error: core (PoI) and tip deflections against the truth; random designs of the dataset grid (15 deg) at random fields in [-10, 10] mT, shapes from
    the ``elastica`` model (synthetic clothoids if it is unavailable), rendered across scales (px/mm),
    noise levels and light/dark backgrounds; the scale comes from the calibration square.
-   The single specimen's tip (the paper's calibration test, SPEC §1) against elastica, light background.
+   The single specimen's tip (the paper's calibration test, docs/contract.md) against elastica, light background.
 2. Conditions (issue 13), 20 px/mm: rolled, upside-down and sideways cameras (refused unless
    configured), lens distortion (with and without a checkerboard or ChArUco calibration), a tilted camera, rods
    darker and lighter than their background, uniform rods, twisted ribbons with necks and specular
@@ -157,7 +157,7 @@ def accuracy(n_frames: int, rng: np.random.Generator) -> dict:
 
 
 def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> dict:
-    """Tip error on the paper's calibration specimen (SPEC §1), elastica shapes, light background.
+    """Tip error on the paper's calibration specimen (docs/contract.md), elastica shapes, light background.
 
     The fully doped rod is dark: it is measured on a light background only (on a dark one it has no
     contrast). The error is measured - elastica's tip deflection, in both axes.

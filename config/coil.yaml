@@ -3,7 +3,7 @@
 # A coil is a list of axes, each a Helmholtz pair with its own winding, supply, thermal mass and
 # limits; the coil-wide limits (field magnitude, total power, temperature, rates, times) follow.
 # This file is the paper's lab: ONE pair on the vertical axis. Its field points along -y for a
-# positive current, so the signed field_tesla of SPEC §1 is k * I. config/coil_3axis.yaml is a
+# positive current, so the signed field_tesla of docs/contract.md is k * I. config/coil_3axis.yaml is a
 # three-axis example.
 #
 # The paper used a DXHC10-200 Helmholtz coil ("200 mm class": ~200 mm coil diameter, +-10 mT).
@@ -28,7 +28,7 @@
 #   and that hold, would pass max_temperature_c - thermal_margin_k.
 axes:
   - name: y
-    direction: [0.0, -1.0, 0.0]   # field of a positive current, in tentacle_base (SPEC: along -y)
+    direction: [0.0, -1.0, 0.0]   # field of a positive current, in tentacle_base (the one-axis coil: along -y)
     coil:
       name: DXHC10-200 (assumed)
       turns_per_coil: 250
@@ -70,7 +70,7 @@ limits:
   supply_limit_time_s: 0.1        # ... for longer than this
   overcurrent_margin_a: 0.25      # a measured |I| above an axis's max_current_a + margin is a fault
 
-# The tentacle's place in the coil, for the uniformity diagnostic (SPEC: L = 42 mm, hanging on the axis).
+# The tentacle's place in the coil, for the uniformity diagnostic (L = 42 mm, hanging on the axis).
 workspace:
   tentacle_length_m: 0.042
   clamp_offset_m: 0.021         # the clamp sits this far above the coil centre (tentacle centred)

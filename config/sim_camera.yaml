@@ -21,7 +21,7 @@ sim_camera:
     distractors: false
     reference_square_m: 0.005
     working_distance_m: 0.2
-    # The reality gap (SPEC §3; only the plant reads these). A plausible real tentacle, after the paper:
+    # The reality gap (docs/contract.md; only the plant reads these). A plausible real tentacle, after the paper:
     # its experiment deflected 0.4-0.66 of its model; it names twist, core lengths of 7.4 +- 0.43 mm
     # (7.0 designed) and uncertain material constants. Chosen: Br 22 % low (the NdFeB loading of a
     # cast core), a 5 % coil-constant error the driver's read-back cannot see, 15 deg of twist:

@@ -1,4 +1,4 @@
-# The scene of SPEC §1: the paper's three-segment tentacle as built (round rod). SI units throughout.
+# The scene of docs/contract.md: the paper's three-segment tentacle as built (round rod). SI units throughout.
 # Frame tentacle_base: origin at the clamp, x right (camera image), y up, z towards the camera.
 name: tentacle
 section: round              # round sections of the diameters below

@@ -1,8 +1,8 @@
 """Conversions from the controller's :class:`CoilSnapshot` to the driver's ROS messages.
 
 ``/coil_driver/field`` carries the field VECTOR in ``tentacle_base``: ``magnetic_field.x`` = Bx,
-``.y`` = By, ``.z`` = Bz (tesla). The SPEC's signed scalar ``field_tesla`` is ``-magnetic_field.y``
-(positive points from clamp to tip); the in-plane angle (SPEC §1, counter-clockwise from -y) is
+``.y`` = By, ``.z`` = Bz (tesla). The signed scalar ``field_tesla`` is ``-magnetic_field.y``
+(positive points from clamp to tip); the in-plane angle (docs/contract.md, counter-clockwise from -y) is
 ``atan2(Bx, -By)``. A one-axis coil makes (0, -field_tesla, 0). The covariance is the model's
 uncertainty: each axis's read-back noise and field-constant calibration, and across each axis also
 its largest transverse field over the tentacle (Biot–Savart, computed at start).

@@ -1,6 +1,6 @@
 """The ``coil_driver`` lifecycle node: ROS wiring around :class:`~coil_driver_node.controller.CoilController`.
 
-Interfaces (SPEC §3): action ``/coil_driver/ramp_field`` (RampField, scalar or vector setpoints),
+Interfaces (docs/contract.md): action ``/coil_driver/ramp_field`` (RampField, scalar or vector setpoints),
 topics ``/coil_driver/field`` (sensor_msgs/MagneticField, T, the field vector in ``frame_id``; a
 one-axis coil makes (0, -field_tesla, 0)), ``/coil_driver/state`` (CoilState), ``/diagnostics``;
 service ``/coil_driver/reset_fault`` (std_srvs/Trigger). The coil's axes and every limit come from

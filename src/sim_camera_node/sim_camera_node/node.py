@@ -3,7 +3,7 @@
 Holds the tentacle of the latched design ``/tentacle_design/current_design`` (or of the parameter
 ``phi_deg`` when set) as made with the reality gap of its parameters (``tentacle_core.sim.plant``:
 a new random deviation per tentacle made, the same systematic ones), follows ``/coil_driver/field``
-(field_tesla = -magnetic_field.y, SPEC §1; with an x component the in-plane vector), solves the shape with the plant model ``model`` (cached by
+(field_tesla = -magnetic_field.y, docs/contract.md; with an x component the in-plane vector), solves the shape with the plant model ``model`` (cached by
 field) and publishes at ``rate_hz``:
 ``/camera/image_raw`` and ``/camera/camera_info`` (best effort, like real cameras),
 ``/sim_camera/ground_truth`` (SegmentDeflections, source "ground_truth") and ``/sim_camera/shape``.
@@ -94,7 +94,7 @@ class SimCameraNode(Node):
         self._working_distance_m = d(
             "working_distance_m", 0.2, "lens to tentacle, m (CameraInfo focal length)", (0.01, 10.0)
         )
-        # the reality gap (SPEC §3: only the plant reads these); the defaults here are the perfect plant,
+        # the reality gap (docs/contract.md: only the plant reads these); the defaults here are the perfect plant,
         # config/sim_camera.yaml holds the lab's plausible real tentacle
         self._fabrication = Fabrication(
             remanence_scale=d("remanence_scale", 1.0, "actual Br / the scene's", (0.01, 10.0)),

@@ -1,9 +1,9 @@
-"""The scene of SPEC §1: geometry, materials and field, loaded from YAML and validated.
+"""The scene of docs/contract.md: geometry, materials and field, loaded from YAML and validated.
 
 Everything is SI. Arc length s runs from the clamp (s = 0) to the tip (s = L). A rod model sees the
 tentacle through the per-length section properties returned by :meth:`Scene.section_properties`.
 
-Scenes are files in ``config/scenes/`` (``tentacle.yaml``: the round rod of SPEC §1; ``single.yaml``:
+Scenes are files in ``config/scenes/`` (``tentacle.yaml``: the round rod of docs/contract.md; ``single.yaml``:
 the calibration specimen; ``paper_strip.yaml``: the paper's plane-strain model, ...), one scene per
 file; :func:`load_scene` takes a name from that folder or a path. A scene's ``section`` says how its
 diameters are read:
@@ -146,7 +146,7 @@ class Scene:
         return self._area(self.host.diameter_m)
 
     def bending_stiffness(self, in_core: bool) -> float:
-        """EI of the composite section (SPEC §1), N m^2 (a strip: per metre of depth)."""
+        """EI of the composite section (docs/contract.md), N m^2 (a strip: per metre of depth)."""
         e_host = self._bending_modulus(self.host.youngs_modulus_pa)
         i_outer = self._second_moment(self.host.diameter_m)
         if not in_core:

@@ -63,7 +63,7 @@ class GoalRun:
 
     @property
     def setpoint_tesla(self) -> float:
-        """The setpoint's component along -y (SPEC §1)."""
+        """The setpoint's component along -y (docs/contract.md)."""
         return -float(self.setpoint_vector[1])
 
     @property
@@ -72,7 +72,7 @@ class GoalRun:
 
 
 def along_minus_y(vector: np.ndarray) -> float:
-    """The signed scalar field of SPEC §1: the component along -y."""
+    """The signed scalar field of docs/contract.md: the component along -y."""
     return -float(vector[1])
 
 
@@ -176,7 +176,7 @@ class CoilController:
 
     @property
     def commanded_tesla(self) -> float:
-        """The commanded field along -y (SPEC §1)."""
+        """The commanded field along -y (docs/contract.md)."""
         return along_minus_y(self.commanded)
 
     @property

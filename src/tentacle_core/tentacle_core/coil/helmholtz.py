@@ -4,7 +4,7 @@ Each axis is a Helmholtz pair with its own winding, supply and thermal mass. A p
 axis k makes the field ``k_k * I_k * d_k`` at the centre, where ``d_k`` is the axis's unit direction
 in ``tentacle_base`` and ``k_k`` its field constant (T/A, calibrated, or from the winding as
 ``(4/5)^(3/2) mu0 N / R``). The one-axis coil of the paper has ``d = (0, -1, 0)``: a positive
-current gives a positive signed ``field_tesla`` (SPEC §1). The calibration matrix ``A`` (3 x N,
+current gives a positive signed ``field_tesla`` (docs/contract.md). The calibration matrix ``A`` (3 x N,
 column k = ``k_k d_k``) maps axis currents to the field vector, ``B = A I``.
 
 The off-axis field of each circular loop comes from the closed-form Biot–Savart solution with

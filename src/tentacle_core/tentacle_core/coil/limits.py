@@ -17,7 +17,7 @@
   latches it, ramps to zero and refuses goals until :meth:`SafetyMonitor.reset_error` allows a reset.
 
 Setpoints are field vectors (Bx, By, Bz) in ``tentacle_base``; a scalar setpoint b is (0, -b, 0)
-(SPEC §1). Axis currents are ``I = pinv(A) B`` with the calibration matrix ``A``; a vector the axes
+(docs/contract.md). Axis currents are ``I = pinv(A) B`` with the calibration matrix ``A``; a vector the axes
 cannot make (a component outside their span) is rejected.
 """
 
@@ -161,7 +161,7 @@ class RampGoal:
 
     @property
     def setpoints_tesla(self) -> tuple[float, ...]:
-        """Each setpoint's signed component along -y (SPEC §1)."""
+        """Each setpoint's signed component along -y (docs/contract.md)."""
         return tuple(-v[1] for v in self.setpoint_vectors_tesla)
 
 

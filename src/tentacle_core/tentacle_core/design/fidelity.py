@@ -1,7 +1,7 @@
 """Designs at fem3d fidelity: the design solver refining on the multi-fidelity model, optionally
 verified in fem3d.
 
-The solver's pipeline (grid screen, surrogate Levenberg-Marquardt, physics LM, SPEC §3) is unchanged;
+The solver's pipeline (grid screen, surrogate Levenberg-Marquardt, physics LM, docs/contract.md) is unchanged;
 only its physics model is the multi-fidelity one (elastica + the correction learned from fem3d,
 :mod:`tentacle_core.physics.multifidelity`), so the design costs what an elastica design costs. Then:
 

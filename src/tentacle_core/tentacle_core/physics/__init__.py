@@ -1,4 +1,4 @@
-"""Forward models of the tentacle (SPEC §2), one module each, behind one interface.
+"""Forward models of the tentacle (docs/physics.md), one module each, behind one interface.
 
 ``get_model("elastica")`` returns the model object; each module defines ``MODEL``. Imports are lazy so
 that the cheap models do not pay for scikit-fem or torch.

@@ -1,4 +1,4 @@
-"""Model selection: the cheapest forward model that is accurate enough here (SPEC §2, ``--model auto``).
+"""Model selection: the cheapest forward model that is accurate enough here (docs/physics.md, ``--model auto``).
 
 The accuracy of each model per regime is not guessed: ``bench/forward.py`` measures the error of every
 model against the highest-fidelity reference it has (fem3d where fem3d converged to a stable shape,

@@ -1,4 +1,4 @@
-"""The interface every forward model implements (SPEC §2), and its result types.
+"""The interface every forward model implements (docs/physics.md), and its result types.
 
 A forward model maps (scene, magnetisation angles phi, field) to the deformed centreline and the
 deflections of the points of interest (the core centroids). It never returns a number that looks
@@ -70,7 +70,7 @@ class ForwardResult:
         return float(self.centreline_m[-1, 0])
 
     def to_json(self) -> dict[str, Any]:
-        """The JSON form of ``tentacle predict --json`` (SPEC §3)."""
+        """The JSON form of ``tentacle predict --json`` (docs/contract.md)."""
 
         return json_safe(
             {

@@ -1,4 +1,4 @@
-"""Planar inextensible Kirchhoff rod (the magnetic elastica), batched over designs (SPEC §2).
+"""Planar inextensible Kirchhoff rod (the magnetic elastica), batched over designs (docs/physics.md).
 
 The tangent angle theta(s) is measured counter-clockwise from -y, so the tangent is
 (sin theta, -cos theta). The energy of a design with magnetisation angles phi_k is

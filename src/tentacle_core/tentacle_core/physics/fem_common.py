@@ -687,7 +687,7 @@ def refuse_boundary_extras(model_name: str, scene: Scene) -> None:
 
 
 class FemModel:
-    """A scikit-fem forward model (SPEC §2) built from a mesh function; ``solve`` never raises on a
+    """A scikit-fem forward model (docs/physics.md) built from a mesh function; ``solve`` never raises on a
     failed solve (the status says so), only on a malformed request."""
 
     def __init__(

@@ -1,7 +1,7 @@
-"""The homogeneous field a forward model is solved at (SPEC §1): in-plane strength and angle.
+"""The homogeneous field a forward model is solved at (docs/contract.md): in-plane strength and angle.
 
 A one-axis lab gives a signed scalar ``field_tesla`` along -y; a 2- or 3-axis coil gives a vector.
-Every model takes either: a plain number means angle 0 (the SPEC scalar), a :class:`FieldVector`
+Every model takes either: a plain number means angle 0 (the one-axis scalar), a :class:`FieldVector`
 carries the angle (counter-clockwise about +z from -y; 90 deg points along +x) and the out-of-plane
 component z.
 
@@ -40,7 +40,7 @@ class FieldVector:
     """A homogeneous field in ``tentacle_base``.
 
     Attributes:
-        tesla: signed in-plane strength along the direction at ``angle_rad`` (the SPEC's scalar
+        tesla: signed in-plane strength along the direction at ``angle_rad`` (the one-axis scalar
             when the angle is 0).
         angle_rad: direction of positive ``tesla``, counter-clockwise about +z from -y.
         out_of_plane_tesla: the z component (ignored by planar models, see the module docstring).
@@ -69,7 +69,7 @@ class FieldVector:
 
     @property
     def is_one_axis(self) -> bool:
-        """The SPEC scalar case: along -y, nothing out of plane."""
+        """The one-axis scalar case: along -y, nothing out of plane."""
         return self.angle_rad == 0.0 and self.out_of_plane_tesla == 0.0
 
     def scaled(self, factor: float) -> FieldVector:

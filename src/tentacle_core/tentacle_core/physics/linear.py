@@ -1,4 +1,4 @@
-"""Small-deflection Euler-Bernoulli superposition (the paper's eq. 3 generalised, SPEC §2).
+"""Small-deflection Euler-Bernoulli superposition (the paper's eq. 3 generalised, docs/physics.md).
 
 Linear in the rotation about the straight hanging pose: each core k applies the distributed couple
 -m B sin(phi_k + theta) ~ -m B sin(phi_k) - m B cos(phi_k) theta per length, the rod resists by

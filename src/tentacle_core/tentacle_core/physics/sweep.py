@@ -1,6 +1,6 @@
 """The sweep ("virtual motor babble"): every design of a set solved forward at one field, into a dataset file.
 
-The sweep of SPEC §1 samples each magnetisation angle phi_k on a 15 degree grid (24 values, 24^3 =
+The sweep of docs/contract.md samples each magnetisation angle phi_k on a 15 degree grid (24 values, 24^3 =
 13,824 designs for three segments) and solves each design with a forward model (default
 ``elastica``). The result is a versioned ``.npz`` file whose ``header`` entry is a JSON document
 (format version, model, field, scene fingerprint, grid step, creation time, wall time).

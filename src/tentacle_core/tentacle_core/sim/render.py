@@ -24,7 +24,7 @@ computed (exactly along each row, on ``supersample`` sub-rows per pixel row) and
 antialiasing is exact and sub-pixel truth is meaningful.
 
 The ground truth of a point of interest is the core's centroid: the mean of the centreline over the
-core's arc (SPEC §1), in pixels (through the camera model) and in metres; the tip is the end of the
+core's arc (docs/contract.md), in pixels (through the camera model) and in metres; the tip is the end of the
 centreline.
 """
 
@@ -452,7 +452,7 @@ def render_clean(
         _draw_flecks(image, cam, s, xy, scene, look, rng, ss)
 
     image = _optics(image, look)
-    # SPEC §1: a point of interest is the core's centroid (the mean of the centreline over its arc),
+    # docs/contract.md: a point of interest is the core's centroid (the mean of the centreline over its arc),
     # the same definition the physics models use for dx
     poi_m = np.array([_interp_centreline(s, xy, np.linspace(a, b, 401)).mean(axis=0) for a, b in bounds])
     tip_m = xy[-1].copy()

@@ -1,6 +1,6 @@
 """Image scale and origin: the planar camera model and the calibration reference.
 
-Camera convention (SPEC §3): fronto-parallel; image column u grows to the right = +x of
+Camera convention (docs/contract.md): fronto-parallel; image column u grows to the right = +x of
 ``tentacle_base``; image row v grows downwards, so +y (up) means smaller v. Pixel centres lie at
 integer (u, v) (OpenCV's convention). A point (x, y) in metres maps to
 ``u = u0 + x * px_per_m``, ``v = v0 - y * px_per_m`` where (u0, v0) is the clamp (the origin).
@@ -53,7 +53,7 @@ class PlanarCamera:
 def origin_from_straight_pose(cores_px: np.ndarray, core_centres_m: np.ndarray, px_per_m: float) -> tuple[float, float]:
     """The clamp's pixel position from the cores seen in the reference (straight, hanging) pose.
 
-    In the unactuated pose the rod hangs straight down (SPEC §1), so core k lies at
+    In the unactuated pose the rod hangs straight down (docs/contract.md), so core k lies at
     (0, -s_k); the origin is the least-squares fit of u0 = u_k and v0 = v_k - s_k px_per_m.
     """
     uv = np.asarray(cores_px, dtype=float)

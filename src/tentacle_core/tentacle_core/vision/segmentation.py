@@ -8,7 +8,7 @@ Two kinds of rod (``SegmentationConfig.rod_kind``):
 * ``uniform``: a rod whose cores do not show (or that is magnetic along its whole length), round or
   a twisted ribbon. Its points of interest lie at arc-length stations of the traced centreline
   (the scene's core centres by default); each is the mean of the centreline over the station's arc
-  (a core's length), which is the core centroid of SPEC §1 for a core centred on the station.
+  (a core's length), which is the core centroid of docs/contract.md for a core centred on the station.
 
 For both, the rod itself is followed (:mod:`tentacle_core.vision.rod`): the rod component attached to
 the clamp, its centreline traced from the clamp by cross-profiles against the local background and
@@ -735,7 +735,7 @@ class DeflectionMeter:
             if blobs is None:
                 blobs = self._find_cores(gray, mapping.px_per_m, trace, ref.half_width_px)
             blobs = self._order_cores(blobs, ref, trace, arc_m)
-            poi_px = np.array([b.centroid_px for b in blobs])  # SPEC §1: the PoI is the core's centroid
+            poi_px = np.array([b.centroid_px for b in blobs])  # docs/contract.md: the PoI is the core's centroid
             poi_base = frame.to_base(mapping.to_plane(poi_px))
             confidence = np.array([b.confidence for b in blobs])
         else:

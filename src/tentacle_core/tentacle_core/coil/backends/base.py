@@ -57,7 +57,7 @@ class CoilReading:
 
     @property
     def field_tesla(self) -> float:
-        """The signed field along -y (SPEC §1)."""
+        """The signed field along -y (docs/contract.md)."""
         return -self.field_vector_tesla[1]
 
     @property

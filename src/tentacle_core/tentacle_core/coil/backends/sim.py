@@ -212,7 +212,7 @@ class SimCoilBackend(CoilBackend):
 
     @property
     def true_field_tesla(self) -> float:
-        """The noise-free field along -y the tentacle feels (SPEC's signed field_tesla)."""
+        """The noise-free field along -y the tentacle feels (signed field_tesla)."""
         return -float(self.true_field_vector_tesla[1])
 
     @property

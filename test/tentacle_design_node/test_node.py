@@ -34,8 +34,7 @@ def solver_files(tmp_path_factory):
     return folder / "cache", config_file
 
 
-@pytest.fixture
-def lab(ros, solver_files):
+def start_lab(ros, solver_files, design_workers: int):
     cache_dir, config_file = solver_files
     node = ros.add(
         TentacleDesignNode(
@@ -43,6 +42,7 @@ def lab(ros, solver_files):
             parameter_overrides=[
                 Parameter("cache_dir", value=str(cache_dir)),
                 Parameter("design_config_file", value=str(config_file)),
+                Parameter("design_workers", value=design_workers),
             ],
         )
     )
@@ -50,6 +50,20 @@ def lab(ros, solver_files):
     ros.spin_in_background()
     ready = ros.spin_until(lambda: node.solver is not None or bool(node.solver_error), timeout_s=600.0)
     assert ready and node.solver is not None, node.solver_error or "solver not ready"
+    return node, client_node
+
+
+@pytest.fixture
+def lab(ros, solver_files):
+    """The node designing in its own process (worker processes cost seconds to start in every test)."""
+    return start_lab(ros, solver_files, design_workers=0)
+
+
+@pytest.fixture
+def lab_with_workers(ros, solver_files):
+    """The node with two design worker processes, up and loaded."""
+    node, client_node = start_lab(ros, solver_files, design_workers=2)
+    assert ros.spin_until(lambda: node.pool is not None, timeout_s=300.0), "design workers did not start"
     return node, client_node
 
 
@@ -170,6 +184,44 @@ def test_predict_is_not_blocked_by_concurrent_designs(lab):
         t.join(timeout=120)
     assert all(p.success for p in predictions)
     assert results == [True, True, True]
+
+
+def test_concurrent_designs_from_several_clients_are_each_answered_correctly(ros, lab_with_workers):
+    """Four clients, four requests each, all in flight at once: every call answered, each answer the one
+    the solver gives that request alone (the workers never mix requests up)."""
+    from tentacle_core.design.multishape import design_one_shape
+    from tentacle_core.physics.field import FieldVector
+
+    node, _ = lab_with_workers
+    scene = load_scene()
+    rng = np.random.default_rng(7)
+    targets = get_model("elastica").solve_batch(scene, rng.uniform(0.0, 2.0 * math.pi, (16, 3)), 0.005).dx_m
+    clients = [ros.node(f"design_load_client_{i}") for i in range(4)]
+    answers: dict[int, DesignTentacle.Response] = {}
+
+    def one_client(index: int) -> None:
+        for j in range(index, len(targets), len(clients)):
+            answers[j] = call(
+                clients[index],
+                DesignTentacle,
+                "/tentacle_design/design",
+                DesignTentacle.Request(desired_dx=[float(v) for v in targets[j]]),
+                timeout_s=120.0,
+            )
+
+    threads = [threading.Thread(target=one_client, args=(i,)) for i in range(len(clients))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert sorted(answers) == list(range(len(targets))), "a call was lost"
+    for j, answer in answers.items():
+        alone = design_one_shape(node.solver, [float(v) for v in targets[j]], FieldVector(0.005, 0.0))
+        assert answer.success, answer.message
+        assert answer.feasible == alone.feasible, (j, answer.message, alone.message)
+        np.testing.assert_allclose(answer.phi, alone.phi_rad, atol=1e-9, err_msg=f"request {j}")
+        np.testing.assert_allclose(answer.verified_dx, alone.verified_dx_m, atol=1e-12, err_msg=f"request {j}")
+    assert len({tuple(np.round(a.phi, 9)) for a in answers.values()}) == len(targets)  # each its own answer
 
 
 def test_predict_at_a_field_angle_by_physics_and_surrogate(lab):

@@ -1,10 +1,15 @@
-"""Node `tentacle_design`: inverse statics as a ROS 2 service (SPEC §3).
+"""Node `tentacle_design`: inverse statics as a ROS 2 service (docs/contract.md).
 
 Services ``/tentacle_design/design`` (DesignTentacle: one shape, or several (shape, field) pairs for
 one tentacle when ``field_tesla_per_shape`` is given) and ``/tentacle_design/predict`` (PredictShape);
 the latest accepted design is latched on ``/tentacle_design/current_design`` (transient local).
 The solver (dataset + surrogate) loads in a background thread; until it is ready, requests are
 answered with ``success = false`` and the reason, so the node is reachable from its first second.
+
+Concurrent designs are solved in parallel by ``design_workers`` processes, each holding its own solver
+(:mod:`tentacle_core.design.pool`; a design is interpreter-bound work that threads would only take
+turns on); until they have loaded, and with ``design_workers: 0``, designs run one at a time in this
+process. Predicts are answered here, beside the designs, never behind them.
 """
 
 from __future__ import annotations
@@ -13,11 +18,15 @@ import math
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from tentacle_core.config import CACHE_DIR
 from tentacle_core.physics import InputError, get_model
@@ -31,11 +40,18 @@ from tentacle_ros.params import declare
 from tentacle_ros.qos import LATCHED
 from tentacle_ros.spin import spin_node
 
+if TYPE_CHECKING:  # the solver's module loads torch: the node imports it when it builds one
+    from tentacle_core.design.inverse import DesignSolver
+
+T = TypeVar("T")
+#: executor threads: every design waiting on a worker holds one, and predicts must still find one
+EXECUTOR_THREADS = 12
+
 
 class TentacleDesignNode(Node):
     """Serves designs and predictions; holds the design solver."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("tentacle_design", **kwargs)
         self.scene_file = declare(self, "scene_file", "", "scene name in config/scenes/ or a scene file ('' = default)")
         self.default_field = declare(
@@ -61,6 +77,13 @@ class TentacleDesignNode(Node):
             "train a surrogate for a scene that has none "
             "(minutes); false: such a scene designs by grid + physics (seconds)",
         )
+        self.design_workers = declare(
+            self,
+            "design_workers",
+            2,
+            "processes that solve designs in parallel (0: one at a time in the node's process)",
+            (0, 16),
+        )
         self.scene = load_scene("tentacle", self.scene_file or None)
         # what the calibrated model still misses on the lab's trials (analysis/residual.py), for this scene
         self.correction_file = declare(
@@ -70,23 +93,24 @@ class TentacleDesignNode(Node):
             "learned correction of the scene (`tentacle calibrate --correction-out`; '' = none)",
         )
         self.correction = self._read_correction(self.correction_file)
+        self.pool: Any = None  # DesignPool once its workers have loaded the solver
+        self._in_process_lock = threading.Lock()  # one design at a time on the node's own solver
         self.solver_generation = 0  # a scene change starts a new load; an older one that finishes late is dropped
-        self.solver = None
-        self.multishape = None
+        self.solver: DesignSolver | None = None
         self.solver_error = ""
         self.loading_status = "starting"
 
         self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
-        # A design (seconds of verification at worst) must not hold up predict: separate groups, and
-        # designs one at a time since the solver keeps torch state.
-        self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=MutuallyExclusiveCallbackGroup())
+        # Designs wait on the worker processes in parallel (each worker holds its own solver); a
+        # design must not hold up predict: both groups reentrant.
+        self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=ReentrantCallbackGroup())
         self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
         # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._on_parameters)
         threading.Thread(target=self._load_solver, args=(0,), daemon=True).start()
 
-    def _read_correction(self, path: str) -> object:
+    def _read_correction(self, path: str) -> Any:
         """The correction in ``path`` (None for ''); one of another scene is refused with a log line."""
         if not path:
             return None
@@ -98,7 +122,7 @@ class TentacleDesignNode(Node):
             self.get_logger().error(f"{exc}; designing without a learned correction")
             return None
 
-    def _check_parameters(self, parameters: list) -> SetParametersResult:
+    def _check_parameters(self, parameters: list[Parameter[Any]]) -> SetParametersResult:
         """Refuse a scene_file that does not load."""
         for p in parameters:
             if p.name == "scene_file":
@@ -108,7 +132,7 @@ class TentacleDesignNode(Node):
                     return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
-    def _on_parameters(self, parameters: list) -> None:
+    def _on_parameters(self, parameters: list[Parameter[Any]]) -> None:
         """A new scene_file (or train_surrogate): load the solver for it; until then designs say "not ready"."""
         names = {p.name: p.value for p in parameters}
         if "train_surrogate" in names:
@@ -123,7 +147,8 @@ class TentacleDesignNode(Node):
         self.correction_file = str(names.get("correction_file", ""))  # a new scene drops an old correction
         self.correction = self._read_correction(self.correction_file)
         self.solver_generation += 1
-        self.solver, self.multishape, self.solver_error = None, None, ""
+        self.solver, self.solver_error = None, ""
+        self._close_pool()
         self.loading_status = f"loading scene {self.scene.name}"
         self.get_logger().info(f"scene_file = {self.scene_file!r}: loading the design solver for {self.scene.name}")
         threading.Thread(target=self._load_solver, args=(self.solver_generation,), daemon=True).start()
@@ -131,7 +156,6 @@ class TentacleDesignNode(Node):
     def _load_solver(self, generation: int) -> None:
         """Load (or build and cache) the dataset and surrogate, logging progress."""
         from tentacle_core.design.inverse import DesignSolver, load_design_config
-        from tentacle_core.design.multishape import MultiShapeDesigner
 
         cache = Path(self.cache_dir) if self.cache_dir else CACHE_DIR
         t0 = time.perf_counter()
@@ -152,7 +176,6 @@ class TentacleDesignNode(Node):
             )
             if generation != self.solver_generation:
                 return
-            self.multishape = MultiShapeDesigner(solver)
             self.solver = solver
         except Exception as exc:  # the node keeps serving predict with the physics models
             if generation != self.solver_generation:
@@ -160,7 +183,63 @@ class TentacleDesignNode(Node):
             self.solver_error = f"design solver failed to load: {exc}"
             self.get_logger().error(self.solver_error + "\n" + traceback.format_exc())
             return
+        self._start_pool(solver, cache, generation)
         self.get_logger().info(f"design solver ready in {time.perf_counter() - t0:.1f} s (cache {cache})")
+
+    def _start_pool(self, solver: Any, cache: Path, generation: int) -> None:
+        """Start the design workers on the loaded solver's cache; on failure designs stay in-process."""
+        from tentacle_core.design.pool import DesignPool, DesignPoolError
+
+        if self.design_workers < 1:
+            return
+        t0 = time.perf_counter()
+        try:
+            pool = DesignPool(solver, cache, int(self.design_workers))
+        except (DesignPoolError, OSError) as exc:
+            self.get_logger().warning(f"design workers not started ({exc}); designs run one at a time here")
+            return
+        if generation != self.solver_generation:  # the scene changed while they loaded
+            pool.close()
+            return
+        self.pool = pool
+        self.get_logger().info(
+            f"{pool.workers} design workers ready in {time.perf_counter() - t0:.1f} s: designs solved in parallel"
+        )
+
+    def _close_pool(self) -> None:
+        pool, self.pool = self.pool, None
+        if pool is not None:
+            pool.close()
+
+    def _design(self, function: Callable[..., T], *args: Any) -> T:
+        """``function(solver, *args)`` on a design worker, or here (one at a time) while none is up.
+
+        A worker that dies is reported in the log; the request is then solved here and the workers are
+        restarted in the background.
+        """
+        from tentacle_core.design.pool import DesignPoolClosed, DesignPoolError
+
+        pool, solver, generation = self.pool, self.solver, self.solver_generation
+        if pool is not None:
+            try:
+                return pool.run(function, *args)
+            except DesignPoolClosed:
+                raise
+            except DesignPoolError as exc:
+                self.get_logger().error(f"{exc}; restarting the design workers")
+                if self.pool is pool:
+                    self._close_pool()
+                    cache = Path(self.cache_dir) if self.cache_dir else CACHE_DIR
+                    threading.Thread(target=self._start_pool, args=(solver, cache, generation), daemon=True).start()
+        if solver is None:
+            raise RuntimeError(f"design solver not ready ({self.loading_status})")
+        with self._in_process_lock:
+            return function(solver, *args)
+
+    def destroy_node(self) -> None:
+        """Stop the design workers with the node."""
+        self._close_pool()
+        super().destroy_node()
 
     def _field(self, requested: float) -> float:
         field = self.default_field if requested == 0.0 else requested
@@ -183,8 +262,10 @@ class TentacleDesignNode(Node):
             field = self._field(request.field_tesla)
             angle = as_field(FieldVector(field, request.field_angle_rad)).angle_rad
             method = request.method or self.method
+            robust = not request.no_robust  # the least sensitive design unless the nearest is asked for
             from tentacle_core.design.fidelity import FIDELITY_METHODS, design_at_fem3d  # with the solver: lazy
             from tentacle_core.design.multishape import design_one_shape
+            from tentacle_core.design.pool import design_multishape
 
             if len(request.field_tesla_per_shape):
                 if request.method and request.method not in ("auto", "surrogate+physics", "grid+physics"):
@@ -194,21 +275,19 @@ class TentacleDesignNode(Node):
                     )
                 fields = self._shape_fields(request)
                 field, angle = fields[0].tesla, fields[0].angle_rad
-                fill_multishape(response, self.multishape.design(float_list(request.desired_dx), fields))
+                fill_multishape(response, self._design(design_multishape, float_list(request.desired_dx), fields))
             elif method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
                 if angle:
                     raise InputError(f"method {method} designs for a one-axis field: field_angle_rad must be 0")
                 fill_single(
                     response,
-                    design_at_fem3d(
-                        self.solver, float_list(request.desired_dx), field, verify=method == "fem3d+verify"
-                    ),
+                    self._design(design_at_fem3d, float_list(request.desired_dx), field, method == "fem3d+verify"),
                 )
             elif self.correction is not None and not angle:  # model + learned correction meets the request
                 from tentacle_core.analysis.residual import design_with_correction
 
                 result, note = design_with_correction(
-                    lambda d: design_one_shape(self.solver, d, FieldVector(field, 0.0), method),
+                    lambda d: self._design(design_one_shape, d, FieldVector(field, 0.0), method, robust),
                     lambda r: r.phi_rad,
                     float_list(request.desired_dx),
                     field,
@@ -219,7 +298,9 @@ class TentacleDesignNode(Node):
             else:
                 fill_single(
                     response,
-                    design_one_shape(self.solver, float_list(request.desired_dx), FieldVector(field, angle), method),
+                    self._design(
+                        design_one_shape, float_list(request.desired_dx), FieldVector(field, angle), method, robust
+                    ),
                 )
         except ValueError as exc:  # DesignRequestError and InputError are ValueErrors
             response.success = False
@@ -263,7 +344,7 @@ class TentacleDesignNode(Node):
         try:
             strength = 0.0 if request.use_zero_field else self._field(request.field_tesla)
             field = as_field(FieldVector(strength, request.field_angle_rad))
-            phi = float_list(request.phi)
+            phi = np.asarray(float_list(request.phi), dtype=float)
             if model == "surrogate":
                 if self.solver is None:
                     raise InputError(self.solver_error or f"surrogate not ready yet ({self.loading_status})")
@@ -295,7 +376,12 @@ class TentacleDesignNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Console script ``tentacle_design_node``: serve designs until SIGINT/SIGTERM."""
-    spin_node(TentacleDesignNode, args, num_threads=4)
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the parallelism is across requests (design workers, executor threads), and BLAS
+    # threads spinning against each other on small matrices only slow a busy machine down
+    threadpool_limits(limits=1)
+    spin_node(TentacleDesignNode, args, num_threads=EXECUTOR_THREADS, on_shutdown=lambda node: node._close_pool())
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ PLANT_NODE = "sim_camera"
 #: a request the shipped plant (config/sim_camera.yaml) reaches at +5 mT, in mm: the demo's and the
 #: benchmark's (the paper's A, B and C are out of the round rod's reach at 5 mT; see the README)
 REACHABLE_REQUEST_MM = (-0.7, -4.0, -9.5)
-#: the plant's reality-gap parameters (SPEC §3)
+#: the plant's reality-gap parameters (docs/contract.md)
 PLANT_PARAMETERS = (
     "remanence_scale",
     "modulus_scale",

@@ -3,7 +3,7 @@
 A tentacle trial requests a design, has the plant "fabricate" it (the simulated plant follows the
 latched design; a real lab fabricates by hand and starts the trial after), takes the vision
 reference frame at zero field, ramps the field to the design field, waits until the measurement
-settles, and ramps back to zero. The single-segment trial ramps −10…+10 mT in 2 mT steps (SPEC §1).
+settles, and ramps back to zero. The single-segment trial ramps −10…+10 mT in 2 mT steps (docs/contract.md).
 A multi-shape trial (``--dx-mm … --field-mt … --dx-mm … --field-mt …``) requests ONE design for all
 its (shape, field) pairs and visits their fields in order, recording the settled shape at each.
 A recorder process writes every trial topic into ``runs/<trial_id>`` (rosbag2, MCAP by default);
@@ -32,7 +32,7 @@ from tentacle_core.config import DATA_DIR, RUNS_DIR
 if TYPE_CHECKING:
     from tentacle_lab.watch import LabWatch
 
-#: the paper's scenarios: requested dx (m) at +5 mT (SPEC §1)
+#: the paper's scenarios: requested dx (m) at +5 mT (docs/contract.md)
 SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
 SINGLE_RAMP_TESLA = tuple(round(-0.010 + 0.002 * i, 6) for i in range(11))
 SINGLE_PHI_DEG = 90.0

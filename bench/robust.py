@@ -2,9 +2,9 @@
 
 For random reachable requests at 5 mT (the deflections of random designs, so each is exactly
 reachable), the design solver (the shipped configuration) designs twice: robust (the default: the
-least sensitive of the reaching designs) and ``robust=False`` (the nearest solution). Every distinct
-design it found for the request (the chosen one, its alternatives and the nearest solution) is then
-made ``--tentacles`` times in the plant (``tentacle_core.sim.plant``: shooting on each core as made;
+least sensitive of the reaching designs) and ``robust=False`` (the nearest solution). The chosen
+design, the best and the worst alternative it found (by expected p50) and the nearest solution are
+then made ``--tentacles`` times in the plant (``tentacle_core.sim.plant``: shooting on each core as made;
 angle sigma and core-length sigma of the scene's ``fabrication`` block, nothing else wrong) with the
 SAME fabrication errors for every design of a request (common random numbers: the comparison between
 designs carries no sampling noise of its own), and the measured raw MAPE p50/p90 compared with the
@@ -19,7 +19,8 @@ not robust timed alternately in one run: their ratio is the figure to trust on a
 
     .venv/bin/python -m bench.robust [--quick] [--full] [--requests N] [--tentacles M]
 
-Default 10 requests x 40 tentacles of each design (~2-4 min on a quiet 2-core machine; a 40-tentacle
+Default 10 requests x 40 tentacles of each design (~2 min on a quiet 2-core machine, 30x that at a
+load average of 24; a 40-tentacle
 p50 scatters 0.8-1.3x around the true median (90 % interval), so each 1.5x check fails by chance for
 about 1 design in 100); ``--full``: the issue's 30 requests; ``--quick``: 3 x 12 (smoke test). Writes
 bench/results/robust.json and robust.png (``--quick``: robust_quick.*).
@@ -86,7 +87,12 @@ def one_request(solver: Any, desired: np.ndarray, n_tentacles: int, seed: int) -
     nearest = solver.design(desired, FIELD_T, robust=False)
     t_plain = time.perf_counter() - t0
     designs = [(robust.phi_rad, robust.expected, "chosen")]
-    designs += [(a, e, "alternative") for a, e in zip(robust.alternatives, robust.alternatives_expected)]
+    alternatives = [(a, e) for a, e in zip(robust.alternatives, robust.alternatives_expected) if e is not None]
+    alternatives.sort(key=lambda ae: ae[1].raw_mape_p50 if ae[1] is not None else math.inf)
+    if alternatives:  # the best and the worst alternative found (by their expected p50)
+        designs.append((*alternatives[0], "best alternative"))
+    if len(alternatives) > 1:
+        designs.append((*alternatives[-1], "worst alternative"))
     if all(circular_distance(nearest.phi_rad, d[0]) > math.radians(5.0) for d in designs):
         designs.append((nearest.phi_rad, nearest.expected, "nearest"))
     rows = []
@@ -112,7 +118,8 @@ def one_request(solver: Any, desired: np.ndarray, n_tentacles: int, seed: int) -
     return {
         "desired_mm": [round(v * 1e3, 4) for v in desired],
         "feasible": bool(robust.feasible),
-        "n_designs": len(rows),
+        "n_designs": 1 + len(robust.alternatives),
+        "n_designs_measured": len(rows),
         "designs": rows,
         "chosen_measured_p50": chosen["measured_p50"],
         "best_measured_p50": float(min(measured)),
@@ -197,7 +204,12 @@ def chart(entries: list[dict[str, Any]], path: Path) -> None:
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5))
     for q, marker in (("p50", "o"), ("p90", "^")):
-        for role, colour in (("chosen", "C0"), ("alternative", "C7"), ("nearest", "C3")):
+        for role, colour in (
+            ("chosen", "C0"),
+            ("best alternative", "C2"),
+            ("worst alternative", "C7"),
+            ("nearest", "C3"),
+        ):
             rows = [r for e in entries for r in e["designs"] if r["role"] == role]
             ax.scatter(
                 [100 * r[f"measured_{q}"] for r in rows],
@@ -222,9 +234,9 @@ def chart(entries: list[dict[str, Any]], path: Path) -> None:
     ax.legend(fontsize=7, ncol=2)
     idx = np.arange(len(entries))
     bx.bar(idx - 0.3, [100 * e["chosen_measured_p50"] for e in entries], 0.2, label="chosen (robust)")
-    bx.bar(idx - 0.1, [100 * e["best_measured_p50"] for e in entries], 0.2, label="best found")
+    bx.bar(idx - 0.1, [100 * e["best_measured_p50"] for e in entries], 0.2, label="best measured")
     bx.bar(idx + 0.1, [100 * e["nearest_measured_p50"] for e in entries], 0.2, label="nearest (--no-robust)")
-    bx.bar(idx + 0.3, [100 * e["worst_measured_p50"] for e in entries], 0.2, label="worst found")
+    bx.bar(idx + 0.3, [100 * e["worst_measured_p50"] for e in entries], 0.2, label="worst measured")
     bx.set_xlabel("request")
     bx.set_ylabel("measured p50 raw MAPE (%)")
     bx.set_title("measured p50 by design, per request")

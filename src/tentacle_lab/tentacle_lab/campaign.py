@@ -63,7 +63,7 @@ def get_parameters(session: Any, node: str, names: tuple[str, ...] | list[str]) 
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
 
-    response = session.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=list(names)), 10.0)
+    response = session.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=list(names)), 30.0)
     return {n: parameter_value_to_python(v) for n, v in zip(names, response.values) if v.type != 0}
 
 
@@ -230,7 +230,9 @@ def run_campaign(
                 "correction": correction_summary(correction) if correction is not None else None,
                 "correction_file": correction_file,
                 "duration_s": time.monotonic() - t_round,
+                **expected_for_round(plan.metadata["design_scene"], trial.phi_rad, desired_dx_m, field_tesla),
             }
+            entry["miss"] = miss_verdict(entry["raw_mape"], entry["expected_raw_mape_p90"])
             report["rounds"].append(entry)
             log(
                 f"[campaign] round {n}: measured {_mm(measured)} for {_mm(desired_dx_m)}: raw MAPE "
@@ -239,6 +241,11 @@ def run_campaign(
                 f"{result.modulus_scale:.3f} +- {result.modulus_scale_stderr:.3f}, clamp "
                 f"{result.clamp_compliance_rad_per_nm:.3g} rad/(N m), tip {result.tip_mass_kg * 1e6:.2f} mg "
                 f"({result.fit_time_s:.1f} s); {_gap_text(gap)}"
+            )
+            log(
+                f"[campaign] round {n}: expected on made tentacles raw MAPE p50 "
+                f"{100 * entry['expected_raw_mape_p50']:.1f} %, p90 {100 * entry['expected_raw_mape_p90']:.1f} % "
+                f"(design scene's fabrication tolerances); measured {100 * entry['raw_mape']:.1f} %: {entry['miss']}"
             )
     finally:
         with contextlib.suppress(Exception), RosSession("tentacle_campaign_restore") as session:
@@ -251,6 +258,45 @@ def run_campaign(
     report["duration_s"] = time.monotonic() - t0
     write_report(report, out_dir)
     return report
+
+
+def expected_for_round(
+    design_scene: str, phi_rad: Any, desired_dx_m: Any, field_tesla: float
+) -> dict[str, float | str]:
+    """The raw MAPE the round's design was expected to show on made tentacles (the design scene's
+    fabrication tolerances propagated as the design service does: ``tentacle_core.design.robust``)."""
+    import numpy as np
+
+    from tentacle_core.design.robust import ShapePair, expected_errors
+    from tentacle_core.scene import load_scene
+
+    nan: dict[str, float | str] = {
+        "expected_raw_mape_p50": math.nan,
+        "expected_raw_mape_p90": math.nan,
+        "expected_method": "",
+    }
+    if phi_rad is None or not field_tesla:
+        return nan
+    scene = load_scene(design_scene)
+    # a negative field is the positive one on phi + pi (physics/field.py)
+    phi = np.mod(np.asarray(phi_rad, dtype=float) + (math.pi if field_tesla < 0 else 0.0), 2 * math.pi)
+    (e,) = expected_errors(scene, phi[None, :], [ShapePair(np.asarray(desired_dx_m, dtype=float), abs(field_tesla))])
+    if not e.valid:
+        return {**nan, "expected_method": e.method}
+    return {
+        "expected_raw_mape_p50": e.raw_mape_p50,
+        "expected_raw_mape_p90": e.raw_mape_p90,
+        "expected_method": e.method,
+    }
+
+
+def miss_verdict(measured_raw_mape: float, expected_p90: float) -> str:
+    """Bad luck or a bad model: a miss within the expected spread of made tentacles is the former."""
+    if not math.isfinite(expected_p90):
+        return "no expected error to compare with"
+    if measured_raw_mape <= expected_p90:
+        return "within the fabrication spread (below the expected p90: bad luck, not the model)"
+    return "beyond the fabrication spread (above the expected p90): the model is off, calibrate"
 
 
 def _gap_text(gap: dict[str, Any]) -> str:
@@ -269,6 +315,14 @@ def _mm(values: Any) -> str:
 
 
 # -- the report ----------------------------------------------------------------------------------
+def _expected_cell(r: dict[str, Any]) -> str:
+    """``p50 / p90 %`` of the round's expected raw MAPE (older reports: '-')."""
+    p50, p90 = r.get("expected_raw_mape_p50"), r.get("expected_raw_mape_p90")
+    if p50 is None or p90 is None or not (math.isfinite(p50) and math.isfinite(p90)):
+        return "-"
+    return f"{100 * p50:.1f} / {100 * p90:.1f} %"
+
+
 def markdown(report: dict[str, Any]) -> str:
     """The campaign as a Markdown report (numbers from the report; nothing recomputed)."""
     truth = report.get("truth_simulation_only")
@@ -279,16 +333,16 @@ def markdown(report: dict[str, Any]) -> str:
         f"{len(report['rounds'])} round(s) in {report.get('duration_s', 0.0):.0f} s. Round 1 designs with the "
         f"nominal scene '{report['nominal_scene']}', each later round with the calibration from every bag before it.",
         "",
-        "| round | designed with | predicted (mm) | measured (mm) | raw MAPE | normalised MAPE | "
-        "moment_scale | modulus_scale | core length (mm; a nuisance parameter) | fit |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| round | designed with | predicted (mm) | measured (mm) | raw MAPE | expected p50 / p90 | "
+        "normalised MAPE | moment_scale | modulus_scale | core length (mm; a nuisance parameter) | fit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rounds"]:
         c = r["calibration"]
         pred = _mm(r["predicted_m"]) if r.get("predicted_m") else "-"
         lines.append(
             f"| {r['round']} | {Path(r['design_scene']).name} | {pred} | {_mm(r['measured_m'])} | "
-            f"{100 * r['raw_mape']:.1f} % | {100 * r['normalised_mape']:.1f} % | "
+            f"{100 * r['raw_mape']:.1f} % | {_expected_cell(r)} | {100 * r['normalised_mape']:.1f} % | "
             f"{_pm(c['moment_scale'], c['moment_scale_stderr'])} | {_pm(c['modulus_scale'], c['modulus_scale_stderr'])} | "
             f"{_pm(c['core_length_m'], c['core_length_m_stderr'], 1e3)} | {c['fit_time_s']:.1f} s |"
         )
@@ -349,6 +403,18 @@ def draw_chart(report: dict[str, Any], path: Path) -> Path:
     fig, (ax_err, ax_est) = plt.subplots(1, 2, figsize=(10, 4))
     ax_err.plot(rounds, [100 * r["raw_mape"] for r in report["rounds"]], "o-", label="raw MAPE")
     ax_err.plot(rounds, [100 * r["normalised_mape"] for r in report["rounds"]], "s--", label="normalised MAPE")
+    expected = [(r["round"], r.get("expected_raw_mape_p50"), r.get("expected_raw_mape_p90")) for r in report["rounds"]]
+    expected = [(n, a, b) for n, a, b in expected if a is not None and b is not None and math.isfinite(a + b)]
+    if expected:  # the fabrication spread the design expected: a miss inside it is luck, outside it the model
+        ax_err.fill_between(
+            [n for n, _, _ in expected],
+            [0.0] * len(expected),
+            [100 * b for _, _, b in expected],
+            color="C2",
+            alpha=0.15,
+            label="expected p90 (fabrication)",
+        )
+        ax_err.plot([n for n, _, _ in expected], [100 * a for _, a, _ in expected], "C2^:", label="expected p50")
     ax_err.axhline(5.0, color="grey", lw=0.8, ls=":", label="5 % target")
     ax_err.set(xlabel="round", ylabel="MAPE (%)", title="shape error by round", xticks=rounds)
     ax_err.legend()

@@ -186,3 +186,19 @@ print("received", len(images), "matched", matched, images[0].shape if images els
     assert received >= 6 and matched == received, listener.stdout + log
     assert "(480, 640)" in listener.stdout and "mono8" in listener.stdout
     assert frames[0].shape == (480, 640)
+
+
+@pytest.mark.parametrize("source", ["/dev/video97", "97", "", "/no/such/file.avi"])
+def test_sources_that_are_not_there_say_so(source):
+    from camera_node.sources import SourceError, open_source
+
+    with pytest.raises(SourceError, match="no V4L2 device|empty|no such folder"):
+        open_source(source)
+
+
+def test_an_empty_folder_is_refused(tmp_path):
+    from camera_node.sources import SourceError, open_source
+
+    (tmp_path / "notes.txt").write_text("not an image")
+    with pytest.raises(SourceError, match="no image files"):
+        open_source(str(tmp_path))

@@ -273,11 +273,13 @@ def open_source(
     if text == "pylon" or text.startswith("pylon:"):
         serial = text.partition(":")[2]
         return PylonSource(serial, fps, exposure_us, gain_db, emulator_images)
-    if text.isdigit():
-        return OpenCvSource(int(text), live=True, fps=fps, exposure_us=exposure_us, gain_db=gain_db)
+    device = f"/dev/video{text}" if text.isdigit() else text
+    if device.startswith("/dev/video"):
+        if not Path(device).exists():  # asked before OpenCV, which logs a warning on every failed try
+            raise SourceError(f"no V4L2 device {device} (is the camera plugged in? `ls /dev/video*`)")
+        target: str | int = int(text) if text.isdigit() else text
+        return OpenCvSource(target, live=True, fps=fps, exposure_us=exposure_us, gain_db=gain_db)
     path = Path(os.path.expanduser(text))
-    if text.startswith("/dev/video"):
-        return OpenCvSource(text, live=True, fps=fps, exposure_us=exposure_us, gain_db=gain_db)
     if path.is_dir():
         return FolderSource(path, loop)
     if path.is_file():

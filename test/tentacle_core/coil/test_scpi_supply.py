@@ -14,6 +14,7 @@ from tentacle_core.coil.backends import BackendDisconnected, BackendError, creat
 from tentacle_core.coil.controller import ABORTED, SUCCEEDED, CoilController
 from tentacle_core.coil.helmholtz import load_coil_config
 from tentacle_core.coil.thermal import predict_temperature_c
+from tentacle_core.config import CONFIG_DIR
 from tentacle_core.sim.supply import SupplySimulator, models_from_coil_file
 
 
@@ -236,3 +237,27 @@ def test_unipolar_supply_without_relay_refuses_negative_current(unipolar):
     with pytest.raises(BackendError, match="unipolar.*polarity relay"):
         backend.set_currents(np.array([-0.5]))
     backend.close()
+
+
+def test_three_axes_one_supply_each():
+    three = CONFIG_DIR / "coil_3axis.yaml"
+    simulator = SupplySimulator(models_from_coil_file(three)).start()
+    config = load_coil_config(three)
+    config = replace(
+        config, backends={**config.backends, "scpi": {**config.backends["scpi"], "resources": simulator.resources}}
+    )
+    backend = create_backend("scpi", config)
+    controller = CoilController(config, backend)
+    controller.activate()
+    try:
+        target = np.array([0.004, -0.006, 0.003])
+        goal = controller.reserve([], 0.2, 0.0, target.tolist())
+        run = drive(controller, controller.start(goal), timeout_s=15.0)
+        assert run.phase == SUCCEEDED, run.message
+        field = np.asarray(backend.poll(time.monotonic()).field_vector_tesla)
+        assert np.linalg.norm(field - target) <= 0.01 * np.linalg.norm(target)
+        expected = np.linalg.pinv(config.calibration_matrix()) @ target  # each supply its own share
+        assert [s.snapshot()["current_a"] for s in simulator.supplies] == pytest.approx(expected, rel=0.01, abs=0.02)
+    finally:
+        backend.close()
+        simulator.stop()

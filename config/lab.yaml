@@ -27,7 +27,7 @@ lab:
       restart: true
   watch:                      # what `tentacle trial` watches while it runs (docs/trials.md)
     stall_periods: 12         # a stream is lost after this many of its periods (nominal, or as seen) without a message...
-    min_gap_s: 2.5            # ...and never sooner than this (s)
+    min_gap_s: 5.0            # ...and never sooner than this (s; a node the lab saw die is lost at once)
     camera_rate_hz: 15.0      # /camera/camera_info and /vision/deflections (config/sim_camera.yaml rate_hz)
     coil_state_rate_hz: 10.0  # /coil_driver/state (the coil driver's state_rate_hz)
-    first_message_timeout_s: 15.0   # a trial refuses to start when a watched stream sent nothing in this time
+    first_message_timeout_s: 30.0   # a trial refuses to start when a watched stream sent nothing in this time

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 #: weight of the newest interval in a stream's running mean period
-_PERIOD_WEIGHT = 0.05
+_PERIOD_WEIGHT = 0.1
 #: a publisher heard from this recently is still alive when another appears (no restart: a second one)
 _STILL_ALIVE_S = 1.0
 
@@ -104,8 +104,10 @@ class LivenessWatch:
         if stream is None:
             return
         previous_s, stream.last_s = stream.last_s, now_s
-        if previous_s is not None:  # a running mean of its period (the last ~20 messages weigh most)
+        if previous_s is not None:  # a running mean of its period (the last ~10 messages weigh most)
             interval = max(0.0, now_s - previous_s)
+            if stream.observed_period_s == 0.0:
+                stream.observed_period_s = interval
             stream.observed_period_s += _PERIOD_WEIGHT * (interval - stream.observed_period_s)
         if not publisher:
             return

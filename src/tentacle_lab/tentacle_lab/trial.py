@@ -250,10 +250,9 @@ class TrialRunner:
             raise TrialError(f"coil driver rejected {what}: {why}{self.servers_note()}")
         self.active_goal = handle
         patience_s = 60.0 + 10 * len(setpoints) if result_timeout_s is None else result_timeout_s
-        try:
-            response = self.session.wait_for(handle.get_result_async(), patience_s, f"{what}: result")
-        finally:
-            self.active_goal = None
+        # on a loss or timeout the goal stays the active one: fail() cancels it (the driver ramps down)
+        response = self.session.wait_for(handle.get_result_async(), patience_s, f"{what}: result")
+        self.active_goal = None
         result = response.result
         if response.status == GoalStatus.STATUS_SUCCEEDED and result.success:
             return result

@@ -56,10 +56,10 @@ class WatchSettings:
     """``lab.watch`` of the lab file (docs/trials.md)."""
 
     stall_periods: float = 12.0
-    min_gap_s: float = 2.5
+    min_gap_s: float = 5.0
     camera_rate_hz: float = 15.0
     coil_state_rate_hz: float = 10.0
-    first_message_timeout_s: float = 15.0
+    first_message_timeout_s: float = 30.0
 
 
 def load_watch_settings(path: str | Path | None = None) -> WatchSettings:

@@ -417,7 +417,7 @@ def chart(result: dict[str, Any], path: Path) -> None:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [1, 3]})
     ax.bar([0, 1], [trial["published_payload_bytes"] / 1e6, trial["bag_bytes"] / 1e6], color=["grey", "tab:blue"])
     ax.axhline(TARGET_TRIAL_BYTES / 1e6, color="r", ls="--", label="target 20 MB")
-    ax.set_xticks([0, 1], ["before: every frame, raw", "after: zstd, measured frames kept"], fontsize=8)
+    ax.set_xticks([0, 1], ["before\nevery frame, raw", "after\nzstd, measured kept"], fontsize=8)
     ax.set_yscale("log")
     ax.set_ylabel("MB per paper-scenario trial")
     ax.set_title(f"paper trial {trial['duration_s']:.0f} s: {trial['bag_bytes'] / 1e6:.1f} MB")
@@ -430,8 +430,9 @@ def chart(result: dict[str, Any], path: Path) -> None:
     bx.set_yscale("log")
     bx.set_ylabel("messages")
     bx.set_title(
-        f"every frame, {thr['duration_s']:.0f} s of {thr['width']}x{thr['height']} bgr8 at {thr['fps']:.0f} fps: "
-        f"lost {sum(thr['lost'].values())}, {thr['messages_per_s']:.0f} msg/s, {thr['megabytes_per_s']:.0f} MB/s"
+        f"every frame, {thr['duration_s']:.0f} s of {thr['width']}x{thr['height']} bgr8 at {thr['fps']:.0f} fps:\n"
+        f"{thr['megabytes_per_s']:.0f} MB/s offered, {thr['messages_per_s']:.0f} msg/s kept, lost {sum(thr['lost'].values())} "
+        f"(load {result['load_average'][0]:.0f} on 2 cores)"
     )
     bx.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
     fig.tight_layout()

@@ -7,7 +7,10 @@ shipped dataset (the engine must not change the numbers), and scales the measure
 the whole dataset. ``--quick``: elastica instead of fem3d (seconds).
 Writes bench/results/dataset.json and dataset.png (``--quick``: dataset_quick.*).
 
-    .venv/bin/python -m bench.dataset [--designs 4] [--max-workers 2] [--quick]
+    .venv/bin/python -m bench.dataset [--designs 2] [--max-workers 2] [--quick | --full]
+
+Default: 2 designs per worker count (~3 min: the time per design to +-30 % on a busy machine, enough
+for the build estimate); ``--full``: 8.
 """
 
 from __future__ import annotations
@@ -55,7 +58,8 @@ def chart(result: dict[str, Any], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--designs", type=int, default=4, help="designs solved per worker count")
+    ap.add_argument("--designs", type=int, default=None, help="designs solved per worker count (2; full: 8)")
+    ap.add_argument("--full", action="store_true", help="8 designs per worker count")
     ap.add_argument("--max-workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="elastica designs (a smoke test)")
     args = ap.parse_args(argv)
@@ -63,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     field = scene.default_field_tesla
     model, options = ("elastica", {}) if args.quick else (TARGET_MODEL, dict(TARGET_OPTIONS))
     designs, _ = dataset_designs(scene.n_segments)
-    designs = designs[: args.designs]
+    n_designs = args.designs or (8 if args.full else 2)
+    designs = designs[:n_designs]
     shipped_file = dataset_path(scene, field)
     shipped = BabbleDataset.load(shipped_file) if shipped_file.is_file() else None
     runs: list[dict[str, Any]] = []
@@ -122,7 +127,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         },
         "full_build_estimate_s": {str(r["workers"]): n_full / r["designs_per_s"] for r in runs},
         "note": "2 cores shared with other jobs: the speed-up is bounded by the free cores, not by Dask",
-        "command": "python -m bench.dataset" + (" --quick" if args.quick else ""),
+        "command": "python -m bench.dataset" + (" --quick" if args.quick else " --full" if args.full else ""),
+        "size": f"{len(designs)} fem3d designs per worker count, 1 to {args.max_workers} workers",
+        "confidence": (
+            f"time per design from {len(designs)} designs (one chunk each) with the cluster's start-up: "
+            "+-30 % or more on the shared machine; the speed-up is bounded by the free cores"
+        ),
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "dataset_quick" if args.quick else "dataset"

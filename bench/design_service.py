@@ -1,11 +1,20 @@
-"""Latency of the design service from separate client processes (issue: design node targets).
+"""Latency of the design service under load: 1, 2, 4 and 8 client processes calling it at once.
 
-Starts `tentacle_design_node` as its own process (with the cached solver), then:
-  * one client process: 200 `design` calls (with physics verification) and 200 `predict` calls
-    (surrogate), p50/p95/p99;
-  * 4 concurrent client processes: 250 calls each (1,000 in all, designs and predicts mixed), counting
-    failed or dropped calls.
-Writes bench/results/design_service.json and .png.
+Starts `tentacle_design_node` as its own process twice, with its design workers (``design_workers``,
+default 2: concurrent designs solved in parallel) and with ``design_workers:=0`` (one design at a
+time in the node's process, as before), and for each runs 1, 2, 4 and 8 client processes that call
+``/tentacle_design/design`` back to back (reachable targets from random designs, physics
+verification included), all starting together; then one client's ``predict`` calls (surrogate).
+Reports p50/p95/p99 per client count and serving mode, and every call that failed or got no answer.
+The two modes run in the same session on the same machine, so their ratio is the figure to trust
+when the machine is busy (say its load with any figure).
+
+    .venv/bin/python -m bench.design_service [--quick] [--full] [--calls N]
+
+Default: 60 calls per client (1,500 calls per mode over the four client counts: p95 from >= 60
+calls per count, p99 from >= 240 at 4 and 8 clients); ``--full``: 250 per client; ``--quick``: 10
+per client, workers only. Writes bench/results/design_service.json and .png (``--quick``:
+design_service_quick.*).
 """
 
 from __future__ import annotations
@@ -19,38 +28,44 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
+CLIENT_COUNTS = (1, 2, 4, 8)
 
+# one client process: waits for the services, says it is ready, waits for "go", then calls back to back
 CLIENT = r"""
-import json, math, sys, time
+import json, math, os, sys, time
 import numpy as np
 from tentacle_ros.client import RosSession
 from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
 
-kind, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+kind, n, seed, flag_dir = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 rng = np.random.default_rng(seed)
 scene = load_scene()
 phis = rng.uniform(0, 2 * math.pi, (n, 3))
 targets = get_model("elastica").solve_batch(scene, phis, 0.005).dx_m
-out = {"latency_s": [], "kind": [], "failed": 0, "messages": []}
+out = {"latency_s": [], "failed": 0, "messages": []}
 with RosSession(f"bench_client_{seed}") as s:
     design = s.node.create_client(DesignTentacle, "/tentacle_design/design")
     predict = s.node.create_client(PredictShape, "/tentacle_design/predict")
-    s.wait_until(lambda: design.service_is_ready() and predict.service_is_ready(), 60, "services")
+    s.wait_until(lambda: design.service_is_ready() and predict.service_is_ready(), 120, "services")
+    open(os.path.join(flag_dir, f"ready_{seed}"), "w").close()
+    deadline = time.monotonic() + 300
+    while not os.path.exists(os.path.join(flag_dir, "go")) and time.monotonic() < deadline:
+        time.sleep(0.01)
     for i in range(n):
-        which = kind if kind != "mixed" else ("design" if i % 2 == 0 else "predict")
-        if which == "design":
+        if kind == "design":
             client, req = design, DesignTentacle.Request(desired_dx=[float(v) for v in targets[i]])
         else:
             client, req = predict, PredictShape.Request(phi=[float(v) for v in phis[i]], field_tesla=0.005)
         t0 = time.perf_counter()
         try:
-            resp = s.wait_for(client.call_async(req), 30.0, which)
+            resp = s.wait_for(client.call_async(req), 60.0, kind)
             ok = resp.success
             if not ok:
                 out["messages"].append(resp.message)
@@ -58,22 +73,41 @@ with RosSession(f"bench_client_{seed}") as s:
             ok = False
             out["messages"].append(str(exc))
         out["latency_s"].append(time.perf_counter() - t0)
-        out["kind"].append(which)
         out["failed"] += 0 if ok else 1
 print(json.dumps(out))
 """
 
 
-def run_clients(kind: str, n: int, n_clients: int) -> list[dict]:
-    procs = [
-        subprocess.Popen([sys.executable, "-c", CLIENT, kind, str(n), str(seed)], stdout=subprocess.PIPE, text=True)
-        for seed in range(n_clients)
-    ]
-    return [json.loads(p.communicate(timeout=1800)[0].strip().splitlines()[-1]) for p in procs]
+def run_clients(kind: str, n: int, n_clients: int, seed0: int) -> list[dict[str, Any]]:
+    """``n_clients`` processes of ``n`` calls each, started together once every one has found the service."""
+    with tempfile.TemporaryDirectory() as flags:
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", CLIENT, kind, str(n), str(seed0 + i), flags], stdout=subprocess.PIPE, text=True
+            )
+            for i in range(n_clients)
+        ]
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and len(list(Path(flags).glob("ready_*"))) < n_clients:
+            if any(p.poll() is not None for p in procs):
+                break
+            time.sleep(0.05)
+        (Path(flags) / "go").touch()
+        results = []
+        for p in procs:
+            stdout = p.communicate(timeout=1800)[0].strip()
+            lines = stdout.splitlines()
+            if p.returncode != 0 or not lines:
+                results.append({"latency_s": [], "failed": n, "messages": [f"client exited {p.returncode}"]})
+            else:
+                results.append(json.loads(lines[-1]))
+        return results
 
 
 def percentiles(latencies: list[float]) -> dict[str, float]:
     a = np.asarray(latencies) * 1e3
+    if a.size == 0:
+        return {"p50_ms": float("nan"), "p95_ms": float("nan"), "p99_ms": float("nan"), "mean_ms": float("nan"), "n": 0}
     return {
         "p50_ms": float(np.percentile(a, 50)),
         "p95_ms": float(np.percentile(a, 95)),
@@ -83,75 +117,140 @@ def percentiles(latencies: list[float]) -> dict[str, float]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="20 calls instead of 200, 4 x 25 instead of 4 x 250")
-    args = parser.parse_args(argv)
-    n_single, n_each = (20, 25) if args.quick else (200, 250)
-    from tentacle_ros.dds import configure_environment
-
-    configure_environment()
-    os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+def start_node(design_workers: int) -> tuple[subprocess.Popen[bytes], Path, float]:
+    """The design node as its own process; returns once it logs that its solver (and workers) are ready."""
     log = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)
     node = subprocess.Popen(
-        [str(Path(sys.executable).parent / "tentacle_design_node")], stdout=log, stderr=subprocess.STDOUT
+        [
+            str(Path(sys.executable).parent / "tentacle_design_node"),
+            "--ros-args",
+            "-p",
+            f"design_workers:={design_workers}",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1800:
+        text = Path(log.name).read_text()
+        if "design solver ready" in text:
+            return node, Path(log.name), time.monotonic() - t0
+        if node.poll() is not None:
+            raise SystemExit("design node died:\n" + text[-3000:])
+        time.sleep(0.5)
+    node.kill()
+    raise SystemExit("design node not ready within 30 min:\n" + Path(log.name).read_text()[-3000:])
+
+
+def stop_node(node: subprocess.Popen[bytes]) -> None:
+    node.send_signal(signal.SIGINT)
     try:
-        ready = False
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1800 and not ready:
-            time.sleep(0.5)
-            ready = "design solver ready" in Path(log.name).read_text()
-            if node.poll() is not None:
-                raise SystemExit("design node died:\n" + Path(log.name).read_text()[-3000:])
-        startup_s = time.monotonic() - t0
-        single_design = run_clients("design", n_single, 1)[0]
-        single_predict = run_clients("predict", n_single, 1)[0]
-        concurrent = run_clients("mixed", n_each, 4)
-    finally:
-        node.send_signal(signal.SIGINT)
         node.wait(timeout=30)
-    lat_design = [t for c in concurrent for t, k in zip(c["latency_s"], c["kind"]) if k == "design"]
-    lat_predict = [t for c in concurrent for t, k in zip(c["latency_s"], c["kind"]) if k == "predict"]
-    result = {
-        "machine": "2-core CI-class VM, no GPU (shared with other work: timings noisy)",
-        "command": "python -m bench.design_service" + (" --quick" if args.quick else ""),
-        "node_ready_s": startup_s,
-        "design_single_client": {**percentiles(single_design["latency_s"]), "failed": single_design["failed"]},
-        "predict_single_client": {**percentiles(single_predict["latency_s"]), "failed": single_predict["failed"]},
-        "concurrent_4_clients": {
-            "calls": sum(len(c["latency_s"]) for c in concurrent),
-            "failed_or_dropped": sum(c["failed"] for c in concurrent),
-            "design": percentiles(lat_design),
-            "predict": percentiles(lat_predict),
-            "failure_messages": sorted({m for c in concurrent for m in c["messages"]})[:10],
-        },
-        "targets": {"design_p95_ms": 50.0, "predict_p95_ms": 5.0, "failed_in_1000_concurrent": 0},
-    }
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "design_service.json").write_text(json.dumps(result, indent=2))
+    except subprocess.TimeoutExpired:
+        node.kill()
+
+
+def measure_mode(design_workers: int, n_each: int, with_predict: bool) -> dict[str, Any]:
+    """Every client count against one node; the node's start-up time; predict from one client."""
+    node, log, ready_s = start_node(design_workers)
+    mode: dict[str, Any] = {"design_workers": design_workers, "node_ready_s": ready_s, "clients": {}}
+    try:
+        for count in CLIENT_COUNTS:
+            clients = run_clients("design", n_each, count, seed0=100 * count)
+            latencies = [t for c in clients for t in c["latency_s"]]
+            mode["clients"][str(count)] = {
+                **percentiles(latencies),
+                "calls": count * n_each,
+                "failed_or_dropped": sum(c["failed"] for c in clients) + count * n_each - len(latencies),
+                "failure_messages": sorted({m for c in clients for m in c["messages"]})[:5],
+                "latency_ms": [round(t * 1e3, 3) for t in latencies],
+            }
+        if with_predict:
+            predicts = run_clients("predict", n_each, 1, seed0=7)[0]
+            mode["predict_single_client"] = {**percentiles(predicts["latency_s"]), "failed": predicts["failed"]}
+    finally:
+        stop_node(node)
+        log.unlink(missing_ok=True)
+    return mode
+
+
+def chart(result: dict[str, Any], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    data = [
-        np.asarray(single_design["latency_s"]) * 1e3,
-        np.asarray(single_predict["latency_s"]) * 1e3,
-        np.asarray(lat_design) * 1e3,
-        np.asarray(lat_predict) * 1e3,
-    ]
-    ax.boxplot(data, whis=(1, 99), showfliers=False)
-    ax.set_xticks([1, 2, 3, 4], ["design\n1 client", "predict\n1 client", "design\n4 clients", "predict\n4 clients"])
-    ax.set_yscale("log")
-    ax.set_ylabel("latency (ms), whiskers p1-p99")
-    ax.axhline(50, color="r", ls="--", lw=0.8, label="design target p95 50 ms")
-    ax.axhline(5, color="g", ls="--", lw=0.8, label="predict target p95 5 ms")
-    ax.legend(fontsize=8)
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    styles = {"workers": ("C0", "o"), "in_process": ("C3", "s")}
+    for name, mode in result["modes"].items():
+        colour, marker = styles.get(name, ("C2", "^"))
+        counts = [int(c) for c in mode["clients"]]
+        label = f"{mode['design_workers']} design workers" if mode["design_workers"] else "in-process (one at a time)"
+        for key, ls in (("p50_ms", ":"), ("p95_ms", "-"), ("p99_ms", "--")):
+            values = [mode["clients"][str(c)][key] for c in counts]
+            ax.plot(counts, values, ls=ls, color=colour, marker=marker, label=f"{label} {key[:3]}")
+    ax.axhline(50.0, color="k", lw=0.8, ls="-.", label="target p95 50 ms at 4 clients")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(list(CLIENT_COUNTS), [str(c) for c in CLIENT_COUNTS])
+    ax.set_xlabel("client processes calling /tentacle_design/design at once")
+    ax.set_ylabel("design latency (ms)")
+    ax.set_title(f"Design service under load ({result['calls_per_client']} calls per client, {result['load']})")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    fig.savefig(RESULTS / "design_service.png", dpi=120)
-    print(json.dumps(result, indent=2))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="10 calls per client, workers only (smoke test)")
+    parser.add_argument("--full", action="store_true", help="250 calls per client")
+    parser.add_argument("--calls", type=int, default=None, help="calls per client (default 60)")
+    args = parser.parse_args(argv)
+    n_each = args.calls or (10 if args.quick else 250 if args.full else 60)
+    from tentacle_ros.dds import configure_environment
+
+    configure_environment()
+    os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+    load_before = os.getloadavg()[0]
+    t0 = time.monotonic()
+    modes = {"workers": measure_mode(2, n_each, with_predict=True)}
+    if not args.quick:
+        modes["in_process"] = measure_mode(0, n_each, with_predict=False)
+    workers4 = modes["workers"]["clients"]["4"]
+    result: dict[str, Any] = {
+        "machine": f"{os.cpu_count()}-core VM, no GPU, shared with other work (timings noisy)",
+        "load": f"load average {load_before:.1f} at start, {os.getloadavg()[0]:.1f} at end",
+        "command": "python -m bench.design_service" + (" --quick" if args.quick else " --full" if args.full else ""),
+        "size": f"{n_each} design calls per client process, client counts {list(CLIENT_COUNTS)}",
+        "confidence": (
+            f"p95 from {n_each} to {8 * n_each} calls per point, p99 from {4 * n_each} calls at 4 clients; "
+            "on a shared machine the run-to-run spread of p95 is tens of percent: compare the two modes "
+            "of one run"
+        ),
+        "calls_per_client": n_each,
+        "wall_time_s": time.monotonic() - t0,
+        "modes": modes,
+        "target": {"design_p95_ms_at_4_clients": 50.0, "failed_or_dropped": 0},
+        "met": bool(
+            workers4["p95_ms"] <= 50.0
+            and all(m["clients"][c]["failed_or_dropped"] == 0 for m in modes.values() for c in m["clients"])
+        ),
+    }
+    if "in_process" in modes:
+        result["p95_ratio_in_process_over_workers"] = {
+            c: modes["in_process"]["clients"][c]["p95_ms"] / modes["workers"]["clients"][c]["p95_ms"]
+            for c in modes["workers"]["clients"]
+        }
+    RESULTS.mkdir(exist_ok=True)
+    stem = "design_service_quick" if args.quick else "design_service"
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1))
+    chart(result, RESULTS / f"{stem}.png")
+    summary = {
+        name: {c: {k: round(v[k], 1) for k in ("p50_ms", "p95_ms", "p99_ms")} for c, v in m["clients"].items()}
+        for name, m in modes.items()
+    }
+    print(json.dumps({"load": result["load"], "met": result["met"], "p95_p99": summary}, indent=1))
     return 0
 
 

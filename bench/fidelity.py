@@ -9,7 +9,10 @@
 Writes bench/results/fidelity.json and fidelity.png. The design solver is the cached one (surrogate
 and babble in cache/) when it exists, else grid screen + physics refinement.
 
-    .venv/bin/python -m bench.fidelity [--verify 4] [--repeats 3]
+    .venv/bin/python -m bench.fidelity [--verify 2] [--repeats 3] [--full] [--dask-address ADDR]
+
+Default: 2 designs verified in fem3d (~2 min); ``--full``: 8 and 5 latency passes. With
+``--dask-address`` the fem3d verifications run on that Dask cluster, all at once.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from bench import cluster
 from tentacle_core.config import CACHE_DIR
 from tentacle_core.design.fidelity import design_at_fem3d
 from tentacle_core.design.inverse import DesignSolver, load_design_config
@@ -32,6 +36,11 @@ from tentacle_core.physics.sweep import load_or_run_babble
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def verify_one(solver: DesignSolver, desired: np.ndarray) -> Any:
+    """One design at fem3d fidelity, verified in fem3d (a cluster task)."""
+    return design_at_fem3d(solver, desired, verify=True)
 
 
 def solver_for(scene: Any, field: float) -> tuple[DesignSolver, str]:
@@ -77,10 +86,15 @@ def chart(result: dict[str, Any], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--verify", type=int, default=4, help="designs verified in fem3d (each ~6-20 s)")
-    ap.add_argument("--repeats", type=int, default=3, help="design passes over the targets, for the latency")
+    ap.add_argument("--verify", type=int, default=None, help="designs verified in fem3d (each ~6-60 s; 2, full: 8)")
+    ap.add_argument("--repeats", type=int, default=None, help="design passes over the targets (3; full: 5)")
+    ap.add_argument("--full", action="store_true", help="8 fem3d verifications, 5 latency passes")
+    ap.add_argument("--dask-address", default=None, help="Dask scheduler for the fem3d verifications")
     ap.add_argument("--quick", action="store_true", help="no fem3d verification, one pass")
     args = ap.parse_args(argv)
+    n_verify = args.verify if args.verify is not None else 8 if args.full else 2
+    repeats = args.repeats or (5 if args.full else 3)
+    cluster.connect(args.dask_address)
     scene = load_scene()
     field = scene.default_field_tesla
     file = dataset_path(scene, field)
@@ -104,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     solver, how = solver_for(scene, field)
     design_at_fem3d(solver, fem_dx[0])  # warm
     latency, latency_elastica, predicted_mape, feasible = [], [], [], []
-    for _ in range(1 if args.quick else args.repeats):
+    for _ in range(1 if args.quick else repeats):
         for desired in fem_dx:
             t1 = time.perf_counter()
             r = design_at_fem3d(solver, desired)
@@ -115,8 +129,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             solver.design(desired, search_min_field=False)
             latency_elastica.append(time.perf_counter() - t1)
     verified = []
-    for desired in fem_dx[: 0 if args.quick else args.verify]:
-        r = design_at_fem3d(solver, desired, verify=True)
+    targets = fem_dx[: 0 if args.quick else n_verify]
+    if cluster.client() is not None:
+        answers = [a for _, a, _ in cluster.map_within_budget(verify_one, [(solver, d) for d in targets], 1e9)]
+    else:
+        answers = [verify_one(solver, d) for d in targets]
+    for desired, r in zip(targets, answers):
+        if isinstance(r, BaseException):
+            raise r
         verified.append(
             {
                 "desired_dx_m": desired.tolist(),
@@ -160,7 +180,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         },
         "verified_in_fem3d": verified,
         "verified_mape_max": max((v["fem3d_mape"] for v in verified), default=None),
-        "command": "python -m bench.fidelity" + (" --quick" if args.quick else f" --verify {args.verify}"),
+        "command": "python -m bench.fidelity" + (" --quick" if args.quick else f" --verify {n_verify}"),
+        "size": f"{len(fem_dx)} held-out fem3d targets x {1 if args.quick else repeats} passes; {len(verified)} verified",
+        "confidence": (
+            f"the model's errors over {len(fem_dx)} held-out designs (its cross-validation over all designs is "
+            f"in 'fit'); the verified MAPE is the worst of {len(verified)} fem3d solves"
+        ),
+        "parallel_parts": cluster.describe(),
         "timing_note": "2 cores shared with other jobs: timings are noisy",
     }
     RESULTS.mkdir(parents=True, exist_ok=True)

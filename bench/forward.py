@@ -1,22 +1,34 @@
 """Forward-model benchmark: error against fem3d, speed against accuracy, convergence tables, the
 single-segment ramp and the full 13,824-design elastica sweep (SPEC §4). Writes
-bench/results/forward.json and forward.png (``--quick``: forward_quick.*) and, on a full run,
-config/model_accuracy.yaml (the measured errors that ``physics.auto`` reads).
+bench/results/forward.json and forward.png (``--quick``: forward_quick.*) and, on a default or full
+run, config/model_accuracy.yaml (the measured errors that ``physics.auto`` reads).
 
-Two references, two error columns per model:
+Three references:
 
-* **fem3d** at ``--fem3d-level`` (default 1, the finest level affordable on every design here; its own
-  discretisation error is measured against level 2 on ``--fem3d-check-designs`` designs). A design
+* **fem3d** at ``--fem3d-level`` (default 1, the reference of ``auto``; its own discretisation error is
+  measured against level 2 on ``--fem3d-check-designs`` designs) on the benchmark's designs. A design
   where fem3d does not converge, is unstable or is not reached within ``--fem3d-budget-s`` falls back
   to the fine elastica as its reference, named per design. Error against it = model form +
   discretisation.
+* **the shipped fem3d datasets** (config/datasets/, the multi-fidelity model's data: 128+ designs at
+  5 mT): every model's worst error at that field is taken over them too, and the table keeps the
+  worse of the two, so it never claims less than the data the project ships shows.
 * **fine elastica**: Richardson extrapolation of elastica at 192 and 384 elements (checked against
   shooting to ~1e-9 in the tests). Error against it = discretisation (for elastica) or the difference
   from the planar inextensible rod (for the others).
 
+Sizes (every FEM part has a wall-time budget, so the run time is bounded on a busy machine too):
+default ~8 min (fem3d 90 s on the benchmark designs, 150 s at the other fields shared equally so
+that each field gets at least one fem3d design, 20 s per FEM level,
+fem2d 45 s on the dataset; fem3d's own discretisation entry carried over from the last run that
+measured it); ``--full`` ~40 min or more (600 / 300 s, the reference level checked against the finer
+one on two designs, 150 s per level, fem2d on every dataset design); ``--quick`` < 1 min (no table).
+``--dask-address tcp://HOST:8786`` sends the one-design-at-a-time FEM solves to a Dask cluster.
+
+    .venv/bin/python -m bench.forward [--quick | --full] [--dask-address ADDR]
     .venv/bin/python -m bench.forward --add-multifidelity   (only the multi-fidelity row, from its fit file)
-    .venv/bin/python -m bench.forward [--quick] [--fem3d-level 1] [--fem3d-budget-s 600]
-        [--fem3d-fields-budget-s 200] [--fem-budget-s 150] [--fem3d-check-designs 2] [--fem3d-check-budget-s 300]
+    .venv/bin/python -m bench.forward [--fem3d-level 1] [--fem3d-budget-s S] [--fem3d-fields-budget-s S]
+        [--fem-budget-s S] [--fem3d-check-designs N] [--fem3d-check-budget-s S] [--dataset-fem2d-budget-s S]
 """
 
 from __future__ import annotations
@@ -33,8 +45,11 @@ from typing import Any
 import numpy as np
 import yaml
 
+from bench import cluster
 from tentacle_core.physics import get_model
 from tentacle_core.physics.auto import ACCURACY_FILE, COST_ORDER
+from tentacle_core.physics.dataset import BabbleDataset
+from tentacle_core.physics.multifidelity import dataset_path
 from tentacle_core.physics.regime import regime_of
 from tentacle_core.scene import load_scene
 
@@ -43,6 +58,8 @@ ELASTICA_REF = "elastica Richardson extrapolation of n_elements 192 and 384"
 #: designs (indices into design_set) solved with fem3d at the fields other than 5 mT, and checked at
 #: the next finer fem3d level: non-antiparallel and near-antiparallel ones
 SUBSET = (0, 9, 4, 8)
+#: below this largest |dx| a design counts as not deflecting (relative errors are undefined there)
+NO_DEFLECTION_M = 1e-6
 #: designs for the level check: non-antiparallel (near-antiparallel ones take minutes at the finer level)
 CHECK = (0, 9, 1)
 
@@ -99,23 +116,36 @@ def run_single(
 
     Returns dx (N, K; NaN where not valid or not run), status (N), times (s, NaN where not run) and
     ran (N, bool)."""
-    model = get_model(name)
     n, k = len(phi), scene.n_segments
     dx, status = np.full((n, k), np.nan), ["not_run (budget spent)"] * n
     times, ran = np.full(n, np.nan), np.zeros(n, bool)
+    sequence = list(range(n) if order is None else order)
+    if cluster.client() is not None:  # every design at once on the cluster, within the same budget
+        answers = cluster.map_within_budget(
+            solve_one, [(name, scene, phi[i], field, options) for i in sequence], budget_s
+        )
+        for i, (done, answer, seconds) in zip(sequence, answers):
+            if done:
+                dx[i], status[i] = answer if isinstance(answer, tuple) else (np.nan, f"error: {answer}"[:120])
+                times[i], ran[i] = seconds, True
+        return {"dx": dx, "status": status, "times": times, "ran": ran}
     start = time.perf_counter()
-    for i in range(n) if order is None else order:
+    for i in sequence:
         if time.perf_counter() - start > budget_s:
             break
         t0 = time.perf_counter()
-        try:
-            r = model.solve(scene, phi[i], field, **options)
-            dx[i] = np.where(r.valid, r.dx_m, np.nan) if r.status != "outside_validity" else r.dx_m
-            status[i] = r.status
-        except Exception as exc:  # a model that crashes is recorded as failing, not fatal here
-            status[i] = f"error: {type(exc).__name__}: {exc}"[:120]
+        dx[i], status[i] = solve_one(name, scene, phi[i], field, options)
         times[i], ran[i] = time.perf_counter() - t0, True
     return {"dx": dx, "status": status, "times": times, "ran": ran}
+
+
+def solve_one(name: str, scene, phi: np.ndarray, field: float, options: dict) -> tuple[np.ndarray, str]:
+    """One design: (dx, NaN where not valid; status). A model that crashes is recorded as failing."""
+    try:
+        r = get_model(name).solve(scene, phi, field, **options)
+    except Exception as exc:  # recorded, not fatal: the table says the model failed there
+        return np.full(scene.n_segments, np.nan), f"error: {type(exc).__name__}: {exc}"[:120]
+    return (np.where(r.valid, r.dx_m, np.nan) if r.status != "outside_validity" else r.dx_m), r.status
 
 
 def fem3d_reference(
@@ -279,33 +309,96 @@ def ramp(models: list[tuple[str, dict]], level: int, budget_s: float) -> dict[st
     return out
 
 
+def worst_by_regime(scene, phi: np.ndarray, field: float, errors: np.ndarray) -> dict[str, float]:
+    """The largest error per regime (a model that failed on a design counts as 100 %)."""
+    worst: dict[str, float] = {}
+    for p, e in zip(phi, errors):
+        key = regime_of(scene, p, field)
+        worst[key] = max(worst.get(key, 0.0), float(e) if np.isfinite(e) else 1.0)
+    return worst
+
+
+def dataset_errors(scene, field: float, fem2d_budget_s: float) -> dict[str, Any] | None:
+    """Every model's worst error per regime on the fem3d dataset shipped for ``field`` (config/datasets/),
+    None where there is none: the table must not claim less than the data the project ships shows.
+    fem2d (a second per design) is solved on as many of its designs as ``fem2d_budget_s`` allows."""
+    path = dataset_path(scene, field)
+    if not path.is_file():
+        return None
+    data = BabbleDataset.load(path)
+    if not data.matches(scene, abs(field), "fem3d"):
+        return None
+    ok = data.valid
+    phi, ref = data.phi_rad[ok], data.dx_m[ok]
+    out: dict[str, Any] = {"file": path.name, "n_designs": int(ok.sum()), "errors": {}, "worst_design_deg": {}}
+    for name in ("linear", "elastica"):
+        r = get_model(name).solve_batch(scene, phi, field)
+        e = rel_errors(np.where(r.converged[:, None], r.dx_m, np.nan), ref)
+        out["errors"][name] = worst_by_regime(scene, phi, field, e)
+        out["worst_design_deg"][name] = np.degrees(phi[int(np.nanargmax(e))]).round(1).tolist()
+    # fem2d: spread over the regimes (antiparallel ones interleaved), as many as the budget allows
+    fem2d = run_single("fem2d", scene, phi, field, {}, fem2d_budget_s)
+    ran = fem2d["ran"] & np.isfinite(fem2d["dx"]).all(axis=1)
+    if ran.any():
+        e = rel_errors(fem2d["dx"][ran], ref[ran])
+        out["errors"]["fem2d"] = worst_by_regime(scene, phi[ran], field, e)
+    out["designs_by_regime"] = {}
+    for p in phi:
+        key = regime_of(scene, p, field)
+        out["designs_by_regime"][key] = out["designs_by_regime"].get(key, 0) + 1
+    out["fem2d_designs"] = int(fem2d["ran"].sum())
+    out["fem2d_failed"] = int((fem2d["ran"] & ~ran).sum())
+    return out
+
+
 def accuracy_table(
-    scene, phi: np.ndarray, fields: list[float], ref5: dict, fem_rows: dict[str, dict], level: int, budget_s: float
+    scene,
+    phi: np.ndarray,
+    fields: list[float],
+    ref5: dict,
+    fem_rows: dict[str, dict],
+    level: int,
+    budget_s: float,
+    dataset_fem2d_budget_s: float = 60.0,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Worst per-regime error of each model at its default discretisation (config/model_accuracy.yaml),
-    against fem3d where it ran (all designs at 5 mT, SUBSET at the other fields), else the fine elastica.
+    against fem3d where it ran (all designs at 5 mT, SUBSET at the other fields), else the fine elastica;
+    and, at a field where a fem3d dataset is shipped, against every design of it too (the table keeps
+    the worse of the two).
 
-    Returns (the table, the fem3d runs at the other fields for the JSON)."""
+    Returns (the table, the fem3d runs at the other fields and the dataset errors, for the JSON)."""
     errs: dict[str, dict[str, float]] = {"linear": {}, "elastica": {}}
     cost: dict[str, list[float]] = {"linear": [], "elastica": []}
     refs_used: dict[str, dict[str, int]] = {}
     per_field: dict[str, Any] = {}
-    spent = 0.0
     for b in fields:
+        shipped = dataset_errors(scene, b, dataset_fem2d_budget_s)
+        if shipped is not None:
+            per_field.setdefault("datasets", {})[f"{b:g}"] = shipped
+            for name, worst in shipped["errors"].items():
+                table_errors = errs.setdefault(name, {}) if name in errs else fem_rows.get(name, {}).get("errors")
+                if table_errors is None:
+                    continue
+                for key, e in worst.items():
+                    table_errors[key] = max(table_errors.get(key, 0.0), e)
+            label = f"fem3d dataset {shipped['file']}"
+            for key, count in shipped["designs_by_regime"].items():
+                refs_used.setdefault(key, {}).setdefault(label, 0)
+                refs_used[key][label] += count
         ref_el = elastica_reference(scene, phi, b)
         if abs(b - 0.005) < 1e-12:
             ref, names = ref5["ref"], ref5["names"]
         else:
             sub = np.array([i for i in SUBSET if i < len(phi)], dtype=int)
-            t0 = time.perf_counter()
-            r3 = fem3d_reference(scene, phi[sub], b, level, max(budget_s - spent, 0.0), ref_el[sub])
-            spent += time.perf_counter() - t0
+            # an equal share per field, so every field (regime) gets at least its first fem3d design
+            share = budget_s / max(1, sum(abs(f - 0.005) >= 1e-12 for f in fields)) if budget_s > 0 else 0.0
+            r3 = fem3d_reference(scene, phi[sub], b, level, share, ref_el[sub])
             ref = ref_el.copy()
             ref[sub] = r3["ref"]
             names = [ELASTICA_REF] * len(phi)
             for j, i in enumerate(sub):
                 names[i] = r3["names"][j]
-            per_field[f"{b:g}"] = {
+            per_field.setdefault("fem3d", {})[f"{b:g}"] = {
                 "designs": sub.tolist(),
                 "status": r3["status"],
                 "times_s": r3["run"]["times"].tolist(),
@@ -316,9 +409,8 @@ def accuracy_table(
             r = get_model(name).solve_batch(scene, phi, b)
             cost[name].append((time.perf_counter() - t0) / len(phi))
             e = rel_errors(np.where(r.converged[:, None], r.dx_m, np.nan), ref)
-            for p, ei in zip(phi, e):
-                key = regime_of(scene, p, b)
-                errs[name][key] = max(errs[name].get(key, 0.0), float(ei) if np.isfinite(ei) else 1.0)
+            for key, worst in worst_by_regime(scene, phi, b, e).items():
+                errs[name][key] = max(errs[name].get(key, 0.0), worst)
         for p, nm in zip(phi, names):
             key = regime_of(scene, p, b)
             label = fem3d_name(level) if nm == fem3d_name(level) else ELASTICA_REF
@@ -393,12 +485,28 @@ def multifidelity_row(
     }
     if phi is not None and ref5 is not None:
         e = rel_errors(model.solve_batch(scene, phi, field).dx_m, ref5["ref"])
-        for p, ok, ei in zip(phi, ref5["ok"], e):
+        # a design that does not deflect ((0, 0, 0) along the field) has no relative error to speak of:
+        # the correction's sub-micrometre noise over fem3d's 1e-10 m would read as thousands of percent
+        deflects = np.abs(ref5["ref"]).max(axis=1) >= NO_DEFLECTION_M
+        for p, ok, ei in zip(phi, ref5["ok"] & deflects, e):
             if ok and np.isfinite(ei):
                 key = regime_of(scene, p, field)
                 errors[key] = max(errors.get(key, 0.0), float(ei))
-        row["note"] += f" and {int(np.sum(ref5['ok']))} benchmark designs vs fem3d"
+        row["note"] += f" and {int(np.sum(ref5['ok'] & deflects))} benchmark designs vs fem3d (that deflect)"
     return row
+
+
+def carried_fem3d_row() -> dict[str, Any] | None:
+    """fem3d's own entry (its discretisation error) from the table on disk, said to be carried over: a
+    run that does not check the finer level keeps the last measurement instead of dropping the row."""
+    if not ACCURACY_FILE.is_file():
+        return None
+    row = (yaml.safe_load(ACCURACY_FILE.read_text()) or {}).get("models", {}).get("fem3d")
+    if not row:
+        return None
+    note = str(row.get("note", "")).split(" (carried over")[0]
+    row["note"] = note + " (carried over from the last run that measured it: python -m bench.forward --full)"
+    return dict(row)
 
 
 def add_multifidelity(stem: str = "forward") -> dict[str, Any]:
@@ -409,6 +517,10 @@ def add_multifidelity(stem: str = "forward") -> dict[str, Any]:
     result = json.loads(path.read_text())
     row = multifidelity_row(scene)
     result["multifidelity"] = row
+    if "model_accuracy" in result:
+        result["model_accuracy"]["models"]["multifidelity"] = {
+            k: row[k] for k in ("time_per_design_s", "errors", "note")
+        }
     path.write_text(json.dumps(result, indent=1, default=float))
     chart(result, RESULTS / f"{stem}.png")
     if stem == "forward":
@@ -515,6 +627,14 @@ def fem3d_check(
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a small version (< 1 min) for smoke tests")
+    ap.add_argument("--full", action="store_true", help="the long version (~40 min: larger fem budgets)")
+    ap.add_argument("--dask-address", default=None, help="Dask scheduler for the FEM solves (default: this process)")
+    ap.add_argument(
+        "--dataset-fem2d-budget-s",
+        type=float,
+        default=None,
+        help="wall time for fem2d on the shipped fem3d dataset's designs (45; full: 900; quick: 0)",
+    )
     ap.add_argument(
         "--add-multifidelity",
         action="store_true",
@@ -525,38 +645,45 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--fem3d-budget-s",
         type=float,
         default=None,
-        help="wall time for the fem3d reference on the 5 mT design set (600; quick: 8)",
+        help="wall time for the fem3d reference on the 5 mT design set (90; full: 600; quick: 8)",
     )
     ap.add_argument(
         "--fem3d-fields-budget-s",
         type=float,
         default=None,
-        help="wall time for fem3d on a few designs at the other fields of the accuracy table (200; quick: 0)",
+        help="wall time for fem3d at the other fields of the accuracy table, shared equally (150; full: 300; quick: 0)",
     )
     ap.add_argument(
         "--fem3d-check-designs",
         type=int,
         default=None,
-        help="designs on which the reference level is checked against the next finer one (2; quick: 0)",
+        help="designs on which the reference level is checked against the next finer one (0; full: 2)",
     )
-    ap.add_argument("--fem3d-check-budget-s", type=float, default=None, help="wall time for that check (300; quick: 0)")
+    ap.add_argument("--fem3d-check-budget-s", type=float, default=None, help="wall time for that check (0; full: 300)")
     ap.add_argument(
         "--fem-budget-s",
         type=float,
         default=None,
-        help="wall time per FEM model and level of the convergence table (150; quick: 8)",
+        help="wall time per FEM model and level of the convergence table (20; full: 150; quick: 8)",
     )
     args = ap.parse_args(argv)
     if args.add_multifidelity:
         return {"multifidelity": add_multifidelity()}
     quick = args.quick
-    pick = lambda v, full, small: v if v is not None else (small if quick else full)  # noqa: E731
-    level = pick(args.fem3d_level, 1, 0)
-    budget3 = pick(args.fem3d_budget_s, 600.0, 8.0)
-    budget_fields = pick(args.fem3d_fields_budget_s, 200.0, 0.0)
-    n_check = pick(args.fem3d_check_designs, 2, 0)
-    budget_check = pick(args.fem3d_check_budget_s, 300.0, 0.0)
-    budget_fem = pick(args.fem_budget_s, 150.0, 8.0)
+    cluster.connect(args.dask_address)
+
+    def pick(value: float | None, full: float, default: float, small: float) -> float:
+        """An option's value: as given, else by size (--full, the default, --quick)."""
+        return value if value is not None else small if quick else full if args.full else default
+
+    level = int(pick(args.fem3d_level, 1, 1, 0))
+    budget3 = pick(args.fem3d_budget_s, 600.0, 90.0, 8.0)
+    budget_fields = pick(args.fem3d_fields_budget_s, 300.0, 150.0, 0.0)
+    # the finer fem3d level takes minutes a design (over ten on a busy machine): --full measures it
+    n_check = int(pick(args.fem3d_check_designs, 2, 0, 0))
+    budget_check = pick(args.fem3d_check_budget_s, 300.0, 0.0, 0.0)
+    budget_fem = pick(args.fem_budget_s, 150.0, 20.0, 8.0)
+    budget_dataset = pick(args.dataset_fem2d_budget_s, 900.0, 45.0, 0.0)
     scene = load_scene()
     phi = design_set(2 if quick else 22)
     field = 0.005
@@ -683,10 +810,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not quick:
         result["multifidelity"] = multifidelity_row(scene, phi, field, ref5)
         fem_rows["multifidelity"] = {k: result["multifidelity"][k] for k in ("time_per_design_s", "errors", "note")}
-    table, per_field = accuracy_table(scene, phi, fields, ref5, fem_rows, level, budget_fields)
+    table, per_field = accuracy_table(scene, phi, fields, ref5, fem_rows, level, budget_fields, budget_dataset)
+    if "fem3d" not in table["models"] and not quick:
+        carried = carried_fem3d_row()
+        if carried is not None:
+            table["models"]["fem3d"] = carried
     result["model_accuracy"] = table
-    result["fem3d_other_fields"] = per_field
+    result["fem3d_other_fields"] = per_field.get("fem3d", {})
+    result["shipped_datasets"] = per_field.get("datasets", {})
     result["total_wall_s"] = time.perf_counter() - t_start
+    result["parallel_parts"] = cluster.describe()
+    result["command"] = "python -m bench.forward" + (" --quick" if quick else " --full" if args.full else "")
+    n_fem3d = int(ref5["ok"].sum())
+    n_dataset = sum(d["n_designs"] for d in result["shipped_datasets"].values())
+    result["size"] = (
+        f"{len(phi)} benchmark designs at 5 mT (fem3d L{level} on {n_fem3d} within {budget3:.0f} s), "
+        f"{len(fields)} fields, {n_dataset} designs of the shipped fem3d datasets; FEM budgets "
+        f"{budget_fem:.0f} s per level, {budget_fields:.0f} s for fem3d at the other fields"
+    )
+    result["confidence"] = (
+        "every error is a maximum over the designs solved: a lower bound on the true worst case, tighter "
+        f"where more designs were solved (5 mT: {n_fem3d + n_dataset} fem3d designs; other fields: the few "
+        "fem3d designs the budget allowed, else the fine elastica, which measures discretisation only); "
+        "timings are medians on a shared 2-core machine"
+    )
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "forward_quick" if quick else "forward"
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
@@ -695,8 +842,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         header = (
             "# Written by bench/forward.py (python -m bench.forward); read by physics/auto.py.\n"
             "# Errors: worst over the benchmark designs in each regime, as a fraction of the largest |dx|,\n"
-            "# against fem3d where it converged to a stable shape (see 'references'), else the fine elastica.\n"
-            "# fem3d's own entry is its discretisation error (reference level vs the next finer one).\n"
+            "# against fem3d where it converged to a stable shape (see 'references'), else the fine elastica;\n"
+            "# at a field with a shipped fem3d dataset (config/datasets/) also against its every design: the\n"
+            "# worse of the two is kept. fem3d's own entry is its discretisation error (reference level vs\n"
+            "# the next finer one); multifidelity's is its held-out and cross-validated error on its dataset.\n"
+            f"# Size: {result['size']}.\n"
         )
         ACCURACY_FILE.write_text(header + yaml.safe_dump(table, sort_keys=False))
     return result

@@ -3,7 +3,9 @@
 Writes bench/results/inverse.json and bench/results/inverse.png. Timings are wall times on a shared
 2-core machine: treat them as noisy.
 
-    .venv/bin/python -m bench.inverse            # full (a few minutes: training included)
+    .venv/bin/python -m bench.inverse            # default: 100 reachable and 100 unreachable targets,
+                                                 # 10 minimum-field searches (a few minutes, training included)
+    .venv/bin/python -m bench.inverse --full     # 200 / 200 / 20
     .venv/bin/python -m bench.inverse --quick    # smoke run (< ~1 min)
 """
 
@@ -87,6 +89,7 @@ def _run(solver: DesignSolver, targets: np.ndarray, method: str, **kw: Any) -> d
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small smoke run")
+    parser.add_argument("--full", action="store_true", help="200 targets of each kind, 20 minimum-field searches")
     parser.add_argument("--cache-dir", type=Path, default=None, help="default: cache/ (full) or a temp dir (quick)")
     args = parser.parse_args(argv)
     scene, field = load_scene(), 0.005
@@ -96,8 +99,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg["solver"]["field_levels_tesla"] = [0.005, 0.008]
     tmp = tempfile.TemporaryDirectory()
     cache = args.cache_dir or (Path(tmp.name) if args.quick else Path("cache"))
+    n_targets, n_min_field = (20, 5) if args.quick else (200, 20) if args.full else (100, 10)
+    t_start = time.perf_counter()
     report: dict[str, Any] = {
         "quick": args.quick,
+        "command": "python -m bench.inverse" + (" --quick" if args.quick else " --full" if args.full else ""),
+        "size": (
+            f"{n_targets} random reachable targets per method, {n_targets} unreachable ones, "
+            f"{n_min_field} minimum-field searches, the 3 paper scenarios"
+        ),
+        "confidence": (
+            f"median and p95 errors from {n_targets} targets (the p95 is the {max(1, n_targets // 20)}-th "
+            "worst); shares (feasible, flagged) +- "
+            f"{100 * 0.5 / n_targets**0.5:.0f} % at most (binomial standard error); timings noisy"
+        ),
         "field_tesla": field,
         "note": "wall times on a shared 2-core machine: noisy",
     }
@@ -166,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     # random reachable targets: random continuous designs solved forward in elastica
-    n = 20 if args.quick else 200
+    n = n_targets
     rng = np.random.default_rng(7)
     phi = rng.uniform(0, 2 * np.pi, (2 * n, 3))
     fw = get_model("elastica").solve_batch(scene, phi, field)
@@ -193,7 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "median_scale_reported": float(np.nanmedian([r.scale for r in res])),
         "median_scale_applied": float(np.median(scale)),
     }
-    k = 5 if args.quick else 20
+    k = n_min_field
     t0 = time.perf_counter()
     mins = [solver.design(d).min_field_tesla for d in far[:k]]
     report["unreachable"]["min_field_search"] = {
@@ -203,6 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "fields_mt": [1e3 * m for m in mins],
     }
     print("unreachable", report["unreachable"])
+    report["wall_time_s"] = time.perf_counter() - t_start
     _write(report, args.quick)
     tmp.cleanup()
     return 0

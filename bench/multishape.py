@@ -211,8 +211,9 @@ def service_latency(n: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10 sets per case and 20 service calls")
+    parser.add_argument("--full", action="store_true", help="100 sets per case, 30 unreachable, 200 service calls")
     args = parser.parse_args(argv)
-    n_sets, n_bad, n_calls = (10, 5, 20) if args.quick else (100, 30, 200)
+    n_sets, n_bad, n_calls = (10, 5, 20) if args.quick else (100, 30, 200) if args.full else (50, 20, 100)
     from tentacle_core.config import CACHE_DIR
     from tentacle_core.design.inverse import DesignSolver
     from tentacle_core.design.multishape import MultiShapeDesigner
@@ -224,7 +225,12 @@ def main(argv: list[str] | None = None) -> int:
     cases = {kind: accuracy(designer, kind, n_sets, rng) for kind in ("plus_minus_5mT", "two_angles", "three_shapes")}
     result = {
         "machine": "2-core VM, no GPU, shared with other work (timings noisy)",
-        "command": "python -m bench.multishape" + (" --quick" if args.quick else ""),
+        "command": "python -m bench.multishape" + (" --quick" if args.quick else " --full" if args.full else ""),
+        "size": f"{n_sets} makeable sets per case, {n_bad} unreachable ones, {n_calls} service calls",
+        "confidence": (
+            f"the share reached +-{100 * 0.5 / n_sets**0.5:.0f} % at most (binomial standard error); "
+            f"p95 latency from {n_calls} calls (the {max(1, n_calls // 20)}-th slowest); timings noisy"
+        ),
         "makeable_sets": cases,
         "unreachable_sets": unreachable(designer, n_bad, rng),
         "issue_example": issue_example(designer),

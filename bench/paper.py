@@ -7,7 +7,10 @@ scenario, target <= 1 %), the network's validation and design MAPE, the predicte
 summed |dx| against the paper's experimental column (target within a factor 1.5) and its normalised
 MAPE, and the Fig. 8 gap. Writes bench/results/paper.json and paper.png.
 
-    python -m bench.paper [--quick] [--cache-dir DIR]
+    python -m bench.paper [--quick | --full] [--cache-dir DIR]
+
+Default: one run when the caches are already built (it is then the warm run), two when that run had
+to build something; ``--full``: always a build run and a timed warm run.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="45-degree grid, 3 LM epochs, in a temporary cache")
+    parser.add_argument("--full", action="store_true", help="always a build run and then a timed warm run")
     parser.add_argument("--cache-dir", default=None, help="default <repo>/cache (the quick run uses a temporary one)")
     args = parser.parse_args(argv)
 
@@ -50,19 +54,30 @@ def main(argv: list[str] | None = None) -> int:
     def say(message: str) -> None:
         print(f"bench.paper: {message}", file=sys.stderr, flush=True)
 
+    def cache_files() -> set[tuple[str, float]]:
+        return {(str(p), p.stat().st_mtime) for p in cache.rglob("*") if p.is_file()} if cache.is_dir() else set()
+
+    before = cache_files()
     t0 = time.perf_counter()
-    run_study(cache, settings, say)  # builds what the cache lacks
+    report = run_study(cache, settings, say)  # builds what the cache lacks
     build_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    report = run_study(cache, settings, say)
-    warm_s = time.perf_counter() - t0
+    built = cache_files() != before
+    warm_s = build_s
+    if built or args.full or args.quick:  # the warm run is the figure: time one with everything cached
+        t0 = time.perf_counter()
+        report = run_study(cache, settings, say)
+        warm_s = time.perf_counter() - t0
     if tmp is not None:
         tmp.cleanup()
 
     sc, exp, pipe = report["scenarios"], report["experiment"], report["pipeline"]
     result = {
         "quick": args.quick,
+        "command": "python -m bench.paper" + (" --quick" if args.quick else " --full" if args.full else ""),
+        "size": "the whole study as `tentacle paper` runs it" + (" (quick settings)" if args.quick else ""),
+        "confidence": "one timed warm run on a shared machine (+-30 %); the MAPEs are deterministic",
         "first_run_s": build_s,
+        "first_run_built_caches": built,
         "warm_run_s": warm_s,
         "target_warm_run_s": 180.0,
         "phases_s": report["timing_s"],

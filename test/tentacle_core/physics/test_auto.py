@@ -85,8 +85,31 @@ def test_committed_accuracy_table_is_fem3d_referenced_and_used(scene):
     chain = choose_model(scene, np.radians([90, 90, 90]), 0.005, 0.02, table)
     within = [m for m in COST_ORDER if models.get(m, {}).get("errors", {}).get("lambda_8-30", 1.0) <= 0.02]
     assert chain[0][0] == within[0] and "lambda_8-30" in chain[0][1]  # the cheapest within tolerance
+    # at 5 % the cheapest model the table puts within it (the table, not a name, is the expectation)
+    within_5 = [m for m in COST_ORDER if models.get(m, {}).get("errors", {}).get("lambda_8-30", 1.0) <= 0.05]
     result, reason = predict(scene, np.radians([90, 90, 90]), 0.005, tolerance_fraction=0.05)
-    assert result.model == "elastica" and result.valid and "fem3d mesh_level 1" in reason
+    assert result.model == within_5[0] and result.valid and "fem3d" in reason
+
+
+def test_the_table_claims_no_less_than_the_shipped_fem3d_dataset_shows(scene):
+    """Where a fem3d dataset is shipped, each model's entry is at least its worst miss on that data, so
+    `auto` never picks a model at a tolerance it misses there (the elastica misses some 5 mT designs by
+    5.5 %)."""
+    from tentacle_core.physics import get_model
+    from tentacle_core.physics.dataset import BabbleDataset
+    from tentacle_core.physics.multifidelity import dataset_path, relative_errors
+
+    data = BabbleDataset.load(dataset_path(scene, 0.005))
+    ok = data.valid
+    table = load_accuracy()["models"]
+    for name in ("linear", "elastica"):
+        r = get_model(name).solve_batch(scene, data.phi_rad[ok], 0.005)
+        errors = relative_errors(r.dx_m, data.dx_m[ok])
+        for phi, e in zip(data.phi_rad[ok], errors):
+            regime = regime_of(scene, phi, 0.005)
+            assert table[name]["errors"][regime] >= e - 1e-9, (name, regime, np.degrees(phi).round(1))
+    predicted, reason = predict(scene, data.phi_rad[ok][0], 0.005, tolerance_fraction=0.03)
+    assert predicted.model != "elastica", reason  # its 5 mT entry is above 3 %
 
 
 def test_bad_requests(scene):

@@ -217,6 +217,7 @@ class TrialRunner:
         server_timeout_s: float = 30.0,
         result_timeout_s: float | None = None,
         explain_rejection: bool = True,
+        answer_timeout_s: float = 10.0,
     ) -> Any:
         """Send a RampField goal and wait for its result (vector setpoints where a field has an angle).
 
@@ -244,7 +245,9 @@ class TrialRunner:
                 float(c) for b, a in zip(setpoints, angles_rad) for c in FieldVector(b, a).components_tesla
             ]
         what = f"the ramp to {', '.join(f'{b * 1e3:+.2f}' for b in setpoints)} mT"
-        handle = self.session.wait_for(client.send_goal_async(goal), 10.0, f"{what}: the coil driver's answer")
+        handle = self.session.wait_for(
+            client.send_goal_async(goal), answer_timeout_s, f"{what}: the coil driver's answer"
+        )
         if not handle.accepted:
             why = self.rejection_reason() if explain_rejection else "see /diagnostics last_rejection"
             raise TrialError(f"coil driver rejected {what}: {why}{self.servers_note()}")
@@ -316,7 +319,8 @@ class TrialRunner:
         else:
             reason, detail = reason_of(exc), {"cause": type(exc).__name__}
         noticed = time.monotonic()
-        zero_s, how = self.stop_field()
+        driver_lost = isinstance(exc, LabLost) and exc.loss.node == "coil_driver"
+        zero_s, how = self.stop_field(driver_lost=driver_lost)
         field_note = (
             f"field at zero {zero_s:.1f} s after the trial noticed"
             if zero_s is not None
@@ -326,15 +330,25 @@ class TrialRunner:
         self.log(f"  {self.plan.scenario}: stopped: {reason}; {field_note} ({time.monotonic() - noticed:.1f} s)")
         return TrialError(f"{reason}; {field_note}")
 
-    def stop_field(self, within_s: float = 2.0) -> tuple[float | None, str]:
+    def stop_field(self, within_s: float = 2.0, driver_lost: bool = False) -> tuple[float | None, str]:
         """Cancel a running goal and ramp the coil to zero; (seconds until the coil read zero, or None; why not).
 
         The coil's own state confirms the zero, not a goal's result; the trial does not wait long for a
-        driver that is gone.
+        driver that is gone (``driver_lost``: nobody to ask; a restarted driver starts at zero, and its
+        first state is awaited a little longer).
         """
         from tentacle_ros.client import reason_of
 
         t0 = time.monotonic()
+        if driver_lost:
+            self.active_goal = None
+            zero_s = self.wait_field_zero(t0, t0 + 3.0 * within_s)
+            if zero_s is not None:
+                return zero_s, ""
+            return None, (
+                "the coil driver is gone; the lab restarts it at zero field, but a supply left without its "
+                "driver may hold its last current: check it"
+            )
         problems = []
         if self.active_goal is not None:  # the driver ramps to zero on cancel (cancel_behaviour)
             try:
@@ -346,7 +360,14 @@ class TrialRunner:
             if zero_s is not None:
                 return zero_s, ""
         try:
-            self.ramp((0.0,), 0.05, server_timeout_s=1.5, result_timeout_s=within_s, explain_rejection=False)
+            self.ramp(
+                (0.0,),
+                0.05,
+                server_timeout_s=1.5,
+                result_timeout_s=within_s,
+                answer_timeout_s=within_s,
+                explain_rejection=False,
+            )
         except (TrialError, TimeoutError) as exc:
             problems.append(reason_of(exc))
         zero_s = self.wait_field_zero(t0, time.monotonic() + 1.0)

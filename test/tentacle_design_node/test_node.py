@@ -338,3 +338,31 @@ def test_design_at_fem3d_fidelity_through_the_service(lab):
         DesignTentacle.Request(desired_dx=list(target), field_tesla=0.004, method="fem3d"),
     )
     assert not refused.success and "no fem3d data" in refused.message
+
+
+def test_design_reports_its_expected_error_and_no_robust_returns_the_nearest(lab):
+    """Issue 23's example request: several exact designs; the default is the least sensitive."""
+    node, client = lab
+    desired = [-0.479e-3, -1.474e-3, 1.424e-3]
+    responses = {
+        flag: call(
+            client,
+            DesignTentacle,
+            "/tentacle_design/design",
+            DesignTentacle.Request(desired_dx=desired, field_tesla=0.005, no_robust=flag),
+        )
+        for flag in (False, True)
+    }
+    robust, nearest = responses[False], responses[True]
+    assert robust.success and robust.feasible and nearest.success and nearest.feasible
+    assert robust.robust and not nearest.robust
+    for r in (robust, nearest):
+        assert r.expected_method == "linear"
+        assert 0.0 < r.expected_raw_mape_p50 < r.expected_raw_mape_p90 < 1.0
+        assert len(r.expected_dx_sigma_m) == 3 and all(s > 0 for s in r.expected_dx_sigma_m)
+        assert list(r.expected_raw_mape_p50_per_shape) == pytest.approx([r.expected_raw_mape_p50])
+    n_alt = len(robust.alternative_phi) // 3
+    assert n_alt >= 3 and len(robust.alternative_expected_raw_mape_p50) == n_alt
+    assert robust.expected_raw_mape_p50 <= 1.1 * min(robust.alternative_expected_raw_mape_p50)
+    assert robust.expected_raw_mape_p50 <= nearest.expected_raw_mape_p50 * 1.001
+    assert "expected on made tentacles" in robust.message

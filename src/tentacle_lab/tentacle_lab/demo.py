@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] starting the lab: {', '.join(n.name for n in config.nodes)}")
     lab.start()
     bags: list[Path] = []
+    campaign, campaign_error = "", ""
     try:
         if not all_up.wait(config.startup_timeout_s):
             raise TrialError("the lab's nodes did not come up (run with --verbose to see their logs)")
@@ -135,7 +136,10 @@ def main(argv: list[str] | None = None) -> int:
             bag, _summary = run_trial(plan, out_dir)
             bags.append(bag)
         print(f"[demo] {len(bags)} trials recorded in {time.monotonic() - t_trials:.1f} s")
-        campaign = run_demo_campaign(args.campaign_rounds, out_dir / "campaign")
+        try:
+            campaign = run_demo_campaign(args.campaign_rounds, out_dir / "campaign")
+        except (TrialError, TimeoutError) as exc:  # the trials' report still stands: print it, then say why
+            campaign_error = str(exc)
     except (TrialError, TimeoutError) as exc:
         print(f"[demo] stopped: {exc}", file=sys.stderr)
         return 1
@@ -145,7 +149,19 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         stop.set()
         lab.join(timeout=30)
+    report_dir = print_report(bags, out_dir)
+    if campaign:
+        print(campaign)
+    print(f"[demo] bags: {out_dir}\n[demo] total {time.monotonic() - t0:.1f} s")
+    if campaign_error:
+        print(f"[demo] the campaign stopped: {campaign_error}", file=sys.stderr)
+        return 1
+    print(f"[demo] open {report_dir / 'report.md'} and its charts fig8.png, fig9.png")
+    return 0
 
+
+def print_report(bags: list[Path], out_dir: Path) -> Path:
+    """Analyse the trials' bags, write the report beside them and print it; returns its folder."""
     from tentacle_core.analysis.compute import analyze
     from tentacle_core.analysis.report import markdown, write_report
 
@@ -153,10 +169,5 @@ def main(argv: list[str] | None = None) -> int:
     report_dir = out_dir / "report"
     paths = write_report(report, report_dir)
     print(markdown(report))
-    if campaign:
-        print(campaign)
-    print(
-        f"[demo] bags: {out_dir}\n[demo] report and charts: {report_dir} ({', '.join(p.name for p in paths.values())})"
-        f"\n[demo] total {time.monotonic() - t0:.1f} s"
-    )
-    return 0
+    print(f"[demo] report and charts: {report_dir} ({', '.join(p.name for p in paths.values())})")
+    return report_dir

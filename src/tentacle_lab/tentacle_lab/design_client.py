@@ -125,7 +125,7 @@ def out_of_reach_line(desired_dx_m: list[float], field_tesla: float, response: A
     miss_m = max((abs(v - r) for v, r in zip(verified, desired_dx_m)), default=math.nan)
     field = f"{field_tesla * 1e3:+.1f} mT" if field_tesla else "the default field"
     text = (
-        f"{_mm(desired_dx_m[:k])} is out of reach at {field}: the tentacle cannot bend that far there; "
+        f"{_mm(desired_dx_m[:k])} is out of reach at {field}: the tentacle cannot make that shape at this field; "
         f"nearest reachable {_mm(verified)} (misses by up to {miss_m * 1e3:.2f} mm)"
     )
     if math.isfinite(response.scale) and response.scale > 1.0:

@@ -36,6 +36,8 @@ if TYPE_CHECKING:
 SCENARIOS_M = {"A": (2e-3, 6e-3, 5e-3), "B": (-1e-3, -2e-3, 1e-3), "C": (1e-3, 0.0, -5e-3)}
 SINGLE_RAMP_TESLA = tuple(round(-0.010 + 0.002 * i, 6) for i in range(11))
 SINGLE_PHI_DEG = 90.0
+#: a setpoint's measurement window stays open until it holds this many valid frames (or the timeout, s)
+WINDOW_MIN_FRAMES, WINDOW_TIMEOUT_S = 3, 10.0
 #: the identification ramp recorded after the design field (`--identify`): levels of both signs within
 #: the coil's limit, one weak (near-linear) and one strong (nonlinear) each way, so that a single bag
 #: separates moment from modulus (bench/campaign.py measures the standard errors per number of levels);
@@ -394,6 +396,18 @@ class TrialRunner:
                 return None
             self.session.executor.spin_once(timeout_sec=0.05)
 
+    def hold_window(self, min_frames: int, timeout_s: float) -> None:
+        """Keep a setpoint's measurement window open at least 0.5 s and until ``min_frames`` valid frames
+        stamped inside it arrived (a loaded machine's vision may give one frame a second), or ``timeout_s``."""
+        opened, start = time.time(), len(self.measurements)
+        self.session.spin_for(0.5)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            inside = [m for m in self.measurements[start:] if m.valid and _stamp(m) >= opened]
+            if len(inside) >= min_frames:
+                return
+            self.session.spin_for(0.1)
+
     def wait_settled(self, since: float) -> tuple[bool, np.ndarray | None]:
         """Wait until the last five valid measurements agree within the tolerance."""
         end = time.monotonic() + self.plan.settle_timeout_s
@@ -460,7 +474,7 @@ class TrialRunner:
             self.event(
                 "settled", index, result.final_field_tesla, settled=settled, dx_m=None if dx is None else dx.tolist()
             )
-            self.session.spin_for(0.5)  # the measurement window the analysis reads
+            self.hold_window(WINDOW_MIN_FRAMES, WINDOW_TIMEOUT_S)  # the measurement window the analysis reads
             measured.append(None if dx is None else dx.tolist())
             self.log(
                 f"  {plan.scenario}: setpoint {index + 1}/{len(plan.setpoints_tesla)} "

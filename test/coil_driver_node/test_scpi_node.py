@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from coil_driver_node.node import CoilDriverNode
-from tentacle_core.sim.supply import SupplySimulator, models_from_coil_file
+from tentacle_core.sim.supply import SimulatorProcess
 from tentacle_msgs.action import RampField
 
 pytestmark = pytest.mark.ros
@@ -41,7 +41,9 @@ def coil_file(tmp_path: Path, resources: list[str]) -> Path:
 
 @pytest.fixture
 def sim():
-    simulator = SupplySimulator(models_from_coil_file()).start()
+    # a process of its own: sharing this process's GIL with the node's threads, a loaded machine
+    # once delayed a reply past the 0.5 s timeout
+    simulator = SimulatorProcess()
     yield simulator
     simulator.stop()
 
@@ -87,14 +89,23 @@ class Rig:
 
 def test_ramp_hang_reset_and_ramp_again(ros, sim, tmp_path):
     rig = Rig(ros, coil_file(tmp_path, sim.resources))
+    # a spinner of its own: on a loaded machine the 1 Hz diagnostics timer starved behind the 100 Hz
+    # control and 50 Hz field timers when the test thread dispatched callbacks one spin_once at a time
+    ros.spin_in_background()
     k = rig.node.controller.k_tesla_per_a
     result = rig.ramp([0.005])
     assert result.success, result.message
     reading = rig.node.controller.backend.last_reading
     assert reading.currents_a[0] * k == pytest.approx(0.005, rel=0.01)  # by the read-back current
 
+    before = rig.node.controller.run
     handle = rig.send([0.004], dwell=30.0)
-    assert ros.spin_until(lambda: rig.node.controller.run is not None and rig.node.controller.run.settled, 20.0)
+
+    def dwelling():
+        run = rig.node.controller.run
+        return run is not None and run is not before and run.settled
+
+    assert ros.spin_until(dwelling, 20.0)
     sim.inject("hang")
     t0 = time.monotonic()
     result = ros.wait(handle.get_result_async(), 10.0).result
@@ -110,11 +121,23 @@ def test_ramp_hang_reset_and_ramp_again(ros, sim, tmp_path):
     assert not refused_goal.accepted and "fault" in rig.node.last_rejection
 
     sim.clear()
+    deadline = time.monotonic() + 10.0
     response = rig.call_reset()
+    while not response.success and "ramping down" in response.message and time.monotonic() < deadline:
+        response = rig.call_reset()  # re-initialised at 0 A: the coil's current is still decaying
     assert response.success, response.message
     result = rig.ramp([0.003])
     assert result.success, result.message
-    assert ros.spin_until(lambda: rig.coil_values().get("axis_y_fault", "x") == "", 30.0), rig.coil_values()
+
+    def compact():
+        out = []
+        for a in rig.diagnostics:
+            for st in a.status:
+                v = {kv.key: kv.value for kv in st.values}
+                out.append((st.name[:18], v.get("field_tesla"), v.get("axis_y_fault", "-")[:12]))
+        return out
+
+    assert ros.spin_until(lambda: rig.coil_values().get("axis_y_fault", "x") == "", 30.0), compact()
 
 
 def _free_port() -> int:

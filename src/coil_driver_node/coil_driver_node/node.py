@@ -141,7 +141,12 @@ class CoilDriverNode(LifecycleNode):
             self.create_timer(1.0 / self.p("control_rate_hz"), self._on_control, callback_group=control),
             self.create_timer(1.0 / self.p("field_rate_hz"), self._publish_field),
             self.create_timer(1.0 / self.p("state_rate_hz"), self._publish_state),
-            self.create_timer(1.0 / self.p("diagnostics_rate_hz"), self._publish_diagnostics),
+            # a group of its own: behind the 50 Hz field timer (slow when a supply link is slow) it starved
+            self.create_timer(
+                1.0 / self.p("diagnostics_rate_hz"),
+                self._publish_diagnostics,
+                callback_group=MutuallyExclusiveCallbackGroup(),
+            ),
         ]
         return TransitionCallbackReturn.SUCCESS
 

@@ -444,6 +444,72 @@ class SupplySimulator:
             supply.device_error = None
 
 
+def _serve_child(coil_file: str | None, model: str, conn: Any) -> None:
+    """The child of :class:`SimulatorProcess`: serve, and obey the parent's pipe."""
+    sim = SupplySimulator(models_from_coil_file(Path(coil_file) if coil_file else None, model)).start()
+    conn.send(sim.resources)
+    while True:
+        command, argument = conn.recv()
+        if command == "stop":
+            break
+        if command == "inject":
+            sim.inject(argument)
+            conn.send(None)
+        elif command == "clear":
+            sim.clear()
+            conn.send(None)
+        elif command == "snapshot":
+            conn.send([s.snapshot() for s in sim.supplies])
+    sim.stop()
+
+
+class SimulatorProcess:
+    """A :class:`SupplySimulator` in a process of its own, steered through a pipe.
+
+    In the same process as the driver under test, the simulator's socket threads share one GIL with
+    the driver's executor threads; on a loaded machine a reply can then wait longer than the
+    driver's timeout. A process of its own answers like an instrument would.
+    """
+
+    def __init__(self, coil_file: Path | None = None, model: str = "kepco_bop") -> None:
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(
+            target=_serve_child, args=(str(coil_file) if coil_file else None, model, child), daemon=True
+        )
+        self._process.start()
+        if not self._conn.poll(60.0):
+            self._process.kill()
+            raise SupplyConfigError("the simulator process did not start within 60 s")
+        self.resources: list[str] = self._conn.recv()
+
+    def _call(self, command: str, argument: str = "") -> Any:
+        self._conn.send((command, argument))
+        if not self._conn.poll(30.0):
+            raise TimeoutError(f"the simulator process did not answer {command!r}")
+        return self._conn.recv()
+
+    def inject(self, kind: str) -> None:
+        """See :meth:`SupplySimulator.inject` (all axes)."""
+        self._call("inject", kind)
+
+    def clear(self) -> None:
+        self._call("clear")
+
+    def snapshots(self) -> list[dict[str, Any]]:
+        """Each instrument's true state (:meth:`SimulatedSupply.snapshot`)."""
+        return list(self._call("snapshot"))
+
+    def stop(self) -> None:
+        if self._process.is_alive():
+            self._conn.send(("stop", ""))
+            self._process.join(timeout=10.0)
+        if self._process.is_alive():
+            self._process.kill()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console script ``tentacle-sim-supply``: serve until SIGINT/SIGTERM."""
     parser = argparse.ArgumentParser(prog="tentacle-sim-supply", description=__doc__.splitlines()[0])

@@ -148,7 +148,7 @@ def test_report_says_per_round_what_the_parameters_and_the_correction_closed(tmp
         "truth_simulation_only": None,
     }
     text = markdown(report)
-    assert "| 2 | 25000.000 ± 1000.000 | 5.100 ± 0.400 | 900 | 87 % | 9 % |" in text
+    assert "| 2 | 25.000 ± 1.000 | 5.100 ± 0.400 | 900 | 87 % | 9 % |" in text
     assert "| 1 |" in text and "| 960 | - | - |" in text
     write_report(report, tmp_path)
     assert (tmp_path / "campaign.png").stat().st_size > 0

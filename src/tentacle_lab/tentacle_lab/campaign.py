@@ -352,7 +352,7 @@ def markdown(report: dict[str, Any]) -> str:
         "model over its setpoints, and how much of it the calibrated parameters (moment, modulus, core length, "
         "clamp compliance, tip mass) and the correction learned from the earlier bags closed.",
         "",
-        "| round | clamp compliance (rad/(N m)) | tip mass (mg) | nominal miss (um) | closed by parameters | "
+        "| round | clamp compliance (1e3 rad/(N m)) | tip mass (mg) | nominal miss (um) | closed by parameters | "
         "closed by the learned correction |",
         "|---|---|---|---|---|---|",
     ]
@@ -360,7 +360,7 @@ def markdown(report: dict[str, Any]) -> str:
         c, gap = r["calibration"], r.get("gap") or {}
         tip = c.get("tip_mass_kg")
         lines.append(
-            f"| {r['round']} | {_pm(c.get('clamp_compliance_rad_per_nm'), c.get('clamp_compliance_rad_per_nm_stderr'))} | "
+            f"| {r['round']} | {_pm(c.get('clamp_compliance_rad_per_nm'), c.get('clamp_compliance_rad_per_nm_stderr'), 1e-3)} | "
             f"{_pm(tip, c.get('tip_mass_kg_stderr'), 1e6)} | {_num(gap.get('nominal_rms_m'), 1e6, '.0f')} | "
             f"{_num(gap.get('closed_by_parameters'), 100, '.0f', ' %')} | "
             f"{_num(gap.get('closed_by_correction'), 100, '.0f', ' %')}"
@@ -468,7 +468,10 @@ def running_lab(lab_file: str | None = None, verbose: bool = False) -> Iterator[
 
     # this checkout's `tentacle up` says so in runs/lab.json: a probe of a few seconds misses a lab on a
     # loaded machine, and a second lab on the same domain answers goals meant for the first
-    if running_lab_record() is not None or design_service_up():
+    record = running_lab_record()
+    # ... on this domain: a ROS_DOMAIN_ID of its own (a second lab, a benchmark) starts its own lab
+    on_this_domain = record is not None and str(record.domain) == (os.environ.get("ROS_DOMAIN_ID", "0") or "0")
+    if on_this_domain or design_service_up():
         yield
         return
     config = load_lab_config(lab_file)

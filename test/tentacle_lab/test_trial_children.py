@@ -29,6 +29,17 @@ PARENT = textwrap.dedent(
 )
 
 
+def _events_on_disk(bag: Path) -> int:
+    """/trial/events messages the recorder has flushed into its (still open) bag so far."""
+    from tentacle_core.bags import BagError, read_messages
+
+    try:
+        contents = read_messages(bag, tolerant=True)
+    except (BagError, OSError):
+        return 0
+    return sum(m.topic == "/trial/events" for m in contents.messages)
+
+
 def _gone(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
@@ -50,7 +61,8 @@ def test_a_sigkilled_trial_takes_its_recorder_along_and_the_bag_reads(ros, tmp_p
         assert ros.spin_until(lambda: events.get_subscription_count() >= 1, 60.0), "the recorder never subscribed"
         for k in range(5):
             events.publish(TrialEvent(trial_id="children", event="setpoint", setpoint_index=k))
-        ros.spin_until(lambda: False, 1.0)  # the recorder flushes every 0.5 s
+        # the recorder flushes every 0.5 s: on disk is on disk, however starved the recorder is
+        assert ros.spin_until(lambda: _events_on_disk(bag) == 5, 120.0), "the recorder did not write the events"
         parent.send_signal(signal.SIGKILL)
         parent.wait(timeout=10)
         end = time.monotonic() + 15.0

@@ -24,8 +24,8 @@ from tentacle_lab.trial import TrialError, TrialPlan, run_trial
 PAPER_SCENARIOS = ("A", "B", "C")
 PAPER_SCENARIOS_NOTE = (
     "[demo] A, B and C are the paper's shapes, designed for a plane-strain strip without gravity; the round\n"
-    "       rod hanging in gravity cannot bend that far at +5 mT, so each trial makes the nearest reachable\n"
-    "       shape, and its line says by how much it misses (docs/analysis.md: the paper's scenarios)"
+    "       rod hanging in gravity cannot make them at +5 mT, so each trial makes the nearest reachable shape,\n"
+    "       and its design line says by how much that misses (docs/analysis.md: the paper's scenarios)"
 )
 
 
@@ -41,6 +41,12 @@ class _Prefixed:
 
     def flush(self) -> None:
         sys.stdout.flush()
+
+
+def _trial_log(line: str) -> None:
+    """A trial's progress, without the once-a-second settling lines (`tentacle trial` shows them)."""
+    if "settling, latest" not in line:
+        print(line, flush=True)
 
 
 def wait_for_design_solver(timeout_s: float) -> None:
@@ -133,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         for scenario in args.scenarios:
             print(f"[demo] trial {scenario}")
             plan = TrialPlan.from_scenario(scenario, record_camera_every=args.camera_every)
-            bag, _summary = run_trial(plan, out_dir)
+            bag, _summary = run_trial(plan, out_dir, log=_trial_log)
             bags.append(bag)
         print(f"[demo] {len(bags)} trials recorded in {time.monotonic() - t_trials:.1f} s")
         try:

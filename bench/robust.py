@@ -133,21 +133,27 @@ def one_request(solver: Any, desired: np.ndarray, n_tentacles: int, seed: int) -
 
 
 def latency(solver: Any, n: int, seed: int) -> dict[str, Any]:
-    """Design time robust and not, alternately, on ``n`` further random requests."""
-    times: dict[str, list[float]] = {"robust": [], "not_robust": []}
+    """Design time robust and not, alternately, on ``n`` further random requests: wall time, and the
+    process's CPU time (one BLAS thread: on a machine shared with other work, the CPU time is what the
+    design costs a free core, the wall time what it cost here)."""
+    wall: dict[str, list[float]] = {"robust": [], "not_robust": []}
+    cpu: dict[str, list[float]] = {"robust": [], "not_robust": []}
     for desired in requests(n, seed + 1000):
         for key, flag in (("not_robust", False), ("robust", True)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             solver.design(desired, FIELD_T, robust=flag)
-            times[key].append(1e3 * (time.perf_counter() - t0))
+            wall[key].append(1e3 * (time.perf_counter() - t0))
+            cpu[key].append(1e3 * (time.process_time() - c0))
     return {
         key: {
             "n": len(v),
             "p50_ms": float(np.quantile(v, 0.5)),
             "p95_ms": float(np.quantile(v, 0.95)),
             "max_ms": float(np.max(v)),
+            "cpu_p50_ms": float(np.quantile(cpu[key], 0.5)),
+            "cpu_p95_ms": float(np.quantile(cpu[key], 0.95)),
         }
-        for key, v in times.items()
+        for key, v in wall.items()
     }
 
 
@@ -246,6 +252,31 @@ def chart(entries: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def latency_only(solver: Any) -> int:
+    """``--latency-only``: the design latency alone (a quick rerun when the machine is quiet)."""
+    from tentacle_core.values import json_safe
+
+    solver.design(requests(1, 99)[0], FIELD_T)  # first call: imports and caches
+    lat = latency(solver, 60, 0)
+    load = [round(x, 1) for x in os.getloadavg()]
+    out: dict[str, Any] = {
+        "command": "python -m bench.robust --latency-only",
+        "machine": f"{os.cpu_count()}-core VM, no GPU, shared with other work",
+        "load_average": load,
+        "latency": lat,
+        "target_p95_ms": TARGETS["latency_p95_ms"],
+    }
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "robust_latency.json").write_text(json.dumps(json_safe(out), indent=1) + "\n")
+    r, p = lat["robust"], lat["not_robust"]
+    print(
+        f"[robust] design latency robust p50/p95 {r['p50_ms']:.0f}/{r['p95_ms']:.0f} ms wall, "
+        f"{r['cpu_p50_ms']:.0f}/{r['cpu_p95_ms']:.0f} ms CPU; not robust {p['p50_ms']:.0f}/{p['p95_ms']:.0f} ms wall, "
+        f"{p['cpu_p50_ms']:.0f}/{p['cpu_p95_ms']:.0f} ms CPU (load {load[0]})"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 requests x 12 tentacles (smoke test)")
@@ -253,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--requests", type=int, default=None)
     parser.add_argument("--tentacles", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--latency-only",
+        action="store_true",
+        help="only the design latency (robust and not, 60 requests): bench/results/robust_latency.json",
+    )
     args = parser.parse_args(argv)
     n_req = args.requests or (3 if args.quick else 30 if args.full else 10)
     n_tent = args.tentacles or (12 if args.quick else 40)
@@ -263,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
 
     scene = load_scene()
     solver = DesignSolver.load_or_build(scene, FIELD_T, CACHE_DIR, progress=print)
+    if args.latency_only:
+        return latency_only(solver)
     t_start = time.monotonic()
     entries = []
     for i, desired in enumerate(requests(n_req, args.seed)):

@@ -140,6 +140,7 @@ class _Found:
     err: np.ndarray  # (C,) max |dx - d|, inf where not valid
     reaches: np.ndarray  # (C,) valid and within the tolerance
     shapes: Shapes | None = None  # the elastica's verification (with its shapes), when it verified
+    n_plain: int = 0  # the first n_plain are the search without robustness (its answer: the nearest)
 
 
 class _WarmPhysics:
@@ -495,8 +496,8 @@ class DesignSolver:
     def _solve(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> DesignResult:
         """The named steps of the module docstring, for one positive field."""
         robust = robust and method.endswith("physics")  # only a refining method finds alternatives
-        candidates = self._candidates(level, d, method, robust)
-        found = self._refine_on_physics(level, d, method, candidates, robust)
+        candidates, extra = self._candidates(level, d, method, robust)
+        found = self._refine_on_physics(level, d, method, candidates, extra)
         expected = self._expected_errors(found, d, level.field_tesla, robust)
         best = self._choose(level, found, expected, robust)
         result = self._result(level, d, method, found, best, expected)
@@ -506,55 +507,74 @@ class DesignSolver:
             self._shape_match(level, d, result)
         return result
 
-    def _candidates(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> np.ndarray:
+    def _candidates(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> tuple[np.ndarray, np.ndarray]:
         """Steps 1 and 2: grid starts in distinct basins, refined on the surrogate where the method says.
 
-        Robust, more starts are screened and every surrogate optimum that reaches the request (up to
-        ``robust.candidates``, distinct in angle) goes on to the physics, not only the nearest ones.
+        Returns the candidates of the search without robustness and, robust, the extra ones: more
+        basins screened (``robust.n_starts``) and refined, the best of them distinct in angle from
+        each other and from the first (up to ``robust.candidates`` in all). The first part is exactly
+        the search without robustness, so its answer (the nearest solution) is among them.
         """
         cfg, tol, sur = self.cfg, self._tolerance(d), level.surrogate
+        none = np.zeros((0, self.scene.n_segments))
         if method == "paper_baseline":
-            return self._baseline().predict_phi(d[None, :])
+            return self._baseline().predict_phi(d[None, :]), none
         n_starts = 1 if method == "grid" else cfg["n_starts"]
         keep = cfg["physics_candidates"]
-        if robust:
-            n_starts, keep = max(n_starts, self.robust_cfg["n_starts"]), max(keep, self.robust_cfg["candidates"])
-        starts = self._starts(level, d, n_starts)
+        starts = self._starts(level, d, max(n_starts, self.robust_cfg["n_starts"]) if robust else n_starts)
+        plain_starts, extra_starts = starts[:n_starts], starts[n_starts:]
         if method.startswith("surrogate"):
-            refined, err = surrogate_lm(sur, starts, d, cfg["surrogate_iterations"], tol * 1e-2)
-            order = np.argsort(err)
+            refined, err = surrogate_lm(sur, plain_starts, d, cfg["surrogate_iterations"], tol * 1e-2)
+            plain = refined[np.argsort(err)][: keep if method == "surrogate+physics" else 1]
+            if not robust or extra_starts.shape[0] == 0:
+                return plain, none
+            # half the iterations: these only need to land in their basin, the physics LM finishes them
+            refined, err = surrogate_lm(sur, extra_starts, d, max(1, cfg["surrogate_iterations"] // 2), tol * 1e-2)
+            pool = np.concatenate([plain, refined[np.argsort(err)]])
+        elif method == "grid+physics":
+            plain = starts[:keep]
             if not robust:
-                return refined[order][: keep if method == "surrogate+physics" else 1]
-            reaching = distinct_rows(refined[order], np.deg2rad(cfg["alternative_separation_deg"]), keep)
-            return reaching
-        if method == "grid+physics":
-            return starts[:keep]
-        return starts
+                return plain, none
+            pool = starts
+        else:
+            return starts, none
+        distinct = distinct_rows(pool, np.deg2rad(cfg["alternative_separation_deg"]), pool.shape[0])
+        # rows of the pool beyond the plain ones that are distinct from them and each other
+        extra = [
+            row for row in distinct if circular_distance_to(row, plain) > np.deg2rad(cfg["alternative_separation_deg"])
+        ]
+        n_extra = max(0, self.robust_cfg["candidates"] - plain.shape[0])
+        return plain, np.array(extra[:n_extra]).reshape(-1, self.scene.n_segments)
 
     def _refine_on_physics(
-        self, level: _Level, d: np.ndarray, method: str, candidates: np.ndarray, robust: bool
+        self, level: _Level, d: np.ndarray, method: str, candidates: np.ndarray, extra: np.ndarray
     ) -> _Found:
         """Step 3: LM on the physics model (methods ``*+physics``), else one verification call.
 
-        Robust (many candidates) the LM's elastica calls start Newton from the shapes of earlier calls
-        (:class:`_WarmPhysics`), and every result is then verified from zero field.
+        The candidates of the plain search go exactly as without robustness; the extra ones (robust)
+        through an LM whose elastica calls start Newton from the shapes of earlier calls
+        (:class:`_WarmPhysics`); then every design is verified from zero field.
         """
-        tol, b = self._tolerance(d), level.field_tesla
-        warm = robust and self.model.name == "elastica"
+        tol, b, cfg = self._tolerance(d), level.field_tesla, self.cfg
         if method.endswith("physics"):
-            physics = _WarmPhysics(self.scene) if warm else self.physics
             phi, dx, dy, valid = physics_lm(
-                physics, candidates, d, b, self.cfg["physics_iterations"], self.cfg["fd_step_rad"], tol * 0.2
+                self.physics, candidates, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
             )
         else:
             phi = candidates
             dx, dy, valid = self.physics(phi, b)
-        shapes = None
-        if warm:
-            shapes = solve_designs(self.scene, phi, [ShapePair(d, b)])
-            dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
+        n_plain, shapes = phi.shape[0], None
+        if extra.shape[0] and method.endswith("physics"):
+            warm = _WarmPhysics(self.scene) if self.model.name == "elastica" else self.physics
+            more, _, _, _ = physics_lm(warm, extra, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2)
+            phi = np.concatenate([phi, more])
+            if self.model.name == "elastica":
+                shapes = solve_designs(self.scene, phi, [ShapePair(d, b)])
+                dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
+            else:
+                dx, dy, valid = self.physics(phi, b)
         err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
-        return _Found(phi, dx, dy, valid, err, valid & (err <= tol), shapes)
+        return _Found(phi, dx, dy, valid, err, valid & (err <= tol), shapes, n_plain)
 
     def _expected_errors(self, found: _Found, d: np.ndarray, b: float, robust: bool) -> list[ExpectedError | None]:
         """Step 4: the fabrication tolerances propagated to every design that reaches the request (robust)
@@ -577,9 +597,13 @@ class DesignSolver:
         reaches, the nearest solution. Ties (expected p50 within ``robust.tie_relative``, less than 40
         made tentacles can tell apart) go to the nearest solution, then to the design nearer its grid
         design (one field here: the lower-field rule of the issue has nothing to choose)."""
-        nearest = int(np.argmin(found.err)) if np.any(np.isfinite(found.err)) else 0
         if not robust:
-            return nearest
+            return int(np.argmin(found.err)) if np.any(np.isfinite(found.err)) else 0
+        # the nearest solution: what the search without robustness finds (its candidates come first,
+        # solved exactly as there), not the smallest error overall, which among exact designs is a
+        # matter of micrometres
+        first = found.err[: max(1, found.n_plain)]
+        nearest = int(np.argmin(first)) if np.any(np.isfinite(first)) else int(np.argmin(found.err))
         reaching = [i for i in np.flatnonzero(found.reaches) if expected[i] is not None]
         if not reaching:
             return nearest
@@ -802,6 +826,14 @@ def shape_scale(reached_dx_m: np.ndarray, desired_dx_m: np.ndarray) -> float:
     r, d = np.asarray(reached_dx_m, float), np.asarray(desired_dx_m, float)
     rr = float(r @ r)
     return float(r @ d) / rr if rr > 0 else math.nan
+
+
+def circular_distance_to(row: np.ndarray, others: np.ndarray) -> float:
+    """Smallest :func:`circular_distance` from ``row`` to any row of ``others`` (inf when none)."""
+    if others.shape[0] == 0:
+        return math.inf
+    gaps = np.mod(others - row + math.pi, 2 * math.pi) - math.pi
+    return float(np.min(np.max(np.abs(gaps), axis=1)))
 
 
 def distinct_rows_idx(phi: np.ndarray, mask: np.ndarray, best: int, separation_rad: float) -> list[int]:

@@ -257,7 +257,9 @@ class MultiShapeDesigner:
         nearest candidate, then the one nearer its grid design); otherwise, or when none reaches, the
         nearest candidate alone.
         """
-        nearest = int(np.argmin(worst))
+        # the nearest: what the search without robustness verifies, the best of its first candidates
+        first = worst[: int(self.solver.cfg["physics_candidates"])]
+        nearest = int(np.argmin(first)) if robust and np.any(np.isfinite(first)) else int(np.argmin(worst))
         shape_pairs = [ShapePair(p.desired_dx_m, abs(p.field.tesla), p.shift_rad) for p in pairs]
         cfg = {k: v for k, v in self.solver.robust_cfg.items() if k in ROBUST_DEFAULTS}
         reaching = np.flatnonzero(worst <= 1.0)

@@ -45,7 +45,7 @@ from tentacle_core.scene import FabricationTolerances, Scene
 DEFAULTS: dict[str, Any] = {
     "candidates": 8,  # at most this many designs that reach the request are compared
     "n_starts": 16,  # distinct grid basins refined on the surrogate to find them
-    "n_draws": 1000,  # normal draws of the linear model (fixed seed: the same for every candidate)
+    "n_draws": 500,  # normal draws of the linear model (fixed seed: the same for every candidate; p90 to ~4 %)
     "n_tentacles": 48,  # tentacles drawn when the Monte Carlo is needed
     "nonlinearity_limit": 0.3,  # quadratic / linear response above this: Monte Carlo
     "tie_relative": 0.10,  # expected p50 within this of the lowest is a tie (40-60 made tentacles cannot tell)
@@ -284,11 +284,10 @@ def _draws(n: int, dims: int, seed: int) -> np.ndarray:
 def _linear_errors(response: _Response, pairs: Sequence[ShapePair], cfg: dict[str, Any]) -> list[ExpectedError]:
     z = _draws(int(cfg["n_draws"]), response.linear.shape[1], int(cfg["seed"]))
     nominal = response.nominal.dx
-    made = (
-        nominal[:, None]
-        + np.einsum("nt,ctsk->cnsk", z, response.linear)
-        + np.einsum("nt,ctsk->cnsk", z**2, response.quadratic)
-    )
+    c, t, s, k = response.linear.shape
+    # (draws, 2T) @ (C, 2T, S K): one matrix product for every candidate
+    terms = np.concatenate([response.linear, response.quadratic], axis=1).reshape(c, 2 * t, s * k)
+    made = nominal[:, None] + (np.concatenate([z, z**2], axis=1) @ terms).reshape(c, z.shape[0], s, k)
     return _summaries(made, pairs, LINEAR, "linear in each tolerance (with its quadratic term)", nominal)
 
 

@@ -107,3 +107,34 @@ def test_predict_takes_a_field_angle(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["field_angle_rad"] == pytest.approx(math.pi / 2) and all(dx > 0 for dx in out["dx_m"])
     assert cli.main(["predict", "--model", "elastica", "--phi-deg", "0", "0", "0", "--field-angle-deg", "nan"]) == 2
+
+
+def test_the_table_and_the_json_carry_the_expected_error_on_made_tentacles():
+    response = DesignTentacle.Response(
+        success=True,
+        feasible=True,
+        stable=True,
+        phi=[0.7, 0.4, 5.0],
+        grid_phi=[0.79, 0.52, 5.0],
+        predicted_dx=[-0.48e-3, -1.47e-3, 1.42e-3],
+        verified_dx=[-0.48e-3, -1.47e-3, 1.42e-3],
+        grid_predicted_dx=[0.0, 0.0, 0.0],
+        alternative_phi=[2.6, 0.4, 5.0, 0.7, 2.8, 3.4],
+        expected_raw_mape_p50=0.075,
+        expected_raw_mape_p90=0.158,
+        expected_dx_sigma_m=[2.6e-5, 9.1e-5, 2.4e-4],
+        expected_raw_mape_p50_per_shape=[0.075],
+        expected_raw_mape_p90_per_shape=[0.158],
+        expected_method="linear",
+        robust=True,
+        alternative_expected_raw_mape_p50=[0.08, 0.264],
+    )
+    text = design_client.format_table([-0.479e-3, -1.474e-3, 1.424e-3], response)
+    assert "raw MAPE p50 7.5 %, p90 15.8 %" in text and "least sensitive design" in text
+    assert "0.026, 0.091, 0.240 mm" in text and "p50 8.0 to 26.4 %" in text
+    data = design_client.response_to_dict(response)
+    assert data["expected_raw_mape_p50"] == 0.075 and data["expected_method"] == "linear" and data["robust"]
+    assert data["alternative_expected_raw_mape_p50"] == [0.08, 0.264]
+    json.dumps(data)
+    response.expected_raw_mape_p50 = math.nan  # not evaluated: no line, no made-up number
+    assert "expected on made tentacles" not in design_client.format_table([0.0, 0.0, 1e-3], response)

@@ -375,8 +375,8 @@ class FrameMeasurement:
             np.zeros(n),
             np.full((n, 2), np.nan),
             px_per_m=px_per_m,
-            **kw,
-        )  # type: ignore[arg-type]
+            **kw,  # type: ignore[arg-type]
+        )
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
-def _unused_ros_domain() -> int:
-    """A ROS domain (1..100) with no Fast DDS shared-memory ports on this host.
+def _unused_ros_domain(exclude: frozenset[int] = frozenset()) -> int:
+    """A ROS domain (1..100, none of ``exclude``) with no Fast DDS shared-memory ports on this host.
 
     Parallel runs then never cross-talk, and no run lands on a domain whose ports a SIGKILLed process
     (tests kill nodes on purpose) left behind: on such a domain discovery of a new process's
@@ -34,7 +34,7 @@ def _unused_ros_domain() -> int:
     start = os.getpid() % 100
     for k in range(100):
         domain = 1 + (start + k) % 100
-        if domain not in taken and not domain_claimed(domain):  # nor a lab's (tentacle up holds a lock)
+        if domain not in taken | exclude and not domain_claimed(domain):  # nor a lab's (tentacle up holds one)
             return domain
     return 1 + start
 
@@ -110,6 +110,30 @@ class RosRig:
         self.context.try_shutdown()
         if self._spinner is not None:
             self._spinner.join(timeout=5.0)
+
+
+@pytest.fixture
+def private_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+    """A ROS domain for this test alone (``ROS_DOMAIN_ID`` set for its contexts and child processes).
+
+    Why: the tests of one run share a domain, and an earlier test's participants (destroyed contexts,
+    killed nodes) can stay in the graph until their lease ends; a service or action server then shows
+    up in the graph but does not count as available for a while (its request readers and response
+    writers are counted domain-wide). A test that waits for a server sees none of that here.
+    """
+    domain = _unused_ros_domain(exclude=frozenset({int(os.environ["ROS_DOMAIN_ID"])}))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    return domain
+
+
+@pytest.fixture
+def private_ros(private_domain: int) -> Iterator[RosRig]:
+    """The ``ros`` rig on a :func:`private_domain`."""
+    rig = RosRig()
+    try:
+        yield rig
+    finally:
+        rig.close()
 
 
 @pytest.fixture

@@ -47,7 +47,7 @@ def _gone(pid: int) -> bool:
         return True
 
 
-def test_a_sigkilled_trial_takes_its_recorder_along_and_the_bag_reads(ros, tmp_path):
+def test_a_sigkilled_trial_takes_its_recorder_along_and_the_bag_reads(private_ros, tmp_path):
     from tentacle_msgs.msg import TrialEvent
     from tentacle_ros.qos import RELIABLE
 
@@ -55,14 +55,16 @@ def test_a_sigkilled_trial_takes_its_recorder_along_and_the_bag_reads(ros, tmp_p
     parent = subprocess.Popen([sys.executable, "-c", PARENT, str(bag)], stdout=subprocess.PIPE, text=True)
     try:
         recorder_pid = int(parent.stdout.readline())
-        node = ros.node("children_publisher")
+        node = private_ros.node("children_publisher")
         events = node.create_publisher(TrialEvent, "/trial/events", RELIABLE)
         # the recorder is up when it has matched our publisher (discovery, then a reliable match)
-        assert ros.spin_until(lambda: events.get_subscription_count() >= 1, 60.0), "the recorder never subscribed"
+        assert private_ros.spin_until(lambda: events.get_subscription_count() >= 1, 60.0), (
+            "the recorder never subscribed"
+        )
         for k in range(5):
             events.publish(TrialEvent(trial_id="children", event="setpoint", setpoint_index=k))
         # the recorder flushes every 0.5 s: on disk is on disk, however starved the recorder is
-        assert ros.spin_until(lambda: _events_on_disk(bag) == 5, 120.0), "the recorder did not write the events"
+        assert private_ros.spin_until(lambda: _events_on_disk(bag) == 5, 120.0), "the recorder did not write the events"
         parent.send_signal(signal.SIGKILL)
         parent.wait(timeout=10)
         end = time.monotonic() + 15.0

@@ -33,12 +33,16 @@ def test_goal_status_names():
 
 
 @pytest.mark.ros
-def test_two_coil_drivers_on_one_domain_fail_with_a_reason_not_an_empty_one(ros):
+def test_two_coil_drivers_on_one_domain_fail_with_a_reason_not_an_empty_one(private_ros):
     # lab A's driver is active; lab B's is still starting (unconfigured: it rejects every goal)
-    active = ros.add(CoilDriverNode(context=ros.context, parameter_overrides=[Parameter("autostart", value=False)]))
+    active = private_ros.add(
+        CoilDriverNode(context=private_ros.context, parameter_overrides=[Parameter("autostart", value=False)])
+    )
     assert active.trigger_configure().value and active.trigger_activate().value
-    ros.add(CoilDriverNode(context=ros.context, parameter_overrides=[Parameter("autostart", value=False)]))
-    ros.spin_in_background()
+    private_ros.add(
+        CoilDriverNode(context=private_ros.context, parameter_overrides=[Parameter("autostart", value=False)])
+    )
+    private_ros.spin_in_background()
     with RosSession("reasons_client") as session:
         watch = LabWatch(session.node, WatchSettings())
         runner = TrialRunner(session, TrialPlan("custom"), "reasons", log=lambda _text: None, watch=watch)

@@ -30,6 +30,8 @@ BAD_INPUT = [
     ["up", "--config", "/no/such/lab.yaml"],
     ["demo", "--config", "/no/such/lab.yaml"],
     ["paper", "--no-such-option"],
+    ["view", "--no-such-option"],  # refused by ROS, which takes the options the command does not know
+    ["record", "--no-such-option"],
 ]
 
 

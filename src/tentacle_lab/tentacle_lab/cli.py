@@ -193,6 +193,13 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `tentacle analyze … | head`: the reader left, nothing is wrong
         sys.stderr.close()
         return 0
+    except Exception as exc:
+        # rclpy's refusal of an option that neither the command nor ROS knows (`tentacle view --bogus`);
+        # matched by name so that this dispatcher does not import rclpy
+        if type(exc).__name__ == "UnknownROSArgsError":
+            print(f"tentacle {name}: unknown option(s) {exc} (tentacle {name} --help)", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        raise
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
 from tentacle_design_node.node import TentacleDesignNode
 from tentacle_lab.campaign import CampaignError, get_parameters, set_parameters, wait_for_designs
+from tentacle_lab.design_client import request_design
 from tentacle_msgs.srv import PredictShape
 from tentacle_ros.client import RosSession
 
@@ -80,9 +81,40 @@ def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
         assert response.success
         np.testing.assert_allclose(response.dx, expected.dx_m, rtol=1e-9)
         assert not np.allclose(response.dx, get_model("elastica").solve(SCENE, phi, 0.005).dx_m, rtol=1e-3)
+        # a learned correction of this scene: the design says what it did with it
+        correction = _correction_of(calibrated_scene(SCENE, _result(0.7, 1.1)), phi)
+        set_parameters(session, "tentacle_design", correction_file=str(correction.write(tmp_path / "c.json")))
+        designed = request_design(session, [-0.5e-3, -2e-3, 1e-3], 0.005, publish=False, timeout_s=120.0)
+        assert designed.success and "learned correction" in designed.message, designed.message
+        # one of another scene is refused (logged): the design is the model's alone
+        other = _correction_of(SCENE, phi)
+        set_parameters(session, "tentacle_design", correction_file=str(other.write(tmp_path / "other.json")))
+        assert node.correction is None
         with pytest.raises(CampaignError, match="scene_file"):
             set_parameters(session, "tentacle_design", scene_file=str(tmp_path / "missing.yaml"))
     assert node.scene.name == "tentacle_calibrated" and node.solver is not None
+
+
+def _correction_of(scene, phi):
+    """A correction learned on ``scene`` from two trials near ``phi`` (measured = model + 50 um)."""
+    from tentacle_core.analysis.calibrate import CalibrationData, TentacleRecord
+    from tentacle_core.analysis.residual import learn_correction
+
+    fields = (0.005, 0.002, 0.008)
+    records = []
+    for i, shift in enumerate((0.0, 0.05)):
+        p = np.asarray(phi) + shift
+        rows = [get_model("elastica").solve(scene, p, b) for b in fields]
+        records.append(
+            TentacleRecord(
+                f"t{i}",
+                p,
+                np.array(fields),
+                np.array([r.dx_m + 5e-5 for r in rows]),
+                np.array([r.dy_m for r in rows]),
+            )
+        )
+    return learn_correction(CalibrationData("tentacle", records), scene)
 
 
 def test_calibrate_command_prints_the_contract_and_writes_a_scene(tmp_path, capsys):

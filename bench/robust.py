@@ -19,11 +19,11 @@ not robust timed alternately in one run: their ratio is the figure to trust on a
 
     .venv/bin/python -m bench.robust [--quick] [--full] [--requests N] [--tentacles M]
 
-Default 10 requests x 40 tentacles of each design (~2 min on a quiet 2-core machine, 30x that at a
-load average of 24; a 40-tentacle
-p50 scatters 0.8-1.3x around the true median (90 % interval), so each 1.5x check fails by chance for
-about 1 design in 100); ``--full``: the issue's 30 requests; ``--quick``: 3 x 12 (smoke test). Writes
-bench/results/robust.json and robust.png (``--quick``: robust_quick.*).
+Default 10 requests x 40 tentacles of each design (~2 min on a quiet 2-core machine, 15-20 min at a
+load average of 25). A 40-tentacle p50 scatters 0.8-1.3x around the true median (90 % interval), so
+each 1.5x check fails by chance for about 1 design in 100. ``--full``: the issue's 30 requests
+(bench/results/robust_full.*); ``--quick``: 3 x 12, a smoke test (robust_quick.*); ``--latency-only``:
+the design latency alone (robust_latency.json). Writes bench/results/robust.json and robust.png.
 """
 
 from __future__ import annotations
@@ -331,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         "requests": entries,
     }
     RESULTS.mkdir(exist_ok=True)
-    stem = "robust_quick" if args.quick else "robust"
+    stem = "robust_quick" if args.quick else "robust_full" if args.full else "robust"
     from tentacle_core.values import json_safe
 
     (RESULTS / f"{stem}.json").write_text(json.dumps(json_safe(out), indent=1) + "\n")

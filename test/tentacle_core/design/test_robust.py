@@ -160,6 +160,9 @@ def test_ties_go_to_the_design_nearer_its_grid_design():
     assert least_sensitive([E(0.10), E(0.101), E(0.2)], [0.3, 0.1, 0.0], 0.02) == 1
     assert least_sensitive([E(0.10), E(0.15)], [0.3, 0.1], 0.10) == 0
     assert least_sensitive([E(math.nan)], [0.0], 0.02) == -1
+    # the nearest solution (preferred) is kept within its own tie, else the lowest wins
+    assert least_sensitive([E(0.10), E(0.104), E(0.2)], [0.3, 0.1, 0.0], 0.01, 1, 0.05) == 1
+    assert least_sensitive([E(0.10), E(0.11), E(0.2)], [0.3, 0.1, 0.0], 0.01, 1, 0.05) == 0
 
 
 def test_the_solver_returns_the_least_sensitive_of_the_example_designs(solver):
@@ -171,7 +174,7 @@ def test_the_solver_returns_the_least_sensitive_of_the_example_designs(solver):
     expected = [robust.expected, *robust.alternatives_expected]
     assert all(e is not None and e.valid for e in expected)
     p50 = [e.raw_mape_p50 for e in expected if e is not None]
-    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.10  # a tie within 10 %
+    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.05  # nearest kept within 5 %
     assert max(p50) > 2.5 * min(p50)
     assert nearest.expected is not None and nearest.expected.raw_mape_p50 >= robust.expected.raw_mape_p50 * 0.98
     assert nearest.error_max_m <= robust.error_max_m + 1e-12 or nearest.error_max_m < 5e-5

@@ -15,8 +15,8 @@ Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogat
    every design that reaches the request when robust (the default), for the nearest one otherwise.
 5. **Decide**: a design reaches the request when its verified error is at most
    max(feasible_abs_m, feasible_rel * |d|). Robust, the reaching design of lowest expected p50 is
-   chosen (within ``robust.tie_relative`` of it, a tie: the nearest solution, then the design nearer
-   its grid design); not robust
+   chosen (the nearest solution when it is within ``robust.nearest_tie_relative`` of it; among designs
+   within ``robust.tie_relative`` of it, the one nearer its grid design); not robust
    (``robust=False``, the service's ``no_robust``), the nearest solution. Robust, more grid basins are
    screened (``robust.n_starts``) and every surrogate optimum (up to ``robust.candidates``) goes to the
    physics, since requests have several exact designs (up to 2^K: each segment's angle on one of two
@@ -594,9 +594,10 @@ class DesignSolver:
 
     def _choose(self, level: _Level, found: _Found, expected: list[ExpectedError | None], robust: bool) -> int:
         """Step 5: robust, the reaching design of lowest expected raw MAPE; otherwise, or when none
-        reaches, the nearest solution. Ties (expected p50 within ``robust.tie_relative``, less than 40
-        made tentacles can tell apart) go to the nearest solution, then to the design nearer its grid
-        design (one field here: the lower-field rule of the issue has nothing to choose)."""
+        reaches, the nearest solution. The nearest solution is kept when its expected p50 is within
+        ``robust.nearest_tie_relative`` of the lowest (less than 40-60 made tentacles resolve); designs
+        within ``robust.tie_relative`` of the lowest are a tie, won by the design nearer its grid design
+        (one field here: the issue's lower-field rule has nothing to choose)."""
         if not robust:
             return int(np.argmin(found.err)) if np.any(np.isfinite(found.err)) else 0
         # the nearest solution: what the search without robustness finds (its candidates come first,
@@ -604,15 +605,18 @@ class DesignSolver:
         # matter of micrometres
         first = found.err[: max(1, found.n_plain)]
         nearest = int(np.argmin(first)) if np.any(np.isfinite(first)) else int(np.argmin(found.err))
-        reaching = [i for i in np.flatnonzero(found.reaches) if expected[i] is not None]
+        reaching = [int(i) for i in np.flatnonzero(found.reaches) if expected[i] is not None]
         if not reaching:
             return nearest
         errors = [expected[i] for i in reaching]
-        gaps = [
-            0.0 if i == nearest else 1.0 + circular_distance(found.phi[i], self._grid_design(level, found.phi[i])[0])
-            for i in reaching
-        ]
-        pick = least_sensitive([e for e in errors if e is not None], gaps, float(self.robust_cfg["tie_relative"]))
+        gaps = [circular_distance(found.phi[i], self._grid_design(level, found.phi[i])[0]) for i in reaching]
+        pick = least_sensitive(
+            [e for e in errors if e is not None],
+            gaps,
+            float(self.robust_cfg["tie_relative"]),
+            reaching.index(nearest) if nearest in reaching else -1,
+            float(self.robust_cfg["nearest_tie_relative"]),
+        )
         return int(reaching[pick]) if pick >= 0 else nearest
 
     def _result(

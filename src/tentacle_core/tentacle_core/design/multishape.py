@@ -253,9 +253,9 @@ class MultiShapeDesigner:
         """The design to verify, its expected error and the other reaching designs' (robust design).
 
         Robust, every candidate within tolerance at every pair (``worst`` <= 1) is evaluated for the
-        scene's fabrication tolerances (:mod:`.robust`) and the lowest expected p50 wins (ties: the
-        nearest candidate, then the one nearer its grid design); otherwise, or when none reaches, the
-        nearest candidate alone.
+        scene's fabrication tolerances (:mod:`.robust`) and the lowest expected p50 wins (the nearest
+        candidate within ``robust.nearest_tie_relative`` of it, else ties to the one nearer its grid
+        design); otherwise, or when none reaches, the nearest candidate alone.
         """
         # the nearest: what the search without robustness verifies, the best of its first candidates
         first = worst[: int(self.solver.cfg["physics_candidates"])]
@@ -272,11 +272,12 @@ class MultiShapeDesigner:
             return nearest, expected_errors(self.solver.scene, phi[nearest][None], shape_pairs, cfg)[0], []
         errors = expected_errors(self.solver.scene, phi[reaching], shape_pairs, cfg)
         level = self.solver.levels[self.solver._key(self.solver.field_tesla)]
-        gaps = [  # ties: the nearest candidate, then the one nearer its grid design
-            0.0 if i == nearest else 1.0 + circular_distance(phi[i], self.solver._grid_design(level, phi[i])[0])
-            for i in reaching
-        ]
-        pick = least_sensitive(errors, gaps, float(self.solver.robust_cfg["tie_relative"]))
+        gaps = [circular_distance(phi[i], self.solver._grid_design(level, phi[i])[0]) for i in reaching]
+        cfg_r = self.solver.robust_cfg
+        preferred = int(np.flatnonzero(reaching == nearest)[0]) if nearest in reaching else -1
+        pick = least_sensitive(
+            errors, gaps, float(cfg_r["tie_relative"]), preferred, float(cfg_r["nearest_tie_relative"])
+        )
         if pick < 0:
             return nearest, None, []
         return int(reaching[pick]), errors[pick], [e for i, e in enumerate(errors) if i != pick]

@@ -48,7 +48,8 @@ DEFAULTS: dict[str, Any] = {
     "n_draws": 500,  # normal draws of the linear model (fixed seed: the same for every candidate; p90 to ~4 %)
     "n_tentacles": 48,  # tentacles drawn when the Monte Carlo is needed
     "nonlinearity_limit": 0.3,  # quadratic / linear response above this: Monte Carlo
-    "tie_relative": 0.10,  # expected p50 within this of the lowest is a tie (40-60 made tentacles cannot tell)
+    "tie_relative": 0.01,  # expected p50 within this of the lowest is a tie: the design nearer its grid design
+    "nearest_tie_relative": 0.05,  # the nearest solution is kept within this of the lowest (tentacles cannot tell)
     "seed": 0,
 }
 
@@ -406,16 +407,32 @@ def _config(config: dict[str, Any] | None) -> dict[str, Any]:
     return {**DEFAULTS, **section}
 
 
-def least_sensitive(errors: Sequence[ExpectedError], nearness: Sequence[float], tie_relative: float) -> int:
-    """The index of the design with the lowest expected p50; within ``tie_relative`` of it, the one
-    with the smallest ``nearness`` (the caller's tie-break: the lower field, then the nearer grid design).
+def least_sensitive(
+    errors: Sequence[ExpectedError],
+    nearness: Sequence[float],
+    tie_relative: float,
+    preferred: int = -1,
+    preferred_tie_relative: float = 0.0,
+) -> int:
+    """The index of the design with the lowest expected p50.
 
-    Returns -1 when no design has a valid expected error.
+    Args:
+        errors: each design's expected error.
+        nearness: the tie-break, smaller first (the caller's: the design nearer its grid design).
+        tie_relative: designs within this (relative) of the lowest p50 are a tie, broken by ``nearness``.
+        preferred: a design kept when its p50 is within ``preferred_tie_relative`` of the lowest (the
+            nearest solution: a difference that small is below what 40-60 made tentacles resolve).
+        preferred_tie_relative: see ``preferred``.
+
+    Returns:
+        The index, or -1 when no design has a valid expected error.
     """
     p50 = np.array([e.raw_mape_p50 if e.valid and math.isfinite(e.raw_mape_p50) else math.inf for e in errors])
     if not np.any(np.isfinite(p50)):
         return -1
     best = float(np.min(p50))
+    if 0 <= preferred < p50.size and p50[preferred] <= best * (1.0 + preferred_tie_relative) + 1e-15:
+        return preferred
     tied = np.flatnonzero(p50 <= best * (1.0 + tie_relative) + 1e-15)
     return int(tied[np.argmin(np.asarray(nearness, dtype=float)[tied])])
 

@@ -26,7 +26,10 @@ Steps (each a function below):
 5. **decide**: feasible when every pair is within its tolerance; otherwise each pair is also tried
    alone (is it the pair or the combination that cannot be made?), the limiting pair is the one with
    the largest error / tolerance among those unreachable alone (among all when each is reachable
-   alone), and the verified deflections are the nearest reachable set.
+   alone), and the verified deflections are the nearest reachable set. Robust (the default), every
+   candidate within tolerance at every pair is evaluated for the scene's fabrication tolerances
+   (:mod:`.robust`; one made tentacle is the same at every field) and the least sensitive is the one
+   verified; the result carries its expected error, per shape and for the set.
 """
 
 from __future__ import annotations

@@ -121,3 +121,21 @@ def test_gap_report_splits_the_gap(correction):
     gap = gap_report(new, SCENE.with_changes(clamp_compliance_rad_per_nm=0.0), SCENE, correction)
     assert gap["nominal_rms_m"] > 0 and gap["closed_by_parameters"] == pytest.approx(0.0, abs=1e-9)
     assert gap["closed_by_correction"] > 0.5 and gap["correction_extrapolated"] is False
+
+
+def test_a_correction_that_does_not_help_held_out_trials_is_not_applied(correction):
+    from dataclasses import replace
+
+    calls = []
+
+    def design(desired):
+        calls.append(desired)
+        return np.radians(BASE_DEG)
+
+    worse = replace(correction, held_out={**correction.held_out, "closed_fraction": -0.3})
+    _, note = design_with_correction(design, lambda p: p, [-1e-3, -3e-3, -6e-3], 0.005, worse)
+    assert "not applied" in note and "does not help" in note and len(calls) == 1
+    unscored = learn_correction(CalibrationData("tentacle", _records(1)), SCENE)
+    _, note = design_with_correction(design, lambda p: p, [-1e-3, -3e-3, -6e-3], 0.005, unscored)
+    assert "not scored" in note
+    assert correction.earns_its_use()[0]

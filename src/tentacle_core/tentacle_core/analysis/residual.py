@@ -51,6 +51,9 @@ LENGTH_PHI_BOUNDS_RAD = (0.05, 20.0)
 LENGTH_FIELD_BOUNDS_TESLA = (5e-4, 0.1)
 NOISE_FRACTION_BOUNDS = (1e-3, 3.0)
 
+#: the design node applies a correction only when it removes more than this share of the miss on held-out trials
+MIN_HELD_OUT_CLOSED_FRACTION = 0.0
+
 R = TypeVar("R")
 
 
@@ -177,6 +180,16 @@ class ResidualCorrection:
     @property
     def n_segments(self) -> int:
         return int(self.phi_rad.shape[1])
+
+    def earns_its_use(self) -> tuple[bool, str]:
+        """Whether held-out trials show it helps (the design node applies it only then), and why (not)."""
+        held = self.held_out
+        if not held.get("scored"):
+            return False, f"not scored on held-out trials ({held.get('reason', 'no score')})"
+        closed = float(held.get("closed_fraction", math.nan))
+        if not closed > MIN_HELD_OUT_CLOSED_FRACTION:
+            return False, f"on held-out trials it removes {100 * closed:.0f} % of the miss (it does not help)"
+        return True, f"on held-out trials it removes {100 * closed:.0f} % of the miss"
 
     @property
     def hyperparameters(self) -> dict[str, float]:
@@ -374,12 +387,16 @@ def design_with_correction(
         iterations: redesigns after the first.
 
     Returns:
-        The last result and a note (the correction applied, with its std, and whether it was
-        extrapolated; the uncorrected design where every corrected one extrapolates).
+        The last result and a note (the correction applied, with its std; or why not: it does not help
+        on held-out trials, or it would extrapolate, in which case the design is the model's alone or
+        the last corrected one inside the recorded designs).
     """
     desired = np.asarray(desired_dx_m, dtype=float)
     k = desired.size
     result = design(list(desired))
+    useful, why = correction.earns_its_use()
+    if not useful:
+        return result, f"learned correction: not applied, {why}"
     pred = correction.predict(phi_of(result), field_tesla)
     if pred.extrapolated[0]:
         return result, f"learned correction: not applied, it would extrapolate ({pred.reasons[0]})"

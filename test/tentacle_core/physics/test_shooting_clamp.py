@@ -78,3 +78,10 @@ def test_scene_refuses_absurd_clamp_or_tip(key, value):
 def test_scene_round_trips_and_keeps_its_fingerprint_at_zero():
     assert scene_from_dict(RIG.to_dict()) == RIG
     assert "tip_mass_kg" not in SCENE.to_dict() and RIG.fingerprint() != SCENE.fingerprint()
+
+
+def test_auto_passes_over_the_fems_that_refuse_the_rig():
+    from tentacle_core.physics.auto import predict
+
+    result, why = predict(RIG, np.radians([90, 90, 90]), 0.005)
+    assert result.valid and result.model in ("elastica", "linear") and "refuses the scene" in why

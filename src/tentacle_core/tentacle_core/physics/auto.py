@@ -132,6 +132,11 @@ def predict(
         except ImportError as exc:  # an optional model whose dependency is missing
             tried.append(f"{name} unavailable ({exc})")
             continue
+        except InputError as exc:  # the FEMs refuse a compliant clamp or a tip mass: the next model answers
+            if not scene.has_boundary_extras:
+                raise
+            tried.append(f"{name} refuses the scene ({exc})")
+            continue
         if result.converged and result.status not in _ESCALATE:
             prefix = f"after {'; '.join(tried)}: " if tried else ""
             note = f" [status {result.status}: {result.message}]" if result.status != "ok" else ""

@@ -93,3 +93,11 @@ def test_a_stream_slowed_by_load_gets_a_longer_gap_and_a_death_is_lost_at_once()
     other = watch()
     other.node_died("tentacle_design", "signal 9", 1.0)  # not watched: the trial does not need it now
     assert other.check(1.0) is None
+
+
+def test_a_stream_that_came_back_from_a_long_silence_gets_twice_that_before_it_is_lost():
+    w = watch()
+    for t in (0.0, 0.1, 4.1, 4.2):  # a 4 s hiccup (a starved node catching up), then on again
+        w.arrived("/vision/deflections", t, "vis")
+    assert w.max_gap_s("/vision/deflections") == pytest.approx(8.0)
+    assert w.check(4.2 + 7.9) is None and w.check(4.2 + 8.1) is not None

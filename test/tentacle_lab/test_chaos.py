@@ -71,9 +71,10 @@ def _popen(args: list[str], env: dict[str, str]) -> Output:
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Output, dict[str, str]]]:
+    folder = tmp_path_factory.mktemp("chaos")
     env = dict(os.environ)  # the test's ROS domain (conftest) and its own runs/lab.json
-    env["TENTACLE_LAB_RECORD"] = str(tmp_path_factory.mktemp("chaos") / "lab.json")
-    up = _popen([TENTACLE, "up", "--no-view"], env)
+    env["TENTACLE_LAB_RECORD"] = str(folder / "lab.json")
+    up = _popen([TENTACLE, "up", "--no-view", "--config", str(_light_lab(folder))], env)
     try:
         up.wait_for("nodes up; Ctrl-C stops the lab", 240.0)
         yield up, env
@@ -84,6 +85,27 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Output, dict
         except subprocess.TimeoutExpired:
             up.proc.kill()
         up.finish()
+
+
+def _light_lab(folder: Path) -> Path:
+    """The shipped lab with a 640x480 camera: the test is about failing safely, and a loaded machine
+    keeps up with a small frame (the vision node measures every frame)."""
+    import yaml
+
+    repo = Path(__file__).resolve().parents[2]
+    camera = yaml.safe_load((repo / "config" / "sim_camera.yaml").read_text())
+    camera["sim_camera"]["ros__parameters"].update(width_px=640, height_px=480, px_per_m=10000.0)
+    (folder / "config").mkdir()
+    (folder / "config" / "sim_camera.yaml").write_text(yaml.safe_dump(camera))
+    lab = yaml.safe_load((repo / "config" / "lab.yaml").read_text())
+    for name, node in lab["lab"]["nodes"].items():
+        node["params_file"] = (
+            str(folder / "config" / "sim_camera.yaml") if name == "sim_camera" else str(repo / node["params_file"])
+        )
+    lab["lab"]["view"] = False
+    lab["lab"].pop("view_params_file", None)
+    (folder / "config" / "lab.yaml").write_text(yaml.safe_dump(lab))
+    return folder / "config" / "lab.yaml"
 
 
 def _pid_of(up: Output, node: str) -> int:
@@ -126,7 +148,10 @@ def test_a_node_lost_mid_trial_ends_it_safely_and_the_next_trial_succeeds(lab, n
     if node != "recorder":  # a node the lab restarted in the previous case must be up again
         up.wait_for(f"up: {node}", 120.0)
     trial = _trial(env, tmp_path / "hit")
-    trial.wait_for(KILL_AT, 600.0)
+    try:
+        trial.wait_for(KILL_AT, 600.0)
+    except AssertionError as exc:  # the lab's side of the story too
+        raise AssertionError(f"{exc}\n-- the lab:\n" + "\n".join(up.lines[-40:])) from None
     pid = (
         int(subprocess.run(["pgrep", "-f", f"record -o {tmp_path / 'hit'}"], capture_output=True, text=True).stdout)
         if node == "recorder"

@@ -4,7 +4,8 @@ with their times and asks :meth:`LivenessWatch.check` for the first loss.
 
 A stream (a topic some node publishes at a known rate) is lost when no message has come for
 ``stall_periods`` of its periods (the nominal one, or the longer one it is seen to keep on a loaded
-machine), and never sooner than ``min_gap_s``. A node the lab saw die is lost at once. The first message fixes the stream's
+machine), nor for twice the longest silence it already came back from, and never sooner than
+``min_gap_s``. A node the lab saw die is lost at once. The first message fixes the stream's
 publisher; a message from another publisher means the node restarted (or a second lab publishes the
 same topic), and what the old process held (the vision node's reference frame, a running goal) is
 gone. The first loss is kept: later ones are consequences (a dead camera also stops the vision node).
@@ -17,6 +18,8 @@ from dataclasses import dataclass
 
 #: weight of the newest interval in a stream's running mean period
 _PERIOD_WEIGHT = 0.1
+#: a stream that came back after a silence may be silent twice as long again before it is lost
+_LONGEST_GAP_FACTOR = 2.0
 #: a publisher heard from this recently is still alive when another appears (no restart: a second one)
 _STILL_ALIVE_S = 1.0
 
@@ -46,6 +49,7 @@ class _Stream:
     restart_means: str = ""
     publisher: str | None = None
     observed_period_s: float = 0.0
+    longest_interval_s: float = 0.0  # the longest silence it came back from
 
 
 class LivenessWatch:
@@ -91,7 +95,8 @@ class LivenessWatch:
         of the period it is seen to keep (a loaded machine slows a node down without it being lost),
         and never less than ``min_gap_s``."""
         stream = self._streams[topic]
-        return max(self.min_gap_s, self.stall_periods * max(stream.period_s, stream.observed_period_s))
+        kept = self.stall_periods * max(stream.period_s, stream.observed_period_s)
+        return max(self.min_gap_s, kept, _LONGEST_GAP_FACTOR * stream.longest_interval_s)
 
     def waiting_for(self) -> list[str]:
         """Watched topics that have not delivered a first message."""
@@ -106,6 +111,7 @@ class LivenessWatch:
         previous_s, stream.last_s = stream.last_s, now_s
         if previous_s is not None:  # a running mean of its period (the last ~10 messages weigh most)
             interval = max(0.0, now_s - previous_s)
+            stream.longest_interval_s = max(stream.longest_interval_s, interval)
             if stream.observed_period_s == 0.0:
                 stream.observed_period_s = interval
             stream.observed_period_s += _PERIOD_WEIGHT * (interval - stream.observed_period_s)

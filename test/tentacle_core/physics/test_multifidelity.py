@@ -43,10 +43,10 @@ def shipped(scene):
 
 
 def test_the_sample_is_space_filling_periodic_and_prefix_stable():
-    designs, held = dataset_designs(3, 56, 8)
+    designs, held = dataset_designs(3, 56, 8, n_antiparallel=0)
     assert designs.shape == (64, 3) and np.all((designs >= 0) & (designs < 2 * math.pi))
     assert np.array_equal(np.flatnonzero(held), np.arange(HELD_OUT_EVERY - 1, 64, HELD_OUT_EVERY))
-    longer, held_longer = dataset_designs(3, 112, 16)
+    longer, held_longer = dataset_designs(3, 112, 16, n_antiparallel=0)
     assert np.array_equal(longer[:64], designs) and np.array_equal(held_longer[:64], held)  # a cut build is a prefix
     # space-filling: every octant of the cube holds training designs
     octant = (designs[~held] // math.pi).astype(int) @ np.array([4, 2, 1])
@@ -54,7 +54,7 @@ def test_the_sample_is_space_filling_periodic_and_prefix_stable():
 
 
 def test_the_antiparallel_extension_appends_designs_near_antiparallel_and_keeps_the_prefix():
-    base, held = dataset_designs(3, 112, 16)
+    base, held = dataset_designs(3, 112, 16, n_antiparallel=0)
     extended, held_ext = dataset_designs(3, 112, 16, n_antiparallel=40)
     assert extended.shape == (168, 3)
     assert np.array_equal(extended[:128], base) and np.array_equal(held_ext[:128], held)
@@ -75,7 +75,7 @@ def test_a_build_extends_the_dataset_it_finds_and_solves_only_the_new_designs(sc
     monkeypatch.setattr(build, "TARGET_MODEL", "elastica")
     monkeypatch.setattr(build, "TARGET_OPTIONS", {})
     out = tmp_path / "data.npz"
-    first = build.build_dataset(scene, FIELD_T, out, 16, 8, engine="serial", progress=False)
+    first = build.build_dataset(scene, FIELD_T, out, 16, 8, engine="serial", progress=False, n_antiparallel=0)
     assert first is not None and len(first) == 24
     solved: list[int] = []
     real = build.run_babble
@@ -93,7 +93,7 @@ def test_a_build_extends_the_dataset_it_finds_and_solves_only_the_new_designs(sc
 
 def test_residual_gp_learns_a_periodic_function_with_honest_uncertainty():
     rng = np.random.default_rng(3)
-    train, _ = dataset_designs(3, 160, 0)
+    train, _ = dataset_designs(3, 160, 0, n_antiparallel=0)
     test = rng.uniform(0, 2 * math.pi, (60, 3))
 
     def truth(phi):
@@ -116,7 +116,7 @@ def test_residual_gp_learns_a_periodic_function_with_honest_uncertainty():
 def test_shipped_dataset_is_bound_to_the_scene_and_field(scene, shipped):
     data, fit = shipped
     assert data.matches(scene, FIELD_T, "fem3d") and data.header["model_options"] == {"mesh_level": 1}
-    assert "Sobol" in data.header["sampling"] and "multifidelity build" in data.header["rebuild"]
+    assert "Sobol" in data.header["sampling"] and "multifidelity_build build" in data.header["rebuild"]
     assert fit["scene_fingerprint"] == scene.fingerprint() and fit["held_out"]["n_held_out"] >= 8
 
 

@@ -1,9 +1,9 @@
 """multifidelity: the elastica plus a learned correction towards fem3d, at the elastica's speed.
 
-The elastica is tens of micrometres (2.35 % of the largest deflection at worst on the forward
-benchmark's designs, 4.2 % on small-deflection ones) away from fem3d, and that gap is the rod model's
-form (a Kirchhoff rod against a 3D solid with round cores), not its discretisation; fem3d costs ~6 s
-a design. This model learns the gap from a fem3d dataset:
+The elastica is tens of micrometres (5.5 % of the largest deflection at worst over the 128 designs
+of the shipped 5 mT dataset, 4.3 % near antiparallel: config/model_accuracy.yaml) away from fem3d,
+and that gap is the rod model's form (a Kirchhoff rod against a 3D solid with round cores), not its
+discretisation; fem3d costs ~6-60 s a design. This model learns the gap from a fem3d dataset:
 
     y_fem3d(phi) = y_elastica(phi) + r(phi),   y = (dx_1..dx_K, dy_1..dy_K),
 
@@ -62,8 +62,11 @@ HELD_OUT_SEED = 1
 #: cross-validated errors (0.65 %, 0.56 %, 0.50 %, 0.49 %, 0.48 %) all have the tip core within 30 deg
 #: of antiparallel to the field (small deflections near the tip's buckling). Designs with the tip core
 #: within ANTIPARALLEL_WINDOW_DEG of antiparallel, appended after the space-filling ones (every
-#: HELD_OUT_EVERY-th again an independent held-out design)
-N_ANTIPARALLEL = 0
+#: HELD_OUT_EVERY-th again an independent held-out design). 32 of them ship (51 min on one worker
+#: under a load average of 20-27); they raised the cross-validated worst case near antiparallel from
+#: 0.65 % to 1.50 % instead of lowering it: sampling the region found harder designs (a tip core near
+#: buckling, 1-3 mm deflections) than the first 128 held, so the figure is now the more honest one
+N_ANTIPARALLEL = 32
 ANTIPARALLEL_SOBOL_SEED = 2
 ANTIPARALLEL_HELD_OUT_SEED = 3
 #: the regime table's window (physics.regime), repeated here so the sampling needs no scene

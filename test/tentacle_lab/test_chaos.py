@@ -147,6 +147,7 @@ def test_a_node_lost_mid_trial_ends_it_safely_and_the_next_trial_succeeds(lab, n
     how, reason = CASES[node]
     if node != "recorder":  # a node the lab restarted in the previous case must be up again
         up.wait_for(f"up: {node}", 120.0)
+    ups_before = up.count(f"up: {node} ")
     trial = _trial(env, tmp_path / "hit")
     try:
         trial.wait_for(KILL_AT, 600.0)
@@ -185,6 +186,10 @@ def test_a_node_lost_mid_trial_ends_it_safely_and_the_next_trial_succeeds(lab, n
     # the lab comes back (the launcher restarts the node) and the next trial runs to its end
     if node not in ("recorder", "sim_camera"):
         up.wait_for(f"restarting {node}", 10.0)
+        end = time.monotonic() + 180.0
+        while up.count(f"up: {node} ") < ups_before + 1 and time.monotonic() < end:
+            time.sleep(0.2)
+        assert up.count(f"up: {node} ") > ups_before, f"{node} did not come back:\n" + "\n".join(up.lines[-30:])
     nxt = _trial(env, tmp_path / "next")
     assert nxt.proc.wait(timeout=900) == 0, "\n".join(nxt.lines[-30:])
     nxt.finish()

@@ -78,6 +78,24 @@ print(json.dumps(out))
 """
 
 
+def unused_ros_domain() -> int:
+    """A ROS domain (120..219) with no Fast DDS shared-memory ports on this host and not claimed by a lab
+    (``tentacle up``): clients and node must meet no other process's ``/tentacle_design``."""
+    from tentacle_ros.dds import domain_claimed
+
+    taken = set()
+    for f in Path("/dev/shm").glob("fastdds_port*"):
+        digits = f.name[len("fastdds_port") :].split("_")[0]
+        if digits.isdigit():
+            taken.add((int(digits) - 7400) // 250)
+    start = os.getpid() % 100
+    for k in range(100):
+        domain = 120 + (start + k) % 100
+        if domain not in taken and not domain_claimed(domain):
+            return domain
+    return 120 + start
+
+
 def run_clients(kind: str, n: int, n_clients: int, seed0: int) -> list[dict[str, Any]]:
     """``n_clients`` processes of ``n`` calls each, started together once every one has found the service."""
     with tempfile.TemporaryDirectory() as flags:
@@ -211,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     from tentacle_ros.dds import configure_environment
 
     configure_environment()
-    os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+    # a domain of its own: another lab process on the same domain answers as /tentacle_design too
+    os.environ["ROS_DOMAIN_ID"] = str(unused_ros_domain())
     load_before = os.getloadavg()[0]
     t0 = time.monotonic()
     modes = {"workers": measure_mode(2, n_each, with_predict=True)}

@@ -5,7 +5,7 @@ Writes bench/results/inverse.json and bench/results/inverse.png. Timings are wal
 
     .venv/bin/python -m bench.inverse            # default: 100 reachable and 100 unreachable targets,
                                                  # 10 minimum-field searches (a few minutes, training included)
-    .venv/bin/python -m bench.inverse --full     # 200 / 200 / 20
+    .venv/bin/python -m bench.inverse --full     # 200 / 200 / 20, paper baseline up to the config's epochs
     .venv/bin/python -m bench.inverse --quick    # smoke run (< ~1 min)
 """
 
@@ -46,10 +46,10 @@ def _babble_timing(scene: Any, field: float) -> dict[str, float]:
     return out
 
 
-def _baseline(solver: DesignSolver, cfg: dict[str, Any], quick: bool) -> tuple[PaperBaseline, dict[str, Any]]:
+def _baseline(solver: DesignSolver, cfg: dict[str, Any], max_epochs: int) -> tuple[PaperBaseline, dict[str, Any]]:
     level = solver.levels[solver._key(solver.field_tesla)]
     c = cfg["paper_baseline"]
-    lm = LMConfig(max_epochs=3 if quick else int(c["max_epochs"]), max_fail=int(c["max_fail"]))
+    lm = LMConfig(max_epochs=max_epochs, max_fail=int(c["max_fail"]))
     baseline, report, split = PaperBaseline.train(
         level.phi, level.dx, float(c["theta_max_deg"]), lm=lm, seed=int(c["seed"])
     )
@@ -100,13 +100,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     tmp = tempfile.TemporaryDirectory()
     cache = args.cache_dir or (Path(tmp.name) if args.quick else Path("cache"))
     n_targets, n_min_field = (20, 5) if args.quick else (200, 20) if args.full else (100, 10)
+    # the paper baseline's Levenberg-Marquardt training is the slow part (minutes an epoch batch on a
+    # busy machine): the default stops at 30 epochs (early stopping usually ends it sooner)
+    full_epochs = int(cfg["paper_baseline"]["max_epochs"])
+    baseline_epochs = 3 if args.quick else full_epochs if args.full else min(30, full_epochs)
     t_start = time.perf_counter()
     report: dict[str, Any] = {
         "quick": args.quick,
         "command": "python -m bench.inverse" + (" --quick" if args.quick else " --full" if args.full else ""),
         "size": (
             f"{n_targets} random reachable targets per method, {n_targets} unreachable ones, "
-            f"{n_min_field} minimum-field searches, the 3 paper scenarios"
+            f"{n_min_field} minimum-field searches, the 3 paper scenarios, the paper baseline trained "
+            f"<= {baseline_epochs} LM epochs"
         ),
         "confidence": (
             f"median and p95 errors from {n_targets} targets (the p95 is the {max(1, n_targets // 20)}-th "
@@ -128,7 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         solver.predict([0.3, 1.2, 2.2])
     report["surrogate"]["predict_ms"] = 10 * (time.perf_counter() - t0)
     print("surrogate", report["surrogate"])
-    _, report["paper_baseline"] = _baseline(solver, cfg, args.quick)
+    _, report["paper_baseline"] = _baseline(solver, cfg, baseline_epochs)
+    report["paper_baseline"]["max_epochs"] = baseline_epochs
     print("paper baseline", report["paper_baseline"])
 
     # paper scenarios, every method

@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] starting the lab: {', '.join(n.name for n in config.nodes)}")
     lab.start()
     bags: list[Path] = []
-    campaign, campaign_error = "", ""
+    campaign, campaign_error, stopped = "", "", ""
     try:
         if not all_up.wait(config.startup_timeout_s):
             raise TrialError("the lab's nodes did not come up (run with --verbose to see their logs)")
@@ -147,14 +147,18 @@ def main(argv: list[str] | None = None) -> int:
         except (TrialError, TimeoutError) as exc:  # the trials' report still stands: print it, then say why
             campaign_error = str(exc)
     except (TrialError, TimeoutError) as exc:
-        print(f"[demo] stopped: {exc}", file=sys.stderr)
-        return 1
+        stopped = str(exc)
     except KeyboardInterrupt:
         print("[demo] interrupted; the bags recorded so far are closed", file=sys.stderr)
         return 130
     finally:
         stop.set()
         lab.join(timeout=30)
+    if stopped:  # the trials recorded before the stop still make a report
+        if bags:
+            print_report(bags, out_dir)
+        print(f"[demo] stopped: {stopped}", file=sys.stderr)
+        return 1
     report_dir = print_report(bags, out_dir)
     if campaign:
         print(campaign)

@@ -9,8 +9,10 @@
    darker and lighter than their background, uniform rods, twisted ribbons with necks and specular
    flecks on an over-exposed (clipped) background with a white clamp block and the scale from the
    rod's length, an exposure change after the reference, a saturated rod, clutter near the rod, and a
-   uniform rod measured as a cored one. Each reports PoI and tip errors and counts the frames
-   reported valid with an error above 0.5 mm (the target: none, anywhere).
+   uniform rod measured as a cored one; and (issue 21) what real photographs show: a background
+   cable, tips tapering over up to 4 rod widths or rounded, a specular stripe, a soft shadow, phantom
+   walls with a coloured tint and strong vignetting. Each reports PoI and tip errors and counts the
+   frames reported valid with an error above 0.5 mm (the target: none, anywhere).
 3. Segmentation alone at 1280x720 on one core (``cv2.setNumThreads(1)``): cored, uniform and ribbon rods.
 4. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
    of /camera/image_raw and /vision/deflections seen by a third process.
@@ -351,6 +353,62 @@ def _conditions() -> list[dict]:
             "rod_kind": "uniform",
             "lens": True,
         },
+        # issue 21: what real photographs show
+        {
+            "name": "cored, background cable 6 px wide beside the rod",
+            "camera": upright,
+            "look": Appearance(background_cable_px=6.0),
+            "real_look": True,
+        },
+        {
+            "name": "cored, tip tapering over 3 mm",
+            "camera": upright,
+            "look": Appearance(tip_shape="taper", tip_length_m=0.003),
+            "real_look": True,
+        },
+        {
+            "name": "cored, rounded tip",
+            "camera": upright,
+            "look": Appearance(tip_shape="round", tip_length_m=0.001),
+            "real_look": True,
+        },
+        {
+            "name": "uniform dark rod, tip tapering over 4 widths (8 mm)",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=60.0, tip_shape="taper", tip_length_m=0.008),
+            "rod_kind": "uniform",
+            "real_look": True,
+        },
+        {
+            "name": "uniform dark rod, specular stripe along it",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=60.0, highlight_level=255.0),
+            "rod_kind": "uniform",
+            "real_look": True,
+        },
+        {
+            "name": "uniform dark rod, soft shadow beside it",
+            "camera": upright,
+            "look": Appearance(rod_style="uniform", rod_level=60.0, shadow_offset_m=(0.0004, 0.0)),
+            "rod_kind": "uniform",
+            "real_look": True,
+        },
+        {
+            "name": "cored, phantom walls, green tint, strong vignetting",
+            "camera": upright,
+            "look": Appearance(phantom_walls=3, tint_bgr=(0.6, 1.0, 0.8), vignetting=0.3),
+            "real_look": True,
+        },
+        {
+            "name": "ribbon, tapering end, cable, walls",
+            "camera": upright,
+            "look": Appearance(
+                **RIBBON, tip_shape="taper", tip_length_m=0.003, background_cable_px=6.0, phantom_walls=2
+            ),
+            "rod_kind": "uniform",
+            "scale": "rod_length",
+            "real_look": True,
+        },
         {
             "name": "ribbon, saturated rod",
             "camera": upright,
@@ -414,6 +472,7 @@ def conditions(per_condition: int, rng: np.random.Generator) -> dict:
             "name": cond["name"],
             "expect": cond.get("expect", "measured"),
             "in_target": cond.get("target", True),
+            "real_look": bool(cond.get("real_look", False)),
             "reference_ok": bool(ref.valid),
             "reference_status": ref.status,
             "frames": len(shapes),
@@ -724,6 +783,26 @@ def main(argv: list[str] | None = None) -> int:
                 if c["in_target"] and c["expect"] == "measured" and c["tip_rms_error_mm"] is not None
             ),
             default=None,
+        ),
+        "real_looks_worst_rms_error_mm": max(
+            (
+                c["rms_error_mm"]
+                for c in report["conditions"]["conditions"]
+                if c["real_look"] and c["rms_error_mm"] is not None
+            ),
+            default=None,
+        ),
+        "real_looks_worst_tip_rms_error_mm": max(
+            (
+                c["tip_rms_error_mm"]
+                for c in report["conditions"]["conditions"]
+                if c["real_look"] and c["tip_rms_error_mm"] is not None
+            ),
+            default=None,
+        ),
+        "real_looks_frames_refused": sum(c["invalid"] for c in report["conditions"]["conditions"] if c["real_look"]),
+        "real_looks_tips_missed": sum(
+            c["valid"] - c["tip_measured"] for c in report["conditions"]["conditions"] if c["real_look"]
         ),
         "valid_with_error_over_0_5_mm_all_conditions": sum(
             c["valid_with_error_over_0_5_mm"] for c in report["conditions"]["conditions"]

@@ -15,3 +15,8 @@ vision:
     scale_from_rod_length: false  # with px_per_m 0: the scale from the rod's length in the reference
     lens_calibration_file: ""   # JSON from `tentacle measure --calibrate-out` ('' = no lens calibration)
     # roi_px: [0, 0, 1280, 1024]  # where the reference looks for the rod (unset = the whole frame)
+    # The base mode (no reference frame): every frame measured on its own from where the rod leaves its
+    # base (a clamp's edge, a catheter's exit), traced to its tip. Needs px_per_m for metres.
+    # base_px: [640.0, 123.0]   # [u, v] px (unset = the reference mode)
+    base_direction_deg: 270.0   # the direction it leaves in, on screen, counter-clockwise from +u (270: down)
+    # clamp_px: [640.0, 123.0]  # point at the clamp when the reference frame is ambiguous (unset = found)

@@ -166,3 +166,44 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
     result = receive(bent)
     assert result.valid and result.status.startswith("ok [scale: rod length 42.0 mm"), result.status
     np.testing.assert_allclose(result.dx, truth.poi_m[:, 0] - ref_truth.poi_m[:, 0], atol=5e-5)
+
+
+def test_base_mode_needs_no_reference(ros):
+    """Issue 21: with base_px set every frame is measured on its own: deflections from the base axis."""
+    from rclpy.parameter import Parameter
+
+    from tentacle_core.sim.render import Appearance, clothoid_centreline
+
+    node = ros.add(VisionNode(context=ros.context))
+    probe = ros.node("vision_probe_21")
+    inbox = []
+    probe.create_subscription(SegmentDeflections, "/vision/deflections", inbox.append, QoSProfile(depth=10))
+    pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    look = Appearance(rod_style="uniform", rod_level=60.0)
+    bent, truth = render_frame(
+        SCENE, *clothoid_centreline(SCENE.length_m, 20.0, 0.0), look=look, rng=np.random.default_rng(8)
+    )
+    assert not node.set_parameters([Parameter("base_px", value=[1.0, float("nan")])])[0].successful
+    results = node.set_parameters(
+        [
+            Parameter("rod_kind", value="uniform"),
+            Parameter("px_per_m", value=20000.0),
+            Parameter("base_px", value=[float(truth.origin_px[0]), float(truth.origin_px[1])]),
+            Parameter("base_direction_deg", value=270.0),
+        ]
+    )
+    assert all(r.successful for r in results)
+    msg, start, last = image_to_msg(bent, "bgr8"), len(inbox), [0.0]
+
+    def arrived():
+        if time.monotonic() - last[0] > 0.2:
+            pub.publish(msg)
+            last[0] = time.monotonic()
+        return len(inbox) > start
+
+    assert ros.spin_until(arrived, 30.0)
+    result = inbox[-1]
+    assert result.valid and "base mode" in result.status, result.status
+    # the straight rod along the base axis has x = 0: dx is each point's lateral offset
+    np.testing.assert_allclose(result.dx, truth.poi_m[:, 0], atol=1e-4)
+    assert abs(result.tip_dx - truth.tip_m[0]) < 1e-4

@@ -3,6 +3,7 @@
     tentacle measure --base U V [--base-direction-deg A] [--px-per-mm S] FRAME.png... [--json]
     tentacle measure --reference REF.png FRAME.png... [--rod cores|uniform]
                      [--px-per-mm S | --rod-length-mm L] [--hangs-towards down|up|left|right] [--roi U0 V0 U1 V1]
+                     [--clamp U V]
                      [--lens LENS.json | --calibrate BOARD.png... --board 11x8 --board-square-mm 4
                       [--charuco --marker-mm 3 --dictionary DICT_4X4_50] [--calibrate-out LENS.json]] [--json]
 
@@ -87,6 +88,13 @@ def _parser() -> argparse.ArgumentParser:
         nargs=4,
         metavar=("U0", "V0", "U1", "V1"),
         help="where to look for the rod in the reference, px (default: the whole frame)",
+    )
+    parser.add_argument(
+        "--clamp",
+        type=float,
+        nargs=2,
+        metavar=("U", "V"),
+        help="point at the clamp (or a catheter's exit) in the reference when it is ambiguous, px",
     )
     parser.add_argument("--stations-mm", type=float, nargs="+", help="arc lengths of the points of interest, mm")
     parser.add_argument("--lens", help="lens calibration JSON (from --calibrate-out)")
@@ -187,6 +195,7 @@ def main(argv: list[str]) -> int:
             lens=lens,
             scale_from_rod_length=bool(args.rod_length_mm) and lens is None,
             roi_px=tuple(args.roi) if args.roi else None,
+            clamp_px=(args.clamp[0], args.clamp[1]) if args.clamp else None,
         )
     except ValueError as exc:
         return fail(str(exc))

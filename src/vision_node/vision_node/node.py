@@ -5,7 +5,9 @@ Subscribes ``/camera/image_raw`` (sensor-data QoS), publishes ``/vision/deflecti
 reason when a frame cannot be measured; the source of the image scale in every status, so bags
 record it — and ``/vision/debug_image``. Services ``/vision/capture_reference`` (the latest frame
 becomes the reference: take it with the field off) and ``/vision/reset``. Parameters: see
-``config/vision.yaml`` (rod kind, camera orientation, scale source, lens calibration file).
+``config/vision.yaml`` (rod kind, camera orientation, scale source, lens calibration file; ``base_px``
+and ``base_direction_deg`` for the base mode: every frame measured on its own from where the rod leaves
+its base, no reference; ``clamp_px`` to point at the clamp when the reference frame is ambiguous).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from std_srvs.srv import Trigger
 
 from tentacle_core.scene import SceneError, load_scene
 from tentacle_core.vision.calibration import CalibrationError, LensCalibration, load_lens_calibration
+from tentacle_core.vision.from_base import measure_from_base
 from tentacle_core.vision.rod import HANGING_DIRECTIONS
 from tentacle_core.vision.segmentation import (
     ROD_KINDS,
@@ -77,6 +80,28 @@ class VisionNode(Node):
         )
         self._roi_px: list[int] = list(
             self.declare_parameter("roi_px", Parameter.Type.INTEGER_ARRAY, roi_desc).value or []
+        )
+        base_desc = ParameterDescriptor(
+            description="[u, v] px where the rod leaves its base (clamp edge, catheter exit): measure every "
+            "frame from it, no reference; [] = the reference mode",
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+        )
+        self._base_px: list[float] = list(
+            self.declare_parameter("base_px", Parameter.Type.DOUBLE_ARRAY, base_desc).value or []
+        )
+        self._base_direction_deg = declare(
+            self,
+            "base_direction_deg",
+            270.0,
+            "direction the rod leaves the base in, on screen, counter-clockwise from +u (270: down)",
+            (-360.0, 720.0),
+        )
+        clamp_desc = ParameterDescriptor(
+            description="[u, v] px of the clamp (or catheter exit) when the reference frame is ambiguous; [] = found",
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+        )
+        self._clamp_px: list[float] = list(
+            self.declare_parameter("clamp_px", Parameter.Type.DOUBLE_ARRAY, clamp_desc).value or []
         )
         try:
             self._scene = load_scene(self._scene_name, self._scene_file or None)
@@ -155,6 +180,12 @@ class VisionNode(Node):
                 )
             ):
                 reason = f"roi_px must be [] or [u0, v0, u1, v1] with u0 < u1, v0 < v1, got {list(p.value)}"
+            elif (
+                p.name in ("base_px", "clamp_px")
+                and p.value
+                and not (len(p.value) == 2 and all(np.isfinite(v) and v >= 0 for v in p.value))
+            ):
+                reason = f"{p.name} must be [] or [u, v] (finite pixel coordinates >= 0), got {list(p.value)}"
             elif p.name == "lens_calibration_file" and p.value:
                 try:
                     load_lens_calibration(p.value)
@@ -175,6 +206,9 @@ class VisionNode(Node):
         "scale_from_rod_length",
         "lens_calibration_file",
         "roi_px",
+        "base_px",
+        "base_direction_deg",
+        "clamp_px",
     )
 
     def _on_parameters(self, parameters: list[Parameter[Any]]) -> None:
@@ -186,6 +220,8 @@ class VisionNode(Node):
                 self._lens = self._load_lens(p.value)
             elif p.name == "roi_px":
                 self._roi_px = list(p.value or [])
+            elif p.name in ("base_px", "clamp_px"):
+                setattr(self, f"_{p.name}", list(p.value or []))
             elif p.name in self._MEASURING:
                 setattr(self, "_square_m" if p.name == "reference_square_m" else f"_{p.name}", p.value)
             elif p.name in ("publish_debug", "debug_every_n", "debug_scale", "auto_reference"):
@@ -213,6 +249,9 @@ class VisionNode(Node):
             self._publish(FrameMeasurement.invalid(n, f"bad image: {exc}"), msg.header)
             return
         self._last_frame, self._last_header = frame, msg.header
+        if len(self._base_px) == 2:
+            self._publish(self._measure_from_base(frame), msg.header)
+            return
         if self._auto_reference and not self._meter.has_reference:
             result = self._meter.capture_reference(frame)
             if result.valid:
@@ -223,6 +262,47 @@ class VisionNode(Node):
         if self._debug and self._count % self._debug_every == 0 and self._debug_pub.get_subscription_count() > 0:
             image = annotate(frame, result, self._meter.reference, self._debug_scale)
             self._debug_pub.publish(image_to_msg(image, "bgr8", msg.header.frame_id, msg.header.stamp))
+
+    def _measure_from_base(self, frame: np.ndarray) -> FrameMeasurement:
+        """The base mode: each frame on its own (:mod:`tentacle_core.vision.from_base`), as deflections
+        from the straight rod along the base axis (dx the lateral offset, dy the rise, at the stations)."""
+        n = self._config.n_cores
+        length = self._config.rod_length_m if self._config.rod_length_m > 0 else self._config.scene_length_m
+        stations = self._config.stations_for(length)
+        try:
+            r = measure_from_base(
+                frame,
+                (self._base_px[0], self._base_px[1]),
+                self._base_direction_deg,
+                self._px_per_m,
+                stations_m=stations,
+            )
+        except ValueError as exc:
+            return FrameMeasurement.invalid(n, f"base mode: {exc}")
+        if not r.valid:
+            return FrameMeasurement.invalid(n, f"base mode: {r.status}")
+        status = f"{r.status} [base mode{'; scale: ' + r.scale_source if r.scale_source else ', no scale'}]"
+        if self._px_per_m <= 0:
+            return FrameMeasurement.invalid(n, f"base mode needs px_per_m > 0 for deflections in metres: {status}")
+        poi = r.poi_m
+        return FrameMeasurement(
+            valid=True,
+            status=status,
+            dx_m=poi[:, 0].copy(),
+            dy_m=poi[:, 1] + stations,
+            x_m=poi[:, 0].copy(),
+            y_m=poi[:, 1].copy(),
+            confidence=np.where(np.isfinite(poi[:, 0]), 1.0, 0.0),
+            poi_px=np.full((n, 2), np.nan),
+            tip_dx_m=r.tip_x_m,
+            tip_dy_m=r.tip_y_m + r.arc_length_m if r.tip_found else float("nan"),
+            px_per_m=self._px_per_m,
+            tip_found=r.tip_found,
+            tip_status=r.tip_status,
+            tip_px=r.tip_px,
+            centreline_px=r.centreline_px,
+            scale_source=r.scale_source,
+        )
 
     def _publish(self, result: FrameMeasurement, header: Any) -> None:
         out = segment_deflections_msg(

@@ -171,7 +171,7 @@ class Appearance:
     shadow_depth: float = 0.35  # fraction of the background's light the shadow takes
     shadow_blur_px: float = 4.0
     background_cable_px: float = 0.0  # a dark straight cable this wide down one side of the view, px (0: none)
-    background_cable_clearance_m: float = 0.008  # its distance from the rod's hanging axis
+    background_cable_clearance_m: float = 0.008  # its distance from the hanging axis (< 0: on the left)
     phantom_walls: int = 0  # wide curved light and dark bands in the background (a vessel phantom's walls)
     tint_bgr: tuple[float, float, float] | None = None  # the background's colour (gains per channel), None: warm
 
@@ -396,7 +396,7 @@ def render_clean(
     if look.distractors or look.clutter:
         _draw_distractors(image, cam, xy, square_c_m if look.calibration_card else (1e3, 1e3), look, rng, ss)
     if look.phantom_walls:
-        _draw_walls(image, cam, look, rng, ss)
+        _draw_walls(image, cam, xy, look, rng, ss)
     if look.background_cable_px > 0:
         _draw_cable(image, cam, look, ss)
 
@@ -559,20 +559,29 @@ def _draw_cable(image: np.ndarray, cam: Projection, look: Appearance, ss: int) -
     _paint(image, [cam.to_pixels(band)], 0.3 * bg if bg > 128 else 0.5 * bg + 90, ss)
 
 
-def _draw_walls(image: np.ndarray, cam: Projection, look: Appearance, rng: np.random.Generator, ss: int) -> None:
-    """Wide curved bands, lighter and darker than the background (a phantom's walls and ridges)."""
+def _draw_walls(
+    image: np.ndarray, cam: Projection, rod_xy_m: np.ndarray, look: Appearance, rng: np.random.Generator, ss: int
+) -> None:
+    """Wide curved bands, lighter and darker than the background (a phantom's walls and ridges), at
+    least ``distractor_clearance_m`` from the rod (one behind it would hide a light host)."""
     h, w = image.shape
     corners = cam.to_metres_nominal(np.array([[0.0, 0.0], [w - 1.0, h - 1.0]]))
     lo, hi = corners.min(axis=0), corners.max(axis=0)
-    for k in range(look.phantom_walls):
+    placed = 0
+    for _ in range(40 * look.phantom_walls):
+        if placed == look.phantom_walls:
+            break
         y = np.linspace(lo[1] - 0.01, hi[1] + 0.01, 200)
-        x0 = rng.uniform(lo[0], hi[0])
-        bend = rng.uniform(-0.3, 0.3)
+        x0, bend, width = rng.uniform(lo[0], hi[0]), rng.uniform(-0.3, 0.3), rng.uniform(0.002, 0.006)
         xy = np.stack([x0 + bend * (y - y[0]) ** 2 / max(hi[1] - lo[1], 1e-3), y], axis=1)
+        gaps = np.linalg.norm(xy[:, None, :] - rod_xy_m[None, ::8, :], axis=2)
+        if float(gaps.min()) < 0.5 * width + look.distractor_clearance_m + 0.5 * look.clamp_width_m:
+            continue
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-        band = _band_polygon(s, xy, 0.0, s[-1], rng.uniform(0.002, 0.006), 2.0 / cam.px_per_m)
-        level = look.background_level * (1.12 if k % 2 == 0 else 0.88)
+        band = _band_polygon(s, xy, 0.0, s[-1], width, 2.0 / cam.px_per_m)
+        level = look.background_level * (1.12 if placed % 2 == 0 else 0.88)
         _paint(image, [cam.to_pixels(band)], level, ss)
+        placed += 1
 
 
 def _optics(image: np.ndarray, look: Appearance) -> np.ndarray:

@@ -196,6 +196,13 @@ class LensCalibration:
             )
         return cv2.remap(gray, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
+    def undistort_points(self, uv_px: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) of the frame as the camera took it -> where :meth:`undistort` puts them."""
+        uv = np.asarray(uv_px, float)
+        flat = uv.reshape(-1, 1, 2)
+        out = cv2.undistortPoints(flat, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix)
+        return np.asarray(out, float).reshape(uv.shape)
+
     def distort_points(self, uv_px: np.ndarray) -> np.ndarray:
         """Undistorted pixels (..., 2) -> where they lie in the frame as the camera took it (NaN kept)."""
         uv = np.asarray(uv_px, float)

@@ -62,6 +62,7 @@ class BaseMeasurement:
     arc_length_m: float = math.nan  # base to tip along the centreline
     tip_x_m: float = math.nan
     tip_y_m: float = math.nan
+    poi_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (x, y) at the stations (NaN beyond)
     elapsed_s: float = 0.0
     scale_source: str = ""
     warnings: list[str] = field(default_factory=list)
@@ -187,6 +188,7 @@ def measure_from_base(
     base_direction_deg: float = 270.0,
     px_per_m: float = 0.0,
     max_length_px: float | None = None,
+    stations_m: np.ndarray | tuple[float, ...] = (),
 ) -> BaseMeasurement:
     """Measure one frame from a base point (module docstring).
 
@@ -196,6 +198,7 @@ def measure_from_base(
         base_direction_deg: the direction it leaves in, on screen, counter-clockwise from +u (270: down).
         px_per_m: image scale (0: none, no metric numbers).
         max_length_px: the longest rod followed (default: the frame's diagonal).
+        stations_m: arc lengths from the base of points of interest (``poi_m``; needs a scale).
 
     Returns:
         A :class:`BaseMeasurement`; invalid (with the reason in ``status``) when the rod is not found.
@@ -209,7 +212,9 @@ def measure_from_base(
         raise ValueError(f"base_direction_deg must be a finite angle, got {base_direction_deg!r}")
     if not (math.isfinite(px_per_m) and px_per_m >= 0):
         raise ValueError(f"px_per_m must be >= 0 (0: no scale), got {px_per_m}")
+    stations = np.asarray(stations_m, float).reshape(-1)
     result = BaseMeasurement(False, "", base.copy(), angle % 360.0, px_per_m=px_per_m if px_per_m > 0 else math.nan)
+    result.poi_m = np.full((len(stations), 2), np.nan)
     try:
         gray = to_gray(frame)
         check_exposure(gray)
@@ -251,5 +256,14 @@ def measure_from_base(
         result.arc_length_m = float(arc[-1]) / px_per_m if tip.found else math.nan
         if tip.found:
             result.tip_x_m, result.tip_y_m = (float(v) for v in result.centreline_m[-1])
+        arc_m = q / px_per_m
+        inside = stations <= arc_m[-1]
+        result.poi_m[inside] = np.stack(
+            [
+                np.interp(stations[inside], arc_m, result.centreline_m[:, 0]),
+                np.interp(stations[inside], arc_m, result.centreline_m[:, 1]),
+            ],
+            axis=1,
+        )
     result.elapsed_s = time.perf_counter() - t0
     return result

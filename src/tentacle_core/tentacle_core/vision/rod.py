@@ -40,6 +40,7 @@ HANGING_DIRECTIONS: dict[str, tuple[float, float]] = {
 
 
 POINT_SPACING_PX = 2.0  # of the refined centreline
+SOLID_FRACTION = 0.65  # of the rod's contrast: above it a sample is surely rod (rod_fraction)
 
 
 class RodError(ValueError):
@@ -80,7 +81,10 @@ def _background(gray: np.ndarray) -> np.ndarray:
 
 
 def find_rod(
-    gray: np.ndarray, hangs_towards: str = "down", roi: tuple[int, int, int, int] | None = None
+    gray: np.ndarray,
+    hangs_towards: str = "down",
+    roi: tuple[int, int, int, int] | None = None,
+    clamp_px: np.ndarray | None = None,
 ) -> RodSighting:
     """The rod in a reference frame (tentacle hanging straight): its two ends and width.
 
@@ -88,9 +92,11 @@ def find_rod(
         gray: (H, W) uint8 frame (undistorted).
         hangs_towards: the image direction the rod hangs towards (``HANGING_DIRECTIONS``).
         roi: (u0, v0, u1, v1) to search in (None: the whole frame).
+        clamp_px: the operator's point at the clamp (or a catheter's exit): the rod is the long thin
+            thing whose clamp end lies nearest it (None: found, see the module docstring).
 
     Raises:
-        RodError: no rod, or a rod hanging another way than configured.
+        RodError: no rod, or a rod hanging another way than configured, or none near ``clamp_px``.
     """
     if hangs_towards not in HANGING_DIRECTIONS:
         raise RodError(f"hangs_towards must be one of {sorted(HANGING_DIRECTIONS)}, got {hangs_towards!r}")
@@ -153,7 +159,21 @@ def find_rod(
         _, top, bottom = ends(i)
         return upright, _attached(small, bg, top, _unit(top - bottom), shapes[i][3], level) is True, shapes[i][2]
 
-    best = max(shapes, key=rank)
+    if clamp_px is not None:
+        at = (np.asarray(clamp_px, float) - np.array([u0, v0], float) - (factor - 1) / 2.0) / factor
+
+        def gap(i: int) -> float:
+            _, top, bottom = ends(i)
+            return float(min(np.linalg.norm(top - at), np.linalg.norm(bottom - at)))
+
+        best = min(shapes, key=gap)
+        if gap(best) > 3.0 * shapes[best][3] + 10.0:
+            raise RodError(
+                f"no rod ends near the clamp point ({clamp_px[0]:.0f}, {clamp_px[1]:.0f}): the nearest long "
+                f"thin thing ends {gap(best) * factor:.0f} px from it (check clamp_px)"
+            )
+    else:
+        best = max(shapes, key=rank)
     mean, axis, length, width = shapes[best]
     pts, a, b = ends(best)
 
@@ -250,17 +270,187 @@ class _Sampler:
         return out
 
 
+def sloped_background(prof: np.ndarray, b: np.ndarray, outer: np.ndarray) -> np.ndarray:
+    """Per row, the background under the rod: a line across it through the medians of the two sides.
+
+    Light that falls off across the view (a gradient, vignetting, a soft shadow) is then the same
+    on both edges of the rod, and its centroid is not pulled towards the darker side.
+
+    Args:
+        prof: (n, m) cross-profiles; b: (m,) offsets across the rod; outer: (m,) beyond the rod.
+
+    Returns:
+        (n, m) the background level at each sample.
+    """
+    left, right = outer & (b < 0), outer & (b > 0)
+    with np.errstate(all="ignore"):
+        lo = np.nanmedian(prof[:, left], axis=1) if np.isnan(prof).any() else np.median(prof[:, left], axis=1)
+        hi = np.nanmedian(prof[:, right], axis=1) if np.isnan(prof).any() else np.median(prof[:, right], axis=1)
+    lo = np.where(np.isnan(lo), hi, lo)
+    hi = np.where(np.isnan(hi), lo, hi)
+    reach = float(np.mean(np.abs(b[outer])))
+    return 0.5 * (lo + hi)[:, None] + ((hi - lo) / (2.0 * reach))[:, None] * b[None, :]
+
+
 def _weights(prof: np.ndarray, b: np.ndarray, half_w: float, contrast: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per row: the local background (median beyond the rod) and soft rod weights (0..1)."""
-    outer = prof[:, np.abs(b) > half_w + 3.0]
-    if np.isnan(outer).any():  # near the frame's border (rare: nanmedian is slow)
-        with np.errstate(all="ignore"):
-            bg = np.nanmedian(outer, axis=1)
-    else:
-        bg = np.median(outer, axis=1)
-    d = np.abs(prof - bg[:, None])
+    """Per row: the local background (beyond the rod, sloped across it) and soft rod weights (0..1)."""
+    plane = sloped_background(prof, b, np.abs(b) > half_w + 3.0)
+    d = np.nan_to_num(np.abs(prof - plane))
     weights = np.clip((d - 0.12 * contrast) / (0.4 * contrast), 0.0, 1.0)
-    return bg, np.nan_to_num(weights)
+    # a soft shadow or a reflection beside the rod is no part of it: only what joins its solid part
+    return plane[:, len(b) // 2], rod_fraction(weights, 3.5, d > SOLID_FRACTION * contrast)
+
+
+@dataclass
+class _Ahead:
+    """The rod seen on a profile ahead of the trace: where, how far across, its background and amount."""
+
+    centre: np.ndarray  # the profile's centre, on the trace's line
+    offset_px: float  # the rod's centroid across the profile
+    background: float
+    total: float  # the rod's weight on the profile (~ its width, px)
+    partial: bool  # much less rod than usual: a neck, a notch, a reflection across it
+
+
+@dataclass
+class _Tracer:
+    """One trace from a start point, as named steps: :meth:`look_ahead`, :meth:`recentre`, :meth:`turn`.
+
+    The trace steps along its tangent; each step looks ahead (up to ``gap`` beyond) for a profile
+    with rod on it, recentres on the rod's centroid there and turns the tangent like the last two
+    chords (damped). A profile with much less rod than usual (a neck, a notch, a reflection across
+    the rod) is crossed straight: its centroid may lie on one edge, so it neither recentres far nor
+    turns the trace.
+    """
+
+    gray: np.ndarray
+    half: float
+    contrast: float
+    gap: float
+    point: np.ndarray
+    tangent: np.ndarray
+    background: float
+    b: np.ndarray = field(init=False)  # offsets across a profile
+    inner: np.ndarray = field(init=False)  # the rod's part of a profile
+    wide: np.ndarray = field(init=False)  # a wider part, to re-centre a window on one edge
+    reach: float = field(init=False)
+    step: float = field(init=False)
+    lo: float = field(init=False)  # weights: 0 below lo above the background, 1 beyond lo + scale
+    scale: float = field(init=False)
+    min_total: float = field(init=False)
+    coarse: list[np.ndarray] = field(init=False)
+    length: float = 0.0
+    last_total: float = 0.0
+    typical_total: float = 0.0
+    prev_chord: np.ndarray | None = None
+    turn_rad: float = 0.0
+    ended: str = "too long"
+
+    def __post_init__(self) -> None:
+        self.reach = self.half + 4.0 + max(6.0, 0.6 * self.half)
+        self.b = np.arange(-self.reach, self.reach + 0.5, 1.0)
+        self.inner = np.abs(self.b) <= self.half + 2.5
+        self.wide = np.abs(self.b) <= 1.35 * self.half + 2.5
+        self.step = max(4.0, 1.2 * self.half)
+        self.lo, self.scale = 0.12 * self.contrast, 0.4 * self.contrast
+        self.min_total = max(1.5, 0.12 * self.half)
+        self.coarse = [self.point.copy()]
+
+    def sample(self, centre: np.ndarray, normal: np.ndarray) -> np.ndarray | None:
+        """One cross-profile (None if it leaves the frame)."""
+        h, w = self.gray.shape
+        r = self.reach
+        us, vs = (
+            (centre[0] - r * normal[0], centre[0] + r * normal[0]),
+            (centre[1] - r * normal[1], centre[1] + r * normal[1]),
+        )
+        if min(us) < 0 or min(vs) < 0 or max(us) > w - 1 or max(vs) > h - 1:
+            return None
+        mx = (centre[0] + self.b * normal[0]).astype(np.float32).reshape(1, -1)
+        my = (centre[1] + self.b * normal[1]).astype(np.float32).reshape(1, -1)
+        return cv2.remap(self.gray, mx, my, cv2.INTER_LINEAR).ravel().astype(np.float64)
+
+    def stride(self) -> float:
+        """Shorter steps where the rod turns fast: a corner cut by a long step can leave the profile's
+        window on one edge of the rod only."""
+        return self.step if abs(self.turn_rad) < 0.04 else max(4.0, 0.5 * self.step)
+
+    def look_ahead(self) -> _Ahead | None:
+        """The next profile with rod on it, up to ``gap`` beyond a step (None: sets ``ended``)."""
+        normal = np.array([-self.tangent[1], self.tangent[0]])
+        here = self.stride()
+        inner, b_inner = self.inner, self.b[self.inner]
+        for jump in np.arange(here, here + self.gap + 0.01, here):
+            centre = self.point + jump * self.tangent
+            prof = self.sample(centre, normal)
+            if prof is None:
+                # the frame ends here: the rod leaves it if it went on up to here, else it ended before
+                self.ended = "border" if jump == here else "end"
+                return None
+            bg = float(np.median(prof[~inner]))
+            if abs(bg - self.background) > 0.6 * self.contrast:
+                # something else: right after the rod it runs into it; past a rod-less stretch the rod
+                # ended before it
+                self.ended = "blob" if jump == here else "end"
+                return None
+            wts = np.clip((np.abs(prof[inner] - bg) - self.lo) / self.scale, 0.0, 1.0)
+            total = float(wts.sum())
+            if total <= self.min_total:
+                continue
+            offset = float((wts * b_inner).sum()) / total
+            if total < 0.6 * self.last_total:
+                # less rod than a step ago: a neck, a core showing only its edges - or the window on
+                # one edge of the rod. A wider window that sees much more rod re-centres it.
+                wide_w = np.clip((np.abs(prof[self.wide] - bg) - self.lo) / self.scale, 0.0, 1.0)
+                if float(wide_w.sum()) > 1.5 * total:
+                    offset = float((wide_w * self.b[self.wide]).sum() / wide_w.sum())
+            partial = self.typical_total > 0 and total < 0.55 * self.typical_total
+            return _Ahead(centre, offset, bg, total, partial)
+        self.ended = "end"
+        return None
+
+    def recentre(self, ahead: _Ahead) -> np.ndarray:
+        """The next centreline point: the rod's centroid across the profile (a partial profile's
+        centroid may lie on one edge: it moves the trace by a tenth of a width at most)."""
+        normal = np.array([-self.tangent[1], self.tangent[0]])
+        offset = ahead.offset_px
+        if ahead.partial:
+            offset = float(np.clip(offset, -0.1 * self.half, 0.1 * self.half))
+        return ahead.centre + offset * normal
+
+    def turn(self, nxt: np.ndarray, partial: bool) -> None:
+        """Advance to ``nxt``; the tangent turns ahead like the last two chords' (damped: a noisy centroid
+        must not steer the trace off; across a partial profile the last turn is kept)."""
+        chord = _unit(nxt - self.point)
+        if not partial:
+            self.turn_rad = 0.0
+            if self.prev_chord is not None:
+                cross = self.prev_chord[0] * chord[1] - self.prev_chord[1] * chord[0]
+                self.turn_rad = 0.75 * max(-0.3, min(0.3, math.atan2(cross, float(np.dot(self.prev_chord, chord)))))
+            self.prev_chord = chord
+        c, s = math.cos(self.turn_rad), math.sin(self.turn_rad)
+        self.tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
+        self.length += float(np.linalg.norm(nxt - self.point))
+        self.point = nxt
+        self.coarse.append(nxt.copy())
+        self.ended = "too long"
+
+    def run(self, max_length_px: float) -> np.ndarray:
+        """Step until the rod ends (or ``max_length_px``); the coarse points."""
+        while self.length < max_length_px:
+            ahead = self.look_ahead()
+            if ahead is None:
+                if self.ended == "end":  # the rod ends within the next step: let the refinement see it
+                    self.coarse.append(self.point + self.stride() * self.tangent)
+                break
+            self.background, self.last_total = ahead.background, ahead.total
+            if not ahead.partial:
+                # the rod's usual amount on a profile: a slow running mean of the full profiles
+                self.typical_total = (
+                    ahead.total if self.typical_total == 0 else 0.8 * self.typical_total + 0.2 * ahead.total
+                )
+            self.turn(self.recentre(ahead), ahead.partial)
+        return np.array(self.coarse)
 
 
 def trace_rod(
@@ -291,8 +481,6 @@ def trace_rod(
     reach = half + 4.0 + max(6.0, 0.6 * half)
     b = np.arange(-reach, reach + 0.5, 1.0)
     inner = np.abs(b) <= half + 2.5
-    step = max(4.0, 1.2 * half)
-    gap = 3.0 * half if gap_px is None else float(gap_px)
     point, tangent = np.asarray(start_px, float), _unit(np.asarray(direction, float))
     first = sampler.profiles(point[None], tangent[None], b)[0]
     if np.isnan(first).any():
@@ -305,92 +493,10 @@ def trace_rod(
             "(the camera or the clamp moved? capture a new reference)"
         )
     contrast = seen if contrast is None else contrast
-    h, w = gray.shape
-    b_inner, outer = b[inner], ~inner
-    lo, scale = 0.12 * contrast, 0.4 * contrast
-    min_total = max(1.5, 0.12 * half)
-
-    def sample(centre: np.ndarray, normal: np.ndarray) -> np.ndarray | None:
-        """One cross-profile (None if it leaves the frame)."""
-        ends = (
-            centre[0] - reach * normal[0],
-            centre[1] - reach * normal[1],
-            centre[0] + reach * normal[0],
-            centre[1] + reach * normal[1],
-        )
-        if (
-            min(ends[0], ends[2]) < 0
-            or min(ends[1], ends[3]) < 0
-            or max(ends[0], ends[2]) > w - 1
-            or max(ends[1], ends[3]) > h - 1
-        ):
-            return None
-        mx = (centre[0] + b * normal[0]).astype(np.float32).reshape(1, -1)
-        my = (centre[1] + b * normal[1]).astype(np.float32).reshape(1, -1)
-        return cv2.remap(gray, mx, my, cv2.INTER_LINEAR).ravel().astype(np.float64)
-
-    coarse, ended, length, last_bg, last_total = [point.copy()], "too long", 0.0, bg0, 0.0
-    wide = np.abs(b) <= 1.35 * half + 2.5
-    prev_chord: np.ndarray | None = None
-    turn = 0.0
-    while length < max_length_px:
-        ahead = None
-        normal = np.array([-tangent[1], tangent[0]])
-        # shorter steps where the rod turns fast: a corner cut by a long step can leave the
-        # profile's window on one edge of the rod only
-        here = step if abs(turn) < 0.04 else max(4.0, 0.5 * step)
-        for jump in np.arange(here, here + gap + 0.01, here):
-            cand = point + jump * tangent
-            prof = sample(cand, normal)
-            if prof is None:
-                # the frame ends here: the rod leaves it if it went on up to here, else it ended before
-                ended = "border" if jump == here else "end"
-                break
-            bg = float(np.median(prof[outer]))
-            if abs(bg - last_bg) > 0.6 * contrast:
-                ended = "blob"
-                break
-            wts = np.clip((np.abs(prof[inner] - bg) - lo) / scale, 0.0, 1.0)
-            total = float(wts.sum())
-            if total > min_total:
-                offset = float((wts * b_inner).sum()) / total
-                if total < 0.6 * last_total:
-                    # less rod than a step ago: a neck, a core showing only its edges - or the window
-                    # on one edge of the rod. A wider window that sees much more rod re-centres it.
-                    wide_w = np.clip((np.abs(prof[wide] - bg) - lo) / scale, 0.0, 1.0)
-                    if float(wide_w.sum()) > 1.5 * total:
-                        offset = float((wide_w * b[wide]).sum() / wide_w.sum())
-                ahead = (cand, offset, bg, total)
-                break
-        else:
-            ended = "end"
-        if ahead is None:
-            if ended == "too long":  # the look-ahead found nothing
-                ended = "end"
-            if ended == "end":  # the rod ends within the next step: let the refinement see that stretch
-                coarse.append(point + here * tangent)
-            break
-        cand, offset, last_bg, last_total = ahead
-        nxt = cand + offset * normal
-        chord = _unit(nxt - point)
-        # curvature ahead like the last two chords' (damped: a noisy centroid must not steer the trace off)
-        turn = 0.0
-        if prev_chord is not None:
-            turn = 0.75 * max(
-                -0.3,
-                min(
-                    0.3,
-                    math.atan2(prev_chord[0] * chord[1] - prev_chord[1] * chord[0], float(np.dot(prev_chord, chord))),
-                ),
-            )
-        c, s = math.cos(turn), math.sin(turn)
-        tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
-        prev_chord = chord
-        length += float(np.linalg.norm(nxt - point))
-        point = nxt
-        coarse.append(point.copy())
-        ended = "too long"
-    return _refine_trace(sampler, np.array(coarse), b, half, contrast, ended)
+    gap = 3.0 * half if gap_px is None else float(gap_px)
+    tracer = _Tracer(gray, half, contrast, gap, point, tangent, bg0)
+    coarse = tracer.run(max_length_px)
+    return _refine_trace(sampler, coarse, b, half, contrast, tracer.ended)
 
 
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
@@ -496,11 +602,40 @@ def _side_blur(frac: np.ndarray, b: np.ndarray, a: np.ndarray, width: np.ndarray
     """The blur of the rod's sides (:func:`tentacle_core.vision.tip.side_blur`) over rows of its typical width."""
     if not rows.any():
         return math.nan
-    typical = float(np.median(width[rows]))
+    typical = float(np.percentile(width[rows], 75))  # the host's own width (cores inside it are narrower)
     steady = rows & (np.abs(width - typical) < 0.1 * typical)
     if steady.sum() < 5:
         return math.nan
     return side_blur(b, frac[steady].mean(axis=0))
+
+
+def rod_fraction(raw: np.ndarray, edge_px: float, solid: np.ndarray | None = None) -> np.ndarray:
+    """How much of each sample of cross-profiles is rod, from the raw fractions of the rod's contrast.
+
+    Per row, the solid part (samples above ``SOLID_FRACTION`` of the contrast: a soft shadow is
+    lighter) and everything between its first and
+    last sample are rod (a specular highlight inside it, a dark core inside a light host); beyond it
+    the raw fractions count only within ``edge_px`` of it (an edge blurred by the optics), so a
+    soft shadow or a reflection lying beside the rod does not widen it.
+
+    Args:
+        raw: (n, m) the profiles' differences from the background, in fractions of the rod's contrast.
+        edge_px: how far a blurred edge reaches beyond the solid part, px.
+        solid: (n, m) which samples are surely rod (default: ``raw > SOLID_FRACTION``).
+    """
+    n, m = raw.shape
+    solid = np.asarray(raw > SOLID_FRACTION if solid is None else solid, dtype=bool)
+    has: np.ndarray = np.asarray(solid.any(axis=1), dtype=bool)
+    idx = np.arange(m)[None, :]
+    first = np.where(has, np.argmax(solid, axis=1), m)[:, None]
+    last = np.where(has, m - 1 - np.argmax(solid[:, ::-1], axis=1), -1)[:, None]
+    between = (idx >= first) & (idx <= last)
+    # strictly inside the solid part everything is rod; its first and last samples keep their fraction
+    out = np.where((idx > first) & (idx < last), 1.0, np.where(between, np.clip(np.abs(raw), 0.0, 1.0), 0.0))
+    near = ~between & (idx >= first - edge_px) & (idx <= last + edge_px)
+    out = np.where(near, np.clip(raw, 0.0, 1.0), out)
+    # rows without a solid part (a thin tip's last rows): the raw fractions, clipped
+    return np.where(has[:, None], out, np.clip(raw, 0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -512,21 +647,36 @@ class _EndPath:
     tangents: np.ndarray  # (n, 2)
 
 
-def _end_path(points: np.ndarray, base_index: int, tangent: np.ndarray, back_px: float, ahead_px: float) -> _EndPath:
-    """The trace's last ``back_px`` up to ``base_index`` (0.5 px rows), then straight on for ``ahead_px``."""
+def _end_path(
+    points: np.ndarray, base_index: int, tangent: np.ndarray, back_px: float, ahead_px: float, bend_span_px: float
+) -> _EndPath:
+    """The trace's last ``back_px`` up to ``base_index`` (0.5 px rows), then on for ``ahead_px`` along an
+    arc of the curvature of the trace's last ``bend_span_px`` (a bent rod's end goes on bending)."""
     pts = points[: base_index + 1]
     d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(d)]) - (float(np.sum(d)) if len(d) else 0.0)
     q = np.arange(max(-back_px, float(s[0])), 0.0, 0.5)
     along = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
     tang_along = _tangents(along, 6) if len(along) > 2 else np.repeat(tangent[None], len(along), axis=0)
+    curvature, curvature_rate, heading0 = 0.0, 0.0, math.atan2(float(tangent[1]), float(tangent[0]))
+    span = (q >= -bend_span_px) & (q <= -4.0)  # the last rows' tangents are one-sided: left out
+    if span.sum() > 20:
+        angles = np.unwrap(np.arctan2(tang_along[span, 1], tang_along[span, 0]))
+        angles += 2.0 * math.pi * round((heading0 - float(angles[-1])) / (2.0 * math.pi))
+        # heading, curvature and its change at the trace's end (a free end's curvature fades to 0)
+        bend_rate, slope, intercept = np.polyfit(q[span], angles, 2)
+        if abs(float(slope)) < 0.02 and abs(float(intercept) - heading0) < 0.3:
+            curvature, heading0 = float(slope), float(intercept)
+            curvature_rate = float(bend_rate) * 2.0
     ahead = np.arange(0.0, ahead_px + 0.25, 0.5)
-    straight = pts[-1][None, :] + ahead[:, None] * tangent[None, :]
-    return _EndPath(
-        np.concatenate([q, ahead]),
-        np.vstack([along, straight]),
-        np.vstack([tang_along, np.repeat(tangent[None], len(ahead), axis=0)]),
-    )
+    bend = np.clip(curvature + curvature_rate * ahead, -0.02, 0.02)
+    if curvature != 0.0:  # the extrapolated curvature does not change sign (it fades, at most, to 0)
+        bend = np.where(np.sign(bend) == np.sign(curvature), bend, 0.0)
+    heading = heading0 + np.concatenate([[0.0], np.cumsum(0.5 * (bend[1:] + bend[:-1]) * 0.5)])
+    tang_ahead = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    steps = np.vstack([np.zeros((1, 2)), 0.25 * (tang_ahead[1:] + tang_ahead[:-1])])
+    arc = pts[-1][None, :] + np.cumsum(steps, axis=0)
+    return _EndPath(np.concatenate([q, ahead]), np.vstack([along, arc]), np.vstack([tang_along, tang_ahead]))
 
 
 def find_free_end(
@@ -560,7 +710,7 @@ def find_free_end(
     back = min(base_index, max(3, int(round(1.2 * half / POINT_SPACING_PX))))
     tangent = _unit(pts[base_index] - pts[base_index - back])
     # back far enough to see the full rod before an end that narrows over up to ~4 widths
-    path = _end_path(pts, base_index, tangent, 12.0 * half + 8.0, 3.0 * half + 12.0)
+    path = _end_path(pts, base_index, tangent, 12.0 * half + 8.0, 3.0 * half + 12.0, 3.0 * half + 8.0)
     reach = half + 4.0 + max(6.0, 0.6 * half)
     b = np.arange(-reach, reach + 0.5, 1.0)
     inner = np.abs(b) <= half + 2.5
@@ -578,10 +728,10 @@ def find_free_end(
         )
     outer = ~inner
     # each row's own background (walls and uneven light along the end), smoothed along the rod
-    with np.errstate(all="ignore"):
-        row_bg = np.nanmedian(prof[:, outer], axis=1)
-    row_bg = np.convolve(np.pad(row_bg, 4, mode="edge"), np.ones(9) / 9.0, mode="valid")
-    f = trace.polarity * (prof - row_bg[:, None])
+    plane = sloped_background(prof, b, outer)
+    kernel = np.ones(9) / 9.0
+    plane = np.stack([np.convolve(np.pad(col, 4, mode="edge"), kernel, mode="valid") for col in plane.T], axis=1)
+    f = trace.polarity * (prof - plane)
     # the rod's level just before the end (a core further back may differ from its host)
     plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
     if not plateau_rows.any():
@@ -593,17 +743,22 @@ def find_free_end(
             f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
             "background (a dark rod needs a light background, a white one any other)"
         )
-    frac = np.clip(f / level, -0.5, 1.5) * inner[None, :]
-    width = np.nan_to_num(frac.sum(axis=1))
-    blur = _side_blur(frac, b, a, width, plateau_rows)
+    raw = np.nan_to_num(np.clip(f / level, -0.5, 1.5)) * inner[None, :]
+    blur = _side_blur(raw, b, a, raw.sum(axis=1), a < -0.3 * half)
+    # a dark core inside a light host differs from the background the other way: it is rod all the same
+    frac = rod_fraction(raw, 3.0 * (blur if math.isfinite(blur) else 1.0) + 1.5, np.abs(f) > SOLID_FRACTION * level)
+    width = frac.sum(axis=1)
     longest = 8.0 * half if max_narrowing_px is None else float(max_narrowing_px)
-    fit = fit_end(a, width, 0.0, blur if math.isfinite(blur) else 1.0, math.isfinite(blur), longest)
+    fit = fit_end(a, width, 0.0, blur if math.isfinite(blur) else 1.0, math.isfinite(blur), longest, half + 4.0)
     if fit is None:
         return EndEstimate.missing("tip not found: the rod goes on beyond the traced end")
     a_end = fit.a_end
     if a[-1] < a_end + blur_margin_px + 2.0 * fit.blur_px + 0.5 * half:
         return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
-    beyond = a > a_end + blur_margin_px + 2.0 * fit.blur_px
+    # the end's own blur past, does anything touch it? (a rod's width on: whatever lies further off
+    # does not hide the end)
+    clear_from = a_end + blur_margin_px + 2.0 * fit.blur_px
+    beyond = (a > clear_from) & (a < clear_from + 1.5 * half + 3.0)
     if float(np.max(width[beyond])) > 0.25 * fit.width_px:
         return EndEstimate.missing("tip not found: something lies just beyond the rod's end (it touches the tip?)")
     # lateral: the centroid of the rows before the end, fitted by a line in a and extrapolated
@@ -614,13 +769,16 @@ def find_free_end(
     if good.sum() < 3:
         return EndEstimate.missing("tip not found: the rod's end is too short to measure")
     cents = (weights[good] * b[None, :]).sum(axis=1) / tot[good]
-    coef = np.polyfit(a[fit_rows][good], cents, 1)
+    # a long narrowing end on a bent rod curves away from the straight rows: a parabola follows it
+    a_fit = a[fit_rows][good]
+    degree = 2 if float(a_fit[-1] - a_fit[0]) > 3.0 * half and len(a_fit) > 12 else 1
+    coef = np.polyfit(a_fit - a_end, cents, degree)
     where = int(np.clip(np.searchsorted(a, a_end), 0, len(a) - 1))
     t_end = path.tangents[where]
     normal = np.array([-t_end[1], t_end[0]])
     on_path = np.array([np.interp(a_end, a, path.centres[:, 0]), np.interp(a_end, a, path.centres[:, 1])])
-    end = on_path + float(np.polyval(coef, a_end)) * normal
-    new_tangent = _unit(t_end + float(coef[0]) * normal)
+    end = on_path + float(coef[-1]) * normal
+    new_tangent = _unit(t_end + float(coef[-2]) * normal)
     # the trace's last points may curl over the end: the arc to the tip is measured from a trace point
     # a rod's width back from it (the end of a rod is straight there)
     anchor = end - (2.0 * half + 2.0) * new_tangent

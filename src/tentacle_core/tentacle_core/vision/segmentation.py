@@ -446,6 +446,7 @@ class DeflectionMeter:
         scale_from_rod_length: take the scale from the rod's known length (``config.rod_length_m``)
             in the reference (when ``px_per_m`` is 0 and the lens has no plane).
         roi_px: (u0, v0, u1, v1) where the reference looks for the rod (None: the whole frame).
+        clamp_px: (u, v) the clamp, pointed at by the operator when the reference is ambiguous (None: found).
     """
 
     def __init__(
@@ -456,6 +457,7 @@ class DeflectionMeter:
         lens: LensCalibration | None = None,
         scale_from_rod_length: bool = False,
         roi_px: tuple[int, int, int, int] | None = None,
+        clamp_px: tuple[float, float] | None = None,
     ) -> None:
         if px_per_m < 0 or not math.isfinite(px_per_m):
             raise ValueError(f"px_per_m must be >= 0 (0: from the calibration square), got {px_per_m}")
@@ -469,6 +471,9 @@ class DeflectionMeter:
         if roi_px is not None and not (len(roi_px) == 4 and 0 <= roi_px[0] < roi_px[2] and 0 <= roi_px[1] < roi_px[3]):
             raise ValueError(f"roi_px must be (u0, v0, u1, v1) with u0 < u1 and v0 < v1, got {roi_px}")
         self.roi_px = None if roi_px is None else tuple(int(v) for v in roi_px)
+        if clamp_px is not None and not (len(clamp_px) == 2 and all(math.isfinite(float(v)) for v in clamp_px)):
+            raise ValueError(f"clamp_px must be (u, v), two finite pixel coordinates, got {clamp_px}")
+        self.clamp_px = None if clamp_px is None else np.asarray(clamp_px, float)
         self.reference: Reference | None = None
 
     @property
@@ -577,7 +582,10 @@ class DeflectionMeter:
             h, w = gray.shape
             u0, v0, u1, v1 = self.roi_px
             roi = (min(u0, w - 1), min(v0, h - 1), min(u1, w), min(v1, h))
-        sighting = find_rod(gray, config.hangs_towards, roi)
+        clamp = (
+            self.clamp_px if self.clamp_px is None or self.lens is None else self.lens.undistort_points(self.clamp_px)
+        )
+        sighting = find_rod(gray, config.hangs_towards, roi, clamp)
         half = 0.5 * sighting.max_width_px + 1.0
         rough = sighting.free_end_px - sighting.clamp_end_px
         span_px = float(np.linalg.norm(rough))
@@ -772,6 +780,18 @@ class DeflectionMeter:
         if trace is not None:
             tip = find_free_end(gray, trace, ref.half_width_px)
             tip_status = tip.status
+            if (
+                not tip.found
+                and trace.ended in ("border", "too long")
+                and math.isfinite(ref.rod_length_m)
+                and arc_m[-1] > 1.05 * ref.rod_length_m
+            ):
+                # followed well past the rod's length: something long touches its end and leads on
+                tip_status = (
+                    f"tip not found: something long touches the rod near its end (a cable, an edge?): "
+                    f"followed {arc_m[-1] * 1e3:.1f} mm, the rod is {ref.rod_length_m * 1e3:.1f} mm"
+                )
+                tip = EndEstimate.missing(tip_status)
             if tip.found:
                 tip_m = mapping.to_plane(tip.end_px)
                 base = tip.base_index

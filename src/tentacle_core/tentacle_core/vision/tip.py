@@ -5,7 +5,9 @@ its true width blurred along the axis by the optics. A real end is not always a 
 or cut silicone tip narrows over its last millimetres, a rounded one closes like an ellipse. Two
 families of true ends are fitted, each blurred by a Gaussian of free width:
 
-* ``taper``: the width falls linearly to zero over a length ``L`` (``L`` = 0 is a square cut);
+* ``taper``: the width falls linearly to zero over a length ``L`` (``L`` = 0 is a square cut, which
+  is preferred while it fits within 10 % of the best residual: a short narrowing and a little more
+  blur look alike);
 * ``round``: the width closes as an elliptical cap of length ``L`` (a semicircle when ``L`` is half
   the width).
 
@@ -24,6 +26,7 @@ from scipy.optimize import least_squares
 from scipy.special import erf
 
 END_SHAPES = ("taper", "round")
+SQUARE_PREFERENCE = 1.1  # a square cut is taken while its residual is within 10 % of the best fit's
 _GRID_PX = 0.1  # fine grid of the blurred models
 
 
@@ -52,26 +55,42 @@ def true_width(x_px: np.ndarray, shape: str, length_px: float) -> np.ndarray:
 
 
 def blurred_width(a_px: np.ndarray, a_end: float, shape: str, length_px: float, blur_px: float) -> np.ndarray:
-    """The model: the true end at ``a_end`` (the rod at a < a_end), blurred along a (fractions of the width)."""
+    """The model: the true end at ``a_end`` (the rod at a < a_end), blurred along a (fractions of the width).
+
+    Built on a grid of the distance before the end (so it moves smoothly with ``a_end``): the true
+    width there convolved with the blur, interpolated at ``a_end - a``.
+    """
     a = np.asarray(a_px, float)
     sigma = max(float(blur_px), 0.05)
+    x = a_end - a
     pad = 4.0 * sigma + 1.0
-    grid = np.arange(float(a.min()) - pad, float(a.max()) + pad + _GRID_PX, _GRID_PX)
-    sharp = true_width(a_end - grid, shape, length_px)
+    # nodes at whole multiples of the grid step from the end: the model is one fixed curve in x
+    lo = math.floor((float(x.min()) - pad) / _GRID_PX)
+    grid = np.arange(lo, math.ceil((float(x.max()) + pad) / _GRID_PX) + 1) * _GRID_PX
+    # the true width, averaged over each grid cell (a square cut falls inside one cell, not on a node)
+    sub = (np.arange(8) + 0.5) / 8.0 - 0.5
+    sharp = true_width(grid[:, None] + _GRID_PX * sub[None, :], shape, length_px).mean(axis=1)
     half = int(math.ceil(4.0 * sigma / _GRID_PX))
     k = np.exp(-0.5 * (np.arange(-half, half + 1) * _GRID_PX / sigma) ** 2)
     k /= k.sum()
-    # beyond the grid's near side the rod goes on: pad with ones so the convolution sees it
-    smooth = np.convolve(np.concatenate([np.ones(half), sharp, np.zeros(half)]), k, mode="same")[half:-half]
-    return np.interp(a, grid, smooth)
+    # beyond the grid's rod side the rod goes on, beyond its far side nothing: pad so the convolution sees it
+    smooth = np.convolve(np.concatenate([np.zeros(half), sharp, np.ones(half)]), k, mode="same")[half:-half]
+    return np.interp(x, grid, smooth)
 
 
-def end_window(a_px: np.ndarray, width_px: np.ndarray, near_px: float) -> tuple[int, float] | None:
-    """The rows to fit (from index) and the width before the end.
+def end_window(
+    a_px: np.ndarray, width_px: np.ndarray, near_px: float, settle_px: float = 8.0
+) -> tuple[int, float, int] | None:
+    """The rows to fit (from, to) and the width before the end.
 
-    The last row at half the rod's width near ``near_px`` is the end's middle; from there back while
-    the width still grows (a narrowing end, a ribbon turning flat), the width before the end; the
-    fit starts a little before it.
+    From the rows near ``near_px`` on, the first stretch of background lasting ``settle_px`` closes
+    the end (whatever lies further on, a cable or the rod again past a gap, is not this end); the
+    last fall below half the rod's width before it is the end's middle; from there back while the
+    width still grows (a narrowing end, a ribbon turning flat), the width before the end. The fit's
+    rows run from a little before that to ``settle_px`` into the background.
+
+    Returns:
+        (first row, the width before the end, one past the last row), or None: no end in view.
     """
     a, w = np.asarray(a_px, float), np.asarray(width_px, float)
     ws = np.convolve(np.pad(w, 4, mode="edge"), np.ones(9) / 9.0, mode="valid")
@@ -83,15 +102,24 @@ def end_window(a_px: np.ndarray, width_px: np.ndarray, near_px: float) -> tuple[
     reference = float(np.percentile(ws[near], 75))
     if reference <= 1.0:
         return None
-    above = np.nonzero(ws >= 0.5 * reference)[0]
-    if not above.size:
+    start = int(np.argmax(near))
+    spacing = float(np.median(np.diff(a))) if len(a) > 1 else 1.0
+    settle = max(2, int(round(settle_px / max(spacing, 1e-9))))
+    # the first stretch of background (not a neck: nearly nothing of the rod) that lasts settle_px
+    background = np.convolve((ws < 0.15 * reference).astype(float), np.ones(settle), mode="full")[settle - 1 :]
+    settled = np.nonzero((background >= settle - 0.5) & (np.arange(len(a)) >= start))[0]
+    clear = int(settled[0]) if settled.size else len(a)
+    above = np.nonzero(ws[:clear] >= 0.5 * reference)[0]
+    if not above.size or above[-1] + 1 >= len(a):
         return None
-    i = int(above[-1])
+    fall = int(above[-1]) + 1  # the last fall below half the width before that background
+    i = fall - 1
     top = float(ws[i])
     while i > 0 and ws[i - 1] >= ws[i] - 0.03 * max(top, 1.0):
         i -= 1
         top = max(top, float(ws[i]))
-    return i, top
+    stop = min(len(a), clear + settle)
+    return i, top, stop
 
 
 def side_blur(b_px: np.ndarray, profile: np.ndarray) -> float:
@@ -132,6 +160,7 @@ def fit_end(
     blur_hint_px: float = 1.0,
     blur_known: bool = False,
     max_narrowing_px: float = math.inf,
+    settle_px: float = 8.0,
 ) -> EndFit | None:
     """The end of a rod whose width along its axis ``a_px`` is ``width_px`` (the rod at small a).
 
@@ -140,8 +169,9 @@ def fit_end(
         width_px: (n,) apparent widths there (summed across the rod), px.
         near_px: where the end is expected (the traced rod's last point), px along a.
         blur_hint_px: a first guess of the blur along the axis.
-        blur_known: the blur is known (from the rod's sides): fitted only within 15 % of the hint.
+        blur_known: the blur is known (from the rod's sides): fitted only within 10 % of the hint.
         max_narrowing_px: the longest narrowing end considered.
+        settle_px: how long the background must follow the end (:func:`end_window`).
 
     Returns:
         The better of the two families' fits, or None when the width never falls (no end in view).
@@ -149,15 +179,20 @@ def fit_end(
     a, w = np.asarray(a_px, float), np.asarray(width_px, float)
     if len(a) < 6:
         return None
-    window = end_window(a, w, near_px)
+    window = end_window(a, w, near_px, settle_px)
     if window is None:
         return None
-    i_top, w0 = window
+    i_top, w0, i_stop = window
+    a, w = a[:i_stop], w[:i_stop]
     above_near = np.nonzero(w >= 0.5 * w0)[0]
     a_from = float(a[i_top]) - 4.0
     if above_near.size and math.isfinite(max_narrowing_px):
         a_from = max(a_from, float(a[above_near[-1]]) - max_narrowing_px - 4.0)
-    rows = a >= a_from
+    # a few rows before the window, as long as the rod is at full width there (not a core's dark end)
+    first = i_top
+    while first > 0 and a[first - 1] >= a_from and w[first - 1] >= 0.9 * w0:
+        first -= 1
+    rows = np.arange(len(a)) >= first
     a, w = a[rows], w[rows]
     above = np.nonzero(w >= 0.5 * w0)[0]
     if not above.size or above[-1] >= len(a) - 1 or len(a) < 6:
@@ -166,8 +201,9 @@ def fit_end(
     span = max(a_half - float(a[0]), 1.0)
     fits: list[tuple[float, str, np.ndarray, np.ndarray | None]] = []
     for shape in END_SHAPES:
-        starts = (0.05, 0.5, 1.0) if shape == "taper" else (0.3, 0.8)
+        starts = (0.0, 0.05, 0.5, 1.0) if shape == "taper" else (0.3, 0.8)
         for frac in starts:
+            square = frac == 0.0  # the square cut itself: length fixed at 0
             length0 = min(frac * span, max_narrowing_px)
             a_end0 = a_half + (0.5 * length0 if shape == "taper" else 0.2 * length0)
             x0 = np.array([a_end0, length0, max(blur_hint_px, 0.3), w0, 0.0])
@@ -177,22 +213,32 @@ def fit_end(
                 return (plateau * blurred_width(a, p[0], shape, p[1], p[2]) - w) / max(w0, 1e-9)
 
             blur_lo, blur_hi = (
-                (0.85 * blur_hint_px, 1.15 * blur_hint_px + 0.05) if blur_known else (0.1, max(6.0, 3.0 * blur_hint_px))
+                (0.9 * blur_hint_px, 1.1 * blur_hint_px + 0.05) if blur_known else (0.1, max(6.0, 3.0 * blur_hint_px))
             )
             lower = [a[0], 0.0, blur_lo, 0.5 * w0, -0.05]
-            upper = [a[-1], min(1.5 * span + 4.0, max_narrowing_px + 1e-3), blur_hi, 1.6 * w0, 0.05]
+            upper = [a[-1], 1e-3 if square else min(1.5 * span + 4.0, max_narrowing_px + 1e-3), blur_hi, 1.6 * w0, 0.05]
             x0 = np.clip(x0, np.array(lower) + 1e-6, np.array(upper) - 1e-6)
             try:
                 sol = least_squares(
-                    residual, x0, bounds=(lower, upper), x_scale=[1.0, max(span, 1.0), 1.0, w0, 0.01], max_nfev=300
+                    residual,
+                    x0,
+                    bounds=(lower, upper),
+                    x_scale=[1.0, max(span, 1.0), 1.0, w0, 0.01],
+                    diff_step=1e-4,
+                    max_nfev=300,
                 )
             except ValueError:
                 continue
             cost = float(np.sqrt(np.mean(sol.fun**2)))
-            fits.append((cost, shape, sol.x, sol.jac))
+            fits.append((cost, "square" if square else shape, sol.x, sol.jac))
     if not fits:
         return None
     fits.sort(key=lambda item: item[0])
+    # a short narrowing and a little more blur look alike: the square cut unless it fits clearly worse
+    squares = [f for f in fits if f[1] == "square"]
+    if squares and squares[0][0] <= SQUARE_PREFERENCE * fits[0][0]:
+        fits.remove(squares[0])
+        fits.insert(0, squares[0])
     cost, shape, p, jac = fits[0]
     stderr = math.nan
     if jac is not None:

@@ -16,7 +16,7 @@
 #   116 degC and on z at 102 degC, so 22 mT along x may be held for 586 s from 25 degC before 79 degC:
 #   max_hold_s is 300 s here, and limits.py rejects a goal whose whole plan would pass 79 degC.
 #   total: 1200 W in the hot windings (the mains budget of the three supplies).
-# Axis directions: a positive current points the field along +x, -y (SPEC: the one-axis field_tesla
+# Axis directions: a positive current points the field along +x, -y (docs/contract.md: the one-axis field_tesla
 # direction) and +z of tentacle_base.
 axes:
   - name: x

@@ -111,7 +111,7 @@ def test_service_across_processes(session):
     response = session.call(PredictShape, "/tentacle_design/predict", request, timeout_s=60.0)
     assert response.success, response.message
     assert response.model == "elastica"
-    assert all(dx < 0 for dx in response.dx)  # SPEC §1 sanity example: phi = 90 deg bends towards -x
+    assert all(dx < 0 for dx in response.dx)  # the contract's sanity example: phi = 90 deg bends towards -x
 
     bad = session.call(
         PredictShape,

@@ -1,4 +1,4 @@
-"""`tentacle paper`: the report's files and the JSON contract of SPEC §3 (the quick study)."""
+"""`tentacle paper`: the report's files and the JSON contract of docs/contract.md (the quick study)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def test_predict_takes_a_scene_by_name_and_reports_it(capsys):
     )
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["scene"] == "paper_strip" and out["valid"]
-    assert out["dx_m"][2] < -5e-3  # SPEC §1 sanity: (90, 90, 90) at +5 mT bends towards -x
+    assert out["dx_m"][2] < -5e-3  # the contract's sanity example: (90, 90, 90) at +5 mT bends towards -x
 
 
 def test_predict_refuses_an_unknown_scene(capsys):

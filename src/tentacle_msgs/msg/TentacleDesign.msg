@@ -1,6 +1,6 @@
 # A magnetisation design accepted by the design service (published latched, transient local).
 std_msgs/Header header
-float64[] phi                # rad, magnetisation angle of each segment (SPEC §1: CCW about +z from the rod tangent)
+float64[] phi                # rad, magnetisation angle of each segment (CCW about +z from the rod tangent)
 float64[] grid_phi           # rad, the nearest design on the 15-degree dataset grid
 float64 field_tesla          # T, signed component along -y the design is made for
 float64[] desired_dx         # m, the requested deflection of each segment

@@ -27,7 +27,7 @@ def test_default_pair_gives_ten_millitesla_within_its_current_limit(config):
     axis = config.axes[0]
     k = field_constant_tesla_per_a(axis.coil)
     assert k == pytest.approx((4 / 5) ** 1.5 * MU0 * 250 / 0.1) == axis.field_constant_tesla_per_a
-    assert axis.direction == (0.0, -1.0, 0.0)  # SPEC: a positive current points the field along -y
+    assert axis.direction == (0.0, -1.0, 0.0)  # the contract: a positive current points the field along -y
     assert 0.010 / k < axis.supply.max_current_a
     # the supply's compliance covers the hot coil at full current
     assert axis.coil.resistance_at(80.0) * axis.supply.max_current_a <= axis.supply.max_voltage_v

@@ -16,7 +16,7 @@ DT = 0.01
 
 
 def in_plane(magnitude_tesla, angle_deg):
-    """SPEC §1: the in-plane field at an angle counter-clockwise from -y (90 deg points along +x)."""
+    """The contract: the in-plane field at an angle counter-clockwise from -y (90 deg points along +x)."""
     a = math.radians(angle_deg)
     return [magnitude_tesla * math.sin(a), -magnitude_tesla * math.cos(a), 0.0]
 
@@ -53,7 +53,7 @@ def test_the_config_reads_three_axes_with_their_constants():
     assert CONFIG.axis_names == ("x", "y", "z")
     a = CONFIG.calibration_matrix()
     np.testing.assert_allclose(np.abs(a).max(axis=0), [0.542e-3, 1.07e-3, 0.633e-3])
-    assert a[1, 1] < 0  # y: a positive current points the field along -y (SPEC)
+    assert a[1, 1] < 0  # y: a positive current points the field along -y (docs/contract.md)
     assert [x.max_current_a for x in LIMITS.axes] == [41.0, 21.0, 35.0] and LIMITS.max_field_tesla == 0.022
 
 

@@ -84,7 +84,7 @@ def test_cache_shares_solutions_on_its_grid():
     first = cache.solve(0.005)
     assert cache.solve(0.005 + 1e-13) is first
     assert cache.solve(0.005002) is not first
-    assert first.dx_m[0] < 0  # SPEC sanity example: phi = 90 deg at +5 mT bends towards -x
+    assert first.dx_m[0] < 0  # the contract's sanity example: phi = 90 deg at +5 mT bends towards -x
 
 
 def test_smooth_centreline_keeps_the_nodes():

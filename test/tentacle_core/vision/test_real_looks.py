@@ -104,3 +104,18 @@ def test_from_a_base_point_refuses_a_point_on_nothing():
     assert not r.valid and "no rod at the base point" in r.status and math.isnan(r.tip_px[0])
     with pytest.raises(ValueError, match="base_px"):
         measure_from_base(image, (float("nan"), 1.0))
+
+
+def test_clamp_point_given_by_the_operator():
+    """--clamp / clamp_px: the rod is the long thin thing whose end lies at the point; a point on
+    nothing says so (a cored rod then falls back on its cores, without the traced rod and its tip)."""
+    image, truth = render_frame(SCENE, *STRAIGHT, CameraConfig(), CABLE, np.random.default_rng(9))
+    config = SegmentationConfig.from_scene(SCENE)
+    meter = DeflectionMeter(config, px_per_m=20000.0, clamp_px=truth.origin_px)
+    ref = meter.capture_reference(image)
+    assert ref.valid, ref.status
+    assert np.linalg.norm(meter.reference.clamp_px - np.array(truth.origin_px)) < 1.0
+    far = DeflectionMeter(config, px_per_m=20000.0, clamp_px=(100.0, 900.0)).capture_reference(image)
+    assert "no rod ends near the clamp point" in far.status and not far.tip_found
+    with pytest.raises(ValueError, match="clamp_px"):
+        DeflectionMeter(config, clamp_px=(float("nan"), 1.0))

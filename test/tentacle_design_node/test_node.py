@@ -255,6 +255,14 @@ def test_multishape_design_at_plus_and_minus_5_mT_is_verified_and_latched(lab):
     assert response.success and response.feasible and response.n_shapes == 2, response.message
     assert len(response.verified_dx) == 6 and len(response.error_max_per_shape) == 2
     assert response.limiting_shape == -1 and response.path_stable, response.path_message
+    assert response.robust  # the least sensitive of the designs that reach both shapes, unless asked otherwise
+    nearest = call(
+        client,
+        DesignTentacle,
+        "/tentacle_design/design",
+        DesignTentacle.Request(desired_dx=list(np.concatenate(desired)), field_tesla_per_shape=fields, no_robust=True),
+    )
+    assert nearest.success and not nearest.robust, nearest.message
     for j, b in enumerate(fields):  # the response tells the truth at each field
         check = get_model("elastica").solve(scene, list(response.phi), b).dx_m
         np.testing.assert_allclose(response.verified_dx[3 * j : 3 * j + 3], check, atol=1e-9)

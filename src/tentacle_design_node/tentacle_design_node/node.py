@@ -275,7 +275,9 @@ class TentacleDesignNode(Node):
                     )
                 fields = self._shape_fields(request)
                 field, angle = fields[0].tesla, fields[0].angle_rad
-                fill_multishape(response, self._design(design_multishape, float_list(request.desired_dx), fields))
+                fill_multishape(
+                    response, self._design(design_multishape, float_list(request.desired_dx), fields, robust)
+                )
             elif method in FIDELITY_METHODS:  # designed on the multi-fidelity model, fem3d verification optional
                 if angle:
                     raise InputError(f"method {method} designs for a one-axis field: field_angle_rad must be 0")

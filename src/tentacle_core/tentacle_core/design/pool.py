@@ -79,9 +79,10 @@ def _call(function: Callable[..., T], args: tuple[Any, ...]) -> T:
 
 
 def design_multishape(
-    solver: DesignSolver, desired_dx_m: Sequence[Sequence[float]], fields: Sequence[FieldVector]
+    solver: DesignSolver, desired_dx_m: Sequence[Sequence[float]], fields: Sequence[FieldVector], robust: bool = True
 ) -> Any:
-    """A multi-shape design on ``solver`` (its designer made once per solver and kept).
+    """A multi-shape design on ``solver`` (its designer made once per solver and kept); ``robust``
+    False returns the nearest solution instead of the least sensitive one.
 
     Returns:
         The :class:`~tentacle_core.design.multishape.MultiShapeDesigner` result.
@@ -93,7 +94,7 @@ def design_multishape(
         if designer is None or designer.solver is not solver:
             designer = MultiShapeDesigner(solver)
             _WORKER["multishape"] = designer
-    return designer.design(desired_dx_m, fields)
+    return designer.design(desired_dx_m, fields, robust=robust)
 
 
 class DesignPool:

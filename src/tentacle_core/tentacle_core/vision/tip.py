@@ -27,7 +27,7 @@ from scipy.special import erf
 
 END_SHAPES = ("taper", "round")
 SQUARE_PREFERENCE = 1.1  # a square cut is taken while its residual is within 10 % of the best fit's
-_GRID_PX = 0.1  # fine grid of the blurred models
+_GRID_PX = 0.2  # grid of the blurred models
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ def blurred_width(a_px: np.ndarray, a_end: float, shape: str, length_px: float, 
     lo = math.floor((float(x.min()) - pad) / _GRID_PX)
     grid = np.arange(lo, math.ceil((float(x.max()) + pad) / _GRID_PX) + 1) * _GRID_PX
     # the true width, averaged over each grid cell (a square cut falls inside one cell, not on a node)
-    sub = (np.arange(8) + 0.5) / 8.0 - 0.5
+    sub = (np.arange(4) + 0.5) / 4.0 - 0.5
     sharp = true_width(grid[:, None] + _GRID_PX * sub[None, :], shape, length_px).mean(axis=1)
     half = int(math.ceil(4.0 * sigma / _GRID_PX))
     k = np.exp(-0.5 * (np.arange(-half, half + 1) * _GRID_PX / sigma) ** 2)
@@ -153,6 +153,26 @@ def erf_vec(x: np.ndarray) -> np.ndarray:
     return np.asarray(erf(x), float)
 
 
+def _square_at_half(a: np.ndarray, w: np.ndarray, w0: float, blur_px: float) -> EndFit | None:
+    """A square cut at the half-width point, when that fits as well as the noise allows (most ends:
+    the full fit is then not needed); None otherwise."""
+    above = np.nonzero(w >= 0.5 * w0)[0]
+    j = int(above[-1])
+    if j + 1 >= len(a):
+        return None
+    a_end = float(a[j] + (w[j] - 0.5 * w0) / max(w[j] - w[j + 1], 1e-9) * (a[j + 1] - a[j]))
+    sigma = max(blur_px, 0.3)
+    model = 0.5 * w0 * (1.0 + erf((a_end - a) / (math.sqrt(2.0) * sigma)))
+    near = np.abs(a - a_end) < 6.0 * sigma + 4.0
+    rms = float(np.sqrt(np.mean(((model - w)[near] / w0) ** 2)))
+    # the noise of the width from the window's last rows (the settled background past the end)
+    tail = w[-max(5, len(w) // 10) :]
+    noise = float(np.std(tail) / w0)
+    if rms > max(0.045, 3.0 * noise):
+        return None
+    return EndFit(a_end, "square", 0.0, sigma, w0, rms, 0.3 + 0.5 * sigma * rms / max(noise, 1e-3) * 0.1)
+
+
 def fit_end(
     a_px: np.ndarray,
     width_px: np.ndarray,
@@ -199,9 +219,12 @@ def fit_end(
         return None
     a_half = float(a[above[-1] + 1])  # the last fall below half the width
     span = max(a_half - float(a[0]), 1.0)
+    quick = _square_at_half(a, w, w0, blur_hint_px)
+    if quick is not None:
+        return quick
     fits: list[tuple[float, str, np.ndarray, np.ndarray | None]] = []
     for shape in END_SHAPES:
-        starts = (0.0, 0.05, 0.5, 1.0) if shape == "taper" else (0.3, 0.8)
+        starts = (0.0, 0.5) if shape == "taper" else (0.5,)
         for frac in starts:
             square = frac == 0.0  # the square cut itself: length fixed at 0
             length0 = min(frac * span, max_narrowing_px)
@@ -225,7 +248,7 @@ def fit_end(
                     bounds=(lower, upper),
                     x_scale=[1.0, max(span, 1.0), 1.0, w0, 0.01],
                     diff_step=1e-4,
-                    max_nfev=300,
+                    max_nfev=80,
                 )
             except ValueError:
                 continue

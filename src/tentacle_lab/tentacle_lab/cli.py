@@ -107,7 +107,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "record": (_lazy("tentacle_lab.recorder", "record_main"), "record topics into a bag"),
     "bag": (_lazy("tentacle_lab.bag_tool"), "repair a damaged bag, or show what a bag holds"),
     "view": (_lazy("tentacle_lab.viewer"), "serve the lab to Foxglove (ws://127.0.0.1:8765)"),
-    "calibrate": (_lazy("tentacle_lab.calibrate"), "fit moment, modulus and core length to trial bags"),
+    "calibrate": (_lazy("tentacle_lab.calibrate"), "fit the rod model (and the rig: clamp, tip mass) to trial bags"),
     "campaign": (_lazy("tentacle_lab.campaign"), "rounds of design, trial, calibration and redesign on the lab"),
     "demo": (_lazy("tentacle_lab.demo"), "the simulated lab end to end: trials, report, charts (make demo)"),
     "paper": (_lazy("tentacle_lab.paper"), "the paper reproduced offline, its experiment predicted"),

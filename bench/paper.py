@@ -39,15 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp = None
     cache = Path(args.cache_dir) if args.cache_dir else CACHE_DIR
     if args.quick:
-        settings = StudySettings(
-            n_starts=4,
-            physics_iterations=6,
-            fem_iterations=1,
-            fabrication_draws=2,
-            fig8_fem=False,
-            step_deg=45.0,
-            baseline_epochs=3,
-        )
+        settings = StudySettings.quick()
         tmp = tempfile.TemporaryDirectory()
         cache = Path(tmp.name)
 

@@ -1,4 +1,4 @@
-"""Test helper (not a test module): trial bags with known numbers, written through bagio."""
+"""Test helper (not a test module): trial bags with known numbers, written through tentacle_core.bags."""
 
 from __future__ import annotations
 

@@ -262,15 +262,7 @@ def main(argv: list[str] | None = None) -> int:
 
     settings = StudySettings(fig8_fem=not args.no_fig8_fem)
     if args.quick:
-        settings = StudySettings(
-            n_starts=4,
-            physics_iterations=6,
-            fem_iterations=1,
-            fabrication_draws=2,
-            fig8_fem=False,
-            step_deg=45.0,
-            baseline_epochs=3,
-        )
+        settings = StudySettings.quick()
     report = run_study(Path(args.cache_dir) if args.cache_dir else CACHE_DIR, settings, say)
     out_dir = (Path(args.runs_dir) if args.runs_dir else RUNS_DIR) / time.strftime("paper_%Y%m%d_%H%M%S")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from plant_errors import TURN_ERRORS
 from tentacle_core.analysis.calibrate import (
     CalibrationData,
     CalibrationError,
@@ -21,15 +22,7 @@ from trial_bags import plant_trial_bag as plant_bag
 SCENE = load_scene()
 FIELDS = (0.005, 0.002, 0.008, -0.003, -0.006)  # the design field, then an identification ramp
 DESIGNS_DEG = ((90.0, 90.0, 90.0), (60.0, 120.0, 200.0))
-REAL = Fabrication(
-    remanence_scale=0.78,
-    modulus_scale=1.1,
-    twist_rad=math.radians(15.0),
-    field_gain=0.95,
-    angle_sigma_rad=math.radians(1.0),
-    segment_length_mean_m=0.0074,
-    segment_length_sigma_m=0.00043,
-)
+REAL = TURN_ERRORS
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,12 @@
 """Calibration of the rig: a compliant clamp and a tip mass, fitted where the data identify them."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from plant_errors import TURN_ERRORS
 from tentacle_core.analysis.calibrate import (
     CalibrationData,
     TentacleRecord,
@@ -87,17 +89,7 @@ def test_unidentifiable_tip_mass_is_fixed_at_zero_with_its_correlation():
 def test_plant_bags_with_the_rig_calibrate_closer_than_without_it(tmp_path):
     """Bags of the plant (each core as made, noise): the rig's parameters take the form error out of the
     moment and the modulus."""
-    real = Fabrication(
-        remanence_scale=0.78,
-        modulus_scale=1.1,
-        twist_rad=math.radians(15.0),
-        field_gain=0.95,
-        angle_sigma_rad=math.radians(1.0),
-        segment_length_mean_m=0.0074,
-        segment_length_sigma_m=0.00043,
-        clamp_compliance_rad_per_nm=COMPLIANCE,
-        tip_mass_kg=5e-6,
-    )
+    real = dataclasses.replace(TURN_ERRORS, clamp_compliance_rad_per_nm=COMPLIANCE, tip_mass_kg=5e-6)
     rng = np.random.default_rng(5)
     bags = [
         plant_trial_bag(

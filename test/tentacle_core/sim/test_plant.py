@@ -5,21 +5,14 @@ import math
 import numpy as np
 import pytest
 
+from plant_errors import TURN_ERRORS
 from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.plant import Fabrication, PlantSolver, ShapeCache, fabricate, smooth_centreline
 
 SCENE = load_scene()
 PHI = np.radians([90.0, 90.0, 90.0])
-REAL = Fabrication(
-    remanence_scale=0.78,
-    modulus_scale=1.1,
-    twist_rad=math.radians(15.0),
-    field_gain=0.95,
-    angle_sigma_rad=math.radians(1.0),
-    segment_length_mean_m=0.0074,
-    segment_length_sigma_m=0.00043,
-)
+REAL = TURN_ERRORS
 
 
 def test_no_deviation_makes_the_design():

@@ -100,6 +100,19 @@ class StudySettings:
     step_deg: float | None = None  # babble grid step (None: config/design.yaml); caches go to a sub-folder
     baseline_epochs: int | None = None  # LM epochs of the paper's network (None: config/design.yaml)
 
+    @classmethod
+    def quick(cls) -> StudySettings:
+        """The small study (``tentacle paper --quick``, ``bench.paper --quick``): a smoke test of every step."""
+        return cls(
+            n_starts=4,
+            physics_iterations=6,
+            fem_iterations=1,
+            fabrication_draws=2,
+            fig8_fem=False,
+            step_deg=45.0,
+            baseline_epochs=3,
+        )
+
 
 Progress = Callable[[str], None]
 

@@ -4,7 +4,9 @@ A probe plays the trial and the camera: rendered frames with fresh sensor noise 
 camera exposes them), the reference captured through the vision's service, then a setpoint, its
 settled window and the end. The recorder keeps the measured frames (and thins the rest); a new
 DeflectionMeter on the stored frames, with the reference found among the stored candidates, must
-give every deflection the vision published live for a window frame, to the last bit.
+give every deflection the vision published live for a window frame, to the last bit. Run with the
+lab camera's warm colour frames (stored as bgr8) and with a grey camera's bgr8 frames (three equal
+channels, which the recorder stores as mono8).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ CAMERA = "/camera/image_raw"
 class _Lab:
     """Vision, recorder and a probe (trial + camera) on one executor."""
 
-    def __init__(self, ctx: Any, bag: Path) -> None:
+    def __init__(self, ctx: Any, bag: Path, look: Appearance) -> None:
         overrides = [
             Parameter("bag_path", value=str(bag)),
             Parameter("camera_decimation", value=4),
@@ -65,7 +67,7 @@ class _Lab:
         self.events = self.probe.create_publisher(TrialEvent, "/trial/events", qos_of_kind("reliable"))
         self.capture = self.probe.create_client(Trigger, "/vision/capture_reference")
         self.rng = np.random.default_rng(3)
-        self.look = Appearance()
+        self.look = look
         self.sent: list[int] = []
 
     def spin_until(self, predicate: Any, what: str, timeout_s: float = 30.0) -> None:
@@ -129,9 +131,16 @@ def _pose(curvature_per_m: float) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_vision_on_the_stored_frames_gives_the_live_numbers(ros, tmp_path: Path):
+@pytest.mark.parametrize(
+    ("look", "stored_encoding"),
+    [(Appearance(), "bgr8"), (Appearance(tint_bgr=(1.0, 1.0, 1.0)), "mono8")],
+    ids=["colour", "grey-as-mono8"],
+)
+def test_vision_on_the_stored_frames_gives_the_live_numbers(
+    ros, tmp_path: Path, look: Appearance, stored_encoding: str
+):
     straight, bent = _pose(0.0), _pose(12.0)
-    lab = _Lab(ros.context, tmp_path / "bag")
+    lab = _Lab(ros.context, tmp_path / "bag", look)
     try:
         lab.connect()
         lab.frames(straight, 6)
@@ -150,6 +159,7 @@ def test_vision_on_the_stored_frames_gives_the_live_numbers(ros, tmp_path: Path)
     assert len(window) == 6 and all(lab.live[t].valid for t in window)
     assert set(window) <= set(frames), "a measured frame is missing from the bag"
     assert len(frames) < len(lab.sent), "the frames outside the windows were not thinned"
+    assert {m.decode().encoding for m in frames.values()} == {stored_encoding}
 
     def remeasure(reference_stamp: int) -> list[Any]:
         meter = DeflectionMeter(lab.vision._config, lab.vision._px_per_m, lab.vision._square_m, lens=None, roi_px=None)

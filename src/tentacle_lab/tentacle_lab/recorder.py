@@ -5,7 +5,9 @@ is subscribed with the QoS kind of its publishers (``sensor`` for cameras). Chun
 (``compression``). Camera frames are kept as they arrive (raw, lossless): every frame the trial
 measures (its measurement windows and the vision's reference, see
 :class:`tentacle_core.bags.FrameKeeper`), and of the rest every n-th (``camera_decimation``; 0: no
-frames at all) and at most one every ``camera_outside_period_s``. The bag is flushed every
+frames at all) and at most one every ``camera_outside_period_s``. A kept colour frame whose three
+channels are equal (a grey camera delivered as bgr8) is stored as mono8, the same pixels in a third of
+the bytes (``camera_grey_as_mono8``; :func:`tentacle_core.bags.mono8_if_grey`). The bag is flushed every
 ``flush_period_s`` and closed in ``finally``, so Ctrl-C, SIGTERM or a crash of a callback leave a
 closed bag, and a SIGKILL leaves one that :func:`tentacle_core.bags.read_messages` reads up to the
 last flush.
@@ -31,6 +33,7 @@ from tentacle_core.bags import (
     BagWriter,
     FrameKeeper,
     header_stamp_ns,
+    mono8_if_grey,
     typestore,
 )
 from tentacle_core.config import CONFIG_DIR
@@ -75,6 +78,10 @@ class Recorder(Node):
             self, "camera_decimation", 1, "outside the measurement windows every n-th frame (0: no frames)", (0, 1000)
         )
         keep_measured = declare(self, "camera_keep_measured", True, "keep every frame the trial measures")
+        self.grey_as_mono8 = declare(
+            self, "camera_grey_as_mono8", True, "store a bgr8/rgb8 frame with three equal channels as mono8 (lossless)"
+        )
+        self.frames_as_mono8 = 0
         outside_period_s = declare(
             self,
             "camera_outside_period_s",
@@ -140,7 +147,7 @@ class Recorder(Node):
             now_ns = self.get_clock().now().nanoseconds
             if keeper is not None:
                 for log_time_ns, frame in keeper.on_frame(now_ns, data):
-                    self.bag.write(topic, log_time_ns, frame)
+                    self.bag.write(topic, log_time_ns, self._stored_frame(frame))
                 return
             self.bag.write(topic, now_ns, data)
             if topic == MEASUREMENTS_TOPIC:
@@ -164,7 +171,17 @@ class Recorder(Node):
         for topic, frames in self.frame_keepers.items():
             if topic in self.received:
                 for log_time_ns, frame in frames.on_event(str(msg.event), stamp_ns):
-                    self.bag.write(topic, log_time_ns, frame)
+                    self.bag.write(topic, log_time_ns, self._stored_frame(frame))
+
+    def _stored_frame(self, data: bytes) -> bytes:
+        """The bytes a kept frame is stored as: mono8 when it is a grey colour frame, else as it came."""
+        if not self.grey_as_mono8:
+            return data
+        mono = mono8_if_grey(data)
+        if mono is None:
+            return data
+        self.frames_as_mono8 += 1
+        return mono
 
     def _on_flush_timer(self) -> None:
         """Push the pending chunk to disk."""
@@ -180,6 +197,8 @@ class Recorder(Node):
         if not self.bag.closed:
             self.bag.close()
             text = f"closed {self.bag.path}: {sum(self.bag.counts.values())} message(s)"
+            if self.frames_as_mono8:
+                text += f", {self.frames_as_mono8} grey frame(s) stored as mono8"
             if self.context.ok():
                 self.get_logger().info(text)
             else:  # after SIGINT/SIGTERM the context is gone, and with it /rosout

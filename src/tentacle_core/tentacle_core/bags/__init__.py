@@ -4,12 +4,13 @@ Laid out as rosbags is: :mod:`~tentacle_core.bags.writer` (the ``mcap`` library'
 :mod:`~tentacle_core.bags.reader` (rosbags' public ``Reader`` for closed bags, the ``mcap`` stream
 reader for damaged ones, and the independent :func:`read_messages_mcap`),
 :mod:`~tentacle_core.bags.repair`, :mod:`~tentacle_core.bags.frames` (which camera frames a bag
-keeps), :mod:`~tentacle_core.bags.schema` (typestore, topics, QoS kinds) and
+keeps), :mod:`~tentacle_core.bags.images` (a grey colour frame stored as mono8, without loss), :mod:`~tentacle_core.bags.schema` (typestore, topics, QoS kinds) and
 :mod:`~tentacle_core.bags.errors`. No rclpy here.
 """
 
 from tentacle_core.bags.errors import BagError
 from tentacle_core.bags.frames import FrameKeeper, header_stamp_ns
+from tentacle_core.bags.images import is_grey, mono8_if_grey
 from tentacle_core.bags.reader import (
     MCAP_MAGIC,
     BagContents,
@@ -47,8 +48,10 @@ __all__ = [
     "TopicInfo",
     "bag_topics",
     "header_stamp_ns",
+    "is_grey",
     "iter_messages",
     "message_definition",
+    "mono8_if_grey",
     "qos_kind",
     "qos_profiles",
     "read_messages",

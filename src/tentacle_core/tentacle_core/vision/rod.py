@@ -23,6 +23,7 @@ over-exposed (clipped) background and an exposure change between frames cancel.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import cv2
@@ -261,13 +262,32 @@ class _Sampler:
         self.h, self.w = gray.shape
 
     def profiles(self, centres: np.ndarray, tangents: np.ndarray, b: np.ndarray) -> np.ndarray:
-        normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
-        pts = centres[:, None, :] + b[None, :, None] * normals[:, None, :]
-        maps = pts.astype(np.float32)
-        out = cv2.remap(self.gray, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR).astype(np.float64)
-        inside = (pts[..., 0] >= 0) & (pts[..., 0] <= self.w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= self.h - 1)
-        out[~inside] = np.nan
+        """(n, m) samples at ``centres[i] + b[j] * normal[i]``, all rows in one remap."""
+        b32 = np.asarray(b, np.float32)[None, :]
+        c = np.asarray(centres, np.float32)
+        t = np.asarray(tangents, np.float32)
+        map_u = c[:, 0:1] - b32 * t[:, 1:2]  # the normal is (-t_v, t_u)
+        map_v = c[:, 1:2] + b32 * t[:, 0:1]
+        out = cv2.remap(self.gray, map_u, map_v, cv2.INTER_LINEAR).astype(np.float64)
+        outside = (map_u < 0) | (map_u > self.w - 1) | (map_v < 0) | (map_v > self.h - 1)
+        if outside.any():
+            out[outside] = np.nan
         return out
+
+
+def row_median(values: np.ndarray) -> np.ndarray:
+    """The median of each row (NaN ignored; NaN for a row of NaN only). ``np.median`` costs ~50 us a
+    call in overhead alone; a sort of a few dozen samples is much cheaper."""
+    x = np.asarray(values, float)
+    m = x.shape[-1]
+    if m == 0:
+        return np.full(x.shape[:-1], np.nan)
+    if np.isnan(x).any():
+        with warnings.catch_warnings():  # a row wholly outside the frame: NaN, said by the caller
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.asarray(np.nanmedian(x, axis=-1), float)
+    s = np.sort(x, axis=-1)
+    return np.asarray(0.5 * (s[..., (m - 1) // 2] + s[..., m // 2]), float)
 
 
 def sloped_background(prof: np.ndarray, b: np.ndarray, outer: np.ndarray) -> np.ndarray:
@@ -283,9 +303,7 @@ def sloped_background(prof: np.ndarray, b: np.ndarray, outer: np.ndarray) -> np.
         (n, m) the background level at each sample.
     """
     left, right = outer & (b < 0), outer & (b > 0)
-    with np.errstate(all="ignore"):
-        lo = np.nanmedian(prof[:, left], axis=1) if np.isnan(prof).any() else np.median(prof[:, left], axis=1)
-        hi = np.nanmedian(prof[:, right], axis=1) if np.isnan(prof).any() else np.median(prof[:, right], axis=1)
+    lo, hi = row_median(prof[:, left]), row_median(prof[:, right])
     lo = np.where(np.isnan(lo), hi, lo)
     hi = np.where(np.isnan(hi), lo, hi)
     reach = float(np.mean(np.abs(b[outer])))
@@ -387,7 +405,7 @@ class _Tracer:
                 # the frame ends here: the rod leaves it if it went on up to here, else it ended before
                 self.ended = "border" if jump == here else "end"
                 return None
-            bg = float(np.median(prof[~inner]))
+            bg = float(row_median(prof[~inner]))
             if abs(bg - self.background) > 0.6 * self.contrast:
                 # something else: right after the rod it runs into it; past a rod-less stretch the rod
                 # ended before it
@@ -529,6 +547,16 @@ def _smooth(points: np.ndarray, k: int) -> np.ndarray:
     return (c[i + r + 1] - c[i - r]) / (2 * r + 1)[:, None]
 
 
+def _smooth_along(rows: np.ndarray, k: int) -> np.ndarray:
+    """Moving average of each column over ``k`` rows (odd), the first and last rows repeated beyond
+    the ends (one box filter; NaN anywhere: column by column, so it stays where it was)."""
+    if not np.isnan(rows).any() and rows.shape[0] > 0:
+        return np.asarray(cv2.blur(rows, (1, k), borderType=cv2.BORDER_REPLICATE), float)
+    kernel = np.ones(k) / k
+    pad = k // 2
+    return np.stack([np.convolve(np.pad(col, pad, mode="edge"), kernel, mode="valid") for col in rows.T], axis=1)
+
+
 def _refine_trace(
     sampler: _Sampler, coarse: np.ndarray, b: np.ndarray, half: float, contrast: float, ended: str
 ) -> RodTrace:
@@ -564,9 +592,7 @@ def _refine_trace(
     diff = prof - bg[:, None]
     polarity = 1.0 if float(np.nanmedian(diff[core])) > 0 else -1.0 if rod_levels.size else 1.0
     middle = np.abs(b) <= max(1.0, 0.2 * half)
-    centre_level = (
-        np.nanmedian(prof[:, middle], axis=1) if np.isnan(prof[:, middle]).any() else np.median(prof[:, middle], axis=1)
-    )
+    centre_level = row_median(prof[:, middle])
     return RodTrace(
         pts,
         width,
@@ -592,6 +618,7 @@ class EndEstimate:
     uncertainty_px: float = math.nan  # of the end along the rod (the fit's error and the shape's doubt)
     shape: str = ""  # the fitted end (:mod:`tentacle_core.vision.tip`): taper (a square cut at length 0) or round
     narrowing_px: float = math.nan  # how long the end narrows
+    side_blur_px: float = math.nan  # the optics' blur across the rod's sides (Gaussian sigma) used for the fit
 
     @classmethod
     def missing(cls, status: str) -> EndEstimate:
@@ -627,15 +654,21 @@ def rod_fraction(raw: np.ndarray, edge_px: float, solid: np.ndarray | None = Non
     solid = np.asarray(raw > SOLID_FRACTION if solid is None else solid, dtype=bool)
     has: np.ndarray = np.asarray(solid.any(axis=1), dtype=bool)
     idx = np.arange(m)[None, :]
-    first = np.where(has, np.argmax(solid, axis=1), m)[:, None]
-    last = np.where(has, m - 1 - np.argmax(solid[:, ::-1], axis=1), -1)[:, None]
-    between = (idx >= first) & (idx <= last)
-    # strictly inside the solid part everything is rod; its first and last samples keep their fraction
-    out = np.where((idx > first) & (idx < last), 1.0, np.where(between, np.clip(np.abs(raw), 0.0, 1.0), 0.0))
-    near = ~between & (idx >= first - edge_px) & (idx <= last + edge_px)
-    out = np.where(near, np.clip(raw, 0.0, 1.0), out)
-    # rows without a solid part (a thin tip's last rows): the raw fractions, clipped
-    return np.where(has[:, None], out, np.clip(raw, 0.0, 1.0))
+    first_i = np.argmax(solid, axis=1)
+    last_i = m - 1 - np.argmax(solid[:, ::-1], axis=1)
+    first = np.where(has, first_i, m)[:, None]
+    last = np.where(has, last_i, -1)[:, None]
+    clipped = np.clip(raw, 0.0, 1.0)
+    # strictly inside the solid part everything is rod; beyond it, the raw fractions within a
+    # blurred edge of it, nothing further off; its first and last samples keep their fraction
+    near = (idx >= first - edge_px) & (idx <= last + edge_px)
+    out = np.where((idx > first) & (idx < last), 1.0, np.where(near, clipped, 0.0))
+    rows = np.nonzero(has)[0]
+    out[rows, first_i[rows]] = np.clip(np.abs(raw[rows, first_i[rows]]), 0.0, 1.0)
+    out[rows, last_i[rows]] = np.clip(np.abs(raw[rows, last_i[rows]]), 0.0, 1.0)
+    if not has.all():  # rows without a solid part (a thin tip's last rows): the raw fractions, clipped
+        out[~has] = clipped[~has]
+    return out
 
 
 @dataclass(frozen=True)
@@ -685,6 +718,7 @@ def find_free_end(
     half_width_px: float,
     blur_margin_px: float = 3.0,
     max_narrowing_px: float | None = None,
+    side_blur_px: float | None = None,
 ) -> EndEstimate:
     """The end of the rod's centreline beyond a trace that ended on background (module docstring, 3).
 
@@ -692,7 +726,9 @@ def find_free_end(
     fitted by a blurred end of free shape (:func:`tentacle_core.vision.tip.fit_end`: square, tapering
     or rounded); the end is where the fitted true width reaches zero, the lateral position the
     rows' centroids extrapolated to it. ``max_narrowing_px`` (default 4 rod widths) bounds how long
-    an end may narrow.
+    an end may narrow. ``side_blur_px``: the optics' blur (a property of the lens and focus, so the
+    reference frame's :attr:`EndEstimate.side_blur_px` serves every later frame; None or NaN:
+    measured here from the rod's sides, ~5 ms a frame).
     """
     if trace.ended == "border":
         return EndEstimate.missing("tip outside the frame (or too near its border to measure)")
@@ -729,8 +765,7 @@ def find_free_end(
     outer = ~inner
     # each row's own background (walls and uneven light along the end), smoothed along the rod
     plane = sloped_background(prof, b, outer)
-    kernel = np.ones(9) / 9.0
-    plane = np.stack([np.convolve(np.pad(col, 4, mode="edge"), kernel, mode="valid") for col in plane.T], axis=1)
+    plane = _smooth_along(plane, 9)
     f = trace.polarity * (prof - plane)
     # the rod's level just before the end (a core further back may differ from its host)
     plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
@@ -744,7 +779,11 @@ def find_free_end(
             "background (a dark rod needs a light background, a white one any other)"
         )
     raw = np.nan_to_num(np.clip(f / level, -0.5, 1.5)) * inner[None, :]
-    blur = _side_blur(raw, b, a, raw.sum(axis=1), a < -0.3 * half)
+    blur = (
+        float(side_blur_px)
+        if side_blur_px is not None and math.isfinite(side_blur_px)
+        else _side_blur(raw, b, a, raw.sum(axis=1), a < -0.3 * half)
+    )
     # a dark core inside a light host differs from the background the other way: it is rod all the same
     frac = rod_fraction(raw, 3.0 * (blur if math.isfinite(blur) else 1.0) + 1.5, np.abs(f) > SOLID_FRACTION * level)
     width = frac.sum(axis=1)
@@ -784,7 +823,7 @@ def find_free_end(
     anchor = end - (2.0 * half + 2.0) * new_tangent
     base_index = int(np.argmin(np.linalg.norm(pts[: base_index + 1] - anchor, axis=1)))
     return EndEstimate(
-        True, "ok", end, new_tangent, fit.width_px, base_index, fit.uncertainty_px, fit.shape, fit.length_px
+        True, "ok", end, new_tangent, fit.width_px, base_index, fit.uncertainty_px, fit.shape, fit.length_px, blur
     )
 
 

@@ -234,6 +234,32 @@ def find_cores(
     return blobs
 
 
+def _sorted_at(values: np.ndarray, positions: list[int]) -> list[float]:
+    """The values at ``positions`` of ``values`` sorted (uint8: by counting, far cheaper than a sort)."""
+    x = np.ravel(values)
+    if x.dtype == np.uint8:
+        cumulative = np.cumsum(np.bincount(x, minlength=256))
+        return [float(v) for v in np.searchsorted(cumulative, positions, side="right")]
+    part = np.partition(x, positions)
+    return [float(part[i]) for i in positions]
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation), exactly, without a full sort."""
+    n = int(np.size(values))
+    pos = q / 100.0 * (n - 1)
+    lo = int(math.floor(pos))
+    low, high = _sorted_at(values, [lo, min(lo + 1, n - 1)])
+    return low + (pos - lo) * (high - low)
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median(values)``, exactly, without a full sort."""
+    n = int(np.size(values))
+    low, high = _sorted_at(values, [(n - 1) // 2, n // 2])
+    return 0.5 * (low + high)
+
+
 def _refine(
     gray: np.ndarray, box: tuple[int, int, int, int], config: SegmentationConfig, px_per_m: float
 ) -> CoreBlob | None:
@@ -245,42 +271,48 @@ def _refine(
     x1, y1 = min(w, box[2] + pad), min(h, box[3] + pad)
     roi = gray[y0:y1, x0:x1]
     hat = cv2.morphologyEx(roi, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
-    inner = np.zeros(hat.shape, bool)
-    inner[box[1] - y0 : box[3] - y0, box[0] - x0 : box[2] - x0] = True
-    peak = float(np.percentile(hat[inner], 97))
+    # the box inside the padded window: the core is looked for there only
+    bx0, by0 = box[0] - x0, box[1] - y0
+    bx1, by1 = min(box[2] - x0, hat.shape[1]), min(box[3] - y0, hat.shape[0])
+    in_box = hat[by0:by1, bx0:bx1]
+    if in_box.size == 0:
+        return None
+    peak = _percentile(in_box, 97)
     if peak < config.min_contrast:
         return None
-    core = ((hat > 0.5 * peak) & inner).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((in_box > 0.5 * peak).astype(np.uint8), connectivity=8)
     if n < 2:
         return None
-    core = (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+    core = np.zeros(hat.shape, np.uint8)
+    core[by0:by1, bx0:bx1] = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     grow = max(2, int(round(0.12 * config.core_width_m * px_per_m)))
-    region = cv2.dilate(core, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1)))
-    ring = (region > 0) & (core == 0)
-    floor = float(np.median(hat[ring])) if ring.any() else 0.0
+    # the core and a ring around it, in a window just large enough for the ring
+    gx0, gy0 = max(0, bx0 - grow), max(0, by0 - grow)
+    gx1, gy1 = min(hat.shape[1], bx1 + grow), min(hat.shape[0], by1 + grow)
+    near_core, near_hat = core[gy0:gy1, gx0:gx1], hat[gy0:gy1, gx0:gx1]
+    region = cv2.dilate(near_core, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1)))
+    ring = (region > 0) & (near_core == 0)
+    floor = _median(near_hat[ring]) if ring.any() else 0.0
     vv, uu = np.nonzero(region)
-    weight = np.maximum(hat[vv, uu].astype(np.float64) - floor, 0.0)
+    weight = np.maximum(near_hat[vv, uu].astype(np.float64) - floor, 0.0)
+    vv, uu = vv + gy0, uu + gx0
     total = weight.sum()
     if total <= 0:
         return None
     cu, cv = (weight * uu).sum() / total, (weight * vv).sum() / total
     du, dv = uu - cu, vv - cv
-    cov = (
-        np.array(
-            [[(weight * du * du).sum(), (weight * du * dv).sum()], [(weight * du * dv).sum(), (weight * dv * dv).sum()]]
-        )
-        / total
-    )
+    wdu, wdv = weight * du, weight * dv
+    cov = np.array([[(wdu * du).sum(), (wdu * dv).sum()], [(wdu * dv).sum(), (wdv * dv).sum()]]) / total
     evals, evecs = np.linalg.eigh(cov)
     e_long, e_short = evecs[:, 1], evecs[:, 0]
     a = du * e_long[0] + dv * e_long[1]
     b = du * e_short[0] + dv * e_short[1]
     # weighted least squares b = c0 + c1 a + c2 a^2: the core's own centreline; its point at a = 0
-    design = np.stack([np.ones_like(a), a, a * a], axis=1) * np.sqrt(weight)[:, None]
-    coef, *_ = np.linalg.lstsq(design, b * np.sqrt(weight), rcond=None)
+    powers = np.stack([np.ones_like(a), a, a * a])
+    weighted = powers * weight
+    coef = np.linalg.lstsq(weighted @ powers.T, weighted @ b, rcond=None)[0]  # the normal equations, 3x3
     point = np.array([cu + x0, cv + y0]) + coef[0] * e_short
-    contrast = float(np.median(hat[core > 0])) - floor
+    contrast = _median(near_hat[near_core > 0]) - floor
     area = total / max(contrast, 1e-9)
     length = math.sqrt(12.0 * max(evals[1], 0.0))
     width = area / max(length, 1e-9)
@@ -778,7 +810,8 @@ class DeflectionMeter:
         )
         tip_status = tip.status
         if trace is not None:
-            tip = find_free_end(gray, trace, ref.half_width_px)
+            # the optics' blur, measured once in the reference (a property of the lens and its focus)
+            tip = find_free_end(gray, trace, ref.half_width_px, side_blur_px=ref.tip.side_blur_px)
             tip_status = tip.status
             if (
                 not tip.found

@@ -15,31 +15,19 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
-def _unused_ros_domain(exclude: frozenset[int] = frozenset()) -> int:
-    """A ROS domain (1..100, none of ``exclude``) with no Fast DDS shared-memory ports on this host.
+def _claim_ros_domain(exclude: frozenset[int] = frozenset()) -> Any:
+    """A ROS domain (1..100, none of ``exclude``) this process alone uses on this machine, held by a lock
+    (tentacle_ros.dds.claim_unused_domain): parallel runs, other checkouts' runs and benchmarks never share
+    it, and no run lands on a domain with Fast DDS shared-memory ports a SIGKILLed process left behind."""
+    from tentacle_ros.dds import claim_unused_domain
 
-    Parallel runs then never cross-talk, and no run lands on a domain whose ports a SIGKILLed process
-    (tests kill nodes on purpose) left behind: on such a domain discovery of a new process's
-    services could take longer than a minute. Domain d uses ports 7400 + 250 d ... + 249.
-    """
-    shm = Path("/dev/shm")
-    taken = set()
-    if shm.is_dir():
-        for f in shm.glob("fastdds_port*"):
-            digits = f.name[len("fastdds_port") :].split("_")[0]
-            if digits.isdigit():
-                taken.add((int(digits) - 7400) // 250)
-    from tentacle_ros.dds import domain_claimed
-
-    start = os.getpid() % 100
-    for k in range(100):
-        domain = 1 + (start + k) % 100
-        if domain not in taken | exclude and not domain_claimed(domain):  # nor a lab's (tentacle up holds one)
-            return domain
-    return 1 + start
+    return claim_unused_domain(1, 100, exclude)
 
 
-os.environ.setdefault("ROS_DOMAIN_ID", str(_unused_ros_domain()))
+#: held for the whole run (released by the kernel when pytest ends)
+_SESSION_DOMAIN = None if "ROS_DOMAIN_ID" in os.environ else _claim_ros_domain()
+if _SESSION_DOMAIN is not None:
+    os.environ["ROS_DOMAIN_ID"] = str(_SESSION_DOMAIN.domain)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # the labs tests start write their runs/lab.json here, not over the record of a lab the user runs
 os.environ.setdefault("TENTACLE_LAB_RECORD", str(Path(tempfile.gettempdir()) / f"tentacle-test-lab-{os.getpid()}.json"))
@@ -113,7 +101,7 @@ class RosRig:
 
 
 @pytest.fixture
-def private_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+def private_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """A ROS domain for this test alone (``ROS_DOMAIN_ID`` set for its contexts and child processes).
 
     Why: the tests of one run share a domain, and an earlier test's participants (destroyed contexts,
@@ -121,9 +109,12 @@ def private_domain(monkeypatch: pytest.MonkeyPatch) -> int:
     up in the graph but does not count as available for a while (its request readers and response
     writers are counted domain-wide). A test that waits for a server sees none of that here.
     """
-    domain = _unused_ros_domain(exclude=frozenset({int(os.environ["ROS_DOMAIN_ID"])}))
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    return domain
+    claim = _claim_ros_domain(exclude=frozenset({int(os.environ["ROS_DOMAIN_ID"])}))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(claim.domain))
+    try:
+        yield claim.domain
+    finally:
+        claim.release()
 
 
 @pytest.fixture

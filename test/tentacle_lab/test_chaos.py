@@ -36,12 +36,14 @@ class Output:
 
     def __init__(self, proc: subprocess.Popen[str]) -> None:
         self.proc, self.lines = proc, []
+        self.times: list[float] = []  # when each line arrived (time.monotonic)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
+            self.times.append(time.monotonic())
             self.lines.append(line.rstrip("\n"))
 
     def wait_for(self, needle: str, timeout_s: float) -> str:
@@ -54,6 +56,10 @@ class Output:
                 break
             time.sleep(0.05)
         raise AssertionError(f"'{needle}' not seen within {timeout_s} s:\n" + "\n".join(self.lines[-40:]))
+
+    def timeline(self, since: float) -> str:
+        """The lines from ``since`` on, each with its time after ``since`` (where a slow ending spent its time)."""
+        return "\n".join(f"{t - since:+6.2f} s  {ln}" for t, ln in zip(self.times, self.lines) if t >= since - 0.5)
 
     def count(self, needle: str) -> int:
         return sum(needle in line for line in list(self.lines))
@@ -170,7 +176,9 @@ def test_a_node_lost_mid_trial_ends_it_safely_and_the_next_trial_succeeds(lab, n
     last = [ln for ln in trial.lines if ln.startswith("tentacle trial:")][-1]
     assert code == 1 and re.match(reason, last), "\n".join(trial.lines[-30:])
     if node == "vision":
-        assert ended_s < VISION_TARGET_S, f"the trial ended {ended_s:.1f} s after the kill"
+        timeline = f"-- the trial after the kill:\n{trial.timeline(t_hit)}\n-- the lab:\n{up.timeline(t_hit)}"
+        print(f"vision killed: the trial ended {ended_s:.2f} s later\n{timeline}")
+        assert ended_s < VISION_TARGET_S, f"the trial ended {ended_s:.1f} s after the kill\n{timeline}"
     if node != "coil_driver":  # a killed driver cannot be asked; its successor starts at zero
         zero_s = float(re.search(r"field at zero (\d+\.\d) s after the trial noticed", last).group(1))  # type: ignore[union-attr]
         assert zero_s <= 2.0, last

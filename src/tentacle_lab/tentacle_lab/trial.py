@@ -236,8 +236,8 @@ class TrialRunner:
         if self._ramp_client is None:  # one client for the trial: each new one must be discovered again
             self._ramp_client = self.session.action_client(RampField, RAMP_ACTION, timeout_s=server_timeout_s)
         elif not self._ramp_client.server_is_ready():
-            self.session.wait_until(
-                self._ramp_client.server_is_ready, server_timeout_s, f"action {RAMP_ACTION} (is the coil driver up?)"
+            self.session.wait_action_ready(
+                self._ramp_client, RAMP_ACTION, server_timeout_s, f"action {RAMP_ACTION} (is the coil driver up?)"
             )
         client = self._ramp_client
         goal = RampField.Goal(setpoints_tesla=[float(b) for b in setpoints], dwell_s=float(dwell_s))
@@ -321,6 +321,7 @@ class TrialRunner:
         else:
             reason, detail = reason_of(exc), {"cause": type(exc).__name__}
         noticed = time.monotonic()
+        self.log(f"  {self.plan.scenario}: {reason}: the field goes to zero, the bag is closed")
         driver_lost = isinstance(exc, LabLost) and exc.loss.node == "coil_driver"
         zero_s, how = self.stop_field(driver_lost=driver_lost)
         field_note = (

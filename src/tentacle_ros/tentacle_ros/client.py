@@ -38,6 +38,36 @@ def goal_status_name(status: int) -> str:
     return GOAL_STATUS_NAMES.get(int(status), f"status {status}")
 
 
+#: the services and topics behind one ROS action (a client is ready once all five have matched)
+ACTION_SERVICES = ("send_goal", "cancel_goal", "get_result")
+ACTION_TOPICS = ("feedback", "status")
+
+
+def service_graph_report(node: Node, service: str) -> str:
+    """What the graph holds of ``service``: the nodes of its request readers and of its reply writers.
+
+    A client counts a server as ready only when both counts are equal and non-zero domain-wide, and it
+    has matched as many request readers as reply writers itself; so a second server, or one that is
+    half gone (a killed process whose lease has not run out), shows up here as unequal lists.
+    """
+    readers = node.get_subscriptions_info_by_topic(f"rq{service}Request", no_mangle=True)
+    writers = node.get_publishers_info_by_topic(f"rr{service}Reply", no_mangle=True)
+
+    def names(endpoints: Any) -> str:
+        return ", ".join(sorted(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in endpoints)) or "none"
+
+    return f"{service}: request readers [{names(readers)}], reply writers [{names(writers)}]"
+
+
+def action_graph_report(node: Node, action: str) -> str:
+    """What the graph holds of ``action``'s three services and two topics (for a timeout's message)."""
+    parts = [service_graph_report(node, f"{action}/_action/{srv}") for srv in ACTION_SERVICES]
+    parts += [
+        f"{action}/_action/{t}: {node.count_publishers(f'{action}/_action/{t}')} publishers" for t in ACTION_TOPICS
+    ]
+    return "; ".join(parts)
+
+
 def reason_of(exc: BaseException) -> str:
     """What went wrong, in words: ``str(exc)``, or the exception's type when that is empty."""
     text = str(exc).strip()
@@ -95,28 +125,54 @@ class RosSession:
                 raise RosTimeout(f"{what}: not within {timeout_s:.0f} s")
             self._spin_once(0.05)
 
-    def _wait_ready(self, is_ready: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Wait for a server, then a moment more on first contact.
+    def _wait_ready(
+        self, is_ready: Callable[[], bool], timeout_s: float, what: str, graph: Callable[[], str] | None = None
+    ) -> None:
+        """Wait for a server, spinning (the guard runs), then a moment more on first contact.
 
         `is_ready` turns true once the server's request reader has matched; its reply writer can
         match a little later, and a request sent in between gets no answer (more likely on a loaded
-        machine). A short spin after the first discovery closes that window.
+        machine). A short spin after the first discovery closes that window. On a timeout the error
+        says what the graph holds (``graph``): no server, or two, or one half matched.
         """
         if is_ready():
             return
-        self.wait_until(is_ready, timeout_s, what)
+        try:
+            self.wait_until(is_ready, timeout_s, what)
+        except RosTimeout as exc:
+            if graph is None:
+                raise
+            raise RosTimeout(f"{exc} (the graph: {graph()})") from None
         self.spin_for(0.3)
 
     def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0) -> Any:
         """Call service ``name`` and return its response."""
         client: Any = self.node.create_client(srv_type, name)
         try:
-            self._wait_ready(client.service_is_ready, timeout_s, f"service {name} (is its node running? `tentacle up`)")
+            self._wait_ready(
+                client.service_is_ready,
+                timeout_s,
+                f"service {name} (is its node running? `tentacle up`)",
+                lambda: service_graph_report(self.node, client.service_name),
+            )
             return self.wait_for(client.call_async(request), timeout_s, f"service {name}")
         finally:
             self.node.destroy_client(client)
 
     def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient[Any, Any, Any]:
         client: ActionClient[Any, Any, Any] = ActionClient(self.node, action_type, name)
-        self._wait_ready(client.server_is_ready, timeout_s, f"action {name} (is its node running? `tentacle up`)")
+        self.wait_action_ready(client, name, timeout_s, f"action {name} (is its node running? `tentacle up`)")
         return client
+
+    def wait_action_ready(self, client: ActionClient[Any, Any, Any], name: str, timeout_s: float, what: str) -> None:
+        """Wait (spinning) until ``client`` has matched all five parts of action ``name``'s server.
+
+        Raises:
+            RosTimeout: not within ``timeout_s``; the message says what the graph holds of the action.
+        """
+        self._wait_ready(
+            client.server_is_ready,
+            timeout_s,
+            what,
+            lambda: action_graph_report(self.node, self.node.resolve_topic_name(name)),
+        )

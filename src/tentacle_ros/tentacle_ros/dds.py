@@ -125,6 +125,78 @@ def _lock_held(domain: int) -> bool:
         return False
 
 
+# -- private domains (a test run, a benchmark): one process each, machine-wide ---------------------
+#: Fast DDS ports of domain d: 7400 + 250 d ... + 249 (the shared-memory port files carry the number)
+_PORT_BASE, _PORTS_PER_DOMAIN = 7400, 250
+
+
+def domains_with_shm_ports(shm: Path = Path("/dev/shm")) -> set[int]:
+    """Domains with Fast DDS shared-memory port files on this host (live processes', or left by killed ones)."""
+    taken = set()
+    if shm.is_dir():
+        for f in shm.glob("fastdds_port*"):
+            digits = f.name[len("fastdds_port") :].split("_")[0]
+            if digits.isdigit() and int(digits) >= _PORT_BASE:
+                taken.add((int(digits) - _PORT_BASE) // _PORTS_PER_DOMAIN)
+    return taken
+
+
+class PrivateDomain:
+    """A ROS domain this process alone uses on this machine, held by a lock until :meth:`release` or exit.
+
+    Why: test runs and benchmarks each pick a domain of their own. Picked by process id alone, two of
+    them (or a third engineer's run) landed on one domain, and then every action client saw two
+    servers of each name, one of them coming and going with the other run's tests: a client is ready
+    only when it has matched as many request readers as reply writers, so it was not ready for a
+    minute at a time. A lock per domain makes the choice exclusive; the kernel releases it when the
+    holder dies, however it dies.
+    """
+
+    def __init__(self, domain: int, lock: IO[str]) -> None:
+        self.domain, self._lock = domain, lock
+
+    def release(self) -> None:
+        if not self._lock.closed:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+
+
+def _private_lock_path(domain: int) -> Path:
+    return Path(tempfile.gettempdir()) / f"tentacle-private-domain-{domain}.lock"
+
+
+def claim_unused_domain(
+    first: int = 1, last: int = 100, exclude: frozenset[int] = frozenset(), start: int | None = None
+) -> PrivateDomain:
+    """Hold a domain in ``first..last`` that no lab, test run or benchmark of this machine uses.
+
+    Domains with Fast DDS shared-memory port files are skipped too (a process of another checkout, or
+    ports a SIGKILLed process left behind). The search starts at ``start`` (default: by process id).
+
+    Raises:
+        RuntimeError: every domain of the range is in use (says how many and what to stop).
+    """
+    span = last - first + 1
+    begin = (os.getpid() if start is None else start) % span
+    shm_taken = domains_with_shm_ports()
+    for fallback in (False, True):  # a domain with stale port files only when no clean one is left
+        for k in range(span):
+            domain = first + (begin + k) % span
+            if domain in exclude or _lock_held(domain) or (domain in shm_taken and not fallback):
+                continue
+            lock = open(_private_lock_path(domain), "a+")
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                lock.close()
+                continue
+            return PrivateDomain(domain, lock)
+    raise RuntimeError(
+        f"all {span} ROS domains {first}..{last} are held by labs, test runs or benchmarks of this machine; "
+        "stop some, or set ROS_DOMAIN_ID yourself"
+    )
+
+
 def running_lab(record_file: Path | None = None) -> LabRecord | None:
     """The lab of this checkout, if ``runs/lab.json`` names one that still holds its domain."""
     try:

@@ -58,6 +58,7 @@ from tentacle_core.design.robust import (
     expected_errors,
     least_sensitive,
     solve_designs,
+    solve_warm,
 )
 from tentacle_core.design.surrogate import Surrogate, SurrogateMismatchError
 from tentacle_core.physics import get_model
@@ -76,6 +77,9 @@ SHIPPED_DIR = CONFIG_DIR / "trained"
 _BLAS = ThreadpoolController()
 #: the robust search's elastica calls start Newton from an earlier shape when no angle moved more than this (rad)
 WARM_START_RAD = 0.5
+#: a surrogate LM start whose step is below this in every angle has arrived (far below the 1e-3 rad
+#: finite-difference step of the physics and any fabrication tolerance)
+SURROGATE_STEP_TOL_RAD = 0.0
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
 
 
@@ -143,6 +147,11 @@ class _Found:
     n_plain: int = 0  # the first n_plain are the search without robustness (its answer: the nearest)
 
 
+def _max_error(shapes: Shapes, d: np.ndarray) -> np.ndarray:
+    """(N,) max |dx - d| of verified single-pair shapes, inf where not a stable equilibrium."""
+    return np.where(shapes.valid, np.max(np.abs(shapes.dx[:, 0] - d), axis=1), np.inf)
+
+
 class _WarmPhysics:
     """``(phi (N, K), field) -> (dx, dy, valid)`` by the elastica, Newton started from the shape of the
     nearest design solved before (within ``WARM_START_RAD`` in every angle) instead of the ramp from
@@ -164,18 +173,23 @@ class _WarmPhysics:
         gap = np.max(np.abs(phi[:, None, :] - self.known_phi[None, :, :]), axis=2)
         return np.argmin(gap, axis=1), np.min(gap, axis=1)
 
+    def remember(self, phi: np.ndarray, theta: np.ndarray) -> None:
+        """Shapes solved elsewhere (on this scene's mesh, at the field of the calls to come)."""
+        self.known_phi = np.concatenate([self.known_phi, phi])
+        self.known_theta = theta if self.known_theta is None else np.concatenate([self.known_theta, theta])
+
     def _solve(self, phi: np.ndarray, b: float, warm: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        start = None
         if warm:
             nearest, _ = self._nearest(phi)
             assert self.known_theta is not None
-            start = self.known_theta[nearest]
-        res = self.model.solve_batch(self.scene, phi, b, initial_theta=start)
-        theta = np.nan_to_num(np.asarray(res.diagnostics["theta_rad"]))
-        self.known_phi = np.concatenate([self.known_phi, phi])
-        self.known_theta = theta if self.known_theta is None else np.concatenate([self.known_theta, theta])
-        valid = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
-        return np.asarray(res.dx_m), np.asarray(res.dy_m), valid
+            dx, dy, valid, theta = solve_warm(self.scene, phi, b, self.known_theta[nearest])
+        else:
+            res = self.model.solve_batch(self.scene, phi, b)
+            dx, dy = np.asarray(res.dx_m), np.asarray(res.dy_m)
+            valid = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+            theta = np.nan_to_num(np.asarray(res.diagnostics["theta_rad"]))
+        self.remember(phi, theta)
+        return dx, dy, valid
 
     def __call__(self, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
@@ -524,13 +538,19 @@ class DesignSolver:
         starts = self._starts(level, d, max(n_starts, self.robust_cfg["n_starts"]) if robust else n_starts)
         plain_starts, extra_starts = starts[:n_starts], starts[n_starts:]
         if method.startswith("surrogate"):
-            refined, err = surrogate_lm(sur, plain_starts, d, cfg["surrogate_iterations"], tol * 1e-2)
-            plain = refined[np.argsort(err)][: keep if method == "surrogate+physics" else 1]
+            # one batched LM for the plain and the extra starts (each start is independent); the extra
+            # ones get half the iterations: they only need to land in their basin, the physics finishes them
+            n_iter = int(cfg["surrogate_iterations"])
+            budget = np.full(starts.shape[0], max(1, n_iter // 2))
+            budget[: plain_starts.shape[0]] = n_iter
+            refined, err = surrogate_lm(
+                sur, starts, d, n_iter, tol * 1e-2, iterations_per_start=budget, step_tol_rad=SURROGATE_STEP_TOL_RAD
+            )
+            n = plain_starts.shape[0]
+            plain = refined[:n][np.argsort(err[:n])][: keep if method == "surrogate+physics" else 1]
             if not robust or extra_starts.shape[0] == 0:
                 return plain, none
-            # half the iterations: these only need to land in their basin, the physics LM finishes them
-            refined, err = surrogate_lm(sur, extra_starts, d, max(1, cfg["surrogate_iterations"] // 2), tol * 1e-2)
-            pool = np.concatenate([plain, refined[np.argsort(err)]])
+            pool = np.concatenate([plain, refined[n:][np.argsort(err[n:])]])
         elif method == "grid+physics":
             plain = starts[:keep]
             if not robust:
@@ -551,29 +571,40 @@ class DesignSolver:
     ) -> _Found:
         """Step 3: LM on the physics model (methods ``*+physics``), else one verification call.
 
-        The candidates of the plain search go exactly as without robustness; the extra ones (robust)
-        through an LM whose elastica calls start Newton from the shapes of earlier calls
-        (:class:`_WarmPhysics`); then every design is verified from zero field.
+        In the elastica every candidate (those of the plain search first, then the extra ones) is
+        verified from zero field in one batched call; only those that miss the request by more than
+        a fifth of the tolerance (where the LM would stop anyway) go through the LM, whose elastica
+        calls start Newton from the shapes already solved (:class:`_WarmPhysics`), and are verified
+        from zero field again (the better of the two verified designs is kept).
         """
         tol, b, cfg = self._tolerance(d), level.field_tesla, self.cfg
-        if method.endswith("physics"):
-            phi, dx, dy, valid = physics_lm(
-                self.physics, candidates, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
-            )
-        else:
-            phi = candidates
+        phi = np.concatenate([candidates, extra]) if method.endswith("physics") else candidates
+        n_plain = candidates.shape[0]
+        if not method.endswith("physics"):
             dx, dy, valid = self.physics(phi, b)
-        n_plain, shapes = phi.shape[0], None
-        if extra.shape[0] and method.endswith("physics"):
-            warm = _WarmPhysics(self.scene) if self.model.name == "elastica" else self.physics
-            more, _, _, _ = physics_lm(warm, extra, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2)
-            phi = np.concatenate([phi, more])
-            if self.model.name == "elastica":
-                shapes = solve_designs(self.scene, phi, [ShapePair(d, b)])
-                dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
-            else:
-                dx, dy, valid = self.physics(phi, b)
-        err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+            err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+            return _Found(phi, dx, dy, valid, err, valid & (err <= tol), None, n_plain)
+        if self.model.name != "elastica":  # no shapes to start from: the LM from the ramp, as it always was
+            phi, dx, dy, valid = physics_lm(
+                self.physics, phi, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
+            )
+            err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+            return _Found(phi, dx, dy, valid, err, valid & (err <= tol), None, n_plain)
+        pair = [ShapePair(d, b)]
+        shapes = solve_designs(self.scene, phi, pair)
+        err = _max_error(shapes, d)
+        todo = np.flatnonzero(shapes.valid & (err > 0.2 * tol))
+        if todo.size:
+            warm = _WarmPhysics(self.scene)
+            warm.remember(phi[todo], shapes.theta[0][todo])
+            moved, _, _, _ = physics_lm(warm, phi[todo], d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2)
+            again = solve_designs(self.scene, moved, pair)
+            better = _max_error(again, d) < err[todo]
+            phi = phi.copy()
+            phi[todo[better]] = moved[better]
+            shapes = shapes.replace(todo[better], again.subset(np.flatnonzero(better)))
+            err = _max_error(shapes, d)
+        dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
         return _Found(phi, dx, dy, valid, err, valid & (err <= tol), shapes, n_plain)
 
     def _expected_errors(self, found: _Found, d: np.ndarray, b: float, robust: bool) -> list[ExpectedError | None]:

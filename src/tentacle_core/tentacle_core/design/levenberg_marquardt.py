@@ -204,16 +204,25 @@ def surrogate_lm(
     tol_m: float = 0.0,
     shape: bool = False,
     max_step_rad: float = 0.5,
+    iterations_per_start: np.ndarray | None = None,
+    step_tol_rad: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Batched LM on the surrogate's dx: minimise |f(phi) - d| (or the shape residual) per start.
+
+    Each start stops on its own once its max |residual| is below ``tol_m``, its step below
+    ``step_tol_rad`` (it sits at a local minimum) or its iterations are spent; only the starts still
+    moving are evaluated.
 
     Args:
         surrogate: an object with ``dx_and_jacobian(phi (S, K)) -> (dx (S, K), d dx / d phi (S, K, K))``.
         phi0: (S, K) starting designs.
         desired_dx_m: (K,) request.
         iterations: at most this many LM iterations.
-        tol_m: stop when every start's max |residual| is below this.
+        tol_m: a start stops once its max |residual| is below this.
         shape: minimise the scale-free residual s* f - d instead.
+        max_step_rad: largest step in any angle.
+        iterations_per_start: (S,) at most this many iterations for each start (capped by ``iterations``).
+        step_tol_rad: a start whose Marquardt step is smaller than this in every angle stops.
 
     Returns:
         (phi (S, K), max |residual| per start in metres).
@@ -230,15 +239,26 @@ def surrogate_lm(
     r, jac = evaluate(phi)
     cost = np.sum(r * r, axis=1)
     mu = np.full(phi.shape[0], 1e-3)
-    for _ in range(iterations):
-        if np.abs(r).max() <= tol_m:
+    budget = np.full(phi.shape[0], iterations) if iterations_per_start is None else np.asarray(iterations_per_start)
+    moving = np.ones(phi.shape[0], dtype=bool)
+    for it in range(iterations):
+        moving &= (np.abs(r).max(axis=1) > tol_m) & (budget > it)
+        if not np.any(moving):
             break
-        trial = phi + damped_step(jac, r, mu, max_step_rad)
+        idx = np.flatnonzero(moving)
+        step = damped_step(jac[idx], r[idx], mu[idx], max_step_rad)
+        small = np.abs(step).max(axis=1) < step_tol_rad
+        moving[idx[small]] = False
+        idx, step = idx[~small], step[~small]
+        if idx.size == 0:
+            break
+        trial = phi[idx] + step
         r_t, jac_t = evaluate(trial)
         cost_t = np.sum(r_t * r_t, axis=1)
-        ok = cost_t < cost
-        phi[ok], r[ok], jac[ok], cost[ok] = trial[ok], r_t[ok], jac_t[ok], cost_t[ok]
-        mu = np.clip(np.where(ok, mu * 0.3, mu * 10.0), 1e-9, 1e9)
+        ok = cost_t < cost[idx]
+        acc = idx[ok]
+        phi[acc], r[acc], jac[acc], cost[acc] = trial[ok], r_t[ok], jac_t[ok], cost_t[ok]
+        mu[idx] = np.clip(np.where(ok, mu[idx] * 0.3, mu[idx] * 10.0), 1e-9, 1e9)
     return phi, np.abs(r).max(axis=1)
 
 

@@ -36,9 +36,19 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack
 
 from tentacle_core.physics.elastica import MODEL as ELASTICA
-from tentacle_core.physics.elastica import build_mesh
+from tentacle_core.physics.elastica import (
+    RodMesh,
+    build_mesh,
+    centreline,
+    core_centroids,
+    element_angles,
+    gradient_hessian,
+    newton_direction,
+    straight_centroids,
+)
 from tentacle_core.scene import FabricationTolerances, Scene
 
 #: defaults of the robust design (keys of the solver's ``robust`` config section, if any)
@@ -167,15 +177,80 @@ class Shapes:
         """These shapes for some of the designs only."""
         return Shapes(self.dx[rows], self.dy[rows], self.valid[rows], [t[rows] for t in self.theta], self.edges_m)
 
+    def replace(self, rows: np.ndarray, other: Shapes) -> Shapes:
+        """These shapes with ``rows`` taken from ``other`` (its rows in the same order, the same mesh)."""
+        out = Shapes(self.dx.copy(), self.dy.copy(), self.valid.copy(), [t.copy() for t in self.theta], self.edges_m)
+        out.dx[rows], out.dy[rows], out.valid[rows] = other.dx, other.dy, other.valid
+        for mine, theirs in zip(out.theta, other.theta):
+            mine[rows] = theirs
+        return out
+
     def warm(self, repeat: int = 1) -> _Warm:
         """These shapes as a warm start for ``repeat`` copies of the batch."""
         return _Warm([np.tile(t, (repeat, 1)) for t in self.theta], self.edges_m)
 
 
+#: Newton steps of a warm start are taken in full while below this (rad), as the elastica does in its
+#: quadratic regime; a larger or indefinite step leaves the design to the elastica's own solver
+FULL_STEP_RAD = 0.02
+#: a warm start has converged when its Newton step is below this (rad), the elastica's tolerance
+CONVERGED_STEP_RAD = 1e-10
+#: at most this many Newton steps from a warm start (quadratic convergence needs 3-4)
+WARM_NEWTON_STEPS = 8
+
+
+def solve_warm(
+    scene: Scene, phi: np.ndarray, strength_tesla: float, theta0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Equilibria of designs ``phi`` (N, K) at a positive one-axis field, Newton started from the
+    element angles ``theta0`` (N, n) on this scene's mesh: ``(dx, dy, valid, theta)``.
+
+    A start close to its equilibrium (the shape of a design a fraction of a degree away, or of the
+    same design on a mesh a tolerance longer) converges in a few full Newton steps; each step is the
+    elastica's own (its gradient, tridiagonal Hessian and Newton direction), taken in full only while
+    the Hessian is positive definite and the step below :data:`FULL_STEP_RAD`, exactly where the
+    elastica's minimiser takes full steps too. The rest (a start in another basin, a Hessian that
+    is not positive definite on the way) go to :meth:`ElasticaModel.solve_batch` with the same warm
+    start, which line-searches, and ramps the field from zero where that fails. Skipping that call
+    for the easy majority is what makes the tolerance propagation and the physics LM cheap: a batched
+    call costs about a millisecond whatever it solves.
+    """
+    mesh = build_mesh(scene)
+    n, k = phi.shape
+    phi_el = element_angles(mesh, phi)
+    field = np.full(n, float(strength_tesla))
+    theta = np.array(theta0, dtype=float)
+    done = np.zeros(n, dtype=bool)
+    active = np.flatnonzero(np.all(np.isfinite(theta), axis=1))
+    for _ in range(WARM_NEWTON_STEPS):
+        if active.size == 0:
+            break
+        grad, diag, off = gradient_hessian(mesh, theta[active], phi_el[active], field[active])
+        step, pd = newton_direction(diag, off, grad)
+        size = np.abs(step).max(axis=1)
+        full = pd & (size < FULL_STEP_RAD)
+        arrived = full & (size <= CONVERGED_STEP_RAD)  # positive definite there: a stable minimum
+        done[active[arrived]] = True
+        move = full & ~arrived
+        theta[active[move]] += step[move]
+        active = active[move]
+    poi = core_centroids(mesh, centreline(mesh, theta), k) - straight_centroids(mesh, k)
+    dx, dy = poi[..., 0].copy(), poi[..., 1].copy()
+    valid = done.copy()
+    rest = np.flatnonzero(~done)
+    if rest.size:
+        start = np.where(np.isfinite(theta0[rest]), theta0[rest], 0.0)
+        res = ELASTICA.solve_batch(scene, phi[rest], strength_tesla, initial_theta=start)
+        dx[rest], dy[rest] = res.dx_m, res.dy_m
+        valid[rest] = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
+        theta[rest] = np.nan_to_num(np.asarray(res.diagnostics["theta_rad"]))
+    return dx, dy, valid, theta
+
+
 def solve_designs(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], warm: _Warm | None = None) -> Shapes:
     """Every design of ``phi`` (N, K) at every pair by the elastica, from zero field (the ramp a
     tentacle sees) unless ``warm`` gives shapes to start Newton from (carried onto this scene's mesh
-    when it differs)."""
+    when it differs; :func:`solve_warm`)."""
     n, k = phi.shape
     dx = np.full((n, len(pairs), k), math.nan)
     dy = np.full_like(dx, math.nan)
@@ -183,10 +258,13 @@ def solve_designs(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], war
     thetas = []
     mesh = build_mesh(scene)
     for j, pair in enumerate(pairs):
-        start = None
         if warm is not None:
             start = _on_mesh(warm.theta[j], warm.edges_m, mesh.edges_m)
-        res = ELASTICA.solve_batch(scene, phi - pair.shift_rad, pair.strength_tesla, initial_theta=start)
+            dx[:, j, :], dy[:, j, :], ok, theta = solve_warm(scene, phi - pair.shift_rad, pair.strength_tesla, start)
+            valid &= ok
+            thetas.append(theta)
+            continue
+        res = ELASTICA.solve_batch(scene, phi - pair.shift_rad, pair.strength_tesla)
         dx[:, j, :], dy[:, j, :] = res.dx_m, res.dy_m
         valid &= np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
         thetas.append(np.nan_to_num(np.asarray(res.diagnostics["theta_rad"])))
@@ -236,6 +314,74 @@ def _summaries(
     ]
 
 
+def centroid_map(mesh: RodMesh, n_segments: int) -> np.ndarray:
+    """(K, n) A with core centroid x = A sin(theta) and y = -A cos(theta) (element midpoints weighted
+    by length over each core; :func:`~tentacle_core.physics.elastica.core_centroids` in matrix form)."""
+    h = mesh.length_m
+    along = np.tril(np.broadcast_to(h, (mesh.n, mesh.n)), -1) + np.diag(0.5 * h)  # midpoint i: sum_{l<i} h_l + h_i/2
+    member = (mesh.segment[None, :] == np.arange(n_segments)[:, None]).astype(float) * h
+    return np.asarray((member / member.sum(axis=1, keepdims=True)) @ along)
+
+
+def angle_response(
+    scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], nominal: Shapes, sigma_rad: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The response of each design's deflections to one ``sigma_rad`` of each magnetisation angle, to
+    second order, by the implicit function theorem at its equilibrium (no solve: one factorisation
+    of the tridiagonal Hessian per design and pair).
+
+    At an equilibrium g(theta, phi) = 0 (g the energy gradient), moving angle k by t moves the shape
+    by theta' = -H^-1 dg/dphi_k and theta'' = -H^-1 r with r_i = -B hm_i sin(psi_i) (theta'_i +
+    e_i)^2 - hg_i sin(theta_i) theta'_i^2 (e_i = 1 on core k's elements, psi = theta + phi); the
+    deflections dx = A sin(theta) (:func:`centroid_map`) then move by a = sigma A cos(theta) theta' and
+    c = sigma^2 / 2 A (cos(theta) theta'' - sin(theta) theta'^2). The central differences of one
+    sigma these replace agree to O(sigma^2) relative (1e-4 at 1 degree; ``test_robust.py`` checks).
+
+    Returns:
+        linear (C, K, S, K) and quadratic (C, K, S, K) terms (tolerance first), and (C,) whether the
+        Hessian is positive definite at the design and at the predicted shapes one sigma away on
+        either side (false: the design is within a tolerance of a stability boundary).
+    """
+    c, k = phi.shape
+    mesh = build_mesh(scene)
+    a = centroid_map(mesh, k)
+    member = (mesh.segment[:, None] == np.arange(k)[None, :]).astype(float)  # (n, K)
+    linear = np.zeros((c, k, len(pairs), k))
+    quadratic = np.zeros_like(linear)
+    stable = np.ones(c, dtype=bool)
+    for j, pair in enumerate(pairs):
+        theta = nominal.theta[j]
+        phi_el = element_angles(mesh, phi - pair.shift_rad)
+        _, diag, off = gradient_hessian(mesh, theta, phi_el, np.full(c, pair.strength_tesla))
+        psi = theta + phi_el
+        mag_cos = pair.strength_tesla * mesh.magnetic_hm * np.cos(psi)
+        mag_sin = pair.strength_tesla * mesh.magnetic_hm * np.sin(psi)
+        grav_sin = mesh.gravity_hg * np.sin(theta)
+        for i in range(c):
+            d_fac, e_fac, info = lapack.dpttrf(diag[i], off)
+            if info != 0:
+                stable[i] = False
+                continue
+            first, _ = lapack.dpttrs(d_fac, e_fac, -mag_cos[i][:, None] * member)  # (n, K) per unit angle
+            r = -mag_sin[i][:, None] * (first + member) ** 2 - grav_sin[i][:, None] * first**2
+            second, _ = lapack.dpttrs(d_fac, e_fac, -r)
+            cos0, sin0 = np.cos(theta[i])[:, None], np.sin(theta[i])[:, None]
+            linear[i, :, j, :] = (sigma_rad * a @ (cos0 * first)).T
+            quadratic[i, :, j, :] = (0.5 * sigma_rad**2 * a @ (cos0 * second - sin0 * first**2)).T
+            for sign in (1.0, -1.0):  # the Hessian at the shapes one sigma away (one column per angle)
+                shifted = theta[i][:, None] + sign * sigma_rad * first + 0.5 * sigma_rad**2 * second
+                field_part = (
+                    pair.strength_tesla
+                    * mesh.magnetic_hm[:, None]
+                    * np.cos(shifted + phi_el[i][:, None] + sign * sigma_rad * member)
+                )
+                diag_one_away = mesh.bending_diagonal[:, None] + field_part + mesh.gravity_hg[:, None] * np.cos(shifted)
+                for col in range(k):
+                    if lapack.dpttrf(diag_one_away[:, col], off)[2] != 0:
+                        stable[i] = False
+    return linear, quadratic, stable
+
+
 @dataclass
 class _Response:
     """The response of every candidate to one standard deviation of each tolerance."""
@@ -247,7 +393,8 @@ class _Response:
 
 
 def _tolerance_response(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], nominal: Shapes) -> _Response:
-    """Central differences of one sigma in each angle (one call) and each core length (2 calls per core)."""
+    """The response to one sigma of each angle (from the Hessian at the design: :func:`angle_response`)
+    and of each core length (central differences: a warm-started solve per core and sign)."""
     tol = scene.fabrication
     c, k = phi.shape
     n_tol = 2 * k
@@ -255,14 +402,9 @@ def _tolerance_response(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair
     quadratic = np.zeros_like(linear)
     ok = nominal.valid.copy()
     if tol.angle_sigma_rad > 0:
-        steps = [sign * tol.angle_sigma_rad * np.eye(k)[i] for i in range(k) for sign in (1.0, -1.0)]
-        batch = np.concatenate([phi + step for step in steps])
-        out = solve_designs(scene, batch, pairs, nominal.warm(len(steps)))
-        for i in range(k):
-            plus, minus = out.dx[(2 * i) * c : (2 * i + 1) * c], out.dx[(2 * i + 1) * c : (2 * i + 2) * c]
-            linear[:, i] = 0.5 * (plus - minus)
-            quadratic[:, i] = 0.5 * (plus + minus) - nominal.dx
-            ok &= out.valid[(2 * i) * c : (2 * i + 1) * c] & out.valid[(2 * i + 1) * c : (2 * i + 2) * c]
+        lin, quad, stable = angle_response(scene, phi, pairs, nominal, tol.angle_sigma_rad)
+        linear[:, :k], quadratic[:, :k] = lin, quad
+        ok &= stable
     if has_length_spread(scene):
         base = np.full(k, scene.cores.length_m)
         for i in range(k):

@@ -15,7 +15,8 @@ Two parts, written to ``bench/results/campaign.json`` and ``bench/results/campai
   ``train_surrogate: false`` (grid + physics designs, also in round 1), so that no round waits minutes
   for a surrogate.
 
-Usage: ``.venv/bin/python -m bench.campaign [--quick]`` (quick: fewer seeds, two rounds).
+Usage: ``.venv/bin/python -m bench.campaign [--quick]`` (default: about 4 min; quick: one seed, two
+rounds, written to ``campaign_quick.*``).
 """
 
 from __future__ import annotations
@@ -327,8 +328,18 @@ def main(argv: list[str] | None = None) -> int:
         "trim_raw_mape": [result["live"]["trim"]["start_raw_mape"], result["live"]["trim"]["best_raw_mape"]],
     }
     result["wall_s"] = time.monotonic() - t0
-    (RESULTS / "campaign.json").write_text(json.dumps(result, indent=1, default=float))
-    draw(result, RESULTS / "campaign.png")
+    result["load_average"] = list(os.getloadavg())
+    result["size"] = (
+        f"offline: {1 if args.quick else 3} seed(s) per number of identification levels; live: one "
+        f"{len(rounds)}-round campaign and one field trim on the simulated lab"
+    )
+    result["confidence"] = (
+        "the live MAPEs are one campaign (one draw of the fabricated tentacle and of the camera noise: repeat "
+        "the run for their spread); the calibration errors are maxima over the offline seeds"
+    )
+    name = "campaign_quick" if args.quick else "campaign"  # a smoke run does not overwrite the record
+    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
+    draw(result, RESULTS / f"{name}.png")
     print(json.dumps(result["targets"], indent=1, default=float))
     return 0
 

@@ -29,7 +29,11 @@ Writes ``bench/results/coil.json`` and ``coil.png`` (``--quick``: ``coil_quick.*
 Targets: setpoints within 1 %, feedback >= 20 Hz, 0 accepted goals that break a limit (the oracle's
 verdict) and 0 accepted goals during which the simulated coil broke a limit or faulted.
 
-Usage: ``.venv/bin/python -m bench.coil [--quick] [--scpi-only]``.
+Sizes: the default sends 400 fuzzed goals (200 on the 3-axis config) and soaks 40 goals per
+configuration (about 3 min on a quiet 2-core machine); ``--full`` soaks 150 per configuration (the
+soak alone took 3.6 min); ``--quick``: short dwells, 60 fuzzed goals, 15 soak goals.
+
+Usage: ``.venv/bin/python -m bench.coil [--quick | --full] [--scpi-only]``.
 """
 
 from __future__ import annotations
@@ -617,6 +621,27 @@ def issue_probes() -> dict[str, Any]:
     return out
 
 
+def _configured_scpi_rig(coil_file: Path, tries: int = 3) -> NodeRig:
+    """The node configured on the scpi backend. On a loaded machine the simulator's first ``*IDN?``
+    reply can miss the driver's 0.5 s timeout (configure then fails and the node stays
+    unconfigured): try again, and say so plainly when it never configures.
+
+    Raises:
+        RuntimeError: the node did not configure in ``tries`` attempts.
+    """
+    for attempt in range(tries):
+        rig = NodeRig(coil_file, backend="scpi")
+        if rig.node.controller is not None:
+            return rig
+        rig.close()
+        print(f"coil: the driver did not configure on the supply simulator (try {attempt + 1} of {tries})")
+        time.sleep(1.0)
+    raise RuntimeError(
+        f"the coil driver did not configure on the supply simulator in {tries} tries (its *IDN? reply was later "
+        "than timeout_s each time: a heavily loaded machine?); run `python -m bench.coil --scpi-only` again"
+    )
+
+
 def scpi_through_the_simulator(dwell: float) -> dict[str, Any]:
     """The node on the ``scpi`` backend against ``tentacle_core.sim.supply`` over TCP (real sockets).
 
@@ -636,7 +661,7 @@ def scpi_through_the_simulator(dwell: float) -> dict[str, Any]:
     folder = tempfile.TemporaryDirectory()
     coil_file = Path(folder.name) / "coil_scpi.yaml"
     coil_file.write_text(yaml.safe_dump(data))
-    rig = NodeRig(coil_file, backend="scpi")
+    rig = _configured_scpi_rig(coil_file)
     k = rig.node.controller.k_tesla_per_a
     out: dict[str, Any] = {"supply": "tentacle_core.sim.supply (kepco_bop) over TCP", "resources": sim.resources}
     try:
@@ -780,6 +805,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the benchmark; returns the JSON written."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short dwells, fewer goals (about a minute)")
+    parser.add_argument("--full", action="store_true", help="the long soak: 150 goals per configuration")
     parser.add_argument("--dwell-s", type=float, default=None, help="dwell at each ramp setpoint (real time)")
     parser.add_argument("--fuzz", type=int, default=None, help="number of fuzzed goals through the node")
     parser.add_argument("--soak", type=int, default=None, help="goals per configuration in simulated time")
@@ -791,7 +817,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.scpi_only:
         return scpi_only(dwell)
     n_fuzz = args.fuzz or (60 if args.quick else 400)
-    n_soak = args.soak or (15 if args.quick else 150)
+    n_soak = args.soak or (15 if args.quick else 150 if args.full else 40)
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     from tentacle_ros.dds import configure_environment
@@ -800,6 +826,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     report: dict[str, Any] = {
         "benchmark": "coil",
         "quick": args.quick,
+        "full": args.full,
+        "size": f"{n_fuzz} fuzzed goals (1 axis) and {n_fuzz // 2} (3 axes) through the node; {n_soak} soak goals "
+        f"per configuration in simulated time; {dwell} s dwell at each ramp setpoint",
+        "confidence": f"no accepted goal broke a limit in {n_fuzz + n_fuzz // 2} fuzzed and {2 * n_soak} soak goals: "
+        f"with 95 % confidence fewer than {300 / (n_fuzz + n_fuzz // 2):.1f} % of fuzzed and "
+        f"{300 / (2 * n_soak):.1f} % of soak goals would (rule of three); setpoint errors from 11 setpoints",
         "backend": "sim",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other work",
     }
@@ -849,6 +881,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             },
         }
     )
+    report["load_average"] = list(os.getloadavg())
     name = "coil_quick" if args.quick else "coil"
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(report, indent=2))

@@ -4,7 +4,8 @@ Writes bench/results/inverse.json and bench/results/inverse.png. Timings are wal
 2-core machine: treat them as noisy.
 
     .venv/bin/python -m bench.inverse            # default: 100 reachable and 100 unreachable targets,
-                                                 # 10 minimum-field searches (a few minutes, training included)
+                                                 # 10 minimum-field searches, the paper baseline trained
+                                                 # 10 LM epochs (about 4 min on a quiet 2-core machine)
     .venv/bin/python -m bench.inverse --full     # 200 / 200 / 20, paper baseline up to the config's epochs
     .venv/bin/python -m bench.inverse --quick    # smoke run (< ~1 min)
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -32,6 +34,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 SCENARIOS_MM = {"A": (2.0, 6.0, 5.0), "B": (-1.0, -2.0, 1.0), "C": (1.0, 0.0, -5.0)}
 PAPER_FEM_MM = {"A": (2.1, 6.4, 5.4), "B": (-1.0, -1.9, 1.1), "C": (1.0, 0.1, -4.8)}
 METHODS = ("paper_baseline", "surrogate", "surrogate+physics")
+#: LM epochs of the paper baseline in a default run (``--full``: the config's ``max_epochs``)
+DEFAULT_BASELINE_EPOCHS = 10
 
 
 def _babble_timing(scene: Any, field: float) -> dict[str, float]:
@@ -100,10 +104,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     tmp = tempfile.TemporaryDirectory()
     cache = args.cache_dir or (Path(tmp.name) if args.quick else Path("cache"))
     n_targets, n_min_field = (20, 5) if args.quick else (200, 20) if args.full else (100, 10)
-    # the paper baseline's Levenberg-Marquardt training is the slow part (minutes an epoch batch on a
-    # busy machine): the default stops at 30 epochs (early stopping usually ends it sooner)
+    # the paper baseline's Levenberg-Marquardt training is the slow part (about 7 s an epoch on a quiet
+    # 2-core machine, 12 s and more on a busy one; 100 epochs took 11 min): the default stops at 10
     full_epochs = int(cfg["paper_baseline"]["max_epochs"])
-    baseline_epochs = 3 if args.quick else full_epochs if args.full else min(30, full_epochs)
+    baseline_epochs = 3 if args.quick else full_epochs if args.full else min(DEFAULT_BASELINE_EPOCHS, full_epochs)
     t_start = time.perf_counter()
     report: dict[str, Any] = {
         "quick": args.quick,
@@ -116,7 +120,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "confidence": (
             f"median and p95 errors from {n_targets} targets (the p95 is the {max(1, n_targets // 20)}-th "
             "worst); shares (feasible, flagged) +- "
-            f"{100 * 0.5 / n_targets**0.5:.0f} % at most (binomial standard error); timings noisy"
+            f"{100 * 0.5 / n_targets**0.5:.0f} % at most (binomial standard error); timings noisy. The paper "
+            f"baseline stopped at {baseline_epochs} of the config's {full_epochs} LM epochs"
+            + (
+                ""
+                if baseline_epochs >= full_epochs
+                else " unless early stopping ended it sooner: its errors are those of a network trained less than "
+                "the paper's (an upper bound on the fully trained one's; --full trains it to the end)"
+            )
         ),
         "field_tesla": field,
         "note": "wall times on a shared 2-core machine: noisy",
@@ -225,6 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     print("unreachable", report["unreachable"])
     report["wall_time_s"] = time.perf_counter() - t_start
+    report["load_average"] = list(os.getloadavg())
     _write(report, args.quick)
     tmp.cleanup()
     return 0

@@ -5,7 +5,13 @@ the size and the confidence) and takes a few minutes, so the whole set finishes 
 shared 2-core machine; ``--full`` runs the long versions of those that have one, ``--quick`` the
 small ones (a smoke test of the whole set). ``--dask-address tcp://HOST:8786`` sends the
 one-design-at-a-time FEM solves of the benchmarks that have them to a Dask cluster. Every run writes
-bench/results/run_all.json: each benchmark's wall time and exit code, and the total.
+bench/results/run_all.json: each benchmark's wall time, CPU time, budget and exit code, and the total.
+
+Each benchmark has a wall-time budget for its default size on a quiet machine (:data:`BUDGET_S`; the
+groups' totals are what their owners hold their defaults to, and they add up to <= 30 min). The run
+prints the budgets first, then each benchmark's wall and CPU time against its budget, then the total.
+A benchmark over its budget is named, not failed: on a loaded machine its CPU time says whether the
+benchmark or the machine was slow.
 
     python -m bench.run_all [--quick | --full] [--only NAME ...] [--dask-address ADDR]
 """
@@ -16,8 +22,10 @@ import argparse
 import importlib
 import json
 import os
+import resource
 import sys
 import time
+import traceback
 from pathlib import Path
 
 from tentacle_core.progress import Progress
@@ -40,8 +48,30 @@ BENCHMARKS = (
     "paper",
 )
 #: benchmarks with a long version (``--full``) and those whose FEM solves can go to a Dask cluster
-HAS_FULL = ("forward", "inverse", "design_service", "dataset", "fidelity", "multishape", "paper")
+HAS_FULL = (
+    "forward",
+    "inverse",
+    "design_service",
+    "dataset",
+    "fidelity",
+    "multishape",
+    "robust",
+    "vision_real",
+    "paper",
+    "coil",
+    "viewer",
+)
 HAS_DASK = ("forward", "fidelity")
+#: wall-time budget of each default-size benchmark on a quiet machine, s; the groups (one owner each)
+#: hold their totals: vision 3 min, design 6 min, FEM 8 min, the rest 12 min (together 29 min)
+BUDGET_GROUPS: tuple[tuple[str, dict[str, float]], ...] = (
+    ("vision", {"vision": 90.0, "camera": 45.0, "vision_real": 45.0}),
+    ("design", {"design_service": 120.0, "multishape": 120.0, "robust": 120.0}),
+    ("FEM", {"forward": 240.0, "fidelity": 150.0, "dataset": 90.0}),
+    ("lab", {"inverse": 240.0, "bags": 150.0, "paper": 90.0, "campaign": 90.0, "coil": 90.0, "viewer": 60.0}),
+)
+BUDGET_S: dict[str, float] = {name: s for _, group in BUDGET_GROUPS for name, s in group.items()}
+TARGET_TOTAL_S = 1800.0
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -53,6 +83,24 @@ def arguments(name: str, quick: bool, full: bool, dask_address: str | None) -> l
     return argv
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) of this process and every child it has waited for, so far."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def print_budgets(names: tuple[str, ...] | list[str]) -> None:
+    """The budget of each benchmark about to run, per group, and their total."""
+    print("budgets (default size, quiet machine):", flush=True)
+    for group, members in BUDGET_GROUPS:
+        chosen = [n for n in members if n in names]
+        if chosen:
+            line = ", ".join(f"{n} {members[n] / 60:.1f}" for n in chosen)
+            print(f"  {group}: {line} (min; group {sum(members[n] for n in chosen) / 60:.1f} min)", flush=True)
+    total = sum(BUDGET_S.get(n, 0.0) for n in names)
+    print(f"  total budget {total / 60:.1f} min (target {TARGET_TOTAL_S / 60:.0f} min)", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the small versions (a smoke test)")
@@ -61,13 +109,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dask-address", default=None, help="Dask scheduler for the FEM solves")
     args = parser.parse_args(argv)
     failed = []
+    load_at_start = round(os.getloadavg()[0], 1)
     times: dict[str, dict[str, float | int]] = {}
     started = time.monotonic()
     names = args.only or BENCHMARKS
+    if not args.quick and not args.full:
+        print_budgets(names)
     progress = Progress(len(names), "bench", "benchmarks", stream=sys.stdout, min_interval_s=0.0)
     for done, name in enumerate(names):
         print(f"== bench.{name}", flush=True)
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), _children_cpu_s()
         try:
             bench_argv = arguments(name, args.quick, args.full, args.dask_address)
             result = importlib.import_module(f"bench.{name}").main(bench_argv)
@@ -75,8 +126,15 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # a benchmark that gives up says why
             code = exc.code if isinstance(exc.code, int) else 1
             print(exc, file=sys.stderr)
-        print(f"== bench.{name}: exit {code} after {time.monotonic() - t0:.0f} s", flush=True)
-        times[name] = {"wall_s": round(time.monotonic() - t0, 1), "exit": code}
+        except Exception:  # a benchmark that crashes fails alone: the run goes on to the next
+            traceback.print_exc()
+            code = 1
+        wall_s, cpu_s = time.monotonic() - t0, _children_cpu_s() - cpu0
+        budget = BUDGET_S.get(name)
+        against = "" if args.quick or args.full or budget is None else f" of a {budget:.0f} s budget"
+        over = " (over budget)" if against and budget is not None and wall_s > budget else ""
+        print(f"== bench.{name}: exit {code} after {wall_s:.0f} s{against}{over}, CPU {cpu_s:.0f} s", flush=True)
+        times[name] = {"wall_s": round(wall_s, 1), "cpu_s": round(cpu_s, 1), "budget_s": budget, "exit": code}
         progress(done + 1, note=f"last: {name}")
         if code:
             failed.append(name)
@@ -85,14 +143,21 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python -m bench.run_all" + (" --quick" if args.quick else " --full" if args.full else ""),
         "benchmarks": times,
         "total_wall_s": round(total, 1),
+        "total_budget_s": sum(BUDGET_S.get(n, 0.0) for n in names),
+        "load_average_at_start": load_at_start,
         "load_average_at_end": round(os.getloadavg()[0], 1),
-        "target_total_s": 1800,
+        "target_total_s": TARGET_TOTAL_S,
     }
     stem = "run_all_quick" if args.quick else "run_all_full" if args.full else "run_all"
     if not args.only:  # a partial run does not overwrite the record of the whole set
         RESULTS.mkdir(exist_ok=True)
         (RESULTS / f"{stem}.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(f"bench: {len(names)} benchmarks in {total / 60:.1f} min", flush=True)
+    budget_total = sum(BUDGET_S.get(n, 0.0) for n in names)
+    print(
+        f"bench: {len(names)} benchmarks in {total / 60:.1f} min (budget {budget_total / 60:.1f} min, target "
+        f"{TARGET_TOTAL_S / 60:.0f} min; load {load_at_start} at the start, {os.getloadavg()[0]:.1f} at the end)",
+        flush=True,
+    )
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0

@@ -23,8 +23,9 @@ lint: setup
 	$(PY) -m ruff format --check .
 	$(PY) -m mypy
 
+# every benchmark at its default size (<= 30 min); BENCH_ARGS=--quick is the smoke run, --full the long one
 bench: setup
-	$(PY) -m bench.run_all
+	$(PY) -m bench.run_all $(BENCH_ARGS)
 
 clean:
 	rm -rf .venv build runs

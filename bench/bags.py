@@ -497,11 +497,8 @@ def chart(result: dict[str, Any], path: Path) -> None:
     bars = [
         ("paper trial\nbefore: raw", trial["published_payload_bytes"], "grey"),
         ("paper trial\nafter", trial["bag_bytes"], "tab:blue"),
-        ("single ramp\nbefore: raw", ramps["grey"]["published_payload_bytes"], "grey"),
-        *(
-            (f"single ramp\n{k}{' as mono8' if k == 'grey' else ''}", r["bag_bytes"], "tab:green")
-            for k, r in ramps.items()
-        ),
+        ("ramp\nbefore: raw", ramps["grey"]["published_payload_bytes"], "grey"),
+        *((f"ramp\n{k}{' (mono8)' if k == 'grey' else ''}", r["bag_bytes"], "tab:green") for k, r in ramps.items()),
     ]
     ax.bar(range(len(bars)), [b / 1e6 for _, b, _ in bars], color=[c for _, _, c in bars])
     for i, (_, b, _) in enumerate(bars):

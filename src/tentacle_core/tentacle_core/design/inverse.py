@@ -55,7 +55,7 @@ from tentacle_core.design.robust import (
     ExpectedError,
     ShapePair,
     Shapes,
-    expected_errors,
+    expected_errors_grouped,
     least_sensitive,
     solve_designs,
     solve_warm,
@@ -77,9 +77,9 @@ SHIPPED_DIR = CONFIG_DIR / "trained"
 _BLAS = ThreadpoolController()
 #: the robust search's elastica calls start Newton from an earlier shape when no angle moved more than this (rad)
 WARM_START_RAD = 0.5
-#: a surrogate LM start whose step is below this in every angle has arrived (far below the 1e-3 rad
-#: finite-difference step of the physics and any fabrication tolerance)
-SURROGATE_STEP_TOL_RAD = 0.0
+#: a surrogate LM start whose accepted step lowers its squared error by less than this fraction has
+#: arrived at its basin's minimum (the physics LM finishes what is left)
+SURROGATE_STALL_REL = 1e-3
 METHODS = ("auto", "surrogate", "surrogate+physics", "grid", "grid+physics", "paper_baseline")
 
 
@@ -95,6 +95,16 @@ def load_design_config(path: str | Path | None = None) -> dict[str, Any]:
         if not isinstance(data.get(section), dict):
             raise ValueError(f"{file}: missing section '{section}'")
     return data
+
+
+@dataclass(frozen=True)
+class DesignRequest:
+    """One single-shape request, as :meth:`DesignSolver.design` takes it."""
+
+    desired_dx_m: Sequence[float]
+    field_tesla: float | None = None
+    method: str = "auto"
+    robust: bool = True
 
 
 @dataclass
@@ -468,32 +478,67 @@ class DesignSolver:
             DesignRequestError: wrong number of segments, NaN/inf, absurd deflection, unknown method,
                 field outside the configured range, or a surrogate method at a field without one.
         """
-        with _BLAS.limit(limits=1, user_api="blas"):
-            return self._design(desired_dx_m, field_tesla, method, search_min_field, robust)
+        result = self.design_many([DesignRequest(desired_dx_m, field_tesla, method, robust)], search_min_field)[0]
+        if isinstance(result, Exception):
+            raise result
+        return result
 
-    def _design(
-        self,
-        desired_dx_m: Sequence[float],
-        field_tesla: float | None,
-        method: str,
-        search_min_field: bool,
-        robust: bool,
-    ) -> DesignResult:
+    def design_many(
+        self, requests: Sequence[DesignRequest], search_min_field: bool = True
+    ) -> list[DesignResult | DesignRequestError]:
+        """Several single-shape requests at once: those at the same field strength, method and
+        robustness are solved together (every surrogate and elastica call batched over all their
+        candidates), each exactly as :meth:`design` would solve it alone; what one request gets
+        never depends on the others (no step compares across requests).
+
+        Returns:
+            One entry per request, in order: its result, or the :class:`DesignRequestError` that
+            :meth:`design` would raise for it.
+        """
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return self._design_many(requests, search_min_field)
+
+    def _design_many(
+        self, requests: Sequence[DesignRequest], search_min_field: bool
+    ) -> list[DesignResult | DesignRequestError]:
         t0 = time.perf_counter()
-        d, b = self._check(desired_dx_m, field_tesla, method)
-        flip = math.pi if b < 0 else 0.0
+        out: list[DesignResult | DesignRequestError | None] = [None] * len(requests)
+        groups: dict[tuple[float, str, bool], list[tuple[int, np.ndarray, float]]] = {}
+        for i, req in enumerate(requests):
+            try:
+                d, b, method = self._prepare(req)
+            except DesignRequestError as exc:
+                out[i] = exc
+                continue
+            groups.setdefault((self._key(b), method, req.robust), []).append((i, d, b))
+        for (_, method, robust), members in groups.items():
+            level = self._level(members[0][2])
+            solved = self._solve_many(level, [d for _, d, _ in members], method, robust)
+            for (i, d, b), result in zip(members, solved):
+                out[i] = self._finish(result, d, b, robust, search_min_field, t0)
+        return [r for r in out if r is not None]
+
+    def _prepare(self, req: DesignRequest) -> tuple[np.ndarray, float, str]:
+        """A request checked: the request, its signed field and the method it resolves to."""
+        d, b = self._check(req.desired_dx_m, req.field_tesla, req.method)
         level = self._level(b)
+        method = req.method
         if method == "auto":
             method = "surrogate+physics" if level.surrogate is not None else "grid+physics"
         if method.startswith("surrogate") and level.surrogate is None:
             raise DesignRequestError(f"no surrogate at {abs(b) * 1e3:.2f} mT: use method 'auto' or 'grid+physics'")
-        result = self._solve(level, d, method, robust)
+        return d, b, method
+
+    def _finish(
+        self, result: DesignResult, d: np.ndarray, b: float, robust: bool, search_min_field: bool, t0: float
+    ) -> DesignResult:
+        """The reachability answer, the message, and the angles flipped back for a negative field."""
         result.robust = robust
         if not result.feasible and search_min_field:
             self._min_field(d, abs(b), result)
         result.field_tesla = b
         result.message = self._message(result, self._tolerance(d))
-        if flip:
+        if b < 0:
             for arr in [
                 result.phi_rad,
                 result.grid_phi_rad,
@@ -502,126 +547,194 @@ class DesignSolver:
                 *result.alternatives,
             ]:
                 if arr.size:
-                    arr[:] = np.mod(arr + flip, 2 * math.pi)
+                    arr[:] = np.mod(arr + math.pi, 2 * math.pi)
             result.min_field_tesla = -result.min_field_tesla
         result.solve_time_s = time.perf_counter() - t0
         return result
 
-    def _solve(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> DesignResult:
-        """The named steps of the module docstring, for one positive field."""
+    def _solve_many(self, level: _Level, ds: list[np.ndarray], method: str, robust: bool) -> list[DesignResult]:
+        """The named steps of the module docstring, for requests at one positive field."""
         robust = robust and method.endswith("physics")  # only a refining method finds alternatives
-        candidates, extra = self._candidates(level, d, method, robust)
-        found = self._refine_on_physics(level, d, method, candidates, extra)
-        expected = self._expected_errors(found, d, level.field_tesla, robust)
-        best = self._choose(level, found, expected, robust)
-        result = self._result(level, d, method, found, best, expected)
-        if found.valid[best]:
-            result.near_bifurcation = self._near_bifurcation(found.phi[best], found.dx[best], level.field_tesla)
-        if not result.feasible:
-            self._shape_match(level, d, result)
-        return result
+        candidates = self._candidates(level, ds, method, robust)
+        founds = self._refine_on_physics(level, ds, method, candidates)
+        expected = self._expected_errors(founds, ds, level.field_tesla, robust)
+        results = []
+        for d, found, exp in zip(ds, founds, expected):
+            best = self._choose(level, found, exp, robust)
+            results.append((found, best, self._result(level, d, method, found, best, exp)))
+        self._near_bifurcations(level, results)
+        for d, (_, _, result) in zip(ds, results):
+            if not result.feasible:
+                self._shape_match(level, d, result)
+        return [result for _, _, result in results]
 
-    def _candidates(self, level: _Level, d: np.ndarray, method: str, robust: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Steps 1 and 2: grid starts in distinct basins, refined on the surrogate where the method says.
+    def _candidates(
+        self, level: _Level, ds: list[np.ndarray], method: str, robust: bool
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Steps 1 and 2: grid starts in distinct basins, refined on the surrogate where the method says
+        (the starts of every request in one batched LM).
 
-        Returns the candidates of the search without robustness and, robust, the extra ones: more
-        basins screened (``robust.n_starts``) and refined, the best of them distinct in angle from
-        each other and from the first (up to ``robust.candidates`` in all). The first part is exactly
-        the search without robustness, so its answer (the nearest solution) is among them.
+        Returns for each request the candidates of the search without robustness and, robust, the
+        extra ones: more basins screened (``robust.n_starts``) and refined, the best of them distinct
+        in angle from each other and from the first (up to ``robust.candidates`` in all). The first
+        part is exactly the search without robustness, so its answer (the nearest solution) is among
+        them.
         """
-        cfg, tol, sur = self.cfg, self._tolerance(d), level.surrogate
+        cfg, sur = self.cfg, level.surrogate
         none = np.zeros((0, self.scene.n_segments))
         if method == "paper_baseline":
-            return self._baseline().predict_phi(d[None, :]), none
+            return [(self._baseline().predict_phi(d[None, :]), none) for d in ds]
         n_starts = 1 if method == "grid" else cfg["n_starts"]
         keep = cfg["physics_candidates"]
-        starts = self._starts(level, d, max(n_starts, self.robust_cfg["n_starts"]) if robust else n_starts)
-        plain_starts, extra_starts = starts[:n_starts], starts[n_starts:]
-        if method.startswith("surrogate"):
-            # one batched LM for the plain and the extra starts (each start is independent); the extra
-            # ones get half the iterations: they only need to land in their basin, the physics finishes them
-            n_iter = int(cfg["surrogate_iterations"])
-            budget = np.full(starts.shape[0], max(1, n_iter // 2))
-            budget[: plain_starts.shape[0]] = n_iter
-            refined, err = surrogate_lm(
-                sur, starts, d, n_iter, tol * 1e-2, iterations_per_start=budget, step_tol_rad=SURROGATE_STEP_TOL_RAD
-            )
-            n = plain_starts.shape[0]
-            plain = refined[:n][np.argsort(err[:n])][: keep if method == "surrogate+physics" else 1]
-            if not robust or extra_starts.shape[0] == 0:
-                return plain, none
-            pool = np.concatenate([plain, refined[n:][np.argsort(err[n:])]])
-        elif method == "grid+physics":
-            plain = starts[:keep]
-            if not robust:
-                return plain, none
-            pool = starts
-        else:
-            return starts, none
-        distinct = distinct_rows(pool, np.deg2rad(cfg["alternative_separation_deg"]), pool.shape[0])
-        # rows of the pool beyond the plain ones that are distinct from them and each other
-        extra = [
-            row for row in distinct if circular_distance_to(row, plain) > np.deg2rad(cfg["alternative_separation_deg"])
+        starts = [
+            self._starts(level, d, max(n_starts, self.robust_cfg["n_starts"]) if robust else n_starts) for d in ds
         ]
+        if method.startswith("surrogate"):
+            refined = self._surrogate_refine(sur, ds, starts, n_starts)
+        out = []
+        for i in range(len(ds)):
+            if method.startswith("surrogate"):
+                phi, err = refined[i]
+                n = min(n_starts, phi.shape[0])
+                plain = phi[:n][np.argsort(err[:n])][: keep if method == "surrogate+physics" else 1]
+                pool = np.concatenate([plain, phi[n:][np.argsort(err[n:])]])
+            elif method == "grid+physics":
+                plain, pool = starts[i][:keep], starts[i]
+            else:
+                out.append((starts[i], none))
+                continue
+            if not robust or pool.shape[0] == plain.shape[0]:
+                out.append((plain, none))
+                continue
+            out.append((plain, self._extra(plain, pool)))
+        return out
+
+    def _surrogate_refine(
+        self, sur: Surrogate | None, ds: list[np.ndarray], starts: list[np.ndarray], n_plain: int
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """One batched LM on the surrogate for the starts of every request (each start is independent);
+        the extra starts get half the iterations: they only need to land in their basin, the physics
+        finishes them. Returns each request's refined starts and their errors."""
+        n_iter = int(self.cfg["surrogate_iterations"])
+        rows = [s.shape[0] for s in starts]
+        budget = np.concatenate([np.where(np.arange(n) < n_plain, n_iter, max(1, n_iter // 2)) for n in rows])
+        target = np.concatenate([np.broadcast_to(d, (n, d.size)) for d, n in zip(ds, rows)])
+        tol = np.concatenate([np.full(n, self._tolerance(d) * 1e-2) for d, n in zip(ds, rows)])
+        phi, err = surrogate_lm(
+            sur, np.concatenate(starts), target, n_iter, tol, iterations_per_start=budget, stall_rel=SURROGATE_STALL_REL
+        )
+        bounds = np.cumsum([0, *rows])
+        return [(phi[lo:hi], err[lo:hi]) for lo, hi in zip(bounds[:-1], bounds[1:])]
+
+    def _extra(self, plain: np.ndarray, pool: np.ndarray) -> np.ndarray:
+        """Rows of the pool beyond the plain ones that are distinct from them and from each other."""
+        separation = np.deg2rad(self.cfg["alternative_separation_deg"])
+        distinct = distinct_rows(pool, separation, pool.shape[0])
+        extra = [row for row in distinct if circular_distance_to(row, plain) > separation]
         n_extra = max(0, self.robust_cfg["candidates"] - plain.shape[0])
-        return plain, np.array(extra[:n_extra]).reshape(-1, self.scene.n_segments)
+        return np.array(extra[:n_extra]).reshape(-1, self.scene.n_segments)
 
     def _refine_on_physics(
-        self, level: _Level, d: np.ndarray, method: str, candidates: np.ndarray, extra: np.ndarray
-    ) -> _Found:
-        """Step 3: LM on the physics model (methods ``*+physics``), else one verification call.
+        self, level: _Level, ds: list[np.ndarray], method: str, candidates: list[tuple[np.ndarray, np.ndarray]]
+    ) -> list[_Found]:
+        """Step 3: LM on the physics model (methods ``*+physics``), else one verification call, for the
+        candidates of every request together.
 
         In the elastica every candidate (those of the plain search first, then the extra ones) is
-        verified from zero field in one batched call; only those that miss the request by more than
+        verified from zero field in one batched call; only those that miss their request by more than
         a fifth of the tolerance (where the LM would stop anyway) go through the LM, whose elastica
         calls start Newton from the shapes already solved (:class:`_WarmPhysics`), and are verified
         from zero field again (the better of the two verified designs is kept).
         """
-        tol, b, cfg = self._tolerance(d), level.field_tesla, self.cfg
-        phi = np.concatenate([candidates, extra]) if method.endswith("physics") else candidates
-        n_plain = candidates.shape[0]
-        if not method.endswith("physics"):
-            dx, dy, valid = self.physics(phi, b)
-            err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
-            return _Found(phi, dx, dy, valid, err, valid & (err <= tol), None, n_plain)
-        if self.model.name != "elastica":  # no shapes to start from: the LM from the ramp, as it always was
-            phi, dx, dy, valid = physics_lm(
-                self.physics, phi, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
-            )
-            err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
-            return _Found(phi, dx, dy, valid, err, valid & (err <= tol), None, n_plain)
-        pair = [ShapePair(d, b)]
-        shapes = solve_designs(self.scene, phi, pair)
-        err = _max_error(shapes, d)
-        todo = np.flatnonzero(shapes.valid & (err > 0.2 * tol))
-        if todo.size:
-            warm = _WarmPhysics(self.scene)
-            warm.remember(phi[todo], shapes.theta[0][todo])
-            moved, _, _, _ = physics_lm(warm, phi[todo], d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2)
-            again = solve_designs(self.scene, moved, pair)
-            better = _max_error(again, d) < err[todo]
-            phi = phi.copy()
-            phi[todo[better]] = moved[better]
-            shapes = shapes.replace(todo[better], again.subset(np.flatnonzero(better)))
+        b, cfg = level.field_tesla, self.cfg
+        refine = method.endswith("physics")
+        parts = [np.concatenate([plain, extra]) if refine else plain for plain, extra in candidates]
+        rows = [p.shape[0] for p in parts]
+        phi = np.concatenate(parts)
+        d = np.concatenate([np.broadcast_to(di, (n, di.size)) for di, n in zip(ds, rows)])
+        tol = np.concatenate([np.full(n, self._tolerance(di)) for di, n in zip(ds, rows)])
+        shapes = None
+        if not refine or self.model.name != "elastica":
+            if refine:  # no shapes to start from: the LM from the ramp, as it always was
+                phi, dx, dy, valid = physics_lm(
+                    self.physics, phi, d, b, cfg["physics_iterations"], cfg["fd_step_rad"], tol * 0.2
+                )
+            else:
+                dx, dy, valid = self.physics(phi, b)
+        else:
+            pair = [ShapePair(np.zeros(self.scene.n_segments), b)]  # the solve does not depend on the request
+            shapes = solve_designs(self.scene, phi, pair)
             err = _max_error(shapes, d)
-        dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
-        return _Found(phi, dx, dy, valid, err, valid & (err <= tol), shapes, n_plain)
-
-    def _expected_errors(self, found: _Found, d: np.ndarray, b: float, robust: bool) -> list[ExpectedError | None]:
-        """Step 4: the fabrication tolerances propagated to every design that reaches the request (robust)
-        or only to the nearest one (not robust); None for a design not evaluated."""
-        out: list[ExpectedError | None] = [None] * found.phi.shape[0]
-        which = np.flatnonzero(found.reaches) if robust else np.array([], dtype=int)
-        if which.size == 0:  # nothing reaches (or not robust): the nearest design alone
-            which = np.array([int(np.argmin(found.err))]) if np.any(np.isfinite(found.err)) else which
-        if which.size == 0:
-            return out
-        pairs = [ShapePair(d, b)]
-        cfg = {k: v for k, v in self.robust_cfg.items() if k in ROBUST_DEFAULTS}
-        nominal = found.shapes.subset(which) if found.shapes is not None else None
-        for i, e in zip(which, expected_errors(self.scene, found.phi[which], pairs, cfg, nominal=nominal)):
-            out[int(i)] = e
+            todo = np.flatnonzero(shapes.valid & (err > 0.2 * tol))
+            if todo.size:
+                warm = _WarmPhysics(self.scene)
+                warm.remember(phi[todo], shapes.theta[0][todo])
+                moved, _, _, _ = physics_lm(
+                    warm, phi[todo], d[todo], b, cfg["physics_iterations"], cfg["fd_step_rad"], tol[todo] * 0.2
+                )
+                again = solve_designs(self.scene, moved, pair)
+                better = _max_error(again, d[todo]) < err[todo]
+                phi = phi.copy()
+                phi[todo[better]] = moved[better]
+                shapes = shapes.replace(todo[better], again.subset(np.flatnonzero(better)))
+            dx, dy, valid = shapes.dx[:, 0], shapes.dy[:, 0], shapes.valid
+        err = np.where(valid, np.max(np.abs(dx - d), axis=1), np.inf)
+        bounds = np.cumsum([0, *rows])
+        out = []
+        for (plain, _), lo, hi in zip(candidates, bounds[:-1], bounds[1:]):
+            r = np.arange(lo, hi)
+            sub = shapes.subset(r) if shapes is not None else None
+            out.append(
+                _Found(phi[r], dx[r], dy[r], valid[r], err[r], valid[r] & (err[r] <= tol[r]), sub, plain.shape[0])
+            )
         return out
+
+    def _expected_errors(
+        self, founds: list[_Found], ds: list[np.ndarray], b: float, robust: bool
+    ) -> list[list[ExpectedError | None]]:
+        """Step 4: the fabrication tolerances propagated to every design that reaches its request
+        (robust) or only to the nearest one (not robust), for every request in the same batched
+        calls; None for a design not evaluated."""
+        outs: list[list[ExpectedError | None]] = []
+        groups, where = [], []
+        for found, d in zip(founds, ds):
+            outs.append([None] * found.phi.shape[0])
+            which = np.flatnonzero(found.reaches) if robust else np.array([], dtype=int)
+            if which.size == 0:  # nothing reaches (or not robust): the nearest design alone
+                which = np.array([int(np.argmin(found.err))]) if np.any(np.isfinite(found.err)) else which
+            if which.size == 0:
+                continue
+            nominal = found.shapes.subset(which) if found.shapes is not None else None
+            groups.append((found.phi[which], [ShapePair(d, b)], nominal))
+            where.append((len(outs) - 1, which))
+        if not groups:
+            return outs
+        cfg = {k: v for k, v in self.robust_cfg.items() if k in ROBUST_DEFAULTS}
+        for (i, which), errors in zip(where, expected_errors_grouped(self.scene, groups, cfg)):
+            for j, e in zip(which, errors):
+                outs[i][int(j)] = e
+        return outs
+
+    def _near_bifurcations(self, level: _Level, solved: list[tuple[_Found, int, DesignResult]]) -> None:
+        """Flag each chosen design that a field ``bifurcation_field_step`` stronger jumps or loses: Newton
+        from the design's shape (the field raised quasi-statically) where the elastica verified it,
+        else the field ramped from zero; every request's design in one call."""
+        b, step = level.field_tesla, self.cfg["bifurcation_field_step"]
+        chosen = [(f, best, r) for f, best, r in solved if f.valid[best]]
+        if not chosen:
+            return
+        phi = np.stack([f.phi[best] for f, best, _ in chosen])
+        dx = np.stack([f.dx[best] for f, best, _ in chosen])
+        if all(f.shapes is not None for f, _, _ in chosen):
+            theta = np.stack([f.shapes.theta[0][best] for f, best, _ in chosen if f.shapes is not None])
+            dx2, _, ok, _ = solve_warm(self.scene, phi, b * (1 + step), theta)
+        else:
+            dx2, _, ok = self.physics(phi, b * (1 + step))
+        sensitivity = np.max(np.abs(dx2 - dx), axis=1) / step
+        floor = np.maximum(np.max(np.abs(dx), axis=1), self.cfg["feasible_abs_m"])
+        jumps = ~ok | ~(sensitivity <= self.cfg["bifurcation_gain"] * floor)
+        for (_, _, result), flag in zip(chosen, jumps):
+            result.near_bifurcation = bool(flag)
 
     def _choose(self, level: _Level, found: _Found, expected: list[ExpectedError | None], robust: bool) -> int:
         """Step 5: robust, the reaching design of lowest expected raw MAPE; otherwise, or when none
@@ -701,14 +814,6 @@ class DesignSolver:
         if flat < len(data) and np.allclose(data.phi_rad[flat], axis[idx]):
             return axis[idx].copy(), data.dx_m[flat].copy()
         return axis[idx].copy(), np.full(idx.size, np.nan)
-
-    def _near_bifurcation(self, phi: np.ndarray, dx: np.ndarray, b: float) -> bool:
-        step = self.cfg["bifurcation_field_step"]
-        dx2, _, ok = self.physics(phi[None, :], b * (1 + step))
-        if not ok[0]:
-            return True
-        sensitivity = np.max(np.abs(dx2[0] - dx)) / step
-        return bool(sensitivity > self.cfg["bifurcation_gain"] * max(np.max(np.abs(dx)), self.cfg["feasible_abs_m"]))
 
     def _shape_match(self, level: _Level, d: np.ndarray, result: DesignResult) -> None:
         """(b) of the reachability answer: min over phi, s of |s f(phi) - d|."""
@@ -844,15 +949,19 @@ def circular_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def distinct_rows(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
-    """The first ``n`` rows of ``phi`` (in order) that are farther than ``separation_rad`` apart."""
+    """The first ``n`` rows of ``phi`` (in order) that are farther than ``separation_rad`` apart.
+
+    Greedy in order, one vectorised pass per row picked: the first row left is picked and every row
+    within ``separation_rad`` of it (on the circle, in every angle) is dropped; a row is thus picked
+    exactly when it is far from every row picked before it.
+    """
+    left = np.arange(phi.shape[0])
     picked: list[int] = []
-    for i in range(phi.shape[0]):
-        # circular_distance to every picked row at once (the multi-shape solver screens 320 rows)
-        gaps = np.mod(phi[picked] - phi[i] + math.pi, 2 * math.pi) - math.pi
-        if not picked or bool(np.all(np.max(np.abs(gaps), axis=1) > separation_rad)):
-            picked.append(i)
-            if len(picked) == n:
-                break
+    while left.size and len(picked) < n:
+        first = int(left[0])
+        picked.append(first)
+        gaps = np.mod(phi[left] - phi[first] + math.pi, 2 * math.pi) - math.pi
+        left = left[np.max(np.abs(gaps), axis=1) > separation_rad]
     return phi[picked]
 
 

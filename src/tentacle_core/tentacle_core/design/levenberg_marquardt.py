@@ -196,16 +196,22 @@ def shape_residual(f: np.ndarray, d: np.ndarray, jac: np.ndarray | None = None) 
     return r, f[:, :, None] * ds[:, None, :] + s[:, :, None] * jac
 
 
+#: damping at which a surrogate LM start counts as stuck at its local minimum (steps 1e3 times shorter
+#: than Gauss-Newton's have kept failing)
+STUCK_MU = 1e3
+
+
 def surrogate_lm(
     surrogate: Any,
     phi0: np.ndarray,
     desired_dx_m: np.ndarray,
     iterations: int = 30,
-    tol_m: float = 0.0,
+    tol_m: float | np.ndarray = 0.0,
     shape: bool = False,
     max_step_rad: float = 0.5,
     iterations_per_start: np.ndarray | None = None,
     step_tol_rad: float = 0.0,
+    stall_rel: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Batched LM on the surrogate's dx: minimise |f(phi) - d| (or the shape residual) per start.
 
@@ -216,27 +222,32 @@ def surrogate_lm(
     Args:
         surrogate: an object with ``dx_and_jacobian(phi (S, K)) -> (dx (S, K), d dx / d phi (S, K, K))``.
         phi0: (S, K) starting designs.
-        desired_dx_m: (K,) request.
+        desired_dx_m: (K,) request, or (S, K): one per start (several requests refined at once).
         iterations: at most this many LM iterations.
-        tol_m: a start stops once its max |residual| is below this.
+        tol_m: a start stops once its max |residual| is below this (a number, or one per start).
         shape: minimise the scale-free residual s* f - d instead.
         max_step_rad: largest step in any angle.
         iterations_per_start: (S,) at most this many iterations for each start (capped by ``iterations``).
         step_tol_rad: a start whose Marquardt step is smaller than this in every angle stops.
+        stall_rel: a start stops once an accepted step lowers its cost by less than this fraction,
+            or its damping has grown to :data:`STUCK_MU` (steps keep failing: a local minimum).
 
     Returns:
         (phi (S, K), max |residual| per start in metres).
     """
+    phi = np.array(phi0, dtype=float)
     d = np.asarray(desired_dx_m, dtype=float)
+    d = np.broadcast_to(d, (phi.shape[0], d.shape[-1]))  # one request per start, or one for all
+    if shape and np.ptp(d, axis=0).max(initial=0.0) > 0:
+        raise ValueError("the shape residual takes one request for every start")
 
-    def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(p: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f, jac = surrogate.dx_and_jacobian(p)
         if shape:
-            return shape_residual(f, d, jac)  # type: ignore[return-value]
-        return f - d, jac
+            return shape_residual(f, d[0], jac)  # type: ignore[return-value]
+        return f - d[rows], jac
 
-    phi = np.array(phi0, dtype=float)
-    r, jac = evaluate(phi)
+    r, jac = evaluate(phi, np.arange(phi.shape[0]))
     cost = np.sum(r * r, axis=1)
     mu = np.full(phi.shape[0], 1e-3)
     budget = np.full(phi.shape[0], iterations) if iterations_per_start is None else np.asarray(iterations_per_start)
@@ -253,10 +264,14 @@ def surrogate_lm(
         if idx.size == 0:
             break
         trial = phi[idx] + step
-        r_t, jac_t = evaluate(trial)
+        r_t, jac_t = evaluate(trial, idx)
         cost_t = np.sum(r_t * r_t, axis=1)
         ok = cost_t < cost[idx]
         acc = idx[ok]
+        if stall_rel > 0.0:  # crawling (an accepted step that barely helps) or stuck (damping run away)
+            crawl = ok & (cost[idx] - cost_t <= stall_rel * cost[idx])
+            stuck = ~ok & (mu[idx] * 10.0 >= STUCK_MU)
+            moving[idx[crawl | stuck]] = False
         phi[acc], r[acc], jac[acc], cost[acc] = trial[ok], r_t[ok], jac_t[ok], cost_t[ok]
         mu[idx] = np.clip(np.where(ok, mu[idx] * 0.3, mu[idx] * 10.0), 1e-9, 1e9)
     return phi, np.abs(r).max(axis=1)
@@ -269,7 +284,7 @@ def physics_lm(
     field_tesla: float,
     iterations: int = 4,
     fd_step_rad: float = 1e-3,
-    tol_m: float = 0.0,
+    tol_m: float | np.ndarray = 0.0,
     shape: bool = False,
     max_step_rad: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -281,11 +296,11 @@ def physics_lm(
     Args:
         physics: ``(phi (N, K), field) -> (dx (N, K), dy (N, K), valid (N,))``.
         phi0: (S, K) starting designs.
-        desired_dx_m: (K,) request.
+        desired_dx_m: (K,) request, or (S, K): one per start (several requests refined at once).
         field_tesla: the field passed to ``physics``.
         iterations: at most this many steps.
         fd_step_rad: forward-difference step.
-        tol_m: a start stops moving once its max |residual| is below this.
+        tol_m: a start stops moving once its max |residual| is below this (a number, or one per start).
         shape: minimise the scale-free residual instead.
 
     Returns:

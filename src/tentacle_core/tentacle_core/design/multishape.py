@@ -44,6 +44,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from tentacle_core.design.inverse import (
+    DesignRequest,
     DesignRequestError,
     DesignResult,
     DesignSolver,
@@ -598,7 +599,28 @@ def design_one_shape(
         DesignRequestError: as :meth:`DesignSolver.design`.
     """
     result = solver.design(desired_dx_m, field_tesla=field.tesla, method=method, robust=robust)
-    if field.angle_rad:
+    return turned_by_field_angle(result, field.angle_rad)
+
+
+def design_one_shape_many(
+    solver: DesignSolver, items: Sequence[tuple[Sequence[float], FieldVector, str, bool]]
+) -> list[DesignResult | DesignRequestError]:
+    """:func:`design_one_shape` of several ``(desired_dx_m, field, method, robust)`` requests, solved
+    together (:meth:`DesignSolver.design_many`: each gets what it would get alone).
+
+    Returns:
+        Per request its result or the :class:`DesignRequestError` :func:`design_one_shape` would raise.
+    """
+    requests = [DesignRequest(d, field.tesla, method, robust) for d, field, method, robust in items]
+    return [
+        r if isinstance(r, Exception) else turned_by_field_angle(r, field.angle_rad)
+        for r, (_, field, _, _) in zip(solver.design_many(requests), items)
+    ]
+
+
+def turned_by_field_angle(result: DesignResult, angle_rad: float) -> DesignResult:
+    """A one-axis design turned by the field's angle (every angle it returns; see :func:`design_one_shape`)."""
+    if angle_rad:
         for arr in [
             result.phi_rad,
             result.grid_phi_rad,
@@ -607,6 +629,6 @@ def design_one_shape(
             *result.alternatives,
         ]:
             if arr.size:
-                arr[:] = np.mod(arr + field.angle_rad, 2 * math.pi)
-        result.message += f" (field at {math.degrees(field.angle_rad):.1f} deg: angles turned by it)"
+                arr[:] = np.mod(arr + angle_rad, 2 * math.pi)
+        result.message += f" (field at {math.degrees(angle_rad):.1f} deg: angles turned by it)"
     return result

@@ -13,6 +13,14 @@ A request is a module-level function called as ``function(solver, *args)`` in a 
 arguments must pickle); :func:`design_multishape` is the multi-shape designer in that form. The
 pool never answers for another scene: a serving process that changes scene closes it and starts a
 new one.
+
+Single-shape designs (:func:`~tentacle_core.design.multishape.design_one_shape`) are gathered: the
+requests that arrive while every worker is busy wait in one queue, and the next worker to come free
+takes all of them (up to ``max_batch``) and solves them together
+(:meth:`~tentacle_core.design.inverse.DesignSolver.design_many`: one batched surrogate and elastica
+call per step for all their candidates, each request answered as it would be alone). A request that
+finds a worker free goes at once, so one client waits for nothing. On two cores four clients would
+otherwise queue two deep behind each other; gathered, two requests cost about 1.3 times one.
 """
 
 from __future__ import annotations
@@ -29,6 +37,8 @@ from tentacle_core.physics.field import FieldVector
 from tentacle_core.scene import Scene
 
 T = TypeVar("T")
+#: at most this many gathered single-shape requests in one batch (eight clients on two workers: four)
+MAX_BATCH = 8
 
 #: what a worker process holds: its solver (one per process) and the multi-shape designer on it
 _WORKER: dict[str, Any] = {}
@@ -78,6 +88,81 @@ def _call(function: Callable[..., T], args: tuple[Any, ...]) -> T:
     return function(_WORKER["solver"], *args)
 
 
+def _design_one_shape_batch(solver: DesignSolver, items: list[tuple[Any, ...]]) -> list[Any]:
+    """Gathered single-shape requests in a worker: each one's result or its DesignRequestError."""
+    from tentacle_core.design.multishape import design_one_shape_many
+
+    return list(design_one_shape_many(solver, items))
+
+
+class _Gatherer:
+    """Single-shape requests queued while every worker is busy, sent as one batch to the next free one."""
+
+    def __init__(self, executor: cf.ProcessPoolExecutor, workers: int, max_batch: int) -> None:
+        self._executor = executor
+        self._free = workers
+        self._max_batch = max_batch
+        self._queue: list[tuple[tuple[Any, ...], cf.Future[Any]]] = []
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._dispatch, name="design-gatherer", daemon=True)
+        self._thread.start()
+
+    def submit(self, item: tuple[Any, ...]) -> cf.Future[Any]:
+        future: cf.Future[Any] = cf.Future()
+        with self._cv:
+            if self._closed:
+                raise RuntimeError("the design pool is closed")
+            self._queue.append((item, future))
+            self._cv.notify_all()
+        return future
+
+    def _dispatch(self) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._closed or (self._queue and self._free > 0))
+                if self._closed:
+                    return
+                batch, self._queue = self._queue[: self._max_batch], self._queue[self._max_batch :]
+                self._free -= 1
+            try:
+                done = self._executor.submit(_call, _design_one_shape_batch, ([item for item, _ in batch],))
+            except RuntimeError as exc:  # the executor was shut down
+                self._release(batch, exc)
+                continue
+            done.add_done_callback(lambda f, batch=batch: self._finished(f, batch))  # type: ignore[misc]
+
+    def _finished(self, done: cf.Future[Any], batch: list[tuple[tuple[Any, ...], cf.Future[Any]]]) -> None:
+        try:
+            results = done.result()
+        except BaseException as exc:  # the worker died or the pool was closed: every request of the batch
+            self._release(batch, exc)
+            return
+        self._release([])
+        for (_, future), result in zip(batch, results):
+            if isinstance(result, BaseException):
+                future.set_exception(result)
+            else:
+                future.set_result(result)
+
+    def _release(self, batch: list[tuple[tuple[Any, ...], cf.Future[Any]]], exc: BaseException | None = None) -> None:
+        with self._cv:
+            self._free += 1
+            self._cv.notify_all()
+        for _, future in batch:
+            if exc is not None:
+                future.set_exception(exc)
+
+    def close(self) -> None:
+        """Stop dispatching; requests still queued are cancelled."""
+        with self._cv:
+            self._closed = True
+            queued, self._queue = self._queue, []
+            self._cv.notify_all()
+        for _, future in queued:
+            future.cancel()
+
+
 def design_multishape(
     solver: DesignSolver, desired_dx_m: Sequence[Sequence[float]], fields: Sequence[FieldVector], robust: bool = True
 ) -> Any:
@@ -100,7 +185,14 @@ def design_multishape(
 class DesignPool:
     """``workers`` processes answering design requests for one scene at one design field."""
 
-    def __init__(self, solver: DesignSolver, cache_dir: Path, workers: int, start_timeout_s: float = 300.0) -> None:
+    def __init__(
+        self,
+        solver: DesignSolver,
+        cache_dir: Path,
+        workers: int,
+        start_timeout_s: float = 300.0,
+        max_batch: int = MAX_BATCH,
+    ) -> None:
         """Start the workers and wait until each has loaded the solver.
 
         Args:
@@ -109,6 +201,7 @@ class DesignPool:
             cache_dir: the solver's cache.
             workers: number of processes (>= 1).
             start_timeout_s: how long the workers may take to load.
+            max_batch: at most this many single-shape requests are solved together.
 
         Raises:
             ValueError: ``workers`` < 1.
@@ -127,11 +220,13 @@ class DesignPool:
             initializer=_start_worker,
             initargs=(solver.scene, solver.field_tesla, str(cache_dir), solver.config),
         )
+        self._gatherer: _Gatherer | None = None
         try:
             self._check_workers(solver, start_timeout_s)
         except BaseException:
             self.close()
             raise
+        self._gatherer = _Gatherer(self._executor, workers, max(1, int(max_batch)))
 
     def _check_workers(self, solver: DesignSolver, timeout_s: float) -> None:
         # one probe per worker: each submit with no idle worker starts a process
@@ -151,12 +246,17 @@ class DesignPool:
 
     def run(self, function: Callable[..., T], *args: Any) -> T:
         """``function(solver, *args)`` in a free worker; its result (or its exception, re-raised here).
+        Single-shape designs (``design_one_shape``) are gathered with the others waiting (module docstring).
 
         Raises:
             DesignPoolError: the worker died (the pool is then broken; start another).
             DesignPoolClosed: the pool was closed before the request was solved.
         """
+        from tentacle_core.design.multishape import design_one_shape
+
         try:
+            if function is design_one_shape and self._gatherer is not None:
+                return self._gatherer.submit(tuple(args)).result()
             return self._executor.submit(_call, function, args).result()
         except (cf.CancelledError, cf.process.BrokenProcessPool, RuntimeError) as exc:
             # submit after shutdown is a RuntimeError; a worker stopped by close() breaks the pool
@@ -172,6 +272,8 @@ class DesignPool:
         """Stop the workers now: queued requests are cancelled, one in progress is abandoned (a worker
         holds nothing that must be saved: the caches it writes are written atomically)."""
         self._closed = True
+        if getattr(self, "_gatherer", None) is not None:
+            self._gatherer.close()  # type: ignore[union-attr]
         # the executor's own processes: shutdown(wait=False) would leave a long solve running on
         processes = list(getattr(self._executor, "_processes", {}).values())
         self._executor.shutdown(wait=False, cancel_futures=True)

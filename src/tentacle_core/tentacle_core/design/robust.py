@@ -45,6 +45,7 @@ from tentacle_core.physics.elastica import (
     centreline,
     core_centroids,
     element_angles,
+    energy,
     gradient_hessian,
     newton_direction,
     straight_centroids,
@@ -177,6 +178,17 @@ class Shapes:
         """These shapes for some of the designs only."""
         return Shapes(self.dx[rows], self.dy[rows], self.valid[rows], [t[rows] for t in self.theta], self.edges_m)
 
+    @staticmethod
+    def concat(parts: Sequence[Shapes]) -> Shapes:
+        """The shapes of several batches (on one mesh) as one."""
+        return Shapes(
+            np.concatenate([p.dx for p in parts]),
+            np.concatenate([p.dy for p in parts]),
+            np.concatenate([p.valid for p in parts]),
+            [np.concatenate([p.theta[j] for p in parts]) for j in range(len(parts[0].theta))],
+            parts[0].edges_m,
+        )
+
     def replace(self, rows: np.ndarray, other: Shapes) -> Shapes:
         """These shapes with ``rows`` taken from ``other`` (its rows in the same order, the same mesh)."""
         out = Shapes(self.dx.copy(), self.dy.copy(), self.valid.copy(), [t.copy() for t in self.theta], self.edges_m)
@@ -193,10 +205,29 @@ class Shapes:
 #: Newton steps of a warm start are taken in full while below this (rad), as the elastica does in its
 #: quadratic regime; a larger or indefinite step leaves the design to the elastica's own solver
 FULL_STEP_RAD = 0.02
+#: a longer positive definite step is taken in full when the energy falls enough (Armijo, the elastica's
+#: first line-search trial, which starts from the full step up to this size)
+ARMIJO_STEP_RAD = 0.5
 #: a warm start has converged when its Newton step is below this (rad), the elastica's tolerance
 CONVERGED_STEP_RAD = 1e-10
 #: at most this many Newton steps from a warm start (quadratic convergence needs 3-4)
 WARM_NEWTON_STEPS = 8
+
+
+#: rows per call of the elastica's Newton direction: up to this many it factorises each design with
+#: LAPACK, which for batches of tens costs a third of its vectorised sweep over the elements
+NEWTON_CHUNK = 24
+
+
+def _newton_direction(diag: np.ndarray, off: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~tentacle_core.physics.elastica.newton_direction` in chunks of :data:`NEWTON_CHUNK` rows."""
+    if diag.shape[0] <= NEWTON_CHUNK:
+        return newton_direction(diag, off, grad)
+    parts = [
+        newton_direction(diag[i : i + NEWTON_CHUNK], off, grad[i : i + NEWTON_CHUNK])
+        for i in range(0, diag.shape[0], NEWTON_CHUNK)
+    ]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def solve_warm(
@@ -208,8 +239,9 @@ def solve_warm(
     A start close to its equilibrium (the shape of a design a fraction of a degree away, or of the
     same design on a mesh a tolerance longer) converges in a few full Newton steps; each step is the
     elastica's own (its gradient, tridiagonal Hessian and Newton direction), taken in full only while
-    the Hessian is positive definite and the step below :data:`FULL_STEP_RAD`, exactly where the
-    elastica's minimiser takes full steps too. The rest (a start in another basin, a Hessian that
+    the Hessian is positive definite and the step below :data:`FULL_STEP_RAD` or, up to
+    :data:`ARMIJO_STEP_RAD`, where the energy falls enough: exactly where the elastica's minimiser
+    takes the full step too. The rest (a start in another basin, a Hessian that
     is not positive definite on the way) go to :meth:`ElasticaModel.solve_batch` with the same warm
     start, which line-searches, and ramps the field from zero where that fails. Skipping that call
     for the easy majority is what makes the tolerance propagation and the physics LM cheap: a batched
@@ -226,9 +258,16 @@ def solve_warm(
         if active.size == 0:
             break
         grad, diag, off = gradient_hessian(mesh, theta[active], phi_el[active], field[active])
-        step, pd = newton_direction(diag, off, grad)
+        step, pd = _newton_direction(diag, off, grad)
         size = np.abs(step).max(axis=1)
         full = pd & (size < FULL_STEP_RAD)
+        longer = np.flatnonzero(pd & ~full & (size < ARMIJO_STEP_RAD))
+        if longer.size:  # the elastica's first line-search trial: the full step, if the energy falls enough
+            rows = active[longer]
+            e0 = energy(mesh, theta[rows], phi_el[rows], field[rows])
+            e1 = energy(mesh, theta[rows] + step[longer], phi_el[rows], field[rows])
+            slope = np.sum(grad[longer] * step[longer], axis=1)
+            full[longer] = e1 <= e0 + 1e-4 * slope + 1e-15 * np.abs(e0)
         arrived = full & (size <= CONVERGED_STEP_RAD)  # positive definite there: a stable minimum
         done[active[arrived]] = True
         move = full & ~arrived
@@ -391,6 +430,10 @@ class _Response:
     quadratic: np.ndarray  # (C, 2K, S, K): c_i
     perturbed_valid: np.ndarray  # (C,)
 
+    def subset(self, rows: np.ndarray) -> _Response:
+        """The response of some of the candidates only."""
+        return _Response(self.nominal.subset(rows), self.linear[rows], self.quadratic[rows], self.perturbed_valid[rows])
+
 
 def _tolerance_response(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair], nominal: Shapes) -> _Response:
     """The response to one sigma of each angle (from the Hessian at the design: :func:`angle_response`)
@@ -494,22 +537,75 @@ def expected_errors(
     Raises:
         ValueError: an unknown method or config key, or angles of the wrong shape.
     """
+    return expected_errors_grouped(scene, [(phi_rad, pairs, nominal)], config, method)[0]
+
+
+def expected_errors_grouped(
+    scene: Scene,
+    groups: Sequence[tuple[np.ndarray, Sequence[ShapePair], Shapes | None]],
+    config: dict[str, Any] | None = None,
+    method: str = "auto",
+) -> list[list[ExpectedError]]:
+    """:func:`expected_errors` of several groups of designs (one group per request: its designs, its
+    pairs, its nominal shapes or None) whose pairs have the same fields: the tolerance responses of
+    every group are solved together, in the same batched calls (they do not depend on the request),
+    and each group is then summarised, and checked for linearity, on its own.
+
+    Raises:
+        ValueError: as :func:`expected_errors`, or groups at different fields.
+    """
     cfg = _config(config)
-    phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
-    if phi.ndim != 2 or phi.shape[1] != scene.n_segments or not np.all(np.isfinite(phi)):
-        raise ValueError(f"expected designs of {scene.n_segments} finite angles, got shape {phi.shape}")
     if method not in ("auto", LINEAR, MONTE_CARLO):
         raise ValueError(f"unknown propagation {method!r}: expected auto, linear or monte_carlo")
-    if not pairs:
-        raise ValueError("expected at least one (request, field) pair")
+    phis: list[np.ndarray] = []
+    pair_lists: list[list[ShapePair]] = []
+    nominals: list[Shapes | None] = []
+    for phi_rad, pairs, nominal in groups:
+        phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
+        if phi.ndim != 2 or phi.shape[1] != scene.n_segments or not np.all(np.isfinite(phi)):
+            raise ValueError(f"expected designs of {scene.n_segments} finite angles, got shape {phi.shape}")
+        if not pairs:
+            raise ValueError("expected at least one (request, field) pair")
+        propagated = scene.fabrication.any and method != MONTE_CARLO
+        if propagated and (nominal is None or nominal.dx.shape != (phi.shape[0], len(pairs), scene.n_segments)):
+            nominal = solve_designs(scene, phi, pairs)
+        phis.append(phi)
+        pair_lists.append(list(pairs))
+        nominals.append(nominal)
+    fields_of = [[(p.strength_tesla, p.shift_rad) for p in pairs] for pairs in pair_lists]
+    if any(f != fields_of[0] for f in fields_of):
+        raise ValueError("expected_errors_grouped: every group must be at the same fields")
     if not scene.fabrication.any:
-        return _exact(scene, phi, pairs)
+        return [_exact(scene, phi, pairs) for phi, pairs in zip(phis, pair_lists)]
+    n_tentacles, seed = int(cfg["n_tentacles"]), int(cfg["seed"])
     if method == MONTE_CARLO:
-        return monte_carlo_errors(scene, phi, pairs, int(cfg["n_tentacles"]), int(cfg["seed"]), "Monte Carlo (asked)")
-    if nominal is None or nominal.dx.shape != (phi.shape[0], len(pairs), scene.n_segments):
-        nominal = solve_designs(scene, phi, pairs)
-    response = _tolerance_response(scene, phi, pairs, nominal)
+        return [
+            monte_carlo_errors(scene, phi, pairs, n_tentacles, seed, "Monte Carlo (asked)")
+            for phi, pairs in zip(phis, pair_lists)
+        ]
+    known = [n for n in nominals if n is not None]
+    response = _tolerance_response(scene, np.concatenate(phis), pair_lists[0], Shapes.concat(known))
     ratio = _nonlinearity(response)
+    out, start = [], 0
+    for phi, pairs in zip(phis, pair_lists):
+        rows = np.arange(start, start + phi.shape[0])
+        start += phi.shape[0]
+        out.append(_group_errors(scene, phi, pairs, response.subset(rows), ratio[rows], cfg, method))
+    return out
+
+
+def _group_errors(
+    scene: Scene,
+    phi: np.ndarray,
+    pairs: Sequence[ShapePair],
+    response: _Response,
+    ratio: np.ndarray,
+    cfg: dict[str, Any],
+    method: str,
+) -> list[ExpectedError]:
+    """One group's expected errors from its tolerance response: linear, or Monte Carlo where the
+    linearity check fails (``auto``)."""
+    nominal = response.nominal
     suspect = nominal.valid & (~response.perturbed_valid | (ratio > float(cfg["nonlinearity_limit"])))
     if method == "auto" and np.any(suspect):
         i = int(np.flatnonzero(suspect)[0])

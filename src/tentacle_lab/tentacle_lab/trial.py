@@ -638,16 +638,58 @@ def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Po
     )
 
 
-def stop_recorder(process: subprocess.Popen[bytes]) -> None:
-    """SIGINT (the recorder closes its bag), then SIGTERM, then SIGKILL."""
-    for sig, wait_s in ((signal.SIGINT, 20.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if process.poll() is not None:
-            return
+#: after SIGINT the recorder is given this long without its bag growing before it is sent SIGTERM
+RECORDER_STALL_S = 10.0
+#: and never longer than this in all (a recorder that keeps writing but never ends)
+RECORDER_CLOSE_MAX_S = 180.0
+
+
+def _bag_progress(bag: Path) -> tuple[int, float]:
+    """Total size and latest change of the files in ``bag`` (the recorder's progress while it closes)."""
+    size, latest = 0, 0.0
+    try:
+        for f in bag.iterdir():
+            st = f.stat()
+            size, latest = size + st.st_size, max(latest, st.st_mtime)
+    except OSError:
+        pass
+    return size, latest
+
+
+def stop_recorder(process: subprocess.Popen[bytes], bag: Path | None = None) -> bool:
+    """SIGINT (the recorder writes what it holds and closes its bag), then SIGTERM, then SIGKILL.
+
+    The recorder is waited for as long as its bag keeps growing (its writer thread compresses the
+    frames it still holds; on a loaded machine that took over 20 s, and a fixed 20 s left a bag
+    without its summary), and sent SIGTERM once the bag has not changed for ``RECORDER_STALL_S``.
+
+    Returns:
+        True when the recorder ended by itself after SIGINT (its bag is closed).
+    """
+    if process.poll() is not None:
+        return process.returncode == 0
+    process.send_signal(signal.SIGINT)
+    end = time.monotonic() + RECORDER_CLOSE_MAX_S
+    last, changed = _bag_progress(bag) if bag is not None else (0, 0.0), time.monotonic()
+    while time.monotonic() < end:
+        try:
+            process.wait(timeout=0.5)
+            return process.returncode == 0
+        except subprocess.TimeoutExpired:
+            pass
+        now = _bag_progress(bag) if bag is not None else last
+        if now != last:
+            last, changed = now, time.monotonic()
+        elif time.monotonic() - changed > RECORDER_STALL_S:
+            break
+    for sig in (signal.SIGTERM, signal.SIGKILL):
         process.send_signal(sig)
         try:
-            process.wait(timeout=wait_s)
+            process.wait(timeout=5.0)
+            break
         except subprocess.TimeoutExpired:
             continue
+    return False
 
 
 def wait_for_the_lab(session: Any, watch: LabWatch, timeout_s: float) -> None:
@@ -733,7 +775,12 @@ def run_trial(
                 session.guard = None
             session.spin_for(0.3)
     finally:
-        stop_recorder(recorder)
+        closed = stop_recorder(recorder, bag)
+    if not closed:  # the trial ran, but its bag lacks the summary: say so rather than report a bag that is not one
+        raise TrialError(
+            f"the recorder did not close {bag} (exit code {recorder.returncode}); `tentacle bag repair {bag}` "
+            "writes a closed copy of what it holds"
+        )
     return bag, summary
 
 

@@ -17,7 +17,11 @@
 4. End to end across processes: ``sim_camera_node`` -> ``vision_node`` (config/fastdds.xml), the rate
    of /camera/image_raw and /vision/deflections seen by a third process.
 
-Run: ``.venv/bin/python -m bench.vision [--quick]``; writes bench/results/vision.json and vision.png.
+Run: ``.venv/bin/python -m bench.vision [--quick | --full]``; writes bench/results/vision.json and
+vision.png (``--quick``: vision_quick.*, ``--full``: vision_full.*). The default size (240 error-study
+frames, 16 a condition, 150 timed frames a rod kind, 8 s end to end) takes about 1.5 min on a quiet
+2-core machine; ``--full`` (528, 40, 300, 15 s) about four times that. The JSON's ``run`` says the
+size, the confidence that size gives, the time of each stage and the machine's load.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -716,22 +721,47 @@ def chart(report: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+#: (error-study frames, single-specimen field step T, frames per condition, fps frames, end-to-end s)
+SIZES = {
+    "quick": (48, 0.008, 6, 30, 4.0),
+    "default": (240, 0.004, 16, 150, 8.0),
+    "full": (528, 0.002, 40, 300, 15.0),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small version for smoke tests (< 1 min)")
-    parser.add_argument("--frames", type=int, default=0, help="frames of the error study (default 528, quick 48)")
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a small version for smoke tests (< 1 min)")
+    size.add_argument("--full", action="store_true", help="the long version (~4x the default's frames)")
+    parser.add_argument("--frames", type=int, default=0, help="frames of the error study (default 240)")
     parser.add_argument("--no-end-to-end", action="store_true", help="skip the cross-process part")
     args = parser.parse_args(argv)
+    name = "quick" if args.quick else "full" if args.full else "default"
+    n_default, field_step, per, n_fps, e2e_s = SIZES[name]
     rng = np.random.default_rng(2024)
-    n = args.frames or (48 if args.quick else 528)
+    n = args.frames or n_default
+    started = time.perf_counter()
+    elapsed: dict[str, float] = {}
+
+    def stage(key: str, t0: float) -> None:
+        elapsed[key] = time.perf_counter() - t0
+
     print(f"accuracy over {n} frames", flush=True)
-    report = {"accuracy": accuracy(n, rng)}
-    fields = np.array([-0.010, -0.004, 0.004, 0.010]) if args.quick else np.arange(-0.010, 0.0101, 0.002)
+    t0 = time.perf_counter()
+    report: dict[str, Any] = {"accuracy": accuracy(n, rng)}
+    stage("accuracy", t0)
+    t0 = time.perf_counter()
+    fields = np.array([-0.010, -0.004, 0.004, 0.010]) if args.quick else np.arange(-0.010, 0.0101, field_step)
     report["single_specimen_tip"] = single_specimen_tip(fields, rng)
-    per = 6 if args.quick else 40
+    stage("single_specimen_tip", t0)
     print(f"conditions, {per} frames each", flush=True)
+    t0 = time.perf_counter()
     report["conditions"] = conditions(per, rng)
-    report["segmentation_fps"] = segmentation_fps(30 if args.quick else 300, rng)
+    stage("conditions", t0)
+    t0 = time.perf_counter()
+    report["segmentation_fps"] = segmentation_fps(n_fps, rng)
+    stage("segmentation_fps", t0)
     fps = report["segmentation_fps"]
     print(
         "segmentation (1 thread): "
@@ -742,8 +772,27 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     if not args.no_end_to_end:
-        report["end_to_end"] = end_to_end(4.0 if args.quick else 15.0)
+        t0 = time.perf_counter()
+        report["end_to_end"] = end_to_end(e2e_s)
+        stage("end_to_end", t0)
         print(f"end to end: {report['end_to_end']}", flush=True)
+    report["run"] = {
+        "size": name,
+        "error_study_frames": n,
+        "single_specimen_fields_mT": len(fields),
+        "frames_per_condition": per,
+        "fps_frames_per_rod_kind": n_fps,
+        "end_to_end_s": None if args.no_end_to_end else e2e_s,
+        "confidence": (
+            f"an RMS over N frames has a relative standard error of about 1/sqrt(2N): {1 / math.sqrt(2 * per):.0%} "
+            f"per condition ({per} frames), {1 / math.sqrt(2 * max(n // 24, 1)):.0%} per error-study cell; "
+            "counts of frames over 0.5 mm bound the rate only to ~1/N (--full: 40 frames a condition)"
+        ),
+        "elapsed_s": elapsed,
+        "total_s": time.perf_counter() - started,
+        "load_average_1min": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
+    }
     cells = [
         c
         for c in report["accuracy"]["cells"]
@@ -824,8 +873,9 @@ def main(argv: list[str] | None = None) -> int:
         "quick": bool(args.quick),
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "vision.json").write_text(json.dumps(report, indent=2))
-    chart(report, RESULTS / "vision.png")
+    stem = {"quick": "vision_quick", "full": "vision_full", "default": "vision"}[name]
+    (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=2))
+    chart(report, RESULTS / f"{stem}.png")
     print(json.dumps(report["summary"], indent=2))
     return 0
 

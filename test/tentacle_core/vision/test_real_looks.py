@@ -57,11 +57,9 @@ def test_a_cable_touching_the_tip_is_named():
     assert all(valid for valid, *_ in rows)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 21: the fast square-cut path (needed for the frame rate) takes a 1 mm rounded tip as square",
-)
 def test_a_rounded_tip_is_found_within_the_tolerance():
+    """A 1 mm rounded cap (a semicircle on the 2 mm rod): not taken for a square cut, whose
+    half-width point lies 0.13 mm before the end."""
     rows = _measure(Appearance(tip_shape="round", tip_length_m=0.001))
     for valid, found, poi, tip, status in rows:
         assert valid and found, status
@@ -71,13 +69,7 @@ def test_a_rounded_tip_is_found_within_the_tolerance():
 @pytest.mark.parametrize(
     "look, kind",
     [
-        pytest.param(
-            Appearance(tip_shape="taper", tip_length_m=0.003),
-            "cores",
-            marks=pytest.mark.xfail(
-                strict=True, reason="issue 21 target missed by a hair: one of three frames' tip 0.0507 mm off (0.05)"
-            ),
-        ),
+        (Appearance(tip_shape="taper", tip_length_m=0.003), "cores"),
         (Appearance(rod_style="uniform", rod_level=60.0, tip_shape="taper", tip_length_m=0.008), "uniform"),
     ],
     ids=["cored-3mm", "uniform-4-widths"],

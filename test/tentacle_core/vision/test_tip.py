@@ -37,3 +37,14 @@ def test_a_cable_past_the_end_is_not_the_end():
 
 def test_no_end_in_view():
     assert fit_end(A, np.full(A.size, 38.0), 0.0, 0.8, True) is None
+
+
+@pytest.mark.parametrize("length", [10.0, 20.0])
+def test_a_short_rounded_end_is_not_taken_for_a_square_cut(length):
+    """The quick square cut (no shape fit) must not take a rounded cap: its half-width point lies
+    0.13 of the cap's length before the end, and its width reaches nine tenths of the rod's only
+    0.43 of it before that (a blurred square within 1.28 blur)."""
+    width = 38.0 * blurred_width(A, 20.0, "round", length, 0.8) + np.random.default_rng(2).normal(0.0, 0.3, A.size)
+    fit = fit_end(A, width, 0.0, 0.8, True, 168.0, 20.0, solid_fraction=0.65)
+    assert fit is not None and fit.shape == "round"
+    assert fit.a_end == pytest.approx(20.0, abs=0.3)

@@ -771,8 +771,13 @@ def find_free_end(
     plateau_rows = (a > -3.0 * half) & (a < -0.3 * half)
     if not plateau_rows.any():
         plateau_rows = a < 0
-    # the host's level: its brightest part (dark cores inside a light host lie below it)
-    level = float(np.percentile(f[plateau_rows][:, np.abs(b) < 0.6 * half], 90)) if plateau_rows.any() else 0.0
+    # the host's level: its brightest part (dark cores inside a light host lie below it), in the
+    # last rod's width before the end (a dark host's darker core further back would pass for it)
+    centre = np.abs(b) < 0.6 * half
+    last_width = plateau_rows & (a > -1.2 * half)
+    level = float(np.percentile(f[last_width][:, centre], 90)) if last_width.sum() >= 4 else 0.0
+    if level < 8.0 and plateau_rows.any():
+        level = float(np.percentile(f[plateau_rows][:, centre], 90))
     if level < 8.0:
         return EndEstimate.missing(
             f"tip not found: the rod's end is only {abs(level):.0f} grey levels from the "
@@ -788,7 +793,9 @@ def find_free_end(
     frac = rod_fraction(raw, 3.0 * (blur if math.isfinite(blur) else 1.0) + 1.5, np.abs(f) > SOLID_FRACTION * level)
     width = frac.sum(axis=1)
     longest = 8.0 * half if max_narrowing_px is None else float(max_narrowing_px)
-    fit = fit_end(a, width, 0.0, blur if math.isfinite(blur) else 1.0, math.isfinite(blur), longest, half + 4.0)
+    fit = fit_end(
+        a, width, 0.0, blur if math.isfinite(blur) else 1.0, math.isfinite(blur), longest, half + 4.0, SOLID_FRACTION
+    )
     if fit is None:
         return EndEstimate.missing("tip not found: the rod goes on beyond the traced end")
     a_end = fit.a_end

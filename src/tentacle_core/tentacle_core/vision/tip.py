@@ -27,6 +27,9 @@ from scipy.special import erf
 
 END_SHAPES = ("taper", "round")
 SQUARE_PREFERENCE = 1.1  # a square cut is taken while its residual is within 10 % of the best fit's
+#: a square cut is taken at once (no shape fit) while it fits within this rms (widths): rendered
+#: square ends fit within 0.08 (at 15 px/mm, bent, the rows cross the end face a little obliquely)
+SQUARE_RMS = 0.1
 _GRID_PX = 0.2  # grid of the blurred models
 
 
@@ -153,24 +156,38 @@ def erf_vec(x: np.ndarray) -> np.ndarray:
     return np.asarray(erf(x), float)
 
 
-def _square_at_half(a: np.ndarray, w: np.ndarray, w0: float, blur_px: float) -> EndFit | None:
-    """A square cut at the half-width point, when that fits as well as the noise allows (most ends:
-    the full fit is then not needed); None otherwise."""
+def _square_at_half(
+    a: np.ndarray, w: np.ndarray, w0: float, blur_px: float, solid_fraction: float | None = None
+) -> EndFit | None:
+    """A square cut at the half-width point, when the end looks like one (most ends: the full fit
+    is then not needed); None otherwise.
+
+    A blurred square cut reaches nine tenths of its width within ``1.28 blur`` of its half-width
+    point; a rounded end of length L only ~0.43 L before it, a tapering one 0.4 L: an end that
+    takes more than a pixel longer than the blur allows is not square. The cut is also compared
+    with the widths (as they are, and as the width measure sees them when rows whose contrast
+    exceeds ``solid_fraction`` count in full: rod.py's solid part) within ``SQUARE_RMS``.
+    """
     above = np.nonzero(w >= 0.5 * w0)[0]
     j = int(above[-1])
     if j + 1 >= len(a):
         return None
     a_end = float(a[j] + (w[j] - 0.5 * w0) / max(w[j] - w[j + 1], 1e-9) * (a[j + 1] - a[j]))
     sigma = max(blur_px, 0.3)
-    model = 0.5 * w0 * (1.0 + erf((a_end - a) / (math.sqrt(2.0) * sigma)))
+    full = np.nonzero((w >= 0.9 * w0) & (a < a_end))[0]
+    if not full.size or a_end - float(a[full[-1]]) > 1.28 * sigma + 1.0:
+        return None  # the width falls slowly before the half-width point: rounded or tapering
+    fraction = 0.5 * (1.0 + erf((a_end - a) / (math.sqrt(2.0) * sigma)))
     near = np.abs(a - a_end) < 6.0 * sigma + 4.0
-    rms = float(np.sqrt(np.mean(((model - w)[near] / w0) ** 2)))
-    # the noise of the width from the window's last rows (the settled background past the end)
-    tail = w[-max(5, len(w) // 10) :]
-    noise = float(np.std(tail) / w0)
-    if rms > max(0.045, 3.0 * noise):
+    models = [fraction] if solid_fraction is None else [fraction, np.where(fraction > solid_fraction, 1.0, fraction)]
+    rms = min(float(np.sqrt(np.mean(((w0 * m - w)[near] / w0) ** 2))) for m in models)
+    # the noise of the width from the settled background past the end, row to row (robust)
+    beyond = a > a_end + 4.0 * sigma + 1.0
+    tail = w[beyond] if int(beyond.sum()) >= 6 else w[-6:]
+    noise = float(1.4826 * np.median(np.abs(np.diff(tail))) / math.sqrt(2.0) / w0)
+    if rms > max(SQUARE_RMS, 3.0 * noise):
         return None
-    return EndFit(a_end, "square", 0.0, sigma, w0, rms, 0.3 + 0.5 * sigma * rms / max(noise, 1e-3) * 0.1)
+    return EndFit(a_end, "square", 0.0, sigma, w0, rms, 0.3 + sigma * rms)
 
 
 def fit_end(
@@ -181,6 +198,7 @@ def fit_end(
     blur_known: bool = False,
     max_narrowing_px: float = math.inf,
     settle_px: float = 8.0,
+    solid_fraction: float | None = None,
 ) -> EndFit | None:
     """The end of a rod whose width along its axis ``a_px`` is ``width_px`` (the rod at small a).
 
@@ -192,6 +210,8 @@ def fit_end(
         blur_known: the blur is known (from the rod's sides): fitted only within 10 % of the hint.
         max_narrowing_px: the longest narrowing end considered.
         settle_px: how long the background must follow the end (:func:`end_window`).
+        solid_fraction: rows of the width measure whose contrast exceeds this count in full
+            (:func:`_square_at_half`); None: the width is a plain sum.
 
     Returns:
         The better of the two families' fits, or None when the width never falls (no end in view).
@@ -219,7 +239,7 @@ def fit_end(
         return None
     a_half = float(a[above[-1] + 1])  # the last fall below half the width
     span = max(a_half - float(a[0]), 1.0)
-    quick = _square_at_half(a, w, w0, blur_hint_px)
+    quick = _square_at_half(a, w, w0, blur_hint_px, solid_fraction)
     if quick is not None:
         return quick
     fits: list[tuple[float, str, np.ndarray, np.ndarray | None]] = []

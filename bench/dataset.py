@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--max-workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="elastica designs (a smoke test)")
     args = ap.parse_args(argv)
+    t_start, load_start = time.perf_counter(), os.getloadavg()[0]
     scene = load_scene()
     field = scene.default_field_tesla
     model, options = ("elastica", {}) if args.quick else (TARGET_MODEL, dict(TARGET_OPTIONS))
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "field_tesla": field,
         "n_designs": len(designs),
         "cpu_count": os.cpu_count(),
-        "load_average_at_end": list(os.getloadavg()),
+        "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         "runs": runs,
         "speed_up_per_added_worker": [runs[i]["speed_up"] - runs[i - 1]["speed_up"] for i in range(1, len(runs))],
         "shipped_dataset": {
@@ -124,6 +125,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "valid": int(shipped.valid.sum()) if shipped is not None else None,
             "sampling": header.get("sampling"),
             "rebuild": header.get("rebuild"),
+            "n_antiparallel": header.get("n_antiparallel"),
         },
         "full_build_estimate_s": {str(r["workers"]): n_full / r["designs_per_s"] for r in runs},
         "note": "2 cores shared with other jobs: the speed-up is bounded by the free cores, not by Dask",
@@ -134,6 +136,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "+-30 % or more on the shared machine; the speed-up is bounded by the free cores"
         ),
     }
+    result["wall_s"] = time.perf_counter() - t_start
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "dataset_quick" if args.quick else "dataset"
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=1))

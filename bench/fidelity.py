@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     n_verify = args.verify if args.verify is not None else 8 if args.full else 2
     repeats = args.repeats or (5 if args.full else 3)
     cluster.connect(args.dask_address)
+    t_start, load_start = time.perf_counter(), os.getloadavg()[0]
     scene = load_scene()
     field = scene.default_field_tesla
     file = dataset_path(scene, field)
@@ -188,6 +190,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ),
         "parallel_parts": cluster.describe(),
         "timing_note": "2 cores shared with other jobs: timings are noisy",
+        "wall_s": time.perf_counter() - t_start,
+        "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "fidelity_quick" if args.quick else "fidelity"

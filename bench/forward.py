@@ -17,12 +17,15 @@ Three references:
   shooting to ~1e-9 in the tests). Error against it = discretisation (for elastica) or the difference
   from the planar inextensible rod (for the others).
 
-Sizes (every FEM part has a wall-time budget, so the run time is bounded on a busy machine too):
-default ~8 min (fem3d 90 s on the benchmark designs, 150 s at the other fields shared equally so
-that each field gets at least one fem3d design, 20 s per FEM level,
-fem2d 45 s on the dataset; fem3d's own discretisation entry carried over from the last run that
-measured it); ``--full`` ~40 min or more (600 / 300 s, the reference level checked against the finer
-one on two designs, 150 s per level, fem2d on every dataset design); ``--quick`` < 1 min (no table).
+Sizes (every FEM part has a wall-time budget, so the run time is bounded on a busy machine too; a
+budget is checked before each solve, so every part solves at least its first design):
+default ~3-4 min on a quiet machine (fem3d 30 s on the benchmark designs, 30 s at the other fields
+shared equally, i.e. the first design of each field, 10 s per FEM level, fem2d 20 s on the dataset;
+fem3d's own discretisation entry carried over from the last run that measured it): the 5 mT figures
+rest on the shipped fem3d dataset's every design (176), which costs no FEM here; ``--full`` ~40 min
+or more (600 / 300 s, the reference level checked against the finer one on two designs, 150 s per
+level, fem2d on every dataset design); ``--quick`` < 1 min (no table). The JSON says the size, the
+confidence, the wall time of each part and the load average.
 ``--dask-address tcp://HOST:8786`` sends the one-design-at-a-time FEM solves to a Dask cluster.
 
     .venv/bin/python -m bench.forward [--quick | --full] [--dask-address ADDR]
@@ -36,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import time
 import tracemalloc
@@ -62,6 +66,19 @@ SUBSET = (0, 9, 4, 8)
 NO_DEFLECTION_M = 1e-6
 #: designs for the level check: non-antiparallel (near-antiparallel ones take minutes at the finer level)
 CHECK = (0, 9, 1)
+
+
+class PartTimer:
+    """Wall time of each named part of the run, in order (the JSON's ``part_wall_s``)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def done(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = round(now - self._last, 2)
+        self._last = now
 
 
 def fem3d_name(level: int) -> str:
@@ -481,7 +498,17 @@ def multifidelity_row(
         "time_single_call_s": single,
         "errors": errors,
         "note": f"worst of {held['n_held_out']} held-out fem3d designs of {fit['dataset']} "
-        f"(trained on {held['n_train']}) and 8-fold cross-validation over all of them",
+        f"(trained on {held['n_train']}) and 8-fold cross-validation over all "
+        f"{held.get('cv8_n_designs', held['n_train'] + held['n_held_out'])} of them",
+        "fit_file": fit_path(dataset_path(scene, field)).name,
+        "fit_created_utc": fit.get("created_utc"),
+        "held_out_max_rel_error": held["held_out_max_rel_error"],
+        "held_out_errors_by_regime": held["held_out_errors_by_regime"],
+        "cv8_max_rel_error": held.get("cv8_max_rel_error"),
+        "cv8_median_rel_error": held.get("cv8_median_rel_error"),
+        "cv8_errors_by_regime": held.get("cv8_errors_by_regime", {}),
+        "cv8_n_designs": held.get("cv8_n_designs"),
+        "elastica_held_out_max_rel_error": held.get("elastica_held_out_max_rel_error"),
     }
     if phi is not None and ref5 is not None:
         e = rel_errors(model.solve_batch(scene, phi, field).dx_m, ref5["ref"])
@@ -633,7 +660,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--dataset-fem2d-budget-s",
         type=float,
         default=None,
-        help="wall time for fem2d on the shipped fem3d dataset's designs (45; full: 900; quick: 0)",
+        help="wall time for fem2d on the shipped fem3d dataset's designs (20; full: 900; quick: 0)",
     )
     ap.add_argument(
         "--add-multifidelity",
@@ -645,13 +672,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--fem3d-budget-s",
         type=float,
         default=None,
-        help="wall time for the fem3d reference on the 5 mT design set (90; full: 600; quick: 8)",
+        help="wall time for the fem3d reference on the 5 mT design set (30; full: 600; quick: 8)",
     )
     ap.add_argument(
         "--fem3d-fields-budget-s",
         type=float,
         default=None,
-        help="wall time for fem3d at the other fields of the accuracy table, shared equally (150; full: 300; quick: 0)",
+        help="wall time for fem3d at the other fields of the accuracy table, shared equally (30; full: 300; quick: 0)",
     )
     ap.add_argument(
         "--fem3d-check-designs",
@@ -664,7 +691,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--fem-budget-s",
         type=float,
         default=None,
-        help="wall time per FEM model and level of the convergence table (20; full: 150; quick: 8)",
+        help="wall time per FEM model and level of the convergence table (10; full: 150; quick: 8)",
     )
     args = ap.parse_args(argv)
     if args.add_multifidelity:
@@ -677,19 +704,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return value if value is not None else small if quick else full if args.full else default
 
     level = int(pick(args.fem3d_level, 1, 1, 0))
-    budget3 = pick(args.fem3d_budget_s, 600.0, 90.0, 8.0)
-    budget_fields = pick(args.fem3d_fields_budget_s, 300.0, 150.0, 0.0)
+    budget3 = pick(args.fem3d_budget_s, 600.0, 30.0, 8.0)
+    budget_fields = pick(args.fem3d_fields_budget_s, 300.0, 30.0, 0.0)
     # the finer fem3d level takes minutes a design (over ten on a busy machine): --full measures it
     n_check = int(pick(args.fem3d_check_designs, 2, 0, 0))
     budget_check = pick(args.fem3d_check_budget_s, 300.0, 0.0, 0.0)
-    budget_fem = pick(args.fem_budget_s, 150.0, 20.0, 8.0)
-    budget_dataset = pick(args.dataset_fem2d_budget_s, 900.0, 45.0, 0.0)
+    budget_fem = pick(args.fem_budget_s, 150.0, 10.0, 8.0)
+    budget_dataset = pick(args.dataset_fem2d_budget_s, 900.0, 20.0, 0.0)
     scene = load_scene()
     phi = design_set(2 if quick else 22)
     field = 0.005
     t_start = time.perf_counter()
+    load_start = os.getloadavg()[0]
+    parts = PartTimer()
     ref_el = elastica_reference(scene, phi, field)
     ref5 = fem3d_reference(scene, phi, field, level, budget3, ref_el)
+    parts.done("fem3d reference at 5 mT")
     print(
         f"fem3d reference: {int(ref5['ok'].sum())}/{len(phi)} designs ok, {time.perf_counter() - t_start:.0f} s",
         flush=True,
@@ -730,6 +760,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     el_default = run_single("elastica", scene, phi, field, {}, 1e9)
     lin = run_single("linear", scene, phi, field, {}, 1e9)
     result["convergence"]["linear"] = [summarise("linear", {}, lin, refs, phi, scene, field)]
+    parts.done("elastica and linear convergence")
     print(f"elastica/linear done, {time.perf_counter() - t_start:.0f} s", flush=True)
     # fem2d levels; fem3d levels around the reference (the reference level is the reference run itself)
     check, fine = fem3d_check(scene, phi, field, level, ref5, ref5["run"]["times"], budget_check, n_check)
@@ -778,6 +809,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{ran} of {len(phi)} ({level + 1} on {n_check} by design); "
         f"budget {budget_fem:.0f} s per level ({budget3:.0f} s for the reference)"
     )
+    parts.done("fem2d and fem3d convergence")
     print(f"fem convergence done, {time.perf_counter() - t_start:.0f} s", flush=True)
     # per design: which reference, and how far each model is from it
     e_el = rel_errors(el_default["dx"], ref5["ref"])
@@ -802,15 +834,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result["ramp"] = ramp(
         [("linear", {}), ("elastica", {})] + ([] if quick else [("fem2d", {})]), level, 10.0 if quick else budget_fem
     )
+    parts.done("single-segment ramp")
     print(f"ramp done, {time.perf_counter() - t_start:.0f} s", flush=True)
     result["single_design_time_s"] = {"elastica_default": single_design_time(scene, 20 if quick else 200)}
     result["sweep"] = sweep(scene, 30.0 if quick else 15.0)
+    parts.done("elastica single-design time and sweep")
     fields = [0.005, 0.001] if quick else [5e-5, 2e-4, 5e-4, 1e-3, 2e-3, 0.005, 0.008]
     fem_rows = fem_accuracy_rows(scene, phi, field, result["convergence"], level, check)
     if not quick:
         result["multifidelity"] = multifidelity_row(scene, phi, field, ref5)
         fem_rows["multifidelity"] = {k: result["multifidelity"][k] for k in ("time_per_design_s", "errors", "note")}
+        parts.done("multifidelity")
     table, per_field = accuracy_table(scene, phi, fields, ref5, fem_rows, level, budget_fields, budget_dataset)
+    parts.done("accuracy table (other fields, shipped dataset)")
     if "fem3d" not in table["models"] and not quick:
         carried = carried_fem3d_row()
         if carried is not None:
@@ -819,6 +855,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result["fem3d_other_fields"] = per_field.get("fem3d", {})
     result["shipped_datasets"] = per_field.get("datasets", {})
     result["total_wall_s"] = time.perf_counter() - t_start
+    result["part_wall_s"] = parts.seconds
+    result["load_average_1min"] = {"start": load_start, "end": os.getloadavg()[0]}
     result["parallel_parts"] = cluster.describe()
     result["command"] = "python -m bench.forward" + (" --quick" if quick else " --full" if args.full else "")
     n_fem3d = int(ref5["ok"].sum())
@@ -827,6 +865,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{len(phi)} benchmark designs at 5 mT (fem3d L{level} on {n_fem3d} within {budget3:.0f} s), "
         f"{len(fields)} fields, {n_dataset} designs of the shipped fem3d datasets; FEM budgets "
         f"{budget_fem:.0f} s per level, {budget_fields:.0f} s for fem3d at the other fields"
+        + ("" if quick or args.full else " (default; --full: 600 s fem3d, 150 s per level, 300 s at the other fields)")
     )
     result["confidence"] = (
         "every error is a maximum over the designs solved: a lower bound on the true worst case, tighter "

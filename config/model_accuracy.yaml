@@ -4,7 +4,7 @@
 # at a field with a shipped fem3d dataset (config/datasets/) also against its every design: the
 # worse of the two is kept. fem3d's own entry is its discretisation error (reference level vs
 # the next finer one); multifidelity's is its held-out and cross-validated error on its dataset.
-# Size: 32 benchmark designs at 5 mT (fem3d L1 on 1 within 90 s), 7 fields, 160 designs of the shipped fem3d datasets; FEM budgets 20 s per level, 150 s for fem3d at the other fields.
+# Size: 32 benchmark designs at 5 mT (fem3d L1 on 2 within 30 s), 7 fields, 176 designs of the shipped fem3d datasets; FEM budgets 10 s per level, 30 s for fem3d at the other fields (default; --full: 600 s fem3d, 150 s per level, 300 s at the other fields).
 reference: fem3d mesh_level 1 where it converges to a stable shape, else elastica
   Richardson extrapolation of n_elements 192 and 384
 references:
@@ -20,15 +20,15 @@ references:
     384; 2 designs vs fem3d mesh_level 1
   lambda_2-8_antiparallel: 26 designs vs elastica Richardson extrapolation of n_elements
     192 and 384
-  lambda_8-30: 36 designs vs elastica Richardson extrapolation of n_elements 192 and
-    384; 71 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz; 2 designs
+  lambda_8-30: 35 designs vs elastica Richardson extrapolation of n_elements 192 and
+    384; 71 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz; 3 designs
     vs fem3d mesh_level 1
   lambda_8-30_antiparallel: 26 designs vs elastica Richardson extrapolation of n_elements
-    192 and 384; 89 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz
-  lambda_30-inf: 17 designs vs elastica Richardson extrapolation of n_elements 192
-    and 384; 2 designs vs fem3d mesh_level 1
-  lambda_30-inf_antiparallel: 12 designs vs elastica Richardson extrapolation of n_elements
-    192 and 384; 1 designs vs fem3d mesh_level 1
+    192 and 384; 105 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz
+  lambda_30-inf: 18 designs vs elastica Richardson extrapolation of n_elements 192
+    and 384; 1 designs vs fem3d mesh_level 1
+  lambda_30-inf_antiparallel: 13 designs vs elastica Richardson extrapolation of n_elements
+    192 and 384
 metric: max over designs of max_k |dx_k - ref_k| / max_k |ref_k|
 cost_order:
 - linear
@@ -38,7 +38,7 @@ cost_order:
 - fem3d
 models:
   linear:
-    time_per_design_s: 4.828437499782012e-05
+    time_per_design_s: 6.105206250595074e-05
     errors:
       lambda_0-0.5: 0.005940201595404496
       lambda_0-0.5_antiparallel: 0.0010021830324748891
@@ -47,11 +47,11 @@ models:
       lambda_2-8: 0.018926901307587896
       lambda_2-8_antiparallel: 0.034650404526012986
       lambda_8-30: 1.0914004879869776
-      lambda_8-30_antiparallel: 1.0046658636332428
-      lambda_30-inf: 8.321647021475144
+      lambda_8-30_antiparallel: 1.7685902202893826
+      lambda_30-inf: 8.320338195286574
       lambda_30-inf_antiparallel: 2.3630145413884875
   elastica:
-    time_per_design_s: 0.0012533466249919911
+    time_per_design_s: 0.000660812656235521
     errors:
       lambda_0-0.5: 0.005910499003821327
       lambda_0-0.5_antiparallel: 0.0010082542777031316
@@ -64,17 +64,16 @@ models:
       lambda_30-inf: 0.006153415067369864
       lambda_30-inf_antiparallel: 0.008108386178300455
   fem2d:
-    time_per_design_s: 39.03522568700009
+    time_per_design_s: 6.148568732999593
     errors:
-      lambda_8-30: 0.24598805067277124
-      lambda_8-30_antiparallel: 0.7259784630025309
+      lambda_8-30: 0.1292215629212093
   multifidelity:
-    time_per_design_s: 0.013865574864581731
+    time_per_design_s: 0.0014919144791652645
     errors:
-      lambda_8-30_antiparallel: 0.014968242176652862
-      lambda_8-30: 0.005000747474292866
-    note: worst of 20 held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz
-      (trained on 140) and 8-fold cross-validation over all of them and 1 benchmark
+      lambda_8-30_antiparallel: 0.001627529682296093
+      lambda_8-30: 0.0005076257551733135
+    note: worst of 22 held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz
+      (trained on 154) and 8-fold cross-validation over all 176 of them and 2 benchmark
       designs vs fem3d (that deflect)
   fem3d:
     time_per_design_s: 40.72307432100001

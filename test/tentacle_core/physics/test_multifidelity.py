@@ -13,6 +13,7 @@ from tentacle_core.physics.base import STATUS_OUTSIDE_VALIDITY
 from tentacle_core.physics.dataset import BabbleDataset
 from tentacle_core.physics.multifidelity import (
     HELD_OUT_EVERY,
+    DesignInputs,
     ModelDataError,
     MultiFidelityModel,
     ResidualGP,
@@ -101,16 +102,62 @@ def test_residual_gp_learns_a_periodic_function_with_honest_uncertainty():
         g = np.cos(phi[:, 0] - phi[:, 2]) * np.sin(phi[:, 1])
         return 1e-5 * np.stack([f, 0.5 * g], axis=1)  # tens of micrometres, like the fem3d gap
 
-    no_elastica = np.zeros((len(train), 2))
-    gp = ResidualGP.fit(train, no_elastica, truth(train))
-    mean, std = gp.predict(test, np.zeros((len(test), 2)))
+    def inputs(phi):  # no elastica: its outputs and sensitivities all zero
+        return DesignInputs(phi, np.zeros((len(phi), 2)), np.zeros((len(phi), 2)))
+
+    gp = ResidualGP.fit(inputs(train), truth(train))
+    mean, std = gp.predict(inputs(test))
     err = np.abs(mean - truth(test))
     assert np.max(err) < 0.05 * np.max(np.abs(truth(test)))
     assert np.all(std > 0) and np.mean(err <= 2 * std) > 0.8
-    shifted, _ = gp.predict(test + 2 * math.pi, np.zeros((len(test), 2)))  # periodic in every angle
+    shifted, _ = gp.predict(inputs(test + 2 * math.pi))  # periodic in every angle
     assert np.allclose(shifted, mean, atol=1e-12)
-    at_data, std_at_data = gp.predict(train[:5], no_elastica[:5])
+    at_data, std_at_data = gp.predict(inputs(train[:5]))
     assert np.allclose(at_data, truth(train[:5]), atol=1e-7) and np.all(std_at_data < np.max(std))
+
+
+def test_residual_gp_follows_a_gap_that_scales_with_the_sensitivity():
+    """A gap proportional to a sensitivity that spikes over a few degrees (a core near buckling) is
+    learned through the sensitivity input, where a kernel on the angles alone cannot follow it."""
+    rng = np.random.default_rng(5)
+    train, _ = dataset_designs(3, 128, 0, n_antiparallel=0)
+    test = rng.uniform(0, 2 * math.pi, (80, 3))
+
+    def physics(phi):
+        off = np.angle(np.exp(1j * (phi[:, 2] - math.pi)))
+        sens = 1e-3 / (0.05 + off**2)[:, None] * np.array([[0.3, 1.0]])  # sharp peak at antiparallel
+        return DesignInputs(phi, np.zeros((len(phi), 2)), sens)
+
+    def truth(phi):
+        return -0.02 * physics(phi).sensitivity_m  # a 2 % stiffness error
+
+    gp = ResidualGP.fit(physics(train), truth(train))
+    mean, _ = gp.predict(physics(test))
+    assert np.max(np.abs(mean - truth(test))) < 0.01 * np.max(np.abs(truth(test)))
+    # the same gap with the sensitivity hidden: the angles alone
+    hidden = DesignInputs(train, np.zeros((len(train), 2)), np.zeros((len(train), 2)))
+    blind = ResidualGP.fit(hidden, truth(train))
+    blind_mean, _ = blind.predict(DesignInputs(test, np.zeros((len(test), 2)), np.zeros((len(test), 2))))
+    assert np.max(np.abs(blind_mean - truth(test))) > 3 * np.max(np.abs(mean - truth(test)))
+
+
+def test_the_field_sensitivity_is_the_elastica_s_own_response_to_a_small_field_step(scene):
+    """The analytic sensitivity (implicit function theorem, no Newton) against two elastica solves at
+    +-0.1 % field, on designs away from and near antiparallel (the cross-validated worst one)."""
+    from tentacle_core.physics.multifidelity import field_sensitivity
+
+    elastica = get_model("elastica")
+    phi = np.radians([[30.0, 200.0, 75.0], [272.7, 67.1, 189.6], [10.0, 100.0, 250.0]])
+    base = elastica.solve_batch(scene, phi, FIELD_T)
+    sens = field_sensitivity(scene, phi, FIELD_T, base.diagnostics["theta_rad"])
+    step = 1e-3
+    up, down = (elastica.solve_batch(scene, phi, FIELD_T * (1 + s)) for s in (step, -step))
+    central = (np.concatenate([up.dx_m, up.dy_m], axis=1) - np.concatenate([down.dx_m, down.dy_m], axis=1)) / (
+        math.log1p(step) - math.log1p(-step)
+    )
+    assert np.allclose(sens, central, rtol=0, atol=1e-4 * np.max(np.abs(central)))
+    unsolved = field_sensitivity(scene, phi[:1], FIELD_T, np.full((1, base.diagnostics["theta_rad"].shape[1]), np.nan))
+    assert np.all(np.isnan(unsolved))  # no equilibrium, no sensitivity
 
 
 def test_shipped_dataset_is_bound_to_the_scene_and_field(scene, shipped):

@@ -1,18 +1,25 @@
 """multifidelity: the elastica plus a learned correction towards fem3d, at the elastica's speed.
 
-The elastica is tens of micrometres (5.5 % of the largest deflection at worst over the 128 designs
-of the shipped 5 mT dataset, 4.3 % near antiparallel: config/model_accuracy.yaml) away from fem3d,
+The elastica is tens of micrometres (5.8 % of the largest deflection at worst over the designs of
+the shipped 5 mT dataset, the worst near antiparallel: config/model_accuracy.yaml) away from fem3d,
 and that gap is the rod model's form (a Kirchhoff rod against a 3D solid with round cores), not its
 discretisation; fem3d costs ~6-60 s a design. This model learns the gap from a fem3d dataset:
 
     y_fem3d(phi) = y_elastica(phi) + r(phi),   y = (dx_1..dx_K, dy_1..dy_K),
 
-each output of r being a least-squares part in (1, sin phi_k, cos phi_k, the elastica's outputs)
-plus a Gaussian process on what is left. The GP's kernel is exp(-1/2 sum_k 4 sin^2(dphi_k / 2) / l_k^2),
-a squared exponential on the features (cos phi_k, sin phi_k), i.e. a product of periodic kernels, so
-the correction is the same at phi and phi + 2 pi; each output has its own length scale per angle,
-nugget and signal variance, fitted by the marginal likelihood. The predictive standard deviation is
-the uncertainty of each prediction (``diagnostics["residual_std_m"]``).
+each output of r being a least-squares part in (1, sin phi_k, cos phi_k, y_elastica, s_elastica)
+plus a Gaussian process on what is left, where s_elastica = dy_elastica / dln|B| is the elastica's
+sensitivity to the field (one tridiagonal solve at its equilibrium: :func:`field_sensitivity`). Much of the gap is a
+stiffness the rod model gets slightly wrong, and a stiffness error acts as a field error: its effect
+on a design is that design's sensitivity times a small factor. Near antiparallel (a tip core close to
+buckling) the sensitivity grows tenfold over a few degrees, which a kernel on the angles alone cannot
+follow (cross-validated worst 1.50 % on angles alone, 0.2 % with the sensitivity). The GP's inputs
+are the angles, through exp(-1/2 sum_k 4 sin^2(dphi_k / 2) / l_k^2) (a product of periodic kernels,
+so the correction is the same at phi and phi + 2 pi), and the elastica's outputs and sensitivities
+in mm, through a squared exponential with a length scale each (automatic relevance: a length at its
+upper bound switches an input off). Each output has its own length scales, nugget and signal
+variance, fitted by the marginal likelihood. The predictive standard deviation is the uncertainty of
+each prediction (``diagnostics["residual_std_m"]``).
 
 Data: fem3d (mesh level 1, the reference of ``auto``) solved on a scrambled Sobol sample of the
 three angles (space-filling over the periodic cube [0, 2 pi)^K) plus an independent uniform sample
@@ -66,13 +73,18 @@ HELD_OUT_SEED = 1
 #: under a load average of 20-27); they raised the cross-validated worst case near antiparallel from
 #: 0.65 % to 1.50 % instead of lowering it: sampling the region found harder designs (a tip core near
 #: buckling, 1-3 mm deflections) than the first 128 held, so the figure is now the more honest one
-N_ANTIPARALLEL = 32
+#: 16 more (n_antiparallel 48, 9 min on one worker at load 8) were solved after the model took the
+#: elastica's field sensitivity as an input; fitted on the first 160 designs, it predicted them to
+#: 0.12 % at worst (the model on angles alone: 0.56 %)
+N_ANTIPARALLEL = 48
 ANTIPARALLEL_SOBOL_SEED = 2
 ANTIPARALLEL_HELD_OUT_SEED = 3
 #: the regime table's window (physics.regime), repeated here so the sampling needs no scene
 ANTIPARALLEL_WINDOW_DEG = 30.0
 CHUNK_SIZE = 8
-FIT_FORMAT_VERSION = 1
+FIT_FORMAT_VERSION = 2
+#: bounds of the length scales (rad for the angles, mm for the elastica's outputs and sensitivities)
+LENGTH_BOUNDS = (0.05, 50.0)
 
 
 def dataset_path(scene: Scene, field_tesla: float, directory: Path = DATASET_DIR) -> Path:
@@ -158,21 +170,48 @@ class ModelDataError(RuntimeError):
     """The dataset or fit file is missing, corrupt or made for another scene or field."""
 
 
-def _periodic_terms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(K, Na, Nb) squared chord distances 4 sin^2((a_k - b_k) / 2) = |(cos, sin)(a_k) - (cos, sin)(b_k)|^2."""
-    return np.asarray(4.0 * np.sin(0.5 * (a.T[:, :, None] - b.T[:, None, :])) ** 2)
+@dataclass(frozen=True)
+class DesignInputs:
+    """What the correction of N designs is a function of: the angles (N, K) in rad (at the dataset's
+    one-axis field), the elastica's outputs (dx | dy) and their sensitivities dy / dln|B|, (N, 2K) in m."""
+
+    phi_rad: np.ndarray
+    elastica_m: np.ndarray
+    sensitivity_m: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.phi_rad.shape[0])
+
+    def take(self, rows: np.ndarray) -> DesignInputs:
+        """The inputs of a subset of the designs (boolean mask or indices)."""
+        return DesignInputs(self.phi_rad[rows], self.elastica_m[rows], self.sensitivity_m[rows])
+
+    def physics_mm(self) -> np.ndarray:
+        """(N, 4K) the elastica's outputs and sensitivities in mm (the GP's non-angle inputs)."""
+        return np.concatenate([self.elastica_m, self.sensitivity_m], axis=1) * 1e3
 
 
-def _kernel(terms: np.ndarray, length_rad: np.ndarray) -> np.ndarray:
-    """exp(-1/2 sum_k d_k / l_k^2): a product of periodic kernels, one per angle."""
-    return np.asarray(np.exp(-0.5 * np.tensordot(1.0 / length_rad**2, terms, axes=1)))
+def _kernel_terms(a: DesignInputs, b: DesignInputs) -> np.ndarray:
+    """(K + 4K, Na, Nb) squared distances per input: the chords 4 sin^2((a_k - b_k) / 2) of the
+    angles (= |(cos, sin)(a_k) - (cos, sin)(b_k)|^2, periodic), then the squared differences of the
+    elastica's outputs and sensitivities in mm."""
+    chords = 4.0 * np.sin(0.5 * (a.phi_rad.T[:, :, None] - b.phi_rad.T[:, None, :])) ** 2
+    pa, pb = a.physics_mm(), b.physics_mm()
+    return np.concatenate([chords, (pa.T[:, :, None] - pb.T[:, None, :]) ** 2])
 
 
-def _features(phi_rad: np.ndarray, elastica_m: np.ndarray) -> np.ndarray:
-    """The features of the linear part of the correction: 1, sin phi_k, cos phi_k and the elastica's
-    own outputs (in mm, for conditioning): much of the gap is a rescaling of the elastica's shape
-    (the first core comes out ~4 % further in the elastica on every design)."""
-    return np.concatenate([np.ones((phi_rad.shape[0], 1)), np.sin(phi_rad), np.cos(phi_rad), elastica_m * 1e3], axis=1)
+def _kernel(terms: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """exp(-1/2 sum_i d_i / l_i^2): a squared exponential with a length scale per input."""
+    return np.asarray(np.exp(-0.5 * np.tensordot(1.0 / length**2, terms, axes=1)))
+
+
+def _features(inputs: DesignInputs) -> np.ndarray:
+    """The features of the linear part of the correction: 1, sin phi_k, cos phi_k, the elastica's
+    outputs and its sensitivities (in mm, for conditioning): much of the gap is a rescaling of the
+    elastica's shape (the first core comes out ~4 % further in the elastica on every design) and a
+    stiffness error, which moves each design along its field sensitivity."""
+    phi = inputs.phi_rad
+    return np.concatenate([np.ones((phi.shape[0], 1)), np.sin(phi), np.cos(phi), inputs.physics_mm()], axis=1)
 
 
 def _fit_one(terms: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -200,7 +239,7 @@ def _fit_one(terms: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
         grad.append(0.5 * nugget * float(np.trace(w)))
         return value, np.array(grad)
 
-    bounds = [(math.log(0.05), math.log(20.0))] * k + [(math.log(1e-10), math.log(0.5))]
+    bounds = [(math.log(LENGTH_BOUNDS[0]), math.log(LENGTH_BOUNDS[1]))] * k + [(math.log(1e-10), math.log(0.5))]
     best = None
     for start in (0.7, 2.0):
         x0 = np.array([math.log(start)] * k + [math.log(1e-4)])
@@ -216,13 +255,13 @@ class ResidualGP:
     """Gaussian processes on the residual fem3d - elastica of the 2K outputs (dx then dy per core).
 
     The prior mean is a least-squares fit in the features of :func:`_features`; one GP per output
-    models what is left (its own length scale per angle, nugget and signal variance).
+    models what is left (its own length scale per input of :func:`_kernel_terms`, nugget and signal
+    variance).
     """
 
-    phi_rad: np.ndarray  # (N, K) training designs
-    elastica_m: np.ndarray  # (N, M) the elastica's outputs there
+    inputs: DesignInputs  # the N training designs
     residual_m: np.ndarray  # (N, M)
-    length_rad: np.ndarray  # (M, K)
+    length: np.ndarray  # (M, K + 2M): rad for the angles, mm for the elastica's outputs and sensitivities
     nugget: np.ndarray  # (M,)
     mean_coef: np.ndarray = field(init=False)
     scale_m: np.ndarray = field(init=False)
@@ -232,46 +271,45 @@ class ResidualGP:
 
     def __post_init__(self) -> None:
         y = self._standardised()
-        terms = _periodic_terms(self.phi_rad, self.phi_rad)
+        terms = _kernel_terms(self.inputs, self.inputs)
         n, m = y.shape
         self.chol_inv = np.empty((m, n, n))
         self.alpha = np.empty((m, n))
         for j in range(m):
-            c = _kernel(terms, self.length_rad[j]) + self.nugget[j] * np.eye(n)
+            c = _kernel(terms, self.length[j]) + self.nugget[j] * np.eye(n)
             chol = np.linalg.cholesky(c)
             self.alpha[j] = _cho_solve(chol, y[:, j])
             self.chol_inv[j] = _solve_lower(chol, np.eye(n))
         self.signal_var = np.einsum("nm,mn->m", y, self.alpha) / n
 
     def _standardised(self) -> np.ndarray:
-        h = _features(self.phi_rad, self.elastica_m)
+        h = _features(self.inputs)
         self.mean_coef = np.linalg.lstsq(h, self.residual_m, rcond=None)[0]
         rest = self.residual_m - h @ self.mean_coef
         self.scale_m = np.maximum(rest.std(axis=0), 1e-12)
         return np.asarray(rest / self.scale_m)
 
     @classmethod
-    def fit(cls, phi_rad: np.ndarray, elastica_m: np.ndarray, residual_m: np.ndarray) -> ResidualGP:
+    def fit(cls, inputs: DesignInputs, residual_m: np.ndarray) -> ResidualGP:
         """Hyperparameters of every output by its marginal likelihood."""
         from threadpoolctl import threadpool_limits
 
-        m, k = residual_m.shape[1], phi_rad.shape[1]
-        probe = cls(phi_rad, elastica_m, residual_m, np.ones((m, k)), np.full(m, 1e-2))
+        terms = _kernel_terms(inputs, inputs)
+        m = residual_m.shape[1]
+        probe = cls(inputs, residual_m, np.ones((m, terms.shape[0])), np.full(m, 1e-2))
         y = probe._standardised()
-        terms = _periodic_terms(phi_rad, phi_rad)
         # hundreds of small factorisations: BLAS threads only wait on each other (100x on a busy machine)
         with threadpool_limits(limits=1, user_api="blas"):
             fitted = [_fit_one(terms, y[:, j]) for j in range(m)]
-        return cls(phi_rad, elastica_m, residual_m, np.array([f[0] for f in fitted]), np.array([f[1] for f in fitted]))
+        return cls(inputs, residual_m, np.array([f[0] for f in fitted]), np.array([f[1] for f in fitted]))
 
-    def predict(self, phi_rad: np.ndarray, elastica_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and standard deviation of the residual at (N, K) designs whose elastica outputs are
-        ``elastica_m`` (N, M), both (N, M) in m."""
-        terms = _periodic_terms(phi_rad, self.phi_rad)
-        mean = _features(phi_rad, elastica_m) @ self.mean_coef
+    def predict(self, inputs: DesignInputs) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation of the residual at N designs, both (N, M) in m."""
+        terms = _kernel_terms(inputs, self.inputs)
+        mean = _features(inputs) @ self.mean_coef
         std = np.empty_like(mean)
         for j in range(self.alpha.shape[0]):
-            kx = _kernel(terms, self.length_rad[j])
+            kx = _kernel(terms, self.length[j])
             mean[:, j] += (kx @ self.alpha[j]) * self.scale_m[j]
             v = self.chol_inv[j] @ kx.T
             var = np.maximum(1.0 + self.nugget[j] - np.sum(v * v, axis=0), 0.0)
@@ -312,12 +350,64 @@ def _data_digest(data: BabbleDataset) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def _elastica_outputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray]:
-    """Elastica (dx | dy) of designs, (N, 2K), and whether each is valid."""
+def field_sensitivity(scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, theta_rad: np.ndarray) -> np.ndarray:
+    """The elastica's sensitivity d(dx | dy) / dln|B| of N designs at their equilibria ``theta_rad``
+    (N, n), (N, 2K) in m (NaN where the equilibrium is not a stable one).
+
+    By the implicit function theorem at the equilibrium g(theta, B) = 0: the magnetic part of the
+    gradient is linear in B, so dtheta / dln|B| = -H^-1 (B m h sin(theta + phi)), one tridiagonal
+    solve, and the core centroids move along their (linear) kinematics; no Newton iterations.
+    """
+    from tentacle_core.physics import elastica
+    from tentacle_core.physics.field import as_field
+
+    vector = as_field(field_tesla)
+    mesh = elastica.build_mesh(scene, elastica.DEFAULT_N_ELEMENTS)
+    phi_el = elastica.element_angles(mesh, vector.equivalent_phi(np.atleast_2d(phi_rad)))
+    theta = np.atleast_2d(theta_rad)
+    known = np.all(np.isfinite(theta), axis=1)
+    theta = np.nan_to_num(theta)
+    field = np.full(theta.shape[0], vector.tesla)
+    _, diag, off = elastica.gradient_hessian(mesh, theta, phi_el, field)
+    stable = elastica.negative_eigenvalue_count(diag, off) == 0
+    dtheta = -_tridiagonal_solve(diag, off, field[:, None] * mesh.magnetic_hm * np.sin(theta + phi_el))
+    moved = np.zeros((theta.shape[0], mesh.n + 1, 2))
+    moved[:, 1:, 0] = np.cumsum(mesh.length_m * np.cos(theta) * dtheta, axis=1)
+    moved[:, 1:, 1] = np.cumsum(mesh.length_m * np.sin(theta) * dtheta, axis=1)
+    centroids = elastica.core_centroids(mesh, moved, scene.n_segments)
+    out = np.concatenate([centroids[..., 0], centroids[..., 1]], axis=1)
+    out[~(known & stable)] = np.nan
+    return np.asarray(out)
+
+
+def _tridiagonal_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """H x = rhs for N symmetric tridiagonal H (diagonals (N, n), off-diagonal (n-1,)), exactly
+    (Thomas; stable without pivoting where H is positive definite, the only designs used): near
+    buckling H is nearly singular, and there the sensitivity is large and must not be damped."""
+    n = diag.shape[1]
+    d = np.ascontiguousarray(diag.T, dtype=float).copy()
+    z = np.ascontiguousarray(rhs.T, dtype=float).copy()
+    for i in range(1, n):
+        ratio = off[i - 1] / d[i - 1]
+        d[i] -= ratio * off[i - 1]
+        z[i] -= ratio * z[i - 1]
+    x = np.empty_like(z)
+    x[n - 1] = z[n - 1] / d[n - 1]
+    for i in range(n - 2, -1, -1):
+        x[i] = (z[i] - off[i] * x[i + 1]) / d[i]
+    return np.asarray(x.T)
+
+
+def _elastica_inputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[DesignInputs, np.ndarray]:
+    """The correction's inputs of designs at a one-axis field (elastica (dx | dy) and its field
+    sensitivity, (N, 2K) each) and whether each is valid."""
     from tentacle_core.physics import elastica
 
     batch = elastica.MODEL.solve_batch(scene, phi_rad, field_tesla)
-    return np.concatenate([batch.dx_m, batch.dy_m], axis=1), np.asarray(batch.valid, dtype=bool)
+    y = np.concatenate([batch.dx_m, batch.dy_m], axis=1)
+    sens = field_sensitivity(scene, phi_rad, field_tesla, batch.diagnostics["theta_rad"])
+    ok = np.asarray(batch.valid, dtype=bool) & np.all(np.isfinite(sens), axis=1)
+    return DesignInputs(np.asarray(phi_rad, dtype=float), y, sens), ok
 
 
 def training_split(data: BabbleDataset) -> tuple[np.ndarray, np.ndarray]:
@@ -333,15 +423,16 @@ def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dic
 
     field_tesla = data.field_tesla
     train, held = training_split(data)
-    y_el, el_ok = _elastica_outputs(scene, data.phi_rad, field_tesla)
+    inputs, el_ok = _elastica_inputs(scene, data.phi_rad, field_tesla)
+    y_el = inputs.elastica_m
     y_fem = np.concatenate([data.dx_m, data.dy_m], axis=1)
     train &= el_ok
     t0 = time.perf_counter()
-    gp = ResidualGP.fit(data.phi_rad[train], y_el[train], (y_fem - y_el)[train])
+    gp = ResidualGP.fit(inputs.take(train), (y_fem - y_el)[train])
     fit_s = time.perf_counter() - t0
     k = scene.n_segments
     held &= el_ok
-    mean, std = gp.predict(data.phi_rad[held], y_el[held])
+    mean, std = gp.predict(inputs.take(held))
     pred = y_el[held] + mean
     ref = y_fem[held]
     err = relative_errors(pred[:, :k], ref[:, :k])
@@ -364,26 +455,28 @@ def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dic
         "held_out_within_2_std": covered,
         "held_out_rel_errors": err.tolist(),
         "fit_time_s": fit_s,
-        **cross_validation(scene, field_tesla, data.phi_rad[train | held], y_el[train | held], y_fem[train | held]),
+        **cross_validation(scene, field_tesla, inputs.take(train | held), y_fem[train | held]),
         "metric": "max over designs of max_k |dx_k - fem3d_k| / max_k |fem3d_k|",
     }
     return gp, report
 
 
 def cross_validation(
-    scene: Scene, field_tesla: float, phi_rad: np.ndarray, elastica_m: np.ndarray, fem3d_m: np.ndarray, folds: int = 8
+    scene: Scene, field_tesla: float, inputs: DesignInputs, fem3d_m: np.ndarray, folds: int = 8
 ) -> dict[str, Any]:
     """``folds``-fold cross-validation over every valid design (held-out ones included): a second,
-    larger estimate of the worst case than the held-out set alone."""
+    larger estimate of the worst case than the held-out set alone. Every fold is fitted afresh
+    (hyperparameters included) without its designs."""
     from tentacle_core.physics.regime import regime_of
 
     n_segments = scene.n_segments
-    fold = np.arange(phi_rad.shape[0]) % folds
-    err = np.empty(phi_rad.shape[0])
+    phi_rad, elastica_m = inputs.phi_rad, inputs.elastica_m
+    fold = np.arange(len(inputs)) % folds
+    err = np.empty(len(inputs))
     for f in range(folds):
         test = fold == f
-        gp = ResidualGP.fit(phi_rad[~test], elastica_m[~test], (fem3d_m - elastica_m)[~test])
-        mean, _ = gp.predict(phi_rad[test], elastica_m[test])
+        gp = ResidualGP.fit(inputs.take(~test), (fem3d_m - elastica_m)[~test])
+        mean, _ = gp.predict(inputs.take(test))
         err[test] = relative_errors((elastica_m[test] + mean)[:, :n_segments], fem3d_m[test][:, :n_segments])
     worst = int(np.argmax(err))
     by_regime: dict[str, float] = {}
@@ -396,6 +489,7 @@ def cross_validation(
         f"cv{folds}_median_rel_error": float(np.median(err)),
         f"cv{folds}_worst_design_deg": np.degrees(phi_rad[worst]).round(1).tolist(),
         f"cv{folds}_worst_design_largest_dx_m": float(np.max(np.abs(fem3d_m[worst, :n_segments]))),
+        f"cv{folds}_n_designs": len(inputs),
     }
 
 
@@ -410,7 +504,12 @@ def write_fit(scene: Scene, dataset_file: Path) -> dict[str, Any]:
         "scene_fingerprint": data.header.get("scene_fingerprint"),
         "field_tesla": data.field_tesla,
         "target": f"{TARGET_MODEL} {TARGET_OPTIONS}",
-        "length_scales_rad": gp.length_rad.tolist(),
+        "length_scales": gp.length.tolist(),
+        "length_scales_inputs": (
+            [f"phi_{i + 1} (rad)" for i in range(scene.n_segments)]
+            + [f"elastica {c}_{i + 1} (mm)" for c in ("dx", "dy") for i in range(scene.n_segments)]
+            + [f"sensitivity {c}_{i + 1} (mm)" for c in ("dx", "dy") for i in range(scene.n_segments)]
+        ),
         "nugget": gp.nugget.tolist(),
         "held_out": report,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -466,19 +565,15 @@ class MultiFidelityModel:
                 )
             fit = self._read_fit(path, data)
             train, _ = training_split(data)
-            y_el, el_ok = _elastica_outputs(scene, data.phi_rad, data.field_tesla)
+            inputs, el_ok = _elastica_inputs(scene, data.phi_rad, data.field_tesla)
             train &= el_ok
-            residual = np.concatenate([data.dx_m, data.dy_m], axis=1) - y_el
+            residual = np.concatenate([data.dx_m, data.dy_m], axis=1) - inputs.elastica_m
             if fit is None:  # no fit file for these data: fit now (seconds), say so
                 gp, report = fit_and_evaluate(scene, data)
                 source = f"{path.name} (fitted at load: no matching {fit_path(path).name})"
             else:
                 gp = ResidualGP(
-                    data.phi_rad[train],
-                    y_el[train],
-                    residual[train],
-                    np.array(fit["length_scales_rad"]),
-                    np.array(fit["nugget"]),
+                    inputs.take(train), residual[train], np.array(fit["length_scales"]), np.array(fit["nugget"])
                 )
                 report, source = fit["held_out"], f"{path.name} + {fit_path(path).name}"
             self._loaded[key] = _Corrector(gp, data.field_tesla, report.get("held_out_max_rel_error"), source)
@@ -498,11 +593,12 @@ class MultiFidelityModel:
         return dict(fit)
 
     def correction(
-        self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, elastica_m: np.ndarray
+        self, scene: Scene, phi_rad: np.ndarray, field_tesla: FieldLike, elastica_m: np.ndarray, theta_rad: np.ndarray
     ) -> tuple[np.ndarray | None, np.ndarray, dict[str, Any]]:
         """The predicted residual fem3d - elastica of (N, K) designs whose elastica outputs (dx | dy)
-        are ``elastica_m`` (N, 2K): mean (None where no dataset covers this field) and standard
-        deviation, both (N, 2K) in m, and what to report."""
+        are ``elastica_m`` (N, 2K) at the equilibria ``theta_rad`` (N, n): mean (None where no dataset
+        covers this field) and standard deviation, both (N, 2K) in m, and what to report. A design
+        without a stable elastica equilibrium gets NaN in both (its answer is the elastica's)."""
         from tentacle_core.physics.field import as_field
 
         vector = as_field(field_tesla)
@@ -518,7 +614,10 @@ class MultiFidelityModel:
             return None, np.full((phi_rad.shape[0], 2 * scene.n_segments), np.nan), info
         # learned at +B along -y: another angle or sign is the same problem at the equivalent angles
         equivalent = vector.equivalent_phi(phi_rad) + (math.pi if vector.tesla < 0 else 0.0)
-        mean, std = corrector.gp.predict(equivalent, elastica_m)
+        sens = field_sensitivity(scene, phi_rad, vector, theta_rad)
+        mean, std = corrector.gp.predict(DesignInputs(equivalent, elastica_m, np.nan_to_num(sens)))
+        lost = ~np.all(np.isfinite(sens), axis=1)
+        mean[lost], std[lost] = np.nan, np.nan
         return mean, std, info
 
     @staticmethod
@@ -549,11 +648,18 @@ class MultiFidelityModel:
         batch = elastica.MODEL.solve_batch(scene, phi_rad, field_tesla)
         k = scene.n_segments
         mean, std, info = self.correction(
-            scene, batch.phi_rad, field_tesla, np.concatenate([batch.dx_m, batch.dy_m], axis=1)
+            scene,
+            batch.phi_rad,
+            field_tesla,
+            np.concatenate([batch.dx_m, batch.dy_m], axis=1),
+            batch.diagnostics["theta_rad"],
         )
         if mean is not None:
+            lost = np.isnan(mean[:, 0]) & np.asarray(batch.valid, dtype=bool)
+            mean = np.nan_to_num(mean)  # no stable equilibrium: the elastica's answer and status
             batch.dx_m = batch.dx_m + mean[:, :k]
             batch.dy_m = batch.dy_m + mean[:, k:]
+            batch.status = np.where(lost, STATUS_OUTSIDE_VALIDITY, batch.status).astype(str)
         else:
             batch.status = np.where(batch.converged, STATUS_OUTSIDE_VALIDITY, batch.status).astype(str)
         batch.model = self.name
@@ -576,16 +682,21 @@ class MultiFidelityModel:
         base = elastica.MODEL.solve(scene, phi_rad, field_tesla)
         k = scene.n_segments
         phi = np.asarray(phi_rad, dtype=float)[None, :]
-        mean, std, info = self.correction(scene, phi, field_tesla, np.concatenate([base.dx_m, base.dy_m])[None, :])
+        mean, std, info = self.correction(
+            scene, phi, field_tesla, np.concatenate([base.dx_m, base.dy_m])[None, :], base.diagnostics["theta_rad"]
+        )
         diagnostics = {key: value for key, value in base.diagnostics.items() if key != "theta_rad"}
         diagnostics.update(
             info,
             residual_std_m={"dx": std[0, :k].tolist(), "dy": std[0, k:].tolist()},
             centreline="elastica's (uncorrected); the points of interest are corrected",
         )
-        if mean is not None:
+        if mean is not None and np.all(np.isfinite(mean)):
             dx, dy = base.dx_m + mean[0, :k], base.dy_m + mean[0, k:]
             status, message = base.status, base.message
+        elif mean is not None:  # no stable elastica equilibrium to correct: its answer and status
+            dx, dy = base.dx_m, base.dy_m
+            status, message = base.status, f"{base.message} (uncorrected: no stable elastica equilibrium)"
         else:
             dx, dy = base.dx_m, base.dy_m
             status = STATUS_OUTSIDE_VALIDITY if base.converged else base.status

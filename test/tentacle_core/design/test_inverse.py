@@ -9,6 +9,7 @@ import pytest
 from tentacle_core.design import inverse
 from tentacle_core.design.inverse import (
     SHIPPED_DIR,
+    DesignRequest,
     DesignRequestError,
     DesignSolver,
     load_design_config,
@@ -125,6 +126,32 @@ def test_minimum_field_is_found(built):
     check = ELASTICA.solve(scene, result.min_field_phi_rad, 0.009)
     assert np.max(np.abs(check.dx_m - desired)) <= 2e-4
     assert "reachable at 9.0 mT" in result.message
+
+
+def test_requests_designed_together_get_what_each_gets_alone(built):
+    """design_many (what the service does with concurrent requests) answers each request exactly as
+    design does alone, whatever else is in the batch: robust or not, either field sign, a bad one."""
+    scene, _, solver, _ = built
+    rng = np.random.default_rng(11)
+    targets = ELASTICA.solve_batch(scene, rng.uniform(0.0, 2 * np.pi, (4, 3)), FIELD_T).dx_m
+    requests = [
+        DesignRequest(targets[0], FIELD_T),
+        DesignRequest(targets[1], -FIELD_T),
+        DesignRequest(targets[2], FIELD_T, robust=False),
+        DesignRequest([1e-3, 2e-3], FIELD_T),
+        DesignRequest(targets[3], FIELD_T),
+    ]
+    together = solver.design_many(requests)
+    assert isinstance(together[3], DesignRequestError) and "3 desired deflections" in str(together[3])
+    for req, got in zip(requests, together):
+        if isinstance(got, Exception):
+            continue
+        alone = solver.design(req.desired_dx_m, req.field_tesla, robust=req.robust)
+        np.testing.assert_allclose(got.phi_rad, alone.phi_rad, atol=1e-12)
+        np.testing.assert_allclose(got.verified_dx_m, alone.verified_dx_m, atol=1e-15)
+        assert got.feasible == alone.feasible and got.robust == alone.robust
+        assert got.expected is not None and alone.expected is not None
+        assert got.expected.raw_mape_p50 == pytest.approx(alone.expected.raw_mape_p50, rel=1e-12)
 
 
 def test_negative_field_reuses_the_positive_one(built):

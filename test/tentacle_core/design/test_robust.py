@@ -15,13 +15,18 @@ from tentacle_core.design.robust import (
     MONTE_CARLO,
     NO_TOLERANCE,
     ShapePair,
+    angle_response,
+    centroid_map,
     expected_errors,
+    expected_errors_grouped,
     least_sensitive,
     made_scene,
     raw_mape,
     solve_designs,
+    solve_warm,
 )
 from tentacle_core.physics import get_model
+from tentacle_core.physics.elastica import build_mesh, centreline, core_centroids
 from tentacle_core.scene import FabricationTolerances, SceneError, load_scene, scene_from_dict
 from tentacle_core.sim.plant import Fabrication, PlantSolver, fabricate
 
@@ -119,6 +124,57 @@ def test_linearisation_agrees_with_monte_carlo(scene):
     auto = expected_errors(scene, phi, pairs)
     assert [e.method for e in auto] == [LINEAR] * len(phi)  # these designs are far from any fold
     assert max(e.nonlinearity for e in auto) < 0.1
+
+
+def test_the_angle_response_from_the_hessian_is_the_central_difference(scene):
+    """The implicit-function response to one sigma of each angle (first and second order) against
+    central differences of one sigma solved in the elastica, at two pairs (one at a field angle)."""
+    rng = np.random.default_rng(3)
+    phi = np.concatenate([exact_designs(scene)[:3], rng.uniform(0.0, 2 * math.pi, (5, 3))])
+    pairs = [ShapePair(REQUEST_M, FIELD_T), ShapePair(REQUEST_M, 0.004, 0.3)]
+    nominal = solve_designs(scene, phi, pairs)
+    sigma = scene.fabrication.angle_sigma_rad
+    linear, quadratic, stable = angle_response(scene, phi, pairs, nominal, sigma)
+    ok = nominal.valid
+    assert ok.sum() >= 6 and np.all(stable[ok])
+    for k in range(3):
+        step = sigma * np.eye(3)[k]
+        plus = solve_designs(scene, phi + step, pairs, nominal.warm()).dx
+        minus = solve_designs(scene, phi - step, pairs, nominal.warm()).dx
+        secant, bend = 0.5 * (plus - minus), 0.5 * (plus + minus) - nominal.dx
+        scale = np.max(np.abs(secant[ok]))
+        assert np.max(np.abs(linear[ok, k] - secant[ok])) < 1e-2 * scale  # O(sigma^2) apart
+        assert np.max(np.abs(quadratic[ok, k] - bend[ok])) < 1e-3 * scale
+
+
+def test_a_warm_start_gives_the_elasticas_own_equilibrium(scene):
+    """solve_warm (Newton steps from a nearby shape) against the batched solver from the same start."""
+    rng = np.random.default_rng(1)
+    phi = rng.uniform(0.0, 2 * math.pi, (30, 3))
+    base = get_model("elastica").solve_batch(scene, phi, FIELD_T)
+    start = np.nan_to_num(base.diagnostics["theta_rad"])
+    moved = phi + np.radians(1.0) * rng.choice([-1.0, 1.0], phi.shape)
+    ref = get_model("elastica").solve_batch(scene, moved, FIELD_T, initial_theta=start)
+    dx, _, valid, _ = solve_warm(scene, moved, FIELD_T, start)
+    np.testing.assert_array_equal(valid, ref.converged & ref.stable)
+    np.testing.assert_allclose(dx[valid], ref.dx_m[valid], atol=1e-12)
+    mesh = build_mesh(scene)  # the centroid map is the elastica's core centroids
+    theta = start[base.valid]
+    np.testing.assert_allclose(
+        centroid_map(mesh, 3) @ np.sin(theta).T, core_centroids(mesh, centreline(mesh, theta), 3)[..., 0].T, atol=1e-15
+    )
+
+
+def test_grouped_requests_get_what_each_gets_alone(scene):
+    phi = exact_designs(scene)
+    other = REQUEST_M[::-1].copy()
+    groups = [(phi[:3], [ShapePair(REQUEST_M, FIELD_T)], None), (phi[3:], [ShapePair(other, FIELD_T)], None)]
+    together = expected_errors_grouped(scene, groups)
+    for (p, pairs, _), errors in zip(groups, together):
+        alone = expected_errors(scene, p, pairs)
+        assert [e.raw_mape_p50 for e in errors] == pytest.approx([e.raw_mape_p50 for e in alone], rel=1e-9)
+    with pytest.raises(ValueError, match="same fields"):
+        expected_errors_grouped(scene, [groups[0], (phi[3:], [ShapePair(other, 0.004)], None)])
 
 
 def test_without_tolerances_every_tentacle_is_its_design(scene):

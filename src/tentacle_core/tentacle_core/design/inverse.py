@@ -488,8 +488,9 @@ class DesignSolver:
     ) -> list[DesignResult | DesignRequestError]:
         """Several single-shape requests at once: those at the same field strength, method and
         robustness are solved together (every surrogate and elastica call batched over all their
-        candidates), each exactly as :meth:`design` would solve it alone; what one request gets
-        never depends on the others (no step compares across requests).
+        candidates), each by the same computation as :meth:`design` alone; what one request gets
+        never depends on the others (no step compares across requests; the answers agree to the
+        rounding of a larger batch).
 
         Returns:
             One entry per request, in order: its result, or the :class:`DesignRequestError` that
@@ -595,9 +596,12 @@ class DesignSolver:
         for i in range(len(ds)):
             if method.startswith("surrogate"):
                 phi, err = refined[i]
+                # converged starts rank equal, in the order of their grid starts (nearest basin first):
+                # errors below the LM's tolerance are rounding, and must not decide which design is kept
+                err = np.maximum(err, self._tolerance(ds[i]) * 1e-2)
                 n = min(n_starts, phi.shape[0])
-                plain = phi[:n][np.argsort(err[:n])][: keep if method == "surrogate+physics" else 1]
-                pool = np.concatenate([plain, phi[n:][np.argsort(err[n:])]])
+                plain = phi[:n][np.argsort(err[:n], kind="stable")][: keep if method == "surrogate+physics" else 1]
+                pool = np.concatenate([plain, phi[n:][np.argsort(err[n:], kind="stable")]])
             elif method == "grid+physics":
                 plain, pool = starts[i][:keep], starts[i]
             else:

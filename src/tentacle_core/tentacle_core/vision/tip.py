@@ -30,6 +30,8 @@ SQUARE_PREFERENCE = 1.1  # a square cut is taken while its residual is within 10
 #: a square cut is taken at once (no shape fit) while it fits within this rms (widths): rendered
 #: square ends fit within 0.08 (at 15 px/mm, bent, the rows cross the end face a little obliquely)
 SQUARE_RMS = 0.1
+#: ... and while its width falls from 90 % to 10 % symmetrically within this many rod widths
+SQUARE_SPAN = 0.35
 _GRID_PX = 0.2  # grid of the blurred models
 
 
@@ -162,11 +164,13 @@ def _square_at_half(
     """A square cut at the half-width point, when the end looks like one (most ends: the full fit
     is then not needed); None otherwise.
 
-    A blurred square cut reaches nine tenths of its width within ``1.28 blur`` of its half-width
-    point; a rounded end of length L only ~0.43 L before it, a tapering one 0.4 L: an end that
-    takes more than a pixel longer than the blur allows is not square. The cut is also compared
-    with the widths (as they are, and as the width measure sees them when rows whose contrast
-    exceeds ``solid_fraction`` count in full: rod.py's solid part) within ``SQUARE_RMS``.
+    A blurred square cut falls from nine tenths of its width to a tenth symmetrically about its
+    half-width point, within ``1.28 blur`` each side. A rounded end of length L reaches nine tenths
+    only ~0.43 L before that point but a tenth ~0.13 L after it (lopsided); a taper falls 0.4 L each
+    side (long). An end sharp as the blur, or symmetric and falling within ``SQUARE_SPAN`` rod
+    widths (a cut seen a little obliquely or out of focus), is taken as square. The cut is also
+    compared with the widths (as they are, and as the width measure sees them when rows whose
+    contrast exceeds ``solid_fraction`` count in full: rod.py's solid part) within ``SQUARE_RMS``.
     """
     above = np.nonzero(w >= 0.5 * w0)[0]
     j = int(above[-1])
@@ -175,19 +179,28 @@ def _square_at_half(
     a_end = float(a[j] + (w[j] - 0.5 * w0) / max(w[j] - w[j + 1], 1e-9) * (a[j + 1] - a[j]))
     sigma = max(blur_px, 0.3)
     full = np.nonzero((w >= 0.9 * w0) & (a < a_end))[0]
-    if not full.size or a_end - float(a[full[-1]]) > 1.28 * sigma + 1.0:
-        return None  # the width falls slowly before the half-width point: rounded or tapering
-    fraction = 0.5 * (1.0 + erf((a_end - a) / (math.sqrt(2.0) * sigma)))
-    near = np.abs(a - a_end) < 6.0 * sigma + 4.0
+    gone = np.nonzero((w < 0.1 * w0) & (a > a_end))[0]
+    if not full.size or not gone.size:
+        return None
+    before, after = a_end - float(a[full[-1]]), float(a[gone[0]]) - a_end
+    sharp = before <= 1.28 * sigma + 1.0
+    symmetric = before <= 1.3 * after + 0.5 and before + after <= SQUARE_SPAN * w0
+    if not (sharp or symmetric):
+        return None  # lopsided or long: rounded or tapering, for the full fit
+    sigma_end = max(sigma, (before + after) / 2.56)  # the blur the end shows (an oblique cut: more)
+    fraction = 0.5 * (1.0 + erf((a_end - a) / (math.sqrt(2.0) * sigma_end)))
+    near = np.abs(a - a_end) < 6.0 * sigma_end + 4.0
     models = [fraction] if solid_fraction is None else [fraction, np.where(fraction > solid_fraction, 1.0, fraction)]
     rms = min(float(np.sqrt(np.mean(((w0 * m - w)[near] / w0) ** 2))) for m in models)
     # the noise of the width from the settled background past the end, row to row (robust)
-    beyond = a > a_end + 4.0 * sigma + 1.0
+    beyond = a > a_end + 4.0 * sigma_end + 1.0
     tail = w[beyond] if int(beyond.sum()) >= 6 else w[-6:]
     noise = float(1.4826 * np.median(np.abs(np.diff(tail))) / math.sqrt(2.0) / w0)
     if rms > max(SQUARE_RMS, 3.0 * noise):
         return None
-    return EndFit(a_end, "square", 0.0, sigma, w0, rms, 0.3 + sigma * rms)
+    # where in a blurred-out end the cut lies is known only to about a quarter of the extra fall
+    doubt = 0.25 * max(0.0, before + after - 2.56 * sigma)
+    return EndFit(a_end, "square", 0.0, sigma_end, w0, rms, 0.3 + sigma_end * rms + doubt)
 
 
 def fit_end(

@@ -463,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
             indent=2,
         )
     )
+    if opts.quick:  # a smoke run: too short to judge the targets, it only has to run end to end
+        return 0
     return 0 if all(result["met"].values()) else 1
 
 

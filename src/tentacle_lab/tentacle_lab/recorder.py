@@ -205,6 +205,19 @@ class Recorder(Node):
                 print(f"[recorder] {text}", file=sys.stderr)
 
 
+def _spin_once_unless_shut_down(executor: Any) -> None:
+    """One spin; a SIGINT/SIGTERM that shuts the context down between the loop's ``rclpy.ok()`` and
+    the spin makes rclpy raise ("the given context is not valid"): that is the ordinary end of a
+    recording, not a failure (the bag is closed in ``finally`` and the exit code is 0)."""
+    import rclpy
+
+    try:
+        executor.spin_once(timeout_sec=0.1)
+    except Exception:
+        if rclpy.ok():
+            raise
+
+
 def main(args: list[str] | None = None, duration_s: float = 0.0) -> int:
     """Run the recorder until Ctrl-C, SIGTERM or ``duration_s`` (0: forever); the bag is closed."""
     import rclpy
@@ -221,7 +234,7 @@ def main(args: list[str] | None = None, duration_s: float = 0.0) -> int:
         executor.add_node(node)
         end = time.monotonic() + duration_s if duration_s > 0 else float("inf")
         while rclpy.ok() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.1)
+            _spin_once_unless_shut_down(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as exc:

@@ -208,8 +208,9 @@ FULL_STEP_RAD = 0.02
 #: a longer positive definite step is taken in full when the energy falls enough (Armijo, the elastica's
 #: first line-search trial, which starts from the full step up to this size)
 ARMIJO_STEP_RAD = 0.5
-#: a warm start has converged when its Newton step is below this (rad), the elastica's tolerance
-CONVERGED_STEP_RAD = 1e-10
+#: a warm start has converged when its Newton step is below this (rad); the step is still taken, and
+#: Newton's quadratic convergence leaves the square of it, below the elastica's own 1e-10 rad
+CONVERGED_STEP_RAD = 1e-7
 #: at most this many Newton steps from a warm start (quadratic convergence needs 3-4)
 WARM_NEWTON_STEPS = 8
 
@@ -271,7 +272,7 @@ def solve_warm(
         arrived = full & (size <= CONVERGED_STEP_RAD)  # positive definite there: a stable minimum
         done[active[arrived]] = True
         move = full & ~arrived
-        theta[active[move]] += step[move]
+        theta[active[full]] += step[full]  # the last step too: Newton leaves ~1e-14 rad after it
         active = active[move]
     poi = core_centroids(mesh, centreline(mesh, theta), k) - straight_centroids(mesh, k)
     dx, dy = poi[..., 0].copy(), poi[..., 1].copy()

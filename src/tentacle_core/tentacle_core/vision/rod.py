@@ -405,7 +405,8 @@ class _Tracer:
                 # the frame ends here: the rod leaves it if it went on up to here, else it ended before
                 self.ended = "border" if jump == here else "end"
                 return None
-            bg = float(row_median(prof[~inner]))
+            beside = np.sort(prof[~inner])  # the profile's background: its median beyond the rod
+            bg = 0.5 * float(beside[(beside.size - 1) // 2] + beside[beside.size // 2])
             if abs(bg - self.background) > 0.6 * self.contrast:
                 # something else: right after the rod it runs into it; past a rod-less stretch the rod
                 # ended before it
@@ -439,7 +440,9 @@ class _Tracer:
     def turn(self, nxt: np.ndarray, partial: bool) -> None:
         """Advance to ``nxt``; the tangent turns ahead like the last two chords' (damped: a noisy centroid
         must not steer the trace off; across a partial profile the last turn is kept)."""
-        chord = _unit(nxt - self.point)
+        du, dv = float(nxt[0] - self.point[0]), float(nxt[1] - self.point[1])
+        step = math.hypot(du, dv)
+        chord = np.array([du, dv]) / max(step, 1e-12)
         if not partial:
             self.turn_rad = 0.0
             if self.prev_chord is not None:
@@ -448,7 +451,7 @@ class _Tracer:
             self.prev_chord = chord
         c, s = math.cos(self.turn_rad), math.sin(self.turn_rad)
         self.tangent = np.array([c * chord[0] - s * chord[1], s * chord[0] + c * chord[1]])
-        self.length += float(np.linalg.norm(nxt - self.point))
+        self.length += step
         self.point = nxt
         self.coarse.append(nxt.copy())
         self.ended = "too long"
@@ -590,14 +593,16 @@ def _refine_trace(
     rod_levels = prof[core]
     saturated = float(np.mean((rod_levels >= 254.5) | (rod_levels <= 0.5))) if rod_levels.size else 0.0
     diff = prof - bg[:, None]
-    polarity = 1.0 if float(np.nanmedian(diff[core])) > 0 else -1.0 if rod_levels.size else 1.0
+    on_rod = diff[core]
+    on_rod = on_rod[~np.isnan(on_rod)]  # np.nanmedian costs several times np.median
+    polarity = 1.0 if rod_levels.size == 0 or not on_rod.size or float(np.median(on_rod)) > 0 else -1.0
     middle = np.abs(b) <= max(1.0, 0.2 * half)
     centre_level = row_median(prof[:, middle])
     return RodTrace(
         pts,
         width,
         float(np.nanmedian(bg)),
-        float(np.nanmedian(np.abs(diff[core]))) if rod_levels.size else 0.0,
+        float(np.median(np.abs(on_rod))) if on_rod.size else 0.0,
         saturated,
         ended,
         polarity,

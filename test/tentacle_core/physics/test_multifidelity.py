@@ -180,6 +180,23 @@ def test_held_out_designs_reproduce_the_reported_error(scene, shipped):
     assert batch.diagnostics["corrected"] and batch.model == "multifidelity"
 
 
+@pytest.mark.slow
+def test_the_cross_validation_reproduces_and_meets_the_target(scene, shipped):
+    """The fit file's 8-fold cross-validation, recomputed (every fold refitted without its designs):
+    the same worst case, within the 0.5 % target near antiparallel too (~2 min)."""
+    from tentacle_core.physics.multifidelity import _elastica_inputs, cross_validation
+
+    data, fit = shipped
+    train, held = training_split(data)
+    inputs, ok = _elastica_inputs(scene, data.phi_rad, FIELD_T)
+    use = (train | held) & ok
+    fem3d = np.concatenate([data.dx_m, data.dy_m], axis=1)[use]
+    cv = cross_validation(scene, FIELD_T, inputs.take(use), fem3d)
+    assert cv["cv8_n_designs"] == len(data) and cv["cv8_max_rel_error"] <= 0.005
+    assert cv["cv8_max_rel_error"] == pytest.approx(fit["held_out"]["cv8_max_rel_error"], rel=0.05)
+    assert max(cv["cv8_errors_by_regime"].values()) <= 0.005
+
+
 def test_single_solve_reports_its_uncertainty_and_matches_the_batch(scene):
     phi = np.radians([30.0, 200.0, 75.0])
     one = MODEL.solve(scene, phi, FIELD_T)

@@ -13,7 +13,8 @@ sensitivity to the field (one tridiagonal solve at its equilibrium: :func:`field
 stiffness the rod model gets slightly wrong, and a stiffness error acts as a field error: its effect
 on a design is that design's sensitivity times a small factor. Near antiparallel (a tip core close to
 buckling) the sensitivity grows tenfold over a few degrees, which a kernel on the angles alone cannot
-follow (cross-validated worst 1.50 % on angles alone, 0.2 % with the sensitivity). The GP's inputs
+follow (8-fold cross-validated worst on the 176 shipped designs: 0.83 % on the angles alone,
+0.16 % with the sensitivity). The GP's inputs
 are the angles, through exp(-1/2 sum_k 4 sin^2(dphi_k / 2) / l_k^2) (a product of periodic kernels,
 so the correction is the same at phi and phi + 2 pi), and the elastica's outputs and sensitivities
 in mm, through a squared exponential with a length scale each (automatic relevance: a length at its

@@ -886,6 +886,22 @@ def main(argv: list[str] | None = None) -> int:
         bag, summary = run_trial(plan, Path(args.runs_dir))
     except (TrialError, TimeoutError) as exc:
         print(f"tentacle trial: {reason_of(exc)}", file=sys.stderr)
-        return 1
+        return _finished(1)
     print(f"trial {summary['trial_id']} recorded in {bag}")
-    return 0
+    return _finished(0)
+
+
+def _finished(code: int) -> int:
+    """``code``; the `tentacle trial` process itself ends here at once, without Python's teardown.
+
+    Why: by now everything the trial held is closed (the bag by its recorder, which has exited; the
+    ROS context), and on a loaded machine the interpreter's teardown (rclpy, numpy, the message
+    libraries) took 0.7-2.8 s after the trial's last line: most of the time between a lost node and
+    the trial's exit. A caller of :func:`main` in its own process (the tests) gets the code back.
+    """
+    command = Path(sys.argv[0]).name in ("tentacle", "cli.py") and sys.argv[1:2] == ["trial"]
+    if not command:
+        return code
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -156,10 +156,10 @@ def one_run(folder: Path, lens: Path, fps: float, seconds: float) -> dict[str, A
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a 4 s window per run (about half a minute)")
-    parser.add_argument("--seconds", type=float, default=None, help="measuring window per run (default 20 s)")
+    parser.add_argument("--seconds", type=float, default=None, help="measuring window per run (default 15 s)")
     parser.add_argument("--frames", type=int, default=None, help="rendered frames in the folder (default 60)")
     args = parser.parse_args(argv)
-    seconds = args.seconds or (4.0 if args.quick else 20.0)
+    seconds = args.seconds or (4.0 if args.quick else 15.0)
     n_frames = args.frames or (12 if args.quick else 60)
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     from tentacle_ros.dds import configure_environment

@@ -18,9 +18,9 @@
    of /camera/image_raw and /vision/deflections seen by a third process.
 
 Run: ``.venv/bin/python -m bench.vision [--quick | --full]``; writes bench/results/vision.json and
-vision.png (``--quick``: vision_quick.*, ``--full``: vision_full.*). The default size (240 error-study
-frames, 16 a condition, 150 timed frames a rod kind, 8 s end to end) takes about 1.5 min on a quiet
-2-core machine; ``--full`` (528, 40, 300, 15 s) about four times that. The JSON's ``run`` says the
+vision.png (``--quick``: vision_quick.*, ``--full``: vision_full.*). The default size (192 error-study
+frames, 12 a condition, 150 timed frames a rod kind, 8 s end to end) takes about 1.5 min on a quiet
+2-core machine (about 80 s of CPU); ``--full`` (528, 40, 300, 15 s) about three times that. The JSON's ``run`` says the
 size, the confidence that size gives, the time of each stage and the machine's load.
 """
 
@@ -724,7 +724,7 @@ def chart(report: dict, path: Path) -> None:
 #: (error-study frames, single-specimen field step T, frames per condition, fps frames, end-to-end s)
 SIZES = {
     "quick": (48, 0.008, 6, 30, 4.0),
-    "default": (240, 0.004, 16, 150, 8.0),
+    "default": (192, 0.004, 12, 150, 8.0),
     "full": (528, 0.002, 40, 300, 15.0),
 }
 
@@ -734,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
     size = parser.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="a small version for smoke tests (< 1 min)")
     size.add_argument("--full", action="store_true", help="the long version (~4x the default's frames)")
-    parser.add_argument("--frames", type=int, default=0, help="frames of the error study (default 240)")
+    parser.add_argument("--frames", type=int, default=0, help="frames of the error study (default 192)")
     parser.add_argument("--no-end-to-end", action="store_true", help="skip the cross-process part")
     args = parser.parse_args(argv)
     name = "quick" if args.quick else "full" if args.full else "default"

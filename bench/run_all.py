@@ -153,9 +153,12 @@ def main(argv: list[str] | None = None) -> int:
         RESULTS.mkdir(exist_ok=True)
         (RESULTS / f"{stem}.json").write_text(json.dumps(summary, indent=1) + "\n")
     budget_total = sum(BUDGET_S.get(n, 0.0) for n in names)
+    against = (
+        "" if args.quick or args.full else f"budget {budget_total / 60:.1f} min, target {TARGET_TOTAL_S / 60:.0f} min; "
+    )
     print(
-        f"bench: {len(names)} benchmarks in {total / 60:.1f} min (budget {budget_total / 60:.1f} min, target "
-        f"{TARGET_TOTAL_S / 60:.0f} min; load {load_at_start} at the start, {os.getloadavg()[0]:.1f} at the end)",
+        f"bench: {len(names)} benchmarks in {total / 60:.1f} min ({against}load {load_at_start} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end)",
         flush=True,
     )
     if failed:

@@ -639,7 +639,7 @@ def start_recorder(bag: Path, trial_id: str, camera_every: int) -> subprocess.Po
 
 
 #: after SIGINT the recorder is given this long without its bag growing before it is sent SIGTERM
-RECORDER_STALL_S = 10.0
+RECORDER_STALL_S = 20.0
 #: and never longer than this in all (a recorder that keeps writing but never ends)
 RECORDER_CLOSE_MAX_S = 180.0
 
@@ -659,9 +659,10 @@ def _bag_progress(bag: Path) -> tuple[int, float]:
 def stop_recorder(process: subprocess.Popen[bytes], bag: Path | None = None) -> bool:
     """SIGINT (the recorder writes what it holds and closes its bag), then SIGTERM, then SIGKILL.
 
-    The recorder is waited for as long as its bag keeps growing (its writer thread compresses the
-    frames it still holds; on a loaded machine that took over 20 s, and a fixed 20 s left a bag
-    without its summary), and sent SIGTERM once the bag has not changed for ``RECORDER_STALL_S``.
+    The recorder is waited for as long as its bag keeps growing (its writer thread still writes the
+    frames it holds, slowly on a loaded machine) and sent SIGTERM once the bag has not changed for
+    ``RECORDER_STALL_S``. A recorder that had to be stopped so left a bag without its summary once
+    (the trial then said nothing of it and exited 0); the caller now hears of it.
 
     Returns:
         True when the recorder ended by itself after SIGINT (its bag is closed).

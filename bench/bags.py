@@ -19,7 +19,7 @@ compressor cannot remove, so the sizes are those of a real camera, not of flat t
 * ``writer``: the writer alone, in this process (no DDS): 60 such frames and 50 small messages per
   frame written with zstd and without compression, and the grey frames as mono8 with zstd; messages/s
   and MB/s of payload (what one core sustains, the ceiling of any recording).
-* ``throughput``: every frame recorded (``camera_outside_period_s:=0``), 30 s (``--quick``: 10 s):
+* ``throughput``: every frame recorded (``camera_outside_period_s:=0``), 15 s (``--quick``: 10 s; ``--duration``):
   published against recorded per topic (zero loss), messages/s and MB/s, and the time to analyse the
   bag (target <= 5 s).
 
@@ -530,7 +530,7 @@ def chart(result: dict[str, Any], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10 s throughput run, 15 s paper trial")
-    parser.add_argument("--duration", type=float, default=None, help="throughput run, s (default 30)")
+    parser.add_argument("--duration", type=float, default=None, help="throughput run, s (default 15)")
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=1024)
     parser.add_argument("--fps", type=float, default=15.0)
@@ -545,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--grey", action="store_true", help=argparse.SUPPRESS)
     opts = parser.parse_args(argv)
-    duration = opts.duration or (10.0 if opts.quick else 30.0)
+    duration = opts.duration or (10.0 if opts.quick else 15.0)
     if opts.publish is not None:
         return publish(
             opts.publish, duration, opts.width, opts.height, opts.fps, opts.camera_qos, opts.profile, opts.grey

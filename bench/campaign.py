@@ -15,8 +15,8 @@ Two parts, written to ``bench/results/campaign.json`` and ``bench/results/campai
   ``train_surrogate: false`` (grid + physics designs, also in round 1), so that no round waits minutes
   for a surrogate.
 
-Usage: ``.venv/bin/python -m bench.campaign [--quick]`` (default: about 4 min; quick: one seed, two
-rounds, written to ``campaign_quick.*``).
+Usage: ``.venv/bin/python -m bench.campaign [--quick]`` (default: 2 offline seeds and a 3-round live
+campaign, about 3.5 min on a quiet machine; quick: one seed, two rounds, written to ``campaign_quick.*``).
 """
 
 from __future__ import annotations
@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         "quick": args.quick,
     }
     print("offline calibration study", flush=True)
-    result["offline"] = offline(1 if args.quick else 3)
+    result["offline"] = offline(1 if args.quick else 2)
     print("live campaign", flush=True)
     result["live"] = live(2 if args.quick else 3, out_dir)
     result["live"]["vision_feedback_hz"] = vision_rate(out_dir)

@@ -5,7 +5,7 @@ Writes bench/results/inverse.json and bench/results/inverse.png. Timings are wal
 
     .venv/bin/python -m bench.inverse            # default: 100 reachable and 100 unreachable targets,
                                                  # 10 minimum-field searches, the paper baseline trained
-                                                 # 10 LM epochs (about 4 min on a quiet 2-core machine)
+                                                 # 6 LM epochs (about 2 min on a quiet 2-core machine)
     .venv/bin/python -m bench.inverse --full     # 200 / 200 / 20, paper baseline up to the config's epochs
     .venv/bin/python -m bench.inverse --quick    # smoke run (< ~1 min)
 """
@@ -35,7 +35,7 @@ SCENARIOS_MM = {"A": (2.0, 6.0, 5.0), "B": (-1.0, -2.0, 1.0), "C": (1.0, 0.0, -5
 PAPER_FEM_MM = {"A": (2.1, 6.4, 5.4), "B": (-1.0, -1.9, 1.1), "C": (1.0, 0.1, -4.8)}
 METHODS = ("paper_baseline", "surrogate", "surrogate+physics")
 #: LM epochs of the paper baseline in a default run (``--full``: the config's ``max_epochs``)
-DEFAULT_BASELINE_EPOCHS = 10
+DEFAULT_BASELINE_EPOCHS = 6
 
 
 def _babble_timing(scene: Any, field: float) -> dict[str, float]:
@@ -105,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cache = args.cache_dir or (Path(tmp.name) if args.quick else Path("cache"))
     n_targets, n_min_field = (20, 5) if args.quick else (200, 20) if args.full else (100, 10)
     # the paper baseline's Levenberg-Marquardt training is the slow part (about 7 s an epoch on a quiet
-    # 2-core machine, 12 s and more on a busy one; 100 epochs took 11 min): the default stops at 10
+    # 2-core machine, 25 s on one at a load of 14; 100 epochs took 11 min): the default stops at 6
     full_epochs = int(cfg["paper_baseline"]["max_epochs"])
     baseline_epochs = 3 if args.quick else full_epochs if args.full else min(DEFAULT_BASELINE_EPOCHS, full_epochs)
     t_start = time.perf_counter()

@@ -14,8 +14,8 @@ vision's rate in each phase. Then ``bench.bags`` runs with a viewer attached to 
 (``--viewer``), in turn with the same recording without one, and both losses are reported. Targets: >= 15 fps at 1280x720 while the vision keeps
 >= 20 Hz, latency <= 100 ms, 0 messages lost by the recorder.
 
-Sizes: the default runs one round of 12 s phases and 15 s recordings (about 2.5 min on a quiet
-2-core machine); ``--full`` three rounds and 20 s recordings (rates are then medians of three);
+Sizes: the default runs one round of 8 s phases and 10 s recordings (about 2 min on a quiet
+2-core machine); ``--full`` three rounds of 12 s phases and 20 s recordings (rates are then medians of three);
 ``--quick`` one round of 8 s phases and 10 s recordings (``viewer_quick.*``).
 
 Writes bench/results/viewer.json and bench/results/viewer.png.
@@ -382,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one round of 8 s phases and 10 s bags")
     parser.add_argument("--full", action="store_true", help="three rounds of 12 s phases and 20 s bags")
-    parser.add_argument("--phase-s", type=float, default=None, help="length of each phase (default 12 s)")
+    parser.add_argument("--phase-s", type=float, default=None, help="length of each phase (default 8 s, --full 12 s)")
     parser.add_argument("--rounds", type=int, default=None, help="rounds of the phases (default 1, --full 3)")
     parser.add_argument("--bag-s", type=float, default=None)
     parser.add_argument("--camera", action="store_true", help=argparse.SUPPRESS)
@@ -397,9 +397,9 @@ def main(argv: list[str] | None = None) -> int:
         return camera(opts.duration, FPS)
     if opts.client is not None:
         return client(opts.client, opts.duration, opts.out, opts.read_period, opts.every_channel, opts.topics)
-    phase_s = opts.phase_s or (8.0 if opts.quick else 12.0)
+    phase_s = opts.phase_s or (12.0 if opts.full else 8.0)
     rounds = opts.rounds or (3 if opts.full else 1)
-    bag_s = opts.bag_s or (10.0 if opts.quick else 20.0 if opts.full else 15.0)
+    bag_s = opts.bag_s or (20.0 if opts.full else 10.0)
     from bench import bags
 
     with tempfile.TemporaryDirectory(prefix="bench_viewer_") as tmp:
@@ -439,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
         size=f"{rounds} round(s) of 4 phases of {phase_s:.0f} s; {rounds} recording(s) of {bag_s:.0f} s with and "
         "without a viewer",
         confidence=(
-            "one round: each rate is one phase's mean and the p95 latency pools one phase's frames (some 180 at "
+            "one round: each rate is one phase's mean and the p95 latency pools one phase's frames (some 120 at "
             "15 fps); the machine's other load shifts between phases, so compare phases of one run"
             if rounds == 1
             else f"rates are medians over {rounds} rounds; latencies pool every round's frames"

@@ -1,7 +1,9 @@
 """Designs at fem3d fidelity: the multi-fidelity model against fem3d, and designs on it.
 
 * **Model**: its error against fem3d on the held-out designs of the shipped dataset (from the fit,
-  recomputed here), the elastica's on the same designs, and the time per design (batch and one call).
+  recomputed here), the elastica's on the same designs, and the time per design (batch and one call);
+  its 8-fold cross-validation over every design (each fold refitted without its designs) and the fit
+  on the designs before the last extension checked on that extension, both recomputed here (~1 min).
 * **Designs**: targets that fem3d really reaches (the held-out designs' fem3d deflections), designed
   with ``design_at_fem3d`` (no fem3d): latency p50/p95, predicted error; then ``--verify`` of them
   verified in fem3d (mesh level 1): the MAPE against the request that fem3d gives.
@@ -11,7 +13,7 @@ and babble in cache/) when it exists, else grid screen + physics refinement.
 
     .venv/bin/python -m bench.fidelity [--verify 2] [--repeats 3] [--full] [--dask-address ADDR]
 
-Default: 2 designs verified in fem3d (~2 min); ``--full``: 8 and 5 latency passes. With
+Default: 2 designs verified in fem3d (~1-2 min on a quiet machine); ``--full``: 8 and 5 latency passes. With
 ``--dask-address`` the fem3d verifications run on that Dask cluster, all at once.
 """
 
@@ -32,11 +34,49 @@ from tentacle_core.design.fidelity import design_at_fem3d
 from tentacle_core.design.inverse import DesignSolver, load_design_config
 from tentacle_core.physics import get_model
 from tentacle_core.physics.dataset import BabbleDataset
-from tentacle_core.physics.multifidelity import dataset_path, fit_path, relative_errors, training_split
+from tentacle_core.physics.multifidelity import (
+    ResidualGP,
+    cross_validation,
+    dataset_path,
+    elastica_inputs,
+    fit_path,
+    relative_errors,
+    training_split,
+)
 from tentacle_core.physics.sweep import load_or_run_babble
 from tentacle_core.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: the shipped dataset before its last extension (16 designs near antiparallel, solved after the
+#: model's inputs were chosen): fitted on these, the model is checked on the designs after them
+DESIGNS_BEFORE_LAST_EXTENSION = 160
+
+
+def correction_checks(scene: Any, data: BabbleDataset) -> dict[str, Any]:
+    """The model's error where it was not trained, recomputed here: 8-fold cross-validation over every
+    design (each fold refitted, hyperparameters included, without its designs) and the fit on the
+    designs before the last extension checked on the extension's designs."""
+    t0 = time.perf_counter()
+    inputs, ok = elastica_inputs(scene, data.phi_rad, data.field_tesla)
+    use = data.valid & ok
+    fem3d = np.concatenate([data.dx_m, data.dy_m], axis=1)
+    cv = cross_validation(scene, data.field_tesla, inputs.take(use), fem3d[use])
+    cv["time_s"] = time.perf_counter() - t0
+    first = np.arange(len(data)) < DESIGNS_BEFORE_LAST_EXTENSION
+    out: dict[str, Any] = {"cross_validation": cv}
+    later = use & ~first
+    if later.any():
+        gp = ResidualGP.fit(inputs.take(use & first), (fem3d - inputs.elastica_m)[use & first])
+        mean, _ = gp.predict(inputs.take(later))
+        k = scene.n_segments
+        err = relative_errors((inputs.elastica_m[later] + mean)[:, :k], fem3d[later][:, :k])
+        out["extension_check"] = {
+            "fitted_on_first": int((use & first).sum()),
+            "n_checked": int(later.sum()),
+            "max_rel_error": float(np.max(err)),
+            "median_rel_error": float(np.median(err)),
+        }
+    return out
 
 
 def verify_one(solver: DesignSolver, desired: np.ndarray) -> Any:
@@ -117,6 +157,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     mf = model.solve_batch(scene, phi, field)
     el = get_model("elastica").solve_batch(scene, phi, field)
     err_mf, err_el = relative_errors(mf.dx_m, fem_dx), relative_errors(el.dx_m, fem_dx)
+    checks = {} if args.quick else correction_checks(scene, data)
     solver, how = solver_for(scene, field)
     design_at_fem3d(solver, fem_dx[0])  # warm
     latency, latency_elastica, predicted_mape, feasible = [], [], [], []
@@ -180,13 +221,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "predicted_mape_max": float(np.max(predicted_mape)),
             "feasible_fraction": float(np.mean(feasible)),
         },
+        **checks,
         "verified_in_fem3d": verified,
         "verified_mape_max": max((v["fem3d_mape"] for v in verified), default=None),
         "command": "python -m bench.fidelity" + (" --quick" if args.quick else f" --verify {n_verify}"),
         "size": f"{len(fem_dx)} held-out fem3d targets x {1 if args.quick else repeats} passes; {len(verified)} verified",
         "confidence": (
-            f"the model's errors over {len(fem_dx)} held-out designs (its cross-validation over all designs is "
-            f"in 'fit'); the verified MAPE is the worst of {len(verified)} fem3d solves"
+            f"the model's errors over {len(fem_dx)} held-out designs, its 8-fold cross-validation over all "
+            f"{len(data)} designs recomputed here ('cross_validation'; the fit's own in 'fit') and the check on "
+            f"the designs after the first {DESIGNS_BEFORE_LAST_EXTENSION} ('extension_check'); the verified "
+            f"MAPE is the worst of {len(verified)} fem3d solves"
         ),
         "parallel_parts": cluster.describe(),
         "timing_note": "2 cores shared with other jobs: timings are noisy",

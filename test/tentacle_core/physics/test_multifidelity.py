@@ -184,11 +184,11 @@ def test_held_out_designs_reproduce_the_reported_error(scene, shipped):
 def test_the_cross_validation_reproduces_and_meets_the_target(scene, shipped):
     """The fit file's 8-fold cross-validation, recomputed (every fold refitted without its designs):
     the same worst case, within the 0.5 % target near antiparallel too (~2 min)."""
-    from tentacle_core.physics.multifidelity import _elastica_inputs, cross_validation
+    from tentacle_core.physics.multifidelity import cross_validation, elastica_inputs
 
     data, fit = shipped
     train, held = training_split(data)
-    inputs, ok = _elastica_inputs(scene, data.phi_rad, FIELD_T)
+    inputs, ok = elastica_inputs(scene, data.phi_rad, FIELD_T)
     use = (train | held) & ok
     fem3d = np.concatenate([data.dx_m, data.dy_m], axis=1)[use]
     cv = cross_validation(scene, FIELD_T, inputs.take(use), fem3d)

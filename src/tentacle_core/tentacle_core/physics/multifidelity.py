@@ -399,7 +399,7 @@ def _tridiagonal_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> np
     return np.asarray(x.T)
 
 
-def _elastica_inputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[DesignInputs, np.ndarray]:
+def elastica_inputs(scene: Scene, phi_rad: np.ndarray, field_tesla: float) -> tuple[DesignInputs, np.ndarray]:
     """The correction's inputs of designs at a one-axis field (elastica (dx | dy) and its field
     sensitivity, (N, 2K) each) and whether each is valid."""
     from tentacle_core.physics import elastica
@@ -424,7 +424,7 @@ def fit_and_evaluate(scene: Scene, data: BabbleDataset) -> tuple[ResidualGP, dic
 
     field_tesla = data.field_tesla
     train, held = training_split(data)
-    inputs, el_ok = _elastica_inputs(scene, data.phi_rad, field_tesla)
+    inputs, el_ok = elastica_inputs(scene, data.phi_rad, field_tesla)
     y_el = inputs.elastica_m
     y_fem = np.concatenate([data.dx_m, data.dy_m], axis=1)
     train &= el_ok
@@ -566,7 +566,7 @@ class MultiFidelityModel:
                 )
             fit = self._read_fit(path, data)
             train, _ = training_split(data)
-            inputs, el_ok = _elastica_inputs(scene, data.phi_rad, data.field_tesla)
+            inputs, el_ok = elastica_inputs(scene, data.phi_rad, data.field_tesla)
             train &= el_ok
             residual = np.concatenate([data.dx_m, data.dy_m], axis=1) - inputs.elastica_m
             if fit is None:  # no fit file for these data: fit now (seconds), say so

@@ -7,7 +7,7 @@ import pytest
 
 from tentacle_msgs.action import RampField
 from tentacle_ros.client import RosSession, RosTimeout, action_graph_report
-from tentacle_ros.dds import claim_domain, claim_unused_domain
+from tentacle_ros.dds import claim_domain, claim_unused_domain, domain_claimed
 
 
 def test_private_domains_are_exclusive_and_come_back_when_released(tmp_path):
@@ -15,7 +15,9 @@ def test_private_domains_are_exclusive_and_come_back_when_released(tmp_path):
     second = claim_unused_domain(1, 100, start=first.domain - 1)  # starts its search on the first's domain
     try:
         assert second.domain != first.domain
+        assert domain_claimed(first.domain)  # benchmarks that probe for a free domain skip it too
         first.release()
+        assert not domain_claimed(first.domain)
         again = claim_unused_domain(1, 100, start=first.domain - 1)
         assert again.domain == first.domain
         again.release()
@@ -66,6 +68,10 @@ def test_the_graph_report_names_the_server_of_each_part(private_ros):
     private_ros.spin_in_background()
     with RosSession("discovery_probe") as session:
         session.action_client(RampField, "/coil_driver/ramp_field", timeout_s=60.0)
+        # the driver's node name reaches the graph a moment after its endpoints (until then: not named yet)
+        session.wait_until(
+            lambda: "not named yet" not in action_graph_report(session.node, "/coil_driver/ramp_field"), 30.0, "names"
+        )
         report = action_graph_report(session.node, "/coil_driver/ramp_field")
     for part in ("send_goal", "cancel_goal", "get_result"):
         assert f"{part}: request readers [/coil_driver], reply writers [/coil_driver]" in report, report

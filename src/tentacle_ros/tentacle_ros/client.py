@@ -53,8 +53,11 @@ def service_graph_report(node: Node, service: str) -> str:
     readers = node.get_subscriptions_info_by_topic(f"rq{service}Request", no_mangle=True)
     writers = node.get_publishers_info_by_topic(f"rr{service}Reply", no_mangle=True)
 
+    def name(e: Any) -> str:  # a node's name reaches the graph a moment after its endpoints
+        return "a node not named yet" if "UNKNOWN" in e.node_name else f"{e.node_namespace.rstrip('/')}/{e.node_name}"
+
     def names(endpoints: Any) -> str:
-        return ", ".join(sorted(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in endpoints)) or "none"
+        return ", ".join(sorted(name(e) for e in endpoints)) or "none"
 
     return f"{service}: request readers [{names(readers)}], reply writers [{names(writers)}]"
 

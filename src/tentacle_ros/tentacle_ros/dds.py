@@ -104,13 +104,18 @@ def _lock_path(domain: int) -> Path:
 
 
 def domain_claimed(domain: int) -> bool:
-    """Whether a lab of this machine holds ``domain`` now (tools choosing a free domain skip it)."""
-    return _lock_held(domain)
+    """Whether a lab, a test run or a benchmark of this machine holds ``domain`` now (tools choosing a
+    free domain skip it; :func:`claim_unused_domain` also takes it)."""
+    return _lock_held(domain) or _flock_held(_private_lock_path(domain))
 
 
 def _lock_held(domain: int) -> bool:
     """Whether some process holds ``domain``'s lock now (a SIGKILLed lab's lock is released by the kernel)."""
-    path = _lock_path(domain)
+    return _flock_held(_lock_path(domain))
+
+
+def _flock_held(path: Path) -> bool:
+    """Whether some process holds the lock file ``path`` now."""
     if not path.exists():  # never created: no lab ever held it (and probing creates no file)
         return False
     try:

@@ -68,7 +68,7 @@ BUDGET_GROUPS: tuple[tuple[str, dict[str, float]], ...] = (
     ("vision", {"vision": 90.0, "camera": 45.0, "vision_real": 45.0}),
     ("design", {"design_service": 120.0, "multishape": 120.0, "robust": 120.0}),
     ("FEM", {"forward": 240.0, "fidelity": 150.0, "dataset": 90.0}),
-    ("lab", {"inverse": 240.0, "bags": 150.0, "paper": 90.0, "campaign": 90.0, "coil": 90.0, "viewer": 60.0}),
+    ("lab", {"inverse": 110.0, "bags": 150.0, "paper": 80.0, "campaign": 170.0, "coil": 100.0, "viewer": 100.0}),
 )
 BUDGET_S: dict[str, float] = {name: s for _, group in BUDGET_GROUPS for name, s in group.items()}
 TARGET_TOTAL_S = 1800.0

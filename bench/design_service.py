@@ -1,8 +1,8 @@
 """Latency of the design service under load: 1, 2, 4 and 8 client processes calling it at once.
 
 Starts `tentacle_design_node` as its own process twice, with its design workers (``design_workers``,
-default 2: concurrent designs solved in parallel) and with ``design_workers:=0`` (one design at a
-time in the node's process, as before), and for each runs 1, 2, 4 and 8 client processes that call
+default 2: concurrent designs solved in parallel, and the requests that wait for a worker gathered
+into one batched solve) and with ``design_workers:=0`` (one design at a time in the node's process), and for each runs 1, 2, 4 and 8 client processes that call
 ``/tentacle_design/design`` back to back (reachable targets from random designs, physics
 verification included), all starting together; then one client's ``predict`` calls (surrogate).
 Reports p50/p95/p99 per client count and serving mode, and every call that failed or got no answer.

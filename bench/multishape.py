@@ -214,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--full", action="store_true", help="100 sets per case, 30 unreachable, 200 service calls")
     args = parser.parse_args(argv)
     n_sets, n_bad, n_calls = (10, 5, 20) if args.quick else (100, 30, 200) if args.full else (50, 20, 100)
+    t_start, load_before = time.monotonic(), os.getloadavg()[0]
     from tentacle_core.config import CACHE_DIR
     from tentacle_core.design.inverse import DesignSolver
     from tentacle_core.design.multishape import MultiShapeDesigner
@@ -237,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         "service_two_shapes": service_latency(n_calls),
         "targets": {"mape_per_shape": 0.02, "service_p95_ms": 200.0, "unreachable_flagged": "all"},
     }
+    result["wall_s"] = round(time.monotonic() - t_start, 1)
+    result["load"] = f"load average {load_before:.1f} at start, {os.getloadavg()[0]:.1f} at end"
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "multishape.json").write_text(json.dumps(result, indent=2))
     import matplotlib

@@ -7,9 +7,11 @@ Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogat
    ``basin_separation_deg`` apart in some angle, on the circle).
 2. **Refine on the surrogate**: Levenberg-Marquardt on |f(phi) - d|^2, batched over the starts, with
    exact 3x3 Jacobians of the network in numpy (forward mode, ``Surrogate.dx_and_jacobian``).
-3. **Refine on the physics model**: a few LM steps on the best ``physics_candidates``, the Jacobians
-   by forward differences, all candidates and perturbations in one ``solve_batch`` call per step.
-   The last call is the verification (converged, stable) of every candidate.
+3. **Refine on the physics model**: every candidate (the best ``physics_candidates``, and the extra
+   ones when robust) is verified from zero field in one ``solve_batch`` call (converged, stable);
+   those that miss the request by more than a fifth of the tolerance get a few LM steps, the
+   Jacobians by forward differences, all candidates and perturbations in one batch per step (Newton
+   started from the shapes already solved), and are verified from zero field again.
 4. **Expected error**: the scene's fabrication tolerances (angle and core-length spread) propagated
    through the elastica to the raw MAPE tentacles made to a design will show (:mod:`.robust`): for
    every design that reaches the request when robust (the default), for the nearest one otherwise.
@@ -23,6 +25,10 @@ Pipeline of ``method="surrogate+physics"`` (the default, "auto", when a surrogat
    branches) that fabrication spoils very differently. The other reaching designs are returned as
    alternatives. The chosen design is probed at a slightly stronger field: a jump in deflection or a
    loss of stability flags it as near a bifurcation.
+
+Several requests (:meth:`DesignSolver.design_many`, what the service does with concurrent ones) go
+through these steps together: every surrogate and elastica call is batched over the candidates of
+all of them, and each request is then decided on its own.
 
 Reachability (which the paper left manual): when infeasible, the result is (a) the nearest reachable
 shape and its design (the minimiser above), (b) the best match up to scale (min over phi and s of

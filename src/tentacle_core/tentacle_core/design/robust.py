@@ -7,21 +7,23 @@ normal draws per tentacle). This module propagates those tolerances through the 
 the *raw MAPE* sum|dx_made - d| / sum|d| a made tentacle shows against the request d, and reports its
 median (p50), 90th percentile (p90) and the spread of each segment's deflection. Two propagations:
 
-* **linear** (the default; ~10 ms for 8 designs): the response to each of the 2K tolerances (K angles,
-  K core lengths) by central differences of ONE standard deviation (a secant over the tolerance, not
-  a tangent at a point), with the quadratic term of each tolerance kept (no cross terms):
-  dx_made = dx + sum_i a_i z_i + c_i z_i^2, z ~ N(0, 1). The angle perturbations of every candidate
-  are one batched elastica call; a core longer or shorter by sigma is another mesh, so one call per
-  (core, sign), batched over the candidates. Newton starts from the design's own shape (warm). The raw
-  MAPE of that model is evaluated on ``n_draws`` fixed normal draws, the same for every candidate, so
-  two designs are compared without sampling noise.
+* **linear** (the default; a few ms for 8 designs): the response to each of the 2K tolerances (K
+  angles, K core lengths) to second order, with the quadratic term of each tolerance kept (no cross
+  terms): dx_made = dx + sum_i a_i z_i + c_i z_i^2, z ~ N(0, 1). For the angles a_i and c_i come
+  from the design's equilibrium by the implicit function theorem (:func:`angle_response`: the
+  factorised Hessian, no solve); for the core lengths from central differences of ONE standard
+  deviation (a secant over the tolerance): a core longer or shorter by sigma is another mesh, so one
+  warm-started solve per (core, sign), batched over the candidates (:func:`solve_warm`: Newton from
+  the design's own shape). The raw MAPE of that model is evaluated on ``n_draws`` fixed normal draws,
+  the same for every candidate, so two designs are compared without sampling noise.
 * **monte_carlo** (~0.5 s): ``n_tentacles`` tentacles drawn, each solved as made (its own mesh, its
   own angles) by the elastica from zero field (the ramp a real tentacle sees), batched over the
   candidates (the same tentacle errors for each).
 
 Which is used: linear, unless a candidate fails the linearity check, then Monte Carlo for the whole
 set. The check fails when a perturbed shape is not a converged stable equilibrium (the design is
-within a tolerance of a fold or a stability boundary), or when the quadratic terms exceed
+within a tolerance of a fold or a stability boundary; for the angles, the Hessian at the predicted
+shapes one sigma away is not positive definite), or when the quadratic terms exceed
 ``nonlinearity_limit`` of the linear ones (the response bends over one sigma, so cross terms matter).
 ``test/tentacle_core/design/test_robust.py`` checks one against the other; ``bench/robust.py`` checks
 both against tentacles made in the plant (:mod:`tentacle_core.sim.plant`), which is an independent

@@ -20,7 +20,7 @@ Three references:
 Sizes (every FEM part has a wall-time budget, so the run time is bounded on a busy machine too; a
 budget is checked before each solve, so every part solves at least its first design):
 default ~3-4 min on a quiet machine (fem3d 30 s on the benchmark designs, 30 s at the other fields
-shared equally, i.e. the first design of each field, 10 s per FEM level, fem2d 20 s on the dataset;
+shared equally, i.e. the first design of each field, 10 s per FEM level, fem2d 45 s on the dataset;
 fem3d's own discretisation entry carried over from the last run that measured it): the 5 mT figures
 rest on the shipped fem3d dataset's every design (176), which costs no FEM here; ``--full`` ~40 min
 or more (600 / 300 s, the reference level checked against the finer one on two designs, 150 s per
@@ -660,7 +660,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--dataset-fem2d-budget-s",
         type=float,
         default=None,
-        help="wall time for fem2d on the shipped fem3d dataset's designs (20; full: 900; quick: 0)",
+        help="wall time for fem2d on the shipped fem3d dataset's designs (45; full: 900; quick: 0)",
     )
     ap.add_argument(
         "--add-multifidelity",
@@ -710,7 +710,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     n_check = int(pick(args.fem3d_check_designs, 2, 0, 0))
     budget_check = pick(args.fem3d_check_budget_s, 300.0, 0.0, 0.0)
     budget_fem = pick(args.fem_budget_s, 150.0, 10.0, 8.0)
-    budget_dataset = pick(args.dataset_fem2d_budget_s, 900.0, 20.0, 0.0)
+    budget_dataset = pick(args.dataset_fem2d_budget_s, 900.0, 45.0, 0.0)
     scene = load_scene()
     phi = design_set(2 if quick else 22)
     field = 0.005

@@ -38,7 +38,7 @@ cost_order:
 - fem3d
 models:
   linear:
-    time_per_design_s: 0.00016344959374237078
+    time_per_design_s: 4.842715622999094e-05
     errors:
       lambda_0-0.5: 0.005940201595404496
       lambda_0-0.5_antiparallel: 0.0010021830324748891
@@ -51,7 +51,7 @@ models:
       lambda_30-inf: 8.320338195286574
       lambda_30-inf_antiparallel: 2.3630145413884875
   elastica:
-    time_per_design_s: 0.0003487083749860176
+    time_per_design_s: 0.00040242700004000653
     errors:
       lambda_0-0.5: 0.005910499003821327
       lambda_0-0.5_antiparallel: 0.0010082542777031316
@@ -64,12 +64,12 @@ models:
       lambda_30-inf: 0.006153415067369864
       lambda_30-inf_antiparallel: 0.008108386178300455
   fem2d:
-    time_per_design_s: 6.570502880999811
+    time_per_design_s: 8.280022732999896
     errors:
-      lambda_8-30: 0.13140426197357807
-      lambda_8-30_antiparallel: 0.14209726243342566
+      lambda_8-30: 0.21446611165415433
+      lambda_8-30_antiparallel: 0.33273001718135414
   multifidelity:
-    time_per_design_s: 0.0022708303697906254
+    time_per_design_s: 0.0020000075468734244
     errors:
       lambda_8-30_antiparallel: 0.0015895082805837562
       lambda_8-30: 0.0004907577940514471

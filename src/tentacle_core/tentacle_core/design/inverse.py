@@ -174,29 +174,45 @@ class _WarmPhysics:
     zero: the LM's finite-difference perturbations and trial steps stay on their branch and cost a
     few Newton steps. Designs with no such neighbour are solved from zero first. The LM's answer is
     verified from zero field afterwards, so a warm start that found another equilibrium shows there.
+
+    ``owners`` names the request of each LM start (several requests refined at once): a design starts
+    only from shapes of its own request, so what one request gets never depends on another's. The
+    LM's calls hold whole blocks of its starts (the trial points, then each perturbation), so row i
+    of a call belongs to start i modulo the number of starts.
     """
 
-    def __init__(self, scene: Scene) -> None:
+    def __init__(self, scene: Scene, owners: np.ndarray) -> None:
         self.scene = scene
         self.model = get_model("elastica")
+        self.owners = np.asarray(owners)
         self.known_phi = np.zeros((0, scene.n_segments))
+        self.known_owner = np.zeros(0, dtype=self.owners.dtype)
         self.known_theta: np.ndarray | None = None
 
-    def _nearest(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index of the nearest known design of each row and its largest angle difference."""
+    def _owner_of_rows(self, n: int) -> np.ndarray:
+        if n % self.owners.size:
+            raise ValueError(f"a call of {n} designs is not whole blocks of the {self.owners.size} LM starts")
+        return np.tile(self.owners, n // self.owners.size)
+
+    def _nearest(self, phi: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Index of the nearest known design of each row's own request and its largest angle difference."""
         if self.known_phi.shape[0] == 0:
             return np.zeros(phi.shape[0], dtype=int), np.full(phi.shape[0], np.inf)
         gap = np.max(np.abs(phi[:, None, :] - self.known_phi[None, :, :]), axis=2)
+        gap[owner[:, None] != self.known_owner[None, :]] = np.inf
         return np.argmin(gap, axis=1), np.min(gap, axis=1)
 
-    def remember(self, phi: np.ndarray, theta: np.ndarray) -> None:
-        """Shapes solved elsewhere (on this scene's mesh, at the field of the calls to come)."""
+    def remember(self, phi: np.ndarray, theta: np.ndarray, owner: np.ndarray) -> None:
+        """Shapes solved elsewhere (on this scene's mesh, at the field of the calls to come), by request."""
         self.known_phi = np.concatenate([self.known_phi, phi])
+        self.known_owner = np.concatenate([self.known_owner, owner])
         self.known_theta = theta if self.known_theta is None else np.concatenate([self.known_theta, theta])
 
-    def _solve(self, phi: np.ndarray, b: float, warm: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _solve(
+        self, phi: np.ndarray, owner: np.ndarray, b: float, warm: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if warm:
-            nearest, _ = self._nearest(phi)
+            nearest, _ = self._nearest(phi, owner)
             assert self.known_theta is not None
             dx, dy, valid, theta = solve_warm(self.scene, phi, b, self.known_theta[nearest])
         else:
@@ -204,25 +220,28 @@ class _WarmPhysics:
             dx, dy = np.asarray(res.dx_m), np.asarray(res.dy_m)
             valid = np.asarray(res.converged & res.stable) & np.all(np.isfinite(res.dx_m), axis=1)
             theta = np.nan_to_num(np.asarray(res.diagnostics["theta_rad"]))
-        self.remember(phi, theta)
+        self.remember(phi, theta, owner)
         return dx, dy, valid
 
     def __call__(self, phi_rad: np.ndarray, field_tesla: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         phi = np.atleast_2d(np.asarray(phi_rad, dtype=float))
+        owner = self._owner_of_rows(phi.shape[0])
         dx, dy = np.full(phi.shape, np.nan), np.full(phi.shape, np.nan)
         valid = np.zeros(phi.shape[0], dtype=bool)
-        _, gap = self._nearest(phi)
+        _, gap = self._nearest(phi, owner)
         cold = np.flatnonzero(gap > WARM_START_RAD)
-        if cold.size:  # leaders: one per cluster of new designs, from zero field
+        if cold.size:  # leaders: one per cluster of new designs of one request, from zero field
             leaders = [
-                int(i) for i in cold if all(np.max(np.abs(phi[i] - phi[j])) > WARM_START_RAD for j in cold if j < i)
+                int(i)
+                for i in cold
+                if all(np.max(np.abs(phi[i] - phi[j])) > WARM_START_RAD for j in cold if j < i and owner[j] == owner[i])
             ]
-            dx[leaders], dy[leaders], valid[leaders] = self._solve(phi[leaders], field_tesla, warm=False)
+            dx[leaders], dy[leaders], valid[leaders] = self._solve(phi[leaders], owner[leaders], field_tesla, False)
             rest = np.setdiff1d(np.arange(phi.shape[0]), leaders)
         else:
             rest = np.arange(phi.shape[0])
         if rest.size:
-            dx[rest], dy[rest], valid[rest] = self._solve(phi[rest], field_tesla, warm=True)
+            dx[rest], dy[rest], valid[rest] = self._solve(phi[rest], owner[rest], field_tesla, True)
         return dx, dy, valid
 
 
@@ -677,8 +696,9 @@ class DesignSolver:
             err = _max_error(shapes, d)
             todo = np.flatnonzero(shapes.valid & (err > 0.2 * tol))
             if todo.size:
-                warm = _WarmPhysics(self.scene)
-                warm.remember(phi[todo], shapes.theta[0][todo])
+                owner = np.repeat(np.arange(len(rows)), rows)[todo]
+                warm = _WarmPhysics(self.scene, owner)
+                warm.remember(phi[todo], shapes.theta[0][todo], owner)
                 moved, _, _, _ = physics_lm(
                     warm, phi[todo], d[todo], b, cfg["physics_iterations"], cfg["fd_step_rad"], tol[todo] * 0.2
                 )

@@ -585,6 +585,10 @@ def _refine_trace(
         wi = wts[:, inner]
         total = wi.sum(axis=1)
         offset = np.where(total > 1e-6, (wi * b[inner]).sum(axis=1) / np.maximum(total, 1e-9), 0.0)
+        if len(offset) > 2:
+            # the first point is not smoothed and its tangent is one-sided: it moves with its neighbour
+            # (alone, a shadow beside the rod moved it 7 px, and the arc from the clamp by 0.45 mm)
+            offset[0] = offset[1]
         normals = np.stack([-tang[:, 1], tang[:, 0]], axis=1)
         pts = _smooth(pts + offset[:, None] * normals, 3)
         if float(np.max(np.abs(offset))) < 0.5:

@@ -161,7 +161,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     seconds = args.seconds or (4.0 if args.quick else 15.0)
     n_frames = args.frames or (12 if args.quick else 60)
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    # a domain no lab, test run or other benchmark holds, held until this process ends (one from the
+    # process id alone landed on a test run's domain and fed its tests this benchmark's lab)
+    from tentacle_ros.dds import use_unused_domain
+
+    use_unused_domain()
     from tentacle_ros.dds import configure_environment
 
     configure_environment()

@@ -285,7 +285,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args(argv)
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    # a domain no lab, test run or other benchmark holds, held until this process ends (one from the
+    # process id alone landed on a test run's domain and fed its tests this benchmark's lab)
+    from tentacle_ros.dds import use_unused_domain
+
+    use_unused_domain()
     RESULTS.mkdir(parents=True, exist_ok=True)
     out_dir = ROOT / "runs" / time.strftime("bench_campaign_%Y%m%d_%H%M%S")
     t0 = time.monotonic()

@@ -76,3 +76,12 @@ def test_the_graph_report_names_the_server_of_each_part(private_ros):
     for part in ("send_goal", "cancel_goal", "get_result"):
         assert f"{part}: request readers [/coil_driver], reply writers [/coil_driver]" in report, report
     assert "status: 1 publishers" in report, report
+
+
+def test_a_tool_without_a_domain_gets_a_held_one_and_a_set_domain_wins():
+    from tentacle_ros.dds import use_unused_domain
+
+    env: dict[str, str] = {}
+    domain = use_unused_domain(env)
+    assert env["ROS_DOMAIN_ID"] == str(domain) and domain_claimed(domain)
+    assert use_unused_domain({"ROS_DOMAIN_ID": "42"}) == 42

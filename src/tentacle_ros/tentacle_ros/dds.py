@@ -202,6 +202,21 @@ def claim_unused_domain(
     )
 
 
+#: the private domains this process holds until it ends (see :func:`use_unused_domain`)
+_HELD: list[PrivateDomain] = []
+
+
+def use_unused_domain(environ: dict[str, str] | Any = None) -> int:
+    """Set ``ROS_DOMAIN_ID`` (unless the environment has one) to a domain this process holds until it
+    ends (:func:`claim_unused_domain`); returns the domain. For benchmarks and tools that start a lab
+    of their own: one chosen from the process id alone once landed on a test run's domain."""
+    env = os.environ if environ is None else environ
+    if "ROS_DOMAIN_ID" not in env:
+        _HELD.append(claim_unused_domain())
+        env["ROS_DOMAIN_ID"] = str(_HELD[-1].domain)
+    return int(env["ROS_DOMAIN_ID"])
+
+
 def running_lab(record_file: Path | None = None) -> LabRecord | None:
     """The lab of this checkout, if ``runs/lab.json`` names one that still holds its domain."""
     try:

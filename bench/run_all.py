@@ -56,6 +56,7 @@ HAS_FULL = (
     "fidelity",
     "multishape",
     "robust",
+    "vision",
     "vision_real",
     "paper",
     "coil",
@@ -65,7 +66,7 @@ HAS_DASK = ("forward", "fidelity")
 #: wall-time budget of each default-size benchmark on a quiet machine, s; the groups (one owner each)
 #: hold their totals: vision 3 min, design 6 min, FEM 8 min, the rest 12 min (together 29 min)
 BUDGET_GROUPS: tuple[tuple[str, dict[str, float]], ...] = (
-    ("vision", {"vision": 90.0, "camera": 45.0, "vision_real": 45.0}),
+    ("vision", {"vision": 115.0, "camera": 50.0, "vision_real": 15.0}),
     ("design", {"design_service": 120.0, "multishape": 120.0, "robust": 120.0}),
     ("FEM", {"forward": 240.0, "fidelity": 150.0, "dataset": 90.0}),
     ("lab", {"inverse": 110.0, "bags": 150.0, "paper": 80.0, "campaign": 170.0, "coil": 100.0, "viewer": 100.0}),

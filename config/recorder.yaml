@@ -16,6 +16,7 @@ recorder:
     camera_decimation: 1
     camera_keep_measured: true
     camera_outside_period_s: 15.0   # 0: no limit (every n-th frame of the whole trial)
+    camera_grey_as_mono8: true      # a grey bgr8/rgb8 frame (three equal channels) stored as mono8: lossless, a third the size
     camera_lookback_s: 0.5          # frames held this long for an event that claims them (memory: ~8 frames)
     chunk_bytes: 262144       # MCAP chunk size: a SIGKILL loses at most one chunk
     flush_period_s: 0.5       # and at most this much time

@@ -17,16 +17,23 @@ STATE = QoSProfile(depth=10)
 #: a recorder's subscription to a sensor stream: best effort like its publishers (so it matches them),
 #: with a deep queue so that a recorder stalled for a moment by the disk or a busy CPU drops nothing
 SENSOR_RECORDING = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+#: a recorder's subscription to a reliable stream: DDS fills the reader's queue while the recorder's
+#: executor waits on its writer (every frame at tens of MB/s), so it holds a minute of a 50 Hz stream
+RELIABLE_RECORDING = QoSProfile(depth=3000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def qos_of_kind(kind: str, recording: bool = False) -> QoSProfile:
     """The rclpy QoS of a :data:`tentacle_core.bags.QOS_KINDS` kind (``recording``: a recorder's
-    subscription, which queues deeper on sensor streams).
+    subscription, which queues deeper).
 
     Raises:
         BagError: not one of the kinds.
     """
-    profiles = {"sensor": SENSOR_RECORDING if recording else SENSOR, "latched": LATCHED, "reliable": RELIABLE}
+    profiles = {
+        "sensor": SENSOR_RECORDING if recording else SENSOR,
+        "latched": LATCHED,
+        "reliable": RELIABLE_RECORDING if recording else RELIABLE,
+    }
     if kind not in profiles:
         raise BagError(f"unknown QoS kind '{kind}': expected one of {', '.join(QOS_KINDS)}")
     return profiles[kind]

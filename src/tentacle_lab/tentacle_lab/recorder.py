@@ -277,7 +277,10 @@ def record_main(argv: list[str] | None = None) -> int:
     extra = [a for a in ros_args if a != "--ros-args"]
     if extra:
         args += extra
-    return main(args, duration_s=opts.duration)
+    from tentacle_lab.launcher import exit_command_now
+
+    # the bag is closed by now: the trial waiting on this process need not wait for the teardown too
+    return exit_command_now("record", main(args, duration_s=opts.duration))
 
 
 if __name__ == "__main__":

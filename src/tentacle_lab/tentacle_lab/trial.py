@@ -893,16 +893,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _finished(code: int) -> int:
-    """``code``; the `tentacle trial` process itself ends here at once, without Python's teardown.
+    """``code``; the `tentacle trial` process itself ends here (:func:`exit_command_now`)."""
+    from tentacle_lab.launcher import exit_command_now
 
-    Why: by now everything the trial held is closed (the bag by its recorder, which has exited; the
-    ROS context), and on a loaded machine the interpreter's teardown (rclpy, numpy, the message
-    libraries) took 0.7-2.8 s after the trial's last line: most of the time between a lost node and
-    the trial's exit. A caller of :func:`main` in its own process (the tests) gets the code back.
-    """
-    command = Path(sys.argv[0]).name in ("tentacle", "cli.py") and sys.argv[1:2] == ["trial"]
-    if not command:
-        return code
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    return exit_command_now("trial", code)

@@ -4,7 +4,7 @@
 # at a field with a shipped fem3d dataset (config/datasets/) also against its every design: the
 # worse of the two is kept. fem3d's own entry is its discretisation error (reference level vs
 # the next finer one); multifidelity's is its held-out and cross-validated error on its dataset.
-# Size: 32 benchmark designs at 5 mT (fem3d L1 on 1 within 30 s), 7 fields, 176 designs of the shipped fem3d datasets; FEM budgets 10 s per level, 30 s for fem3d at the other fields (default; --full: 600 s fem3d, 150 s per level, 300 s at the other fields).
+# Size: 32 benchmark designs at 5 mT (fem3d L1 on 4 within 30 s), 7 fields, 176 designs of the shipped fem3d datasets; FEM budgets 10 s per level, 30 s for fem3d at the other fields (default; --full: 600 s fem3d, 150 s per level, 300 s at the other fields).
 reference: fem3d mesh_level 1 where it converges to a stable shape, else elastica
   Richardson extrapolation of n_elements 192 and 384
 references:
@@ -20,8 +20,8 @@ references:
     384; 2 designs vs fem3d mesh_level 1
   lambda_2-8_antiparallel: 26 designs vs elastica Richardson extrapolation of n_elements
     192 and 384
-  lambda_8-30: 36 designs vs elastica Richardson extrapolation of n_elements 192 and
-    384; 71 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz; 2 designs
+  lambda_8-30: 33 designs vs elastica Richardson extrapolation of n_elements 192 and
+    384; 71 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz; 5 designs
     vs fem3d mesh_level 1
   lambda_8-30_antiparallel: 26 designs vs elastica Richardson extrapolation of n_elements
     192 and 384; 105 designs vs fem3d dataset fem3d_e7d8ea0ce4d17d82_5000uT.npz
@@ -38,7 +38,7 @@ cost_order:
 - fem3d
 models:
   linear:
-    time_per_design_s: 4.842715622999094e-05
+    time_per_design_s: 4.554584376137427e-05
     errors:
       lambda_0-0.5: 0.005940201595404496
       lambda_0-0.5_antiparallel: 0.0010021830324748891
@@ -51,7 +51,7 @@ models:
       lambda_30-inf: 8.320338195286574
       lambda_30-inf_antiparallel: 2.3630145413884875
   elastica:
-    time_per_design_s: 0.00040242700004000653
+    time_per_design_s: 0.00013982256251665603
     errors:
       lambda_0-0.5: 0.005910499003821327
       lambda_0-0.5_antiparallel: 0.0010082542777031316
@@ -64,17 +64,17 @@ models:
       lambda_30-inf: 0.006153415067369864
       lambda_30-inf_antiparallel: 0.008108386178300455
   fem2d:
-    time_per_design_s: 8.280022732999896
+    time_per_design_s: 2.2497042734994466
     errors:
-      lambda_8-30: 0.21446611165415433
-      lambda_8-30_antiparallel: 0.33273001718135414
+      lambda_8-30: 0.24598805067277124
+      lambda_8-30_antiparallel: 0.7259784630025309
   multifidelity:
-    time_per_design_s: 0.0020000075468734244
+    time_per_design_s: 0.0002050931145826477
     errors:
       lambda_8-30_antiparallel: 0.0015895082805837562
       lambda_8-30: 0.0004907577940514471
     note: worst of 22 held-out fem3d designs of fem3d_e7d8ea0ce4d17d82_5000uT.npz
-      (trained on 154) and 8-fold cross-validation over all 176 of them and 1 benchmark
+      (trained on 154) and 8-fold cross-validation over all 176 of them and 3 benchmark
       designs vs fem3d (that deflect)
   fem3d:
     time_per_design_s: 40.72307432100001

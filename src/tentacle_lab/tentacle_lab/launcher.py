@@ -255,21 +255,6 @@ def die_with_parent(sig: int = signal.SIGTERM, own_group: bool = True) -> Callab
     return preexec
 
 
-def exit_command_now(subcommand: str, code: int) -> int:
-    """``code``; when this process is the ``tentacle SUBCOMMAND`` command it ends here, at once.
-
-    Why: a trial or recorder has closed everything it held by then (bag, ROS context), and on a loaded
-    machine the interpreter's teardown (rclpy, numpy, the message libraries) took 0.5-2.8 s more: most of
-    the time between a lost node and the trial's exit. A caller in its own process (the tests) gets the
-    code back.
-    """
-    if Path(sys.argv[0]).name not in ("tentacle", "cli.py") or sys.argv[1:2] != [subcommand]:
-        return code
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 @dataclass
 class _Running:
     spec: NodeSpec

@@ -277,7 +277,7 @@ def record_main(argv: list[str] | None = None) -> int:
     extra = [a for a in ros_args if a != "--ros-args"]
     if extra:
         args += extra
-    from tentacle_lab.launcher import exit_command_now
+    from tentacle_lab.command_exit import exit_command_now
 
     # the bag is closed by now: the trial waiting on this process need not wait for the teardown too
     return exit_command_now("record", main(args, duration_s=opts.duration))

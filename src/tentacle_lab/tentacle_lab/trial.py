@@ -894,6 +894,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _finished(code: int) -> int:
     """``code``; the `tentacle trial` process itself ends here (:func:`exit_command_now`)."""
-    from tentacle_lab.launcher import exit_command_now
+    from tentacle_lab.command_exit import exit_command_now
 
     return exit_command_now("trial", code)

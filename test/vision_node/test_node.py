@@ -49,6 +49,20 @@ def _send_and_receive(executor, probe, pub, msg, inbox, timeout_s=5.0, where=lam
     raise AssertionError("no deflection published")
 
 
+def _paced_receive(ros, pub, inbox, image, timeout_s=30.0):
+    """Publish ``image`` every 0.2 s until one more result arrives (not a flood the node must drain)."""
+    start, msg, last = len(inbox), image_to_msg(image, "bgr8"), [0.0]
+
+    def arrived():
+        if time.monotonic() - last[0] > 0.2:
+            pub.publish(msg)
+            last[0] = time.monotonic()
+        return len(inbox) > start
+
+    assert ros.spin_until(arrived, timeout_s)
+    return inbox[-1]
+
+
 def _call(executor, client, timeout_s=5.0):
     assert client.wait_for_service(timeout_sec=60.0)  # discovery: slow only on a loaded machine
     future = client.call_async(Trigger.Request())
@@ -144,19 +158,7 @@ def test_uniform_rod_parameters_and_the_scale_source_in_every_status(ros):
     bent, truth = render_frame(SCENE, *clothoid_centreline(SCENE.length_m, 20.0, 0.0), look=look, rng=rng)
 
     def receive(image):
-        """Publish ``image`` every 0.2 s until one more result arrives (not a flood the node must drain)."""
-        import time
-
-        start, msg, last = len(inbox), image_to_msg(image, "bgr8"), [0.0]
-
-        def arrived():
-            if time.monotonic() - last[0] > 0.2:
-                pub.publish(msg)
-                last[0] = time.monotonic()
-            return len(inbox) > start
-
-        assert ros.spin_until(arrived, 30.0)
-        return inbox[-1]
+        return _paced_receive(ros, pub, inbox, image)
 
     receive(straight)
     capture = probe.create_client(Trigger, "/vision/capture_reference")
@@ -193,16 +195,7 @@ def test_base_mode_needs_no_reference(ros):
         ]
     )
     assert all(r.successful for r in results)
-    msg, start, last = image_to_msg(bent, "bgr8"), len(inbox), [0.0]
-
-    def arrived():
-        if time.monotonic() - last[0] > 0.2:
-            pub.publish(msg)
-            last[0] = time.monotonic()
-        return len(inbox) > start
-
-    assert ros.spin_until(arrived, 30.0)
-    result = inbox[-1]
+    result = _paced_receive(ros, pub, inbox, bent)
     assert result.valid and "base mode" in result.status, result.status
     # the straight rod along the base axis has x = 0: dx is each point's lateral offset
     np.testing.assert_allclose(result.dx, truth.poi_m[:, 0], atol=1e-4)

@@ -43,15 +43,18 @@ def _board(text: str) -> tuple[int, int]:
     return cols, rows
 
 
+def _add_point(parser: argparse.ArgumentParser, flag: str, help_text: str) -> None:
+    """An image point option: ``FLAG U V`` in px."""
+    parser.add_argument(flag, type=float, nargs=2, metavar=("U", "V"), help=f"{help_text}, px")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tentacle measure", description="Measure deflections on image files.")
     parser.add_argument("--reference", help="frame of the unactuated rod (field off, hanging straight)")
-    parser.add_argument(
+    _add_point(
+        parser,
         "--base",
-        type=float,
-        nargs=2,
-        metavar=("U", "V"),
-        help="no reference: measure each frame from where the rod leaves its base (clamp edge, catheter exit), px",
+        "no reference: measure each frame from where the rod leaves its base (clamp edge, catheter exit)",
     )
     parser.add_argument(
         "--base-direction-deg",
@@ -89,13 +92,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar=("U0", "V0", "U1", "V1"),
         help="where to look for the rod in the reference, px (default: the whole frame)",
     )
-    parser.add_argument(
-        "--clamp",
-        type=float,
-        nargs=2,
-        metavar=("U", "V"),
-        help="point at the clamp (or a catheter's exit) in the reference when it is ambiguous, px",
-    )
+    _add_point(parser, "--clamp", "point at the clamp (or a catheter's exit) in the reference when it is ambiguous")
     parser.add_argument("--stations-mm", type=float, nargs="+", help="arc lengths of the points of interest, mm")
     parser.add_argument("--lens", help="lens calibration JSON (from --calibrate-out)")
     parser.add_argument(

@@ -15,6 +15,7 @@ from std_srvs.srv import Trigger
 from coil_driver_node.node import CoilDriverNode
 from tentacle_msgs.action import RampField
 from tentacle_msgs.msg import CoilState
+from tentacle_ros.client import action_graph_report
 
 pytestmark = pytest.mark.ros
 SUCCESS = TransitionCallbackReturn.SUCCESS
@@ -50,7 +51,9 @@ class Rig:
     def send(self, setpoints, dwell=0.1, rate=0.0):
         # discovery of the in-process server is the first wait of every goal: on a loaded machine it
         # once took more than 20 s, so wait on the matched server for up to a minute
-        assert self.spin_until(self.action.server_is_ready, 60.0), "action server not discovered"
+        assert self.spin_until(self.action.server_is_ready, 60.0), "action server not ready: " + action_graph_report(
+            self.client_node, "/coil_driver/ramp_field"
+        )
         goal = RampField.Goal(setpoints_tesla=list(setpoints), dwell_s=dwell, max_rate_tesla_per_s=rate)
         callback = lambda fb: self.feedback.append((time.monotonic(), fb.feedback))  # noqa: E731
         return self.wait(self.action.send_goal_async(goal, feedback_callback=callback))

@@ -22,7 +22,7 @@ EXE = Path(sys.executable).parent / "coil_driver_node"
 def driver_process():
     proc = subprocess.Popen(
         [str(EXE), "--ros-args", "--params-file", str(ROOT / "config" / "coil_driver.yaml"), "-p", "autostart:=false"],
-        env=dict(os.environ),
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},  # SIGABRT then prints where a silent driver hangs
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -34,9 +34,16 @@ def driver_process():
 
 
 def _driver_output(proc: subprocess.Popen) -> str:
-    """The driver's log, for a failure message (the process is stopped to read it)."""
+    """The driver's log, for a failure message (the process is stopped to read it).
+
+    A driver still running is sent SIGABRT: Python's fault handler then prints every thread's stack, so
+    a driver that hangs silently says where."""
     if proc.poll() is None:
-        proc.kill()
+        proc.send_signal(signal.SIGABRT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
     return f"driver exit code {proc.poll()}; its output:\n" + proc.communicate(timeout=5)[0][-4000:]
 
 

@@ -19,10 +19,14 @@ BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]
 TOLERANCE_MM = 0.05
 
 
-def _measure(look, kind="cores", seed=3):
+def _measure(look, kind="cores", seed=3, scale_from_rod_length=False):
     """Per bent frame: (valid, tip found, worst PoI error mm, tip error mm or NaN)."""
     rng = np.random.default_rng(seed)
-    meter = DeflectionMeter(SegmentationConfig.from_scene(SCENE, rod_kind=kind), px_per_m=20000.0)
+    meter = DeflectionMeter(
+        SegmentationConfig.from_scene(SCENE, rod_kind=kind),
+        px_per_m=0.0 if scale_from_rod_length else 20000.0,
+        scale_from_rod_length=scale_from_rod_length,
+    )
     image, ref_truth = render_frame(SCENE, *STRAIGHT, CameraConfig(), look, rng)
     ref = meter.capture_reference(image)
     assert ref.valid, ref.status
@@ -79,6 +83,30 @@ def test_a_tapering_tip_is_found_within_the_tolerance(look, kind):
     for valid, found, poi, tip, status in _measure(look, kind):
         assert valid and found, status
         assert poi <= TOLERANCE_MM and tip <= TOLERANCE_MM, (poi, tip)
+
+
+def test_a_ribbon_tapering_after_its_neck_sets_the_scale_from_its_length():
+    """A twisted ribbon (necks where it is seen edge-on) tapering over 3 mm, beside a cable and phantom
+    walls, its scale from the rod's length in the reference: the tip there is its true end, so every
+    later frame is within the tolerance (the end's width taken behind a neck put the tip 15 px past
+    the end: 20.35 instead of 20 px/mm)."""
+    look = Appearance(
+        rod_style="ribbon",
+        rod_level=95.0,
+        background_level=261.0,
+        specular_flecks=15,
+        clamp_level=250.0,
+        clamp_edge_level=205.0,
+        calibration_card=False,
+        tip_shape="taper",
+        tip_length_m=0.003,
+        background_cable_px=6.0,
+        background_cable_clearance_m=0.030,
+        phantom_walls=2,
+    )
+    for valid, found, poi, tip, status in _measure(look, "uniform", scale_from_rod_length=True):
+        assert valid and found, status
+        assert poi <= TOLERANCE_MM and tip <= TOLERANCE_MM, (poi, tip, status)
 
 
 def test_from_a_base_point_without_a_reference():

@@ -48,3 +48,15 @@ def test_a_short_rounded_end_is_not_taken_for_a_square_cut(length):
     fit = fit_end(A, width, 0.0, 0.8, True, 168.0, 20.0, solid_fraction=0.65)
     assert fit is not None and fit.shape == "round"
     assert fit.a_end == pytest.approx(20.0, abs=0.3)
+
+
+def test_a_tapering_end_behind_a_ribbons_neck():
+    """A twisted ribbon: edge-on (a neck) 65 px before its end, flat again, then tapering to zero over
+    50 px. The width before the end is the ribbon's just before the taper, not its width behind the
+    neck (taken so, a taper twice as long was fitted 15 px past the end)."""
+    neck = 1.0 - 0.6 * np.exp(-0.5 * ((A + 45.0) / 10.0) ** 2)
+    width = 38.0 * neck * blurred_width(A, 20.0, "taper", 50.0, 0.8)
+    width += np.random.default_rng(3).normal(0.0, 0.3, A.size)
+    fit = fit_end(A, width, 0.0, 0.8, True, 168.0, 20.0, solid_fraction=0.65)
+    assert fit is not None and fit.shape == "taper"
+    assert fit.a_end == pytest.approx(20.0, abs=0.5)

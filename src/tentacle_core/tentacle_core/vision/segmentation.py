@@ -467,6 +467,21 @@ def _principal_direction(points: np.ndarray, towards: np.ndarray) -> np.ndarray:
     return d if float(np.dot(d, towards)) >= 0 else -d
 
 
+def _end_unlike_reference(end: EndEstimate, reference_end: EndEstimate) -> str:
+    """Why a frame's end cannot be this rod's ("" when it can): an end keeps its shape as the rod bends,
+    so one that narrows over a length unlike the reference's was fitted on something else (rows
+    swept along the rod where a cable crossed its last stretch: a square cut 1 mm off a 2 mm taper)."""
+    if not (end.found and reference_end.found):
+        return ""
+    here, there = end.narrowing_px, reference_end.narrowing_px
+    if not (math.isfinite(here) and math.isfinite(there)):
+        return ""
+    blur = end.side_blur_px if math.isfinite(end.side_blur_px) else 1.0
+    if abs(here - there) <= max(0.5 * max(here, there), 3.0 * blur + 4.0):
+        return ""
+    return f"its end narrows over {here:.0f} px here and {there:.0f} px in the reference"
+
+
 class DeflectionMeter:
     """Measures deflections relative to a reference frame taken with the field off.
 
@@ -813,6 +828,10 @@ class DeflectionMeter:
             # the optics' blur, measured once in the reference (a property of the lens and its focus)
             tip = find_free_end(gray, trace, ref.half_width_px, side_blur_px=ref.tip.side_blur_px)
             tip_status = tip.status
+            unlike = _end_unlike_reference(tip, ref.tip)
+            if unlike:
+                tip_status = f"tip not found: {unlike} (something crosses it, or its rows ran off the rod?)"
+                tip = EndEstimate.missing(tip_status)
             if (
                 not tip.found
                 and trace.ended in ("border", "too long")

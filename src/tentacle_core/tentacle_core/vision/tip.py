@@ -91,7 +91,7 @@ def end_window(
     From the rows near ``near_px`` on, the first stretch of background lasting ``settle_px`` closes
     the end (whatever lies further on, a cable or the rod again past a gap, is not this end); the
     last fall below half the rod's width before it is the end's middle; from there back while the
-    width still grows (a narrowing end, a ribbon turning flat), the width before the end. The fit's
+    width still grows or holds (a narrowing end, a ribbon turning flat), the width before the end. The fit's
     rows run from a little before that to ``settle_px`` into the background.
 
     Returns:
@@ -120,7 +120,9 @@ def end_window(
     fall = int(above[-1]) + 1  # the last fall below half the width before that background
     i = fall - 1
     top = float(ws[i])
-    while i > 0 and ws[i - 1] >= ws[i] - 0.03 * max(top, 1.0):
+    # back while the width grows or holds; a fall of 6 % below the widest so far (a ribbon's neck
+    # further back, however gradual) ends it
+    while i > 0 and ws[i - 1] >= top - 0.06 * max(top, 1.0):
         i -= 1
         top = max(top, float(ws[i]))
     stop = min(len(a), clear + settle)

@@ -10,6 +10,14 @@
     * shared memory (same host) with a 64 MB segment: many whole frames fit in flight;
     * UDPv4 kept (other hosts, and discovery) with 8 MB socket buffers;
   Both are user transports replacing the builtin ones.
+
+  A service's (and an action's) reply is sent only once its DataWriter has matched the client's reply
+  reader, and rmw_fastrtps waits for that match no longer than the writer's max_blocking_time
+  (100 ms by default) before dropping the reply ("client will not receive response"). The client
+  counts the server ready once *its* readers have matched, which can be seconds before the server has
+  matched them on a loaded machine, so a goal sent then got no answer at all. Replies here wait up to
+  5 s (the profile named "service", which rmw_fastrtps reads for every service's reply writer); they
+  wait only while a client that is still there has not matched yet.
 -->
 <dds xmlns="http://www.eprosima.com">
   <profiles>
@@ -27,6 +35,15 @@
         <receiveBufferSize>8388608</receiveBufferSize>
       </transport_descriptor>
     </transport_descriptors>
+    <data_writer profile_name="service">
+      <qos>
+        <reliability>
+          <max_blocking_time>
+            <sec>5</sec>
+          </max_blocking_time>
+        </reliability>
+      </qos>
+    </data_writer>
     <participant profile_name="tentacle_lab_participant" is_default_profile="true">
       <rtps>
         <userTransports>

@@ -66,3 +66,23 @@ def test_best_effort_frames_arrive_across_processes(ros, width, height):
         output = proc.communicate()[0].decode(errors="replace")
     assert proc.returncode == 0, output
     assert len(set(received)) >= 0.9 * n_frames, f"{len(set(received))} of {n_frames} frames arrived"
+
+
+def test_the_profile_loads_and_service_replies_wait_for_their_client():
+    """Fast DDS parses the shipped profile without an error (one bad tag drops the whole file, with its
+    transports), and the reply writers of services and actions (the profile named "service") wait
+    seconds, not the default 100 ms, for a client's reply reader to match before dropping a reply."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"dds": "http://www.eprosima.com"}
+    root = ET.parse(FASTDDS_PROFILE).getroot()
+    service = root.find(".//dds:data_writer[@profile_name='service']", ns)
+    assert service is not None
+    blocking = service.find("dds:qos/dds:reliability/dds:max_blocking_time", ns)
+    assert blocking is not None
+    seconds = float(blocking.findtext("dds:sec", "0", ns)) + 1e-9 * float(blocking.findtext("dds:nanosec", "0", ns))
+    assert seconds >= 1.0
+    script = "import rclpy; rclpy.init(); rclpy.create_node('profile_check'); rclpy.shutdown()"
+    env = {**os.environ, "FASTDDS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "XMLPARSER" not in out.stdout + out.stderr, out.stderr[-2000:]

@@ -1,8 +1,11 @@
 """Latency of the design service under load: 1, 2, 4 and 8 client processes calling it at once.
 
-Starts `tentacle_design_node` as its own process twice, with its design workers (``design_workers``,
-default 2: concurrent designs solved in parallel, and the requests that wait for a worker gathered
-into one batched solve) and with ``design_workers:=0`` (one design at a time in the node's process), and for each runs 1, 2, 4 and 8 client processes that call
+Starts `tentacle_design_node` as its own process three times: with its design workers
+(``design_workers``, default 2: concurrent designs solved in parallel, and the requests that wait for a
+worker gathered into one batched solve), with ``design_workers:=0`` (one design at a time in the node's
+process), and with the workers again for requests that ask for the nearest solution (``no_robust``:
+the design the 50 ms target was set on, before the least sensitive design became the default and cost
+about twice its CPU). For each it runs 1, 2, 4 and 8 client processes that call
 ``/tentacle_design/design`` back to back (reachable targets from random designs, physics
 verification included), all starting together; then one client's ``predict`` calls (surrogate).
 Reports p50/p95/p99 per client count and serving mode, and every call that failed or got no answer.
@@ -59,8 +62,9 @@ with RosSession(f"bench_client_{seed}") as s:
     while not os.path.exists(os.path.join(flag_dir, "go")) and time.monotonic() < deadline:
         time.sleep(0.01)
     for i in range(n):
-        if kind == "design":
+        if kind.startswith("design"):
             client, req = design, DesignTentacle.Request(desired_dx=[float(v) for v in targets[i]])
+            req.no_robust = kind == "design_nearest"
         else:
             client, req = predict, PredictShape.Request(phi=[float(v) for v in phis[i]], field_tesla=0.005)
         t0 = time.perf_counter()
@@ -168,13 +172,19 @@ def stop_node(node: subprocess.Popen[bytes]) -> None:
         node.kill()
 
 
-def measure_mode(design_workers: int, n_each: int, with_predict: bool) -> dict[str, Any]:
-    """Every client count against one node; the node's start-up time; predict from one client."""
+def measure_mode(design_workers: int, n_each: int, with_predict: bool, nearest: bool = False) -> dict[str, Any]:
+    """Every client count against one node; the node's start-up time; predict from one client.
+    ``nearest``: the requests ask for the nearest solution (``no_robust``), not the least sensitive design."""
     node, log, ready_s = start_node(design_workers)
-    mode: dict[str, Any] = {"design_workers": design_workers, "node_ready_s": ready_s, "clients": {}}
+    mode: dict[str, Any] = {
+        "design_workers": design_workers,
+        "design": "nearest solution (no_robust)" if nearest else "least sensitive (default)",
+        "node_ready_s": ready_s,
+        "clients": {},
+    }
     try:
         for count in CLIENT_COUNTS:
-            clients = run_clients("design", n_each, count, seed0=100 * count)
+            clients = run_clients("design_nearest" if nearest else "design", n_each, count, seed0=100 * count)
             latencies = [t for c in clients for t in c["latency_s"]]
             mode["clients"][str(count)] = {
                 **percentiles(latencies),
@@ -199,11 +209,13 @@ def chart(result: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    styles = {"workers": ("C0", "o"), "in_process": ("C3", "s")}
+    styles = {"workers": ("C0", "o"), "in_process": ("C3", "s"), "workers_nearest": ("C2", "^")}
     for name, mode in result["modes"].items():
         colour, marker = styles.get(name, ("C2", "^"))
         counts = [int(c) for c in mode["clients"]]
         label = f"{mode['design_workers']} design workers" if mode["design_workers"] else "in-process (one at a time)"
+        if name == "workers_nearest":
+            label += ", nearest solution"
         for key, ls in (("p50_ms", ":"), ("p95_ms", "-"), ("p99_ms", "--")):
             values = [mode["clients"][str(c)][key] for c in counts]
             ax.plot(counts, values, ls=ls, color=colour, marker=marker, label=f"{label} {key[:3]}")
@@ -236,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     modes = {"workers": measure_mode(2, n_each, with_predict=True)}
     if not args.quick:
         modes["in_process"] = measure_mode(0, n_each, with_predict=False)
+        modes["workers_nearest"] = measure_mode(2, n_each, with_predict=False, nearest=True)
     workers4 = modes["workers"]["clients"]["4"]
     result: dict[str, Any] = {
         "machine": f"{os.cpu_count()}-core VM, no GPU, shared with other work (timings noisy)",
@@ -251,11 +264,17 @@ def main(argv: list[str] | None = None) -> int:
         "wall_time_s": time.monotonic() - t0,
         "modes": modes,
         "target": {"design_p95_ms_at_4_clients": 50.0, "failed_or_dropped": 0},
-        "met": bool(
-            workers4["p95_ms"] <= 50.0
-            and all(m["clients"][c]["failed_or_dropped"] == 0 for m in modes.values() for c in m["clients"])
-        ),
+        "met": {
+            "no_call_lost": all(
+                m["clients"][c]["failed_or_dropped"] == 0 for m in modes.values() for c in m["clients"]
+            ),
+            "least_sensitive_p95_at_4_clients": bool(workers4["p95_ms"] <= 50.0),
+        },
     }
+    if "workers_nearest" in modes:
+        result["met"]["nearest_solution_p95_at_4_clients"] = bool(
+            modes["workers_nearest"]["clients"]["4"]["p95_ms"] <= 50.0
+        )
     if "in_process" in modes:
         result["p95_ratio_in_process_over_workers"] = {
             c: modes["in_process"]["clients"][c]["p95_ms"] / modes["workers"]["clients"][c]["p95_ms"]

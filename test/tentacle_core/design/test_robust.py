@@ -230,7 +230,7 @@ def test_the_solver_returns_the_least_sensitive_of_the_example_designs(solver):
     expected = [robust.expected, *robust.alternatives_expected]
     assert all(e is not None and e.valid for e in expected)
     p50 = [e.raw_mape_p50 for e in expected if e is not None]
-    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.05  # nearest kept within 5 %
+    assert robust.expected is not None and robust.expected.raw_mape_p50 <= min(p50) * 1.10  # nearest kept within 10 %
     assert max(p50) > 2.5 * min(p50)
     assert nearest.expected is not None and nearest.expected.raw_mape_p50 >= robust.expected.raw_mape_p50 * 0.98
     assert nearest.error_max_m <= robust.error_max_m + 1e-12 or nearest.error_max_m < 5e-5

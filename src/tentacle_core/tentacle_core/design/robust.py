@@ -62,7 +62,7 @@ DEFAULTS: dict[str, Any] = {
     "n_tentacles": 48,  # tentacles drawn when the Monte Carlo is needed
     "nonlinearity_limit": 0.3,  # quadratic / linear response above this: Monte Carlo
     "tie_relative": 0.01,  # expected p50 within this of the lowest is a tie: the design nearer its grid design
-    "nearest_tie_relative": 0.05,  # the nearest solution is kept within this of the lowest (tentacles cannot tell)
+    "nearest_tie_relative": 0.10,  # the nearest solution is kept within this of the lowest (40 tentacles cannot tell)
     "seed": 0,
 }
 

@@ -91,6 +91,8 @@ class RosRig:
         return future.result()
 
     def close(self) -> None:
+        import gc
+
         for node in reversed(self._nodes):
             self.executor.remove_node(node)
             node.destroy_node()  # idempotent in rclpy: a test may have destroyed it already
@@ -98,6 +100,12 @@ class RosRig:
         self.context.try_shutdown()
         if self._spinner is not None:
             self._spinner.join(timeout=5.0)
+        # what a test left to the garbage collector (an action client or server: rclpy's destroy_node
+        # does not destroy them) goes now, with this context's participant, not in the middle of the
+        # next test on the same domain
+        self._nodes.clear()
+        gc.collect()
+        self.context.destroy()
 
 
 @pytest.fixture

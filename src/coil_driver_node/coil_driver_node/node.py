@@ -203,9 +203,12 @@ class CoilDriverNode(LifecycleNode):
             self.controller = None
 
     def destroy_node(self) -> None:
-        """Ramp to zero before the node goes away."""
+        """Ramp to zero before the node goes away, and take the action server with it: rclpy's
+        destroy_node leaves action servers to the garbage collector, and until it runs the server's
+        readers and writers stay on the domain (a client there counts a server that never answers)."""
         self._ramp_down("node destroyed")
         self._release()
+        self._action.destroy()
         super().destroy_node()
 
     # -- action -----------------------------------------------------------------------------------

@@ -91,6 +91,8 @@ class RosSession:
         self.executor.add_node(self.node)
         #: called in every wait of this session; raises to end the wait (a trial's liveness watch)
         self.guard: Callable[[], None] | None = None
+        #: destroyed with the session (rclpy's destroy_node leaves action clients to the garbage collector)
+        self._action_clients: list[ActionClient[Any, Any, Any]] = []
 
     def __enter__(self) -> RosSession:
         return self
@@ -100,6 +102,9 @@ class RosSession:
 
     def close(self) -> None:
         self.executor.shutdown()
+        for client in self._action_clients:
+            client.destroy()
+        self._action_clients.clear()
         self.node.destroy_node()
         self.context.try_shutdown()
 
@@ -164,6 +169,7 @@ class RosSession:
 
     def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient[Any, Any, Any]:
         client: ActionClient[Any, Any, Any] = ActionClient(self.node, action_type, name)
+        self._action_clients.append(client)
         self.wait_action_ready(client, name, timeout_s, f"action {name} (is its node running? `tentacle up`)")
         return client
 

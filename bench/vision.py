@@ -33,6 +33,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ import numpy as np
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.plant import smooth_centreline
 from tentacle_core.sim.render import (
+    RIBBON_LOOK,
     Appearance,
     CameraConfig,
     arc_centreline,
@@ -216,17 +218,6 @@ def single_specimen_tip(fields_tesla: np.ndarray, rng: np.random.Generator) -> d
     return {"fields_mT": [1e3 * b for b, _, _ in shapes], "cells": cells}
 
 
-RIBBON = dict(
-    rod_style="ribbon",
-    rod_level=95.0,
-    background_level=261.0,
-    specular_flecks=15,
-    clamp_level=250.0,
-    clamp_edge_level=205.0,
-    calibration_card=False,
-)
-
-
 def _lens(camera: CameraConfig, board: str = "checkerboard") -> LensCalibration:
     """A board calibration of ``camera``: six tilted views and one in the tentacle's plane."""
     look = Appearance(background_level=200.0, colour=False, noise_sigma=1.0)
@@ -339,22 +330,22 @@ def _conditions() -> list[dict]:
         {
             "name": "ribbon, clipped background, white clamp, scale from rod length",
             "camera": upright,
-            "look": Appearance(**RIBBON),
+            "look": RIBBON_LOOK,
             "rod_kind": "uniform",
             "scale": "rod_length",
         },
         {
             "name": "ribbon, exposure change after the reference",
             "camera": upright,
-            "look": Appearance(**RIBBON, exposure_gain=0.85),
-            "reference_look": Appearance(**RIBBON),
+            "look": replace(RIBBON_LOOK, exposure_gain=0.85),
+            "reference_look": RIBBON_LOOK,
             "rod_kind": "uniform",
             "scale": "rod_length",
         },
         {
             "name": "ribbon, roll 4 deg, lens distortion, checkerboard",
             "camera": CameraConfig(roll_deg=4.0, distortion=(-0.4, 0.0)),
-            "look": Appearance(**RIBBON),
+            "look": RIBBON_LOOK,
             "rod_kind": "uniform",
             "lens": True,
         },
@@ -407,8 +398,8 @@ def _conditions() -> list[dict]:
         {
             "name": "ribbon, tapering end, cable, walls",
             "camera": upright,
-            "look": Appearance(
-                **RIBBON, tip_shape="taper", tip_length_m=0.003, background_cable_px=6.0, phantom_walls=2
+            "look": replace(
+                RIBBON_LOOK, tip_shape="taper", tip_length_m=0.003, background_cable_px=6.0, phantom_walls=2
             ),
             "rod_kind": "uniform",
             "scale": "rod_length",
@@ -417,8 +408,8 @@ def _conditions() -> list[dict]:
         {
             "name": "ribbon, saturated rod",
             "camera": upright,
-            "look": Appearance(**RIBBON, exposure_gain=3.0),
-            "reference_look": Appearance(**RIBBON),
+            "look": replace(RIBBON_LOOK, exposure_gain=3.0),
+            "reference_look": RIBBON_LOOK,
             "rod_kind": "uniform",
             "scale": "rod_length",
             "expect": "refused",
@@ -511,7 +502,7 @@ def segmentation_fps(n: int, rng: np.random.Generator) -> dict:
     kinds = {
         "cored": ("cores", Appearance()),
         "uniform": ("uniform", Appearance(rod_style="uniform", rod_level=95.0, background_level=230.0)),
-        "ribbon": ("uniform", Appearance(**RIBBON)),
+        "ribbon": ("uniform", RIBBON_LOOK),
     }
     out = {
         "resolution": "1280x720 bgr8",

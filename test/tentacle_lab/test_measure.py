@@ -1,27 +1,26 @@
 """`tentacle measure` on image files: a lab's photographs of a rod unlike ours, and bad input."""
 
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
 from tentacle_core.scene import load_scene
-from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from tentacle_core.sim.render import (
+    RIBBON_LOOK,
+    Appearance,
+    CameraConfig,
+    arc_centreline,
+    clothoid_centreline,
+    render_frame,
+)
 from tentacle_lab.measure import main
 
 SCENE = load_scene()
 #: like the issue's photographs: a dark twisted ribbon on an over-exposed white background, a white clamp block
-RIBBON = Appearance(
-    rod_style="ribbon",
-    rod_level=95.0,
-    background_level=261.0,
-    specular_flecks=10,
-    clamp_level=250.0,
-    clamp_edge_level=205.0,
-    calibration_card=False,
-    colour=False,
-)
+RIBBON = replace(RIBBON_LOOK, specular_flecks=10, colour=False)
 
 
 def _write(tmp_path, name, image):

@@ -4,12 +4,20 @@ The renderer draws these from its own geometry (sim/render.py); the measurement 
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from tentacle_core.scene import load_scene
-from tentacle_core.sim.render import Appearance, CameraConfig, arc_centreline, clothoid_centreline, render_frame
+from tentacle_core.sim.render import (
+    RIBBON_LOOK,
+    Appearance,
+    CameraConfig,
+    arc_centreline,
+    clothoid_centreline,
+    render_frame,
+)
 from tentacle_core.vision.from_base import measure_from_base
 from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfig
 
@@ -90,14 +98,8 @@ def test_a_ribbon_tapering_after_its_neck_sets_the_scale_from_its_length():
     walls, its scale from the rod's length in the reference: the tip there is its true end, so every
     later frame is within the tolerance (the end's width taken behind a neck put the tip 15 px past
     the end: 20.35 instead of 20 px/mm)."""
-    look = Appearance(
-        rod_style="ribbon",
-        rod_level=95.0,
-        background_level=261.0,
-        specular_flecks=15,
-        clamp_level=250.0,
-        clamp_edge_level=205.0,
-        calibration_card=False,
+    look = replace(
+        RIBBON_LOOK,
         tip_shape="taper",
         tip_length_m=0.003,
         background_cable_px=6.0,

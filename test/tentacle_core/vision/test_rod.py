@@ -1,12 +1,14 @@
 """Issue 13: uniform rods, twisted ribbons, cameras that are not upright, lenses, light (rendered truth)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from tentacle_core.scene import load_scene
 from tentacle_core.sim.render import (
+    RIBBON_LOOK,
     Appearance,
     CameraConfig,
     arc_centreline,
@@ -21,15 +23,7 @@ SCENE = load_scene()
 STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
 BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]  # (curvature 1/m, rate 1/m^2): both ways, strongly bent
 #: the issue's photographs: a dark twisted ribbon, over-exposed white background, a white clamp block, no card
-RIBBON = Appearance(
-    rod_style="ribbon",
-    rod_level=95.0,
-    background_level=261.0,
-    specular_flecks=15,
-    clamp_level=250.0,
-    clamp_edge_level=205.0,
-    calibration_card=False,
-)
+RIBBON = RIBBON_LOOK
 
 
 def _errors_mm(meter, camera, look, seed=1, shapes=BENT, reference_look=None):
@@ -122,13 +116,9 @@ def test_refusals_name_the_cause():
     meter = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(400, 0, 900, 1024))
     assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0]).valid
     bent = clothoid_centreline(SCENE.length_m, 20.0, 0.0)
-    darker = meter.measure(
-        render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 0.85}), rng=rng)[0]
-    )
+    darker = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON, exposure_gain=0.85), rng=rng)[0])
     assert darker.valid and "warning: exposure differs from the reference" in darker.status
-    saturated = meter.measure(
-        render_frame(SCENE, *bent, look=Appearance(**{**vars(RIBBON), "exposure_gain": 3.0}), rng=rng)[0]
-    )
+    saturated = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON, exposure_gain=3.0), rng=rng)[0])
     assert not saturated.valid and "saturated" in saturated.status and np.all(np.isnan(saturated.dx_m))
 
 

@@ -176,6 +176,20 @@ class Appearance:
     tint_bgr: tuple[float, float, float] | None = None  # the background's colour (gains per channel), None: warm
 
 
+#: like the photographs of a hanging tentacle the lab first measured: a dark twisted ribbon on an
+#: over-exposed white background, a white clamp block, no calibration card (``dataclasses.replace``
+#: it for a variant)
+RIBBON_LOOK = Appearance(
+    rod_style="ribbon",
+    rod_level=95.0,
+    background_level=261.0,
+    specular_flecks=15,
+    clamp_level=250.0,
+    clamp_edge_level=205.0,
+    calibration_card=False,
+)
+
+
 @dataclass
 class RenderTruth:
     """Ground truth of one rendered frame (pixel centres at integer coordinates)."""

@@ -116,3 +116,22 @@ def test_cache_interpolates_between_grid_fields():
     cache.solver.solve = lambda b: solved.append(b) or plain(b)
     cache.solve(0.0050071)
     assert solved == []  # a field that jitters inside the grid cell costs no new solve
+
+
+def test_a_made_tentacle_near_a_fold_stays_on_the_branch_it_ramps_up_on():
+    """One of 40 tentacles made to a design of the robust benchmark (angles off by 1-3 degrees, cores
+    6.1-7.9 mm): shooting from the mean-core elastica's clamp moment jumped a fold to an equilibrium
+    with three times that moment (raw MAPE 4.7 against 0.3 in the elastica). Followed from zero field,
+    it agrees with the elastica solving the same made tentacle (each core's own length and angle:
+    design.robust.made_scene), an independent discretisation, to a few um."""
+    from tentacle_core.design.robust import made_scene
+    from tentacle_core.sim.plant import FabricatedTentacle
+
+    design = np.radians([86.12, 315.56, 21.07])
+    made_phi = np.radians([86.46322705211244, 315.3499898483648, 18.78508578344555])
+    bounds = np.array([[0.00306438472999182, 0.01093561527000818], [0.01796762013538179, 0.02403237986461821],
+                       [0.03194753171355513, 0.03805246828644488]])  # fmt: skip
+    tentacle = FabricatedTentacle(SCENE, made_phi, design, bounds, Fabrication())
+    plant = PlantSolver(tentacle).solve(0.005)
+    elastica = get_model("elastica").solve_batch(made_scene(SCENE, bounds[:, 1] - bounds[:, 0]), made_phi[None], 0.005)
+    assert np.max(np.abs(plant.dx_m - elastica.dx_m[0])) < 1e-5

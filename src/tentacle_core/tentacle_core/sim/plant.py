@@ -17,7 +17,10 @@ A real tentacle is not its design. :class:`Fabrication` holds how it differs, in
 The plant does not use the design's model. :class:`PlantSolver` ("shooting", the default) solves the
 fabricated rod, each core with its own length, angle, moment and stiffness, by shooting on the rod's
 boundary value problem (:mod:`tentacle_core.physics.shooting`'s ODE integrator, DOP853), started from
-the clamp moment the elastica gives for the rod with mean cores. It shares with the design and the
+the clamp moment the elastica gives for the rod with mean cores. Near a fold the shot residual is
+steep and the secant can land on another equilibrium (a moment 2-4 times the guide's, the rod bent
+the other way); a shot more than 50 % from the guide is then followed from zero field in 20 steps,
+the branch a tentacle ramped up from rest is on. It shares with the design and the
 calibration the rod theory (planar inextensible Kirchhoff rod, m x B couple, gravity); it does not
 share their discretisation (48 finite elements, one core length for all cores), their parameters or
 their solver. ``model = "elastica"`` (or another registered model) solves the mean-core scene with
@@ -45,6 +48,11 @@ from tentacle_core.scene import Scene
 
 #: the plant model that solves each core as made
 PLANT_MODEL = "shooting"
+#: a shot clamp moment this far (relative) from the mean-core elastica's is another equilibrium
+#: (fabrication spread moves it by a few per cent; a secant that jumped a fold, by 100-300 %)
+BRANCH_JUMP = 0.5
+#: field steps of the continuation from zero field that then finds the tentacle's own branch
+CONTINUATION_STEPS = 20
 
 
 @dataclass(frozen=True)
@@ -266,6 +274,20 @@ class PlantSolver:
             return guide
         return self._shoot(field, guide)
 
+    @staticmethod
+    def _follow_from_zero(field: FieldLike, root: Any, residual: Any, steps: int = CONTINUATION_STEPS) -> float | None:
+        """The clamp moment at ``field`` followed from zero field in ``steps`` equal steps of its
+        strength (each shot started from the last); None where a step fails."""
+        actual = field if isinstance(field, FieldVector) else FieldVector(float(field))
+        moment = 0.0
+        try:
+            for j in range(1, steps + 1):
+                at = FieldVector(actual.tesla * j / steps, actual.angle_rad, actual.out_of_plane_tesla * j / steps)
+                moment = root(moment, at)
+            return moment if abs(residual(moment)) < 1e-8 else None
+        except (RuntimeError, OverflowError, FloatingPointError, ValueError):
+            return None
+
     def _shoot(self, field: FieldLike, guide: ForwardResult) -> ForwardResult:
         """Shoot on M(L) = 0 from the guide's clamp moment; the guide (marked) where shooting fails."""
         rod, t = self._rod, self.tentacle
@@ -277,14 +299,27 @@ class PlantSolver:
         if guide.converged and theta is not None and np.all(np.isfinite(theta)):
             m0 = float(build_mesh(self._mean_scene, **self._options).joint_stiffness_n_m[0] * theta[0])
 
-        def residual(moment: float) -> float:
-            return float(rod.integrate(t.scene, phi, field, moment)["end"][1] / scale)
+        def residual(moment: float, at: FieldLike = field) -> float:
+            return float(rod.integrate(t.scene, phi, at, moment)["end"][1] / scale)
 
+        def root(start: float, at: FieldLike = field) -> float:
+            found = newton(
+                lambda m: residual(m, at), start, x1=start * (1 + 1e-3) + 1e-6 * scale, tol=1e-13 * scale, maxiter=60
+            )
+            return float(found)
+
+        guide_moment = m0
         try:
-            m0 = float(newton(residual, m0, x1=m0 * (1 + 1e-3) + 1e-6 * scale, tol=1e-13 * scale, maxiter=60))
+            m0 = root(m0)
             ok = abs(residual(m0)) < 1e-8
         except (RuntimeError, OverflowError, FloatingPointError, ValueError):
             ok = False
+        if ok and abs(m0 - guide_moment) > BRANCH_JUMP * abs(guide_moment) + 1e-9 * scale:
+            # the secant jumped to another root (the residual is steep near a fold): follow the
+            # equilibrium from zero field instead, the branch a tentacle ramped up from rest is on
+            followed = self._follow_from_zero(field, root, residual)
+            if followed is not None:
+                m0 = followed
         if not ok:
             guide.message = (
                 guide.message + "; " if guide.message else ""

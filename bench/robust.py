@@ -24,6 +24,10 @@ load average of 25). A 40-tentacle p50 scatters 0.8-1.3x around the true median 
 each 1.5x check fails by chance for about 1 design in 100. ``--full``: the issue's 30 requests
 (bench/results/robust_full.*); ``--quick``: 3 x 12, a smoke test (robust_quick.*); ``--latency-only``:
 the design latency alone (robust_latency.json). Writes bench/results/robust.json and robust.png.
+
+A request that misses a choice target (within 15 % of the best, never worse than the nearest) at 40
+tentacles has each of its designs made again 400 times with fresh draws: the JSON keeps both
+measurements (``misses``, ``misses_remeasured``), and the summary says whether any miss stands.
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results"
 FIELD_T = 0.005
 TARGETS = {"chosen_vs_best_rel": 0.15, "honest_factor": 1.5, "honest_share": 0.9, "latency_p95_ms": 50.0}
+#: tentacles of each design of a request that misses a choice target at 40 (fresh draws)
+REMEASURE_TENTACLES = 400
 
 
 def requests(n: int, seed: int) -> list[np.ndarray]:
@@ -157,6 +163,45 @@ def latency(solver: Any, n: int, seed: int) -> dict[str, Any]:
     }
 
 
+def _choice_misses(entry: dict[str, Any], key: str = "measured_p50") -> list[str]:
+    """Which of the two choice targets ``entry`` misses by the designs' ``key`` (its roles' values)."""
+    if entry["n_designs"] < 2 or not entry["feasible"]:
+        return []
+    values = [r[key] for r in entry["designs"]]
+    chosen = values[0]
+    nearest = next(r[key] for r in entry["designs"] if r["is_nearest_solution"])
+    misses = []
+    if chosen > (1 + TARGETS["chosen_vs_best_rel"]) * min(values):
+        misses.append("within 15 % of the best")
+    if chosen > nearest * (1 + 1e-9):
+        misses.append("never worse than the nearest")
+    return misses
+
+
+def remeasure_misses(scene: Any, entries: list[dict[str, Any]], n: int, seed: int) -> None:
+    """Every design of a request that misses a choice target at the issue's 40 tentacles, made again
+    ``n`` times with fresh draws (``measured_p50_remeasured``): a median of 40 is good to about 8 %,
+    which is the size of the differences between the designs these misses compare, so this tells a
+    wrong choice from the 40 tentacles' scatter. The entry records what it still misses
+    (``misses_remeasured``)."""
+    for i, entry in enumerate(entries):
+        entry["misses"] = _choice_misses(entry)
+        if not entry["misses"]:
+            continue
+        desired = np.asarray(entry["desired_mm"]) * 1e-3
+        for row in entry["designs"]:
+            row["measured_p50_remeasured"] = measure(scene, np.radians(row["phi_deg"]), desired, n, 5000 + seed + i)[
+                "p50"
+            ]
+        entry["remeasured_tentacles"] = n
+        entry["misses_remeasured"] = _choice_misses(entry, "measured_p50_remeasured")
+        print(
+            f"[robust] request {i + 1} misses {', '.join(entry['misses'])} at 40 tentacles; "
+            f"with {n}: {', '.join(entry['misses_remeasured']) or 'none'}",
+            flush=True,
+        )
+
+
 def summarise(entries: list[dict[str, Any]], lat: dict[str, Any], load: list[float]) -> dict[str, Any]:
     """The targets of issue 23 on these requests."""
     several = [e for e in entries if e["n_designs"] >= 2 and e["feasible"]]
@@ -198,6 +243,7 @@ def summarise(entries: list[dict[str, Any]], lat: dict[str, Any], load: list[flo
             "never_worse_than_nearest": bool(not_worse and all(not_worse)),
             "honest_on_90pct": bool(np.mean(chosen_honest) >= TARGETS["honest_share"]),
             "latency_p95": bool(lat["robust"]["p95_ms"] <= TARGETS["latency_p95_ms"]),
+            "choice_after_remeasuring_misses": not any(e.get("misses_remeasured", e.get("misses")) for e in entries),
         },
     }
 
@@ -313,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
             f"worst {100 * entry['worst_measured_p50']:.1f} %",
             flush=True,
         )
+    remeasure_misses(scene, entries, REMEASURE_TENTACLES if not args.quick else 4 * n_tent, args.seed)
     lat = latency(solver, 10 if args.quick else 40, args.seed)
     summary = summarise(entries, lat, [round(x, 1) for x in os.getloadavg()])
     out = {

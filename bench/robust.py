@@ -48,6 +48,8 @@ FIELD_T = 0.005
 TARGETS = {"chosen_vs_best_rel": 0.15, "honest_factor": 1.5, "honest_share": 0.9, "latency_p95_ms": 50.0}
 #: tentacles of each design of a request that misses a choice target at 40 (fresh draws)
 REMEASURE_TENTACLES = 400
+#: the two choice targets, as a miss names them
+WITHIN_BEST, NOT_WORSE = "within 15 % of the best", "never worse than the nearest"
 
 
 def requests(n: int, seed: int) -> list[np.ndarray]:
@@ -172,9 +174,9 @@ def _choice_misses(entry: dict[str, Any], key: str = "measured_p50") -> list[str
     nearest = next(r[key] for r in entry["designs"] if r["is_nearest_solution"])
     misses = []
     if chosen > (1 + TARGETS["chosen_vs_best_rel"]) * min(values):
-        misses.append("within 15 % of the best")
+        misses.append(WITHIN_BEST)
     if chosen > nearest * (1 + 1e-9):
-        misses.append("never worse than the nearest")
+        misses.append(NOT_WORSE)
     return misses
 
 
@@ -205,8 +207,9 @@ def remeasure_misses(scene: Any, entries: list[dict[str, Any]], n: int, seed: in
 def summarise(entries: list[dict[str, Any]], lat: dict[str, Any], load: list[float]) -> dict[str, Any]:
     """The targets of issue 23 on these requests."""
     several = [e for e in entries if e["n_designs"] >= 2 and e["feasible"]]
-    within = [e["chosen_measured_p50"] <= (1 + TARGETS["chosen_vs_best_rel"]) * e["best_measured_p50"] for e in several]
-    not_worse = [e["chosen_measured_p50"] <= e["nearest_measured_p50"] * (1 + 1e-9) for e in several]
+    misses = [_choice_misses(e) for e in several]
+    within = [WITHIN_BEST not in m for m in misses]
+    not_worse = [NOT_WORSE not in m for m in misses]
     f = TARGETS["honest_factor"]
 
     def honest(r: dict[str, Any]) -> bool:

@@ -22,8 +22,6 @@ from tentacle_core.vision.segmentation import DeflectionMeter, SegmentationConfi
 SCENE = load_scene()
 STRAIGHT = arc_centreline(SCENE.length_m, 0.0)
 BENT = [(-30.0, 0.0), (12.0, -250.0), (36.0, 0.0)]  # (curvature 1/m, rate 1/m^2): both ways, strongly bent
-#: the issue's photographs: a dark twisted ribbon, over-exposed white background, a white clamp block, no card
-RIBBON = RIBBON_LOOK
 
 
 def _errors_mm(meter, camera, look, seed=1, shapes=BENT, reference_look=None):
@@ -49,7 +47,7 @@ def test_twisted_ribbon_on_a_clipped_background_scaled_by_its_length():
     """The issue's photographs: no cores, necks every 6 mm, flecks, ~half the frame at 255, no scale in view."""
     config = SegmentationConfig.from_scene(SCENE, rod_kind="uniform")
     meter = DeflectionMeter(config, scale_from_rod_length=True)
-    poi, tip, results = _errors_mm(meter, CameraConfig(), RIBBON)
+    poi, tip, results = _errors_mm(meter, CameraConfig(), RIBBON_LOOK)
     assert poi <= 0.05 and tip <= 0.05, (poi, tip)
     assert meter.reference.camera.px_per_m == pytest.approx(20000.0, rel=3e-3)
     assert all("rod length 42.0 mm" in r.status and "rod length" in r.scale_source for r in results)
@@ -111,14 +109,14 @@ def test_refusals_name_the_cause():
     assert not refused.valid and "uniform rod? set rod_kind: uniform" in refused.status
     config = SegmentationConfig.from_scene(SCENE, rod_kind="uniform")
     elsewhere = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(0, 0, 300, 1024))  # left of the rod
-    missed = elsewhere.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0])
+    missed = elsewhere.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON_LOOK, rng=rng)[0])
     assert not missed.valid and "no rod in view" in missed.status and "region of interest" in missed.status
     meter = DeflectionMeter(config, scale_from_rod_length=True, roi_px=(400, 0, 900, 1024))
-    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON, rng=rng)[0]).valid
+    assert meter.capture_reference(render_frame(SCENE, *STRAIGHT, look=RIBBON_LOOK, rng=rng)[0]).valid
     bent = clothoid_centreline(SCENE.length_m, 20.0, 0.0)
-    darker = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON, exposure_gain=0.85), rng=rng)[0])
+    darker = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON_LOOK, exposure_gain=0.85), rng=rng)[0])
     assert darker.valid and "warning: exposure differs from the reference" in darker.status
-    saturated = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON, exposure_gain=3.0), rng=rng)[0])
+    saturated = meter.measure(render_frame(SCENE, *bent, look=replace(RIBBON_LOOK, exposure_gain=3.0), rng=rng)[0])
     assert not saturated.valid and "saturated" in saturated.status and np.all(np.isnan(saturated.dx_m))
 
 

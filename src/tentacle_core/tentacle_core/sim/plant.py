@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -42,7 +43,7 @@ from scipy.optimize import newton
 from tentacle_core.physics import get_model
 from tentacle_core.physics.base import STATUS_NOT_CONVERGED, STATUS_OK, ForwardResult
 from tentacle_core.physics.elastica import DEFAULT_N_ELEMENTS, build_mesh
-from tentacle_core.physics.field import FieldLike, FieldVector
+from tentacle_core.physics.field import FieldLike, FieldVector, as_field
 from tentacle_core.physics.shooting import ShootingModel
 from tentacle_core.scene import Scene
 
@@ -275,10 +276,15 @@ class PlantSolver:
         return self._shoot(field, guide)
 
     @staticmethod
-    def _follow_from_zero(field: FieldLike, root: Any, residual: Any, steps: int = CONTINUATION_STEPS) -> float | None:
+    def _follow_from_zero(
+        field: FieldLike,
+        root: Callable[[float, FieldLike], float],
+        residual: Callable[[float], float],
+        steps: int = CONTINUATION_STEPS,
+    ) -> float | None:
         """The clamp moment at ``field`` followed from zero field in ``steps`` equal steps of its
         strength (each shot started from the last); None where a step fails."""
-        actual = field if isinstance(field, FieldVector) else FieldVector(float(field))
+        actual = as_field(field)
         moment = 0.0
         try:
             for j in range(1, steps + 1):

@@ -1,13 +1,15 @@
 """The design pool: concurrent single-shape requests gathered into batches, each answered as alone."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
 
+from pool_probe import hold_until
 from tentacle_core.design.inverse import DesignRequestError, DesignSolver, load_design_config
 from tentacle_core.design.multishape import design_one_shape
-from tentacle_core.design.pool import DesignPool, DesignPoolClosed
+from tentacle_core.design.pool import DesignPool, DesignPoolClosed, _describe
 from tentacle_core.physics import get_model
 from tentacle_core.physics.field import FieldVector
 from tentacle_core.scene import load_scene
@@ -64,3 +66,29 @@ def _bad(pool: DesignPool) -> object:
         return pool.run(design_one_shape, [1e-3, 2e-3], FieldVector(FIELD_T, 0.0), "auto", True)
     except DesignRequestError as exc:
         return exc
+
+
+def test_one_client_at_a_time_is_served_by_the_same_worker(solver_and_cache):
+    """The lowest-numbered free worker takes a request: a lone client's requests find warm caches."""
+    solver, cache = solver_and_cache
+    pool = DesignPool(solver, cache, workers=2)
+    try:
+        pids = {pool.run(_describe)["pid"] for _ in range(6)}
+        seen: dict[str, int] = {}
+        release = cache / "release"
+
+        def busy() -> None:  # the first worker is held: the next request must go to the other one
+            seen["held"] = pool.run(hold_until, str(release))["pid"]
+
+        held = threading.Thread(target=busy)
+        held.start()
+        deadline = time.monotonic() + 60
+        while not (cache / "started").exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        seen["meanwhile"] = pool.run(_describe)["pid"]
+        release.touch()
+        held.join(timeout=60)
+    finally:
+        pool.close()
+    assert len(pids) == 1, "one request at a time went to more than one worker"
+    assert pids == {seen["held"]} and seen["meanwhile"] != seen["held"]

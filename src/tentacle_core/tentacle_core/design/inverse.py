@@ -402,6 +402,14 @@ class DesignSolver:
             progress=(lambda done, total: say(f"babble {done}/{total}")) if c["engine"] == "local" else None,
         )
 
+    def warm_up(self) -> None:
+        """Solve one design (a deflection of the dataset), so that the first request does not wait
+        while the compiled kernels are loaded (physics/elastica_newton.py, design/compiled.py;
+        compiled on the very first run of a checkout)."""
+        level = self.levels[self._key(self.field_tesla)]
+        if len(level.dx):
+            self.design(level.dx[len(level.dx) // 2], search_min_field=False)
+
     def _level(self, field_tesla: float) -> _Level:
         key = self._key(field_tesla)
         if key not in self.levels:
@@ -981,18 +989,13 @@ def circular_distance(a: np.ndarray, b: np.ndarray) -> float:
 def distinct_rows(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
     """The first ``n`` rows of ``phi`` (in order) that are farther than ``separation_rad`` apart.
 
-    Greedy in order, one vectorised pass per row picked: the first row left is picked and every row
-    within ``separation_rad`` of it (on the circle, in every angle) is dropped; a row is thus picked
-    exactly when it is far from every row picked before it.
+    Greedy in order: a row is picked exactly when it is farther than ``separation_rad`` (on the
+    circle, in its largest angle) from every row picked before it (compiled:
+    :func:`tentacle_core.design.compiled.distinct_indices`).
     """
-    left = np.arange(phi.shape[0])
-    picked: list[int] = []
-    while left.size and len(picked) < n:
-        first = int(left[0])
-        picked.append(first)
-        gaps = np.mod(phi[left] - phi[first] + math.pi, 2 * math.pi) - math.pi
-        left = left[np.max(np.abs(gaps), axis=1) > separation_rad]
-    return phi[picked]
+    from tentacle_core.design.compiled import distinct_indices
+
+    return phi[distinct_indices(phi, separation_rad, n)]
 
 
 def shape_scale(reached_dx_m: np.ndarray, desired_dx_m: np.ndarray) -> float:

@@ -169,17 +169,14 @@ def train_lm(
 
 
 # -- batched LM on the design variables (the design solver's refinement steps) ---------------------
-# numpy, not torch: these are 3x3 problems for a handful of starts, where torch's per-call overhead
-# (and thread start-up on a shared machine) costs more than the arithmetic.
+# numpy and compiled loops, not torch: these are 3x3 problems for a handful of starts, where torch's
+# per-call overhead (and thread start-up on a shared machine) costs more than the arithmetic.
 def damped_step(jac: np.ndarray, res: np.ndarray, mu: np.ndarray, max_step: float) -> np.ndarray:
-    """Marquardt steps -(J^T J + mu diag(J^T J))^-1 J^T r for a batch (S, K, K), each clipped to ``max_step``."""
-    jtj = np.swapaxes(jac, -1, -2) @ jac
-    diag = np.diagonal(jtj, axis1=-2, axis2=-1)
-    floor = 1e-12 * diag.max(axis=-1, keepdims=True) + 1e-30
-    a = jtj + np.eye(jac.shape[-1]) * (mu[:, None] * (diag + floor))[:, None, :]
-    delta = -np.linalg.solve(a, (np.swapaxes(jac, -1, -2) @ res[..., None]))[..., 0]
-    norm = np.abs(delta).max(axis=-1, keepdims=True)
-    return delta * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
+    """Marquardt steps -(J^T J + mu diag(J^T J))^-1 J^T r for a batch (S, K, K), each clipped to ``max_step``
+    (compiled: :func:`tentacle_core.design.compiled.damped_steps`)."""
+    from tentacle_core.design.compiled import damped_steps
+
+    return damped_steps(jac, res, mu, max_step)
 
 
 def shape_residual(f: np.ndarray, d: np.ndarray, jac: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:

@@ -14,13 +14,15 @@ arguments must pickle); :func:`design_multishape` is the multi-shape designer in
 pool never answers for another scene: a serving process that changes scene closes it and starts a
 new one.
 
-Single-shape designs (:func:`~tentacle_core.design.multishape.design_one_shape`) are gathered: the
-requests that arrive while every worker is busy wait in one queue, and the next worker to come free
-takes all of them (up to ``max_batch``) and solves them together
+Requests wait in one queue and the lowest-numbered free worker takes the next one. Single-shape
+designs (:func:`~tentacle_core.design.multishape.design_one_shape`) are gathered: a worker that takes
+one takes every single-shape request waiting with it (up to ``max_batch``) and solves them together
 (:meth:`~tentacle_core.design.inverse.DesignSolver.design_many`: one batched surrogate and elastica
-call per step for all their candidates, each request answered as it would be alone). A request that
-finds a worker free goes at once, so one client waits for nothing. On two cores four clients would
-otherwise queue two deep behind each other; gathered, two requests cost about 1.3 times one.
+call per step for all their candidates, each request answered as it would be alone); any other call
+goes alone. A request that finds a worker free goes at once, so one client waits for nothing. Each
+worker is a process of its own, and the lowest-numbered free one is taken so that a lone client's
+requests all go to the same process: two processes taking turns each find their caches cold, which
+on the 2-core machine cost a third more CPU per design (19.7 against 14.7 ms).
 """
 
 from __future__ import annotations
@@ -67,11 +69,12 @@ def _limit_threads() -> None:
 
 
 def _start_worker(scene: Scene, field_tesla: float, cache_dir: str, config: dict[str, Any]) -> None:
-    """Worker initialiser: load the solver from the cache (never train: the server has cached it)."""
+    """Worker initialiser: load the solver from the cache (never train: the server has cached it) and
+    warm it up (one design: the first request finds the compiled kernels loaded)."""
     _limit_threads()
-    _WORKER["solver"] = DesignSolver.load_or_build(
-        scene, field_tesla, Path(cache_dir), config=config, train_surrogate=False
-    )
+    solver = DesignSolver.load_or_build(scene, field_tesla, Path(cache_dir), config=config, train_surrogate=False)
+    solver.warm_up()
+    _WORKER["solver"] = solver
 
 
 def _describe(_solver: DesignSolver) -> dict[str, Any]:
@@ -95,61 +98,88 @@ def _design_one_shape_batch(solver: DesignSolver, items: list[tuple[Any, ...]]) 
     return list(design_one_shape_many(solver, items))
 
 
-class _Gatherer:
-    """Single-shape requests queued while every worker is busy, sent as one batch to the next free one."""
+class _Dispatcher:
+    """The queue of requests and the workers' executors (one process each); see the module docstring."""
 
-    def __init__(self, executor: cf.ProcessPoolExecutor, workers: int, max_batch: int) -> None:
-        self._executor = executor
-        self._free = workers
+    def __init__(self, executors: list[cf.ProcessPoolExecutor], max_batch: int) -> None:
+        self._executors = executors
+        self._free = [True] * len(executors)
         self._max_batch = max_batch
-        self._queue: list[tuple[tuple[Any, ...], cf.Future[Any]]] = []
+        # (single-shape item or None, (function, args) or None, the caller's future)
+        self._queue: list[
+            tuple[tuple[Any, ...] | None, tuple[Callable[..., Any], tuple[Any, ...]] | None, cf.Future[Any]]
+        ] = []
         self._cv = threading.Condition()
         self._closed = False
-        self._thread = threading.Thread(target=self._dispatch, name="design-gatherer", daemon=True)
+        self._thread = threading.Thread(target=self._dispatch, name="design-dispatcher", daemon=True)
         self._thread.start()
 
-    def submit(self, item: tuple[Any, ...]) -> cf.Future[Any]:
+    def submit_design(self, item: tuple[Any, ...]) -> cf.Future[Any]:
+        """A single-shape design (``design_one_shape``'s arguments after the solver): gathered."""
+        return self._put(item, None)
+
+    def submit_call(self, function: Callable[..., Any], args: tuple[Any, ...]) -> cf.Future[Any]:
+        """``function(solver, *args)`` alone in the next free worker."""
+        return self._put(None, (function, args))
+
+    def _put(
+        self, item: tuple[Any, ...] | None, call: tuple[Callable[..., Any], tuple[Any, ...]] | None
+    ) -> cf.Future[Any]:
         future: cf.Future[Any] = cf.Future()
         with self._cv:
             if self._closed:
                 raise RuntimeError("the design pool is closed")
-            self._queue.append((item, future))
+            self._queue.append((item, call, future))
             self._cv.notify_all()
         return future
 
     def _dispatch(self) -> None:
         while True:
             with self._cv:
-                self._cv.wait_for(lambda: self._closed or (self._queue and self._free > 0))
+                self._cv.wait_for(lambda: self._closed or (bool(self._queue) and any(self._free)))
                 if self._closed:
                     return
-                batch, self._queue = self._queue[: self._max_batch], self._queue[self._max_batch :]
-                self._free -= 1
+                worker = self._free.index(True)
+                self._free[worker] = False
+                if self._queue[0][0] is not None:  # gather every single-shape design waiting
+                    taken = [q for q in self._queue if q[0] is not None][: self._max_batch]
+                    self._queue = [q for q in self._queue if not any(q is t for t in taken)]
+                else:
+                    taken, self._queue = self._queue[:1], self._queue[1:]
+            futures = [f for _, _, f in taken]
             try:
-                done = self._executor.submit(_call, _design_one_shape_batch, ([item for item, _ in batch],))
-            except RuntimeError as exc:  # the executor was shut down
-                self._release(batch, exc)
+                if taken[0][0] is not None:
+                    items = [item for item, _, _ in taken]
+                    done = self._executors[worker].submit(_call, _design_one_shape_batch, (items,))
+                else:
+                    function, args = taken[0][1]  # type: ignore[misc]
+                    done = self._executors[worker].submit(_call, function, args)
+            except (RuntimeError, cf.process.BrokenProcessPool) as exc:  # shut down, or its process died
+                self._release(worker, futures, exc)
                 continue
-            done.add_done_callback(lambda f, batch=batch: self._finished(f, batch))  # type: ignore[misc]
+            batched = taken[0][0] is not None
+            done.add_done_callback(
+                lambda f, w=worker, fs=futures, b=batched: self._finished(f, w, fs, b)  # type: ignore[misc]
+            )
 
-    def _finished(self, done: cf.Future[Any], batch: list[tuple[tuple[Any, ...], cf.Future[Any]]]) -> None:
+    def _finished(self, done: cf.Future[Any], worker: int, futures: list[cf.Future[Any]], batched: bool) -> None:
         try:
-            results = done.result()
-        except BaseException as exc:  # the worker died or the pool was closed: every request of the batch
-            self._release(batch, exc)
+            result = done.result()
+        except BaseException as exc:  # the worker died, the pool was closed, or (a call) the call raised
+            self._release(worker, futures, exc)
             return
-        self._release([])
-        for (_, future), result in zip(batch, results):
-            if isinstance(result, BaseException):
-                future.set_exception(result)
+        self._release(worker, [])
+        for future, one in zip(futures, result if batched else [result]):
+            if batched and isinstance(one, BaseException):
+                future.set_exception(one)
             else:
-                future.set_result(result)
+                future.set_result(one)
 
-    def _release(self, batch: list[tuple[tuple[Any, ...], cf.Future[Any]]], exc: BaseException | None = None) -> None:
+    def _release(self, worker: int, futures: list[cf.Future[Any]], exc: BaseException | None = None) -> None:
         with self._cv:
-            self._free += 1
+            self._free[worker] = True
             self._cv.notify_all()
-        for _, future in batch:
+        for future in futures:
             if exc is not None:
                 future.set_exception(exc)
 
@@ -159,7 +189,7 @@ class _Gatherer:
             self._closed = True
             queued, self._queue = self._queue, []
             self._cv.notify_all()
-        for _, future in queued:
+        for _, _, future in queued:
             future.cancel()
 
 
@@ -214,23 +244,26 @@ class DesignPool:
             raise ValueError(f"a design pool needs at least one worker, got {workers}")
         self.workers = workers
         self._closed = False
-        self._executor = cf.ProcessPoolExecutor(
-            workers,
-            mp_context=mp.get_context("spawn"),
-            initializer=_start_worker,
-            initargs=(solver.scene, solver.field_tesla, str(cache_dir), solver.config),
-        )
-        self._gatherer: _Gatherer | None = None
+        # one executor of one process per worker: the dispatcher chooses which worker takes a request
+        self._executors = [
+            cf.ProcessPoolExecutor(
+                1,
+                mp_context=mp.get_context("spawn"),
+                initializer=_start_worker,
+                initargs=(solver.scene, solver.field_tesla, str(cache_dir), solver.config),
+            )
+            for _ in range(workers)
+        ]
+        self._dispatcher: _Dispatcher | None = None
         try:
             self._check_workers(solver, start_timeout_s)
         except BaseException:
             self.close()
             raise
-        self._gatherer = _Gatherer(self._executor, workers, max(1, int(max_batch)))
+        self._dispatcher = _Dispatcher(self._executors, max(1, int(max_batch)))
 
     def _check_workers(self, solver: DesignSolver, timeout_s: float) -> None:
-        # one probe per worker: each submit with no idle worker starts a process
-        probes = [self._executor.submit(_call, _describe, ()) for _ in range(self.workers)]
+        probes = [executor.submit(_call, _describe, ()) for executor in self._executors]  # each starts its process
         try:
             loaded = [p.result(timeout=timeout_s) for p in probes]
         except cf.TimeoutError as exc:
@@ -255,9 +288,11 @@ class DesignPool:
         from tentacle_core.design.multishape import design_one_shape
 
         try:
-            if function is design_one_shape and self._gatherer is not None:
-                return self._gatherer.submit(tuple(args)).result()
-            return self._executor.submit(_call, function, args).result()
+            if self._dispatcher is None:
+                raise RuntimeError("the design pool is closed")
+            if function is design_one_shape:
+                return self._dispatcher.submit_design(tuple(args)).result()
+            return self._dispatcher.submit_call(function, args).result()
         except (cf.CancelledError, cf.process.BrokenProcessPool, RuntimeError) as exc:
             # submit after shutdown is a RuntimeError; a worker stopped by close() breaks the pool
             if self._closed:
@@ -272,14 +307,15 @@ class DesignPool:
         """Stop the workers now: queued requests are cancelled, one in progress is abandoned (a worker
         holds nothing that must be saved: the caches it writes are written atomically)."""
         self._closed = True
-        if getattr(self, "_gatherer", None) is not None:
-            self._gatherer.close()  # type: ignore[union-attr]
-        # the executor's own processes: shutdown(wait=False) would leave a long solve running on
-        processes = list(getattr(self._executor, "_processes", {}).values())
-        self._executor.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            if process.is_alive():
-                process.terminate()
+        if getattr(self, "_dispatcher", None) is not None:
+            self._dispatcher.close()  # type: ignore[union-attr]
+        for executor in getattr(self, "_executors", []):
+            # the executor's own process: shutdown(wait=False) would leave a long solve running on
+            processes = list(getattr(executor, "_processes", {}).values())
+            executor.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                if process.is_alive():
+                    process.terminate()
 
 
 __all__ = ["DesignPool", "DesignPoolClosed", "DesignPoolError", "DesignResult", "design_multishape"]

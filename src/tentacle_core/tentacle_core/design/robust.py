@@ -47,11 +47,10 @@ from tentacle_core.physics.elastica import (
     centreline,
     core_centroids,
     element_angles,
-    energy,
     gradient_hessian,
-    newton_direction,
     straight_centroids,
 )
+from tentacle_core.physics.elastica_newton import warm_newton
 from tentacle_core.scene import FabricationTolerances, Scene
 
 #: defaults of the robust design (keys of the solver's ``robust`` config section, if any)
@@ -217,22 +216,6 @@ CONVERGED_STEP_RAD = 1e-7
 WARM_NEWTON_STEPS = 8
 
 
-#: rows per call of the elastica's Newton direction: up to this many it factorises each design with
-#: LAPACK, which for batches of tens costs a third of its vectorised sweep over the elements
-NEWTON_CHUNK = 24
-
-
-def _newton_direction(diag: np.ndarray, off: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~tentacle_core.physics.elastica.newton_direction` in chunks of :data:`NEWTON_CHUNK` rows."""
-    if diag.shape[0] <= NEWTON_CHUNK:
-        return newton_direction(diag, off, grad)
-    parts = [
-        newton_direction(diag[i : i + NEWTON_CHUNK], off, grad[i : i + NEWTON_CHUNK])
-        for i in range(0, diag.shape[0], NEWTON_CHUNK)
-    ]
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-
 def solve_warm(
     scene: Scene, phi: np.ndarray, strength_tesla: float, theta0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -241,7 +224,8 @@ def solve_warm(
 
     A start close to its equilibrium (the shape of a design a fraction of a degree away, or of the
     same design on a mesh a tolerance longer) converges in a few full Newton steps; each step is the
-    elastica's own (its gradient, tridiagonal Hessian and Newton direction), taken in full only while
+    elastica's own (its gradient, tridiagonal Hessian and Newton direction; compiled, one design at a
+    time: :func:`~tentacle_core.physics.elastica_newton.warm_newton`), taken in full only while
     the Hessian is positive definite and the step below :data:`FULL_STEP_RAD` or, up to
     :data:`ARMIJO_STEP_RAD`, where the energy falls enough: exactly where the elastica's minimiser
     takes the full step too. The rest (a start in another basin, a Hessian that
@@ -255,27 +239,20 @@ def solve_warm(
     phi_el = element_angles(mesh, phi)
     field = np.full(n, float(strength_tesla))
     theta = np.array(theta0, dtype=float)
-    done = np.zeros(n, dtype=bool)
-    active = np.flatnonzero(np.all(np.isfinite(theta), axis=1))
-    for _ in range(WARM_NEWTON_STEPS):
-        if active.size == 0:
-            break
-        grad, diag, off = gradient_hessian(mesh, theta[active], phi_el[active], field[active])
-        step, pd = _newton_direction(diag, off, grad)
-        size = np.abs(step).max(axis=1)
-        full = pd & (size < FULL_STEP_RAD)
-        longer = np.flatnonzero(pd & ~full & (size < ARMIJO_STEP_RAD))
-        if longer.size:  # the elastica's first line-search trial: the full step, if the energy falls enough
-            rows = active[longer]
-            e0 = energy(mesh, theta[rows], phi_el[rows], field[rows])
-            e1 = energy(mesh, theta[rows] + step[longer], phi_el[rows], field[rows])
-            slope = np.sum(grad[longer] * step[longer], axis=1)
-            full[longer] = e1 <= e0 + 1e-4 * slope + 1e-15 * np.abs(e0)
-        arrived = full & (size <= CONVERGED_STEP_RAD)  # positive definite there: a stable minimum
-        done[active[arrived]] = True
-        move = full & ~arrived
-        theta[active[full]] += step[full]  # the last step too: Newton leaves ~1e-14 rad after it
-        active = active[move]
+    done = warm_newton(
+        theta,
+        phi_el,
+        field,
+        mesh.joint_stiffness_n_m,
+        mesh.magnetic_hm,
+        mesh.gravity_hg,
+        mesh.bending_diagonal,
+        mesh.bending_offdiagonal,
+        WARM_NEWTON_STEPS,
+        FULL_STEP_RAD,
+        ARMIJO_STEP_RAD,
+        CONVERGED_STEP_RAD,
+    )
     poi = core_centroids(mesh, centreline(mesh, theta), k) - straight_centroids(mesh, k)
     dx, dy = poi[..., 0].copy(), poi[..., 1].copy()
     valid = done.copy()
@@ -323,7 +300,7 @@ class _Warm:
 
 def _on_mesh(theta: np.ndarray, edges_from: np.ndarray, edges_to: np.ndarray) -> np.ndarray:
     """Element tangent angles of one mesh carried to another (linear in arc length between midpoints)."""
-    if edges_from.shape == edges_to.shape and np.allclose(edges_from, edges_to):
+    if edges_from is edges_to or (edges_from.shape == edges_to.shape and np.allclose(edges_from, edges_to)):
         return theta
     mid_from, mid_to = 0.5 * (edges_from[1:] + edges_from[:-1]), 0.5 * (edges_to[1:] + edges_to[:-1])
     return np.stack([np.interp(mid_to, mid_from, row) for row in theta])

@@ -90,6 +90,7 @@ class Surrogate:
         self.meta = meta
         self.n_segments = self.scale.size // 2
         self._layers: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._compiled_weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]] | None = None
 
     @property
     def field_tesla(self) -> float:
@@ -109,34 +110,14 @@ class Surrogate:
     def _numpy_forward(self, phi: np.ndarray, with_jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, K) -> (N, 2K) metres and, if asked, the (N, 2K, K) Jacobian (forward mode by hand).
 
-        numpy rather than torch: for a handful of designs torch's per-call overhead dominates.
+        Compiled (design/compiled.py) rather than torch: for a handful of designs torch's
+        per-call overhead, and numpy's, cost more than the arithmetic.
         """
-        n, k = phi.shape
-        c, s = np.cos(phi), np.sin(phi)
-        h = np.stack([c, s], axis=-1).reshape(n, 2 * k)
-        tangent = None
-        if with_jacobian:  # d features / d phi, stored transposed: (N, K, 2K), then (N K, width)
-            tangent = np.zeros((n, k, 2 * k))
-            idx = np.arange(k)
-            tangent[:, idx, 2 * idx] = -s
-            tangent[:, idx, 2 * idx + 1] = c
-            tangent = tangent.reshape(n * k, 2 * k)
-        layers = self._numpy_layers()
-        for i, (w, b) in enumerate(layers):
-            z = h @ w.T + b
-            if tangent is not None:
-                tangent = tangent @ w.T
-            if i == len(layers) - 1:
-                h = z
-                break
-            sig = 1.0 / (1.0 + np.exp(-z))
-            h = z * sig
-            if tangent is not None:
-                tangent = tangent * np.repeat(sig * (1.0 + z * (1.0 - sig)), k, axis=0)
-        out = h * self.scale
-        if tangent is None:
-            return out, None
-        return out, np.swapaxes((tangent * self.scale).reshape(n, k, -1), 1, 2)
+        from tentacle_core.design.compiled import forward, weights_of
+
+        if self._compiled_weights is None:
+            self._compiled_weights = weights_of(self._numpy_layers())
+        return forward(phi, self._compiled_weights, self.scale, with_jacobian)
 
     def dx_and_jacobian(self, phi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(S, K) angles -> dx (S, K) in metres and d dx / d phi (S, K, K)."""

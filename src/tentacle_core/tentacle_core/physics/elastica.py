@@ -12,7 +12,7 @@ i, with elastic joints at the element ends (clamp joint at s = 0, harmonic mean 
 elements inside). Element ends fall on every core end, so m, phi, EI and w are constant per element.
 Every energy term but bending is local, so the Hessian is tridiagonal: Newton steps and the inertia
 of every equilibrium (Sylvester: the signs of the LDL^T pivots) cost O(n) per design, vectorised over
-the batch.
+the batch; the minimiser's loop over designs is compiled (physics/elastica_newton.py).
 
 The solver minimises E with Newton (Levenberg-type pivot modification where the Hessian is
 indefinite, Armijo backtracking) while the field is ramped from 0 to B (continuation, adaptive step).
@@ -157,17 +157,26 @@ def centreline(mesh: RodMesh, theta: np.ndarray) -> np.ndarray:
 def core_centroids(mesh: RodMesh, xy: np.ndarray, n_segments: int) -> np.ndarray:
     """(N, K, 2) centroid of each core's arc (the mean of x, y over its arc length)."""
     mid = 0.5 * (xy[:, :-1, :] + xy[:, 1:, :])  # a straight element's centroid is its midpoint
-    out = np.empty((xy.shape[0], n_segments, 2))
-    for k in range(n_segments):
-        sel = mesh.segment == k
-        wts = mesh.length_m[sel] / mesh.length_m[sel].sum()
-        out[:, k, :] = np.einsum("nid,i->nd", mid[:, sel, :], wts)
-    return out
+    return np.einsum("nid,ki->nkd", mid, _core_weights(mesh, n_segments))
+
+
+def _core_weights(mesh: RodMesh, n_segments: int) -> np.ndarray:
+    """(K, n) each element's share of its core's length (0 outside it), kept on the mesh: the
+    centroids are asked for at every solve."""
+    cache: dict[int, np.ndarray] = mesh.__dict__.setdefault("_core_weights", {})
+    if n_segments not in cache:
+        member = (mesh.segment[None, :] == np.arange(n_segments)[:, None]) * mesh.length_m
+        cache[n_segments] = member / np.maximum(member.sum(axis=1, keepdims=True), 1e-300)  # no elements: 0
+    return cache[n_segments]
 
 
 def straight_centroids(mesh: RodMesh, n_segments: int) -> np.ndarray:
     """(K, 2) core centroids of the straight hanging rod (the field-0 pose)."""
-    return core_centroids(mesh, centreline(mesh, np.zeros((1, mesh.n))), n_segments)[0]
+    cache: dict[int, np.ndarray] = mesh.__dict__.setdefault("_straight_centroids", {})
+    if n_segments not in cache:
+        cache[n_segments] = core_centroids(mesh, centreline(mesh, np.zeros((1, mesh.n))), n_segments)[0]
+        cache[n_segments].flags.writeable = False
+    return cache[n_segments]
 
 
 # -- energy, gradient, Hessian (all (N, n), field per design) ------------------------------------
@@ -262,16 +271,10 @@ def _modified_solve(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray) -> tuple
 def newton_direction(diag: np.ndarray, off: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Descent direction -H~^{-1} g (H~ = H where positive definite) and the PD flag per design."""
     n_batch = diag.shape[0]
-    if n_batch <= _SMALL_BATCH:
-        step = np.empty_like(grad)
-        pd = np.ones(n_batch, dtype=bool)
-        for j in range(n_batch):
-            dj, ej, info = lapack.dpttrf(diag[j], off)
-            if info != 0 or np.any(dj <= 1e-12 * abs(diag[j]).max()):
-                pd[j] = False
-                continue
-            xj, info = lapack.dpttrs(dj, ej, -grad[j])
-            step[j] = xj
+    if n_batch <= _SMALL_BATCH:  # each design's LDL^T, compiled (LAPACK's dpttrf and dpttrs, per design)
+        from tentacle_core.physics.elastica_newton import newton_steps
+
+        step, pd = newton_steps(diag, off, grad)
         if not pd.all():
             x, _ = _modified_solve(diag[~pd], off, -grad[~pd])
             step[~pd] = x
@@ -364,49 +367,21 @@ def _minimise(
     Returns (theta, converged (N,), positive definite at the end (N,), iterations (N,), whether
     any iterate had an indefinite Hessian (N,): the step may have left its basin).
     """
-    theta = theta.copy()
-    n_batch = theta.shape[0]
-    converged = np.zeros(n_batch, dtype=bool)
-    pd_end = np.zeros(n_batch, dtype=bool)
-    iters = np.zeros(n_batch, dtype=int)
-    indefinite = np.zeros(n_batch, dtype=bool)
-    active = np.arange(n_batch)
-    for _ in range(opts.max_iterations):
-        if active.size == 0:
-            break
-        th, ph, fl = theta[active], phi_el[active], field[active]
-        grad, diag, off = gradient_hessian(mesh, th, ph, fl)
-        step, pd = newton_direction(diag, off, grad)
-        iters[active] += 1
-        indefinite[active[~pd]] = True
-        size = np.abs(step).max(axis=1)
-        done = size <= opts.step_tol_rad
-        # full Newton steps in the quadratic regime, Armijo backtracking elsewhere
-        alpha = np.minimum(1.0, 0.5 / np.maximum(size, 1e-300))
-        quick = pd & (size < 0.02)
-        search = ~quick & ~done
-        if search.any():
-            e0 = energy(mesh, th[search], ph[search], fl[search])
-            slope = (grad[search] * step[search]).sum(axis=1)
-            a = alpha[search]
-            ok = np.zeros(a.size, dtype=bool)
-            for _ls in range(30):
-                todo = ~ok
-                if not todo.any():
-                    break
-                trial = th[search][todo] + a[todo, None] * step[search][todo]
-                e1 = energy(mesh, trial, ph[search][todo], fl[search][todo])
-                accept = e1 <= e0[todo] + 1e-4 * a[todo] * slope[todo] + 1e-15 * np.abs(e0[todo])
-                idx = np.flatnonzero(todo)
-                ok[idx[accept]] = True
-                a[idx[~accept]] *= 0.5
-            alpha[search] = a
-        move = ~done
-        theta[active[move]] = th[move] + alpha[move, None] * step[move]
-        converged[active[done]] = True
-        pd_end[active[done]] = pd[done]
-        active = active[~done]
-    return theta, converged, pd_end, iters, indefinite
+    from tentacle_core.physics.elastica_newton import minimise
+
+    return minimise(
+        theta,
+        phi_el,
+        field,
+        mesh.joint_stiffness_n_m,
+        mesh.magnetic_hm,
+        mesh.gravity_hg,
+        mesh.bending_diagonal,
+        mesh.bending_offdiagonal,
+        opts.max_iterations,
+        opts.step_tol_rad,
+        _SMALL_BATCH,
+    )
 
 
 def _solve_field(

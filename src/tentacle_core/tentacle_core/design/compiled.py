@@ -1,0 +1,185 @@
+"""The design solver's small inner loops, compiled (numba): the surrogate's forward pass with its
+Jacobian, the Marquardt step of the batched LM, and the greedy pick of distinct grid starts.
+
+A design request calls each a few dozen times, mostly on a handful of starts. With numpy each call
+was tens of array operations of a few microseconds each, whatever the batch: more than the
+arithmetic. Compiled, the elementwise work is loops and the network's products are BLAS calls
+(``np.dot``), so a call costs about its arithmetic. Each does numpy's operations in numpy's order
+(the callers document what they compute; ``test_surrogate.py`` checks the Jacobian against torch's
+autograd). The first call in a fresh checkout compiles (a few seconds) and caches the machine code
+beside this file; later processes load it (``DesignSolver.warm_up`` does so before the first request).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+# -- the surrogate: SiLU MLP on (cos, sin) features, forward-mode Jacobian -------------------------
+@njit(cache=True, nogil=True)
+def _forward(phi, weights, biases, scale, with_jacobian):  # type: ignore[no-untyped-def]
+    n, k = phi.shape
+    h = np.empty((n, 2 * k))
+    # d (layer input) / d phi: row r k + j holds the derivative of row r by angle j
+    tangent = np.zeros((n * k, 2 * k))
+    for r in range(n):
+        for j in range(k):
+            c, s = math.cos(phi[r, j]), math.sin(phi[r, j])
+            h[r, 2 * j], h[r, 2 * j + 1] = c, s
+            tangent[r * k + j, 2 * j], tangent[r * k + j, 2 * j + 1] = -s, c
+    last = len(weights) - 1
+    for i in range(last + 1):
+        w, b = weights[i], biases[i]
+        z = np.dot(h, w.T)
+        for r in range(n):
+            for o in range(z.shape[1]):
+                z[r, o] += b[o]
+        if with_jacobian:
+            tangent = np.dot(tangent, w.T)
+        if i == last:
+            h = z
+            break
+        h = np.empty_like(z)
+        for r in range(n):
+            for o in range(z.shape[1]):
+                sig = 1.0 / (1.0 + math.exp(-z[r, o]))
+                h[r, o] = z[r, o] * sig
+                if with_jacobian:
+                    slope = sig * (1.0 + z[r, o] * (1.0 - sig))
+                    for j in range(k):
+                        tangent[r * k + j, o] *= slope
+    n_out = h.shape[1]
+    out = np.empty((n, n_out))
+    jac = np.empty((n, n_out, k) if with_jacobian else (0, n_out, k))
+    for r in range(n):
+        for o in range(n_out):
+            out[r, o] = h[r, o] * scale[o]
+            if with_jacobian:
+                for j in range(k):
+                    jac[r, o, j] = tangent[r * k + j, o] * scale[o]
+    return out, jac
+
+
+def weights_of(layers: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """The (weights, biases) of ``layers`` as :func:`forward` takes them (made once per network)."""
+    return (
+        tuple(np.ascontiguousarray(w, dtype=float) for w, _ in layers),
+        tuple(np.ascontiguousarray(b, dtype=float) for _, b in layers),
+    )
+
+
+def forward(
+    phi: np.ndarray,
+    weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]],
+    scale: np.ndarray,
+    with_jacobian: bool,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, K) angles through the SiLU MLP of ``weights`` (:func:`weights_of`; the last layer linear)
+    to (N, 2K) outputs times ``scale``, and if asked the (N, 2K, K) Jacobian."""
+    out, jac = _forward(
+        np.ascontiguousarray(phi, dtype=float),
+        weights[0],
+        weights[1],
+        np.ascontiguousarray(scale, dtype=float),
+        bool(with_jacobian),
+    )
+    return out, (jac if with_jacobian else None)
+
+
+# -- the Marquardt step of levenberg_marquardt.damped_step ---------------------------------------
+@njit(cache=True, nogil=True)
+def _damped_steps(jac, res, mu, max_step):  # type: ignore[no-untyped-def]
+    s, m, k = jac.shape
+    out = np.empty((s, k))
+    a = np.empty((k, k))
+    rhs = np.empty(k)
+    for r in range(s):
+        largest = 0.0
+        for i in range(k):
+            for j in range(k):
+                acc = 0.0
+                for q in range(m):
+                    acc += jac[r, q, i] * jac[r, q, j]
+                a[i, j] = acc
+            largest = max(largest, a[i, i])
+            acc = 0.0
+            for q in range(m):
+                acc += jac[r, q, i] * res[r, q]
+            rhs[i] = acc
+        floor = 1e-12 * largest + 1e-30
+        for i in range(k):
+            a[i, i] += mu[r] * (a[i, i] + floor)
+        # Gaussian elimination with partial pivoting (LAPACK's gesv, unblocked)
+        for c in range(k):
+            p = c
+            for i in range(c + 1, k):
+                if abs(a[i, c]) > abs(a[p, c]):
+                    p = i
+            if p != c:
+                for j in range(k):
+                    a[c, j], a[p, j] = a[p, j], a[c, j]
+                rhs[c], rhs[p] = rhs[p], rhs[c]
+            for i in range(c + 1, k):
+                f = a[i, c] / a[c, c]
+                for j in range(c, k):
+                    a[i, j] -= f * a[c, j]
+                rhs[i] -= f * rhs[c]
+        norm = 0.0
+        for i in range(k - 1, -1, -1):
+            acc = rhs[i]
+            for j in range(i + 1, k):
+                acc -= a[i, j] * out[r, j]
+            out[r, i] = acc / a[i, i]
+        for i in range(k):
+            out[r, i] = -out[r, i]
+            norm = max(norm, abs(out[r, i]))
+        scale = min(1.0, max_step / max(norm, 1e-300))
+        for i in range(k):
+            out[r, i] *= scale
+    return out
+
+
+def damped_steps(jac: np.ndarray, res: np.ndarray, mu: np.ndarray, max_step: float) -> np.ndarray:
+    """Marquardt steps -(J^T J + mu (diag(J^T J) + floor))^-1 J^T r, (S, K), each clipped to
+    ``max_step`` in its largest angle (``jac`` (S, M, K), ``res`` (S, M), ``mu`` (S,))."""
+    return _damped_steps(
+        np.ascontiguousarray(jac, dtype=float),
+        np.ascontiguousarray(res, dtype=float),
+        np.ascontiguousarray(mu, dtype=float),
+        float(max_step),
+    )
+
+
+# -- inverse.distinct_rows: greedy, in order ------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _distinct(phi, separation, n):  # type: ignore[no-untyped-def]
+    rows, k = phi.shape
+    left = np.ones(rows, dtype=np.bool_)
+    picked = np.empty(min(n, rows), dtype=np.int64)
+    count = 0
+    for first in range(rows):
+        if count >= n:
+            break
+        if not left[first]:
+            continue
+        picked[count] = first
+        count += 1
+        for r in range(first + 1, rows):
+            if left[r]:
+                gap = 0.0
+                for j in range(k):
+                    d = abs((phi[r, j] - phi[first, j] + math.pi) % (2 * math.pi) - math.pi)
+                    if not d <= gap:  # NaN propagates, as in numpy's max
+                        gap = d
+                if not gap > separation:
+                    left[r] = False
+    return picked[:count]
+
+
+def distinct_indices(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
+    """Indices of the first ``n`` rows of ``phi`` that are farther than ``separation_rad`` (largest
+    angle on the circle) from every row picked before them."""
+    return _distinct(np.ascontiguousarray(phi, dtype=float), float(separation_rad), int(n))

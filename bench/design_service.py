@@ -8,7 +8,9 @@ the design the 50 ms target was set on, before the least sensitive design became
 about twice its CPU). For each it runs 1, 2, 4 and 8 client processes that call
 ``/tentacle_design/design`` back to back (reachable targets from random designs, physics
 verification included), all starting together; then one client's ``predict`` calls (surrogate).
-Reports p50/p95/p99 per client count and serving mode, and every call that failed or got no answer.
+Reports p50/p95/p99 per client count and serving mode, every call that failed or got no answer, and
+every call that was sent again after ``RESEND_AFTER_S`` without an answer (``calls_resent``: Fast DDS
+loses a call now and then under many clients; a lab client resends, ``RosSession.request``).
 The two modes run in the same session on the same machine, so their ratio is the figure to trust
 when the machine is busy (say its load with any figure).
 
@@ -37,6 +39,9 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CLIENT_COUNTS = (1, 2, 4, 8)
+#: a call unanswered this long is sent again, as a lab client does (RosSession.request: Fast DDS loses
+#: a call now and then under many clients); the first answer counts, its latency from the first send
+RESEND_AFTER_S = 5.0
 
 # one client process: waits for the services, says it is ready, waits for "go", then calls back to back
 CLIENT = r"""
@@ -47,12 +52,12 @@ from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_core.physics import get_model
 from tentacle_core.scene import load_scene
 
-kind, n, seed, flag_dir = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+kind, n, seed, flag_dir, RESEND_S = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], float(sys.argv[5])
 rng = np.random.default_rng(seed)
 scene = load_scene()
 phis = rng.uniform(0, 2 * math.pi, (n, 3))
 targets = get_model("elastica").solve_batch(scene, phis, 0.005).dx_m
-out = {"latency_s": [], "failed": 0, "messages": []}
+out = {"latency_s": [], "failed": 0, "messages": [], "resent": 0}
 with RosSession(f"bench_client_{seed}") as s:
     design = s.node.create_client(DesignTentacle, "/tentacle_design/design")
     predict = s.node.create_client(PredictShape, "/tentacle_design/predict")
@@ -69,7 +74,8 @@ with RosSession(f"bench_client_{seed}") as s:
             client, req = predict, PredictShape.Request(phi=[float(v) for v in phis[i]], field_tesla=0.005)
         t0 = time.perf_counter()
         try:
-            resp = s.wait_for(client.call_async(req), 60.0, kind)
+            resp, sends = s.request(client, req, 60.0, kind, resend_after_s=RESEND_S)
+            out["resent"] += sends > 1
             ok = resp.success
             if not ok:
                 out["messages"].append(resp.message)
@@ -105,7 +111,9 @@ def run_clients(kind: str, n: int, n_clients: int, seed0: int) -> list[dict[str,
     with tempfile.TemporaryDirectory() as flags:
         procs = [
             subprocess.Popen(
-                [sys.executable, "-c", CLIENT, kind, str(n), str(seed0 + i), flags], stdout=subprocess.PIPE, text=True
+                [sys.executable, "-c", CLIENT, kind, str(n), str(seed0 + i), flags, str(RESEND_AFTER_S)],
+                stdout=subprocess.PIPE,
+                text=True,
             )
             for i in range(n_clients)
         ]
@@ -120,7 +128,9 @@ def run_clients(kind: str, n: int, n_clients: int, seed0: int) -> list[dict[str,
             stdout = p.communicate(timeout=1800)[0].strip()
             lines = stdout.splitlines()
             if p.returncode != 0 or not lines:
-                results.append({"latency_s": [], "failed": n, "messages": [f"client exited {p.returncode}"]})
+                results.append(
+                    {"latency_s": [], "failed": n, "messages": [f"client exited {p.returncode}"], "resent": 0}
+                )
             else:
                 results.append(json.loads(lines[-1]))
         return results
@@ -190,6 +200,7 @@ def measure_mode(design_workers: int, n_each: int, with_predict: bool, nearest: 
                 **percentiles(latencies),
                 "calls": count * n_each,
                 "failed_or_dropped": sum(c["failed"] for c in clients) + count * n_each - len(latencies),
+                "resent": sum(c["resent"] for c in clients),
                 "failure_messages": sorted({m for c in clients for m in c["messages"]})[:5],
                 "latency_ms": [round(t * 1e3, 3) for t in latencies],
             }
@@ -261,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
             "of one run"
         ),
         "calls_per_client": n_each,
+        "resend_after_s": RESEND_AFTER_S,
+        "calls_resent": {name: {c: m["clients"][c]["resent"] for c in m["clients"]} for name, m in modes.items()},
         "wall_time_s": time.monotonic() - t0,
         "modes": modes,
         "target": {"design_p95_ms_at_4_clients": 50.0, "failed_or_dropped": 0},
@@ -288,7 +301,12 @@ def main(argv: list[str] | None = None) -> int:
         name: {c: {k: round(v[k], 1) for k in ("p50_ms", "p95_ms", "p99_ms")} for c, v in m["clients"].items()}
         for name, m in modes.items()
     }
-    print(json.dumps({"load": result["load"], "met": result["met"], "p95_p99": summary}, indent=1))
+    print(
+        json.dumps(
+            {"load": result["load"], "met": result["met"], "resent": result["calls_resent"], "p95_p99": summary},
+            indent=1,
+        )
+    )
     return 0
 
 

@@ -85,3 +85,34 @@ def test_a_tool_without_a_domain_gets_a_held_one_and_a_set_domain_wins():
     domain = use_unused_domain(env)
     assert env["ROS_DOMAIN_ID"] == str(domain) and domain_claimed(domain)
     assert use_unused_domain({"ROS_DOMAIN_ID": "42"}) == 42
+
+
+@pytest.mark.ros
+def test_a_request_unanswered_for_a_while_is_sent_again_and_the_first_answer_wins(private_ros):
+    import time as _time
+
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from std_srvs.srv import Trigger
+
+    calls: list[float] = []
+
+    def slow_first(_request, response):
+        calls.append(_time.monotonic())
+        if len(calls) == 1:
+            _time.sleep(1.5)  # the first one is late (as a lost one would be)
+        response.success, response.message = True, f"call {len(calls)}"
+        return response
+
+    server = private_ros.node("slow_server")
+    server.create_service(Trigger, "/slow", slow_first, callback_group=ReentrantCallbackGroup())
+    private_ros.spin_in_background()
+    with RosSession("resend_probe") as session:
+        client = session.node.create_client(Trigger, "/slow")
+        session.wait_until(client.service_is_ready, 60.0, "the slow server")
+        session.spin_for(0.3)
+        response, sends = session.request(client, Trigger.Request(), 30.0, "slow", resend_after_s=0.4)
+        assert response.success and sends >= 2
+        assert calls[1] - calls[0] >= 0.3  # sent again only after the wait
+        once, sends_once = session.request(client, Trigger.Request(), 30.0, "slow", resend_after_s=5.0)
+        assert once.success and sends_once == 1
+        session.spin_for(max(0.0, calls[0] + 2.0 - _time.monotonic()))  # the late first answer goes out

@@ -37,7 +37,7 @@ from tentacle_design_node.messages import design_message, fill_multishape, fill_
 from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_ros.params import declare
-from tentacle_ros.qos import LATCHED, SERVICE_SHARED
+from tentacle_ros.qos import LATCHED
 from tentacle_ros.spin import spin_node
 
 if TYPE_CHECKING:  # the solver's module loads torch: the node imports it when it builds one
@@ -103,20 +103,8 @@ class TentacleDesignNode(Node):
         self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
         # Designs wait on the worker processes in parallel (each worker holds its own solver); a
         # design must not hold up predict: both groups reentrant.
-        self.create_service(
-            DesignTentacle,
-            "~/design",
-            self.on_design,
-            qos_profile=SERVICE_SHARED,
-            callback_group=ReentrantCallbackGroup(),
-        )
-        self.create_service(
-            PredictShape,
-            "~/predict",
-            self.on_predict,
-            qos_profile=SERVICE_SHARED,
-            callback_group=ReentrantCallbackGroup(),
-        )
+        self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=ReentrantCallbackGroup())
+        self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
         # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._on_parameters)

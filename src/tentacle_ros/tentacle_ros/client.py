@@ -6,6 +6,7 @@ wait on futures with a timeout: the pattern of rclpy's own tests, without a spin
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -153,8 +154,10 @@ class RosSession:
             raise RosTimeout(f"{exc} (the graph: {graph()})") from None
         self.spin_for(0.3)
 
-    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0) -> Any:
-        """Call service ``name`` and return its response."""
+    def call(
+        self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0, resend_after_s: float | None = None
+    ) -> Any:
+        """Call service ``name`` and return its response (``resend_after_s``: see :meth:`request`)."""
         client: Any = self.node.create_client(srv_type, name)
         try:
             self._wait_ready(
@@ -163,9 +166,42 @@ class RosSession:
                 f"service {name} (is its node running? `tentacle up`)",
                 lambda: service_graph_report(self.node, client.service_name),
             )
-            return self.wait_for(client.call_async(request), timeout_s, f"service {name}")
+            return self.request(client, request, timeout_s, f"service {name}", resend_after_s)[0]
         finally:
             self.node.destroy_client(client)
+
+    def request(
+        self, client: Any, request: Any, timeout_s: float, what: str, resend_after_s: float | None = None
+    ) -> tuple[Any, int]:
+        """Send ``request`` on ``client`` and wait for the answer: ``(response, times sent)``.
+
+        With ``resend_after_s`` (for a request that may be answered twice: a design, a prediction),
+        the request is sent again each time that long passes without an answer, and the first
+        answer wins. Under many clients at once, Fast DDS loses a service call now and then (the
+        request or its reply never arrives: 7 in about 18,000 calls at 8 clients in
+        ``bench.design_service``, none in the node's log; ros2/rmw issue 372 reports the same), and
+        nothing but a new request recovers it.
+
+        Raises:
+            RosTimeout: no answer within ``timeout_s``.
+        """
+        end = time.monotonic() + timeout_s
+        futures = [client.call_async(request)]
+        next_send = time.monotonic() + resend_after_s if resend_after_s else math.inf
+        answered = None
+        while answered is None and time.monotonic() < end:
+            answered = next((f for f in futures if f.done()), None)
+            if answered is None:
+                if time.monotonic() >= next_send:
+                    futures.append(client.call_async(request))
+                    next_send = time.monotonic() + float(resend_after_s or math.inf)
+                self._spin_once(0.05)
+        for future in futures:  # a late answer to a request no longer waited on is dropped
+            if not future.done():
+                client.remove_pending_request(future)
+        if answered is None:
+            raise RosTimeout(f"{what}: no answer within {timeout_s:.0f} s")
+        return answered.result(), len(futures)
 
     def action_client(self, action_type: Any, name: str, timeout_s: float = 30.0) -> ActionClient[Any, Any, Any]:
         client: ActionClient[Any, Any, Any] = ActionClient(self.node, action_type, name)

@@ -14,11 +14,6 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 RELIABLE = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 #: ordinary state streams (deflections, shapes, coil state)
 STATE = QoSProfile(depth=10)
-#: a service many clients call at once (the design service): its one reply writer serves every client,
-#: and with the services' default history of 10 a burst of replies to busy clients can push a reply out
-#: of it before a slow client has acknowledged it, so DDS cannot resend it (4 of 480 calls at 8 clients
-#: went unanswered, in one burst, in a bench.design_service run); a deep history keeps it to resend
-SERVICE_SHARED = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 #: a recorder's subscription to a sensor stream: best effort like its publishers (so it matches them),
 #: with a deep queue so that a recorder stalled for a moment by the disk or a busy CPU drops nothing
 SENSOR_RECORDING = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)

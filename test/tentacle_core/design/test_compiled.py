@@ -46,3 +46,28 @@ def test_the_compiled_network_is_torchs():
     dx, dy = surrogate.predict(phi)
     want = surrogate.torch_forward(torch.from_numpy(phi)).detach().numpy()
     np.testing.assert_allclose(np.concatenate([dx, dy], axis=1), want, rtol=1e-12, atol=1e-18)
+
+
+class _Linear:
+    """dx = A phi: the LM's exact answer is A^-1 d."""
+
+    def __init__(self, a: np.ndarray) -> None:
+        self.a = a
+
+    def dx_and_jacobian(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        phi = np.atleast_2d(phi)
+        return phi @ self.a.T, np.broadcast_to(self.a, (phi.shape[0], *self.a.shape)).copy()
+
+
+def test_the_lm_reaches_a_linear_maps_answer_and_keeps_each_starts_budget():
+    from tentacle_core.design.levenberg_marquardt import surrogate_lm
+
+    rng = np.random.default_rng(3)
+    a = np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+    want = np.array([0.2, -0.4, 0.1])
+    starts = rng.uniform(-0.5, 0.5, (6, 3))
+    budget = np.array([30, 30, 30, 30, 0, 0])  # the last two may not move
+    phi, err = surrogate_lm(_Linear(a), starts, a @ want, 30, 1e-12, iterations_per_start=budget)
+    np.testing.assert_allclose(phi[:4], np.broadcast_to(want, (4, 3)), atol=1e-9)
+    assert np.all(err[:4] < 1e-11)
+    np.testing.assert_array_equal(phi[4:], starts[4:])

@@ -91,54 +91,61 @@ def forward(
 
 # -- the Marquardt step of levenberg_marquardt.damped_step ---------------------------------------
 @njit(cache=True, nogil=True)
+def _damped_row(jac, res, mu, max_step, out, a, rhs):  # type: ignore[no-untyped-def]
+    """One start's step -(J^T J + mu (diag(J^T J) + floor))^-1 J^T r into ``out``, clipped."""
+    m, k = jac.shape
+    largest = 0.0
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for q in range(m):
+                acc += jac[q, i] * jac[q, j]
+            a[i, j] = acc
+        largest = max(largest, a[i, i])
+        acc = 0.0
+        for q in range(m):
+            acc += jac[q, i] * res[q]
+        rhs[i] = acc
+    floor = 1e-12 * largest + 1e-30
+    for i in range(k):
+        a[i, i] += mu * (a[i, i] + floor)
+    # Gaussian elimination with partial pivoting (LAPACK's gesv, unblocked)
+    for c in range(k):
+        p = c
+        for i in range(c + 1, k):
+            if abs(a[i, c]) > abs(a[p, c]):
+                p = i
+        if p != c:
+            for j in range(k):
+                a[c, j], a[p, j] = a[p, j], a[c, j]
+            rhs[c], rhs[p] = rhs[p], rhs[c]
+        for i in range(c + 1, k):
+            f = a[i, c] / a[c, c]
+            for j in range(c, k):
+                a[i, j] -= f * a[c, j]
+            rhs[i] -= f * rhs[c]
+    norm = 0.0
+    for i in range(k - 1, -1, -1):
+        acc = rhs[i]
+        for j in range(i + 1, k):
+            acc -= a[i, j] * out[j]
+        out[i] = acc / a[i, i]
+    for i in range(k):
+        out[i] = -out[i]
+        norm = max(norm, abs(out[i]))
+    scale = min(1.0, max_step / max(norm, 1e-300))
+    for i in range(k):
+        out[i] *= scale
+
+
+@njit(cache=True, nogil=True)
 def _damped_steps(jac, res, mu, max_step):  # type: ignore[no-untyped-def]
     s, m, k = jac.shape
     out = np.empty((s, k))
     a = np.empty((k, k))
     rhs = np.empty(k)
     for r in range(s):
-        largest = 0.0
-        for i in range(k):
-            for j in range(k):
-                acc = 0.0
-                for q in range(m):
-                    acc += jac[r, q, i] * jac[r, q, j]
-                a[i, j] = acc
-            largest = max(largest, a[i, i])
-            acc = 0.0
-            for q in range(m):
-                acc += jac[r, q, i] * res[r, q]
-            rhs[i] = acc
-        floor = 1e-12 * largest + 1e-30
-        for i in range(k):
-            a[i, i] += mu[r] * (a[i, i] + floor)
-        # Gaussian elimination with partial pivoting (LAPACK's gesv, unblocked)
-        for c in range(k):
-            p = c
-            for i in range(c + 1, k):
-                if abs(a[i, c]) > abs(a[p, c]):
-                    p = i
-            if p != c:
-                for j in range(k):
-                    a[c, j], a[p, j] = a[p, j], a[c, j]
-                rhs[c], rhs[p] = rhs[p], rhs[c]
-            for i in range(c + 1, k):
-                f = a[i, c] / a[c, c]
-                for j in range(c, k):
-                    a[i, j] -= f * a[c, j]
-                rhs[i] -= f * rhs[c]
-        norm = 0.0
-        for i in range(k - 1, -1, -1):
-            acc = rhs[i]
-            for j in range(i + 1, k):
-                acc -= a[i, j] * out[r, j]
-            out[r, i] = acc / a[i, i]
-        for i in range(k):
-            out[r, i] = -out[r, i]
-            norm = max(norm, abs(out[r, i]))
-        scale = min(1.0, max_step / max(norm, 1e-300))
-        for i in range(k):
-            out[r, i] *= scale
+        _damped_row(jac[r], res[r], mu[r], max_step, out[r], a, rhs)
     return out
 
 
@@ -150,6 +157,114 @@ def damped_steps(jac: np.ndarray, res: np.ndarray, mu: np.ndarray, max_step: flo
         np.ascontiguousarray(res, dtype=float),
         np.ascontiguousarray(mu, dtype=float),
         float(max_step),
+    )
+
+
+# -- the bookkeeping of levenberg_marquardt.surrogate_lm's iterations -------------------------------
+@njit(cache=True, nogil=True)
+def _nan_max_abs(row):  # type: ignore[no-untyped-def]
+    """max |row| with NaN propagating, as numpy's max."""
+    out = 0.0
+    for x in row:
+        if not abs(x) <= out:
+            out = abs(x)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _lm_propose(phi, r, jac, mu, moving, budget, it, tol, max_step, step_tol):  # type: ignore[no-untyped-def]
+    s, k = phi.shape
+    idx = np.empty(s, dtype=np.int64)
+    trial = np.empty((s, k))
+    step = np.empty(k)
+    a = np.empty((k, k))
+    rhs = np.empty(k)
+    count = 0
+    for row in range(s):
+        if moving[row] and not (_nan_max_abs(r[row]) > tol[row] and budget[row] > it):
+            moving[row] = False
+    for row in range(s):
+        if not moving[row]:
+            continue
+        _damped_row(jac[row], r[row], mu[row], max_step, step, a, rhs)
+        if _nan_max_abs(step) < step_tol:  # at a local minimum
+            moving[row] = False
+            continue
+        idx[count] = row
+        for j in range(k):
+            trial[count, j] = phi[row, j] + step[j]
+        count += 1
+    return idx[:count], trial[:count]
+
+
+@njit(cache=True, nogil=True)
+def _lm_accept(phi, r, jac, cost, mu, moving, idx, trial, r_t, jac_t, stall_rel, stuck_mu):  # type: ignore[no-untyped-def]
+    for i in range(idx.size):
+        row = idx[i]
+        cost_t = 0.0
+        for q in range(r_t.shape[1]):
+            cost_t += r_t[i, q] * r_t[i, q]
+        ok = cost_t < cost[row]
+        if stall_rel > 0.0:  # crawling (an accepted step that barely helps) or stuck (damping run away)
+            crawl = ok and cost[row] - cost_t <= stall_rel * cost[row]
+            stuck = not ok and mu[row] * 10.0 >= stuck_mu
+            if crawl or stuck:
+                moving[row] = False
+        if ok:
+            phi[row] = trial[i]
+            r[row] = r_t[i]
+            jac[row] = jac_t[i]
+            cost[row] = cost_t
+        mu[row] = min(max(mu[row] * 0.3 if ok else mu[row] * 10.0, 1e-9), 1e9)
+
+
+def lm_propose(
+    phi: np.ndarray,
+    r: np.ndarray,
+    jac: np.ndarray,
+    mu: np.ndarray,
+    moving: np.ndarray,
+    budget: np.ndarray,
+    it: int,
+    tol: np.ndarray,
+    max_step: float,
+    step_tol: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One LM iteration's proposals: starts still moving (max |r| above ``tol``, iterations left,
+    ``moving`` updated in place) whose Marquardt step is not below ``step_tol``; their indices and
+    trial points."""
+    return _lm_propose(phi, r, jac, mu, moving, budget, int(it), tol, float(max_step), float(step_tol))
+
+
+def lm_accept(
+    phi: np.ndarray,
+    r: np.ndarray,
+    jac: np.ndarray,
+    cost: np.ndarray,
+    mu: np.ndarray,
+    moving: np.ndarray,
+    idx: np.ndarray,
+    trial: np.ndarray,
+    r_t: np.ndarray,
+    jac_t: np.ndarray,
+    stall_rel: float,
+    stuck_mu: float,
+) -> None:
+    """The trials' verdicts, in place: a lower cost is taken (and the damping lowered), a higher one
+    raises the damping; with ``stall_rel`` a crawling or stuck start stops."""
+    _lm_accept(
+        phi,
+        r,
+        jac,
+        cost,
+        mu,
+        moving,
+        idx,
+        np.ascontiguousarray(trial, dtype=float),
+        np.ascontiguousarray(r_t, dtype=float),
+        np.ascontiguousarray(jac_t, dtype=float),
+        float(stall_rel),
+        float(stuck_mu),
     )
 
 

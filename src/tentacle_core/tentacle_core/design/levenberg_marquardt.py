@@ -244,33 +244,22 @@ def surrogate_lm(
             return shape_residual(f, d[0], jac)  # type: ignore[return-value]
         return f - d[rows], jac
 
+    from tentacle_core.design.compiled import lm_accept, lm_propose
+
     r, jac = evaluate(phi, np.arange(phi.shape[0]))
+    r, jac = np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(jac, dtype=float)
     cost = np.sum(r * r, axis=1)
     mu = np.full(phi.shape[0], 1e-3)
     budget = np.full(phi.shape[0], iterations) if iterations_per_start is None else np.asarray(iterations_per_start)
+    budget = np.ascontiguousarray(budget, dtype=np.int64)
+    tol = np.ascontiguousarray(np.broadcast_to(np.asarray(tol_m, dtype=float), (phi.shape[0],)))
     moving = np.ones(phi.shape[0], dtype=bool)
-    for it in range(iterations):
-        moving &= (np.abs(r).max(axis=1) > tol_m) & (budget > it)
-        if not np.any(moving):
-            break
-        idx = np.flatnonzero(moving)
-        step = damped_step(jac[idx], r[idx], mu[idx], max_step_rad)
-        small = np.abs(step).max(axis=1) < step_tol_rad
-        moving[idx[small]] = False
-        idx, step = idx[~small], step[~small]
+    for it in range(iterations):  # the bookkeeping compiled (design/compiled.py), the evaluations here
+        idx, trial = lm_propose(phi, r, jac, mu, moving, budget, it, tol, max_step_rad, step_tol_rad)
         if idx.size == 0:
             break
-        trial = phi[idx] + step
         r_t, jac_t = evaluate(trial, idx)
-        cost_t = np.sum(r_t * r_t, axis=1)
-        ok = cost_t < cost[idx]
-        acc = idx[ok]
-        if stall_rel > 0.0:  # crawling (an accepted step that barely helps) or stuck (damping run away)
-            crawl = ok & (cost[idx] - cost_t <= stall_rel * cost[idx])
-            stuck = ~ok & (mu[idx] * 10.0 >= STUCK_MU)
-            moving[idx[crawl | stuck]] = False
-        phi[acc], r[acc], jac[acc], cost[acc] = trial[ok], r_t[ok], jac_t[ok], cost_t[ok]
-        mu[idx] = np.clip(np.where(ok, mu[idx] * 0.3, mu[idx] * 10.0), 1e-9, 1e9)
+        lm_accept(phi, r, jac, cost, mu, moving, idx, trial, r_t, jac_t, stall_rel, STUCK_MU)
     return phi, np.abs(r).max(axis=1)
 
 

@@ -240,18 +240,7 @@ def solve_warm(
     field = np.full(n, float(strength_tesla))
     theta = np.array(theta0, dtype=float)
     done = warm_newton(
-        theta,
-        phi_el,
-        field,
-        mesh.joint_stiffness_n_m,
-        mesh.magnetic_hm,
-        mesh.gravity_hg,
-        mesh.bending_diagonal,
-        mesh.bending_offdiagonal,
-        WARM_NEWTON_STEPS,
-        FULL_STEP_RAD,
-        ARMIJO_STEP_RAD,
-        CONVERGED_STEP_RAD,
+        mesh, theta, phi_el, field, WARM_NEWTON_STEPS, FULL_STEP_RAD, ARMIJO_STEP_RAD, CONVERGED_STEP_RAD
     )
     poi = core_centroids(mesh, centreline(mesh, theta), k) - straight_centroids(mesh, k)
     dx, dy = poi[..., 0].copy(), poi[..., 1].copy()

@@ -369,19 +369,7 @@ def _minimise(
     """
     from tentacle_core.physics.elastica_newton import minimise
 
-    return minimise(
-        theta,
-        phi_el,
-        field,
-        mesh.joint_stiffness_n_m,
-        mesh.magnetic_hm,
-        mesh.gravity_hg,
-        mesh.bending_diagonal,
-        mesh.bending_offdiagonal,
-        opts.max_iterations,
-        opts.step_tol_rad,
-        _SMALL_BATCH,
-    )
+    return minimise(mesh, theta, phi_el, field, opts.max_iterations, opts.step_tol_rad, _SMALL_BATCH)
 
 
 def _solve_field(

@@ -22,6 +22,7 @@ caches the machine code beside this file; later processes load it.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -146,6 +147,12 @@ def newton_steps(diag: np.ndarray, off: np.ndarray, grad: np.ndarray) -> tuple[n
 
 
 @njit(cache=True, nogil=True)
+def _scratch(n):  # type: ignore[no-untyped-def]
+    """Work arrays of one design: gradient, Hessian diagonal, pivots, ratios, step, trial point."""
+    return np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+
+
+@njit(cache=True, nogil=True)
 def _warm_newton(  # type: ignore[no-untyped-def]
     theta,
     phi_el,
@@ -162,12 +169,7 @@ def _warm_newton(  # type: ignore[no-untyped-def]
 ):
     n_rows, n = theta.shape
     done = np.zeros(n_rows, dtype=np.bool_)
-    grad = np.empty(n)
-    diag = np.empty(n)
-    piv = np.empty(n)
-    ratio = np.empty(n)
-    step = np.empty(n)
-    trial = np.empty(n)
+    grad, diag, piv, ratio, step, trial = _scratch(n)
     for r in range(n_rows):
         th = theta[r]
         ok = True
@@ -217,12 +219,7 @@ def _minimise(  # type: ignore[no-untyped-def]
     indefinite = np.zeros(n_batch, dtype=np.bool_)
     active = np.ones(n_batch, dtype=np.bool_)
     n_active = n_batch
-    grad = np.empty(n)
-    diag = np.empty(n)
-    piv = np.empty(n)
-    ratio = np.empty(n)
-    step = np.empty(n)
-    trial = np.empty(n)
+    grad, diag, piv, ratio, step, trial = _scratch(n)
     for _ in range(max_iterations):
         if n_active == 0:
             break
@@ -278,31 +275,37 @@ def _minimise(  # type: ignore[no-untyped-def]
     return theta, converged, pd_end, iters, indefinite
 
 
+def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, ...]:
+    """What the kernels take of a :class:`~tentacle_core.physics.elastica.RodMesh`: the joint
+    stiffnesses, h m and h W per element, and the bending part of the Hessian (diagonal, off-diagonal)."""
+    arrays = (
+        mesh.joint_stiffness_n_m,
+        mesh.magnetic_hm,
+        mesh.gravity_hg,
+        mesh.bending_diagonal,
+        mesh.bending_offdiagonal,
+    )
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+
+
 def minimise(
+    mesh: Any,
     theta: np.ndarray,
     phi_el: np.ndarray,
     field: np.ndarray,
-    joint_stiffness: np.ndarray,
-    magnetic_hm: np.ndarray,
-    gravity_hg: np.ndarray,
-    bending_diagonal: np.ndarray,
-    bending_offdiagonal: np.ndarray,
     max_iterations: int,
     step_tol_rad: float,
     small_batch: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The elastica's Newton minimisation at a fixed field per design (``elastica._minimise``
-    documents it); ``small_batch`` is ``newton_direction``'s switch from per-design factorisations
-    to the modified solve."""
-    return _minimise(
+    """The elastica's Newton minimisation at a fixed field per design on ``mesh`` (a ``RodMesh``;
+    ``elastica._minimise`` documents it); ``small_batch`` is ``newton_direction``'s switch from
+    per-design factorisations to the modified solve."""
+    kernel: Any = _minimise  # numba's dispatcher, typed: mypy cannot see the arguments it takes
+    return kernel(
         np.ascontiguousarray(theta, dtype=float),
         np.ascontiguousarray(phi_el, dtype=float),
         np.ascontiguousarray(field, dtype=float),
-        np.ascontiguousarray(joint_stiffness, dtype=float),
-        np.ascontiguousarray(magnetic_hm, dtype=float),
-        np.ascontiguousarray(gravity_hg, dtype=float),
-        np.ascontiguousarray(bending_diagonal, dtype=float),
-        np.ascontiguousarray(bending_offdiagonal, dtype=float),
+        *_mesh_arrays(mesh),
         int(max_iterations),
         float(step_tol_rad),
         int(small_batch),
@@ -310,36 +313,29 @@ def minimise(
 
 
 def warm_newton(
+    mesh: Any,
     theta: np.ndarray,
     phi_el: np.ndarray,
     field: np.ndarray,
-    joint_stiffness: np.ndarray,
-    magnetic_hm: np.ndarray,
-    gravity_hg: np.ndarray,
-    bending_diagonal: np.ndarray,
-    bending_offdiagonal: np.ndarray,
     max_steps: int,
     full_step_rad: float,
     armijo_step_rad: float,
     converged_step_rad: float,
 ) -> np.ndarray:
-    """Newton steps on each row of ``theta`` (N, n), in place; True where it arrived at a stable minimum.
+    """Newton steps on each row of ``theta`` (N, n) on ``mesh`` (a ``RodMesh``), in place; True where
+    it arrived at a stable minimum.
 
     A row stops (not arrived) at its first step that is not positive definite, or longer than
     ``full_step_rad`` and either longer than ``armijo_step_rad`` or not lowering the energy enough;
-    rows with a non-finite angle are not touched. The mesh arrays are the
-    :class:`~tentacle_core.physics.elastica.RodMesh`'s, ``field`` (N,) the strength of each row.
+    rows with a non-finite angle are not touched. ``field`` (N,) is the strength of each row.
     """
+    kernel: Any = _warm_newton
     return np.asarray(
-        _warm_newton(
+        kernel(
             theta,
             np.ascontiguousarray(phi_el, dtype=float),
             np.ascontiguousarray(field, dtype=float),
-            np.ascontiguousarray(joint_stiffness, dtype=float),
-            np.ascontiguousarray(magnetic_hm, dtype=float),
-            np.ascontiguousarray(gravity_hg, dtype=float),
-            np.ascontiguousarray(bending_diagonal, dtype=float),
-            np.ascontiguousarray(bending_offdiagonal, dtype=float),
+            *_mesh_arrays(mesh),
             int(max_steps),
             float(full_step_rad),
             float(armijo_step_rad),

@@ -9,8 +9,8 @@ about twice its CPU). For each it runs 1, 2, 4 and 8 client processes that call
 ``/tentacle_design/design`` back to back (reachable targets from random designs, physics
 verification included), all starting together; then one client's ``predict`` calls (surrogate).
 Reports p50/p95/p99 per client count and serving mode, every call that failed or got no answer, and
-every call that was sent again after ``RESEND_AFTER_S`` without an answer (``calls_resent``: Fast DDS
-loses a call now and then under many clients; a lab client resends, ``RosSession.request``).
+every call that was sent again after ``RESEND_AFTER_S`` without an answer (``calls_resent``: under
+many clients a call is lost now and then; a lab client resends, ``RosSession.request``).
 The two modes run in the same session on the same machine, so their ratio is the figure to trust
 when the machine is busy (say its load with any figure).
 
@@ -39,8 +39,9 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CLIENT_COUNTS = (1, 2, 4, 8)
-#: a call unanswered this long is sent again, as a lab client does (RosSession.request: Fast DDS loses
-#: a call now and then under many clients); the first answer counts, its latency from the first send
+#: a call unanswered this long is sent again, as a lab client does (RosSession.request: under many
+#: clients a call is lost now and then, below our code); the first answer counts, its latency from the
+#: first send
 RESEND_AFTER_S = 5.0
 
 # one client process: waits for the services, says it is ready, waits for "go", then calls back to back

@@ -177,10 +177,10 @@ class RosSession:
 
         With ``resend_after_s`` (for a request that may be answered twice: a design, a prediction),
         the request is sent again each time that long passes without an answer, and the first
-        answer wins. Under many clients at once, Fast DDS loses a service call now and then (the
-        request or its reply never arrives: 7 in about 18,000 calls at 8 clients in
-        ``bench.design_service``, none in the node's log; ros2/rmw issue 372 reports the same), and
-        nothing but a new request recovers it.
+        answer wins. Under many clients at once a service call is lost now and then, below our code
+        (the request or its reply never arrives: 7 in about 18,000 calls at 8 clients in
+        ``bench.design_service``, with and without design workers; ros2/rmw issue 372 reports Fast
+        DDS clients left waiting the same way), and nothing but a new request recovers it.
 
         Raises:
             RosTimeout: no answer within ``timeout_s``.

@@ -154,10 +154,8 @@ class RosSession:
             raise RosTimeout(f"{exc} (the graph: {graph()})") from None
         self.spin_for(0.3)
 
-    def call(
-        self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0, resend_after_s: float | None = None
-    ) -> Any:
-        """Call service ``name`` and return its response (``resend_after_s``: see :meth:`request`)."""
+    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 30.0) -> Any:
+        """Call service ``name`` and return its response."""
         client: Any = self.node.create_client(srv_type, name)
         try:
             self._wait_ready(
@@ -166,7 +164,7 @@ class RosSession:
                 f"service {name} (is its node running? `tentacle up`)",
                 lambda: service_graph_report(self.node, client.service_name),
             )
-            return self.request(client, request, timeout_s, f"service {name}", resend_after_s)[0]
+            return self.request(client, request, timeout_s, f"service {name}")[0]
         finally:
             self.node.destroy_client(client)
 

@@ -98,6 +98,10 @@ def _design_one_shape_batch(solver: DesignSolver, items: list[tuple[Any, ...]]) 
     return list(design_one_shape_many(solver, items))
 
 
+#: a waiting request: (single-shape item or None, (function, args) or None, the caller's future)
+_Queued = tuple[tuple[Any, ...] | None, tuple[Callable[..., Any], tuple[Any, ...]] | None, cf.Future[Any]]
+
+
 class _Dispatcher:
     """The queue of requests and the workers' executors (one process each); see the module docstring."""
 
@@ -105,10 +109,7 @@ class _Dispatcher:
         self._executors = executors
         self._free = [True] * len(executors)
         self._max_batch = max_batch
-        # (single-shape item or None, (function, args) or None, the caller's future)
-        self._queue: list[
-            tuple[tuple[Any, ...] | None, tuple[Callable[..., Any], tuple[Any, ...]] | None, cf.Future[Any]]
-        ] = []
+        self._queue: list[_Queued] = []
         self._cv = threading.Condition()
         self._closed = False
         self._thread = threading.Thread(target=self._dispatch, name="design-dispatcher", daemon=True)
@@ -142,8 +143,11 @@ class _Dispatcher:
                 worker = self._free.index(True)
                 self._free[worker] = False
                 if self._queue[0][0] is not None:  # gather every single-shape design waiting
-                    taken = [q for q in self._queue if q[0] is not None][: self._max_batch]
-                    self._queue = [q for q in self._queue if not any(q is t for t in taken)]
+                    taken: list[_Queued] = []
+                    rest: list[_Queued] = []
+                    for q in self._queue:
+                        (taken if q[0] is not None and len(taken) < self._max_batch else rest).append(q)
+                    self._queue = rest
                 else:
                     taken, self._queue = self._queue[:1], self._queue[1:]
             futures = [f for _, _, f in taken]

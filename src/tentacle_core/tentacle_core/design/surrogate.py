@@ -89,7 +89,6 @@ class Surrogate:
         self._scale_t = torch.from_numpy(self.scale)
         self.meta = meta
         self.n_segments = self.scale.size // 2
-        self._layers: list[tuple[np.ndarray, np.ndarray]] | None = None
         self._compiled_weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]] | None = None
 
     @property
@@ -101,12 +100,6 @@ class Surrogate:
         """Differentiable (…, K) float64 angles -> (…, 2K) deflections in metres (dx then dy)."""
         return self.net(phi) * self._scale_t
 
-    def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        if getattr(self, "_layers", None) is None:
-            linears = [m for m in self.net.body if isinstance(m, nn.Linear)]
-            self._layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
-        return list(self._layers or [])
-
     def _numpy_forward(self, phi: np.ndarray, with_jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, K) -> (N, 2K) metres and, if asked, the (N, 2K, K) Jacobian (forward mode by hand).
 
@@ -115,8 +108,11 @@ class Surrogate:
         """
         from tentacle_core.design.compiled import forward, weights_of
 
-        if self._compiled_weights is None:
-            self._compiled_weights = weights_of(self._numpy_layers())
+        if self._compiled_weights is None:  # the trained network's layers, copied once
+            linears = [m for m in self.net.body if isinstance(m, nn.Linear)]
+            self._compiled_weights = weights_of(
+                [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
+            )
         return forward(phi, self._compiled_weights, self.scale, with_jacobian)
 
     def dx_and_jacobian(self, phi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -50,12 +50,27 @@ class RosRig:
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        #: executors of the nodes that spin alone, single-threaded, as they do in the lab (``add``)
+        self._own_executors: list[Any] = []
         self._nodes: list[Any] = []
         self._spinner: Any = None
+        self._own_spinners: list[Any] = []
 
-    def add(self, node: Any) -> Any:
-        """Spin ``node`` with this rig's executor (build it with ``context=rig.context``)."""
-        self.executor.add_node(node)
+    def add(self, node: Any, single_threaded: bool = False) -> Any:
+        """Spin ``node`` with this rig's executor (build it with ``context=rig.context``).
+
+        ``single_threaded``: on an executor of its own, one thread, as ``spin_node`` spins it in
+        the lab: for a node that destroys its own entities in a callback, which rclpy's
+        multi-threaded executor races (ros2/rclpy#1206).
+        """
+        if single_threaded:
+            from rclpy.executors import SingleThreadedExecutor
+
+            own = SingleThreadedExecutor(context=self.context)
+            own.add_node(node)
+            self._own_executors.append(own)
+        else:
+            self.executor.add_node(node)
         self._nodes.append(node)
         return node
 
@@ -71,6 +86,9 @@ class RosRig:
 
         self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self._spinner.start()
+        for own in self._own_executors:
+            self._own_spinners.append(threading.Thread(target=own.spin, daemon=True))
+            self._own_spinners[-1].start()
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
         """Spin (or, when spinning in the background, poll) until ``condition()`` holds (True) or
@@ -80,7 +98,9 @@ class RosRig:
             if condition():
                 return True
             if self._spinner is None:
-                self.executor.spin_once(timeout_sec=0.05)
+                self.executor.spin_once(timeout_sec=0.05 if not self._own_executors else 0.02)
+                for own in self._own_executors:
+                    own.spin_once(timeout_sec=0.0)
             else:
                 time.sleep(0.02)
         return bool(condition())
@@ -93,13 +113,18 @@ class RosRig:
     def close(self) -> None:
         import gc
 
+        executors = (self.executor, *self._own_executors)
         for node in reversed(self._nodes):
-            self.executor.remove_node(node)
+            for executor in executors:
+                if node in executor.get_nodes():
+                    executor.remove_node(node)
             node.destroy_node()  # idempotent in rclpy: a test may have destroyed it already
-        self.executor.shutdown(timeout_sec=2.0)
+        for executor in executors:
+            executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
-        if self._spinner is not None:
-            self._spinner.join(timeout=5.0)
+        for spinner in (self._spinner, *self._own_spinners):
+            if spinner is not None:
+                spinner.join(timeout=5.0)
         # what a test left to the garbage collector (an action client or server: rclpy's destroy_node
         # does not destroy them) goes now, with this context's participant, not in the middle of the
         # next test on the same domain

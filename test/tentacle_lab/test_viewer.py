@@ -89,7 +89,10 @@ def test_viewer_sees_the_running_lab_and_leaving_does_not_disturb_it(ros):
         )
     )
     ros.add(VisionNode(context=ros.context, parameter_overrides=[Parameter("auto_reference", value=True)]))
-    bridge = ros.add(make_bridge(context=ros.context, parameter_overrides=[Parameter("port", value=0)]))
+    # single-threaded, as `tentacle view` spins it: the bridge drops the frame subscription in a timer
+    bridge = ros.add(
+        make_bridge(context=ros.context, parameter_overrides=[Parameter("port", value=0)]), single_threaded=True
+    )
     lab_side = []
     ros.node("viewer_test_probe").create_subscription(SegmentDeflections, "/vision/deflections", lab_side.append, 10)
     assert bridge.frame_subscriptions() == []  # nobody watches: the camera is not even subscribed

@@ -304,6 +304,9 @@ def _bridge_node_class() -> Any:
                 if wanted and topic not in self._viewer_subscriptions:
                     self._subscribe(topic)
                 elif not wanted and topic in self._viewer_subscriptions:
+                    # safe on the single-threaded executor the bridge runs on (the executor looks at the
+                    # subscriptions only after this timer returns); a multi-threaded one races it
+                    # (ros2/rclpy#1206: InvalidHandle in the executor)
                     self.destroy_subscription(self._viewer_subscriptions.pop(topic))
             for reason in set(self.server.view_errors) - self._reported_errors:
                 self._reported_errors.add(reason)

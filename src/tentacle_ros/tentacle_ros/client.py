@@ -87,7 +87,9 @@ class RosSession:
         configure_environment()
         self.context = Context()
         rclpy.init(args=args, context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node: Node = rclpy.create_node(name, context=self.context)
+        # no parameter services: nobody sets a client's parameters, and their six services were most of
+        # what each wait of the session looked at (a design call cost its client 0.5 ms more CPU with them)
+        self.node: Node = rclpy.create_node(name, context=self.context, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         #: called in every wait of this session; raises to end the wait (a trial's liveness watch)

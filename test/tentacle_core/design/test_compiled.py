@@ -5,8 +5,11 @@ import math
 import numpy as np
 import torch
 
-from tentacle_core.design.compiled import damped_steps, distinct_indices
+from tentacle_core.design.compiled import angle_derivatives, carried, damped_steps, distinct_indices
+from tentacle_core.design.robust import ShapePair, solve_designs
 from tentacle_core.design.surrogate import ForwardNet, Surrogate
+from tentacle_core.physics.elastica import build_mesh, element_angles, gradient_hessian
+from tentacle_core.scene import load_scene
 
 
 def test_marquardt_steps_are_numpys_solve_clipped():
@@ -71,3 +74,64 @@ def test_the_lm_reaches_a_linear_maps_answer_and_keeps_each_starts_budget():
     np.testing.assert_allclose(phi[:4], np.broadcast_to(want, (4, 3)), atol=1e-9)
     assert np.all(err[:4] < 1e-11)
     np.testing.assert_array_equal(phi[4:], starts[4:])
+
+
+def _dense(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
+    return np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+
+
+def test_angle_derivatives_solve_the_implicit_function_equations():
+    """theta' = -H^-1 dg/dphi_k and theta'' = -H^-1 r at equilibria, by dense solves; the stability
+    flag is the sign of the dense Hessians' eigenvalues at the shapes one sigma away."""
+    scene = load_scene()
+    mesh = build_mesh(scene)
+    rng = np.random.default_rng(4)
+    phi = rng.uniform(0.0, 2 * math.pi, (6, 3))
+    b, sigma = 0.006, 0.08
+    theta = solve_designs(scene, phi, [ShapePair(np.zeros(3), b)]).theta[0]
+    phi_el = element_angles(mesh, phi)
+    first, second, stable = angle_derivatives(mesh, theta, phi_el, b, 3, sigma)
+    member = (mesh.segment[:, None] == np.arange(3)[None, :]).astype(float)
+    _, diag, off = gradient_hessian(mesh, theta, phi_el, np.full(6, b))
+    for i in range(6):
+        h = _dense(diag[i], off)
+        psi = theta[i] + phi_el[i]
+        want_first = np.linalg.solve(h, -(b * mesh.magnetic_hm * np.cos(psi))[:, None] * member)
+        np.testing.assert_allclose(first[i], want_first, rtol=1e-8, atol=1e-12)
+        r = -(b * mesh.magnetic_hm * np.sin(psi))[:, None] * (want_first + member) ** 2
+        r -= (mesh.gravity_hg * np.sin(theta[i]))[:, None] * want_first**2
+        np.testing.assert_allclose(second[i], np.linalg.solve(h, -r), rtol=1e-7, atol=1e-12)
+        definite = True
+        for sign in (1.0, -1.0):
+            for col in range(3):
+                shifted = theta[i] + sign * sigma * want_first[:, col] + 0.5 * sigma**2 * second[i][:, col]
+                d = mesh.bending_diagonal + b * mesh.magnetic_hm * np.cos(
+                    shifted + phi_el[i] + sign * sigma * member[:, col]
+                )
+                d += mesh.gravity_hg * np.cos(shifted)
+                definite &= bool(np.linalg.eigvalsh(_dense(d, off)).min() > 0)
+        assert stable[i] == definite
+    assert stable.all()  # equilibria a few degrees from their neighbours' stability limits are rare
+
+
+def test_angle_derivatives_of_an_unstable_shape_are_zero_and_flagged():
+    mesh = build_mesh(load_scene())
+    theta = np.zeros((2, mesh.n))
+    phi_el = element_angles(mesh, np.array([[math.pi] * 3, [0.0] * 3]))  # magnetised against the field / along it
+    first, second, stable = angle_derivatives(mesh, theta, phi_el, 0.5, 3, 0.05)
+    assert list(stable) == [False, True]
+    assert not first[0].any() and not second[0].any() and first[1].any()
+
+
+def test_carried_angles_are_numpys_interp_row_by_row():
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        edges_from = np.sort(np.concatenate([[0.0, 0.042], rng.uniform(0.0, 0.042, int(rng.integers(2, 50)))]))
+        edges_to = np.sort(np.concatenate([[0.0, 0.042], rng.uniform(-0.002, 0.044, int(rng.integers(2, 50)))]))
+        theta = rng.normal(0.0, 1.0, (int(rng.integers(1, 6)), edges_from.size - 1))
+        mid_from, mid_to = 0.5 * (edges_from[1:] + edges_from[:-1]), 0.5 * (edges_to[1:] + edges_to[:-1])
+        want = np.stack([np.interp(mid_to, mid_from, row) for row in theta])
+        np.testing.assert_array_equal(carried(theta, edges_from, edges_to), want)
+    same = carried(theta, edges_from, edges_from * (1 + 1e-9))  # np.allclose: the same mesh
+    np.testing.assert_array_equal(same, theta)
+    assert same is not theta

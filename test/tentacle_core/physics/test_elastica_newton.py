@@ -43,3 +43,21 @@ def test_the_minimiser_ends_at_a_stationary_point_whose_stability_it_reports():
             scale = np.abs(mesh.joint_stiffness_n_m).max()
             assert np.abs(grad[j]).max() < 1e-6 * scale  # a Newton step below 1e-10 rad: g ~ H dtheta
             assert pd_end[j] == (np.linalg.eigvalsh(_dense(diag[j], off)).min() > 0)
+
+
+def test_core_deflections_are_the_centroids_of_the_centreline():
+    from tentacle_core.physics.elastica import centreline, core_centroids, core_deflections, straight_centroids
+
+    scene = load_scene()
+    mesh = build_mesh(scene)
+    theta = np.random.default_rng(5).normal(0.0, 0.6, (25, mesh.n))
+    dx, dy = core_deflections(mesh, theta, 3)
+    want = core_centroids(mesh, centreline(mesh, theta), 3) - straight_centroids(mesh, 3)
+    np.testing.assert_allclose(dx, want[..., 0], rtol=1e-13, atol=1e-18)
+    np.testing.assert_allclose(dy, want[..., 1], rtol=1e-13, atol=1e-18)
+    # a straight rod turned by alpha about the clamp: each centroid turns with it, at its arc midpoint
+    alpha = 0.7
+    dx, dy = core_deflections(mesh, np.full((1, mesh.n), alpha), 3)
+    arc_mid = np.array([np.mean(b) for b in scene.segment_bounds_m()])
+    np.testing.assert_allclose(dx[0], arc_mid * np.sin(alpha), rtol=1e-12)
+    np.testing.assert_allclose(dy[0], arc_mid * (1.0 - np.cos(alpha)), rtol=1e-12)

@@ -1,5 +1,8 @@
 """The design solver's small inner loops, compiled (numba): the surrogate's forward pass with its
-Jacobian, the Marquardt step of the batched LM, and the greedy pick of distinct grid starts.
+Jacobian, the Marquardt step of the batched LM, the greedy pick of distinct grid starts, and two
+loops of the robust design: the response of each candidate's shape to its magnetisation angles (the
+implicit function theorem on its tridiagonal Hessian) and its shapes carried onto the meshes of
+tentacles made with other core lengths.
 
 A design request calls each a few dozen times, mostly on a handful of starts. With numpy each call
 was tens of array operations of a few microseconds each, whatever the batch: more than the
@@ -13,6 +16,7 @@ beside this file; later processes load it (``DesignSolver.warm_up`` does so befo
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -298,3 +302,145 @@ def distinct_indices(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarr
     """Indices of the first ``n`` rows of ``phi`` that are farther than ``separation_rad`` (largest
     angle on the circle) from every row picked before them."""
     return _distinct(np.ascontiguousarray(phi, dtype=float), float(separation_rad), int(n))
+
+
+# -- robust.angle_response: the implicit-function response of each design, per candidate ----------
+@njit(cache=True, nogil=True)
+def _pt_factor(diag, off, piv, ratio):  # type: ignore[no-untyped-def]
+    """LAPACK dpttrf's operations into ``piv`` and ``ratio``: False at the first pivot that is not
+    positive (where dpttrf's info is not 0)."""
+    n = diag.size
+    piv[0] = diag[0]
+    for i in range(n - 1):
+        if piv[i] <= 0.0:
+            return False
+        ratio[i] = off[i] / piv[i]
+        piv[i + 1] = diag[i + 1] - ratio[i] * off[i]
+    return not piv[n - 1] <= 0.0
+
+
+@njit(cache=True, nogil=True)
+def _pt_solve(piv, ratio, b):  # type: ignore[no-untyped-def]
+    """LAPACK dpttrs's operations (dptts2) on the columns of ``b`` (n, m), in place."""
+    n, m = b.shape
+    for j in range(m):
+        for i in range(1, n):
+            b[i, j] = b[i, j] - b[i - 1, j] * ratio[i - 1]
+        b[n - 1, j] = b[n - 1, j] / piv[n - 1]
+        for i in range(n - 2, -1, -1):
+            b[i, j] = b[i, j] / piv[i] - b[i + 1, j] * ratio[i]
+
+
+@njit(cache=True, nogil=True)
+def _angle_derivatives(theta, phi_el, strength, hm, hg, bending_diag, off, segment, k, sigma):  # type: ignore[no-untyped-def]
+    c, n = theta.shape
+    first = np.zeros((c, n, k))
+    second = np.zeros((c, n, k))
+    stable = np.ones(c, dtype=np.bool_)
+    diag = np.empty(n)
+    mag_sin = np.empty(n)
+    piv = np.empty(n)
+    ratio = np.empty(n)
+    away = np.empty(n)
+    for r in range(c):
+        for i in range(n):
+            psi = theta[r, i] + phi_el[r, i]
+            mag = strength * hm[i]
+            mag_cos = mag * math.cos(psi)
+            mag_sin[i] = mag * math.sin(psi)
+            diag[i] = bending_diag[i] + mag_cos + hg[i] * math.cos(theta[r, i])
+            for col in range(k):
+                first[r, i, col] = -mag_cos * (1.0 if segment[i] == col else 0.0)
+        if not _pt_factor(diag, off, piv, ratio):
+            stable[r] = False
+            first[r] = 0.0
+            continue
+        _pt_solve(piv, ratio, first[r])
+        for i in range(n):
+            grav_sin = hg[i] * math.sin(theta[r, i])
+            for col in range(k):
+                f = first[r, i, col]
+                moved = f + (1.0 if segment[i] == col else 0.0)
+                second[r, i, col] = -(-mag_sin[i] * (moved * moved) - grav_sin * (f * f))
+        _pt_solve(piv, ratio, second[r])
+        for sign in (1.0, -1.0):  # the Hessian at the shapes one sigma away (one column per angle)
+            for col in range(k):
+                for i in range(n):
+                    shifted = theta[r, i] + sign * sigma * first[r, i, col] + 0.5 * sigma**2 * second[r, i, col]
+                    on_core = 1.0 if segment[i] == col else 0.0
+                    field_part = strength * hm[i] * math.cos(shifted + phi_el[r, i] + sign * sigma * on_core)
+                    away[i] = bending_diag[i] + field_part + hg[i] * math.cos(shifted)
+                if not _pt_factor(away, off, piv, ratio):
+                    stable[r] = False
+    return first, second, stable
+
+
+def angle_derivatives(
+    mesh: Any, theta: np.ndarray, phi_el: np.ndarray, strength_tesla: float, n_segments: int, sigma_rad: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each design's equilibrium ``theta`` (C, n) on ``mesh`` (a ``RodMesh``) with element
+    magnetisation angles ``phi_el`` at a one-axis field: the first and second derivatives of the
+    element angles by each core's magnetisation angle, (C, n, K) each
+    (:func:`~tentacle_core.design.robust.angle_response` derives them), and (C,) whether the Hessian
+    is positive definite at the design and at the shapes one ``sigma_rad`` away on either side.
+    A design whose own Hessian is not positive definite gets zeros."""
+    kernel: Any = _angle_derivatives
+    return kernel(
+        np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(phi_el, dtype=float),
+        float(strength_tesla),
+        np.ascontiguousarray(mesh.magnetic_hm, dtype=float),
+        np.ascontiguousarray(mesh.gravity_hg, dtype=float),
+        np.ascontiguousarray(mesh.bending_diagonal, dtype=float),
+        np.ascontiguousarray(mesh.bending_offdiagonal, dtype=float),
+        np.ascontiguousarray(mesh.segment, dtype=np.int64),
+        int(n_segments),
+        float(sigma_rad),
+    )
+
+
+# -- robust._on_mesh: shapes carried from one mesh to another ---------------------------------------
+@njit(cache=True, nogil=True)
+def _carried(theta, edges_from, edges_to):  # type: ignore[no-untyped-def]
+    if edges_from.size == edges_to.size:  # np.allclose's test: the same mesh, nothing to carry
+        same = True
+        for i in range(edges_to.size):
+            if not abs(edges_from[i] - edges_to[i]) <= 1e-8 + 1e-5 * abs(edges_to[i]):
+                same = False
+                break
+        if same:
+            return theta.copy()
+    rows, n_from = theta.shape
+    n_to = edges_to.size - 1
+    mid_from = 0.5 * (edges_from[1:] + edges_from[:-1])
+    out = np.empty((rows, n_to))
+    for q in range(n_to):
+        x = 0.5 * (edges_to[q + 1] + edges_to[q])
+        if x <= mid_from[0] or x >= mid_from[n_from - 1]:  # np.interp holds the end values
+            end = 0 if x <= mid_from[0] else n_from - 1
+            for r in range(rows):
+                out[r, q] = theta[r, end]
+            continue
+        lo, hi = 0, n_from - 1  # mid_from[lo] <= x < mid_from[hi]
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if mid_from[mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        for r in range(rows):  # np.interp's arithmetic: fp[j] + slope (x - xp[j])
+            slope = (theta[r, lo + 1] - theta[r, lo]) / (mid_from[lo + 1] - mid_from[lo])
+            out[r, q] = slope * (x - mid_from[lo]) + theta[r, lo]
+    return out
+
+
+def carried(theta: np.ndarray, edges_from: np.ndarray, edges_to: np.ndarray) -> np.ndarray:
+    """Element angles ``theta`` (N, n) on the mesh of ``edges_from`` carried to the mesh of
+    ``edges_to``: ``np.interp`` in arc length between element midpoints, row by row (ends held);
+    a copy when the meshes are the same (``np.allclose``)."""
+    kernel: Any = _carried
+    return kernel(
+        np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(edges_from, dtype=float),
+        np.ascontiguousarray(edges_to, dtype=float),
+    )

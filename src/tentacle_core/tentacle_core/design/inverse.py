@@ -791,7 +791,8 @@ class DesignSolver:
         if not reaching:
             return nearest
         errors = [expected[i] for i in reaching]
-        gaps = [circular_distance(found.phi[i], self._grid_design(level, found.phi[i])[0]) for i in reaching]
+        grid, _ = self._nearest_grid(found.phi[reaching])
+        gaps = list(np.max(np.abs(np.mod(found.phi[reaching] - grid + math.pi, 2 * math.pi) - math.pi), axis=1))
         pick = least_sensitive(
             [e for e in errors if e is not None],
             gaps,
@@ -844,14 +845,20 @@ class DesignSolver:
 
     def _grid_design(self, level: _Level, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest grid design and its deflection from the dataset (exact physics)."""
+        grid, idx = self._nearest_grid(phi)
+        n = grid_angles_rad(self.config["babble"]["step_deg"]).size
+        flat = int(np.ravel_multi_index(tuple(idx), (n,) * idx.size))
+        data = level.dataset
+        if flat < len(data) and np.allclose(data.phi_rad[flat], grid):
+            return grid, data.dx_m[flat].copy()
+        return grid, np.full(idx.size, np.nan)
+
+    def _nearest_grid(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest grid design of each design in ``phi`` (..., K) and its indices on the grid axis."""
         axis = grid_angles_rad(self.config["babble"]["step_deg"])
         n = axis.size
         idx = np.mod(np.rint(np.mod(phi, 2 * math.pi) / (2 * math.pi / n)).astype(int), n)
-        flat = int(np.ravel_multi_index(tuple(idx), (n,) * idx.size))
-        data = level.dataset
-        if flat < len(data) and np.allclose(data.phi_rad[flat], axis[idx]):
-            return axis[idx].copy(), data.dx_m[flat].copy()
-        return axis[idx].copy(), np.full(idx.size, np.nan)
+        return axis[idx], idx
 
     def _shape_match(self, level: _Level, d: np.ndarray, result: DesignResult) -> None:
         """(b) of the reachability answer: min over phi, s of |s f(phi) - d|."""

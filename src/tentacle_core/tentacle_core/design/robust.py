@@ -32,23 +32,21 @@ implementation (shooting on each core as made) and is not used here.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from scipy.linalg import lapack
 
+from tentacle_core.design.compiled import angle_derivatives, carried
 from tentacle_core.physics.elastica import MODEL as ELASTICA
 from tentacle_core.physics.elastica import (
     RodMesh,
     build_mesh,
-    centreline,
-    core_centroids,
+    core_deflections,
     element_angles,
-    gradient_hessian,
-    straight_centroids,
 )
 from tentacle_core.physics.elastica_newton import warm_newton
 from tentacle_core.scene import FabricationTolerances, Scene
@@ -149,8 +147,15 @@ def made_scene(scene: Scene, core_lengths_m: Sequence[float] | np.ndarray) -> Sc
     lengths = np.asarray(core_lengths_m, dtype=float)
     if lengths.shape != (scene.n_segments,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
         raise ValueError(f"expected {scene.n_segments} finite positive core lengths, got {core_lengths_m!r}")
+    return _made_scene(scene, tuple(float(x) for x in lengths))
+
+
+@functools.lru_cache(maxsize=64)
+def _made_scene(scene: Scene, core_lengths_m: tuple[float, ...]) -> Scene:
+    """One object per made tentacle: a robust design makes the same 2K tentacles (one tolerance each)
+    for every candidate, and their meshes are cached by scene."""
     base = {f.name: getattr(scene, f.name) for f in fields(Scene)}
-    return _MadeScene(**base, core_lengths_m=tuple(float(x) for x in lengths))
+    return _MadeScene(**base, core_lengths_m=core_lengths_m)
 
 
 def has_length_spread(scene: Scene) -> bool:
@@ -242,8 +247,7 @@ def solve_warm(
     done = warm_newton(
         mesh, theta, phi_el, field, WARM_NEWTON_STEPS, FULL_STEP_RAD, ARMIJO_STEP_RAD, CONVERGED_STEP_RAD
     )
-    poi = core_centroids(mesh, centreline(mesh, theta), k) - straight_centroids(mesh, k)
-    dx, dy = poi[..., 0].copy(), poi[..., 1].copy()
+    dx, dy = core_deflections(mesh, theta, k)
     valid = done.copy()
     rest = np.flatnonzero(~done)
     if rest.size:
@@ -289,10 +293,7 @@ class _Warm:
 
 def _on_mesh(theta: np.ndarray, edges_from: np.ndarray, edges_to: np.ndarray) -> np.ndarray:
     """Element tangent angles of one mesh carried to another (linear in arc length between midpoints)."""
-    if edges_from is edges_to or (edges_from.shape == edges_to.shape and np.allclose(edges_from, edges_to)):
-        return theta
-    mid_from, mid_to = 0.5 * (edges_from[1:] + edges_from[:-1]), 0.5 * (edges_to[1:] + edges_to[:-1])
-    return np.stack([np.interp(mid_to, mid_from, row) for row in theta])
+    return theta if edges_from is edges_to else carried(theta, edges_from, edges_to)
 
 
 # -- the two propagations ------------------------------------------------------------------------
@@ -303,8 +304,9 @@ def _summaries(
     desired = np.stack([p.desired_dx_m for p in pairs])
     per_shape = np.stack([raw_mape(made_dx[:, :, j, :], desired[j]) for j in range(len(pairs))], axis=-1)
     whole = raw_mape(made_dx.reshape(*made_dx.shape[:2], -1), desired.ravel())
-    q_whole = np.quantile(whole, [0.5, 0.9], axis=1)  # (2, C)
-    q_shape = np.quantile(per_shape, [0.5, 0.9], axis=1)  # (2, C, S)
+    # one call for both (each column's quantiles are its own): (2, C, S + 1), the whole last
+    q = np.quantile(np.concatenate([per_shape, whole[..., None]], axis=-1), [0.5, 0.9], axis=1)
+    q_whole, q_shape = q[..., -1], q[..., :-1]  # (2, C), (2, C, S)
     sigma = np.std(made_dx, axis=1)
     return [
         ExpectedError(
@@ -353,40 +355,18 @@ def angle_response(
     c, k = phi.shape
     mesh = build_mesh(scene)
     a = centroid_map(mesh, k)
-    member = (mesh.segment[:, None] == np.arange(k)[None, :]).astype(float)  # (n, K)
     linear = np.zeros((c, k, len(pairs), k))
     quadratic = np.zeros_like(linear)
     stable = np.ones(c, dtype=bool)
     for j, pair in enumerate(pairs):
         theta = nominal.theta[j]
         phi_el = element_angles(mesh, phi - pair.shift_rad)
-        _, diag, off = gradient_hessian(mesh, theta, phi_el, np.full(c, pair.strength_tesla))
-        psi = theta + phi_el
-        mag_cos = pair.strength_tesla * mesh.magnetic_hm * np.cos(psi)
-        mag_sin = pair.strength_tesla * mesh.magnetic_hm * np.sin(psi)
-        grav_sin = mesh.gravity_hg * np.sin(theta)
-        for i in range(c):
-            d_fac, e_fac, info = lapack.dpttrf(diag[i], off)
-            if info != 0:
-                stable[i] = False
-                continue
-            first, _ = lapack.dpttrs(d_fac, e_fac, -mag_cos[i][:, None] * member)  # (n, K) per unit angle
-            r = -mag_sin[i][:, None] * (first + member) ** 2 - grav_sin[i][:, None] * first**2
-            second, _ = lapack.dpttrs(d_fac, e_fac, -r)
-            cos0, sin0 = np.cos(theta[i])[:, None], np.sin(theta[i])[:, None]
-            linear[i, :, j, :] = (sigma_rad * a @ (cos0 * first)).T
-            quadratic[i, :, j, :] = (0.5 * sigma_rad**2 * a @ (cos0 * second - sin0 * first**2)).T
-            for sign in (1.0, -1.0):  # the Hessian at the shapes one sigma away (one column per angle)
-                shifted = theta[i][:, None] + sign * sigma_rad * first + 0.5 * sigma_rad**2 * second
-                field_part = (
-                    pair.strength_tesla
-                    * mesh.magnetic_hm[:, None]
-                    * np.cos(shifted + phi_el[i][:, None] + sign * sigma_rad * member)
-                )
-                diag_one_away = mesh.bending_diagonal[:, None] + field_part + mesh.gravity_hg[:, None] * np.cos(shifted)
-                for col in range(k):
-                    if lapack.dpttrf(diag_one_away[:, col], off)[2] != 0:
-                        stable[i] = False
+        # theta' and theta'' (C, n, K) per unit angle, and the Hessian's definiteness (compiled)
+        first, second, ok = angle_derivatives(mesh, theta, phi_el, pair.strength_tesla, k, sigma_rad)
+        stable &= ok
+        cos0, sin0 = np.cos(theta)[:, :, None], np.sin(theta)[:, :, None]
+        linear[:, :, j, :] = np.matmul(sigma_rad * a, cos0 * first).transpose(0, 2, 1)
+        quadratic[:, :, j, :] = np.matmul(0.5 * sigma_rad**2 * a, cos0 * second - sin0 * first**2).transpose(0, 2, 1)
     return linear, quadratic, stable
 
 
@@ -432,8 +412,12 @@ def _tolerance_response(scene: Scene, phi: np.ndarray, pairs: Sequence[ShapePair
     return _Response(nominal, linear, quadratic, ok)
 
 
+@functools.lru_cache(maxsize=16)
 def _draws(n: int, dims: int, seed: int) -> np.ndarray:
-    return np.random.default_rng(seed).standard_normal((n, dims))
+    """The standard normal draws of the linear model (the same for every design: kept, read-only)."""
+    z = np.random.default_rng(seed).standard_normal((n, dims))
+    z.flags.writeable = False
+    return z
 
 
 def _linear_errors(response: _Response, pairs: Sequence[ShapePair], cfg: dict[str, Any]) -> list[ExpectedError]:

@@ -170,6 +170,15 @@ def _core_weights(mesh: RodMesh, n_segments: int) -> np.ndarray:
     return cache[n_segments]
 
 
+def core_deflections(mesh: RodMesh, theta: np.ndarray, n_segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """dx, dy (N, K) of the core centroids from the straight rod's for angles ``theta`` (N, n):
+    :func:`core_centroids` of :func:`centreline` less :func:`straight_centroids`, in one compiled
+    pass (the same operations in the same order)."""
+    from tentacle_core.physics.elastica_newton import deflections
+
+    return deflections(theta, mesh.length_m, _core_weights(mesh, n_segments), straight_centroids(mesh, n_segments))
+
+
 def straight_centroids(mesh: RodMesh, n_segments: int) -> np.ndarray:
     """(K, 2) core centroids of the straight hanging rod (the field-0 pose)."""
     cache: dict[int, np.ndarray] = mesh.__dict__.setdefault("_straight_centroids", {})

@@ -275,6 +275,54 @@ def _minimise(  # type: ignore[no-untyped-def]
     return theta, converged, pd_end, iters, indefinite
 
 
+@njit(cache=True, nogil=True)
+def _deflections(theta, h, weights, straight):  # type: ignore[no-untyped-def]
+    """elastica.core_centroids of elastica.centreline, less the straight rod's, in their order of
+    operations (running sums of the element ends, midpoints, each core's weighted sum in element order)."""
+    n_rows, n = theta.shape
+    k = weights.shape[0]
+    dx = np.empty((n_rows, k))
+    dy = np.empty((n_rows, k))
+    cx = np.empty(k)
+    cy = np.empty(k)
+    for r in range(n_rows):
+        cx[:] = 0.0
+        cy[:] = 0.0
+        x = 0.0
+        y_sum = 0.0
+        prev_x = 0.0
+        prev_y = 0.0
+        for i in range(n):
+            x = x + h[i] * math.sin(theta[r, i])
+            y_sum = y_sum + h[i] * math.cos(theta[r, i])
+            y = -y_sum
+            mid_x = 0.5 * (prev_x + x)
+            mid_y = 0.5 * (prev_y + y)
+            for c in range(k):
+                cx[c] += mid_x * weights[c, i]
+                cy[c] += mid_y * weights[c, i]
+            prev_x = x
+            prev_y = y
+        for c in range(k):
+            dx[r, c] = cx[c] - straight[c, 0]
+            dy[r, c] = cy[c] - straight[c, 1]
+    return dx, dy
+
+
+def deflections(
+    theta: np.ndarray, lengths_m: np.ndarray, weights: np.ndarray, straight: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The core centroids' deflections dx, dy (N, K) of the shapes ``theta`` (N, n): element lengths
+    ``lengths_m``, each core's weights over the elements (K, n), the straight rod's centroids (K, 2)."""
+    kernel: Any = _deflections
+    return kernel(
+        np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(lengths_m, dtype=float),
+        np.ascontiguousarray(weights, dtype=float),
+        np.ascontiguousarray(straight, dtype=float),
+    )
+
+
 def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, ...]:
     """What the kernels take of a :class:`~tentacle_core.physics.elastica.RodMesh`: the joint
     stiffnesses, h m and h W per element, and the bending part of the Hessian (diagonal, off-diagonal)."""

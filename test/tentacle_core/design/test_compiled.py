@@ -5,7 +5,13 @@ import math
 import numpy as np
 import torch
 
-from tentacle_core.design.compiled import angle_derivatives, carried, damped_steps, distinct_indices
+from tentacle_core.design.compiled import (
+    angle_derivatives,
+    carried,
+    damped_steps,
+    distinct_indices,
+    squared_distances,
+)
 from tentacle_core.design.robust import ShapePair, solve_designs
 from tentacle_core.design.surrogate import ForwardNet, Surrogate
 from tentacle_core.physics.elastica import build_mesh, element_angles, gradient_hessian
@@ -39,6 +45,26 @@ def test_distinct_rows_are_picked_greedily_in_order():
             picked.append(i)
     assert list(distinct_indices(phi, separation, 1000)) == picked
     assert list(distinct_indices(phi, separation, 5)) == picked[:5]
+    # with a NaN angle, each angle's gap counts in turn (a NaN one is replaced by the next): no shortcut
+    phi[7, 1] = phi[40, 2] = math.nan
+    picked = []
+    for i, row in enumerate(phi):
+        far = True
+        for j in picked:
+            gap = 0.0
+            for d in np.abs(np.mod(row - phi[j] + math.pi, 2 * math.pi) - math.pi):
+                gap = d if not d <= gap else gap
+            far &= bool(gap > separation)
+        if far:
+            picked.append(i)
+    assert list(distinct_indices(phi, separation, 1000)) == picked
+
+
+def test_squared_distances_are_numpys_sum():
+    rng = np.random.default_rng(6)
+    points = rng.normal(0.0, 1e-3, (5000, 3))
+    target = rng.normal(0.0, 1e-3, 3)
+    np.testing.assert_allclose(squared_distances(points, target), np.sum((points - target) ** 2, axis=1), rtol=1e-15)
 
 
 def test_the_compiled_network_is_torchs():

@@ -274,7 +274,7 @@ def lm_accept(
 
 # -- inverse.distinct_rows: greedy, in order ------------------------------------------------------
 @njit(cache=True, nogil=True)
-def _distinct(phi, separation, n):  # type: ignore[no-untyped-def]
+def _distinct(phi, separation, n, finite):  # type: ignore[no-untyped-def]
     rows, k = phi.shape
     left = np.ones(rows, dtype=np.bool_)
     picked = np.empty(min(n, rows), dtype=np.int64)
@@ -293,6 +293,8 @@ def _distinct(phi, separation, n):  # type: ignore[no-untyped-def]
                     d = abs((phi[r, j] - phi[first, j] + math.pi) % (2 * math.pi) - math.pi)
                     if not d <= gap:  # NaN propagates, as in numpy's max
                         gap = d
+                        if finite and gap > separation:  # far enough already: the rest cannot undo it
+                            break
                 if not gap > separation:
                     left[r] = False
     return picked[:count]
@@ -301,7 +303,27 @@ def _distinct(phi, separation, n):  # type: ignore[no-untyped-def]
 def distinct_indices(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
     """Indices of the first ``n`` rows of ``phi`` that are farther than ``separation_rad`` (largest
     angle on the circle) from every row picked before them."""
-    return _distinct(np.ascontiguousarray(phi, dtype=float), float(separation_rad), int(n))
+    phi = np.ascontiguousarray(phi, dtype=float)
+    return _distinct(phi, float(separation_rad), int(n), bool(np.isfinite(phi).all()))
+
+
+# -- inverse._starts: the dataset's designs nearest a request -------------------------------------
+@njit(cache=True, nogil=True)
+def _squared_distances(points, target):  # type: ignore[no-untyped-def]
+    rows, k = points.shape
+    out = np.empty(rows)
+    for r in range(rows):
+        acc = 0.0
+        for j in range(k):
+            d = points[r, j] - target[j]
+            acc = d * d if j == 0 else acc + d * d
+        out[r] = acc
+    return out
+
+
+def squared_distances(points: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """sum_j (points[:, j] - target[j])^2, (N,), summed in order as numpy sums a short last axis."""
+    return _squared_distances(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(target, dtype=float))
 
 
 # -- robust.angle_response: the implicit-function response of each design, per candidate ----------

@@ -54,6 +54,7 @@ import yaml
 from threadpoolctl import ThreadpoolController
 
 from tentacle_core.config import CONFIG_DIR
+from tentacle_core.design.compiled import distinct_indices, squared_distances
 from tentacle_core.design.levenberg_marquardt import LMConfig, physics_lm, surrogate_lm
 from tentacle_core.design.paper_baseline import PaperBaseline, mape
 from tentacle_core.design.robust import DEFAULTS as ROBUST_DEFAULTS
@@ -482,7 +483,7 @@ class DesignSolver:
         return max(self.cfg["feasible_abs_m"], self.cfg["feasible_rel"] * float(np.max(np.abs(d))))
 
     def _starts(self, level: _Level, d: np.ndarray, n: int) -> np.ndarray:
-        dist = np.sum((level.dx - d) ** 2, axis=1)
+        dist = squared_distances(level.dx, d)  # np.sum((level.dx - d) ** 2, axis=1), compiled
         top = np.argpartition(dist, min(len(dist) - 1, 50 * n))[: 50 * n]
         order = top[np.argsort(dist[top])]
         return distinct_rows(level.phi[order], np.deg2rad(self.cfg["basin_separation_deg"]), n)
@@ -791,11 +792,9 @@ class DesignSolver:
         if not reaching:
             return nearest
         errors = [expected[i] for i in reaching]
-        grid, _ = self._nearest_grid(found.phi[reaching])
-        gaps = list(np.max(np.abs(np.mod(found.phi[reaching] - grid + math.pi, 2 * math.pi) - math.pi), axis=1))
         pick = least_sensitive(
             [e for e in errors if e is not None],
-            gaps,
+            self._grid_gaps(found.phi[reaching]),
             float(self.robust_cfg["tie_relative"]),
             reaching.index(nearest) if nearest in reaching else -1,
             float(self.robust_cfg["nearest_tie_relative"]),
@@ -852,6 +851,12 @@ class DesignSolver:
         if flat < len(data) and np.allclose(data.phi_rad[flat], grid):
             return grid, data.dx_m[flat].copy()
         return grid, np.full(idx.size, np.nan)
+
+    def _grid_gaps(self, phi: np.ndarray) -> list[float]:
+        """The largest angle (on the circle) between each design of ``phi`` (R, K) and its nearest grid
+        design: :func:`circular_distance` row by row (the robust choice's tie-break)."""
+        grid, _ = self._nearest_grid(phi)
+        return [float(g) for g in np.max(np.abs(np.mod(phi - grid + math.pi, 2 * math.pi) - math.pi), axis=1)]
 
     def _nearest_grid(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest grid design of each design in ``phi`` (..., K) and its indices on the grid axis."""
@@ -1000,8 +1005,6 @@ def distinct_rows(phi: np.ndarray, separation_rad: float, n: int) -> np.ndarray:
     circle, in its largest angle) from every row picked before it (compiled:
     :func:`tentacle_core.design.compiled.distinct_indices`).
     """
-    from tentacle_core.design.compiled import distinct_indices
-
     return phi[distinct_indices(phi, separation_rad, n)]
 
 
@@ -1022,11 +1025,9 @@ def circular_distance_to(row: np.ndarray, others: np.ndarray) -> float:
 
 def distinct_rows_idx(phi: np.ndarray, mask: np.ndarray, best: int, separation_rad: float) -> list[int]:
     """Indices (other than ``best``) of masked rows farther than ``separation_rad`` from each other and best."""
-    picked = [best]
-    for i in np.flatnonzero(mask):
-        if all(circular_distance(phi[i], phi[j]) > separation_rad for j in picked):
-            picked.append(int(i))
-    return picked[1:]
+    # the greedy pick of distinct_rows with best first (best itself, at distance 0, is never picked again)
+    rows = np.concatenate([[best], np.flatnonzero(mask)])
+    return [int(rows[i]) for i in distinct_indices(phi[rows], separation_rad, rows.size)[1:]]
 
 
 def ship_surrogate(cache_dir: Path, progress: Callable[[str], None] | None = print) -> Path:

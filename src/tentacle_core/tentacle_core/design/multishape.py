@@ -48,7 +48,6 @@ from tentacle_core.design.inverse import (
     DesignRequestError,
     DesignResult,
     DesignSolver,
-    circular_distance,
     distinct_rows,
 )
 from tentacle_core.design.levenberg_marquardt import physics_lm, surrogate_lm
@@ -275,8 +274,7 @@ class MultiShapeDesigner:
         if not robust or reaching.size < 2:
             return nearest, expected_errors(self.solver.scene, phi[nearest][None], shape_pairs, cfg)[0], []
         errors = expected_errors(self.solver.scene, phi[reaching], shape_pairs, cfg)
-        level = self.solver.levels[self.solver._key(self.solver.field_tesla)]
-        gaps = [circular_distance(phi[i], self.solver._grid_design(level, phi[i])[0]) for i in reaching]
+        gaps = self.solver._grid_gaps(phi[reaching])
         cfg_r = self.solver.robust_cfg
         preferred = int(np.flatnonzero(reaching == nearest)[0]) if nearest in reaching else -1
         pick = least_sensitive(

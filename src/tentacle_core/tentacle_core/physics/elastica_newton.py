@@ -10,6 +10,8 @@
   or a tolerance, away), taken in full while positive definite and short, or where the energy falls
   enough (the first Armijo trial of the line search): what the tolerance propagation and the physics
   LM of a robust design solve a few hundred times per request.
+- :func:`deflections`: the core centroids' deflections of shapes (``elastica.core_deflections``), for
+  the warm starts' results.
 
 Each does the numpy code's operations in its order (``test_elastica_newton.py`` checks them against
 dense linear algebra). Why compiled: with numpy, each step of a batch of a few designs was a few dozen

@@ -118,8 +118,10 @@ def main(argv: list[str] | None = None) -> None:
         import subprocess
 
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+        dirty = subprocess.run(  # the code only: a results file written by an earlier run does not count
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "src"],
+            capture_output=True,
+            text=True,
         )
         return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
 

@@ -18,10 +18,13 @@ run appended to ``runs``).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
+import os
 import re
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -44,9 +47,23 @@ def _import_base(checkout: Path, into: Path) -> Any:
     for path in target.rglob("*.py"):
         path.write_text(re.sub(r"\btentacle_core\b", ALIAS, path.read_text()))
     sys.path.insert(0, str(into))
-    import importlib
-
     return importlib.import_module(ALIAS)
+
+
+def _stats(a: np.ndarray) -> dict[str, float]:
+    return {"p50_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "mean_ms": float(a.mean())}
+
+
+def _commit(root: Path) -> str:
+    """The checkout's commit, marked when its code (src/) has uncommitted changes (a results file
+    written by an earlier run does not count)."""
+    out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(
+        ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "src"],
+        capture_output=True,
+        text=True,
+    )
+    return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -56,9 +73,6 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nearest", action="store_true", help="the nearest solution (no_robust) instead")
     parser.add_argument("--seed", type=int, default=21)
     args = parser.parse_args(argv)
-
-    import importlib
-    import os
 
     from threadpoolctl import threadpool_limits
 
@@ -111,30 +125,16 @@ def main(argv: list[str] | None = None) -> None:
             identical += bool(np.array_equal(a.phi_rad, b.phi_rad) and same_p50)
     base_ms, this_ms = np.array(cpu["base"]) * 1e3, np.array(cpu["this"]) * 1e3
 
-    def stats(a: np.ndarray) -> dict[str, float]:
-        return {"p50_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "mean_ms": float(a.mean())}
-
-    def commit(root: Path) -> str:
-        import subprocess
-
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-        dirty = subprocess.run(  # the code only: a results file written by an earlier run does not count
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "src"],
-            capture_output=True,
-            text=True,
-        )
-        return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
-
     run = {
         "date": time.strftime("%Y-%m-%d %H:%M"),
-        "base": commit(args.base.resolve()),
-        "this": commit(Path(__file__).resolve().parent.parent),
+        "base": _commit(args.base.resolve()),
+        "this": _commit(Path(__file__).resolve().parent.parent),
         "command": "python -m bench.ab_design " + " ".join(sys.argv[1:] if argv is None else argv),
         "design": "nearest solution" if args.nearest else "least sensitive (default)",
         "requests": args.requests,
         "load_average": [round(x, 2) for x in os.getloadavg()],
-        "base_cpu": stats(base_ms),
-        "this_cpu": stats(this_ms),
+        "base_cpu": _stats(base_ms),
+        "this_cpu": _stats(this_ms),
         "ratio_of_means": float(this_ms.mean() / base_ms.mean()),
         "median_per_request_ratio": float(np.median(this_ms / base_ms)),
         "identical_answers": identical,

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from tentacle_core.physics.elastica_newton import factor_positive, solve_factored
+
 
 # -- the surrogate: SiLU MLP on (cos, sin) features, forward-mode Jacobian -------------------------
 @njit(cache=True, nogil=True)
@@ -328,32 +330,6 @@ def squared_distances(points: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 # -- robust.angle_response: the implicit-function response of each design, per candidate ----------
 @njit(cache=True, nogil=True)
-def _pt_factor(diag, off, piv, ratio):  # type: ignore[no-untyped-def]
-    """LAPACK dpttrf's operations into ``piv`` and ``ratio``: False at the first pivot that is not
-    positive (where dpttrf's info is not 0)."""
-    n = diag.size
-    piv[0] = diag[0]
-    for i in range(n - 1):
-        if piv[i] <= 0.0:
-            return False
-        ratio[i] = off[i] / piv[i]
-        piv[i + 1] = diag[i + 1] - ratio[i] * off[i]
-    return not piv[n - 1] <= 0.0
-
-
-@njit(cache=True, nogil=True)
-def _pt_solve(piv, ratio, b):  # type: ignore[no-untyped-def]
-    """LAPACK dpttrs's operations (dptts2) on the columns of ``b`` (n, m), in place."""
-    n, m = b.shape
-    for j in range(m):
-        for i in range(1, n):
-            b[i, j] = b[i, j] - b[i - 1, j] * ratio[i - 1]
-        b[n - 1, j] = b[n - 1, j] / piv[n - 1]
-        for i in range(n - 2, -1, -1):
-            b[i, j] = b[i, j] / piv[i] - b[i + 1, j] * ratio[i]
-
-
-@njit(cache=True, nogil=True)
 def _angle_derivatives(theta, phi_el, strength, hm, hg, bending_diag, off, segment, k, sigma):  # type: ignore[no-untyped-def]
     c, n = theta.shape
     first = np.zeros((c, n, k))
@@ -373,18 +349,20 @@ def _angle_derivatives(theta, phi_el, strength, hm, hg, bending_diag, off, segme
             diag[i] = bending_diag[i] + mag_cos + hg[i] * math.cos(theta[r, i])
             for col in range(k):
                 first[r, i, col] = -mag_cos * (1.0 if segment[i] == col else 0.0)
-        if not _pt_factor(diag, off, piv, ratio):
+        if not factor_positive(diag, off, piv, ratio):
             stable[r] = False
             first[r] = 0.0
             continue
-        _pt_solve(piv, ratio, first[r])
+        for col in range(k):
+            solve_factored(piv, ratio, first[r, :, col])
         for i in range(n):
             grav_sin = hg[i] * math.sin(theta[r, i])
             for col in range(k):
                 f = first[r, i, col]
                 moved = f + (1.0 if segment[i] == col else 0.0)
                 second[r, i, col] = -(-mag_sin[i] * (moved * moved) - grav_sin * (f * f))
-        _pt_solve(piv, ratio, second[r])
+        for col in range(k):
+            solve_factored(piv, ratio, second[r, :, col])
         for sign in (1.0, -1.0):  # the Hessian at the shapes one sigma away (one column per angle)
             for col in range(k):
                 for i in range(n):
@@ -392,7 +370,7 @@ def _angle_derivatives(theta, phi_el, strength, hm, hg, bending_diag, off, segme
                     on_core = 1.0 if segment[i] == col else 0.0
                     field_part = strength * hm[i] * math.cos(shifted + phi_el[r, i] + sign * sigma * on_core)
                     away[i] = bending_diag[i] + field_part + hg[i] * math.cos(shifted)
-                if not _pt_factor(away, off, piv, ratio):
+                if not factor_positive(away, off, piv, ratio):
                     stable[r] = False
     return first, second, stable
 

@@ -12,6 +12,9 @@
   LM of a robust design solve a few hundred times per request.
 - :func:`deflections`: the core centroids' deflections of shapes (``elastica.core_deflections``), for
   the warm starts' results.
+- :func:`factor_positive` and :func:`solve_factored`: a tridiagonal LDL^T with LAPACK's own test of
+  definiteness, and the solve with any LDL^T here; the robust design's angle response
+  (``design/compiled.py``) uses both.
 
 Each does the numpy code's operations in its order (``test_elastica_newton.py`` checks them against
 dense linear algebra). Why compiled: with numpy, each step of a batch of a few designs was a few dozen
@@ -113,15 +116,37 @@ def _factor(diag, off, piv, ratio):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _descend(grad, piv, ratio, step):  # type: ignore[no-untyped-def]
-    """step = -(L D L^T)^-1 grad (LAPACK dpttrs's operations)."""
-    n = grad.size
-    step[0] = -grad[0]
+def factor_positive(diag, off, piv, ratio):  # type: ignore[no-untyped-def]
+    """LAPACK dpttrf's test and operations into ``piv`` and ``ratio``: False at the first pivot that
+    is not positive (where dpttrf's info is not 0; :func:`_factor` asks more of a Newton step)."""
+    n = diag.size
+    piv[0] = diag[0]
+    for i in range(n - 1):
+        if piv[i] <= 0.0:
+            return False
+        ratio[i] = off[i] / piv[i]
+        piv[i + 1] = diag[i + 1] - ratio[i] * off[i]
+    return not piv[n - 1] <= 0.0
+
+
+@njit(cache=True, nogil=True)
+def solve_factored(piv, ratio, b):  # type: ignore[no-untyped-def]
+    """b = (L D L^T)^-1 b in place, for the factors of :func:`_factor` or :func:`factor_positive`
+    (LAPACK dpttrs's operations, dptts2)."""
+    n = b.size
     for i in range(1, n):
-        step[i] = -grad[i] - ratio[i - 1] * step[i - 1]
-    step[n - 1] = step[n - 1] / piv[n - 1]
+        b[i] = b[i] - b[i - 1] * ratio[i - 1]
+    b[n - 1] = b[n - 1] / piv[n - 1]
     for i in range(n - 2, -1, -1):
-        step[i] = step[i] / piv[i] - ratio[i] * step[i + 1]
+        b[i] = b[i] / piv[i] - b[i + 1] * ratio[i]
+
+
+@njit(cache=True, nogil=True)
+def _descend(grad, piv, ratio, step):  # type: ignore[no-untyped-def]
+    """step = -(L D L^T)^-1 grad."""
+    for i in range(grad.size):
+        step[i] = -grad[i]
+    solve_factored(piv, ratio, step)
 
 
 @njit(cache=True, nogil=True)

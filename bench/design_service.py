@@ -59,7 +59,7 @@ scene = load_scene()
 phis = rng.uniform(0, 2 * math.pi, (n, 3))
 targets = get_model("elastica").solve_batch(scene, phis, 0.005).dx_m
 out = {"latency_s": [], "failed": 0, "messages": [], "resent": 0}
-with RosSession(f"bench_client_{seed}") as s:
+with RosSession(f"bench_client_{seed}", events=True) as s:  # as `tentacle design` calls
     design = s.node.create_client(DesignTentacle, "/tentacle_design/design")
     predict = s.node.create_client(PredictShape, "/tentacle_design/predict")
     s.wait_until(lambda: design.service_is_ready() and predict.service_is_ready(), 120, "services")

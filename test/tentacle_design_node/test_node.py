@@ -44,7 +44,8 @@ def start_lab(ros, solver_files, design_workers: int):
                 Parameter("design_config_file", value=str(config_file)),
                 Parameter("design_workers", value=design_workers),
             ],
-        )
+        ),
+        events=True,
     )
     client_node = ros.node("design_test_client")
     ros.spin_in_background()

@@ -63,7 +63,8 @@ def test_design_node_switches_to_a_calibrated_scene(ros, tmp_path):
                 Parameter("design_config_file", value=str(tmp_path / "design.yaml")),
                 Parameter("train_surrogate", value=False),
             ],
-        )
+        ),
+        events=True,
     )
     ros.spin_in_background()
     assert ros.spin_until(lambda: node.solver is not None or bool(node.solver_error), timeout_s=120.0), "not ready"

@@ -14,6 +14,7 @@ process. Predicts are answered here, beside the designs, never behind them.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import math
 import threading
 import time
@@ -38,7 +39,7 @@ from tentacle_msgs.msg import TentacleDesign
 from tentacle_msgs.srv import DesignTentacle, PredictShape
 from tentacle_ros.params import declare
 from tentacle_ros.qos import LATCHED
-from tentacle_ros.spin import spin_node
+from tentacle_ros.spin import in_thread, spin_node
 
 if TYPE_CHECKING:  # the solver's module loads torch: the node imports it when it builds one
     from tentacle_core.design.inverse import DesignSolver
@@ -103,6 +104,7 @@ class TentacleDesignNode(Node):
         self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
         # Designs wait on the worker processes in parallel (each worker holds its own solver); a
         # design must not hold up predict: both groups reentrant.
+        self._threads = cf.ThreadPoolExecutor(EXECUTOR_THREADS, thread_name_prefix="tentacle_design")
         self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=ReentrantCallbackGroup())
         self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
         # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)
@@ -240,6 +242,7 @@ class TentacleDesignNode(Node):
     def destroy_node(self) -> None:
         """Stop the design workers with the node."""
         self._close_pool()
+        self._threads.shutdown(wait=False, cancel_futures=True)
         super().destroy_node()
 
     def _field(self, requested: float) -> float:
@@ -252,7 +255,19 @@ class TentacleDesignNode(Node):
             )
         return field
 
-    def on_design(self, request: DesignTentacle.Request, response: DesignTentacle.Response) -> DesignTentacle.Response:
+    async def on_design(
+        self, request: DesignTentacle.Request, response: DesignTentacle.Response
+    ) -> DesignTentacle.Response:
+        """Inverse statics for one request (solved on a thread of the node: the executor goes on)."""
+        return await in_thread(self, self._threads, self._answer_design, request, response)
+
+    async def on_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:
+        """Forward statics of one design (on a thread of the node: a physics model may take seconds)."""
+        return await in_thread(self, self._threads, self._answer_predict, request, response)
+
+    def _answer_design(
+        self, request: DesignTentacle.Request, response: DesignTentacle.Response
+    ) -> DesignTentacle.Response:
         """Inverse statics for one request."""
         t0 = time.perf_counter()
         if self.solver is None:
@@ -340,7 +355,7 @@ class TentacleDesignNode(Node):
                 )
         return fields
 
-    def on_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:
+    def _answer_predict(self, request: PredictShape.Request, response: PredictShape.Response) -> PredictShape.Response:
         """Forward statics of one design, by the surrogate or a named physics model."""
         t0 = time.perf_counter()
         model = request.model or self.predict_model
@@ -384,7 +399,7 @@ def main(args: list[str] | None = None) -> None:
     # one BLAS thread: the parallelism is across requests (design workers, executor threads), and BLAS
     # threads spinning against each other on small matrices only slow a busy machine down
     threadpool_limits(limits=1)
-    spin_node(TentacleDesignNode, args, num_threads=EXECUTOR_THREADS, on_shutdown=lambda node: node._close_pool())
+    spin_node(TentacleDesignNode, args, events=True, on_shutdown=lambda node: node._close_pool())
 
 
 if __name__ == "__main__":

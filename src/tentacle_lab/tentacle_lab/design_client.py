@@ -294,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     angles = [math.radians(a) for a in args.field_angle_deg]
     from tentacle_ros.client import RosSession, RosTimeout
 
-    with RosSession("tentacle_design_cli") as session:
+    with RosSession("tentacle_design_cli", events=True) as session:
         try:
             if n > 1:
                 response = request_design(

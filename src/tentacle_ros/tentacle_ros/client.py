@@ -14,8 +14,10 @@ from typing import Any
 import rclpy
 from rclpy.action.client import ActionClient
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
+
+from tentacle_ros.spin import events_executor
 
 
 class RosTimeout(TimeoutError):
@@ -81,7 +83,12 @@ def reason_of(exc: BaseException) -> str:
 class RosSession:
     """A node in its own context, for calling services and actions from plain Python."""
 
-    def __init__(self, name: str, args: list[str] | None = None) -> None:
+    def __init__(self, name: str, args: list[str] | None = None, events: bool = False) -> None:
+        """A session named ``name``; ``events``: on rclpy's events executor, for a session that only
+        calls services (``tentacle design``): each wait then costs a fraction of the Python
+        executor's CPU (a design call cost its client 2.0 against 4.5 ms under four clients). A
+        trial's session stays on the Python executor: the events executor raised a SystemError from
+        inside ``spin_once`` there."""
         from tentacle_ros.dds import configure_environment
 
         configure_environment()
@@ -90,7 +97,9 @@ class RosSession:
         # no parameter services: nobody sets a client's parameters, and their six services were most of
         # what each wait of the session looked at (a design call cost its client 0.5 ms more CPU with them)
         self.node: Node = rclpy.create_node(name, context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor: Executor = (
+            events_executor(self.context) if events else SingleThreadedExecutor(context=self.context)
+        )
         self.executor.add_node(self.node)
         #: called in every wait of this session; raises to end the wait (a trial's liveness watch)
         self.guard: Callable[[], None] | None = None

@@ -102,6 +102,38 @@ def test_the_lm_reaches_a_linear_maps_answer_and_keeps_each_starts_budget():
     np.testing.assert_array_equal(phi[4:], starts[4:])
 
 
+class _StepByStep:
+    """A surrogate's network seen only through dx_and_jacobian: the LM loop written in Python."""
+
+    def __init__(self, surrogate: Surrogate) -> None:
+        self.dx_and_jacobian = surrogate.dx_and_jacobian
+
+
+def test_the_compiled_lm_loop_takes_the_python_loops_steps():
+    """One compiled call for the whole LM on the trained network: the same phi and residuals, to the
+    last bit, as the loop that returns to Python for each evaluation (budgets, tolerances, stalls)."""
+    from tentacle_core.design.levenberg_marquardt import surrogate_lm
+
+    torch.manual_seed(1)
+    net = ForwardNet(3, hidden=(32, 32))
+    surrogate = Surrogate(net, np.array([4e-3, 4e-3, 4e-3, 1e-3, 1e-3, 1e-3]), {"field_tesla": 0.005})
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(0.0, 2 * math.pi, (40, 3))
+    wanted = surrogate.predict(rng.uniform(0.0, 2 * math.pi, (40, 3)))[0]  # reachable, one per start
+    budget = rng.integers(0, 31, 40)
+    tol = rng.choice([0.0, 1e-7, 1e-5], 40)
+    for kwargs in ({}, {"stall_rel": 1e-3, "step_tol_rad": 1e-6}):
+        fused = surrogate_lm(surrogate, starts, wanted, 30, tol, iterations_per_start=budget, **kwargs)
+        looped = surrogate_lm(_StepByStep(surrogate), starts, wanted, 30, tol, iterations_per_start=budget, **kwargs)
+        np.testing.assert_array_equal(fused[0], looped[0])
+        np.testing.assert_array_equal(fused[1], looped[1])
+        assert np.any(fused[0] != starts)  # it moved
+    one_request = surrogate_lm(surrogate, starts[:5], wanted[0], 30, 1e-9)  # one request for every start
+    np.testing.assert_array_equal(
+        one_request[0], surrogate_lm(_StepByStep(surrogate), starts[:5], wanted[0], 30, 1e-9)[0]
+    )
+
+
 def _dense(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
     return np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
 

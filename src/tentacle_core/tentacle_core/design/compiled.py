@@ -274,6 +274,75 @@ def lm_accept(
     )
 
 
+@njit(cache=True, nogil=True)
+def _residuals(phi, rows, d, weights, biases, scale):  # type: ignore[no-untyped-def]
+    """The surrogate's dx at ``phi`` minus the requests ``d[rows]``, and its Jacobian."""
+    out, full = _forward(phi, weights, biases, scale, True)
+    s, k = phi.shape
+    r = np.empty((s, k))
+    jac = np.empty((s, k, k))
+    for i in range(s):
+        for q in range(k):
+            r[i, q] = out[i, q] - d[rows[i], q]
+            for j in range(k):
+                jac[i, q, j] = full[i, q, j]
+    return r, jac
+
+
+@njit(cache=True, nogil=True)
+def _surrogate_lm(phi, d, weights, biases, scale, iterations, budget, tol, max_step, step_tol, stall_rel, stuck_mu):  # type: ignore[no-untyped-def]
+    s = phi.shape[0]
+    r, jac = _residuals(phi, np.arange(s), d, weights, biases, scale)
+    cost = np.empty(s)
+    for i in range(s):
+        total = 0.0
+        for q in range(r.shape[1]):
+            total += r[i, q] * r[i, q]
+        cost[i] = total
+    mu = np.full(s, 1e-3)
+    moving = np.ones(s, dtype=np.bool_)
+    for it in range(iterations):
+        idx, trial = _lm_propose(phi, r, jac, mu, moving, budget, it, tol, max_step, step_tol)
+        if idx.size == 0:
+            break
+        r_t, jac_t = _residuals(trial, idx, d, weights, biases, scale)
+        _lm_accept(phi, r, jac, cost, mu, moving, idx, trial, r_t, jac_t, stall_rel, stuck_mu)
+    return r
+
+
+def surrogate_lm(
+    phi: np.ndarray,
+    desired: np.ndarray,
+    weights: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]],
+    scale: np.ndarray,
+    iterations: int,
+    budget: np.ndarray,
+    tol: np.ndarray,
+    max_step: float,
+    step_tol: float,
+    stall_rel: float,
+    stuck_mu: float,
+) -> np.ndarray:
+    """The whole of ``levenberg_marquardt.surrogate_lm`` (its dx residual) on the network of
+    ``weights`` (:func:`forward`'s), in one call: ``phi`` (S, K) refined in place towards ``desired``
+    (S, K); the residuals at the end. The same steps as :func:`lm_propose` and :func:`lm_accept`
+    with the evaluations between them, without a return to Python per iteration."""
+    return _surrogate_lm(
+        phi,
+        np.ascontiguousarray(desired, dtype=float),
+        weights[0],
+        weights[1],
+        np.ascontiguousarray(scale, dtype=float),
+        int(iterations),
+        budget,
+        tol,
+        float(max_step),
+        float(step_tol),
+        float(stall_rel),
+        float(stuck_mu),
+    )
+
+
 # -- inverse.distinct_rows: greedy, in order ------------------------------------------------------
 @njit(cache=True, nogil=True)
 def _distinct(phi, separation, n, finite):  # type: ignore[no-untyped-def]

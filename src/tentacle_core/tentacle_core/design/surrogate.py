@@ -100,20 +100,27 @@ class Surrogate:
         """Differentiable (…, K) float64 angles -> (…, 2K) deflections in metres (dx then dy)."""
         return self.net(phi) * self._scale_t
 
+    def compiled_network(self) -> tuple[tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]], np.ndarray]:
+        """The trained network's layers as design/compiled.py takes them (copied once), and the output scale."""
+        from tentacle_core.design.compiled import weights_of
+
+        if self._compiled_weights is None:
+            linears = [m for m in self.net.body if isinstance(m, nn.Linear)]
+            self._compiled_weights = weights_of(
+                [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
+            )
+        return self._compiled_weights, self.scale
+
     def _numpy_forward(self, phi: np.ndarray, with_jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, K) -> (N, 2K) metres and, if asked, the (N, 2K, K) Jacobian (forward mode by hand).
 
         Compiled (design/compiled.py) rather than torch: for a handful of designs torch's
         per-call overhead, and numpy's, cost more than the arithmetic.
         """
-        from tentacle_core.design.compiled import forward, weights_of
+        from tentacle_core.design.compiled import forward
 
-        if self._compiled_weights is None:  # the trained network's layers, copied once
-            linears = [m for m in self.net.body if isinstance(m, nn.Linear)]
-            self._compiled_weights = weights_of(
-                [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
-            )
-        return forward(phi, self._compiled_weights, self.scale, with_jacobian)
+        weights, scale = self.compiled_network()
+        return forward(phi, weights, scale, with_jacobian)
 
     def dx_and_jacobian(self, phi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(S, K) angles -> dx (S, K) in metres and d dx / d phi (S, K, K)."""

@@ -134,6 +134,35 @@ def test_the_compiled_lm_loop_takes_the_python_loops_steps():
     )
 
 
+def test_error_summaries_are_numpys_quantiles_and_spread_to_the_bit():
+    """raw MAPE per shape and of the whole request, np.quantile's p50 and p90 over the draws and
+    np.std: the numbers numpy gives, bit for bit (sums in numpy's pairwise order: 1 to 50 shapes), with
+    unstable tentacles (inf) and a NaN shape among them."""
+    from tentacle_core.design.compiled import error_summaries
+    from tentacle_core.design.robust import raw_mape
+
+    rng = np.random.default_rng(8)
+    for c, draws, s in [(8, 500, 1), (3, 500, 2), (2, 48, 8), (1, 7, 3), (2, 40, 50)]:
+        for case in range(4):
+            desired = rng.normal(0.0, 2e-3, (s, 3)) * 10 ** rng.uniform(-2, 0, (s, 3))
+            made = desired + rng.normal(0.0, 1e-4, (c, draws, s, 3)) * 10 ** rng.uniform(-2, 1)
+            if case == 1:
+                made[0, rng.integers(draws)] = np.inf  # a tentacle without a stable shape (Monte Carlo)
+            if case == 2:
+                made[c - 1, rng.integers(draws), 0, 1] = np.nan
+            if case == 3:
+                made[:, : draws // 2] = np.inf  # the median itself unstable
+            per_shape = np.stack([raw_mape(made[:, :, j, :], desired[j]) for j in range(s)], axis=-1)
+            whole = raw_mape(made.reshape(c, draws, -1), desired.ravel())
+            with np.errstate(invalid="ignore"):
+                want = np.quantile(np.concatenate([per_shape, whole[..., None]], axis=-1), [0.5, 0.9], axis=1)
+                sigma = np.std(made, axis=1)
+            got_whole, got_shape, got_sigma = error_summaries(made, desired, (0.5, 0.9))
+            np.testing.assert_array_equal(got_whole, want[..., -1])
+            np.testing.assert_array_equal(got_shape, want[..., :-1])
+            np.testing.assert_array_equal(got_sigma, sigma)
+
+
 def _dense(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
     return np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
 

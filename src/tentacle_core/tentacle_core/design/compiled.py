@@ -16,6 +16,7 @@ beside this file; later processes load it (``DesignSolver.warm_up`` does so befo
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -340,6 +341,117 @@ def surrogate_lm(
         float(step_tol),
         float(stall_rel),
         float(stuck_mu),
+    )
+
+
+# -- robust._summaries: the raw MAPE of made tentacles, its quantiles and the shapes' spread --------
+# typed: numba's cache of a recursive function inferred from its calls crashes the next process
+@njit("float64(float64[::1], int64, int64)", cache=True, nogil=True)
+def _pairwise_sum(a, lo, n):  # type: ignore[no-untyped-def]
+    """numpy's sum of ``a[lo:lo + n]`` in its order (pairwise: eight accumulators, blocks of 128)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    if n <= 128:
+        r = a[lo : lo + 8].copy()
+        i = 8
+        while i < n - (n % 8):
+            for j in range(8):
+                r[j] += a[lo + i + j]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    half = n // 2
+    half -= half % 8
+    return _pairwise_sum(a, lo, half) + _pairwise_sum(a, lo + half, n - half)
+
+
+@njit(cache=True, nogil=True)
+def _quantiles(values, q, out):  # type: ignore[no-untyped-def]
+    """np.quantile(values, q) (its linear method), into ``out``."""
+    n = values.size
+    for i in range(n):
+        if np.isnan(values[i]):  # numpy's answer for a column that holds NaN
+            for t in range(q.size):
+                out[t] = values[i]
+            return
+    kth = np.empty(2 * q.size, dtype=np.int64)
+    for t in range(q.size):
+        below = min(int(math.floor((n - 1) * q[t])), n - 1)
+        kth[2 * t], kth[2 * t + 1] = below, min(below + 1, n - 1)
+    ordered = np.partition(values, kth)
+    for t in range(q.size):
+        virtual = (n - 1) * q[t]
+        below = math.floor(virtual)
+        if virtual >= n - 1:
+            a = b = ordered[n - 1]
+        else:
+            a, b = ordered[int(below)], ordered[int(below) + 1]
+        gamma = virtual - below
+        diff = b - a
+        out[t] = b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
+@njit(cache=True, nogil=True)
+def _error_summaries(made, desired, q):  # type: ignore[no-untyped-def]
+    c, draws, s, k = made.shape
+    flat = desired.ravel().copy()
+    size = np.abs(flat)
+    whole_size = max(_pairwise_sum(size, 0, s * k), 1e-300)
+    shape_size = np.empty(s)
+    for j in range(s):
+        shape_size[j] = max(_pairwise_sum(size, j * k, k), 1e-300)
+    q_whole = np.empty((q.size, c))
+    q_shape = np.empty((q.size, c, s))
+    sigma = np.empty((c, s, k))
+    mape = np.empty((s + 1, draws))  # per shape, then the whole
+    miss = np.empty(s * k)
+    got = np.empty(q.size)
+    for i in range(c):
+        for d in range(draws):
+            for j in range(s):
+                for m in range(k):
+                    miss[j * k + m] = abs(made[i, d, j, m] - flat[j * k + m])
+            for j in range(s):
+                mape[j, d] = _pairwise_sum(miss, j * k, k) / shape_size[j]
+            mape[s, d] = _pairwise_sum(miss, 0, s * k) / whole_size
+        for j in range(s + 1):
+            _quantiles(mape[j], q, got)
+            for t in range(q.size):
+                if j < s:
+                    q_shape[t, i, j] = got[t]
+                else:
+                    q_whole[t, i] = got[t]
+        for j in range(s):  # np.std over the draws: a running sum in their order
+            for m in range(k):
+                total = 0.0
+                for d in range(draws):
+                    total += made[i, d, j, m]
+                mean = total / draws
+                squares = 0.0
+                for d in range(draws):
+                    x = made[i, d, j, m] - mean
+                    squares += x * x
+                sigma[i, j, m] = math.sqrt(squares / draws)
+    return q_whole, q_shape, sigma
+
+
+def error_summaries(
+    made_dx: np.ndarray, desired_dx: np.ndarray, quantiles: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For made shapes ``made_dx`` (C, draws, S, K) of requests ``desired_dx`` (S, K): the quantiles of
+    each candidate's raw MAPE over the draws, the whole request's (len(q), C) and each shape's
+    (len(q), C, S), and the shapes' standard deviation over the draws (C, S, K). numpy's arithmetic
+    in numpy's order (``robust.raw_mape``, ``np.quantile``, ``np.std``): the same numbers to the bit."""
+    return _error_summaries(  # type: ignore[no-any-return]
+        np.ascontiguousarray(made_dx, dtype=float),
+        np.ascontiguousarray(desired_dx, dtype=float),
+        np.asarray(quantiles, dtype=float),
     )
 
 

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from tentacle_core.design.compiled import angle_derivatives, carried
+from tentacle_core.design.compiled import angle_derivatives, carried, error_summaries
 from tentacle_core.physics.elastica import MODEL as ELASTICA
 from tentacle_core.physics.elastica import (
     RodMesh,
@@ -302,12 +302,8 @@ def _summaries(
 ) -> list[ExpectedError]:
     """Quantiles of the raw MAPE of made shapes ``made_dx`` (C, draws, S, K), one entry per design."""
     desired = np.stack([p.desired_dx_m for p in pairs])
-    per_shape = np.stack([raw_mape(made_dx[:, :, j, :], desired[j]) for j in range(len(pairs))], axis=-1)
-    whole = raw_mape(made_dx.reshape(*made_dx.shape[:2], -1), desired.ravel())
-    # one call for both (each column's quantiles are its own): (2, C, S + 1), the whole last
-    q = np.quantile(np.concatenate([per_shape, whole[..., None]], axis=-1), [0.5, 0.9], axis=1)
-    q_whole, q_shape = q[..., -1], q[..., :-1]  # (2, C), (2, C, S)
-    sigma = np.std(made_dx, axis=1)
+    # raw_mape per shape and of the whole request, their p50 and p90, np.std over the draws: compiled
+    q_whole, q_shape, sigma = error_summaries(made_dx, desired, (0.5, 0.9))  # (2, C), (2, C, S), (C, S, K)
     return [
         ExpectedError(
             raw_mape_p50=float(q_whole[0, i]),

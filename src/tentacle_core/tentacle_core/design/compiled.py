@@ -448,7 +448,7 @@ def error_summaries(
     each candidate's raw MAPE over the draws, the whole request's (len(q), C) and each shape's
     (len(q), C, S), and the shapes' standard deviation over the draws (C, S, K). numpy's arithmetic
     in numpy's order (``robust.raw_mape``, ``np.quantile``, ``np.std``): the same numbers to the bit."""
-    return _error_summaries(  # type: ignore[no-any-return]
+    return _error_summaries(
         np.ascontiguousarray(made_dx, dtype=float),
         np.ascontiguousarray(desired_dx, dtype=float),
         np.asarray(quantiles, dtype=float),

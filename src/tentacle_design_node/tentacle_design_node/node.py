@@ -10,6 +10,10 @@ Concurrent designs are solved in parallel by ``design_workers`` processes, each 
 (:mod:`tentacle_core.design.pool`; a design is interpreter-bound work that threads would only take
 turns on); until they have loaded, and with ``design_workers: 0``, designs run one at a time in this
 process. Predicts are answered here, beside the designs, never behind them.
+
+The node spins on rclpy's events executor (``spin_node(events=True)``): its service callbacks are
+coroutines that hand each request to a thread of the node (:func:`tentacle_ros.spin.in_thread`), so
+the executor's one thread only takes requests and sends answers.
 """
 
 from __future__ import annotations
@@ -45,8 +49,8 @@ if TYPE_CHECKING:  # the solver's module loads torch: the node imports it when i
     from tentacle_core.design.inverse import DesignSolver
 
 T = TypeVar("T")
-#: executor threads: every design waiting on a worker holds one, and predicts must still find one
-EXECUTOR_THREADS = 12
+#: request threads: every design waiting on a worker holds one, and predicts must still find one
+REQUEST_THREADS = 12
 
 
 class TentacleDesignNode(Node):
@@ -102,9 +106,10 @@ class TentacleDesignNode(Node):
         self.loading_status = "starting"
 
         self.current_design_pub = self.create_publisher(TentacleDesign, "~/current_design", LATCHED)
-        # Designs wait on the worker processes in parallel (each worker holds its own solver); a
-        # design must not hold up predict: both groups reentrant.
-        self._threads = cf.ThreadPoolExecutor(EXECUTOR_THREADS, thread_name_prefix="tentacle_design")
+        # Designs wait on the worker processes in parallel (each worker holds its own solver), each on
+        # a request thread; a design must not hold up predict. Reentrant groups: on a Python executor
+        # (a test's) a waiting callback of a mutually exclusive group would hold up the next.
+        self._threads = cf.ThreadPoolExecutor(REQUEST_THREADS, thread_name_prefix="tentacle_design")
         self.create_service(DesignTentacle, "~/design", self.on_design, callback_group=ReentrantCallbackGroup())
         self.create_service(PredictShape, "~/predict", self.on_predict, callback_group=ReentrantCallbackGroup())
         # scene_file may change at run time (a calibrated scene from `tentacle calibrate --out`)

@@ -44,8 +44,6 @@ class RosRig:
     """A fresh rclpy Context with a multi-threaded executor; nodes made here are destroyed at teardown."""
 
     def __init__(self) -> None:
-        import threading
-
         import rclpy
         from rclpy.executors import MultiThreadedExecutor
 
@@ -57,7 +55,6 @@ class RosRig:
         self._nodes: list[Any] = []
         self._spinner: Any = None
         self._own_spinners: list[Any] = []
-        self._closing = threading.Event()
 
     def add(self, node: Any, single_threaded: bool = False, events: bool = False) -> Any:
         """Spin ``node`` with this rig's executor (build it with ``context=rig.context``).
@@ -67,16 +64,12 @@ class RosRig:
         executor races: ros2/rclpy#1206); ``events``, rclpy's events executor in the steps of
         ``tentacle_ros.spin.EventsSpinner`` (a node whose callbacks await work in threads).
         """
-        if events:
-            from tentacle_ros.spin import EventsSpinner
-
-            spinner = EventsSpinner(context=self.context)
-            spinner.executor.add_node(node)
-            self._own_executors.append(spinner)
-        elif single_threaded:
+        if events or single_threaded:
             from rclpy.executors import SingleThreadedExecutor
 
-            own = SingleThreadedExecutor(context=self.context)
+            from tentacle_ros.spin import EventsSpinner
+
+            own = EventsSpinner(context=self.context) if events else SingleThreadedExecutor(context=self.context)
             own.add_node(node)
             self._own_executors.append(own)
         else:
@@ -97,31 +90,8 @@ class RosRig:
         self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self._spinner.start()
         for own in self._own_executors:
-            self._own_spinners.append(threading.Thread(target=self._spin_own, args=(own,), daemon=True))
+            self._own_spinners.append(threading.Thread(target=own.spin, daemon=True))
             self._own_spinners[-1].start()
-
-    def _spin_own(self, own: Any) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        from tentacle_ros.spin import EventsSpinner
-
-        if not isinstance(own, EventsSpinner):
-            own.spin()
-            return
-        try:
-            while not self._closing.is_set():
-                own.spin_step(0.05)
-        except ExternalShutdownException:
-            pass
-
-    def _step_own(self) -> None:
-        from tentacle_ros.spin import EventsSpinner
-
-        for own in self._own_executors:
-            if isinstance(own, EventsSpinner):
-                own.spin_step(0.005)
-            else:
-                own.spin_once(timeout_sec=0.0)
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
         """Spin (or, when spinning in the background, poll) until ``condition()`` holds (True) or
@@ -132,7 +102,8 @@ class RosRig:
                 return True
             if self._spinner is None:
                 self.executor.spin_once(timeout_sec=0.05 if not self._own_executors else 0.02)
-                self._step_own()
+                for own in self._own_executors:
+                    own.spin_once(timeout_sec=0.0)
             else:
                 time.sleep(0.02)
         return bool(condition())
@@ -145,21 +116,14 @@ class RosRig:
     def close(self) -> None:
         import gc
 
-        from tentacle_ros.spin import EventsSpinner
-
-        self._closing.set()
-        owns = [(own.executor if isinstance(own, EventsSpinner) else own, own) for own in self._own_executors]
-        executors = [(self.executor, self.executor), *owns]
+        executors = (self.executor, *self._own_executors)
         for node in reversed(self._nodes):
-            for executor, _ in executors:
+            for executor in executors:
                 if node in executor.get_nodes():
                     executor.remove_node(node)
             node.destroy_node()  # idempotent in rclpy: a test may have destroyed it already
-        for _, owner in executors:
-            if isinstance(owner, EventsSpinner):
-                owner.shutdown(2.0)
-            else:
-                owner.shutdown(timeout_sec=2.0)
+        for executor in executors:
+            executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
         for spinner in (self._spinner, *self._own_spinners):
             if spinner is not None:

@@ -60,32 +60,32 @@ def test_a_wake_between_two_steps_is_not_lost(ros):
     spinner = EventsSpinner(context=ros.context)
     spinner.wake()  # no step yet: nothing to end, nothing raised
     node = rclpy.create_node("step_node", context=ros.context, start_parameter_services=False)
-    spinner.executor.add_node(node)
+    spinner.add_node(node)
     threads = cf.ThreadPoolExecutor(1)
     try:
         go = threading.Event()
         task = spinner.executor.create_task(in_thread(node, threads, lambda: go.wait(10.0) and "done"))
-        spinner.spin_step(0.05)  # the coroutine starts and waits
+        spinner.spin_once(0.05)  # the coroutine starts and waits
         assert not task.done()
         go.set()
         threads.submit(lambda: None).result(timeout=10.0)  # the work and its wake have both happened
         for _ in range(20):  # each step starts by looking at the waiting coroutines again
             if task.done():
                 break
-            spinner.spin_step(0.05)
+            spinner.spin_once(0.05)
         assert task.done() and task.result() == "done"
         # work that finishes during a step ends that step: it does not last its timeout
         go.clear()
         task = spinner.executor.create_task(in_thread(node, threads, lambda: go.wait(10.0) and "again"))
-        spinner.spin_step(0.05)
+        spinner.spin_once(0.05)
         threading.Timer(0.2, go.set).start()
         started = time.monotonic()
-        spinner.spin_step(60.0)
-        spinner.spin_step(0.05)  # the next step's start finishes the coroutine
+        spinner.spin_once(60.0)
+        spinner.spin_once(0.05)  # the next step's start finishes the coroutine
         assert time.monotonic() - started < 30.0, "the step was not ended by the work's end"
         assert task.done() and task.result() == "again"
     finally:
         threads.shutdown(wait=False)
-        spinner.executor.remove_node(node)
+        spinner.remove_node(node)
         node.destroy_node()
-        spinner.shutdown(2.0)
+        spinner.shutdown(timeout_sec=2.0)

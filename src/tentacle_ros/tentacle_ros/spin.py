@@ -58,10 +58,9 @@ def spin_node(
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     node = make_node()
-    spinner = EventsSpinner() if events else None
-    executor: Executor
-    if spinner is not None:
-        executor = spinner.executor
+    executor: Executor | EventsSpinner
+    if events:
+        executor = EventsSpinner()
     elif num_threads <= 1:
         executor = SingleThreadedExecutor()
     else:
@@ -71,19 +70,13 @@ def spin_node(
         if on_start is not None:
             on_start(node)
         while not stop.is_set() and rclpy.ok():
-            if spinner is not None:
-                spinner.spin_step(0.1)
-            else:
-                executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if on_shutdown is not None and rclpy.ok():
             on_shutdown(node)
-        if spinner is not None:
-            spinner.shutdown(2.0)
-        else:
-            executor.shutdown(timeout_sec=2.0)
+        executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -109,26 +102,45 @@ class _Waiting:
 
 
 class EventsSpinner:
-    """rclpy's events executor, spun in steps that finished work can end early.
+    """rclpy's events executor, spun in steps that finished work can end early; used as an executor
+    (``add_node``, ``spin_once``, ``spin``, ``shutdown``).
 
     The events executor looks at a callback that waits again only when a spin starts or an rcl
-    callback has run, and ``spin_once`` counts that look as the one callback it runs (a waiting
-    callback would make it spin flat out). So it is spun until a step future is done or a timeout
-    passes; :func:`in_thread` completes the step when its work is done, and the next step's start
-    finishes the callback that waited on it.
+    callback has run, and its own ``spin_once`` counts that look as the one callback it runs (a
+    waiting callback would make it spin flat out). So each ``spin_once`` here spins until a step
+    future is done or the timeout passes; :func:`in_thread` completes the step when its work is done,
+    and the next step's start finishes the callback that waited on it.
     """
 
     def __init__(self, context: Context | None = None) -> None:
         self.executor = events_executor(context)
         self._lock = threading.Lock()
         self._step: Future[None] | None = None
+        self._stopped = threading.Event()
         _SPINNERS[id(self.executor)] = self
 
-    def spin_step(self, timeout_s: float) -> None:
-        """Spin until :meth:`wake` or ``timeout_s``."""
+    def add_node(self, node: Node) -> None:
+        self.executor.add_node(node)
+
+    def remove_node(self, node: Node) -> None:
+        self.executor.remove_node(node)
+
+    def get_nodes(self) -> list[Node]:
+        return list(self.executor.get_nodes())
+
+    def spin_once(self, timeout_sec: float) -> None:
+        """One step: spin until :meth:`wake` or ``timeout_sec``."""
         with self._lock:
             step = self._step = self.executor.create_future()
-        self.executor.spin_until_future_complete(step, timeout_sec=timeout_s)
+        self.executor.spin_until_future_complete(step, timeout_sec=timeout_sec)
+
+    def spin(self) -> None:
+        """Steps until :meth:`shutdown` (or the context's)."""
+        try:
+            while not self._stopped.is_set():
+                self.spin_once(0.1)
+        except ExternalShutdownException:
+            pass
 
     def wake(self) -> None:
         """End the current step (from any thread); a wake between two steps is not lost: each step
@@ -138,9 +150,10 @@ class EventsSpinner:
         if step is not None and not step.done():
             step.set_result(None)
 
-    def shutdown(self, timeout_s: float) -> None:
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        self._stopped.set()
         _SPINNERS.pop(id(self.executor), None)
-        self.executor.shutdown(timeout_sec=timeout_s)
+        return bool(self.executor.shutdown(timeout_sec=timeout_sec))
 
 
 #: the spinner of each events executor (by id: the executor is a C++ object), for :func:`in_thread`

@@ -1,8 +1,9 @@
 """The design solver's small inner loops, compiled (numba): the surrogate's forward pass with its
-Jacobian, the Marquardt step of the batched LM, the greedy pick of distinct grid starts, and two
-loops of the robust design: the response of each candidate's shape to its magnetisation angles (the
-implicit function theorem on its tridiagonal Hessian) and its shapes carried onto the meshes of
-tentacles made with other core lengths.
+Jacobian, the Marquardt step of the batched LM and the whole LM on the surrogate, the starts'
+distances to the dataset and the greedy pick of distinct grid starts, and three loops of the robust
+design: the response of each candidate's shape to its magnetisation angles (the implicit function
+theorem on its tridiagonal Hessian), its shapes carried onto the meshes of tentacles made with other
+core lengths, and the summaries of the made tentacles' errors.
 
 A design request calls each a few dozen times, mostly on a handful of starts. With numpy each call
 was tens of array operations of a few microseconds each, whatever the batch: more than the

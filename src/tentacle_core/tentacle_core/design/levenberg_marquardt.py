@@ -244,8 +244,8 @@ def surrogate_lm(
             return shape_residual(f, d[0], jac)  # type: ignore[return-value]
         return f - d[rows], jac
 
-    from tentacle_core.design import compiled
     from tentacle_core.design.compiled import lm_accept, lm_propose
+    from tentacle_core.design.compiled import surrogate_lm as whole_lm
 
     budget = np.full(phi.shape[0], iterations) if iterations_per_start is None else np.asarray(iterations_per_start)
     budget = np.ascontiguousarray(budget, dtype=np.int64)
@@ -253,9 +253,7 @@ def surrogate_lm(
     network = getattr(surrogate, "compiled_network", None)
     if network is not None and not shape:  # the trained network: the whole loop in one compiled call
         weights, scale = network()
-        r = compiled.surrogate_lm(
-            phi, d, weights, scale, iterations, budget, tol, max_step_rad, step_tol_rad, stall_rel, STUCK_MU
-        )
+        r = whole_lm(phi, d, weights, scale, iterations, budget, tol, max_step_rad, step_tol_rad, stall_rel, STUCK_MU)
         return phi, np.abs(r).max(axis=1)
     r, jac = evaluate(phi, np.arange(phi.shape[0]))
     r, jac = np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(jac, dtype=float)
